@@ -1,0 +1,43 @@
+# RIM (Retrieval-In-Matching) — training, distillation and export framework in C++.
+cmake_minimum_required(VERSION 3.18)
+project(rim LANGUAGES C CXX VERSION 0.1.0)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+option(RIM_BUILD_TESTS "Build the GoogleTest suites" ON)
+option(RIM_BUILD_FUZZERS "Build libFuzzer targets (needs clang)" OFF)
+option(RIM_USE_TCMALLOC "Link tcmalloc_minimal into executables" ON)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_C_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
+include(RimHelpers)
+include(RimDependencies)
+
+if(RIM_BUILD_TESTS)
+  enable_testing()
+endif()
+
+# Folders in dependency order (DESIGN.md): data/geo -> data/{mesh,render,db} -> infer -> losses
+# -> mining -> train. A folder is added when it has a CMakeLists.txt, so parts can land one by one.
+set(RIM_FOLDERS
+  data/core data/geo data/mesh data/render data/db data/datasets
+  infer/core infer/weights infer/nets infer/match infer/retrieval infer/verify infer/localize infer/export
+  infer/eval infer/bench
+  losses mining train apps tests)
+foreach(folder IN LISTS RIM_FOLDERS)
+  if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${folder}/CMakeLists.txt")
+    add_subdirectory(${folder})
+  endif()
+endforeach()
+rim_check_layering()

@@ -1,0 +1,16 @@
+# The `rim` executable: every folder that contributes subcommands is linked here.
+set(rim_links rim_infer_core)
+set(rim_defs "")
+foreach(triple "rim_weights;RIM_HAS_WEIGHTS;infer/weights" "rim_nets;RIM_HAS_NETS;infer/nets"
+               "rim_bench;RIM_HAS_BENCH;infer/bench")
+  list(GET triple 0 lib)
+  list(GET triple 1 def)
+  list(GET triple 2 dir)
+  if(TARGET ${lib} AND EXISTS "${PROJECT_SOURCE_DIR}/${dir}/commands.h")
+    list(APPEND rim_links ${lib})
+    list(APPEND rim_defs ${def})
+  endif()
+endforeach()
+rim_add_executable(NAME rim SRCS rim.cc LINK ${rim_links} CLI11::CLI11)
+target_include_directories(rim PRIVATE "${PROJECT_SOURCE_DIR}")
+target_compile_definitions(rim PRIVATE ${rim_defs})

@@ -1,0 +1,4 @@
+rim_add_library(NAME rim_infer_core
+  SRCS device.cc commands.cc
+  PUBLIC_LINK rim_core CLI11::CLI11
+  PRIVATE_LINK ${CMAKE_DL_LIBS})

@@ -1,0 +1,30 @@
+#include "infer/weights/load.h"
+
+#include <fstream>
+
+#include "data/core/check.h"
+#include "data/core/fs.h"
+#include "infer/weights/pytorch_checkpoint.h"
+#include "infer/weights/safetensors.h"
+
+namespace rim::weights {
+
+TensorFile ReadTensorFile(const std::string& path) {
+  std::string bytes = ReadFileToString(path);
+  TensorFile out;
+  // Zip archives (torch.save since 1.6) start with "PK\x03\x04".
+  if (bytes.size() >= 4 && bytes.compare(0, 4, "PK\x03\x04") == 0) {
+    out.tensors = ParseTorchCheckpoint(bytes, path);
+    out.format = "pytorch";
+    return out;
+  }
+  RIM_CHECK(bytes.size() >= 9 && bytes[8] == '{')
+      << path << ": neither a PyTorch zip checkpoint nor a safetensors file";
+  SafetensorsFile st = ParseSafetensors(bytes, path);
+  out.tensors = std::move(st.tensors);
+  out.metadata = std::move(st.metadata);
+  out.format = "safetensors";
+  return out;
+}
+
+}  // namespace rim::weights
