@@ -3,20 +3,12 @@
 #include <spdlog/spdlog.h>
 
 #include <exception>
+#include <thread>
 
 #include "apps/commands.h"
 #include "data/core/check.h"
 #include "infer/core/device.h"
-#include "infer/core/commands.h"
-#ifdef RIM_HAS_WEIGHTS
-#include "infer/weights/commands.h"
-#endif
-#ifdef RIM_HAS_NETS
-#include "infer/nets/commands.h"
-#endif
-#ifdef RIM_HAS_BENCH
-#include "infer/bench/commands.h"
-#endif
+#include "rim_commands_registry.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"rim — Retrieval-In-Matching: UAV localization training, distillation and export"};
@@ -28,13 +20,11 @@ int main(int argc, char** argv) {
   app.add_flag("-v,--verbose", global.verbose, "debug logging");
   app.parse_complete_callback([&] {
     spdlog::set_level(global.verbose ? spdlog::level::debug : spdlog::level::info);
-    rim::SetNumThreads(global.threads);
+    rim::SetNumThreads(global.threads > 0 ? global.threads
+                                          : int(std::thread::hardware_concurrency()));
   });
 
-  rim::AddCoreCommands(app, global);
-#ifdef RIM_HAS_WEIGHTS
-  rim::AddWeightsCommands(app, global);
-#endif
+  rim::AddAllCommands(app, global);
 #ifdef RIM_HAS_NETS
   rim::AddNetsCommands(app, global);
 #endif

@@ -96,3 +96,13 @@ function(rim_check_layering)
     endif()
   endforeach()
 endfunction()
+
+# rim_add_commands(TARGET rim_x HEADER infer/x/commands.h FUNCTION rim::AddXCommands)
+# Registers subcommands for the `rim` executable: apps/ links TARGET, includes HEADER and calls
+# FUNCTION(CLI::App&, const rim::GlobalOptions&). No module edits apps/.
+function(rim_add_commands)
+  cmake_parse_arguments(A "" "TARGET;HEADER;FUNCTION" "" ${ARGN})
+  set_property(GLOBAL APPEND PROPERTY RIM_COMMAND_TARGETS ${A_TARGET})
+  set_property(GLOBAL APPEND PROPERTY RIM_COMMAND_HEADERS ${A_HEADER})
+  set_property(GLOBAL APPEND PROPERTY RIM_COMMAND_FUNCTIONS ${A_FUNCTION})
+endfunction()

@@ -11,7 +11,8 @@ if(TARGET rim_infer_core)
   target_precompile_headers(rim_test_torch REUSE_FROM rim_infer_core)
 endif()
 
-foreach(folder IN LISTS RIM_FOLDERS)
+# tests/<top>/CMakeLists.txt for each top-level source folder; each adds its own sub-folders.
+foreach(folder core data infer losses mining train apps)
   if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${folder}/CMakeLists.txt")
     add_subdirectory(${folder})
   endif()
