@@ -22,7 +22,16 @@ endif()
 message(STATUS "LibTorch ${Torch_VERSION} from ${Torch_DIR} (CUDA: ${RIM_TORCH_HAS_CUDA})")
 
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs calib3d features2d)
+# Debian ships GeographicLib's find module outside CMake's default module path.
+list(APPEND CMAKE_MODULE_PATH /usr/share/cmake/geographiclib /usr/share/cmake/GeographicLib)
 find_package(GeographicLib QUIET)
+if(GeographicLib_FOUND AND NOT TARGET GeographicLib::GeographicLib)
+  add_library(GeographicLib::GeographicLib INTERFACE IMPORTED)
+  set_target_properties(GeographicLib::GeographicLib PROPERTIES
+    INTERFACE_LINK_LIBRARIES "${GeographicLib_LIBRARIES}"
+    INTERFACE_INCLUDE_DIRECTORIES "${GeographicLib_INCLUDE_DIRS}")
+endif()
+find_package(ZLIB QUIET)
 find_package(embree 3 QUIET)
 find_package(assimp QUIET)
 # libzip's CMake package in Debian 12 is broken (references missing tools): use pkg-config.
