@@ -1,0 +1,10 @@
+// `rim` subcommands for the data steps: scene (alias world), render, render-merge, positives,
+// queries (alias simulate-flight), import-queries, bench-render.
+#pragma once
+#include <CLI/App.hpp>
+
+#include "apps/commands.h"
+
+namespace rim {
+void AddDataCommands(CLI::App& app, const GlobalOptions& global);
+}  // namespace rim

@@ -1,0 +1,202 @@
+#include "data/db/coord_map.h"
+
+#include <zlib.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "data/core/check.h"
+#include "data/core/fs.h"
+
+namespace rim {
+namespace {
+
+constexpr char kMagic[8] = {'R', 'I', 'M', 'C', 'M', 'A', 'P', '1'};
+constexpr uint32_t kMaxQ = (1u << 24) - 1;
+constexpr size_t kHeaderBytes = 8 + 2 * 4 + 4 * 8 + 7 * 8 + 3 * 8 + 2 * 8 + 8 + 8;
+
+template <typename T>
+void Put(std::string* s, T v) {
+  s->append(reinterpret_cast<const char*>(&v), sizeof(T));
+}
+
+template <typename T>
+T Get(const std::string& s, size_t* pos) {
+  T v;
+  std::memcpy(&v, s.data() + *pos, sizeof(T));
+  *pos += sizeof(T);
+  return v;
+}
+
+}  // namespace
+
+CoordinateMap CoordinateMap::FromDepth(const PinholeCamera& camera, const Rigid3d& ecef_from_cam,
+                                       const Eigen::Vector3d& origin_ecef, const std::vector<float>& depth,
+                                       double depth_step_m) {
+  camera.Check();
+  RIM_CHECK(depth.size() == static_cast<size_t>(camera.width) * camera.height)
+      << "depth buffer has " << depth.size() << " values for a " << camera.width << "x" << camera.height << " camera";
+  RIM_CHECK(depth_step_m > 0) << "depth step must be positive, got " << depth_step_m;
+  CoordinateMap m;
+  m.camera_ = camera;
+  m.ecef_from_cam_ = ecef_from_cam;
+  m.origin_ecef_ = origin_ecef;
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  for (float d : depth) {
+    if (std::isfinite(d)) {
+      lo = std::min(lo, static_cast<double>(d));
+      hi = std::max(hi, static_cast<double>(d));
+    }
+  }
+  m.depth_min_ = std::isfinite(lo) ? lo : 0.0;
+  // Coarsen the step only if the depth range would not fit in 24 bits.
+  m.depth_step_ = std::isfinite(lo) ? std::max(depth_step_m, (hi - lo) / (kMaxQ - 2)) : depth_step_m;
+  m.q_.resize(depth.size());
+  for (size_t i = 0; i < depth.size(); ++i) {
+    if (!std::isfinite(depth[i])) {
+      m.q_[i] = 0;
+      continue;
+    }
+    m.q_[i] = 1 + static_cast<uint32_t>(std::llround((depth[i] - m.depth_min_) / m.depth_step_));
+    ++m.num_valid_;
+  }
+  return m;
+}
+
+double CoordinateMap::Depth(int col, int row) const {
+  const uint32_t q = q_[Index(col, row)];
+  if (q == 0) return std::numeric_limits<double>::quiet_NaN();
+  return depth_min_ + (q - 1) * depth_step_;
+}
+
+std::optional<Eigen::Vector3d> CoordinateMap::PointAtPixel(int col, int row) const {
+  if (col < 0 || row < 0 || col >= camera_.width || row >= camera_.height) return std::nullopt;
+  const uint32_t q = q_[Index(col, row)];
+  if (q == 0) return std::nullopt;
+  const double d = depth_min_ + (q - 1) * depth_step_;
+  const Eigen::Vector3d x = ecef_from_cam_ * (d * camera_.PixelRay(col, row));
+  return Eigen::Vector3d(x - origin_ecef_);
+}
+
+std::optional<Eigen::Vector3d> CoordinateMap::Sample(double u, double v) const {
+  if (!(u >= 0 && v >= 0 && u <= camera_.width && v <= camera_.height)) return std::nullopt;
+  const double x = u - 0.5, y = v - 0.5;
+  const int x0 = static_cast<int>(std::floor(x)), y0 = static_cast<int>(std::floor(y));
+  const double ax = x - x0, ay = y - y0;
+  std::optional<Eigen::Vector3d> p[4] = {PointAtPixel(x0, y0), PointAtPixel(x0 + 1, y0), PointAtPixel(x0, y0 + 1),
+                                         PointAtPixel(x0 + 1, y0 + 1)};
+  if (p[0] && p[1] && p[2] && p[3]) {
+    return Eigen::Vector3d((1 - ay) * ((1 - ax) * *p[0] + ax * *p[1]) + ay * ((1 - ax) * *p[2] + ax * *p[3]));
+  }
+  const double dist[4] = {ax * ax + ay * ay, (1 - ax) * (1 - ax) + ay * ay, ax * ax + (1 - ay) * (1 - ay),
+                          (1 - ax) * (1 - ax) + (1 - ay) * (1 - ay)};
+  int best = -1;
+  for (int k = 0; k < 4; ++k) {
+    if (p[k] && (best < 0 || dist[k] < dist[best])) best = k;
+  }
+  if (best < 0) return std::nullopt;
+  return p[best];
+}
+
+std::string CoordinateMap::Encode() const {
+  const int w = camera_.width, h = camera_.height;
+  const size_t n = static_cast<size_t>(w) * h;
+  std::string planes(3 * n, '\0');
+  for (int r = 0; r < h; ++r) {
+    uint32_t left = 0;
+    for (int c = 0; c < w; ++c) {
+      const size_t i = static_cast<size_t>(r) * w + c;
+      const uint32_t d = (q_[i] - left) & kMaxQ;
+      left = q_[i];
+      planes[i] = static_cast<char>(d >> 16);
+      planes[n + i] = static_cast<char>((d >> 8) & 0xFF);
+      planes[2 * n + i] = static_cast<char>(d & 0xFF);
+    }
+  }
+  uLongf packed_size = compressBound(planes.size());
+  std::string packed(packed_size, '\0');
+  RIM_CHECK(compress2(reinterpret_cast<Bytef*>(&packed[0]), &packed_size, reinterpret_cast<const Bytef*>(planes.data()),
+                      planes.size(), 6) == Z_OK)
+      << "zlib compression of a coordinate map failed";
+  packed.resize(packed_size);
+  std::string out(kMagic, 8);
+  Put<uint32_t>(&out, w);
+  Put<uint32_t>(&out, h);
+  for (double v : {camera_.fx, camera_.fy, camera_.cx, camera_.cy}) Put(&out, v);
+  const Eigen::Quaterniond& q = ecef_from_cam_.rotation;
+  for (double v : {q.w(), q.x(), q.y(), q.z()}) Put(&out, v);
+  for (int k = 0; k < 3; ++k) Put(&out, ecef_from_cam_.translation[k]);
+  for (int k = 0; k < 3; ++k) Put(&out, origin_ecef_[k]);
+  Put(&out, depth_min_);
+  Put(&out, depth_step_);
+  Put<int64_t>(&out, num_valid_);
+  Put<uint64_t>(&out, packed.size());
+  out += packed;
+  return out;
+}
+
+void CoordinateMap::Write(const std::string& path) const { WriteFileAtomic(path, Encode()); }
+
+CoordinateMap CoordinateMap::Parse(const std::string& s, const std::string& path, bool header_only) {
+  RIM_CHECK(s.size() >= kHeaderBytes && std::memcmp(s.data(), kMagic, 8) == 0)
+      << "'" << path << "' is not a RIM coordinate map (bad magic or truncated header)";
+  size_t pos = 8;
+  CoordinateMap m;
+  m.camera_.width = static_cast<int>(Get<uint32_t>(s, &pos));
+  m.camera_.height = static_cast<int>(Get<uint32_t>(s, &pos));
+  m.camera_.fx = Get<double>(s, &pos);
+  m.camera_.fy = Get<double>(s, &pos);
+  m.camera_.cx = Get<double>(s, &pos);
+  m.camera_.cy = Get<double>(s, &pos);
+  double qv[4], t[3];
+  for (double& v : qv) v = Get<double>(s, &pos);
+  for (double& v : t) v = Get<double>(s, &pos);
+  m.ecef_from_cam_ = Rigid3d(Eigen::Quaterniond(qv[0], qv[1], qv[2], qv[3]), Eigen::Vector3d(t[0], t[1], t[2]));
+  for (int k = 0; k < 3; ++k) m.origin_ecef_[k] = Get<double>(s, &pos);
+  m.depth_min_ = Get<double>(s, &pos);
+  m.depth_step_ = Get<double>(s, &pos);
+  m.num_valid_ = Get<int64_t>(s, &pos);
+  const uint64_t packed = Get<uint64_t>(s, &pos);
+  try {
+    m.camera_.Check();
+  } catch (const Error& e) {
+    RIM_FAIL() << "'" << path << "': bad camera in header: " << e.what();
+  }
+  RIM_CHECK(std::isfinite(m.depth_min_) && m.depth_step_ > 0) << "'" << path << "': bad depth quantisation";
+  RIM_CHECK(s.size() == pos + packed) << "'" << path << "' is truncated: " << s.size() << " bytes, expected "
+                                      << pos + packed;
+  if (header_only) return m;
+  const size_t n = static_cast<size_t>(m.camera_.width) * m.camera_.height;
+  std::string planes(3 * n, '\0');
+  uLongf size = planes.size();
+  RIM_CHECK(uncompress(reinterpret_cast<Bytef*>(&planes[0]), &size, reinterpret_cast<const Bytef*>(s.data() + pos),
+                       packed) == Z_OK &&
+            size == planes.size())
+      << "'" << path << "': corrupt coordinate payload";
+  m.q_.resize(n);
+  int64_t valid = 0;
+  for (int r = 0; r < m.camera_.height; ++r) {
+    uint32_t left = 0;
+    for (int c = 0; c < m.camera_.width; ++c) {
+      const size_t i = static_cast<size_t>(r) * m.camera_.width + c;
+      const uint32_t d = (static_cast<uint8_t>(planes[i]) << 16) | (static_cast<uint8_t>(planes[n + i]) << 8) |
+                         static_cast<uint8_t>(planes[2 * n + i]);
+      left = (left + d) & kMaxQ;
+      m.q_[i] = left;
+      valid += left != 0;
+    }
+  }
+  RIM_CHECK(valid == m.num_valid_) << "'" << path << "': " << valid << " valid pixels, header says " << m.num_valid_;
+  return m;
+}
+
+CoordinateMap CoordinateMap::Read(const std::string& path) { return Parse(ReadFileToString(path), path, false); }
+
+CoordinateMap CoordinateMap::ReadHeader(const std::string& path) {
+  std::string head = ReadFileToString(path);  // small files; header parse validates the size too
+  return Parse(head, path, true);
+}
+
+}  // namespace rim

@@ -1,0 +1,33 @@
+// Minimal CSV for manifests: a header row, comma-separated fields, no quoting (writers reject
+// fields with commas or newlines). Readers report "<file> row <n>" in every error.
+#pragma once
+
+#include <map>
+#include <string>
+#include <vector>
+
+namespace rim {
+
+class CsvTable {
+ public:
+  static CsvTable Read(const std::string& path);
+  const std::string& path() const { return path_; }
+  size_t rows() const { return rows_.size(); }
+  bool has(const std::string& column) const { return columns_.count(column) > 0; }
+  // Field of row r (0-based data row) in a column; errors name the file, row and column.
+  const std::string& Get(size_t r, const std::string& column) const;
+  double GetDouble(size_t r, const std::string& column) const;  // "nan" parses to NaN
+  int GetInt(size_t r, const std::string& column) const;
+  std::string Where(size_t r) const;  // "'<path>' row <r + 2>" (header is line 1)
+
+ private:
+  std::string path_;
+  std::map<std::string, size_t> columns_;
+  std::vector<std::vector<std::string>> rows_;
+};
+
+// Joins fields with commas; throws if a field contains a comma or newline.
+std::string CsvLine(const std::vector<std::string>& fields);
+std::string FormatDouble(double v);  // round-trippable (%.17g)
+
+}  // namespace rim

@@ -1,0 +1,262 @@
+#include "data/db/queries.h"
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "data/core/check.h"
+#include "data/core/fs.h"
+#include "data/core/progress.h"
+#include "data/db/csv.h"
+#include "data/geo/attitude.h"
+
+namespace rim {
+namespace fs = std::filesystem;
+
+namespace {
+const std::vector<std::string> kPoseColumns = {"x_ecef", "y_ecef", "z_ecef", "qw", "qx", "qy", "qz"};
+}
+
+void WriteQueriesCsv(const std::string& path, const std::vector<QueryRow>& rows) {
+  WriteFileAtomic(path, [&](std::ostream& out) {
+    std::vector<std::string> header = {"id", "image", "width", "height", "fx", "fy", "cx", "cy"};
+    header.insert(header.end(), kPoseColumns.begin(), kPoseColumns.end());
+    out << CsvLine(header);
+    for (const QueryRow& q : rows) {
+      std::vector<std::string> f = {q.id, q.image, std::to_string(q.camera.width), std::to_string(q.camera.height),
+                                    FormatDouble(q.camera.fx), FormatDouble(q.camera.fy), FormatDouble(q.camera.cx),
+                                    FormatDouble(q.camera.cy)};
+      if (q.ecef_from_cam) {
+        const auto& t = q.ecef_from_cam->translation;
+        const auto& r = q.ecef_from_cam->rotation;
+        for (double v : {t.x(), t.y(), t.z(), r.w(), r.x(), r.y(), r.z()}) f.push_back(FormatDouble(v));
+      } else {
+        f.insert(f.end(), 7, "");
+      }
+      out << CsvLine(f);
+    }
+  });
+}
+
+std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
+  const CsvTable t = CsvTable::Read(path);
+  std::vector<QueryRow> rows;
+  for (size_t r = 0; r < t.rows(); ++r) {
+    QueryRow q;
+    q.id = t.Get(r, "id");
+    q.image = t.Get(r, "image");
+    RIM_CHECK(!q.id.empty() && !q.image.empty()) << t.Where(r) << ": empty id or image";
+    q.camera.width = t.GetInt(r, "width");
+    q.camera.height = t.GetInt(r, "height");
+    q.camera.fx = t.GetDouble(r, "fx");
+    q.camera.fy = t.GetDouble(r, "fy");
+    q.camera.cx = t.GetDouble(r, "cx");
+    q.camera.cy = t.GetDouble(r, "cy");
+    try {
+      q.camera.Check();
+    } catch (const Error& e) {
+      RIM_FAIL() << t.Where(r) << " (query " << q.id << "): " << e.what();
+    }
+    int empty = 0;
+    bool has_columns = true;
+    for (const auto& c : kPoseColumns) {
+      if (!t.has(c)) {
+        has_columns = false;
+        break;
+      }
+      empty += t.Get(r, c).empty();
+    }
+    if (has_columns && empty == 0) {
+      double v[7];
+      for (int k = 0; k < 7; ++k) v[k] = t.GetDouble(r, kPoseColumns[k]);
+      for (int k = 0; k < 7; ++k) {
+        RIM_CHECK(std::isfinite(v[k])) << t.Where(r) << " (query " << q.id << "): ground-truth " << kPoseColumns[k]
+                                       << " is " << v[k] << " (leave all seven pose fields empty when unknown)";
+      }
+      const Eigen::Quaterniond rot(v[3], v[4], v[5], v[6]);
+      RIM_CHECK(std::abs(rot.norm() - 1) < 1e-6) << t.Where(r) << " (query " << q.id << "): quaternion norm "
+                                                 << rot.norm() << " is not 1";
+      q.ecef_from_cam = Rigid3d(rot, Eigen::Vector3d(v[0], v[1], v[2]));
+    } else if (has_columns) {
+      RIM_CHECK(empty == 7) << t.Where(r) << " (query " << q.id << "): ground-truth pose is partial (" << 7 - empty
+                            << " of 7 fields set)";
+    }
+    rows.push_back(std::move(q));
+  }
+  return rows;
+}
+
+namespace {
+std::vector<double> ReadNumbers(const std::string& path) {
+  std::ifstream in(path);
+  RIM_CHECK(in.good()) << "cannot open '" << path << "'";
+  std::vector<double> v;
+  double x;
+  while (in >> x) v.push_back(x);
+  return v;
+}
+}  // namespace
+
+std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& split, const Eigen::Vector3d& origin) {
+  const fs::path base = fs::path(dir) / split;
+  RIM_CHECK(fs::is_directory(base / "rgb")) << "CrossLoc layout: '" << (base / "rgb").string() << "' does not exist";
+  std::vector<fs::path> images;
+  for (const auto& e : fs::directory_iterator(base / "rgb")) {
+    const std::string ext = e.path().extension().string();
+    if (ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".JPG" || ext == ".PNG") images.push_back(e.path());
+  }
+  std::sort(images.begin(), images.end());
+  RIM_CHECK(!images.empty()) << "no images in '" << (base / "rgb").string() << "'";
+  std::vector<QueryRow> rows;
+  for (const fs::path& img : images) {
+    const std::string stem = img.stem().string();
+    QueryRow q;
+    q.id = stem;
+    q.image = (fs::path(split) / "rgb" / img.filename()).string();
+    const cv::Mat probe = cv::imread(img.string(), cv::IMREAD_UNCHANGED);
+    RIM_CHECK(!probe.empty()) << "cannot read image '" << img.string() << "'";
+    const fs::path calib = base / "calibration" / (stem + ".txt");
+    const std::vector<double> f = ReadNumbers(calib.string());
+    RIM_CHECK(!f.empty() && f[0] > 0) << "'" << calib.string() << "': expected a positive focal length in pixels";
+    q.camera = PinholeCamera::FromFocal(probe.cols, probe.rows, f[0]);
+    const fs::path pose = base / "poses" / (stem + ".txt");
+    if (fs::exists(pose)) {
+      const std::vector<double> m = ReadNumbers(pose.string());
+      RIM_CHECK(m.size() >= 12) << "'" << pose.string() << "': expected a 4x4 camera-to-world matrix";
+      Eigen::Matrix4d mat = Eigen::Matrix4d::Identity();
+      for (int i = 0; i < 12; ++i) mat(i / 4, i % 4) = m[i];
+      RIM_CHECK(mat.allFinite()) << "'" << pose.string() << "': pose contains NaN or Inf";
+      const Eigen::Matrix3d r = mat.topLeftCorner<3, 3>();
+      RIM_CHECK((r.transpose() * r - Eigen::Matrix3d::Identity()).norm() < 1e-4 && r.determinant() > 0)
+          << "'" << pose.string() << "': rotation part is not a rotation";
+      q.ecef_from_cam = Rigid3d(r, Eigen::Vector3d(mat.topRightCorner<3, 1>() + origin));
+    }
+    rows.push_back(std::move(q));
+  }
+  WriteQueriesCsv(dir + "/queries.csv", rows);
+  return rows;
+}
+
+std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path, const std::optional<PinholeCamera>& fallback,
+                                   double altitude_offset_m) {
+  const CsvTable t = CsvTable::Read(csv_path);
+  for (const char* c : {"image", "lat", "lon", "alt", "yaw", "pitch", "roll"}) {
+    RIM_CHECK(t.has(c)) << "'" << csv_path << "' has no column '" << c << "' (DJI-style CSV)";
+  }
+  const fs::path dir = fs::path(csv_path).parent_path();
+  std::vector<QueryRow> rows;
+  for (size_t r = 0; r < t.rows(); ++r) {
+    QueryRow q;
+    q.image = t.Get(r, "image");
+    q.id = fs::path(q.image).stem().string();
+    const Geodetic g{t.GetDouble(r, "lat"), t.GetDouble(r, "lon"), t.GetDouble(r, "alt") + altitude_offset_m};
+    const YawPitchRoll ypr{t.GetDouble(r, "yaw"), t.GetDouble(r, "pitch"), t.GetDouble(r, "roll")};
+    RIM_CHECK(std::isfinite(g.lat_deg) && std::isfinite(g.lon_deg) && std::isfinite(g.h_m) &&
+              std::isfinite(ypr.yaw_deg) && std::isfinite(ypr.pitch_deg) && std::isfinite(ypr.roll_deg))
+        << t.Where(r) << " (image " << q.image << "): position or attitude is NaN";
+    int w = fallback ? fallback->width : 0, h = fallback ? fallback->height : 0;
+    if (t.has("width") && t.has("height")) {
+      w = t.GetInt(r, "width");
+      h = t.GetInt(r, "height");
+    } else if (w == 0) {
+      const cv::Mat probe = cv::imread((dir / q.image).string(), cv::IMREAD_UNCHANGED);
+      RIM_CHECK(!probe.empty()) << t.Where(r) << ": cannot read '" << (dir / q.image).string() << "' for its size";
+      w = probe.cols;
+      h = probe.rows;
+    }
+    if (t.has("fx")) {
+      q.camera = PinholeCamera::FromFocal(w, h, t.GetDouble(r, "fx"));
+    } else if (t.has("hfov_deg")) {
+      q.camera = PinholeCamera::FromHorizontalFov(w, h, t.GetDouble(r, "hfov_deg"));
+    } else {
+      RIM_CHECK(fallback) << "'" << csv_path << "' has neither fx nor hfov_deg columns: pass intrinsics";
+      q.camera = fallback->Scaled(w, h);
+    }
+    q.ecef_from_cam = EcefFromCamPose(g, ypr);
+    rows.push_back(std::move(q));
+  }
+  return rows;
+}
+
+void FlightOptions::Check() const {
+  camera.Check();
+  RIM_CHECK(num_images > 0) << "num_images must be positive";
+  RIM_CHECK(altitude_max_m >= altitude_min_m && pitch_max_deg >= pitch_min_deg) << "empty altitude or pitch range";
+  RIM_CHECK(pitch_min_deg >= -90 && pitch_max_deg <= 0) << "pitch range must be within [-90, 0]";
+  RIM_CHECK(step_m > 0) << "step must be positive";
+  RIM_CHECK(exposure_min > 0 && exposure_max >= exposure_min) << "bad exposure range";
+  RIM_CHECK(jpeg_min >= 1 && jpeg_max <= 100 && jpeg_max >= jpeg_min) << "bad JPEG quality range";
+}
+
+std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_m, const std::string& dir,
+                                     const FlightOptions& o) {
+  o.Check();
+  const EnuFrame& area = renderer.mesh().area;
+  const double lim = half_size_m - o.margin_m;
+  RIM_CHECK(lim > 0) << "area half-size " << half_size_m << " m leaves no room for a " << o.margin_m << " m margin";
+  fs::create_directories(fs::path(dir) / "images");
+  std::mt19937_64 rng(o.seed);
+  auto uni = [&rng](double a, double b) { return a + (b - a) * ((rng() >> 11) * (1.0 / 9007199254740992.0)); };
+  // A random walk of straight legs between waypoints inside the area.
+  Eigen::Vector2d p(uni(-lim, lim), uni(-lim, lim)), target(uni(-lim, lim), uni(-lim, lim));
+  const double alt_phase = uni(0, 6.283), pitch_phase = uni(0, 6.283);
+  std::vector<QueryRow> rows;
+  ProgressBar bar("flight", o.num_images, o.progress);
+  for (int k = 0; k < o.num_images; ++k) {
+    while ((target - p).norm() < o.step_m) target = Eigen::Vector2d(uni(-lim, lim), uni(-lim, lim));
+    const Eigen::Vector2d dir2 = (target - p).normalized();
+    p += o.step_m * dir2;
+    const double s = 0.5 + 0.5 * std::sin(0.21 * k + alt_phase);
+    const double t = 0.5 + 0.5 * std::sin(0.37 * k + pitch_phase);
+    const Geodetic ground = area.EnuToGeodetic({p.x(), p.y(), 0});
+    const Geodetic where{ground.lat_deg, ground.lon_deg, o.altitude_min_m + s * (o.altitude_max_m - o.altitude_min_m)};
+    YawPitchRoll ypr;
+    ypr.yaw_deg = std::atan2(dir2.x(), dir2.y()) * 180 / M_PI + uni(-o.yaw_jitter_deg, o.yaw_jitter_deg);
+    ypr.pitch_deg = o.pitch_min_deg + t * (o.pitch_max_deg - o.pitch_min_deg);
+    ypr.roll_deg = uni(-o.roll_max_deg, o.roll_max_deg);
+    // Degradations drawn for every image (also when resuming, so the random stream stays aligned).
+    RenderOptions ro;
+    ro.shade = true;
+    ro.sun_in_enu = Eigen::Vector3d(uni(-1, 1), uni(-1, 1), uni(0.5, 1.5));
+    const double exposure = uni(o.exposure_min, o.exposure_max), blur = uni(0, o.blur_max_px);
+    const int quality = static_cast<int>(std::lround(uni(o.jpeg_min, o.jpeg_max)));
+    const uint64_t noise_seed = rng();
+    char id[32];
+    std::snprintf(id, sizeof(id), "q%05d", k);
+    QueryRow q;
+    q.id = id;
+    q.image = "images/" + q.id + ".jpg";
+    q.camera = o.camera;
+    q.ecef_from_cam = EcefFromCamPose(where, ypr);
+    const std::string path = dir + "/" + q.image;
+    if (!fs::exists(path)) {
+      const RenderedView v = renderer.Render(o.camera, *q.ecef_from_cam, ro);
+      cv::Mat rgb(v.height, v.width, CV_8UC3, const_cast<uint8_t*>(v.rgb.data())), img;
+      cv::cvtColor(rgb, img, cv::COLOR_RGB2BGR);
+      img.convertTo(img, CV_32FC3, exposure);
+      if (blur > 0.2) cv::GaussianBlur(img, img, cv::Size(0, 0), blur);
+      cv::Mat noise(img.size(), CV_32FC3);
+      cv::theRNG().state = noise_seed;
+      cv::randn(noise, 0.0, o.noise_sigma);
+      img += noise;
+      img.convertTo(img, CV_8UC3);
+      std::vector<uint8_t> buf;
+      RIM_CHECK(cv::imencode(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, quality})) << "JPEG encoding failed";
+      WriteFileAtomic(path, std::string(buf.begin(), buf.end()));
+    }
+    rows.push_back(std::move(q));
+    bar.Update(1);
+  }
+  bar.Finish();
+  WriteQueriesCsv(dir + "/queries.csv", rows);
+  return rows;
+}
+
+}  // namespace rim

@@ -1,0 +1,1 @@
+rim_add_test(NAME rim_db_test NO_TORCH SRCS db_test.cc LINK rim_db opencv_core opencv_imgcodecs)
