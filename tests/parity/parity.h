@@ -7,7 +7,8 @@
 // The harness runs the function once per file listed in `weights_files` (the .pth and, where
 // present, the .safetensors copy), compares every output named in case.json with
 // |y - r| <= atol + rtol * |r| (per_output_atol when given; integer outputs exactly) and prints
-// `parity <case> ok max_abs_err=<x>` or `parity <case> FAILED ...`.
+// `parity <case> ok max_abs_err=<x>` or `parity <case> FAILED ...`. Autograd is left on (loss cases
+// check gradients): inference components take their own torch::NoGradGuard.
 #pragma once
 
 #include <functional>

@@ -82,7 +82,6 @@ void RunCase(const std::string& name) {
   for (const std::string& wf : weight_files) {
     c.weights_file = wf;
     c.weights = wf.empty() ? weights::TensorMap() : weights::ReadTensorFile((dir / wf).string()).tensors;
-    torch::NoGradGuard no_grad;
     weights::TensorMap got = it->second(c);
     double max_err = 0.0;
     bool ok = true;

@@ -1,0 +1,3 @@
+rim_add_library(NAME rim_losses
+  SRCS metric_losses.cc
+  PUBLIC_LINK rim_infer_core)
