@@ -12,8 +12,10 @@ namespace rim::weights {
 TensorFile ReadTensorFile(const std::string& path) {
   std::string bytes = ReadFileToString(path);
   TensorFile out;
-  // Zip archives (torch.save since 1.6) start with "PK\x03\x04".
-  if (bytes.size() >= 4 && bytes.compare(0, 4, "PK\x03\x04") == 0) {
+  // Zip archives (torch.save since 1.6) start with "PK\x03\x04"; a bare pickle (0x80) is the
+  // legacy torch.save format, which the PyTorch reader names in its error.
+  if ((bytes.size() >= 4 && bytes.compare(0, 4, "PK\x03\x04") == 0) ||
+      (!bytes.empty() && uint8_t(bytes[0]) == 0x80)) {
     out.tensors = ParseTorchCheckpoint(bytes, path);
     out.format = "pytorch";
     return out;

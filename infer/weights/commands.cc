@@ -1,0 +1,122 @@
+#include "infer/weights/commands.h"
+
+#include <ATen/ATen.h>
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+
+#include <iostream>
+#include <map>
+#include <sstream>
+
+#include "data/core/fs.h"
+#include "infer/weights/load.h"
+#include "infer/weights/model_info.h"
+#include "infer/weights/state_dict.h"
+
+namespace rim {
+namespace {
+
+std::string ShapeString(const at::Tensor& t) {
+  std::ostringstream s;
+  s << t.sizes();
+  return s.str();
+}
+
+std::string Human(double n) {
+  if (n >= 1e9) return fmt::format("{:.2f} G", n / 1e9);
+  if (n >= 1e6) return fmt::format("{:.2f} M", n / 1e6);
+  if (n >= 1e3) return fmt::format("{:.1f} k", n / 1e3);
+  return fmt::format("{}", n);
+}
+
+// PyTorch's names (torch.float16), not c10's (Half).
+std::string DtypeName(at::ScalarType t) {
+  switch (t) {
+    case at::kFloat: return "float32";
+    case at::kHalf: return "float16";
+    case at::kBFloat16: return "bfloat16";
+    case at::kDouble: return "float64";
+    case at::kLong: return "int64";
+    case at::kInt: return "int32";
+    case at::kShort: return "int16";
+    case at::kChar: return "int8";
+    case at::kByte: return "uint8";
+    case at::kBool: return "bool";
+    default: return c10::toString(t);
+  }
+}
+
+bool IsBuffer(const std::string& name) {
+  for (const char* s : {"running_mean", "running_var", "num_batches_tracked"}) {
+    const std::string suffix = std::string(".") + s;
+    if (name.size() >= suffix.size() &&
+        name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0) {
+      return true;
+    }
+  }
+  return false;
+}
+
+void PrintInfo(const std::string& path, bool summary, std::ostream& out) {
+  const uint64_t bytes = FileSize(path);
+  weights::TensorFile file = weights::ReadTensorFile(path);
+  const weights::TensorMap& all = file.tensors;
+  out << "file:     " << path << " (" << Human(double(bytes)) << "B)\n";
+  out << "format:   "
+      << (file.format == "pytorch" ? "PyTorch zip checkpoint (torch.save)" : "safetensors") << "\n";
+  for (const auto& [k, v] : file.metadata) {
+    out << "metadata: " << k << " = " << (v.size() > 200 ? v.substr(0, 200) + "..." : v) << "\n";
+  }
+  std::map<std::string, int64_t> dtypes;
+  for (const auto& [name, t] : all.items()) dtypes[DtypeName(t.scalar_type())] += 1;
+  std::string dtype_list;
+  for (const auto& [d, n] : dtypes) dtype_list += fmt::format("{}{} x{}", dtype_list.empty() ? "" : ", ", d, n);
+  out << "tensors:  " << all.size() << " (" << (dtype_list.empty() ? "none" : dtype_list) << ")\n";
+
+  const weights::TensorMap model = weights::ExtractStateDict(all);
+  if (model.size() != all.size()) {
+    out << "training checkpoint: " << model.size() << " model tensors of " << all.size()
+        << " (the rest is optimizer/loop state)\n";
+  }
+  int64_t buffers = 0;
+  for (const auto& [name, t] : model.items()) {
+    if (IsBuffer(name)) buffers += t.numel();
+  }
+  out << "elements: " << model.NumElements() << " (" << Human(double(model.NumElements())) << ")";
+  if (buffers > 0) out << ", of which " << buffers << " in BatchNorm buffers";
+  out << "\n";
+  const auto models = weights::IdentifyModels(all);
+  if (all.empty()) {
+    out << "model:    none (no tensors)\n";
+  } else if (models.empty()) {
+    out << "model:    not a known model\n";
+  } else {
+    for (const auto& m : models) out << "model:    " << m << "\n";
+  }
+  out << "per top-level module:\n";
+  for (const auto& c : weights::CountByTopLevelModule(model)) {
+    out << fmt::format("  {:<32} {:>6} tensors {:>14} elements\n", c.name, c.tensors, c.elements);
+  }
+  if (summary) return;
+  out << "tensors:\n";
+  size_t width = 0;
+  for (const auto& [name, t] : all.items()) width = std::max(width, name.size());
+  for (const auto& [name, t] : all.items()) {
+    out << fmt::format("  {:<{}}  {:<9} {}\n", name, width, DtypeName(t.scalar_type()),
+                       ShapeString(t));
+  }
+}
+
+}  // namespace
+
+void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
+  auto* info = app.add_subcommand(
+      "info", "what a checkpoint (.pth/.pt/.ckpt/.bin/.safetensors) holds and which model it is");
+  auto path = std::make_shared<std::string>();
+  auto summary = std::make_shared<bool>(false);
+  info->add_option("CHECKPOINT", *path, "checkpoint file")->required();
+  info->add_flag("-s,--summary", *summary, "counts and model only, no tensor list");
+  info->callback([path, summary] { PrintInfo(*path, *summary, std::cout); });
+}
+
+}  // namespace rim
