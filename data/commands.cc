@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 
 #include <chrono>
+#include <ctime>
 #include <filesystem>
 #include <iostream>
 #include <memory>
@@ -312,9 +313,11 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
       RenderOptions ro;
       ro.threads = global.threads;
       const auto t0 = std::chrono::steady_clock::now();
+      const std::clock_t c0 = std::clock();
       int64_t valid = 0;
       for (const auto& v : views) valid += renderer.Render(camera, v.ecef_from_cam, ro).num_valid;
       const double render_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const double render_cpu_s = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
       const std::string dir = out->empty() ? (fs::temp_directory_path() / "rim-bench-render").string() : *out;
       fs::remove_all(dir);
       BuildOptions o;
@@ -327,7 +330,9 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
                 << camera.height << ", threads " << (global.threads > 0 ? global.threads : (int)std::thread::hardware_concurrency())
                 << "\n";
       std::cout << "render only (RGB + depth + ECEF map): " << views.size() / render_s << " views/s, valid "
-                << 100.0 * valid / (static_cast<double>(views.size()) * camera.width * camera.height) << "%\n";
+                << 100.0 * valid / (static_cast<double>(views.size()) * camera.width * camera.height) << "%; CPU "
+                << render_cpu_s / views.size() * 1e3 << " ms/view (" << views.size() / render_cpu_s
+                << " views per CPU-second; wall rate is lower when other processes share the cores)\n";
       std::cout << "render + JPEG + coordinate map + atomic writes: " << rep.kept / rep.seconds << " views/s\n";
       std::cout << "bytes/view: image " << rep.image_bytes / std::max<int64_t>(1, rep.kept) << ", coordinate map "
                 << rep.coord_bytes / std::max<int64_t>(1, rep.kept) << " ("
