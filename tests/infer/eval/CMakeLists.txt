@@ -1,0 +1,1 @@
+rim_add_test(NAME eval_test SRCS recall_test.cc LINK rim_eval)
