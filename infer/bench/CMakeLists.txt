@@ -1,0 +1,5 @@
+# `rim bench`: speed and peak memory of the SALAD retriever (benchmarks, never timed tests).
+rim_add_library(NAME rim_bench
+  SRCS bench.cc commands.cc
+  PUBLIC_LINK rim_nets rim_infer_core)
+rim_add_commands(TARGET rim_bench HEADER infer/bench/commands.h FUNCTION rim::AddBenchCommands)

@@ -1,0 +1,10 @@
+// `rim bench`: ViT-B/14 + SALAD at 322x322 with random weights (see bench.h).
+#pragma once
+
+#include <CLI/App.hpp>
+
+#include "apps/commands.h"
+
+namespace rim {
+void AddBenchCommands(CLI::App& app, const GlobalOptions& global);
+}  // namespace rim

@@ -1,0 +1,42 @@
+#include "infer/nets/commands.h"
+
+#include <CLI/CLI.hpp>
+#include <spdlog/spdlog.h>
+
+#include <memory>
+
+#include "infer/nets/encode.h"
+
+namespace rim {
+
+void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
+  auto opts = std::make_shared<nets::EncodeOptions>();
+  auto* encode = app.add_subcommand(
+      "encode", "global SALAD descriptors (8448-d at paper size) for a folder of images");
+  encode->add_option("--weights", opts->weights,
+                     "checkpoint: dino_salad.ckpt (.pth/.ckpt) or our .safetensors");
+  encode->add_option("--model", opts->model,
+                     "preset (paper, tiny, vits14/vitb14/vitl14/vitg14); without --weights the "
+                     "weights are random (smoke tests)");
+  encode->add_option("--images", opts->images, "folder of images")->required();
+  encode->add_option("--out", opts->out, "output .safetensors (descriptors + image names)")
+      ->required();
+  auto size_opt = std::make_shared<int>(0);
+  encode->add_option("--size", *size_opt, "square input side (multiple of 14; default 322)");
+  encode->add_option("--height", opts->height, "input height (multiple of 14)")->capture_default_str();
+  encode->add_option("--width", opts->width, "input width (multiple of 14)")->capture_default_str();
+  encode->add_option("--batch", opts->batch, "images per forward pass")->capture_default_str();
+  encode->add_flag("--recursive", opts->recursive, "include images in sub-folders");
+  encode->add_option("--seed", opts->seed, "seed of the random weights (no --weights)");
+  encode->callback([opts, size_opt, &global] {
+    if (*size_opt > 0) opts->height = opts->width = *size_opt;
+    opts->device = global.device;
+    opts->progress = !global.quiet;
+    nets::EncodeResult r = nets::EncodeFolder(*opts);
+    nets::WriteDescriptors(opts->out, r, *opts);
+    spdlog::info("encoded {} images -> {} ({} x {})", r.names.size(), opts->out,
+                 r.descriptors.size(0), r.descriptors.size(1));
+  });
+}
+
+}  // namespace rim

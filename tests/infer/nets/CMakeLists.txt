@@ -1,0 +1,8 @@
+rim_add_test(NAME nets_test
+  SRCS dinov2_test.cc salad_test.cc vpr_model_test.cc image_test.cc encode_test.cc
+  LINK rim_nets opencv_core opencv_imgcodecs)
+if(TARGET rim_bench)
+  rim_add_test(NAME bench_test SRCS bench_test.cc LINK rim_bench)
+endif()
+# VGG streams, DeDoDe detector/descriptors, RIM student decoder.
+rim_add_test(NAME dedode_test SRCS dedode_test.cc LINK rim_nets)
