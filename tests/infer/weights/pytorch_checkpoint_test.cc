@@ -366,6 +366,29 @@ TEST(PytorchCheckpoint, TruncatedAndCorruptedFilesFailCleanly) {
   }
 }
 
+// The fuzzer's seeds and every input it ever crashed on (fuzz/corpus, fuzz/regressions) go
+// through both readers in the normal (g++) build: loaded or rim::Error, nothing else.
+TEST(PytorchCheckpoint, FuzzCorpusAndRegressionsReplay) {
+  int files = 0;
+  for (const char* sub : {"/fuzz/corpus", "/fuzz/regressions"}) {
+    const std::string dir = test::SourceDir() + sub;
+    if (!fs::is_directory(dir)) continue;
+    for (const auto& f : fs::directory_iterator(dir)) {
+      const std::string bytes = ReadFileToString(f.path().string());
+      try {
+        ParseTorchCheckpoint(bytes, f.path().string());
+      } catch (const Error&) {
+      }
+      try {
+        ParseSafetensors(bytes, f.path().string());
+      } catch (const Error&) {
+      }
+      ++files;
+    }
+  }
+  EXPECT_GE(files, 4);
+}
+
 // --- the fixtures written by torch.save ---
 
 std::vector<fs::path> FixtureCheckpoints() {
