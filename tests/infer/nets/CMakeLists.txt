@@ -5,4 +5,6 @@ if(TARGET rim_bench)
   rim_add_test(NAME bench_test SRCS bench_test.cc LINK rim_bench)
 endif()
 # VGG streams, DeDoDe detector/descriptors, RIM student decoder.
-rim_add_test(NAME dedode_test SRCS dedode_test.cc LINK rim_nets)
+if(EXISTS "${PROJECT_SOURCE_DIR}/infer/nets/dedode.h")
+  rim_add_test(NAME dedode_test SRCS dedode_test.cc LINK rim_nets)
+endif()

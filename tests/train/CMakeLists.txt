@@ -1,0 +1,1 @@
+rim_add_test(NAME train_test SRCS retriever_test.cc LINK rim_train opencv_core opencv_imgproc opencv_imgcodecs)

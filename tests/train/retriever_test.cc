@@ -1,0 +1,178 @@
+#include "train/retriever.h"
+
+#include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <torch/torch.h>
+
+#include <filesystem>
+
+#include "data/core/check.h"
+#include "infer/weights/state_dict.h"
+#include "tests/test_util.h"
+
+namespace rim::train {
+namespace {
+
+// Places whose images share a smooth random pattern (per place) plus per-image noise.
+std::vector<Place> MakePlaces(const std::string& dir, int num_places, int per_place) {
+  std::vector<Place> places;
+  cv::RNG rng(7);
+  for (int p = 0; p < num_places; ++p) {
+    cv::Mat base(8, 8, CV_8UC3);
+    rng.fill(base, cv::RNG::UNIFORM, 0, 255);
+    cv::Mat big;
+    cv::resize(base, big, cv::Size(56, 56), 0, 0, cv::INTER_CUBIC);
+    Place place;
+    place.id = "p" + std::to_string(p);
+    place.position = Eigen::Vector3d(100.0 * p, 0, 0);
+    for (int i = 0; i < per_place; ++i) {
+      cv::Mat noise(56, 56, CV_8UC3);
+      rng.fill(noise, cv::RNG::NORMAL, 0, 20);
+      cv::Mat img = big + noise;
+      std::string path = dir + "/" + place.id + "_" + std::to_string(i) + ".png";
+      cv::imwrite(path, img);
+      place.images.push_back(path);
+    }
+    places.push_back(place);
+  }
+  return places;
+}
+
+nets::VprModel TinyModel() {
+  torch::manual_seed(3);
+  nets::VprModel m(nets::VprModelConfig::Tiny());
+  m->eval();
+  return m;
+}
+
+Stage1Options TinyStage1(const std::string& out) {
+  Stage1Options o;
+  o.batch = 8;
+  o.images_per_place = 2;
+  o.height = o.width = 56;
+  o.lr = 1e-3;
+  o.progress = false;
+  o.out_dir = out;
+  o.checkpoint_every = 1;
+  o.seed = 5;
+  return o;
+}
+
+TEST(Stage1, PaperPolicyTrainsOnlyClusterScoreAndDustBin) {
+  nets::VprModel model = TinyModel();
+  FreezePolicy paper;
+  int64_t expected = 0;
+  for (const auto& p : model->named_parameters()) {
+    const std::string& k = p.key();
+    if (k.rfind("aggregator.", 0) == 0 && k.rfind("aggregator.token_features.", 0) != 0) expected += p.value().numel();
+  }
+  EXPECT_EQ(ApplyFreezePolicy(model, paper), expected);
+  FreezePolicy all{"all", 0};
+  int64_t total = 0;
+  for (const auto& p : model->parameters()) total += p.numel();
+  EXPECT_EQ(ApplyFreezePolicy(model, all), total);
+  FreezePolicy bad{"most", 0};
+  EXPECT_THROW(ApplyFreezePolicy(model, bad), rim::Error);
+}
+
+TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
+  std::string dir = test::MakeTempDir("stage1");
+  auto places = MakePlaces(dir, 8, 3);
+  nets::VprModel model = TinyModel();
+  weights::TensorMap before = weights::StateDict(*model);
+  for (auto& [k, t] : before.items()) before.Set(k, t.clone());
+  Stage1Options o = TinyStage1(dir + "/run");
+  o.epochs = 4;
+  TokenCache cache(model->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
+  TrainReport r = TrainStage1(model, places, {}, o, &cache);
+  EXPECT_EQ(r.steps, 8);  // 8 places / 4 per batch x 4 epochs
+  int changed = 0;
+  const weights::TensorMap after = weights::StateDict(*model);
+  for (const auto& [k, t] : after.items()) {
+    const bool trainable = k.rfind("aggregator.", 0) == 0 && k.rfind("aggregator.token_features.", 0) != 0;
+    if (trainable) {
+      changed += !at::equal(t, before.At(k));
+    } else {
+      EXPECT_TRUE(at::equal(t, before.At(k))) << k << " changed but is frozen";
+    }
+  }
+  EXPECT_GT(changed, 0);
+  EXPECT_TRUE(std::filesystem::exists(r.checkpoint));
+  EXPECT_EQ(cache.size(), 24u);
+  // The saved model loads back with the same descriptors.
+  nets::VprModel back = LoadModel(r.checkpoint);
+  at::Tensor x = torch::randn({1, 3, 56, 56});
+  torch::NoGradGuard ng;
+  model->eval();
+  EXPECT_TRUE(torch::allclose(back->forward(x), model->forward(x), 1e-6, 1e-6));
+}
+
+TEST(Stage1, CachedTokensGiveTheSameTrainingAsRecomputing) {
+  std::string dir = test::MakeTempDir("stage1cache");
+  auto places = MakePlaces(dir, 6, 2);
+  nets::VprModel a = TinyModel(), b = TinyModel();
+  Stage1Options o = TinyStage1("");
+  o.batch = 12;  // one step over all places: the loss of the same batch, both ways
+  o.lr = 1e-6;
+  TokenCache cache(a->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
+  torch::manual_seed(11);
+  TrainReport ra = TrainStage1(a, places, {}, o, &cache);
+  torch::manual_seed(11);
+  o.cache_tokens = false;
+  TrainReport rb = TrainStage1(b, places, {}, o, nullptr);
+  EXPECT_EQ(ra.steps, 1);
+  EXPECT_GT(ra.final_loss, 0.0);
+  EXPECT_NEAR(ra.final_loss, rb.final_loss, 1e-5 * rb.final_loss);
+  EXPECT_EQ(cache.size(), 12u);
+}
+
+TEST(Stage1, KilledRunResumesToTheSameWeights) {
+  std::string dir = test::MakeTempDir("stage1resume");
+  auto places = MakePlaces(dir, 8, 3);
+  Stage1Options o = TinyStage1(dir + "/full");
+  o.epochs = 2;
+  nets::VprModel full = TinyModel();
+  torch::manual_seed(21);
+  TrainStage1(full, places, {}, o, nullptr);
+
+  o.out_dir = dir + "/killed";
+  o.max_steps = 2;  // "killed" after two steps
+  nets::VprModel first = TinyModel();
+  torch::manual_seed(21);
+  TrainStage1(first, places, {}, o, nullptr);
+  o.max_steps = 0;
+  nets::VprModel resumed = TinyModel();  // a fresh process: new model, checkpoint restores
+  torch::manual_seed(999);
+  TrainReport r = TrainStage1(resumed, places, {}, o, nullptr);
+  EXPECT_EQ(r.resumed_from, 2);
+  const weights::TensorMap sf = weights::StateDict(*full), sr = weights::StateDict(*resumed);
+  for (const auto& [k, t] : sf.items()) {
+    EXPECT_TRUE(at::equal(t, sr.At(k))) << k << " differs after resume";
+  }
+}
+
+TEST(Stage2, TripletTrainingRunsAndChecksInput) {
+  std::string dir = test::MakeTempDir("stage2");
+  auto places = MakePlaces(dir, 4, 2);
+  std::vector<TripletImages> triplets;
+  for (int i = 0; i < 4; ++i) {
+    triplets.push_back({places[i].images[0], places[i].images[1], places[(i + 1) % 4].images[0]});
+  }
+  nets::VprModel model = TinyModel();
+  Stage2Options o;
+  o.batch = 4;
+  o.oversample = 2;
+  o.height = o.width = 56;
+  o.progress = false;
+  TokenCache cache(model->backbone(), 56, 56, torch::kCPU);
+  TrainReport r = TrainStage2(model, triplets, {}, o, &cache);
+  EXPECT_EQ(r.steps, 2);
+  EXPECT_TRUE(std::isfinite(r.final_loss));
+  EXPECT_THROW(TrainStage2(model, {}, {}, o, &cache), rim::Error);
+  o.margin = -1;
+  EXPECT_THROW(TrainStage2(model, triplets, {}, o, &cache), rim::Error);
+}
+
+}  // namespace
+}  // namespace rim::train

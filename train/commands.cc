@@ -1,0 +1,315 @@
+#include "train/commands.h"
+
+#include <CLI/CLI.hpp>
+#include <spdlog/spdlog.h>
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <set>
+
+#include "data/core/check.h"
+#include "data/core/fs.h"
+#include "data/core/progress.h"
+#include "data/db/database.h"
+#include "data/db/queries.h"
+#include "infer/core/device.h"
+#include "infer/nets/encode.h"
+#include "mining/hard_negatives.h"
+#include "train/retriever.h"
+
+namespace rim {
+namespace fs = std::filesystem;
+namespace {
+
+// Options common to the training subcommands: a JSON config file whose keys are the option names
+// below, overridden by flags given on the command line.
+struct TrainArgs {
+  std::string config, weights, model = "", out, queries, positives, val_queries, val_db;
+  std::string device;
+  bool no_cache = false;
+};
+
+template <typename T>
+void FromJson(const nlohmann::json& j, const char* key, T& value) {
+  if (j.contains(key)) value = j.at(key).get<T>();
+}
+
+void ApplyConfig(const std::string& path, train::TrainOptions& o) {
+  if (path.empty()) return;
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(ReadFileToString(path));
+  } catch (const nlohmann::json::exception& e) {
+    RIM_FAIL() << path << ": malformed JSON config: " << e.what();
+  }
+  static const std::set<std::string> known = {
+      "lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule", "end_factor",
+      "seed", "height", "width", "freeze", "freeze_blocks", "cache_tokens", "checkpoint_every",
+      "validate_every", "max_steps", "images_per_place", "lambda_d", "margin", "oversample"};
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    RIM_CHECK(known.count(it.key())) << path << ": unknown option '" << it.key() << "'";
+  }
+  try {
+    FromJson(j, "lr", o.lr);
+    FromJson(j, "weight_decay", o.weight_decay);
+    FromJson(j, "batch", o.batch);
+    FromJson(j, "epochs", o.epochs);
+    FromJson(j, "accumulate", o.accumulate);
+    FromJson(j, "linear_schedule", o.linear_schedule);
+    FromJson(j, "end_factor", o.end_factor);
+    FromJson(j, "seed", o.seed);
+    FromJson(j, "height", o.height);
+    FromJson(j, "width", o.width);
+    FromJson(j, "freeze", o.freeze.kind);
+    FromJson(j, "freeze_blocks", o.freeze.blocks);
+    FromJson(j, "cache_tokens", o.cache_tokens);
+    FromJson(j, "checkpoint_every", o.checkpoint_every);
+    FromJson(j, "validate_every", o.validate_every);
+    FromJson(j, "max_steps", o.max_steps);
+    if (auto* s1 = dynamic_cast<train::Stage1Options*>(&o)) {
+      FromJson(j, "images_per_place", s1->images_per_place);
+      FromJson(j, "lambda_d", s1->lambda_d);
+    }
+    if (auto* s2 = dynamic_cast<train::Stage2Options*>(&o)) {
+      FromJson(j, "margin", s2->margin);
+      FromJson(j, "oversample", s2->oversample);
+    }
+  } catch (const nlohmann::json::exception& e) {
+    RIM_FAIL() << path << ": wrong value type: " << e.what();
+  }
+}
+
+// Flags for the options, applied after the config file: a flag given explicitly wins.
+using Override = std::function<void(train::TrainOptions&)>;
+template <typename T, typename Field>
+void Flag(CLI::App* c, std::vector<Override>& overrides, const char* name, Field field, const char* help) {
+  auto value = std::make_shared<T>();
+  auto* opt = c->add_option(name, *value, help);
+  overrides.push_back([opt, value, field](train::TrainOptions& o) {
+    if (opt->count() > 0) field(o) = *value;
+  });
+}
+
+void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
+  using O = train::TrainOptions;
+  Flag<double>(c, ov, "--lr", [](O& o) -> double& { return o.lr; }, "AdamW learning rate");
+  Flag<double>(c, ov, "--weight-decay", [](O& o) -> double& { return o.weight_decay; }, "AdamW weight decay");
+  Flag<int>(c, ov, "--batch", [](O& o) -> int& { return o.batch; }, "images (stage 1) or triplets (stage 2) per step");
+  Flag<int>(c, ov, "--epochs", [](O& o) -> int& { return o.epochs; }, "epochs");
+  Flag<int>(c, ov, "--accumulate", [](O& o) -> int& { return o.accumulate; }, "gradient accumulation steps");
+  Flag<uint64_t>(c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; }, "seed of the batch order");
+  Flag<int>(c, ov, "--size", [](O& o) -> int& { return o.height; }, "input side (multiple of 14)");
+  Flag<std::string>(c, ov, "--freeze", [](O& o) -> std::string& { return o.freeze.kind; }, "paper | last_blocks | all");
+  Flag<int>(c, ov, "--freeze-blocks", [](O& o) -> int& { return o.freeze.blocks; }, "trainable last ViT blocks (last_blocks)");
+  Flag<int>(c, ov, "--checkpoint-every", [](O& o) -> int& { return o.checkpoint_every; }, "steps between checkpoints");
+  Flag<int>(c, ov, "--validate-every", [](O& o) -> int& { return o.validate_every; }, "steps between validations (0: end)");
+  Flag<int>(c, ov, "--max-steps", [](O& o) -> int& { return o.max_steps; }, "stop after this many steps (0: all)");
+  Flag<bool>(c, ov, "--linear-schedule", [](O& o) -> bool& { return o.linear_schedule; }, "linear learning-rate decay (true/false)");
+}
+
+train::ValidationSet MaybeValidation(const TrainArgs& a) {
+  if (a.val_queries.empty() && a.val_db.empty()) return {};
+  RIM_CHECK(!a.val_queries.empty() && !a.val_db.empty()) << "--val-queries and --val-db go together";
+  return train::LoadValidationSet(a.val_queries, a.val_db);
+}
+
+nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
+  nets::VprModel m = a.weights.empty() || fs::path(a.weights).extension() != ".safetensors"
+                         ? nets::BuildVprModel(a.weights, a.model, 0)
+                         : train::LoadModel(a.weights);
+  m->to(device);
+  return m;
+}
+
+void PrintReport(const char* stage, const train::TrainReport& r) {
+  std::cout << stage << ": " << r.steps << " steps" << (r.resumed_from ? " (resumed at " + std::to_string(r.resumed_from) + ")" : "")
+            << ", final loss " << r.final_loss << ", " << r.images_per_second << " images/s (token cache build "
+            << r.cache_seconds << " s)\n";
+  if (!r.final_recall.empty()) std::cout << "  validation recall (%)" << (r.initial_recall.empty() ? "" : ": before -> after") << "\n";
+  for (int k : {1, 5, 10}) {
+    for (const char* rad : {"25", "50"}) {
+      for (const char* frame : {"3d", "xy"}) {
+        const std::string key = "R@" + std::to_string(k) + "/" + rad + "m/" + frame;
+        auto after = r.final_recall.find(key);
+        if (after == r.final_recall.end()) continue;
+        auto before = r.initial_recall.find(key);
+        char line[128];
+        if (before != r.initial_recall.end()) {
+          std::snprintf(line, sizeof(line), "  %-14s %6.1f -> %6.1f\n", key.c_str(), 100 * before->second, 100 * after->second);
+        } else {
+          std::snprintf(line, sizeof(line), "  %-14s %6.1f\n", key.c_str(), 100 * after->second);
+        }
+        std::cout << line;
+      }
+    }
+  }
+  if (!r.checkpoint.empty()) std::cout << "  model: " << r.checkpoint << "\n";
+}
+
+struct Gallery {
+  std::vector<std::string> images;
+  std::vector<Eigen::Vector3d> positions;  // ECEF
+};
+Gallery QueryImages(const std::string& csv) {
+  Gallery g;
+  const std::string dir = fs::path(csv).parent_path().string();
+  for (const QueryRow& q : ReadQueriesCsv(csv)) {
+    RIM_CHECK(q.ecef_from_cam.has_value()) << csv << ": query " << q.id << " has no ground-truth pose";
+    g.images.push_back((fs::path(dir) / q.image).string());
+    g.positions.push_back(q.ecef_from_cam->translation);
+  }
+  return g;
+}
+// The views of one or more database folders, in the order given (e.g. the reference grid, then
+// the pose-near positives so that every anchor has a co-located positive).
+Gallery DbImages(const std::vector<std::string>& dirs) {
+  Gallery g;
+  for (const auto& dir : dirs) {
+    ReferenceDb db = ReferenceDb::Open(dir);
+    for (const ViewRow& v : db.views()) {
+      g.images.push_back(db.Path(v.image));
+      g.positions.push_back(v.ecef_from_cam.translation);
+    }
+  }
+  return g;
+}
+
+}  // namespace
+
+void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
+  auto* train_cmd = app.add_subcommand("train", "retriever adaptation: stage1, stage2");
+  train_cmd->require_subcommand(1);
+
+  // ---- rim train stage1 ----
+  {
+    auto* c = train_cmd->add_subcommand("stage1", "Stage 1: multi-similarity + self-distillation (paper Eq. 3)");
+    auto a = std::make_shared<TrainArgs>();
+    auto o = std::make_shared<train::Stage1Options>();
+    auto overrides = std::make_shared<std::vector<Override>>();
+    c->add_option("--config", a->config, "JSON config (option names as keys)");
+    c->add_option("--weights", a->weights, "start model: dino_salad.ckpt or our .safetensors");
+    c->add_option("--model", a->model, "preset when no weights are given (tiny, paper)");
+    c->add_option("--queries", a->queries, "training queries.csv (real UAV anchors with poses)")->required();
+    c->add_option("--positives", a->positives, "database of pose-near positives (rim positives)")->required();
+    c->add_option("--val-queries", a->val_queries, "held-out queries.csv for Recall@K");
+    c->add_option("--val-db", a->val_db, "reference database of the held-out area");
+    c->add_option("--out", a->out, "output folder (checkpoints, logs, stage1.safetensors)")->required();
+    AddOptionFlags(c, *overrides);
+    c->add_option("--images-per-place", o->images_per_place, "anchor + positives per place");
+    c->add_option("--lambda-d", o->lambda_d, "self-distillation weight");
+    c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
+    c->callback([=, &global] {
+      train::Stage1Options opt;
+      ApplyConfig(a->config, opt);
+      for (auto& f : *overrides) f(opt);
+      if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
+      if (c->count("--lambda-d")) opt.lambda_d = o->lambda_d;
+      opt.width = opt.height;
+      opt.out_dir = a->out;
+      opt.device = global.device;
+      opt.progress = !global.quiet;
+      opt.cache_tokens = !a->no_cache;
+      const c10::Device device = ParseDevice(global.device);
+      nets::VprModel model = ModelFrom(*a, device);
+      auto places = train::LoadPlaces(a->queries, a->positives);
+      train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
+      auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
+      PrintReport("stage1", r);
+    });
+  }
+
+  // ---- rim mine ----
+  {
+    auto* c = app.add_subcommand("mine", "one-shot hard-negative mining with the Stage-1 model (Algorithm A.1)");
+    auto weights = std::make_shared<std::string>(), queries = std::make_shared<std::string>();
+    auto gallery = std::make_shared<std::vector<std::string>>();
+    auto out = std::make_shared<std::string>();
+    auto o = std::make_shared<mining::MiningOptions>();
+    auto size = std::make_shared<int>(322);
+    c->add_option("--weights", *weights, "Stage-1 model (.safetensors)")->required();
+    c->add_option("--queries", *queries, "anchors: training queries.csv with poses")->required();
+    c->add_option("--gallery", *gallery, "training database folder(s): the reference grid, then pose-near positives")->required();
+    c->add_option("--out", *out, "triplet file (.csv); a summary .json is written beside it")->required();
+    c->add_option("--top-m", o->top_m, "Top-M neighbours per anchor")->capture_default_str();
+    c->add_option("--tau-d", o->tau_d, "negatives are farther than this (m)")->capture_default_str();
+    c->add_option("--tau-s", o->tau_s, "negatives are more similar than this (cosine)")->capture_default_str();
+    c->add_option("--size", *size, "input side (multiple of 14)")->capture_default_str();
+    c->callback([=, &global] {
+      const c10::Device device = ParseDevice(global.device);
+      nets::VprModel model = train::LoadModel(*weights);
+      model->to(device);
+      Gallery a = QueryImages(*queries), g = DbImages(*gallery);
+      train::TokenCache cache(model->backbone(), *size, *size, device);
+      at::Tensor va = train::EncodeImages(model, a.images, *size, *size, 8, &cache, !global.quiet);
+      at::Tensor vg = train::EncodeImages(model, g.images, *size, *size, 8, &cache, !global.quiet);
+      ProgressBar bar("mining", int64_t(a.images.size()), !global.quiet);
+      auto report = mining::MineHardNegatives(va, a.positions, vg, g.positions, *o,
+                                              [&](int64_t done, int64_t) { bar.Update(done - bar.count()); });
+      bar.Finish();
+      if (fs::path(*out).has_parent_path()) fs::create_directories(fs::path(*out).parent_path());
+      mining::WriteTripletsCsv(*out, report, a.images, g.images);
+      nlohmann::json summary = {{"anchors", report.anchors},
+                                {"anchors_with_negatives", report.anchors_with_negatives},
+                                {"anchors_without_positive", report.anchors_without_positive},
+                                {"triplets", report.triplets.size()},
+                                {"top_m", o->top_m}, {"tau_d", o->tau_d}, {"tau_s", o->tau_s},
+                                {"seconds", report.seconds}};
+      WriteFileAtomic(fs::path(*out).replace_extension(".json").string(), summary.dump(2) + "\n");
+      std::cout << "mined " << report.triplets.size() << " triplets: " << report.anchors_with_negatives << " of "
+                << report.anchors << " anchors have a visually similar view farther than " << o->tau_d << " m ("
+                << report.anchors_without_positive << " without a co-located positive) -> " << *out << "\n";
+    });
+  }
+
+  // ---- rim train stage2 ----
+  {
+    auto* c = train_cmd->add_subcommand("stage2", "Stage 2: triplet refinement on mined hard negatives");
+    auto a = std::make_shared<TrainArgs>();
+    auto o = std::make_shared<train::Stage2Options>();
+    auto overrides = std::make_shared<std::vector<Override>>();
+    auto triplets = std::make_shared<std::string>();
+    auto gallery = std::make_shared<std::vector<std::string>>();
+    c->add_option("--config", a->config, "JSON config (option names as keys)");
+    c->add_option("--weights", a->weights, "Stage-1 model (.safetensors)")->required();
+    c->add_option("--triplets", *triplets, "triplet file from rim mine")->required();
+    c->add_option("--queries", a->queries, "the queries.csv given to rim mine")->required();
+    c->add_option("--gallery", *gallery, "the database folder(s) given to rim mine, same order")->required();
+    c->add_option("--val-queries", a->val_queries, "held-out queries.csv for Recall@K");
+    c->add_option("--val-db", a->val_db, "reference database of the held-out area");
+    c->add_option("--out", a->out, "output folder")->required();
+    AddOptionFlags(c, *overrides);
+    c->add_option("--margin", o->margin, "triplet margin");
+    c->add_option("--oversample", o->oversample, "passes over the triplet pool per epoch");
+    c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
+    c->callback([=, &global] {
+      train::Stage2Options opt;
+      ApplyConfig(a->config, opt);
+      for (auto& f : *overrides) f(opt);
+      if (c->count("--margin")) opt.margin = o->margin;
+      if (c->count("--oversample")) opt.oversample = o->oversample;
+      opt.width = opt.height;
+      opt.out_dir = a->out;
+      opt.device = global.device;
+      opt.progress = !global.quiet;
+      opt.cache_tokens = !a->no_cache;
+      const c10::Device device = ParseDevice(global.device);
+      nets::VprModel model = ModelFrom(*a, device);
+      Gallery q = QueryImages(a->queries), g = DbImages(*gallery);
+      std::vector<train::TripletImages> t;
+      for (const auto& row : mining::ReadTripletsCsv(*triplets)) {
+        RIM_CHECK(size_t(row.anchor) < q.images.size() && size_t(row.positive) < g.images.size() &&
+                  size_t(row.negative) < g.images.size())
+            << *triplets << ": triplet indices do not fit --queries/--gallery (was it mined on them?)";
+        t.push_back({q.images[size_t(row.anchor)], g.images[size_t(row.positive)], g.images[size_t(row.negative)]});
+      }
+      train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
+      auto r = train::TrainStage2(model, t, MaybeValidation(*a), opt, &cache);
+      PrintReport("stage2", r);
+    });
+  }
+}
+
+}  // namespace rim

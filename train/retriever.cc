@@ -1,0 +1,627 @@
+#include "train/retriever.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+#include <spdlog/spdlog.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <future>
+#include <nlohmann/json.hpp>
+#include <random>
+
+#include "data/core/check.h"
+#include "data/core/fs.h"
+#include "data/core/progress.h"
+#include "data/db/database.h"
+#include "data/db/queries.h"
+#include "infer/core/device.h"
+#include "infer/core/image.h"
+#include "infer/eval/recall.h"
+#include "infer/weights/load.h"
+#include "infer/weights/safetensors.h"
+#include "infer/weights/state_dict.h"
+#include "losses/metric_losses.h"
+
+namespace rim::train {
+namespace fs = std::filesystem;
+using weights::TensorMap;
+
+namespace {
+
+double Seconds(std::chrono::steady_clock::time_point since) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
+}
+
+bool StartsWith(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
+
+// Loads images (normalised, resized) into one (B, 3, H, W) tensor.
+at::Tensor LoadBatch(const std::vector<std::string>& images, int height, int width) {
+  std::vector<at::Tensor> v;
+  v.reserve(images.size());
+  for (const auto& p : images) v.push_back(LoadNetworkImage(p, height, width));
+  return torch::stack(v);
+}
+
+void CheckCommon(const TrainOptions& o) {
+  RIM_CHECK(o.lr > 0) << "learning rate must be positive, got " << o.lr;
+  RIM_CHECK(o.weight_decay >= 0) << "weight decay must be non-negative";
+  RIM_CHECK(o.batch > 0) << "batch must be positive, got " << o.batch;
+  RIM_CHECK(o.epochs > 0) << "epochs must be positive, got " << o.epochs;
+  RIM_CHECK(o.accumulate > 0) << "accumulate must be positive, got " << o.accumulate;
+  RIM_CHECK(o.end_factor > 0 && o.end_factor <= 1) << "end_factor must be in (0, 1]";
+  RIM_CHECK(o.height > 0 && o.width > 0 && o.height % 14 == 0 && o.width % 14 == 0)
+      << "input size must be a positive multiple of 14, got " << o.height << "x" << o.width;
+  RIM_CHECK(o.checkpoint_every > 0) << "checkpoint_every must be positive";
+  RIM_CHECK(o.max_steps >= 0 && o.validate_every >= 0) << "max_steps/validate_every must be >= 0";
+  o.freeze.Check();
+}
+
+// AdamW state and RNG in and out of a TensorMap (keys "optim.<param>.*", "rng.cpu").
+void SaveOptimizer(const torch::optim::AdamW& opt, nets::VprModel& model, TensorMap& out,
+                   std::map<std::string, std::string>& meta) {
+  nlohmann::json steps = nlohmann::json::object();
+  for (const auto& p : model->named_parameters()) {
+    auto key = c10::guts::to_string(p.value().unsafeGetTensorImpl());
+    auto it = opt.state().find(key);
+    if (it == opt.state().end()) continue;
+    const auto& s = static_cast<const torch::optim::AdamWParamState&>(*it->second);
+    out.Set("optim." + p.key() + ".exp_avg", s.exp_avg());
+    out.Set("optim." + p.key() + ".exp_avg_sq", s.exp_avg_sq());
+    steps[p.key()] = s.step();
+  }
+  meta["optim_steps"] = steps.dump();
+}
+
+void RestoreOptimizer(torch::optim::AdamW& opt, nets::VprModel& model, const TensorMap& in,
+                      const std::map<std::string, std::string>& meta, const std::string& what) {
+  auto it_meta = meta.find("optim_steps");
+  RIM_CHECK(it_meta != meta.end()) << what << ": checkpoint has no optimiser state";
+  nlohmann::json steps = nlohmann::json::parse(it_meta->second);
+  for (const auto& p : model->named_parameters()) {
+    if (!steps.contains(p.key())) continue;
+    auto s = std::make_unique<torch::optim::AdamWParamState>();
+    s->step(steps[p.key()].get<int64_t>());
+    s->exp_avg(in.At("optim." + p.key() + ".exp_avg").to(p.value().device()).clone());
+    s->exp_avg_sq(in.At("optim." + p.key() + ".exp_avg_sq").to(p.value().device()).clone());
+    opt.state()[c10::guts::to_string(p.value().unsafeGetTensorImpl())] = std::move(s);
+  }
+}
+
+at::Tensor CpuRngState() {
+  auto gen = at::detail::getDefaultCPUGenerator();
+  std::lock_guard<std::mutex> lock(gen.mutex());
+  return gen.get_state();
+}
+void SetCpuRngState(const at::Tensor& state) {
+  auto gen = at::detail::getDefaultCPUGenerator();
+  std::lock_guard<std::mutex> lock(gen.mutex());
+  gen.set_state(state);
+}
+
+std::string LastCheckpoint(const std::string& dir) { return dir + "/last.safetensors"; }
+
+// The training loop shared by both stages: `step_loss(step_in_epoch_order, batch)` returns the
+// loss of one micro-batch; batches are the precomputed, seeded order of all epochs.
+struct LoopState {
+  int64_t step = 0;  // optimiser steps done
+};
+
+class JsonlLog {
+ public:
+  explicit JsonlLog(const std::string& path) {
+    if (!path.empty()) out_.open(path, std::ios::app);
+  }
+  void Write(const nlohmann::json& j) {
+    if (out_.is_open()) {
+      out_ << j.dump() << "\n";
+      out_.flush();
+    }
+  }
+
+ private:
+  std::ofstream out_;
+};
+
+template <typename MicroBatchLoss>
+TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num_micro_batches,
+                    const TrainOptions& o, const ValidationSet& validation, TokenCache* cache,
+                    MicroBatchLoss&& micro_batch_loss, const std::function<int64_t(int64_t)>& images_in,
+                    std::map<std::string, std::string> meta_extra,
+                    const std::function<void(TensorMap&)>& save_extra,
+                    const std::function<void(const TensorMap&)>& load_extra) {
+  TrainReport report;
+  const int64_t total_steps_all = (num_micro_batches + o.accumulate - 1) / o.accumulate;
+  const int64_t total_steps = o.max_steps > 0 ? std::min<int64_t>(o.max_steps, total_steps_all) : total_steps_all;
+  RIM_CHECK(total_steps > 0) << stage << ": no training batches (too few samples for batch " << o.batch << ")";
+  std::vector<at::Tensor> params;
+  for (auto& p : model->parameters()) {
+    if (p.requires_grad()) params.push_back(p);
+  }
+  RIM_CHECK(!params.empty()) << stage << ": the freeze policy leaves nothing to train";
+  torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
+
+  if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
+  const std::string last = o.out_dir.empty() ? "" : LastCheckpoint(o.out_dir);
+  int64_t start_step = 0;
+  if (!last.empty() && fs::exists(last)) {
+    weights::SafetensorsFile ck = weights::ReadSafetensors(last);
+    RIM_CHECK(ck.metadata["stage"] == stage)
+        << last << ": checkpoint of stage '" << ck.metadata["stage"] << "', this run is " << stage;
+    weights::LoadOptions lo;
+    lo.strip_prefix = "model.";
+    TensorMap model_part;
+    for (const auto& [k, t] : ck.tensors.items()) {
+      if (StartsWith(k, "model.")) model_part.Set(k, t);
+    }
+    weights::LoadStateDict(*model, model_part, lo);
+    RestoreOptimizer(opt, model, ck.tensors, ck.metadata, last);
+    if (const at::Tensor* rng = ck.tensors.Find("rng.cpu")) SetCpuRngState(*rng);
+    load_extra(ck.tensors);
+    start_step = std::stoll(ck.metadata.at("step"));
+    report.resumed_from = start_step;
+    spdlog::info("{}: resuming from {} at step {}/{}", stage, last, start_step, total_steps);
+  }
+
+  auto save = [&](int64_t step) {
+    if (last.empty()) return;
+    TensorMap out = weights::StateDict(*model).WithPrefixAdded("model.");
+    std::map<std::string, std::string> meta = meta_extra;
+    SaveOptimizer(opt, model, out, meta);
+    out.Set("rng.cpu", CpuRngState());
+    save_extra(out);
+    meta["stage"] = stage;
+    meta["step"] = std::to_string(step);
+    meta["config"] = model->config().ToJson().dump();
+    weights::WriteSafetensors(last, out, meta);
+  };
+
+  JsonlLog log(o.out_dir.empty() ? "" : o.out_dir + "/" + stage + "_log.jsonl");
+  if (start_step == 0 && !validation.empty()) {
+    report.initial_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
+    log.Write({{"stage", stage}, {"step", 0}, {"recall", report.initial_recall}});
+  }
+
+  model->train();
+  ProgressBar bar(stage, total_steps - start_step, o.progress);
+  const auto t0 = std::chrono::steady_clock::now();
+  int64_t images = 0;
+  double last_loss = 0;
+  for (int64_t step = start_step; step < total_steps; ++step) {
+    if (o.linear_schedule) {
+      double frac = total_steps > 1 ? double(step) / double(total_steps - 1) : 1.0;
+      double lr = o.lr * (1.0 - (1.0 - o.end_factor) * frac);
+      for (auto& g : opt.param_groups()) static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
+    }
+    opt.zero_grad();
+    double loss_sum = 0;
+    int micro = 0;
+    for (int64_t m = step * o.accumulate; m < std::min<int64_t>((step + 1) * o.accumulate, num_micro_batches); ++m) {
+      at::Tensor loss = micro_batch_loss(m);
+      RIM_CHECK(std::isfinite(loss.item<double>())) << stage << ": loss became non-finite at step " << step;
+      (loss / o.accumulate).backward();
+      loss_sum += loss.item<double>();
+      images += images_in(m);
+      ++micro;
+    }
+    opt.step();
+    last_loss = loss_sum / std::max(1, micro);
+    const int64_t done = step + 1;
+    char postfix[64];
+    std::snprintf(postfix, sizeof(postfix), "loss=%.4f", last_loss);
+    bar.Update(1, postfix);
+    nlohmann::json entry = {{"stage", stage}, {"step", done}, {"loss", last_loss},
+                            {"images_per_s", images / std::max(1e-9, Seconds(t0))}};
+    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total_steps && !validation.empty()) {
+      entry["recall"] = Validate(model, validation, o.height, o.width, cache, false);
+      model->train();
+    }
+    log.Write(entry);
+    if (done % o.checkpoint_every == 0 || done == total_steps) save(done);
+  }
+  bar.Finish();
+  report.steps = total_steps;
+  report.final_loss = last_loss;
+  report.images_per_second = images / std::max(1e-9, Seconds(t0));
+  report.cache_seconds = cache ? cache->seconds_encoding() : 0.0;
+  if (!validation.empty()) {
+    report.final_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
+    log.Write({{"stage", stage}, {"step", total_steps}, {"recall", report.final_recall}});
+  }
+  model->eval();
+  if (!o.out_dir.empty()) {
+    report.checkpoint = o.out_dir + "/" + stage + ".safetensors";
+    SaveModel(report.checkpoint, model, {{"stage", stage}, {"steps", std::to_string(total_steps)}});
+  }
+  return report;
+}
+
+// The descriptor of a batch: from cached backbone outputs when the cache holds the images,
+// else a full forward.
+at::Tensor Describe(nets::VprModel& model, const std::vector<std::string>& images, int h, int w,
+                    TokenCache* cache, c10::Device device) {
+  if (cache) {
+    nets::BackboneOutput b = cache->Get(images);
+    return model->aggregator()->forward(b.features, b.token);
+  }
+  return model->forward(LoadBatch(images, h, w).to(device));
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+void FreezePolicy::Check() const {
+  RIM_CHECK(kind == "paper" || kind == "last_blocks" || kind == "all")
+      << "freeze policy must be paper, last_blocks or all, got '" << kind << "'";
+  RIM_CHECK(blocks >= 0) << "freeze policy blocks must be >= 0, got " << blocks;
+}
+
+int64_t ApplyFreezePolicy(nets::VprModel& model, const FreezePolicy& policy) {
+  policy.Check();
+  const int depth = model->config().backbone.model.depth;
+  RIM_CHECK(policy.kind != "last_blocks" || policy.blocks <= depth)
+      << "freeze policy last_blocks=" << policy.blocks << " but the ViT has " << depth << " blocks";
+  const int trainable_blocks = policy.kind == "all" ? depth : policy.kind == "last_blocks" ? policy.blocks : 0;
+  model->backbone()->SetTrainableBlocks(trainable_blocks);
+  int64_t count = 0;
+  for (auto& p : model->named_parameters()) {
+    const std::string& k = p.key();
+    bool train = false;
+    if (policy.kind == "all") {
+      train = true;
+    } else if (StartsWith(k, "aggregator.")) {
+      train = !StartsWith(k, "aggregator.token_features.");
+    } else if (StartsWith(k, "backbone.model.blocks.")) {
+      const int block = std::stoi(k.substr(std::string("backbone.model.blocks.").size()));
+      train = block >= depth - trainable_blocks;
+    } else if (StartsWith(k, "backbone.model.norm.")) {
+      train = trainable_blocks > 0;
+    }
+    p.value().set_requires_grad(train);
+    if (train) count += p.value().numel();
+  }
+  return count;
+}
+
+std::vector<Place> LoadPlaces(const std::string& queries_csv, const std::string& positives_dir) {
+  const auto queries = ReadQueriesCsv(queries_csv);
+  const std::string qdir = fs::path(queries_csv).parent_path().string();
+  ReferenceDb db = ReferenceDb::Open(positives_dir);
+  std::map<std::string, std::vector<std::string>> positives;
+  for (const ViewRow& v : db.views()) {
+    const auto cut = v.id.rfind("_pos");
+    if (cut == std::string::npos) continue;
+    positives[v.id.substr(0, cut)].push_back(db.Path(v.image));
+  }
+  std::vector<Place> places;
+  int64_t skipped = 0;
+  for (const QueryRow& q : queries) {
+    auto it = positives.find(q.id);
+    if (it == positives.end() || !q.ecef_from_cam) {
+      ++skipped;
+      continue;
+    }
+    Place p;
+    p.id = q.id;
+    p.images.push_back((fs::path(qdir) / q.image).string());
+    p.images.insert(p.images.end(), it->second.begin(), it->second.end());
+    p.position = q.ecef_from_cam->translation;
+    places.push_back(std::move(p));
+  }
+  if (skipped > 0) spdlog::warn("{}: {} queries without pose-near positives skipped", queries_csv, skipped);
+  RIM_CHECK(!places.empty()) << queries_csv << ": no query has positives in " << positives_dir
+                             << " (ids must be <query id>_pos<k>)";
+  return places;
+}
+
+ValidationSet LoadValidationSet(const std::string& queries_csv, const std::string& db_dir) {
+  ValidationSet v;
+  ReferenceDb db = ReferenceDb::Open(db_dir);
+  const EnuFrame& area = db.area();
+  for (const ViewRow& row : db.views()) {
+    v.db_images.push_back(db.Path(row.image));
+    v.db_enu.push_back(area.EcefToEnu(row.ecef_from_cam.translation));
+  }
+  const std::string qdir = fs::path(queries_csv).parent_path().string();
+  for (const QueryRow& q : ReadQueriesCsv(queries_csv)) {
+    RIM_CHECK(q.ecef_from_cam.has_value()) << queries_csv << ": validation query " << q.id << " has no ground truth";
+    v.query_images.push_back((fs::path(qdir) / q.image).string());
+    v.query_enu.push_back(area.EcefToEnu(q.ecef_from_cam->translation));
+  }
+  return v;
+}
+
+// ---------------------------------------------------------------------------------------------
+TokenCache::TokenCache(nets::DinoV2Backbone backbone, int height, int width, c10::Device device, bool half)
+    : backbone_(std::move(backbone)), height_(height), width_(width), device_(device), half_(half) {}
+
+void TokenCache::Add(const std::vector<std::string>& images, int batch, bool progress) {
+  std::vector<std::string> todo;
+  for (const auto& p : images) {
+    if (!index_.count(p) && std::find(todo.begin(), todo.end(), p) == todo.end()) todo.push_back(p);
+  }
+  if (todo.empty()) return;
+  const auto t0 = std::chrono::steady_clock::now();
+  torch::NoGradGuard no_grad;
+  const bool was_training = backbone_->is_training();
+  backbone_->eval();
+  ProgressBar bar("token cache", int64_t(todo.size()), progress);
+  auto slice = [&](size_t b0) {
+    return std::vector<std::string>(todo.begin() + long(b0), todo.begin() + long(std::min(todo.size(), b0 + size_t(batch))));
+  };
+  std::future<at::Tensor> next = std::async(std::launch::async, LoadBatch, slice(0), height_, width_);
+  for (size_t b0 = 0; b0 < todo.size(); b0 += size_t(batch)) {
+    auto names = slice(b0);
+    at::Tensor x = next.get();
+    if (b0 + size_t(batch) < todo.size()) {
+      next = std::async(std::launch::async, LoadBatch, slice(b0 + size_t(batch)), height_, width_);
+    }
+    nets::BackboneOutput out = backbone_->forward(x.to(device_));
+    at::Tensor f = out.features.to(torch::kCPU), t = out.token.to(torch::kCPU);
+    if (half_) f = f.to(torch::kHalf), t = t.to(torch::kHalf);
+    for (size_t i = 0; i < names.size(); ++i) {
+      index_[names[i]] = features_.size();
+      features_.push_back(f[long(i)].clone());
+      tokens_.push_back(t[long(i)].clone());
+    }
+    bar.Update(int64_t(names.size()));
+  }
+  bar.Finish();
+  if (was_training) backbone_->train();
+  seconds_ += Seconds(t0);
+}
+
+nets::BackboneOutput TokenCache::Get(const std::vector<std::string>& images) const {
+  std::vector<at::Tensor> f, t;
+  for (const auto& p : images) {
+    auto it = index_.find(p);
+    RIM_CHECK(it != index_.end()) << "token cache has no entry for '" << p << "'";
+    f.push_back(features_[it->second]);
+    t.push_back(tokens_[it->second]);
+  }
+  nets::BackboneOutput out;
+  out.features = torch::stack(f).to(device_).to(torch::kFloat);
+  out.token = torch::stack(t).to(device_).to(torch::kFloat);
+  return out;
+}
+
+void TokenCache::Save(const std::string& path) const {
+  TensorMap m;
+  nlohmann::json names = nlohmann::json::array();
+  std::vector<std::string> ordered(features_.size());
+  for (const auto& [name, i] : index_) ordered[i] = name;
+  for (size_t i = 0; i < ordered.size(); ++i) {
+    names.push_back(ordered[i]);
+    m.Set("features." + std::to_string(i), features_[i]);
+    m.Set("token." + std::to_string(i), tokens_[i]);
+  }
+  weights::WriteSafetensors(path, m, {{"names", names.dump()}, {"height", std::to_string(height_)},
+                                      {"width", std::to_string(width_)}});
+}
+
+size_t TokenCache::Load(const std::string& path) {
+  weights::SafetensorsFile f = weights::ReadSafetensors(path);
+  RIM_CHECK(f.metadata.count("names") && f.metadata["height"] == std::to_string(height_) &&
+            f.metadata["width"] == std::to_string(width_))
+      << path << ": not a token cache for " << height_ << "x" << width_ << " inputs";
+  nlohmann::json names = nlohmann::json::parse(f.metadata["names"]);
+  size_t added = 0;
+  for (size_t i = 0; i < names.size(); ++i) {
+    const std::string n = names[i].get<std::string>();
+    if (index_.count(n)) continue;
+    index_[n] = features_.size();
+    features_.push_back(f.tensors.At("features." + std::to_string(i)));
+    tokens_.push_back(f.tensors.At("token." + std::to_string(i)));
+    ++added;
+  }
+  return added;
+}
+
+// ---------------------------------------------------------------------------------------------
+void TrainOptions::Check() const { CheckCommon(*this); }
+
+void Stage1Options::Check() const {
+  CheckCommon(*this);
+  RIM_CHECK(images_per_place >= 2) << "Stage 1 needs >= 2 images per place, got " << images_per_place;
+  RIM_CHECK(batch % images_per_place == 0)
+      << "Stage 1 batch (" << batch << ") must be a multiple of images_per_place (" << images_per_place << ")";
+  RIM_CHECK(batch / images_per_place >= 2) << "Stage 1 needs >= 2 places per batch (negatives)";
+  RIM_CHECK(lambda_d >= 0) << "lambda_d must be >= 0";
+}
+
+void Stage2Options::Check() const {
+  CheckCommon(*this);
+  RIM_CHECK(margin >= 0) << "triplet margin must be >= 0";
+  RIM_CHECK(oversample >= 1) << "oversample must be >= 1";
+}
+
+at::Tensor EncodeImages(nets::VprModel& model, const std::vector<std::string>& images, int height,
+                        int width, int batch, TokenCache* cache, bool progress) {
+  torch::NoGradGuard no_grad;
+  const bool was_training = model->is_training();
+  model->eval();
+  const c10::Device device = model->parameters().front().device();
+  if (cache) cache->Add(images, batch, progress);
+  std::vector<at::Tensor> out;
+  for (size_t b0 = 0; b0 < images.size(); b0 += size_t(batch)) {
+    std::vector<std::string> names(images.begin() + long(b0),
+                                   images.begin() + long(std::min(images.size(), b0 + size_t(batch))));
+    out.push_back(Describe(model, names, height, width, cache, device).to(torch::kCPU));
+  }
+  if (was_training) model->train();
+  if (out.empty()) return torch::empty({0, model->config().aggregator.DescriptorDim()});
+  return torch::cat(out, 0);
+}
+
+std::map<std::string, double> Validate(nets::VprModel& model, const ValidationSet& v, int height,
+                                       int width, TokenCache* cache, bool progress) {
+  at::Tensor q = EncodeImages(model, v.query_images, height, width, 8, cache, progress);
+  at::Tensor d = EncodeImages(model, v.db_images, height, width, 8, cache, progress);
+  eval::RecallOptions ro;
+  ro.ks = {1, 5, 10};
+  at::Tensor ranked = eval::RankByInnerProduct(q, d, 10);
+  return eval::RecallFromRanking(ranked, v.query_enu, v.db_enu, ro);
+}
+
+TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
+                        const ValidationSet& validation, const Stage1Options& o, TokenCache* cache) {
+  o.Check();
+  RIM_CHECK(places.size() >= 2) << "Stage 1 needs at least 2 places, got " << places.size();
+  const c10::Device device = ParseDevice(o.device);
+  model->to(device);
+  const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
+  spdlog::info("stage1: {} trainable parameters (policy {})", trainable, o.freeze.kind);
+  const bool use_cache = cache && o.cache_tokens && o.freeze.BackboneFrozen();
+  TokenCache* c = use_cache ? cache : nullptr;
+
+  // The frozen reference v_theta0: a deep copy of the model at the start (restored on resume).
+  nets::VprModel reference(model->config());
+  weights::LoadStateDict(*reference, weights::StateDict(*model));
+  reference->to(device);
+  reference->eval();
+  for (auto& p : reference->parameters()) p.set_requires_grad(false);
+
+  // Seeded batch order of all epochs: places shuffled, each contributes images_per_place images
+  // (the anchor plus positives drawn without replacement, cycling when it has fewer).
+  const int places_per_batch = o.batch / o.images_per_place;
+  std::mt19937_64 rng(o.seed);
+  std::vector<std::vector<std::string>> batches;
+  std::vector<std::vector<int64_t>> labels;
+  for (int e = 0; e < o.epochs; ++e) {
+    std::vector<size_t> order(places.size());
+    std::iota(order.begin(), order.end(), 0);
+    std::shuffle(order.begin(), order.end(), rng);
+    for (size_t b = 0; b + size_t(places_per_batch) <= order.size(); b += size_t(places_per_batch)) {
+      std::vector<std::string> imgs;
+      std::vector<int64_t> lab;
+      for (int k = 0; k < places_per_batch; ++k) {
+        const Place& p = places[order[b + size_t(k)]];
+        RIM_CHECK(p.images.size() >= 2) << "place " << p.id << " has no positive";
+        std::vector<std::string> pos(p.images.begin() + 1, p.images.end());
+        std::shuffle(pos.begin(), pos.end(), rng);
+        imgs.push_back(p.images[0]);
+        lab.push_back(int64_t(order[b + size_t(k)]));
+        for (int j = 1; j < o.images_per_place; ++j) {
+          imgs.push_back(pos[size_t(j - 1) % pos.size()]);
+          lab.push_back(int64_t(order[b + size_t(k)]));
+        }
+      }
+      batches.push_back(std::move(imgs));
+      labels.push_back(std::move(lab));
+    }
+  }
+  if (c) {
+    std::vector<std::string> all;
+    for (const auto& p : places) all.insert(all.end(), p.images.begin(), p.images.end());
+    c->Add(all, 8, o.progress);
+  }
+  losses::MultiSimilarityOptions ms;
+  ms.alpha = o.ms_alpha;
+  ms.beta = o.ms_beta;
+  ms.base = o.ms_base;
+  ms.miner_epsilon = o.miner_epsilon;
+
+  auto micro = [&](int64_t m) {
+    const auto& imgs = batches[size_t(m)];
+    at::Tensor lab = torch::tensor(labels[size_t(m)], torch::kLong);
+    at::Tensor v = Describe(model, imgs, o.height, o.width, c, device);
+    at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, lab.to(device), ms);
+    if (o.lambda_d > 0) {
+      at::Tensor v0;
+      {
+        torch::NoGradGuard ng;
+        v0 = Describe(reference, imgs, o.height, o.width, c, device);
+      }
+      loss = loss + losses::DescriptorSelfDistillation(v, v0, o.lambda_d);
+    }
+    return loss;
+  };
+  std::map<std::string, std::string> meta = {{"lambda_d", std::to_string(o.lambda_d)}};
+  auto save_extra = [&](TensorMap& out) {
+    const TensorMap state = weights::StateDict(*reference);
+    for (const auto& [k, t] : state.items()) out.Set("reference." + k, t);
+  };
+  auto load_extra = [&](const TensorMap& in) {
+    weights::LoadOptions lo;
+    lo.strip_prefix = "reference.";
+    TensorMap part;
+    for (const auto& [k, t] : in.items()) {
+      if (StartsWith(k, "reference.")) part.Set(k, t);
+    }
+    weights::LoadStateDict(*reference, part, lo);
+  };
+  return RunLoop("stage1", model, int64_t(batches.size()), o, validation, c, micro,
+                 [&](int64_t m) { return int64_t(batches[size_t(m)].size()); }, meta, save_extra, load_extra);
+}
+
+TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>& triplets,
+                        const ValidationSet& validation, const Stage2Options& o, TokenCache* cache) {
+  o.Check();
+  RIM_CHECK(!triplets.empty()) << "Stage 2 needs mined triplets, got none";
+  const c10::Device device = ParseDevice(o.device);
+  model->to(device);
+  const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
+  spdlog::info("stage2: {} trainable parameters (policy {}), {} triplets x{}", trainable, o.freeze.kind,
+               triplets.size(), o.oversample);
+  const bool use_cache = cache && o.cache_tokens && o.freeze.BackboneFrozen();
+  TokenCache* c = use_cache ? cache : nullptr;
+  std::mt19937_64 rng(o.seed);
+  std::vector<size_t> pool;
+  for (int e = 0; e < o.epochs; ++e) {
+    std::vector<size_t> epoch;
+    for (int r = 0; r < o.oversample; ++r)
+      for (size_t i = 0; i < triplets.size(); ++i) epoch.push_back(i);
+    std::shuffle(epoch.begin(), epoch.end(), rng);
+    pool.insert(pool.end(), epoch.begin(), epoch.end());
+  }
+  const int64_t num_batches = int64_t((pool.size() + size_t(o.batch) - 1) / size_t(o.batch));
+  if (c) {
+    std::vector<std::string> all;
+    for (const auto& t : triplets) all.insert(all.end(), {t.anchor, t.positive, t.negative});
+    c->Add(all, 8, o.progress);
+  }
+  auto micro = [&](int64_t m) {
+    std::vector<std::string> a, p, n;
+    for (size_t i = size_t(m) * size_t(o.batch); i < std::min(pool.size(), size_t(m + 1) * size_t(o.batch)); ++i) {
+      a.push_back(triplets[pool[i]].anchor);
+      p.push_back(triplets[pool[i]].positive);
+      n.push_back(triplets[pool[i]].negative);
+    }
+    std::vector<std::string> all = a;
+    all.insert(all.end(), p.begin(), p.end());
+    all.insert(all.end(), n.begin(), n.end());
+    at::Tensor v = Describe(model, all, o.height, o.width, c, device);
+    const int64_t b = int64_t(a.size());
+    return losses::TripletMarginLoss(v.narrow(0, 0, b), v.narrow(0, b, b), v.narrow(0, 2 * b, b), o.margin);
+  };
+  auto images_in = [&](int64_t m) {
+    return 3 * std::min<int64_t>(o.batch, int64_t(pool.size()) - m * o.batch);
+  };
+  return RunLoop("stage2", model, num_batches, o, validation, c, micro, images_in,
+                 {{"margin", std::to_string(o.margin)}}, [](TensorMap&) {}, [](const TensorMap&) {});
+}
+
+void SaveModel(const std::string& path, nets::VprModel& model,
+               const std::map<std::string, std::string>& extra_metadata) {
+  std::map<std::string, std::string> meta = extra_metadata;
+  meta["config"] = model->config().ToJson().dump();
+  meta["model"] = "rim.vpr_model";
+  weights::WriteSafetensors(path, weights::StateDict(*model), meta);
+}
+
+nets::VprModel LoadModel(const std::string& path) {
+  weights::TensorFile f = weights::ReadTensorFile(path);
+  nets::VprModelConfig config;
+  if (f.metadata.count("config")) {
+    config = nets::VprModelConfig::FromJson(nlohmann::json::parse(f.metadata["config"]));
+  } else {
+    config = nets::VprModelConfig::FromStateDict(weights::ExtractStateDict(f.tensors));
+  }
+  nets::VprModel model(config);
+  weights::LoadStateDict(*model, weights::ExtractStateDict(f.tensors));
+  model->eval();
+  return model;
+}
+
+}  // namespace rim::train
