@@ -5,7 +5,7 @@ if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
 endif()
 set(weights "${PROJECT_SOURCE_DIR}/infer/weights")
 add_executable(checkpoint_fuzzer checkpoint_fuzzer.cc
-  ${weights}/tensor_map.cc ${weights}/safetensors.cc ${weights}/zip_archive.cc
+  ${weights}/tensor_map.cc ${weights}/mapped_file.cc ${weights}/safetensors.cc ${weights}/zip_archive.cc
   ${weights}/restricted_unpickler.cc ${weights}/pytorch_checkpoint.cc)
 target_include_directories(checkpoint_fuzzer PRIVATE "${PROJECT_SOURCE_DIR}")
 target_compile_options(checkpoint_fuzzer PRIVATE -g -O1 -fsanitize=fuzzer,address)

@@ -6,7 +6,7 @@
 #include <unordered_map>
 
 #include "data/core/check.h"
-#include "data/core/fs.h"
+#include "infer/weights/mapped_file.h"
 #include "infer/weights/restricted_unpickler.h"
 #include "infer/weights/zip_archive.h"
 
@@ -84,7 +84,8 @@ class Flattener {
 
 }  // namespace
 
-TensorMap ParseTorchCheckpoint(const std::string& bytes, const std::string& what) {
+TensorMap ParseTorchCheckpointView(std::string_view bytes, const std::string& what,
+                                   const std::function<void(std::string_view)>& copied) {
   if (!bytes.empty() && uint8_t(bytes[0]) == 0x80) {
     RIM_FAIL() << what << ": legacy (pre-1.6, non-zip) torch.save format is not supported; "
                           "re-save it with a current PyTorch";
@@ -128,6 +129,7 @@ TensorMap ParseTorchCheckpoint(const std::string& bytes, const std::string& what
     s->dtype = dtype;
     s->tensor = at::empty({numel}, at::TensorOptions().dtype(dtype));
     if (numel > 0) std::memcpy(s->tensor.data_ptr(), entry->data.data(), entry->data.size());
+    if (copied) copied(entry->data);
     storages.emplace(key, s);
     return s;
   };
@@ -140,8 +142,14 @@ TensorMap ParseTorchCheckpoint(const std::string& bytes, const std::string& what
   return flat.Take();
 }
 
+TensorMap ParseTorchCheckpoint(const std::string& bytes, const std::string& what) {
+  return ParseTorchCheckpointView(bytes, what);
+}
+
 TensorMap ReadTorchCheckpoint(const std::string& path) {
-  return ParseTorchCheckpoint(ReadFileToString(path), path);
+  MappedFile file(path);
+  return ParseTorchCheckpointView(file.bytes(), path,
+                                  [&file](std::string_view range) { file.Release(range); });
 }
 
 }  // namespace rim::weights

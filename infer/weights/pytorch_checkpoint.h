@@ -9,7 +9,9 @@
 // raises rim::Error, never crashes.
 #pragma once
 
+#include <functional>
 #include <string>
+#include <string_view>
 
 #include "infer/weights/tensor_map.h"
 
@@ -20,5 +22,10 @@ namespace rim::weights {
 TensorMap ReadTorchCheckpoint(const std::string& path);
 // Same, from an in-memory image of the file (`what` names it in errors; used by the fuzzer).
 TensorMap ParseTorchCheckpoint(const std::string& bytes, const std::string& what);
+// The parser behind both, over bytes that stay valid during the call; `copied(range)` is called
+// with each storage's bytes once they are in their tensor (ReadTorchCheckpoint maps the file and
+// drops those pages, so a load peaks at about one copy of the weights).
+TensorMap ParseTorchCheckpointView(std::string_view bytes, const std::string& what,
+                                   const std::function<void(std::string_view)>& copied = {});
 
 }  // namespace rim::weights

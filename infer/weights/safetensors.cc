@@ -8,6 +8,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "infer/weights/mapped_file.h"
 
 namespace rim::weights {
 namespace {
@@ -40,7 +41,8 @@ const char* DtypeName(at::ScalarType type) {
 
 }  // namespace
 
-SafetensorsFile ParseSafetensors(const std::string& bytes, const std::string& what) {
+SafetensorsFile ParseSafetensorsView(std::string_view bytes, const std::string& what,
+                                     const std::function<void(std::string_view)>& copied) {
   RIM_CHECK(bytes.size() >= 8) << what << ": too short for a safetensors file (" << bytes.size()
                                << " bytes)";
   uint64_t header_len = 0;
@@ -123,13 +125,20 @@ SafetensorsFile ParseSafetensors(const std::string& bytes, const std::string& wh
   for (const auto& e : entries) {
     at::Tensor t = at::empty(e.shape, at::TensorOptions().dtype(e.type));
     if (e.end > e.begin) std::memcpy(t.data_ptr(), data + e.begin, e.end - e.begin);
+    if (copied) copied(std::string_view(data + e.begin, size_t(e.end - e.begin)));
     out.tensors.Set(e.name, t);
   }
   return out;
 }
 
+SafetensorsFile ParseSafetensors(const std::string& bytes, const std::string& what) {
+  return ParseSafetensorsView(bytes, what);
+}
+
 SafetensorsFile ReadSafetensors(const std::string& path) {
-  return ParseSafetensors(ReadFileToString(path), path);
+  MappedFile file(path);
+  return ParseSafetensorsView(file.bytes(), path,
+                              [&file](std::string_view range) { file.Release(range); });
 }
 
 std::string SerializeSafetensors(const TensorMap& tensors,

@@ -10,8 +10,10 @@
 // malformed JSON or a header larger than the file all raise rim::Error naming the file.
 #pragma once
 
+#include <functional>
 #include <map>
 #include <string>
+#include <string_view>
 
 #include "infer/weights/tensor_map.h"
 
@@ -26,6 +28,10 @@ struct SafetensorsFile {
 SafetensorsFile ReadSafetensors(const std::string& path);
 // Parses an in-memory image of a file (used by the reader and the fuzzer).
 SafetensorsFile ParseSafetensors(const std::string& bytes, const std::string& what);
+// The parser behind both, over bytes that stay valid during the call; `copied(range)` is called
+// with each tensor's bytes once copied (ReadSafetensors maps the file and drops those pages).
+SafetensorsFile ParseSafetensorsView(std::string_view bytes, const std::string& what,
+                                     const std::function<void(std::string_view)>& copied = {});
 
 // Writes tensors (any device, any strides: copied to contiguous CPU) atomically.
 void WriteSafetensors(const std::string& path, const TensorMap& tensors,

@@ -158,7 +158,9 @@ TEST(InfoCommand, BadFilesFailWithOneLine) {
   const std::string dir = test::MakeTempDir("info");
   const std::string bad = dir + "/bad.pth";
   WriteFileAtomic(bad, std::string("PK\x03\x04 garbage"));
-  for (const std::string& path : {bad, dir + "/missing.pth"}) {
+  const std::string empty = dir + "/empty.safetensors";
+  WriteFileAtomic(empty, std::string());
+  for (const std::string& path : {bad, empty, dir + "/missing.pth", dir}) {
     try {
       RunInfo({"info", path});
       ADD_FAILURE() << "no error for " << path;

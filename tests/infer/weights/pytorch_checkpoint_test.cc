@@ -419,6 +419,9 @@ TEST(PytorchCheckpointFixtures, DinoV2PthEqualsItsSafetensorsCopyBitwise) {
     at::Tensor a = t.contiguous(), b = r.contiguous();
     ASSERT_EQ(std::memcmp(a.data_ptr(), b.data_ptr(), size_t(a.nbytes())), 0) << name;
   }
+  // The memory-mapped reader (which drops pages once copied) gives the same as the in-memory one.
+  TensorMap again = ParseTorchCheckpoint(ReadFileToString(dir + "/weights.pth"), "copy");
+  for (const auto& [name, t] : pth.items()) ASSERT_TRUE(torch::equal(t, again.At(name))) << name;
   // ReadTensorFile tells the two formats apart by content.
   EXPECT_EQ(ReadTensorFile(dir + "/weights.pth").format, "pytorch");
   EXPECT_EQ(ReadTensorFile(dir + "/weights.safetensors").format, "safetensors");
