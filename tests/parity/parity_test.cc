@@ -66,7 +66,9 @@ void RunCase(const std::string& name) {
   c.io = weights::ReadSafetensors((dir / "io.safetensors").string()).tensors;
   if (c.spec.contains("extra_weights")) {
     for (auto e = c.spec["extra_weights"].begin(); e != c.spec["extra_weights"].end(); ++e) {
+      // A file name, or a list of files holding the same tensors (the first is read).
       std::string file = e.value().is_string() ? e.value().get<std::string>() : e.key();
+      if (e.value().is_array() && !e.value().empty()) file = e.value()[0].get<std::string>();
       c.extra[e.key()] = weights::ReadTensorFile((dir / file).string()).tensors;
     }
   }
