@@ -6,5 +6,5 @@ if(TARGET rim_bench)
 endif()
 # VGG streams, DeDoDe detector/descriptors, RIM student decoder.
 if(EXISTS "${PROJECT_SOURCE_DIR}/infer/nets/dedode.h")
-  rim_add_test(NAME dedode_test SRCS dedode_test.cc LINK rim_nets)
+  rim_add_test(NAME dedode_test SRCS dedode_test.cc rim_student_test.cc LINK rim_nets)
 endif()
