@@ -1,6 +1,10 @@
 #include "infer/match/matchers.h"
 
+#include <ATen/Parallel.h>
 #include <torch/torch.h>
+
+#include <cmath>
+#include <limits>
 
 #include <algorithm>
 #include <vector>
@@ -50,6 +54,65 @@ Matches EmptyMatches(const at::TensorOptions& float_options) {
   return m;
 }
 
+// CPU float32 path. In the log domain, log P_ij = 2 c_ij - lr_i - lc_j with lr, lc the row and
+// column log-sum-exps, so P_ij is the maximum of row i iff t_ij = c_ij - lc_j / 2 is, and the
+// maximum of column j iff u_ij = c_ij - lr_i / 2 is. One parallel sweep over the correlation
+// finds each row's maxima of t (all of them: exact ties are kept, as the official mask keeps them)
+// and the column maxima of u; no probability matrix is formed at all. P is evaluated only at the
+// candidates (in double) for the threshold and the score.
+Matches DualSoftmaxMatchCpu(const at::Tensor& corr_in, double threshold) {
+  at::Tensor corr = corr_in.contiguous();
+  const int64_t batch = corr.size(0), n = corr.size(1), m = corr.size(2);
+  at::Tensor lr = at::logsumexp(corr, {2}).contiguous();  // (B, N)
+  at::Tensor lc = at::logsumexp(corr, {1}).contiguous();  // (B, M)
+  at::Tensor hlr = (lr * 0.5).contiguous(), hlc = (lc * 0.5).contiguous();
+  std::vector<int64_t> out_idx;
+  std::vector<float> out_score;
+  const int threads = std::max(1, at::get_num_threads());
+  for (int64_t b = 0; b < batch; ++b) {
+    const float* c = corr.data_ptr<float>() + b * n * m;
+    const float* hr = hlr.data_ptr<float>() + b * n;
+    const float* hc = hlc.data_ptr<float>() + b * m;
+    const float* lrb = lr.data_ptr<float>() + b * n;
+    const float* lcb = lc.data_ptr<float>() + b * m;
+    std::vector<std::vector<float>> col_max(
+        threads, std::vector<float>(m, -std::numeric_limits<float>::infinity()));
+    std::vector<std::vector<int32_t>> row_cands(n);
+    at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
+      float* cm = col_max[at::get_thread_num() % threads].data();
+      for (int64_t i = begin; i < end; ++i) {
+        const float* row = c + i * m;
+        float best = -std::numeric_limits<float>::infinity();
+        for (int64_t j = 0; j < m; ++j) best = std::max(best, row[j] - hc[j]);
+        const float h = hr[i];
+        for (int64_t j = 0; j < m; ++j) {
+          if (row[j] - hc[j] == best) row_cands[i].push_back(static_cast<int32_t>(j));
+          cm[j] = std::max(cm[j], row[j] - h);
+        }
+      }
+    });
+    std::vector<float> cmax(m, -std::numeric_limits<float>::infinity());
+    for (const auto& cm : col_max) {
+      for (int64_t j = 0; j < m; ++j) cmax[j] = std::max(cmax[j], cm[j]);
+    }
+    for (int64_t i = 0; i < n; ++i) {
+      const float* row = c + i * m;
+      for (int32_t j : row_cands[i]) {
+        if (row[j] - hr[i] != cmax[j]) continue;
+        const double p = std::exp(2.0 * row[j] - double(lrb[i]) - double(lcb[j]));
+        if (!(p > threshold)) continue;
+        out_idx.insert(out_idx.end(), {b, i, int64_t(j)});
+        out_score.push_back(static_cast<float>(p));
+      }
+    }
+  }
+  Matches result;
+  const int64_t k = static_cast<int64_t>(out_score.size());
+  result.indices = torch::from_blob(out_idx.data(), {k, 3}, torch::kLong).clone();
+  result.scores = torch::from_blob(out_score.data(), {k}, torch::kFloat).clone();
+  return result;
+}
+
 }  // namespace
 
 void DualSoftmaxOptions::Check() const {
@@ -91,8 +154,11 @@ Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
   const int64_t batch = a.size(0), n = a.size(1), m = b.size(1);
   if (batch == 0 || n == 0 || m == 0) return EmptyMatches(a.options());
   at::Tensor corr = Correlation(a, b, options.normalize, options.inv_temperature);  // (B, N, M)
+  if (corr.is_cpu() && corr.scalar_type() == torch::kFloat && !options.force_chunked) {
+    return DualSoftmaxMatchCpu(corr, options.threshold);
+  }
 
-  // Column softmax statistics: max and sum of exp over the rows, chunk by chunk.
+  // Other devices and dtypes: torch ops on row chunks. Column softmax statistics: max and sum of exp over the rows, chunk by chunk.
   int64_t rows = options.chunk_rows > 0 ? options.chunk_rows
                                         : std::max<int64_t>(8, (int64_t(1) << 17) / m);
   rows = std::min(rows, n);

@@ -25,6 +25,9 @@ struct DualSoftmaxOptions {
   // Rows of P processed at a time by the fused path (bounds the working set to
   // chunk_rows x M); <= 0 picks a size from M.
   int64_t chunk_rows = 0;
+  // Use the chunked torch-op path on CPU too (it is the path of CUDA and non-float32 inputs;
+  // CPU float32 otherwise uses a single fused log-domain sweep).
+  bool force_chunked = false;
   void Check() const;
 };
 
@@ -50,10 +53,11 @@ at::Tensor DualSoftmaxProbabilities(const at::Tensor& desc_a, const at::Tensor& 
                                     const DualSoftmaxOptions& options = {});
 
 // Dual-softmax matches without a second full probability matrix: the correlation is computed
-// once, column softmax statistics in one chunked pass, and P only chunk by chunk while the row
-// maxima, candidate pairs and running column maxima are collected. The selected pairs are the
+// once; on CPU (float32) one fused log-domain sweep finds row and column maxima without forming P
+// (log P = 2 corr - lse_rows - lse_cols), elsewhere P is formed chunk by chunk of rows while the
+// row maxima, candidate pairs and running column maxima are collected. The selected pairs are the
 // ones DualSoftmaxProbabilities + the official mask selects (same equality semantics, ties
-// included), in the same order.
+// included), in the same order; scores agree to float32 rounding.
 Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
                          const DualSoftmaxOptions& options = {});
 

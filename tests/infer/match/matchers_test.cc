@@ -52,13 +52,14 @@ TEST(DualSoftmax, ProbabilitiesMatchTheDefinition) {
 // for several chunk sizes, batch sizes and option sets.
 TEST(DualSoftmax, FusedEqualsReferenceSelection) {
   for (int64_t batch : {1, 3}) {
-    for (int64_t chunk : {0, 1, 7, 1000}) {
+    for (int64_t chunk : {-1, 0, 1, 7, 1000}) {  // -1: the fused CPU sweep
       for (int variant = 0; variant < 3; ++variant) {
         Planted p = MakePlanted(batch, 120, 150, 32, 0.3);
         DualSoftmaxOptions o;
         if (variant == 1) o = DualSoftmaxOptions{false, 1.0, 0.0};
         if (variant == 2) o.threshold = 0.1;
         o.chunk_rows = chunk;
+        o.force_chunked = chunk >= 0;
         Matches ref = SelectMutualMaxima(DualSoftmaxProbabilities(p.a, p.b, o), o.threshold);
         Matches got = DualSoftmaxMatch(p.a, p.b, o);
         ASSERT_TRUE(torch::equal(got.indices, ref.indices))
@@ -84,6 +85,8 @@ TEST(DualSoftmax, TiesAreKeptLikeTheOfficialMask) {
   Matches ref = SelectMutualMaxima(DualSoftmaxProbabilities(a, b, o), o.threshold);
   Matches got = DualSoftmaxMatch(a, b, o);
   EXPECT_TRUE(torch::equal(got.indices, ref.indices));
+  o.force_chunked = true;
+  EXPECT_TRUE(torch::equal(DualSoftmaxMatch(a, b, o).indices, ref.indices));
   // Row 0 of A matches both copies (columns 0 and 1).
   ASSERT_GE(got.size(), 2);
   EXPECT_EQ(got.indices[0][1].item<int64_t>(), 0);
