@@ -35,6 +35,9 @@ set(RIM_FOLDERS
   infer/core infer/weights infer/nets infer/match infer/retrieval infer/verify infer/localize infer/export
   infer/eval infer/bench
   losses mining train apps tests)
+if(NOT RIM_BUILD_TESTS)
+  list(REMOVE_ITEM RIM_FOLDERS tests)
+endif()
 foreach(folder IN LISTS RIM_FOLDERS)
   if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${folder}/CMakeLists.txt")
     add_subdirectory(${folder})

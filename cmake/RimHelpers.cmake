@@ -5,10 +5,23 @@ include(CMakeParseArguments)
 set(RIM_PCH_TARGET "" CACHE INTERNAL "")
 set_property(GLOBAL PROPERTY RIM_NO_TORCH_TARGETS "")
 
-# The first torch-using target of each kind (library: -fPIC, executable: -fPIE) owns the
-# precompiled header; all others of that kind reuse it.
+# Precompiled header. Libraries (-fPIC) reuse the one of the first torch library. Executables are
+# compiled without explicit -fPIC/-fPIE (Debian's gcc defaults to PIE) and reuse the header of a
+# tiny object library with the same flags, so no executable waits for another one to build.
 function(_rim_use_pch target kind)
   get_property(owner GLOBAL PROPERTY RIM_PCH_OWNER_${kind})
+  if(NOT owner AND kind STREQUAL "EXE")
+    set(stub "${PROJECT_BINARY_DIR}/rim_pch_exe.cc")
+    if(NOT EXISTS "${stub}")
+      file(WRITE "${stub}" "// Owner of the executables' precompiled header.\n")
+    endif()
+    add_library(rim_pch_exe OBJECT "${stub}")
+    set_target_properties(rim_pch_exe PROPERTIES POSITION_INDEPENDENT_CODE OFF)
+    target_link_libraries(rim_pch_exe PRIVATE rim_torch)
+    target_precompile_headers(rim_pch_exe PRIVATE "${PROJECT_SOURCE_DIR}/cmake/rim_pch.h")
+    set_property(GLOBAL PROPERTY RIM_PCH_OWNER_EXE rim_pch_exe)
+    set(owner rim_pch_exe)
+  endif()
   if(NOT owner)
     target_precompile_headers(${target} PRIVATE "${PROJECT_SOURCE_DIR}/cmake/rim_pch.h")
     set_property(GLOBAL PROPERTY RIM_PCH_OWNER_${kind} ${target})
@@ -37,6 +50,7 @@ endfunction()
 function(rim_add_executable)
   cmake_parse_arguments(A "NO_TORCH" "NAME" "SRCS;LINK" ${ARGN})
   add_executable(${A_NAME} ${A_SRCS})
+  set_target_properties(${A_NAME} PROPERTIES POSITION_INDEPENDENT_CODE OFF)
   target_link_libraries(${A_NAME} PRIVATE ${A_LINK} ${RIM_ALLOCATOR_LIB})
   target_compile_options(${A_NAME} PRIVATE -Wall -Wextra -Wno-unused-parameter)
   if(NOT A_NO_TORCH)

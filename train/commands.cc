@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
+#include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -15,7 +16,9 @@
 #include "data/core/progress.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
+#include "infer/bench/bench.h"
 #include "infer/core/device.h"
+#include "losses/metric_losses.h"
 #include "infer/nets/encode.h"
 #include "mining/hard_negatives.h"
 #include "train/retriever.h"
@@ -179,9 +182,78 @@ Gallery DbImages(const std::vector<std::string>& dirs) {
 
 }  // namespace
 
+// Times one Stage-1 optimiser step (multi-similarity + self-distillation, AdamW, paper freeze
+// policy) with the frozen backbone's outputs cached versus recomputed every step.
+void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::Device device) {
+  torch::manual_seed(0);
+  nets::VprModel model(nets::VprModelConfig::Preset(preset));
+  nets::VprModel reference(nets::VprModelConfig::Preset(preset));
+  model->to(device);
+  reference->to(device);
+  reference->eval();
+  train::ApplyFreezePolicy(model, train::FreezePolicy{});
+  std::vector<at::Tensor> params;
+  for (auto& p : model->parameters()) {
+    if (p.requires_grad()) params.push_back(p);
+  }
+  torch::optim::AdamW opt(params, torch::optim::AdamWOptions(6e-5).weight_decay(9.5e-9));
+  at::Tensor images = torch::randn({batch, 3, size, size}, torch::TensorOptions().device(device));
+  std::vector<int64_t> lab;
+  for (int i = 0; i < batch; ++i) lab.push_back(i / 4);
+  at::Tensor labels = torch::tensor(lab, torch::kLong).to(device);
+  nets::BackboneOutput cached;
+  {
+    torch::NoGradGuard ng;
+    cached = model->backbone()->forward(images);
+  }
+  model->train();
+  auto step = [&](bool use_cache) {
+    auto t0 = std::chrono::steady_clock::now();
+    opt.zero_grad();
+    at::Tensor v, v0;
+    if (use_cache) {
+      v = model->aggregator()->forward(cached.features, cached.token);
+      torch::NoGradGuard ng;
+      v0 = reference->aggregator()->forward(cached.features, cached.token);
+    } else {
+      v = model->forward(images);
+      torch::NoGradGuard ng;
+      v0 = reference->forward(images);
+    }
+    at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, labels) + losses::DescriptorSelfDistillation(v, v0, 0.5);
+    loss.backward();
+    opt.step();
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
+  auto median = [&](bool use_cache, int n) {
+    step(use_cache);  // warm-up
+    std::vector<double> t;
+    for (int i = 0; i < n; ++i) t.push_back(step(use_cache));
+    std::sort(t.begin(), t.end());
+    return t[t.size() / 2];
+  };
+  std::cout << RuntimeSummary() << "\n";
+  const double cached_s = median(true, runs);
+  std::cout << "stage1 step, " << preset << ", batch " << batch << " at " << size << "x" << size
+            << ": cached tokens " << 1000 * cached_s << " ms (median of " << runs << ")" << std::endl;
+  const double full_s = median(false, std::max(1, runs / 5));
+  std::cout << "stage1 step, backbone recomputed: " << 1000 * full_s << " ms; speed-up " << full_s / cached_s
+            << "x; peak RSS " << bench::PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
+}
+
 void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
-  auto* train_cmd = app.add_subcommand("train", "retriever adaptation: stage1, stage2");
+  auto* train_cmd = app.add_subcommand("train", "retriever adaptation: stage1, stage2, bench");
   train_cmd->require_subcommand(1);
+  {
+    auto* c = train_cmd->add_subcommand("bench", "time a Stage-1 step with cached vs recomputed backbone tokens");
+    auto preset = std::make_shared<std::string>("paper");
+    auto batch = std::make_shared<int>(32), size = std::make_shared<int>(322), runs = std::make_shared<int>(5);
+    c->add_option("--model", *preset, "model preset")->capture_default_str();
+    c->add_option("--batch", *batch, "images per step")->capture_default_str();
+    c->add_option("--size", *size, "input side")->capture_default_str();
+    c->add_option("--runs", *runs, "timed cached steps (recomputed: runs / 5)")->capture_default_str();
+    c->callback([=, &global] { BenchStage1(*preset, *batch, *size, *runs, ParseDevice(global.device)); });
+  }
 
   // ---- rim train stage1 ----
   {
