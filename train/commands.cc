@@ -113,6 +113,18 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   Flag<bool>(c, ov, "--linear-schedule", [](O& o) -> bool& { return o.linear_schedule; }, "linear learning-rate decay (true/false)");
 }
 
+// Config file, then explicit flags, then what every run takes from the command line.
+void ResolveOptions(train::TrainOptions& opt, const TrainArgs& a, const GlobalOptions& global,
+                    const std::vector<Override>& overrides) {
+  ApplyConfig(a.config, opt);
+  for (auto& f : overrides) f(opt);
+  opt.width = opt.height;
+  opt.out_dir = a.out;
+  opt.device = global.device;
+  opt.progress = !global.quiet;
+  opt.cache_tokens = opt.cache_tokens && !a.no_cache;
+}
+
 train::ValidationSet MaybeValidation(const TrainArgs& a) {
   if (a.val_queries.empty() && a.val_db.empty()) return {};
   RIM_CHECK(!a.val_queries.empty() && !a.val_db.empty()) << "--val-queries and --val-db go together";
@@ -275,15 +287,9 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
     c->callback([=, &global] {
       train::Stage1Options opt;
-      ApplyConfig(a->config, opt);
-      for (auto& f : *overrides) f(opt);
+      ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
       if (c->count("--lambda-d")) opt.lambda_d = o->lambda_d;
-      opt.width = opt.height;
-      opt.out_dir = a->out;
-      opt.device = global.device;
-      opt.progress = !global.quiet;
-      opt.cache_tokens = !a->no_cache;
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
       auto places = train::LoadPlaces(a->queries, a->positives);
@@ -358,15 +364,9 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
     c->callback([=, &global] {
       train::Stage2Options opt;
-      ApplyConfig(a->config, opt);
-      for (auto& f : *overrides) f(opt);
+      ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--margin")) opt.margin = o->margin;
       if (c->count("--oversample")) opt.oversample = o->oversample;
-      opt.width = opt.height;
-      opt.out_dir = a->out;
-      opt.device = global.device;
-      opt.progress = !global.quiet;
-      opt.cache_tokens = !a->no_cache;
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
       Gallery q = QueryImages(a->queries), g = DbImages(*gallery);
