@@ -219,18 +219,28 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
     cached = model->backbone()->forward(images);
   }
   model->train();
+  // As in training: with the token cache the reference descriptors are computed once per image;
+  // without it one backbone pass per step feeds both aggregators.
+  at::Tensor cached_v0;
+  {
+    torch::NoGradGuard ng;
+    cached_v0 = reference->aggregator()->forward(cached.features, cached.token);
+  }
   auto step = [&](bool use_cache) {
     auto t0 = std::chrono::steady_clock::now();
     opt.zero_grad();
     at::Tensor v, v0;
     if (use_cache) {
       v = model->aggregator()->forward(cached.features, cached.token);
-      torch::NoGradGuard ng;
-      v0 = reference->aggregator()->forward(cached.features, cached.token);
+      v0 = cached_v0;
     } else {
-      v = model->forward(images);
-      torch::NoGradGuard ng;
-      v0 = reference->forward(images);
+      nets::BackboneOutput b;
+      {
+        torch::NoGradGuard ng;
+        b = model->backbone()->forward(images);
+        v0 = reference->aggregator()->forward(b.features, b.token);
+      }
+      v = model->aggregator()->forward(b.features, b.token);
     }
     at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, labels) + losses::DescriptorSelfDistillation(v, v0, 0.5);
     loss.backward();

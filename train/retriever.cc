@@ -10,6 +10,7 @@
 #include <future>
 #include <nlohmann/json.hpp>
 #include <random>
+#include <unordered_map>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
@@ -522,18 +523,43 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
   ms.base = o.ms_base;
   ms.miner_epsilon = o.miner_epsilon;
 
+  // v_theta0 never changes: each image's reference descriptor is computed once (float32) and
+  // reused by later epochs. With a frozen backbone but no token cache, one backbone pass per
+  // batch feeds both aggregators.
+  std::unordered_map<std::string, at::Tensor> reference_descriptors;
   auto micro = [&](int64_t m) {
     const auto& imgs = batches[size_t(m)];
     at::Tensor lab = torch::tensor(labels[size_t(m)], torch::kLong);
-    at::Tensor v = Describe(model, imgs, o.height, o.width, c, device);
-    at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, lab.to(device), ms);
-    if (o.lambda_d > 0) {
-      at::Tensor v0;
+    at::Tensor v;
+    nets::BackboneOutput shared;
+    if (!c && o.freeze.BackboneFrozen()) {
       {
         torch::NoGradGuard ng;
-        v0 = Describe(reference, imgs, o.height, o.width, c, device);
+        shared = model->backbone()->forward(LoadBatch(imgs, o.height, o.width).to(device));
       }
-      loss = loss + losses::DescriptorSelfDistillation(v, v0, o.lambda_d);
+      v = model->aggregator()->forward(shared.features, shared.token);
+    } else {
+      v = Describe(model, imgs, o.height, o.width, c, device);
+    }
+    at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, lab.to(device), ms);
+    if (o.lambda_d > 0) {
+      std::vector<std::string> missing;
+      for (const auto& name : imgs) {
+        if (!reference_descriptors.count(name)) missing.push_back(name);
+      }
+      if (!missing.empty()) {
+        torch::NoGradGuard ng;
+        at::Tensor v0_new;
+        if (shared.features.defined() && missing.size() == imgs.size()) {
+          v0_new = reference->aggregator()->forward(shared.features, shared.token);
+        } else {
+          v0_new = Describe(reference, missing, o.height, o.width, c, device);
+        }
+        for (size_t i = 0; i < missing.size(); ++i) reference_descriptors[missing[i]] = v0_new[long(i)];
+      }
+      std::vector<at::Tensor> v0;
+      for (const auto& name : imgs) v0.push_back(reference_descriptors.at(name));
+      loss = loss + losses::DescriptorSelfDistillation(v, torch::stack(v0), o.lambda_d);
     }
     return loss;
   };
