@@ -564,9 +564,21 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     return loss;
   };
   std::map<std::string, std::string> meta = {{"lambda_d", std::to_string(o.lambda_d)}};
+  // The reference descriptors travel with the checkpoint: recomputing them after a resume in
+  // other batch compositions would change them in the last bits and break bitwise resumption.
+  std::vector<std::string> image_list;
+  std::unordered_map<std::string, size_t> image_index;
+  for (const auto& p : places) {
+    for (const auto& img : p.images) {
+      if (image_index.emplace(img, image_list.size()).second) image_list.push_back(img);
+    }
+  }
   auto save_extra = [&](TensorMap& out) {
     const TensorMap state = weights::StateDict(*reference);
     for (const auto& [k, t] : state.items()) out.Set("reference." + k, t);
+    for (const auto& [name, d] : reference_descriptors) {
+      out.Set("reference_descriptor." + std::to_string(image_index.at(name)), d);
+    }
   };
   auto load_extra = [&](const TensorMap& in) {
     weights::LoadOptions lo;
@@ -576,6 +588,13 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
       if (StartsWith(k, "reference.")) part.Set(k, t);
     }
     weights::LoadStateDict(*reference, part, lo);
+    const std::string prefix = "reference_descriptor.";
+    for (const auto& [k, t] : in.items()) {
+      if (!StartsWith(k, prefix)) continue;
+      const size_t i = std::stoul(k.substr(prefix.size()));
+      RIM_CHECK(i < image_list.size()) << "checkpoint reference descriptor " << i << " does not fit these places";
+      reference_descriptors[image_list[i]] = t.to(device);
+    }
   };
   return RunLoop("stage1", model, int64_t(batches.size()), o, validation, c, micro,
                  [&](int64_t m) { return int64_t(batches[size_t(m)].size()); }, meta, save_extra, load_extra);
