@@ -6,17 +6,13 @@
 #include <vector>
 
 #include "data/core/check.h"
+#include "data/core/random.h"
 
 namespace rim {
 namespace {
 
 // ---- deterministic randomness (no std:: distributions: identical on every platform) ----
-uint64_t Mix(uint64_t z) {
-  z += 0x9E3779B97F4A7C15ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
+uint64_t Mix(uint64_t z) { return SplitMix64(z); }
 uint64_t Hash(uint64_t a, uint64_t b, uint64_t c = 0, uint64_t d = 0) {
   return Mix(Mix(Mix(Mix(a) ^ b) ^ c) ^ d);
 }

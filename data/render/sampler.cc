@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include "data/core/check.h"
+#include "data/core/random.h"
 
 namespace rim {
 
@@ -103,12 +104,7 @@ void PositiveOptions::Check() const {
 }
 
 namespace {
-uint64_t Mix(uint64_t z) {
-  z += 0x9E3779B97F4A7C15ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
+uint64_t Mix(uint64_t z) { return SplitMix64(z); }
 }  // namespace
 
 std::vector<ViewSpec> PoseNearViews(const Rigid3d& ecef_from_cam, const std::string& query_id, int64_t query_index,
