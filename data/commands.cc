@@ -13,6 +13,7 @@
 
 #include "data/core/check.h"
 #include "data/db/database.h"
+#include "data/db/pairs.h"
 #include "data/db/queries.h"
 #include "data/mesh/load.h"
 #include "data/mesh/world.h"
@@ -256,6 +257,57 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
       const Renderer renderer(m, global.threads);
       const auto rows = SimulateFlight(renderer, MeshArgs::HalfExtent(m), *out, *fo);
       std::cout << rows.size() << " query images with ground truth -> " << *out << "/queries.csv\n";
+    });
+  }
+  // ---- rim pairs ----
+  {
+    auto* c = app.add_subcommand("pairs", "overlapping view pairs with ground-truth correspondences (teacher training)");
+    auto dbs = std::make_shared<std::vector<std::string>>(), queries = std::make_shared<std::vector<std::string>>();
+    auto out = std::make_shared<std::string>();
+    auto po = std::make_shared<PairOptions>();
+    auto no_ref_pairs = std::make_shared<bool>(false);
+    c->add_option("--db", *dbs, "reference database folder(s): reference-reference pairs, partners of the queries")->required();
+    c->add_option("--queries", *queries, "query set(s) (queries.csv with coords/ from rim queries): query-reference pairs");
+    c->add_flag("--no-ref-pairs", *no_ref_pairs, "only query-reference pairs");
+    c->add_option("--out", *out, "pairs file (.csv)")->required();
+    c->add_option("--min-overlap", po->min_overlap, "smaller of both visible fractions, lower bound")->capture_default_str();
+    c->add_option("--max-overlap", po->max_overlap, "upper bound")->capture_default_str();
+    c->add_option("--min-angle", po->min_angle_deg, "relative rotation, lower bound (deg)")->capture_default_str();
+    c->add_option("--max-angle", po->max_angle_deg, "relative rotation, upper bound (deg)")->capture_default_str();
+    c->add_option("--min-distance", po->min_distance_m, "camera-centre distance, lower bound (m)")->capture_default_str();
+    c->add_option("--max-distance", po->max_distance_m, "camera-centre distance, upper bound (m)")->capture_default_str();
+    c->add_option("--per-view", po->max_pairs_per_view, "at most this many pairs per first view (0: all)")->capture_default_str();
+    c->add_option("--max-pairs", po->max_pairs, "at most this many pairs in total (0: all)")->capture_default_str();
+    c->add_option("--overlap-width", po->overlap_width, "width of the coarse depth maps for the overlap")->capture_default_str();
+    c->add_option("--seed", po->seed, "seed of the caps' random choice")->capture_default_str();
+    c->callback([=, &global] {
+      po->progress = !global.quiet;
+      std::vector<PairView> refs, qs;
+      for (const auto& d : *dbs) {
+        auto v = DatabasePairViews(d);
+        refs.insert(refs.end(), v.begin(), v.end());
+      }
+      for (const auto& q : *queries) {
+        auto v = QueryPairViews(q);
+        qs.insert(qs.end(), v.begin(), v.end());
+      }
+      RIM_CHECK(!*no_ref_pairs || !qs.empty()) << "--no-ref-pairs needs --queries";
+      std::vector<PairRow> rows;
+      auto run = [&](const std::vector<PairView>& first, const std::vector<PairView>& second, bool same, const char* what) {
+        PairReport rep;
+        const auto pairs = SamplePairs(first, second, same, *po, &rep);
+        const auto r = MakePairRows(first, second, pairs);
+        rows.insert(rows.end(), r.begin(), r.end());
+        std::cout << what << ": " << rep.candidates << " candidates, " << rep.within_gap << " within the viewpoint gap, "
+                  << rep.within_overlap << " within the overlap bounds, " << pairs.size() << " kept (" << rep.seconds
+                  << " s)\n";
+      };
+      if (!*no_ref_pairs) run(refs, refs, true, "reference-reference");
+      if (!qs.empty()) run(qs, refs, false, "query-reference");
+      WritePairsCsv(*out, rows);
+      double mean = 0;
+      for (const auto& r : rows) mean += r.overlap / std::max<size_t>(1, rows.size());
+      std::cout << rows.size() << " pairs (mean overlap " << mean << ") -> " << *out << "\n";
     });
   }
   // ---- rim import-queries ----

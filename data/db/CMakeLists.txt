@@ -1,7 +1,7 @@
 # On-disk reference databases (manifest, coordinate maps), query sets and importers, simulated
 # flights. No torch.
 rim_add_library(NAME rim_db NO_TORCH
-  SRCS csv.cc coord_map.cc database.cc queries.cc
+  SRCS csv.cc coord_map.cc correspondence.cc database.cc pairs.cc queries.cc
   PUBLIC_LINK rim_render rim_mesh rim_geo
   PRIVATE_LINK ZLIB::ZLIB opencv_core opencv_imgproc opencv_imgcodecs nlohmann_json::nlohmann_json)
 

@@ -14,6 +14,7 @@
 #include "data/core/check.h"
 #include "data/core/fs.h"
 #include "data/core/progress.h"
+#include "data/db/coord_map.h"
 #include "data/db/csv.h"
 #include "data/geo/attitude.h"
 
@@ -236,8 +237,21 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
     q.camera = o.camera;
     q.ecef_from_cam = EcefFromCamPose(where, ypr);
     const std::string path = dir + "/" + q.image;
-    if (!fs::exists(path)) {
+    const std::string coords_path = dir + "/coords/" + q.id + ".rcm";
+    const bool need_image = !fs::exists(path), need_coords = o.write_coords && !fs::exists(coords_path);
+    if (need_image || need_coords) {
       const RenderedView v = renderer.Render(o.camera, *q.ecef_from_cam, ro);
+      if (need_coords) fs::create_directories(fs::path(dir) / "coords");
+      // The coordinate map (the query's own geometry, for ground-truth correspondences) after the image.
+      auto write_coords = [&] {
+        if (need_coords) CoordinateMap::FromDepth(o.camera, *q.ecef_from_cam, area.origin_ecef(), v.depth).Write(coords_path);
+      };
+      if (!need_image) {
+        write_coords();
+        rows.push_back(std::move(q));
+        bar.Update(1);
+        continue;
+      }
       cv::Mat rgb(v.height, v.width, CV_8UC3, const_cast<uint8_t*>(v.rgb.data())), img;
       cv::cvtColor(rgb, img, cv::COLOR_RGB2BGR);
       img.convertTo(img, CV_32FC3, exposure);
@@ -250,6 +264,7 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
       std::vector<uint8_t> buf;
       RIM_CHECK(cv::imencode(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, quality})) << "JPEG encoding failed";
       WriteFileAtomic(path, std::string(buf.begin(), buf.end()));
+      write_coords();
     }
     rows.push_back(std::move(q));
     bar.Update(1);

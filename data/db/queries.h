@@ -59,13 +59,16 @@ struct FlightOptions {
   double exposure_min = 0.75, exposure_max = 1.25;
   int jpeg_min = 60, jpeg_max = 92;
   uint64_t seed = 1;
+  bool write_coords = true;                 // also coords/<id>.rcm (ground-truth correspondences)
   bool progress = true;
 
   void Check() const;
 };
 
 // Renders a flight over `half_size_m` x `half_size_m` around the area origin into <dir>/images and
-// writes <dir>/queries.csv with ground-truth poses. Resumable (existing images are kept).
+// writes <dir>/queries.csv with ground-truth poses, and (write_coords) each query's coordinate map
+// <dir>/coords/<id>.rcm of the flight's own world (coord_map.h). Resumable (existing files are kept;
+// a missing coordinate map is rendered again).
 std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_m, const std::string& dir,
                                      const FlightOptions& options);
 

@@ -1,1 +1,2 @@
 rim_add_test(NAME rim_db_test NO_TORCH SRCS db_test.cc LINK rim_db opencv_core opencv_imgcodecs)
+rim_add_test(NAME rim_correspondence_test NO_TORCH SRCS correspondence_test.cc LINK rim_db)
