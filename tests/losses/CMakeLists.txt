@@ -1,1 +1,2 @@
 rim_add_test(NAME losses_test SRCS metric_losses_test.cc LINK rim_losses)
+rim_add_test(NAME correspondence_loss_test SRCS correspondence_test.cc LINK rim_losses)
