@@ -8,3 +8,7 @@ endif()
 if(EXISTS "${PROJECT_SOURCE_DIR}/infer/nets/dedode.h")
   rim_add_test(NAME dedode_test SRCS dedode_test.cc rim_student_test.cc LINK rim_nets)
 endif()
+# The RIM model (shared backbone: global + dense + keypoints), keypoint frames.
+if(EXISTS "${PROJECT_SOURCE_DIR}/infer/nets/rim_model.h")
+  rim_add_test(NAME rim_model_test SRCS rim_model_test.cc LINK rim_nets)
+endif()
