@@ -1,0 +1,114 @@
+#include "infer/export/commands.h"
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+#include <torch/torch.h>
+
+#include <memory>
+
+#include "data/core/check.h"
+#include "infer/export/exported_rim.h"
+
+namespace rim {
+namespace {
+
+struct ExportCommand {
+  std::string out;
+  std::string model;  // one-file RimModel checkpoint
+  nets::RimModelSources sources;
+  std::string save_model;
+  int size = 0;
+  bool no_dense = false;
+  bool no_describe = false;
+  bool check = true;
+  deploy::ExportOptions options;
+};
+
+double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
+  if (!a.defined() || !b.defined()) return 0;
+  return (a - b).abs().max().item<double>();
+}
+
+void RunExport(ExportCommand& c, const GlobalOptions& global) {
+  RIM_CHECK(global.device == "cpu")
+      << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
+      << global.device;
+  if (c.size > 0) c.options.height = c.options.width = c.size;
+  c.options.dense = !c.no_dense;
+  c.options.describe = !c.no_describe;
+  nets::RimModel model{nullptr};
+  if (!c.model.empty()) {
+    RIM_CHECK(c.sources.retriever.empty() && c.sources.student.empty() &&
+              c.sources.detector.empty())
+        << "give either --model (one RimModel file) or the parts (--retriever/--student/"
+           "--detector), not both";
+    model = nets::LoadRimModel(c.model);
+  } else {
+    model = nets::BuildRimModel(c.sources);
+  }
+  if (!c.save_model.empty()) {
+    nets::SaveRimModel(model, c.save_model);
+    spdlog::info("RIM model checkpoint -> {}", c.save_model);
+  }
+  deploy::ExportInfo info = deploy::ExportRimModel(model, c.options, c.out);
+  spdlog::info("exported {}x{} batch {} ({} keypoints; outputs {}) -> {}", info.height, info.width,
+               info.batch, info.num_keypoints, fmt::join(info.outputs, ", "), c.out);
+  if (!c.check) return;
+  deploy::ExportedRimModel exported(c.out);
+  torch::manual_seed(1);
+  const at::Tensor x = torch::randn({info.batch, 3, info.height, info.width});
+  c10::InferenceMode guard;
+  nets::RimOutput a = model->forward(x, info.num_keypoints, c.options.describe);
+  nets::RimOutput b = exported.forward(x);
+  spdlog::info(
+      "check on a random input: max |archive - modules| global {:.3g}, dense {:.3g}, keypoints "
+      "{:.3g}, scores {:.3g}, descriptors {:.3g}",
+      MaxAbsDiff(a.global, b.global), c.options.dense ? MaxAbsDiff(a.dense, b.dense) : 0.0,
+      MaxAbsDiff(a.keypoints, b.keypoints), MaxAbsDiff(a.scores, b.scores),
+      MaxAbsDiff(a.descriptors, b.descriptors));
+}
+
+}  // namespace
+
+void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
+  auto c = std::make_shared<ExportCommand>();
+  auto* cmd = app.add_subcommand(
+      "export",
+      "frozen TorchScript archive of the RIM model (image -> global descriptor, dense map, "
+      "keypoints, scores, descriptors at the keypoints)");
+  cmd->footer(
+      "The archive's input is a (batch, 3, H, W) float32 RGB tensor normalised with the mean/std "
+      "stored in it; its size is fixed at export. Metadata: extra/rim.json (and the string "
+      "attribute rim_metadata).\n"
+      "C++: rim::deploy::ExportedRimModel(path).forward(x), or torch::jit::load(path).\n"
+      "Python (untested here): extra = {'rim.json': ''}; m = torch.jit.load('rim.pt', "
+      "_extra_files=extra); info = json.loads(extra['rim.json']); outs = dict(zip(info['outputs'], "
+      "m(x)))");
+  cmd->add_option("--out", c->out, "output archive (.pt)")->required();
+  cmd->add_option("--model", c->model, "one-file RimModel checkpoint (rim export --save-model)");
+  cmd->add_option("--retriever", c->sources.retriever,
+                  "retriever weights: dino_salad.ckpt or our safetensors (empty: random)");
+  cmd->add_option("--student", c->sources.student, "RIM student decoder weights (empty: random)");
+  cmd->add_option("--detector", c->sources.detector,
+                  "detector weights: dedode_detector_L.pth or safetensors (empty: random)");
+  cmd->add_option("--preset", c->sources.preset, "shapes of the parts without weights: paper, tiny")
+      ->capture_default_str();
+  cmd->add_option("--seed", c->sources.seed, "seed of random weights");
+  cmd->add_option("--save-model", c->save_model, "also write the assembled RimModel safetensors");
+  cmd->add_option("--size", c->size, "square export size (multiple of 14; default 322)");
+  cmd->add_option("--height", c->options.height, "export height")->capture_default_str();
+  cmd->add_option("--width", c->options.width, "export width")->capture_default_str();
+  cmd->add_option("--batch", c->options.batch, "images per call")->capture_default_str();
+  cmd->add_option("--num-keypoints", c->options.num_keypoints,
+                  "detector top-k (0: global + dense only)")
+      ->capture_default_str();
+  cmd->add_flag("--no-dense", c->no_dense, "leave the dense map out of the outputs");
+  cmd->add_flag("--no-describe", c->no_describe, "leave descriptors at keypoints out");
+  cmd->add_flag("--check,!--no-check", c->check,
+                "reload the archive and compare it with the C++ modules on a random input")
+      ->capture_default_str();
+  cmd->callback([c, &global] { RunExport(*c, global); });
+}
+
+}  // namespace rim

@@ -1,0 +1,89 @@
+// The deployable RIM graph (Section 3.5 / issue 7): one frozen TorchScript archive, traced from our
+// C++ RimModel at a fixed input size, that maps an image batch to the global descriptor, the dense
+// descriptor map (optional), the keypoints, their scores and the descriptors at the keypoints.
+//
+// How it is built: a torch::jit::Module gets every parameter and buffer of the RimModel as an
+// attribute; RimModel::forward is traced with that module as `self`, so weight reads become
+// attribute reads; the traced graph becomes its `forward`; torch::jit::freeze then inlines the
+// weights as constants and folds what depends only on them (the positional embedding interpolated
+// to the export size, the BatchNorms into the convolutions). Shapes — batch, height, width and the
+// number of keypoints — are fixed at export; other sizes are refused by the loader.
+//
+// Inside the archive (a zip): the graph and its constants, plus extra/rim.json (ExportInfo: input
+// size, ImageNet mean/std, output names in order, model config, versions), also kept as the
+// string attribute `rim_metadata` of the module.
+//
+// Python (not tested here; Python torch is not installed on the build machine):
+//   import json, torch
+//   extra = {"rim.json": ""}
+//   m = torch.jit.load("rim.pt", _extra_files=extra)   # CPU archive
+//   info = json.loads(extra["rim.json"])              # or json.loads(m.rim_metadata)
+//   x = (rgb01 - torch.tensor(info["mean"]).view(1, 3, 1, 1)) / torch.tensor(info["std"]).view(1, 3, 1, 1)
+//   outputs = dict(zip(info["outputs"], m(x)))        # global, dense, keypoints, scores, descriptors
+#pragma once
+
+#include <array>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "infer/nets/rim_model.h"
+
+namespace rim::deploy {
+
+struct ExportOptions {
+  int height = 322;             // input height (multiple of 14), fixed in the graph
+  int width = 322;              // input width (multiple of 14)
+  int batch = 1;                // images per call, fixed in the graph
+  int64_t num_keypoints = 2000;  // detector top-k; 0 exports global + dense only
+  bool dense = true;            // also output the dense descriptor map (B, C, H, W)
+  bool describe = true;         // output descriptors at the keypoints (needs num_keypoints > 0)
+  bool optimize_numerics = true;  // torch::jit::freeze's folding (conv-BN, conv-add, ...)
+  void Check() const;
+};
+
+// What travels in the archive (extra/rim.json).
+struct ExportInfo {
+  std::string format = "rim_export";
+  int format_version = 1;
+  std::string rim_version;      // the project version that wrote it
+  std::string torch_version;    // LibTorch it was traced with
+  int height = 0, width = 0, batch = 0;
+  int64_t num_keypoints = 0;
+  std::array<float, 3> mean{}, std{};  // ImageNet statistics to normalise RGB in [0, 1] with
+  std::vector<std::string> outputs;    // the forward's tuple, in order
+  nlohmann::json model_config;         // RimModelConfig::ToJson()
+  std::string keypoints = "normalised (x, y) in [-1, 1], pixel centres at (i + 0.5)";
+
+  nlohmann::json ToJson() const;
+  static ExportInfo FromJson(const nlohmann::json& j);  // refuses other formats / versions
+};
+
+// Traces `model` (left unchanged, eval mode) at the options' size, freezes it and writes the
+// archive atomically. Returns the metadata written.
+ExportInfo ExportRimModel(nets::RimModel& model, const ExportOptions& options,
+                          const std::string& path);
+
+// The archive, loaded with torch::jit::load, behind the same output struct as nets::RimModel so
+// a localizer can run from either with the same results.
+class ExportedRimModel {
+ public:
+  // Throws rim::Error naming the file when it is missing, not a TorchScript archive, corrupt, or
+  // not a RIM export.
+  explicit ExportedRimModel(const std::string& path, const std::string& device = "cpu");
+  ~ExportedRimModel();
+  ExportedRimModel(ExportedRimModel&&) noexcept;
+  ExportedRimModel& operator=(ExportedRimModel&&) noexcept;
+
+  // images: (batch, 3, height, width) ImageNet-normalised, exactly the export size.
+  nets::RimOutput forward(const at::Tensor& images);
+  const ExportInfo& info() const { return info_; }
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+  ExportInfo info_;
+};
+
+}  // namespace rim::deploy
