@@ -1,0 +1,54 @@
+#include "infer/match/commands.h"
+
+#include <CLI/CLI.hpp>
+#include <spdlog/spdlog.h>
+
+#include <memory>
+
+#include "infer/match/pair_match.h"
+
+namespace rim {
+
+void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
+  auto o = std::make_shared<match::PairMatchOptions>();
+  auto size = std::make_shared<int>(0);
+  auto* cmd = app.add_subcommand(
+      "match", "match two images with DeDoDe B/G or the RIM student; CSV/JSON + side-by-side PNG");
+  cmd->add_option("--image-a", o->image_a, "first image")->required();
+  cmd->add_option("--image-b", o->image_b, "second image")->required();
+  cmd->add_option("--out", o->out, "output folder (matches.csv, matches.json, matches.png)")
+      ->required();
+  cmd->add_option("--local", o->local, "local features: dedode-b, dedode-g or rim")
+      ->capture_default_str();
+  cmd->add_option("--weights", o->weights,
+                  "dedode-b/g: dedode_descriptor_{B,G}.pth; rim: RimModel safetensors "
+                  "(rim export --save-model); empty: random weights (smoke runs)");
+  cmd->add_option("--detector", o->detector, "dedode-b/g: dedode_detector_L.pth");
+  cmd->add_option("--dinov2", o->dinov2, "dedode-g: dinov2_vitl14_pretrain.pth");
+  cmd->add_option("--preset", o->preset, "shapes of randomly initialised parts: paper, tiny")
+      ->capture_default_str();
+  cmd->add_option("--seed", o->seed, "seed of random weights");
+  cmd->add_option("--size", *size, "square network input side (default 518)");
+  cmd->add_option("--height", o->height, "network input height")->capture_default_str();
+  cmd->add_option("--width", o->width, "network input width")->capture_default_str();
+  cmd->add_option("--num-keypoints", o->num_keypoints, "keypoints per image")
+      ->capture_default_str();
+  cmd->add_option("--matcher", o->matcher, "dual-softmax or mnn")->capture_default_str();
+  cmd->add_option("--inv-temperature", o->dual_softmax.inv_temperature,
+                  "dual-softmax inverse temperature")
+      ->capture_default_str();
+  cmd->add_option("--threshold", o->dual_softmax.threshold, "dual-softmax threshold")
+      ->capture_default_str();
+  cmd->add_option("--max-draw", o->max_draw, "matches drawn (highest scores; 0: all)")
+      ->capture_default_str();
+  cmd->callback([o, size, &global] {
+    if (*size > 0) o->height = o->width = *size;
+    o->device = global.device;
+    match::PairMatchResult r = match::MatchImagePair(*o);
+    match::WritePairMatches(*o, r);
+    spdlog::info("{} keypoints / {} keypoints -> {} matches -> {}/matches.{{csv,json,png}}",
+                 r.keypoints_a.size(0), r.keypoints_b.size(0), r.pairs.size(0), o->out);
+  });
+}
+
+}  // namespace rim
