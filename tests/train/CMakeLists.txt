@@ -1,1 +1,2 @@
 rim_add_test(NAME train_test SRCS retriever_test.cc LINK rim_train opencv_core opencv_imgproc opencv_imgcodecs)
+rim_add_test(NAME teacher_test SRCS teacher_test.cc LINK rim_teacher opencv_core opencv_imgcodecs)
