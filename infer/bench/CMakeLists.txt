@@ -1,5 +1,6 @@
-# `rim bench`: speed and peak memory of the SALAD retriever (benchmarks, never timed tests).
+# `rim bench`: speed and peak memory of the SALAD retriever, and with --rim of the RIM model and
+# its parts vs SALAD + separate DeDoDe-G (benchmarks, never timed tests).
 rim_add_library(NAME rim_bench
-  SRCS bench.cc commands.cc
-  PUBLIC_LINK rim_nets rim_infer_core)
+  SRCS bench.cc rim_bench.cc commands.cc
+  PUBLIC_LINK rim_nets rim_match rim_infer_core)
 rim_add_commands(TARGET rim_bench HEADER infer/bench/commands.h FUNCTION rim::AddBenchCommands)
