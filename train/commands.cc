@@ -19,8 +19,10 @@
 #include "infer/bench/bench.h"
 #include "infer/core/device.h"
 #include "losses/metric_losses.h"
+#include "infer/nets/dedode_config.h"
 #include "infer/nets/encode.h"
 #include "mining/hard_negatives.h"
+#include "train/distill.h"
 #include "train/retriever.h"
 
 namespace rim {
@@ -33,6 +35,14 @@ struct TrainArgs {
   std::string config, weights, model = "", out, queries, positives, val_queries, val_db;
   std::string device;
   bool no_cache = false;
+};
+
+struct DistillArgs {
+  std::string teacher, teacher_dinov2, teacher_preset, student, student_preset;
+  std::vector<std::string> dbs, queries;
+  int neighbours = 2, ref_pairs = 16;
+  uint64_t init_seed = 0;
+  bool fp32_cache = false;
 };
 
 template <typename T>
@@ -51,7 +61,9 @@ void ApplyConfig(const std::string& path, train::TrainOptions& o) {
   static const std::set<std::string> known = {
       "lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule", "end_factor",
       "seed", "height", "width", "freeze", "freeze_blocks", "cache_tokens", "checkpoint_every",
-      "validate_every", "max_steps", "images_per_place", "lambda_d", "margin", "oversample"};
+      "validate_every", "max_steps", "images_per_place", "lambda_d", "margin", "oversample",
+      "lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight", "cache_half",
+      "val_batch", "val_stride", "val_agree_px", "val_ransac_px", "select_metric"};
   for (auto it = j.begin(); it != j.end(); ++it) {
     RIM_CHECK(known.count(it.key())) << path << ": unknown option '" << it.key() << "'";
   }
@@ -79,6 +91,19 @@ void ApplyConfig(const std::string& path, train::TrainOptions& o) {
     if (auto* s2 = dynamic_cast<train::Stage2Options*>(&o)) {
       FromJson(j, "margin", s2->margin);
       FromJson(j, "oversample", s2->oversample);
+    }
+    if (auto* d = dynamic_cast<train::DistillOptions*>(&o)) {
+      FromJson(j, "lambda_mse", d->loss.lambda_mse);
+      FromJson(j, "lambda_cos", d->loss.lambda_cos);
+      FromJson(j, "lambda_sgn", d->loss.lambda_sgn);
+      FromJson(j, "hard_fraction", d->loss.hard_fraction);
+      FromJson(j, "hard_weight", d->loss.hard_weight);
+      FromJson(j, "cache_half", d->cache_half);
+      FromJson(j, "val_batch", d->val_batch);
+      FromJson(j, "val_stride", d->val_stride);
+      FromJson(j, "val_agree_px", d->val_agree_px);
+      FromJson(j, "val_ransac_px", d->val_ransac_px);
+      FromJson(j, "select_metric", d->select_metric);
     }
   } catch (const nlohmann::json::exception& e) {
     RIM_FAIL() << path << ": wrong value type: " << e.what();
@@ -390,6 +415,87 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
       auto r = train::TrainStage2(model, t, MaybeValidation(*a), opt, &cache);
       PrintReport("stage2", r);
+    });
+  }
+
+  // ---- rim train distill ----
+  {
+    auto* c = train_cmd->add_subcommand("distill", "local-decoder distillation from DeDoDe-G (paper Eq. 7-9)");
+    auto a = std::make_shared<TrainArgs>();
+    auto overrides = std::make_shared<std::vector<Override>>();
+    auto d = std::make_shared<DistillArgs>();
+    c->add_option("--config", a->config, "JSON config (option names as keys)");
+    c->add_option("--retriever", a->weights, "adapted retriever: Stage-2 .safetensors or dino_salad.ckpt");
+    c->add_option("--model", a->model, "retriever preset when no --retriever is given (tiny, paper; random init)");
+    c->add_option("--teacher", d->teacher, "DeDoDe-G descriptor: dedode_descriptor_G.pth or our .safetensors");
+    c->add_option("--teacher-dinov2", d->teacher_dinov2, "the teacher's DINOv2: dinov2_vitl14_pretrain.pth");
+    c->add_option("--teacher-config", d->teacher_preset, "random-init teacher instead of files: tiny | paper");
+    c->add_option("--student", d->student, "start from this student checkpoint (.safetensors)");
+    c->add_option("--student-config", d->student_preset, "fresh student layout: paper | tiny (default: as the teacher)");
+    c->add_option("--db", d->dbs, "training reference database folder(s)")->required();
+    c->add_option("--queries", d->queries, "training query set(s) (queries.csv)");
+    c->add_option("--val-queries", a->val_queries, "validation queries.csv (UAV-reference pairs)");
+    c->add_option("--val-db", a->val_db, "validation reference database (default: the first --db)");
+    c->add_option("--val-neighbours", d->neighbours, "nearest reference views per validation query")->capture_default_str();
+    c->add_option("--val-ref-pairs", d->ref_pairs, "reference-reference validation pairs")->capture_default_str();
+    c->add_option("--out", a->out, "output folder (last.safetensors, student.safetensors, distill_log.jsonl)")->required();
+    c->add_option("--seed-init", d->init_seed, "seed of random initialisations")->capture_default_str();
+    AddOptionFlags(c, *overrides);
+    c->add_flag("--no-cache", a->no_cache, "recompute both ViTs every step (no token caches)");
+    c->add_flag("--fp32-cache", d->fp32_cache, "float32 token caches (default float16)");
+    c->callback([=, &global] {
+      train::DistillOptions opt;
+      ResolveOptions(opt, *a, global, *overrides);
+      if (d->fp32_cache) opt.cache_half = false;
+      const c10::Device device = ParseDevice(global.device);
+      RIM_CHECK(!d->teacher.empty() || !d->teacher_preset.empty())
+          << "rim train distill: give --teacher (and --teacher-dinov2) or --teacher-config tiny|paper";
+      RIM_CHECK(d->teacher.empty() || d->teacher_preset.empty()) << "--teacher and --teacher-config exclude each other";
+      train::DistillTeacher teacher = d->teacher.empty()
+                                          ? train::MakeDistillTeacher(d->teacher_preset, d->init_seed)
+                                          : train::LoadDistillTeacher(d->teacher, d->teacher_dinov2);
+      nets::VprModel retriever = ModelFrom(*a, device);
+      nets::RimStudent student{nullptr};
+      if (!d->student.empty()) {
+        student = nets::LoadRimStudent(d->student);
+      } else {
+        std::string preset = d->student_preset;
+        if (preset.empty()) preset = teacher.vit->config().embed_dim >= 768 ? "paper" : "tiny";
+        student = train::MakeDistillStudent(preset, retriever, teacher, d->init_seed);
+      }
+      auto images = train::DistillTrainingImages(d->dbs, d->queries);
+      std::vector<train::DistillPair> pairs;
+      if (!a->val_queries.empty() || !a->val_db.empty() || d->ref_pairs > 0) {
+        pairs = train::MakeValidationPairs(a->val_queries, a->val_db.empty() ? d->dbs.front() : a->val_db,
+                                           d->neighbours, d->ref_pairs);
+      }
+      auto r = train::TrainDistill(retriever, student, teacher, images, pairs, opt);
+      std::cout << "distill: " << r.steps << " steps"
+                << (r.resumed_from ? " (resumed at " + std::to_string(r.resumed_from) + ")" : "") << ", final loss "
+                << r.final_loss << ", " << r.images_per_second << " images/s (token caches "
+                << (opt.cache_tokens ? std::to_string(r.cache_seconds) + " s" : std::string("off")) << "), peak RSS "
+                << bench::PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
+      if (r.half_error.images > 0) {
+        std::cout << "  float16 caches (" << r.half_error.images << " images): token rel. error teacher "
+                  << r.half_error.teacher_token_rel << ", student " << r.half_error.student_token_rel
+                  << "; map cosine fp16 vs fp32 teacher mean " << r.half_error.teacher_map_cos_mean << " min "
+                  << r.half_error.teacher_map_cos_min << ", student mean " << r.half_error.student_map_cos_mean
+                  << " min " << r.half_error.student_map_cos_min << "\n";
+      }
+      if (!pairs.empty()) {
+        auto line = [](const char* what, const train::DistillMetrics& m) {
+          char buf[256];
+          std::snprintf(buf, sizeof(buf),
+                        "  %-8s cosine %.4f  agreement %.4f (exact %.4f)  inliers student %.1f / teacher %.1f  (MNN %.1f / %.1f, %lld pairs)\n",
+                        what, m.cosine, m.agreement, m.exact_agreement, m.student_inliers, m.teacher_inliers, m.student_matches,
+                        m.teacher_matches, static_cast<long long>(m.pairs));
+          std::cout << buf;
+        };
+        line("initial", r.initial);
+        line("final", r.final_metrics);
+        std::cout << "  best (step " << r.best_step << "): cosine " << r.best.cosine << ", agreement " << r.best.agreement << "\n";
+      }
+      if (!r.best_checkpoint.empty()) std::cout << "  student: " << r.best_checkpoint << " (last: " << r.last_checkpoint << ")\n";
     });
   }
 }

@@ -335,7 +335,20 @@ ValidationSet LoadValidationSet(const std::string& queries_csv, const std::strin
 
 // ---------------------------------------------------------------------------------------------
 TokenCache::TokenCache(nets::DinoV2Backbone backbone, int height, int width, c10::Device device, bool half)
-    : backbone_(std::move(backbone)), height_(height), width_(width), device_(device), half_(half) {}
+    : TokenCache(
+          [backbone](const at::Tensor& x) mutable {
+            const bool was_training = backbone->is_training();
+            backbone->eval();
+            nets::BackboneOutput out = backbone->forward(x);
+            if (was_training) backbone->train();
+            return out;
+          },
+          height, width, device, half) {}
+
+TokenCache::TokenCache(EncodeFn encode, int height, int width, c10::Device device, bool half)
+    : encode_(std::move(encode)), height_(height), width_(width), device_(device), half_(half) {
+  RIM_CHECK(static_cast<bool>(encode_)) << "token cache: empty encoder function";
+}
 
 void TokenCache::Add(const std::vector<std::string>& images, int batch, bool progress) {
   std::vector<std::string> todo;
@@ -345,8 +358,6 @@ void TokenCache::Add(const std::vector<std::string>& images, int batch, bool pro
   if (todo.empty()) return;
   const auto t0 = std::chrono::steady_clock::now();
   torch::NoGradGuard no_grad;
-  const bool was_training = backbone_->is_training();
-  backbone_->eval();
   ProgressBar bar("token cache", int64_t(todo.size()), progress);
   auto slice = [&](size_t b0) {
     return std::vector<std::string>(todo.begin() + long(b0), todo.begin() + long(std::min(todo.size(), b0 + size_t(batch))));
@@ -358,8 +369,10 @@ void TokenCache::Add(const std::vector<std::string>& images, int batch, bool pro
     if (b0 + size_t(batch) < todo.size()) {
       next = std::async(std::launch::async, LoadBatch, slice(b0 + size_t(batch)), height_, width_);
     }
-    nets::BackboneOutput out = backbone_->forward(x.to(device_));
-    at::Tensor f = out.features.to(torch::kCPU), t = out.token.to(torch::kCPU);
+    nets::BackboneOutput out = encode_(x.to(device_));
+    RIM_CHECK(out.features.defined()) << "token cache: the encoder returned no features";
+    at::Tensor f = out.features.to(torch::kCPU);
+    at::Tensor t = out.token.defined() ? out.token.to(torch::kCPU) : torch::zeros({f.size(0), 0});
     if (half_) f = f.to(torch::kHalf), t = t.to(torch::kHalf);
     for (size_t i = 0; i < names.size(); ++i) {
       index_[names[i]] = features_.size();
@@ -369,7 +382,6 @@ void TokenCache::Add(const std::vector<std::string>& images, int batch, bool pro
     bar.Update(int64_t(names.size()));
   }
   bar.Finish();
-  if (was_training) backbone_->train();
   seconds_ += Seconds(t0);
 }
 

@@ -13,6 +13,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <functional>
 #include <map>
 #include <memory>
 #include <string>
@@ -50,10 +51,16 @@ std::vector<Place> LoadPlaces(const std::string& queries_csv, const std::string&
 
 // Backbone outputs per image, computed once (float16 on the CPU by default) and kept in memory;
 // optionally persisted to a safetensors file so later commands (Stage 2, mining) reuse them.
+// Any frozen encoder can fill it (the distillation caches the teacher's DINOv2-L tokens too).
 class TokenCache {
  public:
+  // Maps a normalised image batch (B, 3, H, W) on the cache's device to its outputs; called under
+  // NoGrad. `features` is required, `token` may be undefined.
+  using EncodeFn = std::function<nets::BackboneOutput(const at::Tensor& images)>;
+  // The retriever's backbone, run in eval mode.
   TokenCache(nets::DinoV2Backbone backbone, int height, int width, c10::Device device,
              bool half = true);
+  TokenCache(EncodeFn encode, int height, int width, c10::Device device, bool half = true);
   // Encodes the images not cached yet, `batch` at a time, with a progress bar; image loading of
   // the next batch overlaps the forward of the current one.
   void Add(const std::vector<std::string>& images, int batch = 8, bool progress = true);
@@ -67,7 +74,7 @@ class TokenCache {
   double seconds_encoding() const { return seconds_; }
 
  private:
-  nets::DinoV2Backbone backbone_;
+  EncodeFn encode_;
   int height_, width_;
   c10::Device device_;
   bool half_;
