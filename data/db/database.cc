@@ -276,7 +276,7 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
   return static_cast<int64_t>(all.size());
 }
 
-ReferenceDb ReferenceDb::Open(const std::string& dir) {
+ReferenceDb ReferenceDb::Open(const std::string& dir, bool require_coordinates) {
   ReferenceDb db;
   db.dir_ = dir;
   db.area_ = ReadAreaJson(dir + "/area.json");
@@ -285,7 +285,7 @@ ReferenceDb ReferenceDb::Open(const std::string& dir) {
     const ViewRow& v = db.views_[i];
     RIM_CHECK(fs::exists(db.Path(v.image))) << "'" << dir << "/views.csv' row " << i + 2 << " (id " << v.id
                                              << "): image '" << v.image << "' is missing";
-    RIM_CHECK(fs::exists(db.Path(v.coords))) << "'" << dir << "/views.csv' row " << i + 2 << " (id " << v.id
+    RIM_CHECK(!require_coordinates || fs::exists(db.Path(v.coords))) << "'" << dir << "/views.csv' row " << i + 2 << " (id " << v.id
                                               << "): coordinate map '" << v.coords << "' is missing";
   }
   return db;

@@ -79,7 +79,10 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
 // A database opened for reading: the manifest and area, with per-view files loaded on demand.
 class ReferenceDb {
  public:
-  static ReferenceDb Open(const std::string& dir);
+  // Checks that every view's image and coordinate map exist; with require_coordinates = false a
+  // missing coordinate map is left to LoadCoordinates (which throws naming it), so a localizer can
+  // report it per query instead of refusing the whole database.
+  static ReferenceDb Open(const std::string& dir, bool require_coordinates = true);
   const EnuFrame& area() const { return area_; }
   const std::vector<ViewRow>& views() const { return views_; }
   std::string Path(const std::string& relative) const { return dir_ + "/" + relative; }

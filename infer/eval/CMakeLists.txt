@@ -1,3 +1,4 @@
 rim_add_library(NAME rim_eval
-  SRCS recall.cc
-  PUBLIC_LINK rim_infer_core Eigen3::Eigen)
+  SRCS recall.cc localization.cc plots.cc
+  PUBLIC_LINK rim_infer_core Eigen3::Eigen nlohmann_json::nlohmann_json
+  PRIVATE_LINK opencv_core opencv_imgproc opencv_imgcodecs)

@@ -1,0 +1,200 @@
+#include "infer/localize/commands.h"
+
+#include <CLI/CLI.hpp>
+#include <spdlog/spdlog.h>
+
+#include <cstdio>
+#include <memory>
+#include <filesystem>
+#include <sstream>
+
+#include "data/core/check.h"
+#include "infer/localize/build_index.h"
+#include "infer/localize/run.h"
+
+namespace rim {
+namespace {
+
+struct Shared {
+  localize::BackendOptions backend;
+  std::string db;
+  std::string index;
+};
+
+void AddBackendOptions(CLI::App* c, Shared& s) {
+  auto& b = s.backend;
+  c->add_option("--db", s.db, "reference database folder (views.csv, area.json, images, coords)")->required();
+  c->add_option("--backend", b.kind, "local features: sift | separate | rim")->capture_default_str();
+  c->add_option("--index", s.index, "index folder (default <db>/index-<backend>)");
+  c->add_option("--retriever", b.retriever, "SALAD weights (dino_salad.ckpt or ours) for sift/separate");
+  c->add_option("--retriever-model", b.retriever_model, "retriever preset without weights (random init: smoke runs)");
+  c->add_option("--detector", b.detector, "separate: DeDoDe detector weights (dedode_detector_L.pth)");
+  c->add_option("--descriptor", b.descriptor, "separate: DeDoDe descriptor weights (dedode_descriptor_G.pth)");
+  c->add_option("--dinov2", b.dinov2, "separate: ViT-L/14 weights for descriptor G");
+  c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint");
+  c->add_option("--rim-preset", b.rim_preset, "rim: preset for random init without a checkpoint")->capture_default_str();
+  c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
+  c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
+  c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")->capture_default_str();
+  c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
+}
+
+void Finalize(Shared& s, const GlobalOptions& g) {
+  s.backend.width = s.backend.height;
+  s.backend.device = g.device;
+  if (s.index.empty()) s.index = localize::DefaultIndexDir(s.db, s.backend.kind);
+}
+
+struct LocalizeCli {
+  Shared shared;
+  localize::LocalizeOptions loc;
+  localize::RunOptions run;
+  std::string report;
+};
+
+void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
+  AddBackendOptions(c, o.shared);
+  c->add_option("--queries", o.run.queries_dir, "query folder with queries.csv")->required();
+  c->add_option("--k", o.loc.top_k, "candidates retrieved and re-ranked (Top-K)")->capture_default_str();
+  c->add_option("--limit", o.run.limit, "first N queries only");
+  c->add_option("--min-inliers", o.loc.min_verified_inliers, "fundamental inliers the Top-1 needs")->capture_default_str();
+  c->add_option("--occlusion", o.loc.occlusion_fraction, "central occlusion: fraction of the image area")->capture_default_str();
+  c->add_option("--rgb-noise", o.loc.rgb_noise_sigma, "Gaussian RGB noise sigma (8-bit units)")->capture_default_str();
+  c->add_option("--coord-noise", o.loc.coord_noise_px, "Gaussian noise of the query 2D coordinates at PnP (px)")->capture_default_str();
+  c->add_option("--wrong-pairs", o.loc.wrong_pair_fraction, "fraction of 2D-3D pairs deliberately permuted")->capture_default_str();
+  c->add_option("--perturb-seed", o.loc.seed, "seed of the perturbations")->capture_default_str();
+}
+
+struct Session {
+  std::unique_ptr<localize::FeatureBackend> backend;
+  ReferenceDb db;
+  std::unique_ptr<retrieval::DatabaseIndex> index;
+};
+
+Session Open(const Shared& s) {
+  Session ses;
+  ses.backend = localize::MakeBackend(s.backend);
+  ses.db = ReferenceDb::Open(s.db, /*require_coordinates=*/false);
+  ses.index = std::make_unique<retrieval::DatabaseIndex>(retrieval::DatabaseIndex::Open(s.index, ses.backend->Identity()));
+  return ses;
+}
+
+std::vector<int> ParseInts(const std::string& list) {
+  std::vector<int> v;
+  std::stringstream ss(list);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    RIM_CHECK(!item.empty()) << "bad integer list '" << list << "'";
+    v.push_back(std::stoi(item));
+  }
+  return v;
+}
+
+}  // namespace
+
+void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
+  {
+    auto s = std::make_shared<Shared>();
+    auto io = std::make_shared<localize::IndexOptions>();
+    auto* c = app.add_subcommand("index", "cache every reference view's global descriptor, keypoints and local descriptors");
+    AddBackendOptions(c, *s);
+    c->add_option("--part-size", io->part_size, "views per part file (unit of resumption)")->capture_default_str();
+    c->add_flag("--half", io->half_descriptors, "store local descriptors as float16");
+    c->add_flag("--overwrite", io->overwrite, "replace an index built by another model");
+    c->callback([s, io, &global] {
+      Finalize(*s, global);
+      io->out = s->index;
+      io->progress = !global.quiet;
+      auto backend = localize::MakeBackend(s->backend);
+      const ReferenceDb db = ReferenceDb::Open(s->db);
+      const localize::IndexReport r = localize::BuildIndex(db, *backend, *io);
+      spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s", r.dir, r.views,
+                   r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
+    });
+  }
+  {
+    auto o = std::make_shared<LocalizeCli>();
+    auto* c = app.add_subcommand("localize", "6-DoF poses of a query set: retrieval, re-ranking, PnP (JSON lines)");
+    AddLocalizeOptions(c, *o);
+    c->add_option("--out", o->run.out, "results, one JSON line per query")->required();
+    c->add_option("--report", o->report, "with ground truth: write the evaluation report into this folder");
+    c->callback([o, &global] {
+      Finalize(o->shared, global);
+      o->run.progress = !global.quiet;
+      Session ses = Open(o->shared);
+      localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
+      const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
+      const auto results = localize::RunQueries(loc, queries, o->run);
+      int ok = 0;
+      std::vector<eval::PoseRecord> records;
+      for (const auto& r : results) {
+        ok += r.ok;
+        if (r.ground_truth) records.push_back(localize::ToPoseRecord(r, ses.db));
+      }
+      spdlog::info("localized {} / {} queries -> {}", ok, results.size(), o->run.out);
+      if (!records.empty() && records.size() == results.size()) {
+        eval::EvalReport rep;
+        rep.title = o->shared.backend.kind;
+        rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
+        spdlog::info("PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
+                     100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"), rep.metrics.median_3d_m);
+        if (!o->report.empty()) {
+          eval::WriteReport({rep}, o->report);
+          spdlog::info("report -> {}/report.md", o->report);
+        }
+      }
+    });
+  }
+  {
+    auto o = std::make_shared<LocalizeCli>();
+    auto ks = std::make_shared<std::string>("5,10,20");
+    auto warmup = std::make_shared<int>(3);
+    auto lat_queries = std::make_shared<int>(20);
+    auto backends = std::make_shared<std::string>();
+    auto* c = app.add_subcommand("eval", "paper metrics (recall before/after re-ranking, PnP, joint t/R) and latency per K");
+    AddLocalizeOptions(c, *o);
+    c->add_option("--report", o->report, "output folder: report.json, report.md, recall/latency/error_cdf PNGs")->required();
+    c->add_option("--out", o->run.out, "also write the per-query results (JSON lines; <report>/<backend>.jsonl by default)");
+    c->add_option("--latency-k", *ks, "K values of the latency runs")->capture_default_str();
+    c->add_option("--warmup", *warmup, "untimed queries before each latency run")->capture_default_str();
+    c->add_option("--latency-queries", *lat_queries, "timed queries per K (one at a time)")->capture_default_str();
+    c->add_option("--compare", *backends, "several backends side by side, e.g. sift,separate (each with its default index)");
+    c->callback([o, ks, warmup, lat_queries, backends, &global] {
+      Finalize(o->shared, global);
+      o->run.progress = !global.quiet;
+      std::vector<std::string> kinds;
+      if (backends->empty()) {
+        kinds.push_back(o->shared.backend.kind);
+      } else {
+        std::stringstream ss(*backends);
+        for (std::string k; std::getline(ss, k, ',');) kinds.push_back(k);
+      }
+      const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
+      for (const auto& q : queries) RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
+      std::vector<eval::EvalReport> reports;
+      for (const auto& kind : kinds) {
+        Shared s = o->shared;
+        s.backend.kind = kind;
+        if (kinds.size() > 1 || s.index.empty()) s.index = localize::DefaultIndexDir(s.db, kind);
+        Session ses = Open(s);
+        localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
+        localize::RunOptions run = o->run;
+        if (run.out.empty() || kinds.size() > 1) run.out = o->report + "/" + kind + ".jsonl";
+        std::filesystem::create_directories(o->report);
+        const auto results = localize::RunQueries(loc, queries, run);
+        std::vector<eval::PoseRecord> records;
+        for (const auto& r : results) records.push_back(localize::ToPoseRecord(r, ses.db));
+        eval::EvalReport rep;
+        rep.title = kind;
+        rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
+        rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, ParseInts(*ks), *warmup,
+                                               *lat_queries, o->run.progress);
+        reports.push_back(rep);
+      }
+      eval::WriteReport(reports, o->report);
+      std::printf("%s", eval::ReportMarkdown(reports).c_str());
+    });
+  }
+}
+
+}  // namespace rim

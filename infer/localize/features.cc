@@ -1,0 +1,261 @@
+#include "infer/localize/features.h"
+
+#include <torch/torch.h>
+
+#include <opencv2/core.hpp>
+#include <opencv2/features2d.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <nlohmann/json.hpp>
+
+#include "data/core/check.h"
+#include "infer/core/device.h"
+#include "infer/core/image.h"
+#include "infer/nets/dedode.h"
+#include "infer/nets/dinov2.h"
+#include "infer/nets/encode.h"
+#include "infer/nets/vpr_model.h"
+#include "infer/weights/load.h"
+#include "infer/weights/state_dict.h"
+
+namespace rim::localize {
+
+void BackendOptions::Check() const {
+  RIM_CHECK(kind == "sift" || kind == "separate" || kind == "rim")
+      << "unknown local-feature backend '" << kind << "' (sift, separate or rim)";
+  RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
+      << "network input " << width << "x" << height << " must be positive multiples of 14";
+  RIM_CHECK(num_keypoints > 0) << "num_keypoints must be positive, got " << num_keypoints;
+  RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1) << "sift ratio must be in (0, 1], got " << sift_ratio;
+  RIM_CHECK(sift_max_side >= 64) << "sift_max_side must be at least 64, got " << sift_max_side;
+  dual_softmax.Check();
+}
+
+at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int height) {
+  RIM_CHECK(normalized.dim() == 2 && normalized.size(1) == 2) << "keypoints must be (N, 2), got " << normalized.sizes();
+  at::Tensor scale = torch::tensor({width * 0.5f, height * 0.5f}, normalized.options());
+  return (normalized + 1) * scale;
+}
+
+at::Tensor ThumbnailDescriptor(const at::Tensor& rgb) {
+  RIM_CHECK(rgb.dim() == 3 && rgb.size(0) == 3) << "thumbnail: needs a (3, H, W) image, got " << rgb.sizes();
+  at::Tensor grey = rgb.to(torch::kCPU, torch::kFloat).mean(0, true).unsqueeze(0);
+  at::Tensor small = torch::adaptive_avg_pool2d(grey, {16, 16}).reshape({-1});
+  small = small - small.mean();
+  return small / small.norm().clamp_min(1e-12);
+}
+
+MatchPairs RatioMutualMatch(const at::Tensor& a_in, const at::Tensor& b_in, double ratio, bool mutual) {
+  MatchPairs pairs;
+  if (a_in.size(0) == 0 || b_in.size(0) == 0) return pairs;
+  torch::NoGradGuard ng;
+  const at::Tensor a = a_in.to(torch::kFloat), b = b_in.to(a.device(), torch::kFloat);
+  at::Tensor d2 = (a.pow(2).sum(1, true) + b.pow(2).sum(1).unsqueeze(0) - 2 * a.matmul(b.t())).clamp_min(0);
+  const int64_t k = std::min<int64_t>(2, b.size(0));
+  auto [best, idx] = d2.topk(k, 1, /*largest=*/false);
+  at::Tensor col_best = std::get<1>(d2.min(0));
+  best = best.cpu();
+  idx = idx.cpu();
+  col_best = col_best.cpu();
+  auto bs = best.accessor<float, 2>();
+  auto is = idx.accessor<int64_t, 2>();
+  auto cs = col_best.accessor<int64_t, 1>();
+  for (int64_t i = 0; i < a.size(0); ++i) {
+    const int64_t j = is[i][0];
+    if (mutual && cs[j] != i) continue;
+    if (k == 2 && ratio < 1 && !(std::sqrt(bs[i][0]) < ratio * std::sqrt(bs[i][1]))) continue;
+    pairs.emplace_back(static_cast<int>(i), static_cast<int>(j));
+  }
+  return pairs;
+}
+
+MatchPairs DualSoftmaxPairs(const ImageFeatures& q, const retrieval::ViewFeatures& r,
+                            const match::DualSoftmaxOptions& o) {
+  MatchPairs pairs;
+  if (q.descriptors.size(0) == 0 || r.descriptors.size(0) == 0) return pairs;
+  const match::Matches m = match::DualSoftmaxMatch(q.descriptors.to(torch::kFloat),
+                                                   r.descriptors.to(q.descriptors.device(), torch::kFloat), o);
+  if (m.size() == 0) return pairs;
+  const at::Tensor idx = m.indices.cpu();
+  auto a = idx.accessor<int64_t, 2>();
+  for (int64_t k = 0; k < idx.size(0); ++k) pairs.emplace_back(static_cast<int>(a[k][1]), static_cast<int>(a[k][2]));
+  return pairs;
+}
+
+namespace {
+
+at::Tensor NetInput(const at::Tensor& rgb, int height, int width, const torch::Device& device) {
+  return NormalizeImageNet(ResizeImage(rgb, height, width)).unsqueeze(0).to(device);
+}
+
+// Global descriptor source shared by the sift and separate backends.
+class GlobalBranch {
+ public:
+  explicit GlobalBranch(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)) {
+    if (!o.retriever.empty() || !o.retriever_model.empty()) {
+      model_ = nets::BuildVprModel(o.retriever, o.retriever_model, o.seed);
+      model_->to(device_);
+      const weights::TensorMap state = weights::StateDict(*model_);
+      fingerprint_ = retrieval::FingerprintTensors(state.items(), model_->config().ToJson().dump());
+    }
+  }
+  bool has_model() const { return !model_.is_empty(); }
+  at::Tensor Encode(const at::Tensor& rgb) {
+    if (!has_model()) return ThumbnailDescriptor(rgb);
+    torch::NoGradGuard ng;
+    return model_->forward(NetInput(rgb, options_.height, options_.width, device_))[0].to(torch::kCPU, torch::kFloat);
+  }
+  std::string Describe() const { return has_model() ? "salad:" + fingerprint_ : "thumbnail16"; }
+
+ private:
+  BackendOptions options_;
+  torch::Device device_;
+  nets::VprModel model_{nullptr};
+  std::string fingerprint_;
+};
+
+class SiftBackend : public FeatureBackend {
+ public:
+  explicit SiftBackend(const BackendOptions& o) : options_(o), global_(o) {
+    sift_ = cv::SIFT::create(o.num_keypoints);
+  }
+  retrieval::IndexIdentity Identity() const override {
+    nlohmann::json c = {{"kind", "sift"}, {"num_keypoints", options_.num_keypoints},
+                        {"max_side", options_.sift_max_side}, {"global", global_.Describe()},
+                        {"input", {options_.width, options_.height}}};
+    return {"sift", retrieval::Fingerprint(c.dump()), c.dump()};
+  }
+  ImageFeatures Extract(const at::Tensor& rgb) override {
+    ImageFeatures f;
+    f.height = static_cast<int>(rgb.size(1));
+    f.width = static_cast<int>(rgb.size(2));
+    f.global = global_.Encode(rgb);
+    at::Tensor grey = (rgb.to(torch::kCPU, torch::kFloat).mean(0) * 255.0).round().clamp(0, 255).to(torch::kByte).contiguous();
+    cv::Mat img(f.height, f.width, CV_8UC1, grey.data_ptr<uint8_t>());
+    double scale = 1.0;
+    cv::Mat work = img;
+    const int side = std::max(f.width, f.height);
+    if (side > options_.sift_max_side) {
+      scale = double(options_.sift_max_side) / side;
+      cv::resize(img, work, cv::Size(), scale, scale, cv::INTER_AREA);
+    }
+    std::vector<cv::KeyPoint> kps;
+    cv::Mat desc;
+    sift_->detectAndCompute(work, cv::noArray(), kps, desc);
+    const int64_t n = static_cast<int64_t>(kps.size());
+    f.keypoints = torch::empty({n, 2}, torch::kFloat);
+    f.scores = torch::empty({n}, torch::kFloat);
+    auto k = f.keypoints.accessor<float, 2>();
+    auto s = f.scores.accessor<float, 1>();
+    for (int64_t i = 0; i < n; ++i) {
+      // OpenCV puts pixel centres at integers; ours are at i + 0.5 (then undo the downscale).
+      k[i][0] = static_cast<float>((kps[i].pt.x + 0.5) / scale);
+      k[i][1] = static_cast<float>((kps[i].pt.y + 0.5) / scale);
+      s[i] = kps[i].response;
+    }
+    f.descriptors = n > 0 ? torch::from_blob(desc.ptr<float>(), {n, 128}, torch::kFloat).clone()
+                          : torch::empty({0, 128}, torch::kFloat);
+    return f;
+  }
+  MatchPairs Match(const ImageFeatures& q, const retrieval::ViewFeatures& r) override {
+    return RatioMutualMatch(q.descriptors, r.descriptors, options_.sift_ratio, options_.sift_mutual);
+  }
+
+ private:
+  BackendOptions options_;
+  GlobalBranch global_;
+  cv::Ptr<cv::SIFT> sift_;
+};
+
+class SeparateBackend : public FeatureBackend {
+ public:
+  explicit SeparateBackend(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)), global_(o) {
+    RIM_CHECK(global_.has_model()) << "backend 'separate' needs a SALAD retriever (--retriever or --retriever-model)";
+    torch::manual_seed(o.seed);
+    nets::DedodeDetectorOptions det;
+    if (o.detector.empty()) {  // tiny random detector (tests, smoke runs)
+      det.vgg_depth = 11;
+      det.stages = nets::DedodeDetectorBStages();
+    }
+    detector_ = nets::DedodeDetector(det);
+    if (!o.detector.empty()) Load(*detector_, o.detector);
+    nets::DedodeDescriptorOptions desc = nets::DedodeDescriptorBOptions();
+    if (!o.descriptor.empty()) {
+      const weights::TensorMap state = weights::ExtractStateDict(weights::ReadTensorFile(o.descriptor).tensors);
+      bool g = false;
+      for (const auto& name : state.Names()) g = g || name.rfind("encoder.vgg.", 0) == 0;
+      if (g) {
+        desc = nets::DedodeDescriptorGOptions(1024);
+      }
+    } else {
+      desc.vgg_depth = 11;
+    }
+    descriptor_ = nets::DedodeDescriptor(desc);
+    if (!o.descriptor.empty()) Load(*descriptor_, o.descriptor);
+    if (desc.with_dinov2) {
+      nets::DinoVisionTransformer vit(nets::DinoV2Config::ViTL14());
+      if (!o.dinov2.empty()) Load(*vit, o.dinov2);
+      vit->eval();
+      vit->to(device_);
+      nets::AttachDinov2(descriptor_, vit);
+    }
+    detector_->eval();
+    descriptor_->eval();
+    detector_->to(device_);
+    descriptor_->to(device_);
+    const weights::TensorMap ds = weights::StateDict(*detector_), es = weights::StateDict(*descriptor_);
+    auto items = ds.items();
+    items.insert(items.end(), es.items().begin(), es.items().end());
+    fingerprint_ = retrieval::FingerprintTensors(items, global_.Describe() + "|" + o.dinov2);
+  }
+  retrieval::IndexIdentity Identity() const override {
+    nlohmann::json c = {{"kind", "separate"}, {"num_keypoints", options_.num_keypoints},
+                        {"global", global_.Describe()}, {"input", {options_.width, options_.height}},
+                        {"detector", options_.detector}, {"descriptor", options_.descriptor}};
+    return {"separate", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
+  }
+  ImageFeatures Extract(const at::Tensor& rgb) override {
+    torch::NoGradGuard ng;
+    ImageFeatures f;
+    f.height = static_cast<int>(rgb.size(1));
+    f.width = static_cast<int>(rgb.size(2));
+    f.global = global_.Encode(rgb);
+    const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_);
+    const nets::Detections d = detector_->Detect(x, options_.num_keypoints);
+    f.descriptors = descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
+    f.keypoints = NormalizedToPixels(d.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height).contiguous();
+    f.scores = d.confidence[0].to(torch::kCPU, torch::kFloat).contiguous();
+    return f;
+  }
+  MatchPairs Match(const ImageFeatures& q, const retrieval::ViewFeatures& r) override {
+    return DualSoftmaxPairs(q, r, options_.dual_softmax);
+  }
+
+ private:
+  static void Load(torch::nn::Module& m, const std::string& path) {
+    try {
+      weights::LoadStateDict(m, weights::ExtractStateDict(weights::ReadTensorFile(path).tensors));
+    } catch (const Error& e) {
+      RIM_FAIL() << "cannot load " << path << ": " << e.what();
+    }
+  }
+  BackendOptions options_;
+  torch::Device device_;
+  GlobalBranch global_;
+  nets::DedodeDetector detector_{nullptr};
+  nets::DedodeDescriptor descriptor_{nullptr};
+  std::string fingerprint_;
+};
+
+}  // namespace
+
+std::unique_ptr<FeatureBackend> MakeRimBackend(const BackendOptions& options);  // rim_backend.cc
+
+std::unique_ptr<FeatureBackend> MakeBackend(const BackendOptions& options) {
+  options.Check();
+  if (options.kind == "sift") return std::make_unique<SiftBackend>(options);
+  if (options.kind == "separate") return std::make_unique<SeparateBackend>(options);
+  return MakeRimBackend(options);
+}
+
+}  // namespace rim::localize

@@ -1,0 +1,95 @@
+// Local + global features of one image behind one interface, so the localizer (localizer.h) runs
+// the same pipeline over every backend (the side-by-side comparison of Section 4.4):
+//
+//   "sift"      OpenCV SIFT keypoints/descriptors, matched by mutual nearest neighbours with
+//               Lowe's ratio test; the global descriptor is SALAD's when a retriever is given
+//               (--retriever / --retriever-model), else a classical thumbnail descriptor
+//               (a 16 x 16 grey image, zero-mean, L2-normalised; for worlds with no trained net).
+//   "separate"  the SALAD retriever (its own DINOv2 forward) plus a separate DeDoDe detector and
+//               descriptor (DeDoDe-G runs its own DINOv2-L), dual-softmax matching (normalise,
+//               inverse temperature 20, threshold 0.01): the two-backbone baseline.
+//   "rim"       one shared forward of nets::RimModel gives global descriptor, dense descriptor map
+//               and keypoints (Eq. (1) of the RIM paper); dual-softmax matching.
+//
+// Keypoints leave a backend in the image coordinates of the ORIGINAL input image (pixel centres
+// at i + 0.5, data/geo/camera.h), whatever size the network ran at; NormalizedToPixels is the one
+// place where the nets' [-1, 1] coordinates become pixels.
+#pragma once
+
+#include <ATen/core/Tensor.h>
+
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "infer/match/matchers.h"
+#include "infer/retrieval/index.h"
+
+namespace rim::localize {
+
+struct ImageFeatures {
+  at::Tensor global;       // (D,) float32, L2-normalised
+  at::Tensor keypoints;    // (N, 2) float32 image coordinates of the input image
+  at::Tensor scores;       // (N,) float32
+  at::Tensor descriptors;  // (N, C)
+  int width = 0, height = 0;  // the input image's size
+};
+
+// Index pairs (query keypoint, reference keypoint).
+using MatchPairs = std::vector<std::pair<int, int>>;
+
+struct BackendOptions {
+  std::string kind = "sift";          // "sift", "separate" or "rim"
+  // Global branch (sift, separate): dino_salad.ckpt / our safetensors; or a random-init preset.
+  std::string retriever;              // weights path
+  std::string retriever_model;        // preset ("tiny", "paper", ...) when no weights
+  // separate: DeDoDe detector and descriptor weights (dedode_detector_L.pth, dedode_descriptor_G.pth);
+  // empty paths give the tiny random-init presets (tests, smoke runs).
+  std::string detector;
+  std::string descriptor;
+  std::string dinov2;                 // G's ViT weights (dinov2_vitl14_pretrain.pth); empty: tiny random
+  // rim: our RimModel checkpoint (nets::SaveRimModel), or a preset for random init.
+  std::string rim_model;
+  std::string rim_preset = "tiny";
+  int height = 322, width = 322;      // network input size (multiple of 14)
+  int num_keypoints = 2000;           // keypoints per image (every backend)
+  // sift
+  double sift_ratio = 0.8;            // Lowe's ratio test (second/first distance); 1 disables
+  bool sift_mutual = true;            // keep only mutual nearest neighbours
+  int sift_max_side = 1024;           // images larger than this are downscaled before SIFT
+  match::DualSoftmaxOptions dual_softmax;  // separate / rim
+  uint64_t seed = 0;                  // random-init seed
+  std::string device = "cpu";
+  void Check() const;
+};
+
+class FeatureBackend {
+ public:
+  virtual ~FeatureBackend() = default;
+  // Backend name and fingerprint of the weights and preprocessing (stored in the index).
+  virtual retrieval::IndexIdentity Identity() const = 0;
+  // rgb: (3, H, W) float32 in [0, 1] at the image's own size.
+  virtual ImageFeatures Extract(const at::Tensor& rgb) = 0;
+  // Matches of the query's features against one reference view's cached features.
+  virtual MatchPairs Match(const ImageFeatures& query, const retrieval::ViewFeatures& reference) = 0;
+};
+
+std::unique_ptr<FeatureBackend> MakeBackend(const BackendOptions& options);
+
+// Normalised keypoints (N, 2) in [-1, 1] (pixel centres at x = (2 col + 1) / W - 1 of the
+// network's W x H input) -> image coordinates of an image of width x height: u = (x + 1) / 2 *
+// width (a pure scaling, so resizing needs no half-pixel shift in these coordinates).
+at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int height);
+
+// The classical global descriptor of the "sift" backend without a retriever.
+at::Tensor ThumbnailDescriptor(const at::Tensor& rgb);
+
+// Mutual nearest neighbours with a ratio test on L2 distances of (N, C) and (M, C) descriptors.
+MatchPairs RatioMutualMatch(const at::Tensor& a, const at::Tensor& b, double ratio, bool mutual);
+
+// Dual-softmax matches (match/matchers.h) of the query against one view, as index pairs.
+MatchPairs DualSoftmaxPairs(const ImageFeatures& query, const retrieval::ViewFeatures& reference,
+                            const match::DualSoftmaxOptions& options);
+
+}  // namespace rim::localize

@@ -1,0 +1,118 @@
+// The localization pipeline of Section 3.5 of the RIM paper, one query at a time:
+//   1. encode the query (FeatureBackend::Extract: global descriptor, keypoints, descriptors);
+//   2. Top-K reference views by inner product of global descriptors (exact, chunked);
+//   3. match the query against each candidate's cached features (the DatabaseIndex);
+//   4. verify each candidate with a USAC-MAGSAC fundamental matrix (8 px) and re-rank the
+//      candidates by inlier count (ties: retrieval score);
+//   5. lift the re-ranked Top-1's inlier matches through its coordinate map to 3D points (ECEF
+//      relative to the area origin, double) and solve the pose by RANSAC-PnP + LM refinement.
+// Every data-dependent failure (unreadable image, no candidate with enough inliers, a missing or
+// corrupt coordinate map, PnP without a pose) ends that query with ok = false and a reason; the
+// caller's run goes on.
+//
+// Robustness switches (Supplementary "Robustness Boundaries"): image-level ones change the query
+// image before encoding (a centred rectangle covering `occlusion_fraction` of the image area
+// filled with the ImageNet mean RGB; Gaussian RGB noise of sigma in 8-bit units); PnP-level ones
+// keep retrieval and matching fixed and perturb only the 2D-3D correspondences (Gaussian noise of
+// the query 2D coordinates in pixels of the original image; a fraction of the query coordinates
+// permuted among themselves while their 3D points stay, i.e. deliberately wrong pairings).
+#pragma once
+
+#include <cstdint>
+#include <list>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "data/db/database.h"
+#include "data/geo/attitude.h"
+#include "data/geo/camera.h"
+#include "data/geo/geodesy.h"
+#include "infer/localize/features.h"
+#include "infer/retrieval/index.h"
+#include "infer/verify/verify.h"
+
+namespace rim::localize {
+
+struct LocalizeOptions {
+  int top_k = 10;                       // candidates retrieved and re-ranked
+  verify::FundamentalOptions fundamental;  // USAC-MAGSAC, 8 px, 0.999
+  verify::PnpOptions pnp;               // RANSAC-PnP (8 px) + LM refinement
+  int min_verified_inliers = 12;        // a Top-1 with fewer fundamental inliers gives no pose
+  // Robustness switches (see above); all off by default.
+  double occlusion_fraction = 0;        // in [0, 1)
+  double rgb_noise_sigma = 0;           // 8-bit units
+  double coord_noise_px = 0;            // query 2D coordinate noise at PnP, pixels
+  double wrong_pair_fraction = 0;       // in [0, 1]
+  uint64_t seed = 0;                    // seeds the perturbations (per query: seed + query index)
+  int coord_cache = 32;                 // coordinate maps kept in memory (LRU)
+  void Check() const;
+};
+
+struct Candidate {
+  int64_t view = -1;         // row of the database manifest
+  std::string id;
+  int retrieval_rank = 0;    // 0-based rank by global descriptor
+  float score = 0;           // inner product of the global descriptors
+  int matches = 0;           // descriptor matches
+  int inliers = 0;           // USAC-MAGSAC inliers (0 when verification failed)
+};
+
+// Milliseconds per stage of one query.
+struct StageTimes {
+  double encode_ms = 0, retrieval_ms = 0, matching_ms = 0, verification_ms = 0, pnp_ms = 0;
+  double total_ms() const { return encode_ms + retrieval_ms + matching_ms + verification_ms + pnp_ms; }
+};
+
+struct QueryResult {
+  std::string id;
+  std::string image;
+  bool ok = false;                  // a pose was found
+  std::string reason;               // why not, when !ok
+  std::vector<Candidate> retrieved;  // by retrieval rank
+  std::vector<Candidate> reranked;   // by inliers (the first is the one PnP used)
+  int correspondences = 0;          // 2D-3D pairs given to PnP
+  int pnp_inliers = 0;
+  double reprojection_rmse_px = 0;
+  double reprojection_median_px = 0;
+  Rigid3d ecef_from_cam;            // the pose (when ok)
+  Geodetic position;
+  YawPitchRoll attitude;
+  StageTimes times;
+  std::optional<Rigid3d> ground_truth;  // ecef_from_cam of the query set, when known
+};
+
+class Localizer {
+ public:
+  Localizer(FeatureBackend& backend, const ReferenceDb& db, const retrieval::DatabaseIndex& index,
+            const LocalizeOptions& options);
+  // Reads the image (a failure is reported, not thrown), scales `camera` to the image's size.
+  QueryResult Localize(const std::string& id, const std::string& image_path, const PinholeCamera& camera,
+                       int64_t query_index = 0);
+  // From a decoded RGB image (3, H, W) in [0, 1].
+  QueryResult LocalizeImage(const std::string& id, const at::Tensor& rgb, const PinholeCamera& camera,
+                            int64_t query_index = 0);
+  const LocalizeOptions& options() const { return options_; }
+  void set_top_k(int k) { options_.top_k = k; }
+
+ private:
+  const CoordinateMap& Coordinates(int64_t view);
+
+  FeatureBackend& backend_;
+  const ReferenceDb& db_;
+  const retrieval::DatabaseIndex& index_;
+  LocalizeOptions options_;
+  std::list<std::pair<int64_t, CoordinateMap>> cache_;  // most recent first
+};
+
+// The image-level perturbations on (3, H, W) RGB in [0, 1].
+at::Tensor OccludeCentre(const at::Tensor& rgb, double fraction);
+at::Tensor AddRgbNoise(const at::Tensor& rgb, double sigma_8bit, uint64_t seed);
+
+// One JSON object (one line) per query: pose (ECEF position, quaternion ecef_from_cam, lat/lon/h,
+// yaw/pitch/roll), candidates, PnP inliers, reprojection error, stage times, failure reason.
+std::string ToJsonLine(const QueryResult& r);
+QueryResult FromJsonLine(const std::string& line);
+
+}  // namespace rim::localize

@@ -1,0 +1,78 @@
+#include "infer/localize/run.h"
+
+#include <fstream>
+
+#include "data/core/check.h"
+#include "data/core/progress.h"
+
+namespace rim::localize {
+
+std::vector<QueryResult> RunQueries(Localizer& localizer, const std::vector<QueryRow>& queries,
+                                    const RunOptions& options) {
+  std::ofstream out;
+  if (!options.out.empty()) {
+    out.open(options.out);
+    RIM_CHECK(out) << "cannot write " << options.out;
+  }
+  const size_t n = options.limit > 0 ? std::min<size_t>(options.limit, queries.size()) : queries.size();
+  std::vector<QueryResult> results;
+  ProgressBar bar("localize", static_cast<int64_t>(n), options.progress);
+  int ok = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const QueryRow& q = queries[i];
+    QueryResult r = localizer.Localize(q.id, options.queries_dir + "/" + q.image, q.camera, static_cast<int64_t>(i));
+    r.image = q.image;
+    r.ground_truth = q.ecef_from_cam;
+    ok += r.ok;
+    if (out) out << ToJsonLine(r) << "\n" << std::flush;
+    results.push_back(std::move(r));
+    bar.Update(1, "posed=" + std::to_string(ok));
+  }
+  bar.Finish();
+  return results;
+}
+
+eval::PoseRecord ToPoseRecord(const QueryResult& r, const ReferenceDb& db) {
+  RIM_CHECK(r.ground_truth) << "query " << r.id << " has no ground-truth pose";
+  const EnuFrame& area = db.area();
+  eval::PoseRecord p;
+  p.id = r.id;
+  p.truth_enu = area.EcefToEnu(r.ground_truth->translation);
+  p.truth_rotation = r.ground_truth->rotation;
+  for (const auto& c : r.retrieved) p.retrieved_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
+  for (const auto& c : r.reranked) p.reranked_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
+  p.ok = r.ok;
+  if (r.ok) {
+    p.estimate_enu = area.EcefToEnu(r.ecef_from_cam.translation);
+    p.estimate_rotation = r.ecef_from_cam.rotation;
+  }
+  return p;
+}
+
+std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std::vector<QueryRow>& queries,
+                                                 const std::string& queries_dir, const std::vector<int>& ks,
+                                                 int warmup, int num_queries, bool progress) {
+  RIM_CHECK(!queries.empty()) << "latency: no queries";
+  RIM_CHECK(warmup >= 0 && num_queries > 0) << "latency: warmup must be >= 0 and queries > 0";
+  const int saved_k = localizer.options().top_k;
+  std::vector<eval::LatencySummary> out;
+  ProgressBar bar("latency", static_cast<int64_t>(ks.size()) * (warmup + num_queries), progress);
+  for (int k : ks) {
+    localizer.set_top_k(k);
+    std::vector<eval::StageLatency> times;
+    for (int i = 0; i < warmup + num_queries; ++i) {
+      const QueryRow& q = queries[i % queries.size()];
+      const QueryResult r = localizer.Localize(q.id, queries_dir + "/" + q.image, q.camera, i);
+      bar.Update(1, "K=" + std::to_string(k));
+      if (i < warmup) continue;
+      times.push_back({r.times.encode_ms, r.times.retrieval_ms, r.times.matching_ms, r.times.verification_ms,
+                       r.times.pnp_ms});
+    }
+    out.push_back(eval::SummarizeLatency(k, times));
+  }
+  bar.Finish();
+  localizer.set_top_k(saved_k);
+  return out;
+}
+
+}  // namespace rim::localize

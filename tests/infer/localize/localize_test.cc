@@ -1,0 +1,261 @@
+// End to end on a small synthetic world with the "sift" backend: render a reference database,
+// index it, render queries off the grid with other intrinsics, localize them. PnP must land
+// within a few metres; bad input (an unreadable image, a database without coordinate maps)
+// gives per-query failures, never an exception, and the run goes on.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <filesystem>
+#include <fstream>
+
+#include "data/core/check.h"
+#include "data/core/fs.h"
+#include "data/db/database.h"
+#include "data/db/queries.h"
+#include "data/mesh/world.h"
+#include "data/render/renderer.h"
+#include "data/render/sampler.h"
+#include "infer/localize/build_index.h"
+#include "infer/localize/localizer.h"
+#include "infer/localize/run.h"
+#include "tests/test_util.h"
+
+namespace rim::localize {
+namespace {
+namespace fs = std::filesystem;
+
+struct World {
+  Mesh mesh;
+  std::unique_ptr<Renderer> renderer;
+  std::string db_dir, query_dir;
+  std::vector<QueryRow> queries;
+};
+
+// 3 x 3 nadir views 40 m apart, 160 m above ground; three queries between them (other yaw,
+// pitch, focal length and image size) plus one whose image file is garbage.
+World& TheWorld() {
+  static World* w = [] {
+    auto* w = new World;
+    WorldOptions o = WorldPreset("urban");
+    o.size_m = 240;
+    o.texel_m = 0.5;
+    w->mesh = MakeSyntheticWorld(o);
+    w->renderer = std::make_unique<Renderer>(w->mesh, 2);
+    const std::string root = test::MakeTempDir("localize-e2e");
+    w->db_dir = root + "/db";
+    w->query_dir = root + "/queries";
+    GridOptions g;
+    g.x_min = g.y_min = -40;
+    g.x_max = g.y_max = 40;
+    g.spacing_m = 40;
+    g.altitudes_m = {560};
+    g.pitches_deg = {-90};
+    g.yaws_deg = {0};
+    BuildOptions b;
+    b.camera = PinholeCamera::FromHorizontalFov(360, 240, 60.0);
+    b.image_format = "png";
+    b.progress = false;
+    BuildDatabase(*w->renderer, GridViews(w->mesh.area, g), w->db_dir, b);
+    fs::create_directories(w->query_dir + "/images");
+    const PinholeCamera qcam = PinholeCamera::FromHorizontalFov(320, 240, 66.0);
+    const Eigen::Vector3d spots[] = {{6, -5, 0}, {-28, 22, 0}, {35, 33, 0}};
+    const double yaws[] = {12, -20, 8};
+    for (int i = 0; i < 3; ++i) {
+      Geodetic at = w->mesh.area.EnuToGeodetic(spots[i]);
+      at.h_m = 555 + 4 * i;
+      const Rigid3d pose_h = EcefFromCamPose(at, YawPitchRoll{yaws[i], -84, 1});
+      const RenderedView v = w->renderer->Render(qcam, pose_h);
+      cv::Mat rgb(v.height, v.width, CV_8UC3, const_cast<uint8_t*>(v.rgb.data())), bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      const std::string name = "images/q" + std::to_string(i) + ".png";
+      cv::imwrite(w->query_dir + "/" + name, bgr);
+      w->queries.push_back({"q" + std::to_string(i), name, qcam, pose_h});
+    }
+    WriteFileAtomic(w->query_dir + "/images/broken.png", "not an image");
+    w->queries.push_back({"broken", "images/broken.png", qcam, w->queries[0].ecef_from_cam});
+    WriteQueriesCsv(w->query_dir + "/queries.csv", w->queries);
+    return w;
+  }();
+  return *w;
+}
+
+BackendOptions Sift() {
+  BackendOptions o;
+  o.kind = "sift";
+  o.num_keypoints = 1500;
+  return o;
+}
+
+TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  ASSERT_EQ(db.views().size(), 9u);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = DefaultIndexDir(w.db_dir, "sift");
+  io.part_size = 4;
+  io.progress = false;
+  const IndexReport ir = BuildIndex(db, *backend, io);
+  EXPECT_EQ(ir.parts_written, 3);
+  EXPECT_EQ(BuildIndex(db, *backend, io).parts_resumed, 3);  // resumable: nothing recomputed
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  LocalizeOptions lo;
+  lo.top_k = 5;
+  Localizer loc(*backend, db, index, lo);
+  RunOptions ro;
+  ro.queries_dir = w.query_dir;
+  ro.out = test::MakeTempDir("localize-out") + "/results.jsonl";
+  ro.progress = false;
+  const auto results = RunQueries(loc, w.queries, ro);
+  ASSERT_EQ(results.size(), 4u);
+  for (int i = 0; i < 3; ++i) {
+    const QueryResult& r = results[i];
+    ASSERT_TRUE(r.ok) << r.id << ": " << r.reason;
+    const double err = (r.ecef_from_cam.translation - w.queries[i].ecef_from_cam->translation).norm();
+    const double rot = RotationAngle(r.ecef_from_cam.rotation, w.queries[i].ecef_from_cam->rotation) * 180 / M_PI;
+    EXPECT_LT(err, 3.0) << r.id;
+    EXPECT_LT(rot, 1.0) << r.id;
+    EXPECT_GE(r.pnp_inliers, 30) << r.id;
+    EXPECT_LT(r.reprojection_rmse_px, 4.0) << r.id;
+    ASSERT_EQ(r.retrieved.size(), 5u);
+    // Re-ranked Top-1 is the nearest grid view (the query sits within 20 m of it).
+    const Eigen::Vector3d q_enu = db.area().EcefToEnu(w.queries[i].ecef_from_cam->translation);
+    const Eigen::Vector3d v_enu = db.area().EcefToEnu(db.views()[r.reranked[0].view].ecef_from_cam.translation);
+    EXPECT_LT((q_enu - v_enu).head<2>().norm(), 25.0) << r.id;
+    EXPECT_GE(r.reranked[0].inliers, r.reranked[1].inliers);
+    EXPECT_NEAR(r.attitude.pitch_deg, -84, 1.0);
+  }
+  EXPECT_FALSE(results[3].ok);
+  EXPECT_NE(results[3].reason.find("unreadable image"), std::string::npos) << results[3].reason;
+  // One JSON line per query, readable back.
+  std::ifstream in(ro.out);
+  std::string line;
+  int lines = 0;
+  while (std::getline(in, line)) {
+    const QueryResult back = FromJsonLine(line);
+    EXPECT_EQ(back.id, results[lines].id);
+    EXPECT_EQ(back.ok, results[lines].ok);
+    if (back.ok) {
+      EXPECT_LT((back.ecef_from_cam.translation - results[lines].ecef_from_cam.translation).norm(), 1e-6);
+    }
+    ++lines;
+  }
+  EXPECT_EQ(lines, 4);
+  // Ground truth gives the metrics: every posed query within 5 m / 5 deg.
+  std::vector<eval::PoseRecord> records;
+  for (const auto& r : results) records.push_back(ToPoseRecord(r, db));
+  const eval::LocalizationMetrics m = eval::ComputeLocalizationMetrics(records);
+  EXPECT_DOUBLE_EQ(m.solver_return, 0.75);
+  EXPECT_DOUBLE_EQ(m.joint.at("5m/5deg"), 0.75);
+  EXPECT_DOUBLE_EQ(m.reranked.at("R@1/25m/xy"), 0.75);  // the unreadable query has no candidates
+}
+
+TEST(LocalizeE2E, PnpStressSwitchesDegradeGracefully) {
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = DefaultIndexDir(w.db_dir, "sift");
+  io.part_size = 4;
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  LocalizeOptions clean;
+  clean.top_k = 3;
+  Localizer base(*backend, db, index, clean);
+  const QueryRow& q = w.queries[0];
+  const QueryResult r0 = base.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  ASSERT_TRUE(r0.ok) << r0.reason;
+  // Wrong pairings: half of the 2D-3D pairs permuted; retrieval and matching are unchanged.
+  LocalizeOptions wrong = clean;
+  wrong.wrong_pair_fraction = 0.5;
+  Localizer lw(*backend, db, index, wrong);
+  const QueryResult rw = lw.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  EXPECT_EQ(rw.reranked[0].view, r0.reranked[0].view);
+  EXPECT_EQ(rw.correspondences, r0.correspondences);
+  ASSERT_TRUE(rw.ok) << rw.reason;
+  EXPECT_LT(rw.pnp_inliers, r0.pnp_inliers * 0.7);
+  EXPECT_LT((rw.ecef_from_cam.translation - q.ecef_from_cam->translation).norm(), 5.0);
+  // Every pair wrong: no consistent pose with enough inliers (or a bad one), never a throw.
+  wrong.wrong_pair_fraction = 1.0;
+  wrong.pnp.min_inliers = 12;
+  Localizer lw1(*backend, db, index, wrong);
+  const QueryResult rw1 = lw1.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  if (rw1.ok) {
+    EXPECT_LT(rw1.pnp_inliers, r0.pnp_inliers / 4);
+  }
+  // Coordinate noise raises the reprojection error.
+  LocalizeOptions noisy = clean;
+  noisy.coord_noise_px = 3.0;
+  Localizer ln(*backend, db, index, noisy);
+  const QueryResult rn = ln.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  ASSERT_TRUE(rn.ok) << rn.reason;
+  EXPECT_GT(rn.reprojection_rmse_px, r0.reprojection_rmse_px);
+  // Image-level switches run the whole pipeline.
+  LocalizeOptions occl = clean;
+  occl.occlusion_fraction = 0.3;
+  occl.rgb_noise_sigma = 10;
+  Localizer lo(*backend, db, index, occl);
+  const QueryResult ro = lo.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  EXPECT_TRUE(ro.ok || !ro.reason.empty());
+}
+
+TEST(LocalizeE2E, MissingCoordinateMapsFailPerQuery) {
+  World& w = TheWorld();
+  // A copy of the database without its coordinate maps (the index is the original's).
+  const std::string copy = test::MakeTempDir("localize-nocoords") + "/db";
+  fs::create_directories(copy);
+  fs::copy_file(w.db_dir + "/views.csv", copy + "/views.csv");
+  fs::copy_file(w.db_dir + "/area.json", copy + "/area.json");
+  fs::copy(w.db_dir + "/images", copy + "/images", fs::copy_options::recursive);
+  EXPECT_THROW(ReferenceDb::Open(copy), rim::Error);
+  const ReferenceDb db = ReferenceDb::Open(copy, /*require_coordinates=*/false);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = copy + "/index-sift";
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  Localizer loc(*backend, db, index, LocalizeOptions{});
+  RunOptions ro;
+  ro.queries_dir = w.query_dir;
+  ro.progress = false;
+  const auto results = RunQueries(loc, w.queries, ro);
+  ASSERT_EQ(results.size(), 4u);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_FALSE(results[i].ok);
+    EXPECT_NE(results[i].reason.find("missing coordinate map"), std::string::npos) << results[i].reason;
+    EXPECT_FALSE(results[i].reranked.empty());  // retrieval and re-ranking still reported
+  }
+  // An index built by another backend configuration is refused.
+  BackendOptions other = Sift();
+  other.num_keypoints = 100;
+  EXPECT_THROW(retrieval::DatabaseIndex::Open(io.out, MakeBackend(other)->Identity()), rim::Error);
+}
+
+TEST(Perturbations, OcclusionAndNoise) {
+  const at::Tensor img = torch::ones({3, 10, 20});
+  const at::Tensor o = OccludeCentre(img, 0.25);  // a centred 5 x 10 rectangle
+  EXPECT_NEAR(o[0][5][10].item<float>(), 0.485f, 1e-6);
+  EXPECT_EQ(o[0][0][0].item<float>(), 1.0f);
+  EXPECT_EQ((o[1] != 1).sum().item<int64_t>(), 50);
+  const at::Tensor n = AddRgbNoise(torch::full({3, 50, 50}, 0.5f), 25.5, 3);
+  EXPECT_NEAR(n.std().item<double>(), 0.1, 0.01);
+  EXPECT_TRUE(at::equal(n, AddRgbNoise(torch::full({3, 50, 50}, 0.5f), 25.5, 3)));
+}
+
+TEST(Keypoints, NormalisedToPixelsUsesPixelCentres) {
+  // Column 0 and W-1 of a 4-wide net input map to pixel centres 0.5 and 3.5, scaled to 8 wide.
+  const at::Tensor kp = torch::tensor({{-0.75f, -0.5f}, {0.75f, 0.5f}});
+  const at::Tensor px = NormalizedToPixels(kp, 8, 4);
+  EXPECT_FLOAT_EQ(px[0][0].item<float>(), 1.0f);   // (0.5 of 4) * 2
+  EXPECT_FLOAT_EQ(px[1][0].item<float>(), 7.0f);
+  EXPECT_FLOAT_EQ(px[0][1].item<float>(), 1.0f);   // y: rows of a 2-high input, 4 high image
+}
+
+}  // namespace
+}  // namespace rim::localize
