@@ -184,16 +184,33 @@ std::vector<std::string> IdentifyModels(const TensorMap& m) {
     claimed.push_back(q + "aggregator.");
   }
 
-  // DeDoDe detector / descriptor: a VGG encoder plus ConvRefiner decoder layers.
+  // DeDoDe detector / descriptor: a VGG encoder plus ConvRefiner decoder layers. The RIM student
+  // has G's layout but its top ("14") stage takes the DINOv2-B width (native-768) or an adapter.
   for (const std::string& r : PrefixesOf(m, "decoder.layers.1.out_conv.weight")) {
     const at::Tensor* out_conv = Get(m, r + "decoder.layers.1.out_conv.weight", 4);
     const bool g = m.Contains(r + "encoder.vgg.layers.0.weight");
     if (!out_conv || !(g || m.Contains(r + "encoder.layers.0.weight"))) continue;
     const int64_t hidden = int64_t(Indices(m, r + "decoder.layers.1.hidden_blocks.").size());
     const auto scales = Indices(m, r + "decoder.layers.");
+    // DeDoDe keeps vgg*_bn().features up to the 4th pool: 6/8/10/12 convolutions.
+    const int64_t convs = CountConvs(m, r + (g ? "encoder.vgg.layers." : "encoder.layers."));
+    const std::string vgg = convs == 6    ? "VGG11-BN"
+                            : convs == 8  ? "VGG13-BN"
+                            : convs == 10 ? "VGG16-BN"
+                            : convs == 12 ? "VGG19-BN"
+                                          : "VGG-BN (" + std::to_string(convs) + " convolutions)";
+    const at::Tensor* top = Get(m, r + "decoder.layers.14.block1.0.weight", 4);
+    const at::Tensor* adapter = m.Find(r + "adapter.0.weight");
+    const bool student = g && (adapter != nullptr || (top && top->size(1) != 1024));
     std::ostringstream o;
     const int64_t channels = out_conv->size(0);
-    if (channels <= 2) {
+    if (student) {
+      const std::string bridge = !adapter            ? "native top stage"
+                                 : adapter->dim() == 4 ? "1x1-conv adapter"
+                                                       : "MLP adapter";
+      o << "RIM student decoder (" << channels - 1 << "-d descriptions, " << bridge << ", "
+        << (adapter ? adapter->size(1) : top->size(1)) << "-d shared ViT tokens)";
+    } else if (channels <= 2) {
       o << "DeDoDe detector";
       if (!g && hidden == 8) o << " L";
       if (!g && hidden == 5) o << " B";
@@ -201,11 +218,12 @@ std::vector<std::string> IdentifyModels(const TensorMap& m) {
       o << "DeDoDe descriptor " << (g ? "G" : "B") << " (" << channels - 1 << "-d descriptions"
         << (g ? "; its frozen DINOv2 ViT-L/14 is a separate file" : "") << ")";
     }
-    o << At(r) << ": VGG19-BN encoder" << (g ? " + DINOv2" : "") << ", " << scales.size()
-      << " decoder scales, " << hidden << " hidden blocks";
+    o << At(r) << ": " << vgg << " encoder" << (g && !student ? " + DINOv2" : "") << ", "
+      << scales.size() << " decoder scales, " << hidden << " hidden blocks";
     out.push_back(o.str());
     claimed.push_back(r + "encoder.");
     claimed.push_back(r + "decoder.");
+    if (student) claimed.push_back(r + "adapter.");
   }
 
   for (const std::string& p : PrefixesOf(m, "patch_embed.proj.weight")) {

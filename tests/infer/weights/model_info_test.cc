@@ -85,6 +85,28 @@ TEST(IdentifyModels, FullSizeManifests) {
   EXPECT_EQ(checked, int(expected.size()));
 }
 
+// The RIM student has G's key layout with a narrower top stage (native-768) or an adapter in
+// front of it; inside a RimModel file it sits at "student.".
+TEST(IdentifyModels, RimStudentIsNotDescriptorG) {
+  Manifest g;
+  if (!LoadManifest("dedode_descriptor_G", &g)) GTEST_SKIP() << "no manifest";
+  TensorMap native;
+  for (const auto& [k, t] : g.tensors.items()) {
+    at::Tensor v = t;
+    if (k == "decoder.layers.14.block1.0.weight") v = torch::empty({512, 768, 1, 1}, torch::kMeta);
+    native.Set("student." + k, v);
+  }
+  EXPECT_EQ(Joined(IdentifyModels(native)),
+            "RIM student decoder (256-d descriptions, native top stage, 768-d shared ViT tokens) at "
+            "'student.': VGG19-BN encoder, 5 decoder scales, 5 hidden blocks | ");
+  TensorMap conv = g.tensors;
+  conv.Set("adapter.0.weight", torch::empty({1024, 768, 1, 1}, torch::kMeta));
+  conv.Set("adapter.0.bias", torch::empty({1024}, torch::kMeta));
+  EXPECT_EQ(Joined(IdentifyModels(conv)),
+            "RIM student decoder (256-d descriptions, 1x1-conv adapter, 768-d shared ViT tokens): "
+            "VGG19-BN encoder, 5 decoder scales, 5 hidden blocks | ");
+}
+
 // A DINOv2-like key set of the given size, built in code (for the sizes without a manifest).
 TensorMap SyntheticVit(int64_t width, int64_t depth, bool swiglu, int64_t registers,
                        const std::string& prefix = "") {
