@@ -191,6 +191,10 @@ ExportedRimModel::ExportedRimModel(const std::string& path, const std::string& d
     : impl_(std::make_unique<Impl>()) {
   RIM_CHECK(std::filesystem::exists(path)) << "exported RIM archive " << path << " does not exist";
   impl_->device = ParseDevice(device);
+  // The trace records the device of factory ops (grids, Gaussian taps) as constants: an archive
+  // traced on the CPU runs on the CPU.
+  RIM_CHECK(impl_->device.is_cpu())
+      << "exported RIM archives are traced on the CPU and run there; got device " << device;
   torch::jit::ExtraFilesMap extra{{kMetadataFile, ""}};
   try {
     impl_->module = torch::jit::load(path, impl_->device, extra);

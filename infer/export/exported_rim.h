@@ -70,7 +70,7 @@ ExportInfo ExportRimModel(nets::RimModel& model, const ExportOptions& options,
 class ExportedRimModel {
  public:
   // Throws rim::Error naming the file when it is missing, not a TorchScript archive, corrupt, or
-  // not a RIM export.
+  // not a RIM export. CPU only: the trace keeps the device of its factory ops.
   explicit ExportedRimModel(const std::string& path, const std::string& device = "cpu");
   ~ExportedRimModel();
   ExportedRimModel(ExportedRimModel&&) noexcept;
