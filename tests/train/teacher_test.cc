@@ -11,6 +11,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iostream>
 #include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
@@ -104,7 +105,7 @@ TeacherOptions Tiny(const std::string& out) {
   o.val_keypoints = 48;
   o.progress = false;
   o.out_dir = out;
-  o.checkpoint_every = 1;
+  o.checkpoint_every = 1000;  // the end of a run (or of a killed run's max_steps) still saves
   o.seed = 3;
   return o;
 }
@@ -125,7 +126,6 @@ TEST(Teacher, TrainingLowersLossesAndRaisesPrecision) {
   TeacherModels m = MakeTeacherModels("tiny", 1);
   TeacherOptions o = Tiny(dir);
   o.epochs = 8;  // 3 steps per epoch
-  o.checkpoint_every = 100;
   const TeacherReport r = TrainTeacher(m, Pairs().train, Pairs().val, o);
   EXPECT_EQ(r.steps, 24);
   const auto log = Log(dir);
@@ -137,6 +137,11 @@ TEST(Teacher, TrainingLowersLossesAndRaisesPrecision) {
   };
   EXPECT_LT(mean("descriptor_loss", 18, 24), 0.8 * mean("descriptor_loss", 0, 3));
   EXPECT_LT(mean("detector_loss", 18, 24), mean("detector_loss", 0, 3));
+  std::cout << "precision " << r.before.precision << " -> " << r.after.precision << ", correct/pair " << r.before.correct
+            << " -> " << r.after.correct << ", repeatability " << r.before.repeatability << " -> " << r.after.repeatability
+            << " (corners " << r.after.corner_repeatability << "), descriptor loss " << mean("descriptor_loss", 0, 3)
+            << " -> " << mean("descriptor_loss", 18, 24) << ", detector loss " << mean("detector_loss", 0, 3) << " -> "
+            << mean("detector_loss", 18, 24) << "\n";
   EXPECT_EQ(r.before.pairs, 3);
   EXPECT_GT(r.after.precision, r.before.precision + 0.1)
       << "precision " << r.before.precision << " -> " << r.after.precision;
