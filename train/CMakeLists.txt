@@ -1,7 +1,7 @@
 rim_add_library(NAME rim_train
-  SRCS retriever.cc distill.cc
+  SRCS retriever.cc distributed.cc distill.cc
   PUBLIC_LINK rim_nets rim_losses rim_eval rim_db rim_match
-  PRIVATE_LINK spdlog::spdlog opencv_calib3d)
+  PRIVATE_LINK spdlog::spdlog gloo opencv_calib3d)
 rim_add_library(NAME rim_train_commands
   SRCS commands.cc
   PUBLIC_LINK rim_train rim_mining rim_bench CLI11::CLI11)

@@ -22,6 +22,7 @@
 #include "infer/nets/dedode_config.h"
 #include "infer/nets/encode.h"
 #include "mining/hard_negatives.h"
+#include "train/distributed.h"
 #include "train/distill.h"
 #include "train/retriever.h"
 
@@ -138,6 +139,21 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   Flag<bool>(c, ov, "--linear-schedule", [](O& o) -> bool& { return o.linear_schedule; }, "linear learning-rate decay (true/false)");
 }
 
+// The process's data-parallel group, joined on first use from RANK / WORLD_SIZE / MASTER_ADDR /
+// MASTER_PORT (a single process without them).
+train::DataParallel& ProcessGroup() {
+  static std::unique_ptr<train::DataParallel> group;
+  if (!group) {
+    const train::DistributedOptions o = train::DistributedOptionsFromEnvironment();
+    group = std::make_unique<train::DataParallel>(o);
+    if (group->active()) {
+      spdlog::info("data parallel: rank {} of {} ({} at {}:{})", o.rank, o.world_size, o.backend, o.master_addr,
+                   o.master_port);
+    }
+  }
+  return *group;
+}
+
 // Config file, then explicit flags, then what every run takes from the command line.
 void ResolveOptions(train::TrainOptions& opt, const TrainArgs& a, const GlobalOptions& global,
                     const std::vector<Override>& overrides) {
@@ -148,6 +164,7 @@ void ResolveOptions(train::TrainOptions& opt, const TrainArgs& a, const GlobalOp
   opt.device = global.device;
   opt.progress = !global.quiet;
   opt.cache_tokens = opt.cache_tokens && !a.no_cache;
+  opt.parallel = &ProcessGroup();
 }
 
 train::ValidationSet MaybeValidation(const TrainArgs& a) {
@@ -289,7 +306,7 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
 }
 
 void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
-  auto* train_cmd = app.add_subcommand("train", "retriever adaptation: stage1, stage2, bench");
+  auto* train_cmd = app.add_subcommand("train", "retriever adaptation (stage1, stage2, bench), local-decoder distillation (distill)");
   train_cmd->require_subcommand(1);
   {
     auto* c = train_cmd->add_subcommand("bench", "time a Stage-1 step with cached vs recomputed backbone tokens");
@@ -331,6 +348,48 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
       auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
       PrintReport("stage1", r);
+    });
+  }
+
+  // ---- rim train pretrain ----
+  {
+    auto* c = train_cmd->add_subcommand(
+        "pretrain", "place pretraining on rendered references (backbone trainable, no self-distillation)");
+    auto a = std::make_shared<TrainArgs>();
+    auto dbs = std::make_shared<std::vector<std::string>>();
+    auto cell = std::make_shared<double>(0.0);
+    auto o = std::make_shared<train::Stage1Options>();
+    auto overrides = std::make_shared<std::vector<Override>>();
+    c->add_option("--config", a->config, "JSON config (option names as keys)");
+    c->add_option("--weights", a->weights, "start model: dino_salad.ckpt or our .safetensors");
+    c->add_option("--model", a->model, "preset when no weights are given (tiny, paper)");
+    c->add_option("--db", *dbs, "reference database(s): views at one grid position form a place")->required();
+    c->add_option("--cell", *cell, "group views by ENU cells of this size in metres instead of grid indices");
+    c->add_option("--val-queries", a->val_queries, "held-out queries.csv for Recall@K");
+    c->add_option("--val-db", a->val_db, "reference database of the held-out area");
+    c->add_option("--out", a->out, "output folder (checkpoints, logs, pretrain.safetensors)")->required();
+    AddOptionFlags(c, *overrides);
+    c->add_option("--images-per-place", o->images_per_place, "views per place in a batch");
+    c->callback([=, &global] {
+      train::Stage1Options opt;
+      opt.stage = "pretrain";
+      opt.freeze.kind = "all";
+      opt.lambda_d = 0;
+      opt.lr = 1e-4;
+      opt.epochs = 4;
+      ResolveOptions(opt, *a, global, *overrides);
+      if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
+      const c10::Device device = ParseDevice(global.device);
+      nets::VprModel model = ModelFrom(*a, device);
+      std::vector<train::Place> places;
+      for (const auto& db : *dbs) {
+        auto p = train::PlacesFromDatabase(db, *cell);
+        places.insert(places.end(), p.begin(), p.end());
+      }
+      spdlog::info("pretrain: {} places from {} database(s)", places.size(), dbs->size());
+      train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
+      auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
+      PrintReport("pretrain", r);
     });
   }
 

@@ -24,6 +24,7 @@
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
 #include "losses/metric_losses.h"
+#include "train/distributed.h"
 
 namespace rim::train {
 namespace fs = std::filesystem;
@@ -125,6 +126,15 @@ class JsonlLog {
   std::ofstream out_;
 };
 
+// Every rank starts from rank 0's parameters and buffers (before anything copies the model).
+void BroadcastModel(nets::VprModel& model, DataParallel* dp) {
+  if (!dp || !dp->active()) return;
+  std::vector<at::Tensor> state;
+  for (auto& t : model->parameters()) state.push_back(t);
+  for (auto& t : model->buffers()) state.push_back(t);
+  dp->Broadcast(state);
+}
+
 template <typename MicroBatchLoss>
 TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num_micro_batches,
                     const TrainOptions& o, const ValidationSet& validation, TokenCache* cache,
@@ -141,6 +151,9 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     if (p.requires_grad()) params.push_back(p);
   }
   RIM_CHECK(!params.empty()) << stage << ": the freeze policy leaves nothing to train";
+  DataParallel single;
+  DataParallel& dp = o.parallel ? *o.parallel : single;
+  const bool main_rank = dp.is_main();
   torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
 
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
@@ -166,7 +179,7 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   }
 
   auto save = [&](int64_t step) {
-    if (last.empty()) return;
+    if (last.empty() || !main_rank) return;
     TensorMap out = weights::StateDict(*model).WithPrefixAdded("model.");
     std::map<std::string, std::string> meta = meta_extra;
     SaveOptimizer(opt, model, out, meta);
@@ -178,14 +191,14 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     weights::WriteSafetensors(last, out, meta);
   };
 
-  JsonlLog log(o.out_dir.empty() ? "" : o.out_dir + "/" + stage + "_log.jsonl");
-  if (start_step == 0 && !validation.empty()) {
+  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/" + stage + "_log.jsonl");
+  if (start_step == 0 && !validation.empty() && main_rank) {
     report.initial_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
     log.Write({{"stage", stage}, {"step", 0}, {"recall", report.initial_recall}});
   }
 
   model->train();
-  ProgressBar bar(stage, total_steps - start_step, o.progress);
+  ProgressBar bar(stage, total_steps - start_step, o.progress && main_rank);
   const auto t0 = std::chrono::steady_clock::now();
   int64_t images = 0;
   double last_loss = 0;
@@ -201,11 +214,13 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     for (int64_t m = step * o.accumulate; m < std::min<int64_t>((step + 1) * o.accumulate, num_micro_batches); ++m) {
       at::Tensor loss = micro_batch_loss(m);
       RIM_CHECK(std::isfinite(loss.item<double>())) << stage << ": loss became non-finite at step " << step;
-      (loss / o.accumulate).backward();
+      if (loss.requires_grad()) (loss / o.accumulate).backward();  // false: this rank had no rows
       loss_sum += loss.item<double>();
       images += images_in(m);
       ++micro;
     }
+    dp.AllReduceGradients(params);  // sum of the ranks' slices = gradient of the whole batch
+    if (o.on_gradients) o.on_gradients(step, params);
     opt.step();
     last_loss = loss_sum / std::max(1, micro);
     const int64_t done = step + 1;
@@ -214,7 +229,8 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     bar.Update(1, postfix);
     nlohmann::json entry = {{"stage", stage}, {"step", done}, {"loss", last_loss},
                             {"images_per_s", images / std::max(1e-9, Seconds(t0))}};
-    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total_steps && !validation.empty()) {
+    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total_steps && !validation.empty() &&
+        main_rank) {
       entry["recall"] = Validate(model, validation, o.height, o.width, cache, false);
       model->train();
     }
@@ -226,15 +242,16 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   report.final_loss = last_loss;
   report.images_per_second = images / std::max(1e-9, Seconds(t0));
   report.cache_seconds = cache ? cache->seconds_encoding() : 0.0;
-  if (!validation.empty()) {
+  if (!validation.empty() && main_rank) {
     report.final_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
     log.Write({{"stage", stage}, {"step", total_steps}, {"recall", report.final_recall}});
   }
   model->eval();
   if (!o.out_dir.empty()) {
     report.checkpoint = o.out_dir + "/" + stage + ".safetensors";
-    SaveModel(report.checkpoint, model, {{"stage", stage}, {"steps", std::to_string(total_steps)}});
+    if (main_rank) SaveModel(report.checkpoint, model, {{"stage", stage}, {"steps", std::to_string(total_steps)}});
   }
+  dp.Barrier();  // the other ranks return once the final model is on disk
   return report;
 }
 
@@ -313,6 +330,44 @@ std::vector<Place> LoadPlaces(const std::string& queries_csv, const std::string&
   if (skipped > 0) spdlog::warn("{}: {} queries without pose-near positives skipped", queries_csv, skipped);
   RIM_CHECK(!places.empty()) << queries_csv << ": no query has positives in " << positives_dir
                              << " (ids must be <query id>_pos<k>)";
+  return places;
+}
+
+std::vector<Place> PlacesFromDatabase(const std::string& db_dir, double cell_m) {
+  RIM_CHECK(std::isfinite(cell_m) && cell_m >= 0) << "place cell size must be >= 0 m, got " << cell_m;
+  ReferenceDb db = ReferenceDb::Open(db_dir);
+  const EnuFrame& area = db.area();
+  std::map<std::pair<int64_t, int64_t>, Place> groups;
+  int64_t ungridded = 0;
+  for (const ViewRow& v : db.views()) {
+    const Eigen::Vector3d enu = area.EcefToEnu(v.ecef_from_cam.translation);
+    std::pair<int64_t, int64_t> key;
+    if (cell_m > 0) {
+      key = {int64_t(std::floor(enu.x() / cell_m)), int64_t(std::floor(enu.y() / cell_m))};
+    } else if (v.ix >= 0 && v.iy >= 0) {
+      key = {v.ix, v.iy};
+    } else {
+      ++ungridded;
+      continue;
+    }
+    Place& p = groups[key];
+    if (p.images.empty()) {
+      p.id = "cell_" + std::to_string(key.first) + "_" + std::to_string(key.second);
+      p.position = v.ecef_from_cam.translation;
+    }
+    p.images.push_back(db.Path(v.image));
+  }
+  if (ungridded > 0) {
+    spdlog::warn("{}: {} views without grid indices skipped (group them with a cell size instead)", db_dir,
+                 ungridded);
+  }
+  std::vector<Place> places;
+  for (auto& [key, p] : groups) {
+    if (p.images.size() >= 2) places.push_back(std::move(p));
+  }
+  RIM_CHECK(!places.empty()) << db_dir << ": no place with two or more views to pretrain on ("
+                             << db.views().size() << " views; render several yaws/pitches/altitudes per "
+                             << "grid position, or give a cell size)";
   return places;
 }
 
@@ -483,8 +538,9 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
   RIM_CHECK(places.size() >= 2) << "Stage 1 needs at least 2 places, got " << places.size();
   const c10::Device device = ParseDevice(o.device);
   model->to(device);
+  BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
-  spdlog::info("stage1: {} trainable parameters (policy {})", trainable, o.freeze.kind);
+  spdlog::info("{}: {} trainable parameters (policy {})", o.stage, trainable, o.freeze.kind);
   const bool use_cache = cache && o.cache_tokens && o.freeze.BackboneFrozen();
   TokenCache* c = use_cache ? cache : nullptr;
 
@@ -524,10 +580,25 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
       labels.push_back(std::move(lab));
     }
   }
+  DataParallel single;
+  DataParallel& dp = o.parallel ? *o.parallel : single;
+  // This rank's share of a batch (all of it in a single process).
+  auto local_share = [&](const std::vector<std::string>& imgs) {
+    const auto [b, e] = dp.Share(int64_t(imgs.size()));
+    return std::vector<std::string>(imgs.begin() + b, imgs.begin() + e);
+  };
   if (c) {
+    // Every image of the places (a single process), or this rank's shares of the batches.
     std::vector<std::string> all;
-    for (const auto& p : places) all.insert(all.end(), p.images.begin(), p.images.end());
-    c->Add(all, 8, o.progress);
+    if (!dp.active()) {
+      for (const auto& p : places) all.insert(all.end(), p.images.begin(), p.images.end());
+    }
+    for (const auto& batch : batches) {
+      if (!dp.active()) break;
+      const auto mine = local_share(batch);
+      all.insert(all.end(), mine.begin(), mine.end());
+    }
+    c->Add(all, 8, o.progress && dp.is_main());
   }
   losses::MultiSimilarityOptions ms;
   ms.alpha = o.ms_alpha;
@@ -540,7 +611,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
   // batch feeds both aggregators.
   std::unordered_map<std::string, at::Tensor> reference_descriptors;
   auto micro = [&](int64_t m) {
-    const auto& imgs = batches[size_t(m)];
+    const auto imgs = local_share(batches[size_t(m)]);
     at::Tensor lab = torch::tensor(labels[size_t(m)], torch::kLong);
     at::Tensor v;
     nets::BackboneOutput shared;
@@ -553,6 +624,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     } else {
       v = Describe(model, imgs, o.height, o.width, c, device);
     }
+    v = dp.AllGather(v);  // the whole batch's descriptors; gradients reach this rank's slice only
     at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, lab.to(device), ms);
     if (o.lambda_d > 0) {
       std::vector<std::string> missing;
@@ -571,7 +643,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
       }
       std::vector<at::Tensor> v0;
       for (const auto& name : imgs) v0.push_back(reference_descriptors.at(name));
-      loss = loss + losses::DescriptorSelfDistillation(v, torch::stack(v0), o.lambda_d);
+      loss = loss + losses::DescriptorSelfDistillation(v, dp.AllGather(torch::stack(v0)), o.lambda_d);
     }
     return loss;
   };
@@ -586,6 +658,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     }
   }
   auto save_extra = [&](TensorMap& out) {
+    if (o.lambda_d <= 0) return;  // no self-distillation: the reference is never used
     const TensorMap state = weights::StateDict(*reference);
     for (const auto& [k, t] : state.items()) out.Set("reference." + k, t);
     for (const auto& [name, d] : reference_descriptors) {
@@ -593,6 +666,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     }
   };
   auto load_extra = [&](const TensorMap& in) {
+    if (o.lambda_d <= 0) return;
     weights::LoadOptions lo;
     lo.strip_prefix = "reference.";
     TensorMap part;
@@ -608,7 +682,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
       reference_descriptors[image_list[i]] = t.to(device);
     }
   };
-  return RunLoop("stage1", model, int64_t(batches.size()), o, validation, c, micro,
+  return RunLoop(o.stage, model, int64_t(batches.size()), o, validation, c, micro,
                  [&](int64_t m) { return int64_t(batches[size_t(m)].size()); }, meta, save_extra, load_extra);
 }
 
@@ -618,6 +692,7 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
   RIM_CHECK(!triplets.empty()) << "Stage 2 needs mined triplets, got none";
   const c10::Device device = ParseDevice(o.device);
   model->to(device);
+  BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
   spdlog::info("stage2: {} trainable parameters (policy {}), {} triplets x{}", trainable, o.freeze.kind,
                triplets.size(), o.oversample);
@@ -633,14 +708,29 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
     pool.insert(pool.end(), epoch.begin(), epoch.end());
   }
   const int64_t num_batches = int64_t((pool.size() + size_t(o.batch) - 1) / size_t(o.batch));
+  DataParallel single;
+  DataParallel& dp = o.parallel ? *o.parallel : single;
+  // This rank's share [begin, end) of batch m's triplets in the pool.
+  auto share = [&](int64_t m) {
+    const size_t b0 = size_t(m) * size_t(o.batch), b1 = std::min(pool.size(), size_t(m + 1) * size_t(o.batch));
+    const auto [lo, hi] = dp.Share(int64_t(b1 - b0));
+    return std::make_pair(b0 + size_t(lo), b0 + size_t(hi));
+  };
   if (c) {
     std::vector<std::string> all;
-    for (const auto& t : triplets) all.insert(all.end(), {t.anchor, t.positive, t.negative});
-    c->Add(all, 8, o.progress);
+    for (int64_t m = 0; m < num_batches; ++m) {
+      const auto [lo, hi] = share(m);
+      for (size_t i = lo; i < hi; ++i) {
+        const auto& t = triplets[pool[i]];
+        all.insert(all.end(), {t.anchor, t.positive, t.negative});
+      }
+    }
+    c->Add(all, 8, o.progress && dp.is_main());
   }
   auto micro = [&](int64_t m) {
     std::vector<std::string> a, p, n;
-    for (size_t i = size_t(m) * size_t(o.batch); i < std::min(pool.size(), size_t(m + 1) * size_t(o.batch)); ++i) {
+    const auto [lo, hi] = share(m);
+    for (size_t i = lo; i < hi; ++i) {
       a.push_back(triplets[pool[i]].anchor);
       p.push_back(triplets[pool[i]].positive);
       n.push_back(triplets[pool[i]].negative);
@@ -648,9 +738,14 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
     std::vector<std::string> all = a;
     all.insert(all.end(), p.begin(), p.end());
     all.insert(all.end(), n.begin(), n.end());
-    at::Tensor v = Describe(model, all, o.height, o.width, c, device);
+    // A rank whose share of a short last batch is empty contributes no rows (and no gradient).
+    at::Tensor v = all.empty() ? torch::zeros({0, model->config().aggregator.DescriptorDim()},
+                                              torch::TensorOptions().device(device))
+                               : Describe(model, all, o.height, o.width, c, device);
     const int64_t b = int64_t(a.size());
-    return losses::TripletMarginLoss(v.narrow(0, 0, b), v.narrow(0, b, b), v.narrow(0, 2 * b, b), o.margin);
+    // Gathered per role, so every rank evaluates the mean over the whole batch's triplets.
+    return losses::TripletMarginLoss(dp.AllGather(v.narrow(0, 0, b)), dp.AllGather(v.narrow(0, b, b)),
+                                     dp.AllGather(v.narrow(0, 2 * b, b)), o.margin);
   };
   auto images_in = [&](int64_t m) {
     return 3 * std::min<int64_t>(o.batch, int64_t(pool.size()) - m * o.batch);

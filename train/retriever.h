@@ -14,6 +14,7 @@
 
 #include <Eigen/Core>
 #include <functional>
+#include <functional>
 #include <map>
 #include <memory>
 #include <string>
@@ -22,6 +23,8 @@
 #include "infer/nets/vpr_model.h"
 
 namespace rim::train {
+
+class DataParallel;
 
 // Which parameters train.
 struct FreezePolicy {
@@ -48,6 +51,15 @@ struct Place {
 // are "<query id>_pos<k>" (what `rim positives` renders). Queries without positives are skipped
 // with a warning; none at all is an error.
 std::vector<Place> LoadPlaces(const std::string& queries_csv, const std::string& positives_dir);
+
+// Places for pretraining from rendered references alone (issue 8: the tiny retriever has no
+// pretrained start, so it first learns places on the references, the SALAD recipe with the
+// backbone trainable): the views of a database grouped by their grid position (ix, iy), every
+// altitude, pitch and yaw rendered there being one place. With `cell_m` > 0, views are grouped
+// instead by the cell of that size their camera centre falls in (ENU at the area origin), which
+// also works for non-grid views. Groups with fewer than two views are dropped; none left is an
+// error naming the database.
+std::vector<Place> PlacesFromDatabase(const std::string& db_dir, double cell_m = 0);
 
 // Backbone outputs per image, computed once (float16 on the CPU by default) and kept in memory;
 // optionally persisted to a safetensors file so later commands (Stage 2, mining) reuse them.
@@ -102,11 +114,19 @@ struct TrainOptions {
   int max_steps = 0;              // stop after this many optimiser steps (0: all epochs)
   bool progress = true;
   std::string device = "cpu";
+  // Data parallel group (train/distributed.h; not owned). Null or world 1: one process. Every rank
+  // runs the same batch order; each encodes its share of a batch, the descriptors are gathered and
+  // gradients summed, so the result equals one process on the combined batch.
+  DataParallel* parallel = nullptr;
+  // Called after each optimiser step's gradients are complete (summed over ranks), before the
+  // update: the trainable parameters, whose grad() holds them. For diagnostics and tests.
+  std::function<void(int64_t step, const std::vector<at::Tensor>& params)> on_gradients;
   virtual ~TrainOptions() = default;
   void Check() const;
 };
 
 struct Stage1Options : TrainOptions {
+  std::string stage = "stage1";  // names the checkpoint, the log and the final model file
   int images_per_place = 4;   // anchor + 3 positives
   double lambda_d = 0.5;      // self-distillation weight (paper: 0.5)
   double ms_alpha = 1.0, ms_beta = 50.0, ms_base = 0.0, miner_epsilon = 0.1;
