@@ -29,6 +29,7 @@
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
+#include "train/distributed.h"
 
 namespace rim::train {
 namespace fs = std::filesystem;
@@ -573,7 +574,15 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   }
   RIM_CHECK(!params.empty()) << "distillation: the student has no decoder parameters";
 
-  const bool main_rank = true;
+  DataParallel single;
+  DataParallel& dp = o.parallel ? *o.parallel : single;
+  const bool main_rank = dp.is_main();
+  if (dp.active()) {
+    std::vector<at::Tensor> state;
+    for (auto& p : student->parameters()) state.push_back(p);
+    for (auto& b : student->buffers()) state.push_back(b);
+    dp.Broadcast(state);
+  }
   Models m{retriever, student, teacher, device, o.height, o.width};
   m.share_vgg = SameVgg(student, teacher);
   spdlog::info("distill: {} trainable decoder parameters, {} images, {} validation pairs, VGG pass {}", trainable,
@@ -727,9 +736,12 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     double loss_sum = 0, mse = 0, cs = 0, sg = 0;
     int micro = 0;
     for (int64_t mb = step * o.accumulate; mb < std::min<int64_t>((step + 1) * o.accumulate, micro_total); ++mb) {
+      // This rank's share of the batch; the loss is scaled so that the ranks' gradients sum to
+      // the gradient of the whole batch's mean (the decoder's BatchNorm sees the local share).
       const auto& batch_names = batches[size_t(mb)];
-      const std::vector<std::string>& names = batch_names;
-      const double share = 1.0;
+      const auto [b0, b1] = dp.Share(int64_t(batch_names.size()));
+      const std::vector<std::string> names(batch_names.begin() + b0, batch_names.begin() + b1);
+      const double share = double(names.size()) / double(batch_names.size());
       double l = 0, t_mse = 0, t_cos = 0, t_sgn = 0;
       if (!names.empty()) {
         at::Tensor x = LoadImages(names, o.height, o.width, device);
@@ -748,6 +760,10 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
         t_cos = terms.cos.mean().item<double>() * share;
         t_sgn = terms.sgn.mean().item<double>() * share;
       }
+      if (dp.active()) {
+        l = dp.AllReduceSum(l), t_mse = dp.AllReduceSum(t_mse);
+        t_cos = dp.AllReduceSum(t_cos), t_sgn = dp.AllReduceSum(t_sgn);
+      }
       loss_sum += l;
       mse += t_mse;
       cs += t_cos;
@@ -755,7 +771,11 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
       images += int64_t(batch_names.size());
       ++micro;
     }
-    if (reduce) reduce(params);
+    if (reduce) {
+      reduce(params);
+    } else {
+      dp.AllReduceGradients(params);  // identity in a single process
+    }
     opt.step();
     const int64_t done = step + 1;
     const double k = std::max(1, micro);
@@ -799,6 +819,7 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
       report.best_checkpoint = best_path;
     }
   }
+  dp.Barrier();  // the other ranks return once the students are on disk
   return report;
 }
 

@@ -148,8 +148,10 @@ struct DistillReport {
 
 // Data-parallel hook: called once per optimiser step after every micro-batch's backward, with
 // the trainable parameters (the decoder's, in named_parameters order) whose .grad() hold this
-// process's gradients; an all-reduce (sum over ranks of share-scaled losses) goes here. Empty:
-// single process.
+// process's gradients. Empty: options.parallel's AllReduceGradients (train/distributed.h; each
+// rank takes its Share of every batch, its loss scaled by its share, so the summed gradients are
+// those of the whole batch; only the decoder's BatchNorm statistics stay per rank), which is the
+// identity in a single process.
 using GradientReducer = std::function<void(const std::vector<at::Tensor>& trainable)>;
 
 // Distils `student` (only its decoder/adapter train) from `teacher` on the retriever's frozen
