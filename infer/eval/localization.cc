@@ -215,7 +215,7 @@ void WriteReport(const std::vector<EvalReport>& reports, const std::string& dir)
   std::vector<std::string> cats;
   for (bool xy : {true, false})
     for (double r : ro.radii_m)
-      for (int k : ro.ks) cats.push_back(std::string(xy ? "XY" : "3D") + " R@" + std::to_string(k) + " " + Num(r, "%g") + "m");
+      for (int k : ro.ks) cats.push_back(std::string(xy ? "XY" : "3D") + "@" + std::to_string(k) + " " + Num(r, "%g") + "m");
   std::vector<Series> bars;
   for (const auto& rep : reports) {
     for (int reranked = 0; reranked < 2; ++reranked) {
@@ -230,7 +230,7 @@ void WriteReport(const std::vector<EvalReport>& reports, const std::string& dir)
   }
   ChartOptions bo;
   bo.title = "Recall@K: retrieval vs re-ranking";
-  bo.x_label = "distance, K, radius";
+  bo.x_label = "distance (XY or 3D) @ K, radius";
   bo.y_label = "recall (%)";
   bo.width = 1400;
   bo.y_max = 105;

@@ -123,7 +123,7 @@ void DrawBarChart(const std::string& path, const std::vector<std::string>& categ
   const double group = 1.0, bar = 0.8 / series.size();
   for (size_t c = 0; c < categories.size(); ++c) {
     const int cx = f.X(c * group + 0.5);
-    Text(f.img, categories[c], {cx, f.plot.y + f.plot.height + 10}, 0.45, 1, 2);
+    Text(f.img, categories[c], {cx, f.plot.y + f.plot.height + 10}, 0.4, 1, 2);
     for (size_t s = 0; s < series.size(); ++s) {
       RIM_CHECK(series[s].y.size() == categories.size())
           << "bar chart " << path << ": series '" << series[s].label << "' has " << series[s].y.size()

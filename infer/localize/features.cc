@@ -14,6 +14,7 @@
 #include "infer/nets/dedode.h"
 #include "infer/nets/dinov2.h"
 #include "infer/nets/encode.h"
+#include "infer/nets/keypoints.h"
 #include "infer/nets/vpr_model.h"
 #include "infer/weights/load.h"
 #include "infer/weights/state_dict.h"
@@ -33,8 +34,7 @@ void BackendOptions::Check() const {
 
 at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int height) {
   RIM_CHECK(normalized.dim() == 2 && normalized.size(1) == 2) << "keypoints must be (N, 2), got " << normalized.sizes();
-  at::Tensor scale = torch::tensor({width * 0.5f, height * 0.5f}, normalized.options());
-  return (normalized + 1) * scale;
+  return nets::NormalizedToPixel(normalized, width, height, nets::PixelConvention::kCamera);
 }
 
 at::Tensor ThumbnailDescriptor(const at::Tensor& rgb) {

@@ -79,7 +79,8 @@ std::unique_ptr<FeatureBackend> MakeBackend(const BackendOptions& options);
 
 // Normalised keypoints (N, 2) in [-1, 1] (pixel centres at x = (2 col + 1) / W - 1 of the
 // network's W x H input) -> image coordinates of an image of width x height: u = (x + 1) / 2 *
-// width (a pure scaling, so resizing needs no half-pixel shift in these coordinates).
+// width (a pure scaling, so resizing needs no half-pixel shift in these coordinates); this is
+// nets::NormalizedToPixel with the camera convention (infer/nets/keypoints.h).
 at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int height);
 
 // The classical global descriptor of the "sift" backend without a retriever.

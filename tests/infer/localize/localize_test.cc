@@ -237,6 +237,54 @@ TEST(LocalizeE2E, MissingCoordinateMapsFailPerQuery) {
   EXPECT_THROW(retrieval::DatabaseIndex::Open(io.out, MakeBackend(other)->Identity()), rim::Error);
 }
 
+// The learned backends plug into the same pipeline: tiny random-init models (no accuracy claim),
+// 112 x 112 inputs. Keypoints land inside the image, the index refuses the other backend.
+void RunLearnedBackend(const BackendOptions& o) {
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  auto backend = MakeBackend(o);
+  const std::string dir = test::MakeTempDir("localize-" + o.kind) + "/index";
+  IndexOptions io;
+  io.out = dir;
+  io.progress = false;
+  io.half_descriptors = true;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(dir, backend->Identity());
+  EXPECT_THROW(retrieval::DatabaseIndex::Open(dir, MakeBackend(Sift())->Identity()), rim::Error);
+  const retrieval::ViewFeatures v = index.View(0);
+  ASSERT_EQ(v.keypoints.size(0), o.num_keypoints);
+  EXPECT_EQ(v.descriptors.size(1), 256);
+  EXPECT_GE(v.keypoints.min().item<float>(), 0.0f);
+  EXPECT_LE(v.keypoints.select(1, 0).max().item<float>(), 360.0f);
+  EXPECT_LE(v.keypoints.select(1, 1).max().item<float>(), 240.0f);
+  LocalizeOptions lo;
+  lo.top_k = 3;
+  Localizer loc(*backend, db, index, lo);
+  const QueryRow& q = w.queries[0];
+  const QueryResult r = loc.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  EXPECT_EQ(r.retrieved.size(), 3u);
+  EXPECT_TRUE(r.ok || !r.reason.empty());
+  EXPECT_GT(r.times.encode_ms, 0.0);
+}
+
+TEST(LearnedBackends, RimSharedForward) {
+  BackendOptions o;
+  o.kind = "rim";
+  o.rim_preset = "tiny";
+  o.height = o.width = 112;
+  o.num_keypoints = 128;
+  RunLearnedBackend(o);
+}
+
+TEST(LearnedBackends, SeparateRetrieverAndDedode) {
+  BackendOptions o;
+  o.kind = "separate";
+  o.retriever_model = "tiny";
+  o.height = o.width = 112;
+  o.num_keypoints = 128;
+  RunLearnedBackend(o);
+}
+
 TEST(Perturbations, OcclusionAndNoise) {
   const at::Tensor img = torch::ones({3, 10, 20});
   const at::Tensor o = OccludeCentre(img, 0.25);  // a centred 5 x 10 rectangle
