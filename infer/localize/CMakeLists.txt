@@ -2,7 +2,7 @@
 # per-query pipeline (retrieval, matching, USAC re-ranking, PnP) and the index/localize/eval commands.
 rim_add_library(NAME rim_localize
   SRCS features.cc rim_backend.cc build_index.cc localizer.cc run.cc
-  PUBLIC_LINK rim_retrieval rim_verify rim_match rim_nets rim_eval rim_db
+  PUBLIC_LINK rim_retrieval rim_verify rim_match rim_nets rim_eval rim_db rim_export
   PRIVATE_LINK opencv_core opencv_imgproc opencv_features2d nlohmann_json::nlohmann_json)
 rim_add_library(NAME rim_localize_commands
   SRCS commands.cc

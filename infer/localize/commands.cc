@@ -31,7 +31,7 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
   c->add_option("--detector", b.detector, "separate: DeDoDe detector weights (dedode_detector_L.pth)");
   c->add_option("--descriptor", b.descriptor, "separate: DeDoDe descriptor weights (dedode_descriptor_G.pth)");
   c->add_option("--dinov2", b.dinov2, "separate: ViT-L/14 weights for descriptor G");
-  c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint");
+  c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint (.safetensors) or the archive of rim export (.pt)");
   c->add_option("--rim-preset", b.rim_preset, "rim: preset for random init without a checkpoint")->capture_default_str();
   c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();

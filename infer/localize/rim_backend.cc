@@ -1,13 +1,20 @@
 // The "rim" backend: one shared forward of nets::RimModel (infer/nets/rim_model.h) gives the
 // global descriptor, the dense descriptor map and the keypoints (Eq. (1) of the RIM paper); the
 // keypoint descriptors are the dense map sampled at the keypoints. Dual-softmax matching.
+// The model comes from a checkpoint (a RimModel safetensors, or parts) or from the frozen archive
+// of `rim export` (a .pt file): the same forward, so the same features up to float rounding; the
+// archive fixes the input size and the number of keypoints it was exported with.
 #include <torch/torch.h>
 
 #include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+
+#include "data/core/fs.h"
 
 #include "data/core/check.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
+#include "infer/export/exported_rim.h"
 #include "infer/localize/features.h"
 #include "infer/nets/rim_model.h"
 #include "infer/weights/state_dict.h"
@@ -18,6 +25,23 @@ namespace {
 class RimBackend : public FeatureBackend {
  public:
   explicit RimBackend(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)) {
+    if (IsArchive(o.rim_model)) {
+      exported_ = std::make_unique<deploy::ExportedRimModel>(o.rim_model, o.device);
+      const deploy::ExportInfo& info = exported_->info();
+      RIM_CHECK(info.num_keypoints > 0 && info.batch == 1)
+          << o.rim_model << ": the archive must be exported with keypoints and batch 1 to localize (has "
+          << info.num_keypoints << " keypoints, batch " << info.batch << ")";
+      if (options_.height != info.height || options_.width != info.width ||
+          options_.num_keypoints != info.num_keypoints) {
+        spdlog::info("rim: {} fixes the input at {}x{} with {} keypoints", o.rim_model, info.width,
+                     info.height, info.num_keypoints);
+      }
+      options_.height = info.height;
+      options_.width = info.width;
+      options_.num_keypoints = info.num_keypoints;
+      fingerprint_ = retrieval::Fingerprint(ReadFileToString(o.rim_model));
+      return;
+    }
     if (!o.rim_model.empty()) {
       model_ = nets::LoadRimModel(o.rim_model);
     } else {
@@ -45,7 +69,10 @@ class RimBackend : public FeatureBackend {
     f.width = static_cast<int>(rgb.size(2));
     const at::Tensor x =
         NormalizeImageNet(ResizeImage(rgb, options_.height, options_.width)).unsqueeze(0).to(device_);
-    const nets::RimOutput out = model_->forward(x, options_.num_keypoints, /*describe=*/true);
+    const nets::RimOutput out =
+        exported_ ? exported_->forward(x) : model_->forward(x, options_.num_keypoints, /*describe=*/true);
+    RIM_CHECK(out.descriptors.defined()) << "rim: the model gives no descriptors at its keypoints "
+                                         << "(export it without --no-describe)";
     f.global = out.global[0].to(torch::kCPU, torch::kFloat).contiguous();
     f.keypoints = NormalizedToPixels(out.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height).contiguous();
     f.scores = out.scores[0].to(torch::kCPU, torch::kFloat).contiguous();
@@ -59,7 +86,11 @@ class RimBackend : public FeatureBackend {
  private:
   BackendOptions options_;
   torch::Device device_;
+  static bool IsArchive(const std::string& path) {
+    return path.size() > 3 && path.compare(path.size() - 3, 3, ".pt") == 0;
+  }
   nets::RimModel model_{nullptr};
+  std::unique_ptr<deploy::ExportedRimModel> exported_;
   std::string fingerprint_;
 };
 

@@ -19,7 +19,10 @@
 #include "data/mesh/world.h"
 #include "data/render/renderer.h"
 #include "data/render/sampler.h"
+#include "infer/core/image.h"
+#include "infer/export/exported_rim.h"
 #include "infer/localize/build_index.h"
+#include "infer/nets/rim_model.h"
 #include "infer/localize/localizer.h"
 #include "infer/localize/run.h"
 #include "tests/test_util.h"
@@ -274,6 +277,67 @@ TEST(LearnedBackends, RimSharedForward) {
   o.height = o.width = 112;
   o.num_keypoints = 128;
   RunLearnedBackend(o);
+}
+
+// The localizer runs from the frozen archive of `rim export` or from the checkpoint it was made
+// from, with the same features and the same result.
+TEST(LearnedBackends, ExportedArchiveGivesTheCheckpointsResults) {
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  const std::string dir = test::MakeTempDir("localize-archive");
+  nets::RimModelSources src;
+  src.preset = "tiny";
+  src.seed = 5;
+  nets::RimModel model = nets::BuildRimModel(src);
+  model->eval();
+  nets::SaveRimModel(model, dir + "/model.safetensors");
+  deploy::ExportOptions eo;
+  eo.height = eo.width = 112;
+  eo.num_keypoints = 64;
+  deploy::ExportRimModel(model, eo, dir + "/model.pt");
+
+  BackendOptions a;
+  a.kind = "rim";
+  a.rim_model = dir + "/model.safetensors";
+  a.height = a.width = 112;
+  a.num_keypoints = 64;
+  BackendOptions b = a;
+  b.rim_model = dir + "/model.pt";
+  b.height = b.width = 56;  // the archive fixes its own size and keypoints
+  b.num_keypoints = 10;
+  auto from_checkpoint = MakeBackend(a), from_archive = MakeBackend(b);
+  const QueryRow& q = w.queries[0];
+  const at::Tensor rgb = ReadImageRgb(w.query_dir + "/" + q.image);
+  const ImageFeatures fa = from_checkpoint->Extract(rgb), fb = from_archive->Extract(rgb);
+  EXPECT_LT((fa.global - fb.global).abs().max().item<float>(), 1e-5f);
+  EXPECT_TRUE(at::equal(fa.keypoints, fb.keypoints));
+  EXPECT_LT((fa.descriptors - fb.descriptors).abs().max().item<float>(), 1e-5f);
+
+  // Whole pipeline: same candidates, same verified inliers.
+  IndexOptions io;
+  io.progress = false;
+  io.out = dir + "/index-a";
+  BuildIndex(db, *from_checkpoint, io);
+  io.out = dir + "/index-b";
+  BuildIndex(db, *from_archive, io);
+  const auto ia = retrieval::DatabaseIndex::Open(dir + "/index-a", from_checkpoint->Identity());
+  const auto ib = retrieval::DatabaseIndex::Open(dir + "/index-b", from_archive->Identity());
+  LocalizeOptions lo;
+  lo.top_k = 3;
+  Localizer la(*from_checkpoint, db, ia, lo), lb(*from_archive, db, ib, lo);
+  const QueryResult ra = la.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  const QueryResult rb = lb.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  ASSERT_EQ(ra.retrieved.size(), rb.retrieved.size());
+  for (size_t i = 0; i < ra.retrieved.size(); ++i) {
+    EXPECT_EQ(ra.retrieved[i].view, rb.retrieved[i].view);
+    EXPECT_EQ(ra.retrieved[i].inliers, rb.retrieved[i].inliers);
+  }
+  EXPECT_EQ(ra.ok, rb.ok);
+  // Not an archive of ours: a clear error naming the file.
+  const std::string bad = dir + "/broken.pt";
+  WriteFileAtomic(bad, "not a zip");
+  b.rim_model = bad;
+  EXPECT_THROW(MakeBackend(b), rim::Error);
 }
 
 TEST(LearnedBackends, SeparateRetrieverAndDedode) {
