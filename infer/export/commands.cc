@@ -5,6 +5,7 @@
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
+#include <filesystem>
 #include <memory>
 
 #include "data/core/check.h"
@@ -35,6 +36,11 @@ void RunExport(ExportCommand& c, const GlobalOptions& global) {
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
   if (c.size > 0) c.options.height = c.options.width = c.size;
+  // The output folders are made here (a fresh run folder, as in scripts/demo).
+  for (const std::string& path : {c.out, c.save_model}) {
+    const auto parent = std::filesystem::path(path).parent_path();
+    if (!path.empty() && !parent.empty()) std::filesystem::create_directories(parent);
+  }
   c.options.dense = !c.no_dense;
   c.options.describe = !c.no_describe;
   nets::RimModel model{nullptr};
