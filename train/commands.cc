@@ -2,6 +2,7 @@
 
 #include <CLI/CLI.hpp>
 #include <spdlog/spdlog.h>
+#include <torch/csrc/autograd/profiler_legacy.h>
 #include <torch/torch.h>
 
 #include <chrono>
@@ -238,7 +239,8 @@ Gallery DbImages(const std::vector<std::string>& dirs) {
 
 // Times one Stage-1 optimiser step (multi-similarity + self-distillation, AdamW, paper freeze
 // policy) with the frozen backbone's outputs cached versus recomputed every step.
-void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::Device device) {
+void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::Device device,
+                 const std::string& trace) {
   torch::manual_seed(0);
   nets::VprModel model(nets::VprModelConfig::Preset(preset));
   nets::VprModel reference(nets::VprModelConfig::Preset(preset));
@@ -300,6 +302,14 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
   const double cached_s = median(true, runs);
   std::cout << "stage1 step, " << preset << ", batch " << batch << " at " << size << "x" << size
             << ": cached tokens " << 1000 * cached_s << " ms (median of " << runs << ")" << std::endl;
+  if (!trace.empty()) {
+    // One more cached step under the autograd profiler (chrome://tracing / Perfetto format).
+    {
+      torch::autograd::profiler::RecordProfile guard(trace);
+      step(true);
+    }
+    std::cout << "trace of one cached step: " << trace << std::endl;
+  }
   const double full_s = median(false, std::max(1, runs / 5));
   std::cout << "stage1 step, backbone recomputed: " << 1000 * full_s << " ms; speed-up " << full_s / cached_s
             << "x; peak RSS " << bench::PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
@@ -316,7 +326,9 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--batch", *batch, "images per step")->capture_default_str();
     c->add_option("--size", *size, "input side")->capture_default_str();
     c->add_option("--runs", *runs, "timed cached steps (recomputed: runs / 5)")->capture_default_str();
-    c->callback([=, &global] { BenchStage1(*preset, *batch, *size, *runs, ParseDevice(global.device)); });
+    auto trace = std::make_shared<std::string>();
+    c->add_option("--trace", *trace, "write a Chrome trace of one cached step to this file");
+    c->callback([=, &global] { BenchStage1(*preset, *batch, *size, *runs, ParseDevice(global.device), *trace); });
   }
 
   // ---- rim train stage1 ----
