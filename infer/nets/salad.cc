@@ -1,8 +1,12 @@
 #include "infer/nets/salad.h"
 
+#include <ATen/CPUGeneratorImpl.h>
+#include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include <cmath>
+#include <cstdint>
+#include <mutex>
 #include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
@@ -75,6 +79,35 @@ at::Tensor SinkhornLogMatchingProbs(const at::Tensor& scores, const at::Tensor& 
     v = log_b - torch::logsumexp(s + u.unsqueeze(2), {1});
   }
   return s + u.unsqueeze(2) + v.unsqueeze(1) - norm;
+}
+
+at::Tensor DropoutMask(at::IntArrayRef sizes, double p, const at::TensorOptions& options) {
+  RIM_CHECK(p >= 0 && p < 1) << "dropout probability must be in [0, 1), got " << p;
+  const double keep = 1.0 - p;
+  const float scale = static_cast<float>(1.0 / keep);
+  if (!options.device().is_cpu()) {
+    return torch::empty(sizes, options).bernoulli_(keep).mul_(scale);
+  }
+  uint64_t seed = 0;
+  {
+    at::Generator gen = at::detail::getDefaultCPUGenerator();
+    std::lock_guard<std::mutex> lock(gen.mutex());
+    seed = gen.get<at::CPUGeneratorImpl>()->random64();
+  }
+  at::Tensor mask = torch::empty(sizes, options.dtype(torch::kFloat32));
+  float* m = mask.data_ptr<float>();
+  // An element is kept when the high 32 bits of its hash fall below keep * 2^32.
+  const uint64_t threshold = static_cast<uint64_t>(std::ldexp(keep, 32));
+  at::parallel_for(0, mask.numel(), 1 << 16, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      uint64_t z = seed + static_cast<uint64_t>(i + 1) * 0x9E3779B97F4A7C15ull;  // SplitMix64
+      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+      z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+      z ^= z >> 31;
+      m[i] = (z >> 32) < threshold ? scale : 0.0f;
+    }
+  });
+  return options.dtype() == caffe2::TypeMeta::Make<float>() ? mask : mask.to(options.dtype());
 }
 
 at::Tensor AggregateMatmul(const at::Tensor& f, const at::Tensor& p) {
@@ -150,10 +183,11 @@ SaladOutputs SaladImpl::Run(const at::Tensor& features, const at::Tensor& token,
   at::Tensor w1 = torch::cat({cluster0_->weight.flatten(1), score0_->weight.flatten(1)}, 0);
   at::Tensor b1 = torch::cat({cluster0_->bias, score0_->bias}, 0);
   at::Tensor hidden = F::linear(x, w1, b1);  // (B, N, 2 * hidden)
-  if (is_training() && c.dropout > 0) {
-    hidden = F::dropout(hidden, F::DropoutFuncOptions().p(c.dropout).training(true));
-  }
+  // Official order: Dropout then ReLU; the same values as ReLU then the (non-negative) mask.
   hidden = torch::relu(hidden);
+  if (is_training() && c.dropout > 0) {
+    hidden = hidden * DropoutMask(hidden.sizes(), c.dropout, hidden.options());
+  }
   at::Tensor f = F::linear(hidden.slice(2, 0, hd), cluster3_->weight.flatten(1), cluster3_->bias);
   at::Tensor s = F::linear(hidden.slice(2, hd), score3_->weight.flatten(1), score3_->bias);
   at::Tensor scores = s.transpose(1, 2).contiguous();  // (B, m, N)

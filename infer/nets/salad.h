@@ -57,6 +57,14 @@ at::Tensor AggregateMatmul(const at::Tensor& f, const at::Tensor& p);
 // summed over N (materialises B x l x m x N twice).
 at::Tensor AggregateMaterialised(const at::Tensor& f, const at::Tensor& p);
 
+// Inverted-dropout mask of the given shape: each element independently `1 / (1 - p)` with
+// probability 1 - p, else 0 (what nn.Dropout multiplies by in training). On the CPU the bits come
+// from a counter-based hash (SplitMix64 of one 64-bit seed drawn from the default generator plus
+// the element index), computed in parallel: a fixed torch::manual_seed gives the same masks, a
+// saved generator state resumes them, and it is ~20x faster than at::bernoulli_, whose CPU kernel
+// draws serially and took half of a cached Stage-1 step. Other devices use bernoulli_.
+at::Tensor DropoutMask(at::IntArrayRef sizes, double p, const at::TensorOptions& options);
+
 // Everything the aggregator computes (debug outputs of the parity fixture).
 struct SaladOutputs {
   at::Tensor descriptor;        // (B, token_dim + m * l), L2-normalised

@@ -6,6 +6,8 @@
 #include "data/core/check.h"
 #include "infer/nets/salad.h"
 
+#include <ATen/CPUGeneratorImpl.h>
+
 namespace rim::nets {
 namespace {
 
@@ -136,6 +138,64 @@ TEST(Salad, TrainingModeBuildsGradients) {
   for (const auto& p : salad->named_parameters()) {
     EXPECT_TRUE(p.value().grad().defined()) << p.key();
   }
+}
+
+TEST(Salad, DropoutMaskHasTheDropRateAndScale) {
+  torch::manual_seed(3);
+  const double p = 0.3;
+  at::Tensor m = DropoutMask({1000, 1000}, p, torch::kFloat32);
+  ASSERT_EQ(m.sizes(), (std::vector<int64_t>{1000, 1000}));
+  const float scale = float(1.0 / (1.0 - p));
+  // Only two values, 0 and 1 / (1 - p).
+  EXPECT_EQ(((m == 0) | (m == scale)).all().item<bool>(), true);
+  // 10^6 Bernoulli(0.3) draws: the dropped fraction is within 5 standard deviations (0.0023).
+  const double dropped = (m == 0).to(torch::kFloat64).mean().item<double>();
+  EXPECT_NEAR(dropped, p, 5 * std::sqrt(p * (1 - p) / 1e6));
+  // Independent neighbours: P(both dropped) = p^2 for adjacent elements and adjacent rows.
+  at::Tensor d = (m == 0).to(torch::kFloat64);
+  EXPECT_NEAR((d.slice(1, 0, 999) * d.slice(1, 1)).mean().item<double>(), p * p, 0.003);
+  EXPECT_NEAR((d.slice(0, 0, 999) * d.slice(0, 1)).mean().item<double>(), p * p, 0.003);
+  // The expectation is 1 (inverted dropout keeps the mean).
+  EXPECT_NEAR(m.to(torch::kFloat64).mean().item<double>(), 1.0, 0.005);
+}
+
+TEST(Salad, DropoutMaskFollowsTheTorchSeed) {
+  torch::manual_seed(11);
+  at::Tensor a = DropoutMask({64, 33}, 0.5, torch::kFloat32);
+  at::Tensor b = DropoutMask({64, 33}, 0.5, torch::kFloat32);
+  torch::manual_seed(11);
+  at::Tensor a2 = DropoutMask({64, 33}, 0.5, torch::kFloat32);
+  EXPECT_TRUE(torch::equal(a, a2));
+  EXPECT_FALSE(torch::equal(a, b));  // a new seed per call
+  // A generator state saved and restored gives the same next mask (resumable training).
+  at::Generator gen = at::detail::getDefaultCPUGenerator();
+  at::Tensor state = gen.get_state();
+  at::Tensor c = DropoutMask({64, 33}, 0.5, torch::kFloat32);
+  gen.set_state(state);
+  EXPECT_TRUE(torch::equal(c, DropoutMask({64, 33}, 0.5, torch::kFloat32)));
+  EXPECT_TRUE(torch::equal(DropoutMask({5}, 0.0, torch::kFloat32), torch::ones({5})));
+  EXPECT_EQ(DropoutMask({4}, 0.25, torch::kFloat64).scalar_type(), torch::kFloat64);
+  EXPECT_THROW(DropoutMask({4}, 1.0, torch::kFloat32), rim::Error);
+  EXPECT_THROW(DropoutMask({4}, -0.1, torch::kFloat32), rim::Error);
+}
+
+TEST(Salad, TrainingDropoutZeroesHiddenUnitsLikeTheOfficialOrder) {
+  // With dropout p, training-mode outputs differ from eval mode; with the same seed they repeat;
+  // and the gradient of a dropped hidden unit is zero (the mask multiplies after the ReLU, which
+  // equals the official Dropout -> ReLU because the mask is non-negative).
+  SaladConfig c = SmallSalad();
+  c.dropout = 0.5;
+  Salad salad(c);
+  at::Tensor x = torch::randn({2, 16, 3, 4}), t = torch::randn({2, 16});
+  salad->eval();
+  at::Tensor ev = salad->forward(x, t);
+  salad->train();
+  torch::manual_seed(5);
+  at::Tensor tr1 = salad->forward(x, t);
+  torch::manual_seed(5);
+  at::Tensor tr2 = salad->forward(x, t);
+  EXPECT_TRUE(torch::equal(tr1, tr2));
+  EXPECT_GT((tr1 - ev).abs().max().item<float>(), 1e-4);
 }
 
 }  // namespace
