@@ -19,6 +19,7 @@
 #include "data/db/queries.h"
 #include "infer/bench/bench.h"
 #include "infer/core/device.h"
+#include "infer/core/precision.h"
 #include "losses/metric_losses.h"
 #include "infer/nets/dedode_config.h"
 #include "infer/nets/encode.h"
@@ -240,7 +241,7 @@ Gallery DbImages(const std::vector<std::string>& dirs) {
 // Times one Stage-1 optimiser step (multi-similarity + self-distillation, AdamW, paper freeze
 // policy) with the frozen backbone's outputs cached versus recomputed every step.
 void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::Device device,
-                 const std::string& trace) {
+                 const std::string& trace, Precision precision) {
   torch::manual_seed(0);
   nets::VprModel model(nets::VprModelConfig::Preset(preset));
   nets::VprModel reference(nets::VprModelConfig::Preset(preset));
@@ -274,6 +275,7 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
     auto t0 = std::chrono::steady_clock::now();
     opt.zero_grad();
     at::Tensor v, v0;
+    AutocastGuard autocast(precision, device);
     if (use_cache) {
       v = model->aggregator()->forward(cached.features, cached.token);
       v0 = cached_v0;
@@ -286,6 +288,7 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
       }
       v = model->aggregator()->forward(b.features, b.token);
     }
+    v = v.to(torch::kFloat32);
     at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, labels) + losses::DescriptorSelfDistillation(v, v0, 0.5);
     loss.backward();
     opt.step();
@@ -301,7 +304,7 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
   std::cout << RuntimeSummary() << "\n";
   const double cached_s = median(true, runs);
   std::cout << "stage1 step, " << preset << ", batch " << batch << " at " << size << "x" << size
-            << ": cached tokens " << 1000 * cached_s << " ms (median of " << runs << ")" << std::endl;
+            << ", " << PrecisionName(precision) << ": cached tokens " << 1000 * cached_s << " ms (median of " << runs << ")" << std::endl;
   if (!trace.empty()) {
     // One more cached step under the autograd profiler (chrome://tracing / Perfetto format).
     {
@@ -328,7 +331,11 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--runs", *runs, "timed cached steps (recomputed: runs / 5)")->capture_default_str();
     auto trace = std::make_shared<std::string>();
     c->add_option("--trace", *trace, "write a Chrome trace of one cached step to this file");
-    c->callback([=, &global] { BenchStage1(*preset, *batch, *size, *runs, ParseDevice(global.device), *trace); });
+    auto precision = std::make_shared<std::string>("fp32");
+    c->add_option("--precision", *precision, "fp32 or bf16 (autocast)")->capture_default_str();
+    c->callback([=, &global] {
+      BenchStage1(*preset, *batch, *size, *runs, ParseDevice(global.device), *trace, ParsePrecision(*precision));
+    });
   }
 
   // ---- rim train stage1 ----

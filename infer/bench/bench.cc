@@ -10,6 +10,7 @@
 
 #include "data/core/check.h"
 #include "infer/core/device.h"
+#include "infer/core/precision.h"
 #include "infer/nets/salad.h"
 #include "infer/nets/vpr_model.h"
 
@@ -25,6 +26,7 @@ void BenchOptions::Check() const {
   for (int b : batches) RIM_CHECK(b > 0) << "batch sizes must be positive, got " << b;
   RIM_CHECK(warmup >= 0 && runs > 0) << "bench needs runs > 0 and warmup >= 0";
   RIM_CHECK(aggregation_batch > 0) << "aggregation batch must be positive";
+  ParsePrecision(precision);
 }
 
 int64_t PeakRssBytes() {
@@ -91,9 +93,19 @@ BenchReport RunBench(const BenchOptions& o) {
   report.runtime = RuntimeSummary();
 
   c10::InferenceMode inference;
+  const Precision precision = ParsePrecision(o.precision);
+  report.precision = PrecisionName(precision);
+  auto forward = [&](const at::Tensor& x) {
+    AutocastGuard autocast(precision, device);
+    return model->forward(x).to(torch::kFloat32);
+  };
   for (int b : o.batches) {
     at::Tensor x = torch::randn({b, 3, o.size, o.size}, torch::TensorOptions().device(device));
-    std::vector<double> ms = TimeRuns(device, o.warmup, o.runs, [&] { (void)model->forward(x); });
+    if (precision != Precision::kFloat32 && report.timings.empty()) {
+      const at::Tensor cos = (forward(x) * model->forward(x)).sum(-1);
+      report.min_cosine_to_fp32 = cos.min().item<double>();
+    }
+    std::vector<double> ms = TimeRuns(device, o.warmup, o.runs, [&] { (void)forward(x); });
     BatchTiming t;
     t.batch = b;
     t.median_ms = Median(ms);
@@ -127,7 +139,11 @@ std::string FormatReport(const BenchReport& r) {
   char buf[256];
   os << r.runtime << "\n";
   os << "model " << r.model << " (" << r.num_parameters << " parameters, random weights) on "
-     << r.device << "\n";
+     << r.device << ", precision " << r.precision << "\n";
+  if (r.precision != "fp32") {
+    std::snprintf(buf, sizeof(buf), "lowest descriptor cosine to float32: %.5f\n", r.min_cosine_to_fp32);
+    os << buf;
+  }
   os << "batch  median_ms     min_ms     max_ms   images/s\n";
   for (const auto& t : r.timings) {
     std::snprintf(buf, sizeof(buf), "%5d %10.1f %10.1f %10.1f %10.2f\n", t.batch, t.median_ms,

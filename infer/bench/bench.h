@@ -17,6 +17,7 @@ struct BenchOptions {
   int warmup = 1;                  // untimed passes per batch size
   int runs = 5;                    // timed passes per batch size (median reported)
   std::string device = "cpu";      // cpu | cuda[:N]
+  std::string precision = "fp32";  // fp32 | bf16 (autocast, infer/core/precision.h)
   bool compare_aggregation = true;  // time AggregateMatmul vs AggregateMaterialised
   int aggregation_batch = 8;        // batch of that comparison
   void Check() const;
@@ -35,6 +36,9 @@ struct BenchReport {
   std::string device;
   std::string model;
   int64_t num_parameters = 0;
+  std::string precision = "fp32";
+  // bf16 only: the lowest cosine between a descriptor and its float32 counterpart (first batch).
+  double min_cosine_to_fp32 = 1;
   std::vector<BatchTiming> timings;
   int64_t peak_rss_bytes = 0;          // VmHWM after the model runs (before the comparison)
   // Aggregation comparison (features of a 322x322 input: N = 23 * 23).

@@ -2,10 +2,12 @@
 
 #include <CLI/CLI.hpp>
 
+#include <algorithm>
 #include <iostream>
 #include <memory>
 
 #include "infer/bench/bench.h"
+#include "infer/bench/query_bench.h"
 #include "infer/bench/rim_bench.h"
 
 namespace rim {
@@ -18,6 +20,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   cmd->add_option("--size", opts->size, "square input side (multiple of 14)")->capture_default_str();
   cmd->add_option("--batches", opts->batches, "batch sizes")->capture_default_str();
+  cmd->add_option("--precision", opts->precision, "fp32 or bf16 (autocast)")->capture_default_str();
   cmd->add_option("--warmup", opts->warmup, "untimed passes per batch size")->capture_default_str();
   cmd->add_option("--runs", opts->runs, "timed passes per batch size (median)")->capture_default_str();
   cmd->add_option("--aggregation-batch", opts->aggregation_batch,
@@ -37,8 +40,28 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_flag("--teacher,!--no-teacher", rim->teacher,
                 "--rim: include DeDoDe-G and the separate pipeline (ViT-L)")
       ->capture_default_str();
-  cmd->callback([opts, rim, rim_on, &global] {
+  // --query: the paper's per-query latency protocol (query_bench.h).
+  auto query = std::make_shared<bench::QueryBenchOptions>();
+  auto query_on = std::make_shared<bool>(false);
+  cmd->add_flag("--query", *query_on,
+                "the paper's latency protocol: one query at a time, RIM path vs separate (SALAD + "
+                "DeDoDe-G), Top-K over a synthetic 17,400-view index, matching, USAC-MAGSAC, PnP");
+  cmd->add_option("--k", query->ks, "--query: candidates re-ranked")->capture_default_str();
+  cmd->add_option("--views", query->views, "--query: database views")->capture_default_str();
+  cmd->add_option("--queries", query->queries, "--query: timed queries per path (median)")
+      ->capture_default_str();
+  cmd->add_flag("--separate,!--no-separate", query->separate, "--query: also time the separate path")
+      ->capture_default_str();
+  cmd->callback([opts, rim, rim_on, query, query_on, &global] {
     opts->device = global.device;
+    if (*query_on) {
+      query->device = global.device;
+      query->size = opts->size;
+      query->num_keypoints = rim->num_keypoints;
+      query->warmup = std::max(query->warmup, opts->warmup);
+      std::cout << bench::FormatQueryBenchReport(bench::RunQueryBench(*query)) << std::flush;
+      return;
+    }
     if (*rim_on) {
       rim->device = global.device;
       rim->warmup = opts->warmup;

@@ -29,6 +29,8 @@ void BackendOptions::Check() const {
   RIM_CHECK(num_keypoints > 0) << "num_keypoints must be positive, got " << num_keypoints;
   RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1) << "sift ratio must be in (0, 1], got " << sift_ratio;
   RIM_CHECK(sift_max_side >= 64) << "sift_max_side must be at least 64, got " << sift_max_side;
+  RIM_CHECK(separate_preset == "tiny" || separate_preset == "paper")
+      << "unknown separate preset '" << separate_preset << "' (tiny or paper)";
   dual_softmax.Check();
 }
 
@@ -172,8 +174,9 @@ class SeparateBackend : public FeatureBackend {
   explicit SeparateBackend(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)), global_(o) {
     RIM_CHECK(global_.has_model()) << "backend 'separate' needs a SALAD retriever (--retriever or --retriever-model)";
     torch::manual_seed(o.seed);
+    const bool tiny = o.separate_preset == "tiny";
     nets::DedodeDetectorOptions det;
-    if (o.detector.empty()) {  // tiny random detector (tests, smoke runs)
+    if (o.detector.empty() && tiny) {  // tiny random detector (tests, smoke runs)
       det.vgg_depth = 11;
       det.stages = nets::DedodeDetectorBStages();
     }
@@ -187,14 +190,17 @@ class SeparateBackend : public FeatureBackend {
       if (g) {
         desc = nets::DedodeDescriptorGOptions(1024);
       }
-    } else {
+    } else if (tiny) {
       desc.vgg_depth = 11;
+    } else {
+      desc = nets::DedodeDescriptorGOptions(1024);
     }
     descriptor_ = nets::DedodeDescriptor(desc);
     if (!o.descriptor.empty()) Load(*descriptor_, o.descriptor);
     if (desc.with_dinov2) {
       nets::DinoVisionTransformer vit(nets::DinoV2Config::ViTL14());
       if (!o.dinov2.empty()) Load(*vit, o.dinov2);
+      else nets::InitDinoV2Weights(vit);
       vit->eval();
       vit->to(device_);
       nets::AttachDinov2(descriptor_, vit);
@@ -211,7 +217,8 @@ class SeparateBackend : public FeatureBackend {
   retrieval::IndexIdentity Identity() const override {
     nlohmann::json c = {{"kind", "separate"}, {"num_keypoints", options_.num_keypoints},
                         {"global", global_.Describe()}, {"input", {options_.width, options_.height}},
-                        {"detector", options_.detector}, {"descriptor", options_.descriptor}};
+                        {"detector", options_.detector}, {"descriptor", options_.descriptor},
+                        {"preset", options_.separate_preset}};
     return {"separate", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {

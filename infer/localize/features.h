@@ -48,7 +48,10 @@ struct BackendOptions {
   // empty paths give the tiny random-init presets (tests, smoke runs).
   std::string detector;
   std::string descriptor;
-  std::string dinov2;                 // G's ViT weights (dinov2_vitl14_pretrain.pth); empty: tiny random
+  std::string dinov2;                 // G's ViT weights (dinov2_vitl14_pretrain.pth); empty: random
+  // separate, without weight files: "tiny" (VGG11 detector, descriptor B on VGG11: tests, smoke
+  // runs) or "paper" (detector L, descriptor G with a random DINOv2-L/14: benchmarks).
+  std::string separate_preset = "tiny";
   // rim: our RimModel checkpoint (nets::SaveRimModel), or a preset for random init.
   std::string rim_model;
   std::string rim_preset = "tiny";

@@ -81,6 +81,35 @@ at::Tensor SinkhornLogMatchingProbs(const at::Tensor& scores, const at::Tensor& 
   return s + u.unsqueeze(2) + v.unsqueeze(1) - norm;
 }
 
+namespace {
+
+// Fills m[begin, end) with `scale` or 0: element i is kept when a 32-bit hash of i (two rounds of
+// the "lowbias32" integer finaliser, keyed by the two seed halves) falls below `threshold`. Built
+// for AVX-512, AVX2 and baseline x86-64, picked at load time (32-bit multiplies vectorise).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+__attribute__((target_clones("avx512f", "avx2", "default")))
+#endif
+void FillDropoutMask(float* m, int64_t begin, int64_t end, uint32_t key_a, uint32_t key_b,
+                     uint64_t threshold, float scale) {
+  for (int64_t i = begin; i < end; ++i) {
+    uint32_t x = static_cast<uint32_t>(i) * 0x9E3779B9u + key_a;
+    x ^= x >> 16;
+    x *= 0x7FEB352Du;
+    x ^= x >> 15;
+    x *= 0x846CA68Bu;
+    x ^= x >> 16;
+    x ^= key_b;
+    x ^= x >> 16;
+    x *= 0x7FEB352Du;
+    x ^= x >> 15;
+    x *= 0x846CA68Bu;
+    x ^= x >> 16;
+    m[i] = static_cast<uint64_t>(x) < threshold ? scale : 0.0f;
+  }
+}
+
+}  // namespace
+
 at::Tensor DropoutMask(at::IntArrayRef sizes, double p, const at::TensorOptions& options) {
   RIM_CHECK(p >= 0 && p < 1) << "dropout probability must be in [0, 1), got " << p;
   const double keep = 1.0 - p;
@@ -96,16 +125,11 @@ at::Tensor DropoutMask(at::IntArrayRef sizes, double p, const at::TensorOptions&
   }
   at::Tensor mask = torch::empty(sizes, options.dtype(torch::kFloat32));
   float* m = mask.data_ptr<float>();
-  // An element is kept when the high 32 bits of its hash fall below keep * 2^32.
+  // An element is kept when its hash falls below keep * 2^32.
   const uint64_t threshold = static_cast<uint64_t>(std::ldexp(keep, 32));
+  const auto key_a = static_cast<uint32_t>(seed), key_b = static_cast<uint32_t>(seed >> 32);
   at::parallel_for(0, mask.numel(), 1 << 16, [&](int64_t begin, int64_t end) {
-    for (int64_t i = begin; i < end; ++i) {
-      uint64_t z = seed + static_cast<uint64_t>(i + 1) * 0x9E3779B97F4A7C15ull;  // SplitMix64
-      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-      z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-      z ^= z >> 31;
-      m[i] = (z >> 32) < threshold ? scale : 0.0f;
-    }
+    FillDropoutMask(m, begin, end, key_a, key_b, threshold, scale);
   });
   return options.dtype() == caffe2::TypeMeta::Make<float>() ? mask : mask.to(options.dtype());
 }

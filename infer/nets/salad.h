@@ -59,8 +59,9 @@ at::Tensor AggregateMaterialised(const at::Tensor& f, const at::Tensor& p);
 
 // Inverted-dropout mask of the given shape: each element independently `1 / (1 - p)` with
 // probability 1 - p, else 0 (what nn.Dropout multiplies by in training). On the CPU the bits come
-// from a counter-based hash (SplitMix64 of one 64-bit seed drawn from the default generator plus
-// the element index), computed in parallel: a fixed torch::manual_seed gives the same masks, a
+// from a counter-based hash of the element index keyed by one 64-bit seed drawn from the default
+// generator (two rounds of a 32-bit integer finaliser; indices repeat after 2^32 elements),
+// computed in parallel and vectorised: a fixed torch::manual_seed gives the same masks, a
 // saved generator state resumes them, and it is ~20x faster than at::bernoulli_, whose CPU kernel
 // draws serially and took half of a cached Stage-1 step. Other devices use bernoulli_.
 at::Tensor DropoutMask(at::IntArrayRef sizes, double p, const at::TensorOptions& options);

@@ -4,6 +4,11 @@
 
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
+#include "infer/bench/query_bench.h"
+#include "infer/core/precision.h"
+
+#include <torch/torch.h>
+
 
 namespace rim::bench {
 namespace {
@@ -25,6 +30,81 @@ TEST(Bench, TinyModelReport) {
   EXPECT_NE(FormatReport(r).find("images/s"), std::string::npos);
   o.size = 50;
   EXPECT_THROW(RunBench(o), rim::Error);
+}
+
+TEST(Precision, AutocastGuardScopesBfloat16MatrixProducts) {
+  const at::Tensor a = torch::randn({8, 16}), b = torch::randn({16, 4});
+  EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kFloat32);
+  {
+    AutocastGuard g(Precision::kBFloat16, c10::Device(c10::kCPU));
+    const at::Tensor c = at::mm(a, b);
+    EXPECT_EQ(c.scalar_type(), torch::kBFloat16);
+    // bfloat16 keeps 8 mantissa bits: the product is close to float32's, not equal.
+    EXPECT_LT((c.to(torch::kFloat32) - at::mm(a, b).to(torch::kFloat32)).abs().max().item<float>(), 1e-6);
+    EXPECT_LT((c.to(torch::kFloat32) - at::mm(a.to(torch::kDouble), b.to(torch::kDouble)).to(torch::kFloat32))
+                  .abs().max().item<float>(), 0.1);
+    {
+      AutocastGuard off(Precision::kFloat32, c10::Device(c10::kCPU));  // no-op inside
+      EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kBFloat16);
+    }
+  }
+  EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kFloat32);  // restored
+  EXPECT_EQ(ParsePrecision("bf16"), Precision::kBFloat16);
+  EXPECT_EQ(PrecisionName(ParsePrecision("fp32")), "fp32");
+  EXPECT_THROW(ParsePrecision("fp8"), rim::Error);
+}
+
+TEST(Bench, Bfloat16ReportsItsDistanceToFloat32) {
+  BenchOptions o;
+  o.model = "tiny";
+  o.size = 56;
+  o.batches = {2};
+  o.runs = 1;
+  o.warmup = 0;
+  o.compare_aggregation = false;
+  o.precision = "bf16";
+  const BenchReport r = RunBench(o);
+  EXPECT_EQ(r.precision, "bf16");
+  EXPECT_GT(r.min_cosine_to_fp32, 0.98);
+  EXPECT_LT(r.min_cosine_to_fp32, 1.0 + 1e-6);
+  o.precision = "half";
+  EXPECT_THROW(RunBench(o), rim::Error);
+}
+
+// The per-query latency protocol on tiny models: its synthetic candidates are a consistent
+// two-view geometry, so the pipeline it times must find that geometry (dual-softmax matches, a
+// USAC-MAGSAC fundamental matrix with most of the planted inliers, a PnP pose on every query).
+TEST(Bench, QueryLatencyProtocolSolvesItsSyntheticScene) {
+  QueryBenchOptions o;
+  o.preset = "tiny";
+  o.size = 112;
+  o.num_keypoints = 300;
+  o.views = 50;
+  o.ks = {1, 3};
+  o.warmup = 0;
+  o.queries = 2;
+  const QueryBenchReport r = RunQueryBench(o);
+  ASSERT_EQ(r.rows.size(), 4u);  // rim and separate, two Ks each
+  for (const auto& row : r.rows) {
+    SCOPED_TRACE(row.path + " K=" + std::to_string(row.k));
+    EXPECT_GT(row.encode_ms, 0);
+    EXPECT_GT(row.matching_ms, 0);
+    EXPECT_GE(row.total_ms, row.encode_ms + row.retrieval_ms);
+    // The top-1 candidate shows half of the 300 keypoints (less those leaving its image; the
+    // tiny descriptors are short, so the dual softmax keeps fewer than at 256-d), and nearly all
+    // its matches are planted ones: the fundamental matrix keeps most of them.
+    EXPECT_GT(row.matches, 40);
+    EXPECT_GT(row.inliers, 0.75 * row.matches);
+    EXPECT_LE(row.inliers, row.matches);
+    EXPECT_TRUE(row.pose_ok);
+  }
+  const std::string table = FormatQueryBenchReport(r);
+  EXPECT_NE(table.find("separate / rim"), std::string::npos);
+  o.ks = {60};  // more candidates than views
+  EXPECT_THROW(RunQueryBench(o), rim::Error);
+  o.ks = {1};
+  o.preset = "huge";
+  EXPECT_THROW(RunQueryBench(o), rim::Error);
 }
 
 }  // namespace

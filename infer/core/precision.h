@@ -1,0 +1,37 @@
+// Numeric precision of a forward pass. "fp32" (the default everywhere) computes in float32;
+// "bf16" runs the pass under LibTorch's autocast with bfloat16: matrix products and convolutions
+// take bfloat16 inputs (AVX512-BF16 / AMX on recent x86 CPUs, tensor cores on CUDA), while
+// reductions and normalisations stay in float32. Outputs meant for storage or comparison should
+// be converted back with .to(torch::kFloat32) by the caller.
+#pragma once
+
+#include <c10/core/Device.h>
+#include <c10/core/ScalarType.h>
+
+#include <string>
+
+namespace rim {
+
+enum class Precision { kFloat32, kBFloat16 };
+
+// "fp32" | "bf16"; anything else throws rim::Error naming the accepted values.
+Precision ParsePrecision(const std::string& name);
+std::string PrecisionName(Precision p);
+
+// RAII: autocast on `device`'s type for the lifetime of the guard (nothing for kFloat32); the
+// previous autocast state is restored and the cast cache cleared when the outermost guard ends.
+class AutocastGuard {
+ public:
+  AutocastGuard(Precision precision, const c10::Device& device);
+  ~AutocastGuard();
+  AutocastGuard(const AutocastGuard&) = delete;
+  AutocastGuard& operator=(const AutocastGuard&) = delete;
+
+ private:
+  bool active_ = false;
+  bool cuda_ = false;
+  bool was_enabled_ = false;
+  c10::ScalarType was_dtype_ = c10::ScalarType::Undefined;
+};
+
+}  // namespace rim
