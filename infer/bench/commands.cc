@@ -56,6 +56,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
     opts->device = global.device;
     if (*query_on) {
       query->device = global.device;
+      query->precision = opts->precision;
       query->size = opts->size;
       query->num_keypoints = rim->num_keypoints;
       query->warmup = std::max(query->warmup, opts->warmup);
@@ -64,6 +65,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
     }
     if (*rim_on) {
       rim->device = global.device;
+      rim->precision = opts->precision;
       rim->warmup = opts->warmup;
       rim->runs = opts->runs;
       std::cout << bench::FormatRimBenchReport(bench::RunRimBench(*rim)) << std::flush;

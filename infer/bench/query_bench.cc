@@ -108,7 +108,7 @@ void QueryBenchOptions::Check() const {
 QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
   o.Check();
   QueryBenchReport report;
-  report.runtime = RuntimeSummary();
+  report.runtime = RuntimeSummary() + ", precision " + o.precision;
   const int kmax = *std::max_element(o.ks.begin(), o.ks.end());
   const PinholeCamera cam = PinholeCamera::FromFocal(o.size, o.size, 300.0);
   const PlaneCamera qcam = Camera({0, 0, 500}, 0);
@@ -125,6 +125,7 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
     bo.height = bo.width = o.size;
     bo.num_keypoints = int(o.num_keypoints);
     bo.device = o.device;
+    bo.precision = o.precision;
     std::unique_ptr<localize::FeatureBackend> backend = localize::MakeBackend(bo);
     torch::manual_seed(1);
     std::mt19937_64 rng(7);

@@ -31,6 +31,7 @@ struct QueryBenchOptions {
   int queries = 5;                 // timed queries per path (median per stage)
   bool separate = true;            // also time SALAD + DeDoDe-G (ViT-L: slow)
   std::string device = "cpu";
+  std::string precision = "fp32";  // networks: fp32 | bf16 (autocast)
   void Check() const;
 };
 

@@ -11,6 +11,7 @@
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
 #include "infer/core/device.h"
+#include "infer/core/precision.h"
 #include "infer/match/matchers.h"
 #include "infer/nets/rim_model.h"
 
@@ -77,8 +78,9 @@ RimBenchReport RunRimBench(const RimBenchOptions& o) {
   o.Check();
   const c10::Device device = ParseDevice(o.device);
   RimBenchReport report;
-  report.runtime = RuntimeSummary();
+  report.runtime = RuntimeSummary() + ", precision " + o.precision;
   c10::InferenceMode guard;
+  AutocastGuard autocast(ParsePrecision(o.precision), device);
 
   // The RIM model (random weights, paper shapes) and, for the separate pipeline, DeDoDe-G with
   // its own DINOv2-L/14; the SALAD of the separate pipeline is the RIM model's retriever (same

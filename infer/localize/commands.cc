@@ -37,6 +37,8 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
   c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")->capture_default_str();
   c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
+  c->add_option("--precision", b.precision, "network precision: fp32 | bf16 (autocast; same for index and queries)")
+      ->capture_default_str();
 }
 
 void Finalize(Shared& s, const GlobalOptions& g) {

@@ -11,6 +11,7 @@
 #include "data/core/check.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
+#include "infer/core/precision.h"
 #include "infer/nets/dedode.h"
 #include "infer/nets/dinov2.h"
 #include "infer/nets/encode.h"
@@ -29,6 +30,7 @@ void BackendOptions::Check() const {
   RIM_CHECK(num_keypoints > 0) << "num_keypoints must be positive, got " << num_keypoints;
   RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1) << "sift ratio must be in (0, 1], got " << sift_ratio;
   RIM_CHECK(sift_max_side >= 64) << "sift_max_side must be at least 64, got " << sift_max_side;
+  ParsePrecision(precision);
   RIM_CHECK(separate_preset == "tiny" || separate_preset == "paper")
       << "unknown separate preset '" << separate_preset << "' (tiny or paper)";
   dual_softmax.Check();
@@ -105,9 +107,13 @@ class GlobalBranch {
   at::Tensor Encode(const at::Tensor& rgb) {
     if (!has_model()) return ThumbnailDescriptor(rgb);
     torch::NoGradGuard ng;
+    AutocastGuard autocast(ParsePrecision(options_.precision), device_);
     return model_->forward(NetInput(rgb, options_.height, options_.width, device_))[0].to(torch::kCPU, torch::kFloat);
   }
-  std::string Describe() const { return has_model() ? "salad:" + fingerprint_ : "thumbnail16"; }
+  std::string Describe() const {
+    if (!has_model()) return "thumbnail16";
+    return "salad:" + fingerprint_ + (options_.precision == "fp32" ? "" : ":" + options_.precision);
+  }
 
  private:
   BackendOptions options_;
@@ -218,7 +224,7 @@ class SeparateBackend : public FeatureBackend {
     nlohmann::json c = {{"kind", "separate"}, {"num_keypoints", options_.num_keypoints},
                         {"global", global_.Describe()}, {"input", {options_.width, options_.height}},
                         {"detector", options_.detector}, {"descriptor", options_.descriptor},
-                        {"preset", options_.separate_preset}};
+                        {"preset", options_.separate_preset}, {"precision", options_.precision}};
     return {"separate", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {
@@ -228,6 +234,7 @@ class SeparateBackend : public FeatureBackend {
     f.width = static_cast<int>(rgb.size(2));
     f.global = global_.Encode(rgb);
     const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_);
+    AutocastGuard autocast(ParsePrecision(options_.precision), device_);
     const nets::Detections d = detector_->Detect(x, options_.num_keypoints);
     f.descriptors = descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
     f.keypoints = NormalizedToPixels(d.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height).contiguous();

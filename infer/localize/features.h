@@ -64,6 +64,9 @@ struct BackendOptions {
   match::DualSoftmaxOptions dual_softmax;  // separate / rim
   uint64_t seed = 0;                  // random-init seed
   std::string device = "cpu";
+  // Network precision: "fp32" or "bf16" (autocast, infer/core/precision.h; outputs stay float32).
+  // Part of the index identity: an index and its queries must use the same one.
+  std::string precision = "fp32";
   void Check() const;
 };
 

@@ -14,6 +14,7 @@
 #include "data/core/check.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
+#include "infer/core/precision.h"
 #include "infer/export/exported_rim.h"
 #include "infer/localize/features.h"
 #include "infer/nets/rim_model.h"
@@ -60,6 +61,7 @@ class RimBackend : public FeatureBackend {
   retrieval::IndexIdentity Identity() const override {
     nlohmann::json c = {{"kind", "rim"}, {"num_keypoints", options_.num_keypoints},
                         {"input", {options_.width, options_.height}}, {"model", options_.rim_model}};
+    if (options_.precision != "fp32") c["precision"] = options_.precision;
     return {"rim", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {
@@ -69,6 +71,7 @@ class RimBackend : public FeatureBackend {
     f.width = static_cast<int>(rgb.size(2));
     const at::Tensor x =
         NormalizeImageNet(ResizeImage(rgb, options_.height, options_.width)).unsqueeze(0).to(device_);
+    AutocastGuard autocast(ParsePrecision(options_.precision), device_);
     const nets::RimOutput out =
         exported_ ? exported_->forward(x) : model_->forward(x, options_.num_keypoints, /*describe=*/true);
     RIM_CHECK(out.descriptors.defined()) << "rim: the model gives no descriptors at its keypoints "

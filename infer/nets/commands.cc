@@ -26,6 +26,8 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
   encode->add_option("--height", opts->height, "input height (multiple of 14)")->capture_default_str();
   encode->add_option("--width", opts->width, "input width (multiple of 14)")->capture_default_str();
   encode->add_option("--batch", opts->batch, "images per forward pass")->capture_default_str();
+  encode->add_option("--precision", opts->precision, "fp32 | bf16 (autocast; ~1.7x faster on AVX512-BF16 CPUs)")
+      ->capture_default_str();
   encode->add_flag("--recursive", opts->recursive, "include images in sub-folders");
   encode->add_option("--seed", opts->seed, "seed of the random weights (no --weights)");
   encode->callback([opts, size_opt, &global] {

@@ -8,6 +8,7 @@
 #include "data/core/progress.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
+#include "infer/core/precision.h"
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
@@ -19,6 +20,7 @@ void EncodeOptions::Check() const {
       << "give --weights (a checkpoint) or --model (random weights, e.g. --model tiny)";
   RIM_CHECK(!images.empty()) << "--images is required";
   RIM_CHECK(!out.empty()) << "--out is required";
+  ParsePrecision(precision);
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "input size must be a positive multiple of 14, got " << height << "x" << width;
   RIM_CHECK(batch > 0) << "--batch must be positive, got " << batch;
@@ -64,6 +66,7 @@ EncodeResult EncodeFolder(const EncodeOptions& o) {
   model->to(device);
 
   c10::InferenceMode inference;
+  const Precision precision = ParsePrecision(o.precision);
   std::vector<at::Tensor> chunks;
   ProgressBar bar("encode", static_cast<int64_t>(result.names.size()), o.progress);
   const std::string dir = o.images;
@@ -74,7 +77,8 @@ EncodeResult EncodeFolder(const EncodeOptions& o) {
       images.push_back(LoadNetworkImage(dir + "/" + result.names[i], o.height, o.width));
     }
     at::Tensor batch = torch::stack(images).to(device);
-    chunks.push_back(model->forward(batch).to(torch::kCPU));
+    AutocastGuard autocast(precision, device);
+    chunks.push_back(model->forward(batch).to(torch::kCPU, torch::kFloat32));
     bar.Update(static_cast<int64_t>(end - begin));
   }
   bar.Finish();

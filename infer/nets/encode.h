@@ -19,6 +19,7 @@ struct EncodeOptions {
   bool recursive = false;    // also images in sub-folders
   uint64_t seed = 0;         // random init seed (no weights)
   std::string device = "cpu";
+  std::string precision = "fp32";  // fp32 | bf16 (autocast; descriptors are stored as float32)
   bool progress = true;
 
   void Check() const;

@@ -349,6 +349,34 @@ TEST(LearnedBackends, SeparateRetrieverAndDedode) {
   RunLearnedBackend(o);
 }
 
+// bf16 autocast: the same features up to bfloat16 rounding (global descriptor cosine > 0.99,
+// float32 outputs), and an identity of its own so an fp32 index refuses bf16 queries.
+TEST(LearnedBackends, Bfloat16PrecisionKeepsFeaturesAndSeparatesIndexes) {
+  World& w = TheWorld();
+  const at::Tensor rgb = ReadImageRgb(w.query_dir + "/" + w.queries[0].image);
+  for (const std::string kind : {"rim", "separate"}) {
+    SCOPED_TRACE(kind);
+    BackendOptions a;
+    a.kind = kind;
+    a.rim_preset = "tiny";
+    a.retriever_model = "tiny";
+    a.height = a.width = 112;
+    a.num_keypoints = 64;
+    BackendOptions b = a;
+    b.precision = "bf16";
+    auto fp32 = MakeBackend(a), bf16 = MakeBackend(b);
+    const ImageFeatures fa = fp32->Extract(rgb), fb = bf16->Extract(rgb);
+    EXPECT_EQ(fb.global.scalar_type(), torch::kFloat32);
+    EXPECT_EQ(fb.descriptors.scalar_type(), torch::kFloat32);
+    EXPECT_GT((fa.global * fb.global).sum().item<float>(), 0.99f);
+    EXPECT_GT((fa.global - fb.global).abs().max().item<float>(), 0.0f);  // really computed in bf16
+    EXPECT_NE(fp32->Identity().fingerprint, bf16->Identity().fingerprint);
+  }
+  BackendOptions bad;
+  bad.precision = "fp16";
+  EXPECT_THROW(MakeBackend(bad), rim::Error);
+}
+
 TEST(Perturbations, OcclusionAndNoise) {
   const at::Tensor img = torch::ones({3, 10, 20});
   const at::Tensor o = OccludeCentre(img, 0.25);  // a centred 5 x 10 rectangle
