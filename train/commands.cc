@@ -23,6 +23,7 @@
 #include "infer/nets/dedode_config.h"
 #include "infer/nets/encode.h"
 #include "mining/hard_negatives.h"
+#include "train/config_flags.h"
 #include "train/distributed.h"
 #include "train/distill.h"
 #include "train/retriever.h"
@@ -47,45 +48,18 @@ struct DistillArgs {
   bool fp32_cache = false;
 };
 
-template <typename T>
-void FromJson(const nlohmann::json& j, const char* key, T& value) {
-  if (j.contains(key)) value = j.at(key).get<T>();
-}
+using train::Flag;
+using train::FromJson;
 
 void ApplyConfig(const std::string& path, train::TrainOptions& o) {
-  if (path.empty()) return;
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(ReadFileToString(path));
-  } catch (const nlohmann::json::exception& e) {
-    RIM_FAIL() << path << ": malformed JSON config: " << e.what();
-  }
   static const std::set<std::string> known = {
       "lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule", "end_factor",
       "seed", "height", "width", "freeze", "freeze_blocks", "cache_tokens", "checkpoint_every",
       "validate_every", "max_steps", "images_per_place", "lambda_d", "margin", "oversample",
       "lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight", "cache_half",
       "val_batch", "val_stride", "val_agree_px", "val_ransac_px", "select_metric"};
-  for (auto it = j.begin(); it != j.end(); ++it) {
-    RIM_CHECK(known.count(it.key())) << path << ": unknown option '" << it.key() << "'";
-  }
-  try {
-    FromJson(j, "lr", o.lr);
-    FromJson(j, "weight_decay", o.weight_decay);
-    FromJson(j, "batch", o.batch);
-    FromJson(j, "epochs", o.epochs);
-    FromJson(j, "accumulate", o.accumulate);
-    FromJson(j, "linear_schedule", o.linear_schedule);
-    FromJson(j, "end_factor", o.end_factor);
-    FromJson(j, "seed", o.seed);
-    FromJson(j, "height", o.height);
-    FromJson(j, "width", o.width);
-    FromJson(j, "freeze", o.freeze.kind);
-    FromJson(j, "freeze_blocks", o.freeze.blocks);
-    FromJson(j, "cache_tokens", o.cache_tokens);
-    FromJson(j, "checkpoint_every", o.checkpoint_every);
-    FromJson(j, "validate_every", o.validate_every);
-    FromJson(j, "max_steps", o.max_steps);
+  train::ApplyJsonConfig(path, known, [&](const nlohmann::json& j) {
+    train::TrainOptionsFromJson(j, o);
     if (auto* s1 = dynamic_cast<train::Stage1Options*>(&o)) {
       FromJson(j, "images_per_place", s1->images_per_place);
       FromJson(j, "lambda_d", s1->lambda_d);
@@ -107,21 +81,11 @@ void ApplyConfig(const std::string& path, train::TrainOptions& o) {
       FromJson(j, "val_ransac_px", d->val_ransac_px);
       FromJson(j, "select_metric", d->select_metric);
     }
-  } catch (const nlohmann::json::exception& e) {
-    RIM_FAIL() << path << ": wrong value type: " << e.what();
-  }
+  });
 }
 
 // Flags for the options, applied after the config file: a flag given explicitly wins.
-using Override = std::function<void(train::TrainOptions&)>;
-template <typename T, typename Field>
-void Flag(CLI::App* c, std::vector<Override>& overrides, const char* name, Field field, const char* help) {
-  auto value = std::make_shared<T>();
-  auto* opt = c->add_option(name, *value, help);
-  overrides.push_back([opt, value, field](train::TrainOptions& o) {
-    if (opt->count() > 0) field(o) = *value;
-  });
-}
+using Override = train::OptionOverride<train::TrainOptions>;
 
 void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   using O = train::TrainOptions;

@@ -1,6 +1,5 @@
 #include "train/distill.h"
 
-#include <ATen/CPUGeneratorImpl.h>
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
@@ -9,7 +8,6 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <optional>
@@ -29,6 +27,7 @@
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
+#include "train/common.h"
 #include "train/distributed.h"
 
 namespace rim::train {
@@ -36,11 +35,6 @@ namespace fs = std::filesystem;
 using weights::TensorMap;
 
 namespace {
-
-double Seconds(std::chrono::steady_clock::time_point since) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
-}
-bool StartsWith(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
 
 at::Tensor LoadImages(const std::vector<std::string>& images, int height, int width, c10::Device device) {
   std::vector<at::Tensor> v;
@@ -71,6 +65,15 @@ bool SameVgg(nets::RimStudent& student, DistillTeacher& teacher) {
     if (!o || o->sizes() != t.sizes() || !at::equal(o->to(t.device()), t)) return false;
   }
   return true;
+}
+
+// Gives the teacher's descriptor its DINOv2 and freezes both (eval mode, no gradients).
+void AttachAndFreeze(DistillTeacher& t) {
+  nets::AttachDinov2(t.descriptor, t.vit);
+  t.descriptor->eval();
+  t.vit->eval();
+  for (auto& p : t.descriptor->parameters()) p.set_requires_grad(false);
+  for (auto& p : t.vit->parameters()) p.set_requires_grad(false);
 }
 
 // Sets train mode on what trains (the decoder, adapter) and eval everywhere else.
@@ -275,17 +278,6 @@ double Select(const DistillMetrics& m, const std::string& metric) {
   return metric == "agreement" ? m.agreement : m.cosine;
 }
 
-at::Tensor CpuRngState() {
-  auto gen = at::detail::getDefaultCPUGenerator();
-  std::lock_guard<std::mutex> lock(gen.mutex());
-  return gen.get_state();
-}
-void SetCpuRngState(const at::Tensor& state) {
-  auto gen = at::detail::getDefaultCPUGenerator();
-  std::lock_guard<std::mutex> lock(gen.mutex());
-  gen.set_state(state);
-}
-
 // Relative error of float16 rounding and its effect on a decoded map.
 double RelError(const at::Tensor& f32) {
   const at::Tensor back = f32.to(torch::kHalf).to(torch::kFloat);
@@ -319,19 +311,6 @@ HalfCacheError MeasureHalfError(const Models& m, const std::vector<std::string>&
   StudentTrainMode(m.student, was_training);
   return e;
 }
-
-class JsonlLog {
- public:
-  explicit JsonlLog(const std::string& path) {
-    if (!path.empty()) out_.open(path, std::ios::app);
-  }
-  void Write(const nlohmann::json& j) {
-    if (out_.is_open()) out_ << j.dump() << "\n" << std::flush;
-  }
-
- private:
-  std::ofstream out_;
-};
 
 nlohmann::json OptionsJson(const DistillOptions& o) {
   return {{"lr", o.lr}, {"weight_decay", o.weight_decay}, {"batch", o.batch}, {"epochs", o.epochs},
@@ -436,11 +415,7 @@ DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int6
   t.vit = nets::DinoVisionTransformer(vit);
   nets::InitDinoV2Weights(t.vit);
   t.descriptor = nets::DedodeDescriptor(o);
-  nets::AttachDinov2(t.descriptor, t.vit);
-  t.descriptor->eval();
-  t.vit->eval();
-  for (auto& p : t.descriptor->parameters()) p.set_requires_grad(false);
-  for (auto& p : t.vit->parameters()) p.set_requires_grad(false);
+  AttachAndFreeze(t);
   return t;
 }
 
@@ -448,10 +423,7 @@ DistillTeacher LoadDistillTeacher(const std::string& descriptor_path, const std:
   weights::TensorFile f = weights::ReadTensorFile(descriptor_path);
   TensorMap state = weights::ExtractStateDict(f.tensors);
   TensorMap vit_state = state.WithPrefixStripped("dinov2.");
-  TensorMap desc_state;
-  for (const auto& [k, t] : state.items()) {
-    if (!StartsWith(k, "dinov2.")) desc_state.Set(k, t);
-  }
+  TensorMap desc_state = WithoutPrefix(state, "dinov2.");
   nets::DedodeDescriptorOptions o;
   std::optional<nets::DinoV2Config> vit_config;
   auto meta = f.metadata.find("config");
@@ -489,11 +461,7 @@ DistillTeacher LoadDistillTeacher(const std::string& descriptor_path, const std:
   if (!vit_config) vit_config = nets::InferDinoV2Config(vit_state);
   t.vit = nets::DinoVisionTransformer(*vit_config);
   weights::LoadStateDict(*t.vit, vit_state);
-  nets::AttachDinov2(t.descriptor, t.vit);
-  t.descriptor->eval();
-  t.vit->eval();
-  for (auto& p : t.descriptor->parameters()) p.set_requires_grad(false);
-  for (auto& p : t.vit->parameters()) p.set_requires_grad(false);
+  AttachAndFreeze(t);
   return t;
 }
 
@@ -643,7 +611,7 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
 
   torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
-  const std::string last = o.out_dir.empty() ? "" : o.out_dir + "/last.safetensors";
+  const std::string last = LastCheckpoint(o.out_dir);
   const std::string best_path = o.out_dir.empty() ? "" : o.out_dir + "/student.safetensors";
   double best_value = -std::numeric_limits<double>::infinity();
   int64_t start_step = 0;
@@ -652,22 +620,8 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     weights::SafetensorsFile ck = weights::ReadSafetensors(last);
     RIM_CHECK(ck.metadata["stage"] == "distill") << last << ": not a distillation checkpoint (stage '"
                                                  << ck.metadata["stage"] << "')";
-    weights::LoadOptions lo;
-    lo.strip_prefix = "student.";
-    TensorMap part;
-    for (const auto& [k, t] : ck.tensors.items()) {
-      if (StartsWith(k, "student.")) part.Set(k, t);
-    }
-    weights::LoadStateDict(*student, part, lo);
-    nlohmann::json steps = nlohmann::json::parse(ck.metadata.at("optim_steps"));
-    for (const auto& [k, p] : named) {
-      if (!steps.contains(k)) continue;
-      auto s = std::make_unique<torch::optim::AdamWParamState>();
-      s->step(steps[k].get<int64_t>());
-      s->exp_avg(ck.tensors.At("optim." + k + ".exp_avg").to(device).clone());
-      s->exp_avg_sq(ck.tensors.At("optim." + k + ".exp_avg_sq").to(device).clone());
-      opt.state()[c10::guts::to_string(p.unsafeGetTensorImpl())] = std::move(s);
-    }
+    LoadPrefixed(*student, ck.tensors, "student.");
+    RestoreAdamWState(opt, named, ck.tensors, nlohmann::json::parse(ck.metadata.at("optim_steps")));
     if (const at::Tensor* r = ck.tensors.Find("rng.cpu")) SetCpuRngState(*r);
     start_step = std::stoll(ck.metadata.at("step"));
     best_value = std::strtod(ck.metadata.at("best_value").c_str(), nullptr);
@@ -681,15 +635,7 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     if (last.empty() || !main_rank) return;
     const TensorMap state = weights::StateDict(*student);
     TensorMap out = state.WithPrefixAdded("student.");
-    nlohmann::json steps = nlohmann::json::object();
-    for (const auto& [k, p] : named) {
-      auto it = opt.state().find(c10::guts::to_string(p.unsafeGetTensorImpl()));
-      if (it == opt.state().end()) continue;
-      const auto& s = static_cast<const torch::optim::AdamWParamState&>(*it->second);
-      out.Set("optim." + k + ".exp_avg", s.exp_avg());
-      out.Set("optim." + k + ".exp_avg_sq", s.exp_avg_sq());
-      steps[k] = s.step();
-    }
+    const nlohmann::json steps = SaveAdamWState(opt, named, out);
     out.Set("rng.cpu", CpuRngState());
     std::map<std::string, std::string> meta = {
         {"stage", "distill"}, {"step", std::to_string(step)}, {"optim_steps", steps.dump()},

@@ -1,12 +1,10 @@
 #include "train/retriever.h"
 
-#include <ATen/CPUGeneratorImpl.h>
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
 #include <chrono>
 #include <filesystem>
-#include <fstream>
 #include <future>
 #include <nlohmann/json.hpp>
 #include <random>
@@ -24,6 +22,7 @@
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
 #include "losses/metric_losses.h"
+#include "train/common.h"
 #include "train/distributed.h"
 
 namespace rim::train {
@@ -31,12 +30,6 @@ namespace fs = std::filesystem;
 using weights::TensorMap;
 
 namespace {
-
-double Seconds(std::chrono::steady_clock::time_point since) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
-}
-
-bool StartsWith(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
 
 // Loads images (normalised, resized) into one (B, 3, H, W) tensor.
 at::Tensor LoadBatch(const std::vector<std::string>& images, int height, int width) {
@@ -60,70 +53,29 @@ void CheckCommon(const TrainOptions& o) {
   o.freeze.Check();
 }
 
-// AdamW state and RNG in and out of a TensorMap (keys "optim.<param>.*", "rng.cpu").
+// AdamW state in and out of a TensorMap (keys "optim.<param>.*", metadata "optim_steps").
+NamedParameters Named(nets::VprModel& model) {
+  NamedParameters out;
+  for (const auto& p : model->named_parameters()) out.emplace_back(p.key(), p.value());
+  return out;
+}
+
 void SaveOptimizer(const torch::optim::AdamW& opt, nets::VprModel& model, TensorMap& out,
                    std::map<std::string, std::string>& meta) {
-  nlohmann::json steps = nlohmann::json::object();
-  for (const auto& p : model->named_parameters()) {
-    auto key = c10::guts::to_string(p.value().unsafeGetTensorImpl());
-    auto it = opt.state().find(key);
-    if (it == opt.state().end()) continue;
-    const auto& s = static_cast<const torch::optim::AdamWParamState&>(*it->second);
-    out.Set("optim." + p.key() + ".exp_avg", s.exp_avg());
-    out.Set("optim." + p.key() + ".exp_avg_sq", s.exp_avg_sq());
-    steps[p.key()] = s.step();
-  }
-  meta["optim_steps"] = steps.dump();
+  meta["optim_steps"] = SaveAdamWState(opt, Named(model), out).dump();
 }
 
 void RestoreOptimizer(torch::optim::AdamW& opt, nets::VprModel& model, const TensorMap& in,
                       const std::map<std::string, std::string>& meta, const std::string& what) {
   auto it_meta = meta.find("optim_steps");
   RIM_CHECK(it_meta != meta.end()) << what << ": checkpoint has no optimiser state";
-  nlohmann::json steps = nlohmann::json::parse(it_meta->second);
-  for (const auto& p : model->named_parameters()) {
-    if (!steps.contains(p.key())) continue;
-    auto s = std::make_unique<torch::optim::AdamWParamState>();
-    s->step(steps[p.key()].get<int64_t>());
-    s->exp_avg(in.At("optim." + p.key() + ".exp_avg").to(p.value().device()).clone());
-    s->exp_avg_sq(in.At("optim." + p.key() + ".exp_avg_sq").to(p.value().device()).clone());
-    opt.state()[c10::guts::to_string(p.value().unsafeGetTensorImpl())] = std::move(s);
-  }
+  RestoreAdamWState(opt, Named(model), in, nlohmann::json::parse(it_meta->second));
 }
-
-at::Tensor CpuRngState() {
-  auto gen = at::detail::getDefaultCPUGenerator();
-  std::lock_guard<std::mutex> lock(gen.mutex());
-  return gen.get_state();
-}
-void SetCpuRngState(const at::Tensor& state) {
-  auto gen = at::detail::getDefaultCPUGenerator();
-  std::lock_guard<std::mutex> lock(gen.mutex());
-  gen.set_state(state);
-}
-
-std::string LastCheckpoint(const std::string& dir) { return dir + "/last.safetensors"; }
 
 // The training loop shared by both stages: `step_loss(step_in_epoch_order, batch)` returns the
 // loss of one micro-batch; batches are the precomputed, seeded order of all epochs.
 struct LoopState {
   int64_t step = 0;  // optimiser steps done
-};
-
-class JsonlLog {
- public:
-  explicit JsonlLog(const std::string& path) {
-    if (!path.empty()) out_.open(path, std::ios::app);
-  }
-  void Write(const nlohmann::json& j) {
-    if (out_.is_open()) {
-      out_ << j.dump() << "\n";
-      out_.flush();
-    }
-  }
-
- private:
-  std::ofstream out_;
 };
 
 // Every rank starts from rank 0's parameters and buffers (before anything copies the model).
@@ -157,19 +109,13 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
 
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
-  const std::string last = o.out_dir.empty() ? "" : LastCheckpoint(o.out_dir);
+  const std::string last = LastCheckpoint(o.out_dir);
   int64_t start_step = 0;
   if (!last.empty() && fs::exists(last)) {
     weights::SafetensorsFile ck = weights::ReadSafetensors(last);
     RIM_CHECK(ck.metadata["stage"] == stage)
         << last << ": checkpoint of stage '" << ck.metadata["stage"] << "', this run is " << stage;
-    weights::LoadOptions lo;
-    lo.strip_prefix = "model.";
-    TensorMap model_part;
-    for (const auto& [k, t] : ck.tensors.items()) {
-      if (StartsWith(k, "model.")) model_part.Set(k, t);
-    }
-    weights::LoadStateDict(*model, model_part, lo);
+    LoadPrefixed(*model, ck.tensors, "model.");
     RestoreOptimizer(opt, model, ck.tensors, ck.metadata, last);
     if (const at::Tensor* rng = ck.tensors.Find("rng.cpu")) SetCpuRngState(*rng);
     load_extra(ck.tensors);
@@ -667,13 +613,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
   };
   auto load_extra = [&](const TensorMap& in) {
     if (o.lambda_d <= 0) return;
-    weights::LoadOptions lo;
-    lo.strip_prefix = "reference.";
-    TensorMap part;
-    for (const auto& [k, t] : in.items()) {
-      if (StartsWith(k, "reference.")) part.Set(k, t);
-    }
-    weights::LoadStateDict(*reference, part, lo);
+    LoadPrefixed(*reference, in, "reference.");
     const std::string prefix = "reference_descriptor.";
     for (const auto& [k, t] : in.items()) {
       if (!StartsWith(k, prefix)) continue;

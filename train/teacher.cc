@@ -1,6 +1,5 @@
 #include "train/teacher.h"
 
-#include <ATen/CPUGeneratorImpl.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <spdlog/spdlog.h>
@@ -9,7 +8,6 @@
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <optional>
@@ -27,26 +25,13 @@
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
+#include "train/common.h"
 
 namespace rim::train {
 namespace fs = std::filesystem;
 using weights::TensorMap;
 
 namespace {
-
-double Seconds(std::chrono::steady_clock::time_point since) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
-}
-
-bool StartsWith(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
-
-TensorMap WithoutPrefix(const TensorMap& m, const std::string& prefix) {
-  TensorMap out;
-  for (const auto& [k, t] : m.items()) {
-    if (!StartsWith(k, prefix)) out.Set(k, t);
-  }
-  return out;
-}
 
 nlohmann::json ParseConfig(const std::map<std::string, std::string>& meta, const std::string& path) {
   auto it = meta.find("config");
@@ -68,17 +53,6 @@ nets::DinoVisionTransformer FrozenVit(const nets::DinoV2Config& config, const Te
   vit->eval();
   for (auto& p : vit->parameters()) p.set_requires_grad(false);
   return vit;
-}
-
-at::Tensor CpuRngState() {
-  auto gen = at::detail::getDefaultCPUGenerator();
-  std::lock_guard<std::mutex> lock(gen.mutex());
-  return gen.get_state();
-}
-void SetCpuRngState(const at::Tensor& state) {
-  auto gen = at::detail::getDefaultCPUGenerator();
-  std::lock_guard<std::mutex> lock(gen.mutex());
-  gen.set_state(state);
 }
 
 // What training and validation need of one image at the network resolution.
@@ -559,7 +533,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   }
 
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
-  const std::string last = o.out_dir.empty() ? "" : o.out_dir + "/last.safetensors";
+  const std::string last = LastCheckpoint(o.out_dir);
   int64_t start = 0;
   bool have_before = false;
   if (!last.empty() && fs::exists(last)) {
@@ -568,15 +542,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
     weights::LoadStateDict(*m.descriptor, ck.tensors.WithPrefixStripped("descriptor."));
     weights::LoadStateDict(*m.detector, ck.tensors.WithPrefixStripped("detector."));
     weights::LoadStateDict(*m.vit, ck.tensors.WithPrefixStripped("dinov2."));
-    const nlohmann::json steps = nlohmann::json::parse(ck.metadata.at("optim_steps"));
-    for (const auto& [k, p] : named) {
-      if (!steps.contains(k)) continue;
-      auto s = std::make_unique<torch::optim::AdamWParamState>();
-      s->step(steps[k].get<int64_t>());
-      s->exp_avg(ck.tensors.At("optim." + k + ".exp_avg").to(p.device()).clone());
-      s->exp_avg_sq(ck.tensors.At("optim." + k + ".exp_avg_sq").to(p.device()).clone());
-      opt.state()[c10::guts::to_string(p.unsafeGetTensorImpl())] = std::move(s);
-    }
+    RestoreAdamWState(opt, named, ck.tensors, nlohmann::json::parse(ck.metadata.at("optim_steps")));
     if (const at::Tensor* rng = ck.tensors.Find("rng.cpu")) SetCpuRngState(*rng);
     start = std::stoll(ck.metadata.at("step"));
     if (ck.metadata.count("before")) {
@@ -593,14 +559,10 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   data.Add(all);
   report.cache_seconds = data.cache_seconds();
 
-  std::ofstream log;
-  if (!o.out_dir.empty()) log.open(o.out_dir + "/teacher_log.jsonl", std::ios::app);
-  auto write_log = [&](const nlohmann::json& j) {
-    if (log.is_open()) log << j.dump() << "\n" << std::flush;
-  };
+  JsonlLog log(o.out_dir.empty() ? "" : o.out_dir + "/teacher_log.jsonl");
   if (!have_before && !val_pairs.empty()) {
     report.before = Evaluate(m, data, val_pairs, o);
-    write_log({{"stage", "teacher"}, {"step", start}, {"validation", MetricsJson(report.before)}});
+    log.Write({{"stage", "teacher"}, {"step", start}, {"validation", MetricsJson(report.before)}});
   }
 
   auto save = [&](int64_t step) {
@@ -610,15 +572,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
     for (const auto& [k, t] : detector_state.items()) out.Set(k, t);
     const TensorMap vit_state = weights::StateDict(*m.vit).WithPrefixAdded("dinov2.");
     for (const auto& [k, t] : vit_state.items()) out.Set(k, t);
-    nlohmann::json steps = nlohmann::json::object();
-    for (const auto& [k, p] : named) {
-      auto it = opt.state().find(c10::guts::to_string(p.unsafeGetTensorImpl()));
-      if (it == opt.state().end()) continue;
-      const auto& s = static_cast<const torch::optim::AdamWParamState&>(*it->second);
-      out.Set("optim." + k + ".exp_avg", s.exp_avg());
-      out.Set("optim." + k + ".exp_avg_sq", s.exp_avg_sq());
-      steps[k] = s.step();
-    }
+    const nlohmann::json steps = SaveAdamWState(opt, named, out);
     out.Set("rng.cpu", CpuRngState());
     std::map<std::string, std::string> meta = {
         {"stage", "teacher"}, {"step", std::to_string(step)}, {"optim_steps", steps.dump()},
@@ -717,7 +671,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
       entry["validation"] = MetricsJson(Evaluate(m, data, val_pairs, o));
       SetTrainMode(m, o);
     }
-    write_log(entry);
+    log.Write(entry);
     if (done % o.checkpoint_every == 0 || done == total) save(done);
   }
   bar.Finish();
@@ -725,7 +679,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   report.seconds_per_step = total > start ? Seconds(t0) / static_cast<double>(total - start) : 0.0;
   if (!val_pairs.empty()) {
     report.after = Evaluate(m, data, val_pairs, o);
-    write_log({{"stage", "teacher"}, {"step", total}, {"validation", MetricsJson(report.after)}});
+    log.Write({{"stage", "teacher"}, {"step", total}, {"validation", MetricsJson(report.after)}});
   }
   m.descriptor->eval();
   m.detector->eval();

@@ -12,47 +12,23 @@
 #include "data/core/check.h"
 #include "data/core/fs.h"
 #include "data/db/pairs.h"
+#include "train/config_flags.h"
 #include "train/teacher.h"
 
 namespace rim {
 namespace {
 
-template <typename T>
-void FromJson(const nlohmann::json& j, const char* key, T& value) {
-  if (j.contains(key)) value = j.at(key).get<T>();
-}
+using train::FromJson;
 
 // The JSON config (keys = option names), applied before the flags.
 void ApplyTeacherConfig(const std::string& path, train::TeacherOptions& o) {
-  if (path.empty()) return;
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(ReadFileToString(path));
-  } catch (const nlohmann::json::exception& e) {
-    RIM_FAIL() << path << ": malformed JSON config: " << e.what();
-  }
   static const std::set<std::string> known = {
       "lr", "weight_decay", "batch", "epochs", "linear_schedule", "end_factor", "seed", "height", "width",
       "cache_tokens", "checkpoint_every", "validate_every", "max_steps", "num_keypoints", "match_fraction",
       "exclusion_px", "inv_temperature", "detector_targets", "target_radius_px", "detector_weight",
       "train_descriptor", "train_detector", "train_vgg", "vgg_lr_factor", "swap_pairs", "val_keypoints", "val_threshold_px"};
-  for (auto it = j.begin(); it != j.end(); ++it) {
-    RIM_CHECK(known.count(it.key())) << path << ": unknown option '" << it.key() << "'";
-  }
-  try {
-    FromJson(j, "lr", o.lr);
-    FromJson(j, "weight_decay", o.weight_decay);
-    FromJson(j, "batch", o.batch);
-    FromJson(j, "epochs", o.epochs);
-    FromJson(j, "linear_schedule", o.linear_schedule);
-    FromJson(j, "end_factor", o.end_factor);
-    FromJson(j, "seed", o.seed);
-    FromJson(j, "height", o.height);
-    FromJson(j, "width", o.width);
-    FromJson(j, "cache_tokens", o.cache_tokens);
-    FromJson(j, "checkpoint_every", o.checkpoint_every);
-    FromJson(j, "validate_every", o.validate_every);
-    FromJson(j, "max_steps", o.max_steps);
+  train::ApplyJsonConfig(path, known, [&](const nlohmann::json& j) {
+    train::TrainOptionsFromJson(j, o);  // "accumulate" and "freeze*" are not teacher keys
     FromJson(j, "num_keypoints", o.num_keypoints);
     FromJson(j, "match_fraction", o.match_fraction);
     FromJson(j, "exclusion_px", o.exclusion_px);
@@ -67,9 +43,7 @@ void ApplyTeacherConfig(const std::string& path, train::TeacherOptions& o) {
     FromJson(j, "swap_pairs", o.swap_pairs);
     FromJson(j, "val_keypoints", o.val_keypoints);
     FromJson(j, "val_threshold_px", o.val_threshold_px);
-  } catch (const nlohmann::json::exception& e) {
-    RIM_FAIL() << path << ": wrong value type: " << e.what();
-  }
+  });
 }
 
 void PrintMetricsRow(const char* name, double before, double after, bool have_before) {
@@ -96,7 +70,8 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
     bool no_cache = false, no_detector = false, no_descriptor = false, freeze_vgg = false;
   };
   auto a = std::make_shared<Args>();
-  auto o = std::make_shared<train::TeacherOptions>();
+  auto overrides = std::make_shared<std::vector<train::OptionOverride<train::TeacherOptions>>>();
+  auto& ov = *overrides;
   c->add_option("--config", a->config, "JSON config (option names as keys)");
   c->add_option("--pairs", a->pairs, "training pairs file (rim pairs)")->required();
   c->add_option("--val-pairs", a->val_pairs, "held-out pairs file: precision / repeatability before and after");
@@ -105,22 +80,33 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--descriptor", a->descriptor, "start descriptor: dedode_descriptor_G.pth or our descriptor.safetensors");
   c->add_option("--dinov2", a->dinov2, "the descriptor's DINOv2: dinov2_vitl14_pretrain.pth");
   c->add_option("--detector", a->detector, "start detector: dedode_detector_L.pth or our detector.safetensors");
-  c->add_option("--lr", o->lr, "AdamW learning rate");
-  c->add_option("--weight-decay", o->weight_decay, "AdamW weight decay");
-  c->add_option("--batch", o->batch, "pairs per step");
-  c->add_option("--epochs", o->epochs, "passes over the pairs");
-  c->add_option("--max-steps", o->max_steps, "stop after this many steps (0: all epochs)");
-  c->add_option("--seed", o->seed, "seed of the order, sampling and fresh weights");
-  c->add_option("--height", o->height, "network input height (multiple of 14)");
-  c->add_option("--width", o->width, "network input width (multiple of 14)");
-  c->add_option("--keypoints", o->num_keypoints, "sampled keypoints per image (descriptor loss)");
-  c->add_option("--inv-temp", o->dual_softmax.inv_temperature, "dual-softmax inverse temperature");
-  c->add_option("--detector-targets", o->detector_targets, "Shi-Tomasi corners per image for the detector targets");
-  c->add_option("--detector-weight", o->detector_weight, "weight of the detector loss");
-  c->add_option("--val-keypoints", o->val_keypoints, "detections per image in validation");
-  c->add_option("--checkpoint-every", o->checkpoint_every, "steps between checkpoints");
-  c->add_option("--validate-every", o->validate_every, "steps between validations (0: end)");
-  c->add_option("--vgg-lr-factor", o->vgg_lr_factor, "VGG learning rate / decoder learning rate");
+  using O = train::TeacherOptions;
+  train::Flag<double>(c, ov, "--lr", [](O& o) -> double& { return o.lr; }, "AdamW learning rate");
+  train::Flag<double>(c, ov, "--weight-decay", [](O& o) -> double& { return o.weight_decay; }, "AdamW weight decay");
+  train::Flag<int>(c, ov, "--batch", [](O& o) -> int& { return o.batch; }, "pairs per step");
+  train::Flag<int>(c, ov, "--epochs", [](O& o) -> int& { return o.epochs; }, "passes over the pairs");
+  train::Flag<int>(c, ov, "--max-steps", [](O& o) -> int& { return o.max_steps; },
+                   "stop after this many steps (0: all epochs)");
+  train::Flag<uint64_t>(c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; },
+                   "seed of the order, sampling and fresh weights");
+  train::Flag<int>(c, ov, "--height", [](O& o) -> int& { return o.height; }, "network input height (multiple of 14)");
+  train::Flag<int>(c, ov, "--width", [](O& o) -> int& { return o.width; }, "network input width (multiple of 14)");
+  train::Flag<int>(c, ov, "--keypoints", [](O& o) -> int& { return o.num_keypoints; },
+                   "sampled keypoints per image (descriptor loss)");
+  train::Flag<double>(c, ov, "--inv-temp", [](O& o) -> double& { return o.dual_softmax.inv_temperature; },
+                   "dual-softmax inverse temperature");
+  train::Flag<int>(c, ov, "--detector-targets", [](O& o) -> int& { return o.detector_targets; },
+                   "Shi-Tomasi corners per image for the detector targets");
+  train::Flag<double>(c, ov, "--detector-weight", [](O& o) -> double& { return o.detector_weight; },
+                   "weight of the detector loss");
+  train::Flag<int>(c, ov, "--val-keypoints", [](O& o) -> int& { return o.val_keypoints; },
+                   "detections per image in validation");
+  train::Flag<int>(c, ov, "--checkpoint-every", [](O& o) -> int& { return o.checkpoint_every; },
+                   "steps between checkpoints");
+  train::Flag<int>(c, ov, "--validate-every", [](O& o) -> int& { return o.validate_every; },
+                   "steps between validations (0: end)");
+  train::Flag<double>(c, ov, "--vgg-lr-factor", [](O& o) -> double& { return o.vgg_lr_factor; },
+                   "VGG learning rate / decoder learning rate");
   c->add_flag("--freeze-vgg", a->freeze_vgg, "keep the VGG streams fixed (decoders only)");
   c->add_flag("--no-detector", a->no_detector, "train the descriptor only");
   c->add_flag("--no-descriptor", a->no_descriptor, "train the detector only");
@@ -128,24 +114,7 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
   c->callback([=, &global] {
     train::TeacherOptions opt;
     ApplyTeacherConfig(a->config, opt);
-    // Flags given explicitly override the config file.
-    auto given = [&](const char* name) { return c->count(name) > 0; };
-    if (given("--lr")) opt.lr = o->lr;
-    if (given("--weight-decay")) opt.weight_decay = o->weight_decay;
-    if (given("--batch")) opt.batch = o->batch;
-    if (given("--epochs")) opt.epochs = o->epochs;
-    if (given("--max-steps")) opt.max_steps = o->max_steps;
-    if (given("--seed")) opt.seed = o->seed;
-    if (given("--height")) opt.height = o->height;
-    if (given("--width")) opt.width = o->width;
-    if (given("--keypoints")) opt.num_keypoints = o->num_keypoints;
-    if (given("--inv-temp")) opt.dual_softmax.inv_temperature = o->dual_softmax.inv_temperature;
-    if (given("--detector-targets")) opt.detector_targets = o->detector_targets;
-    if (given("--detector-weight")) opt.detector_weight = o->detector_weight;
-    if (given("--val-keypoints")) opt.val_keypoints = o->val_keypoints;
-    if (given("--checkpoint-every")) opt.checkpoint_every = o->checkpoint_every;
-    if (given("--validate-every")) opt.validate_every = o->validate_every;
-    if (given("--vgg-lr-factor")) opt.vgg_lr_factor = o->vgg_lr_factor;
+    for (const auto& f : *overrides) f(opt);  // flags given explicitly override the config file
     if (a->freeze_vgg) opt.train_vgg = false;
     if (a->no_detector) opt.train_detector = false;
     if (a->no_descriptor) opt.train_descriptor = false;

@@ -6,8 +6,6 @@
 #include <arpa/inet.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 #include <sys/socket.h>
 #include <torch/torch.h>
 #include <unistd.h>
@@ -20,6 +18,7 @@
 #include "infer/weights/load.h"
 #include "infer/weights/state_dict.h"
 #include "tests/test_util.h"
+#include "tests/train/retriever_fixtures.h"
 #include "train/retriever.h"
 
 namespace rim::train {
@@ -125,28 +124,6 @@ TEST(DataParallel, BadEnvironmentIsAClearError) {
   EXPECT_EQ(DistributedOptionsFromEnvironment().world_size, 1);
 }
 
-std::vector<Place> MakePlaces(const std::string& dir, int num_places, int per_place) {
-  std::vector<Place> places;
-  cv::RNG rng(11);
-  for (int p = 0; p < num_places; ++p) {
-    cv::Mat base(8, 8, CV_8UC3);
-    rng.fill(base, cv::RNG::UNIFORM, 0, 255);
-    cv::Mat big;
-    cv::resize(base, big, cv::Size(56, 56), 0, 0, cv::INTER_CUBIC);
-    Place place;
-    place.id = "p" + std::to_string(p);
-    for (int i = 0; i < per_place; ++i) {
-      cv::Mat noise(56, 56, CV_8UC3);
-      rng.fill(noise, cv::RNG::NORMAL, 0, 20);
-      const std::string path = dir + "/" + place.id + "_" + std::to_string(i) + ".png";
-      cv::imwrite(path, cv::Mat(big + noise));
-      place.images.push_back(path);
-    }
-    places.push_back(place);
-  }
-  return places;
-}
-
 // Without SALAD's dropout: its masks come from each process's own generator, so with dropout the
 // ranks (rightly) draw other masks than a single process would.
 nets::VprModel TinyModel(uint64_t seed) {
@@ -211,14 +188,8 @@ void ExpectSameFirstGradients(const GradientLog& a, const GradientLog& b) {
 
 TEST(DataParallel, TwoRanksTrainStage1LikeOneRankOnTheCombinedBatch) {
   const std::string dir = test::MakeTempDir("dp_stage1");
-  const auto places = MakePlaces(dir, 8, 3);
-  Stage1Options o;
-  o.batch = 8;
-  o.images_per_place = 2;
-  o.height = o.width = 56;
-  o.lr = 1e-3;
-  o.progress = false;
-  o.seed = 5;
+  const auto places = test::MakeSyntheticPlaces(dir, 8, 3, 11);
+  Stage1Options o = test::TinyStage1Options();
   o.freeze.kind = "last_blocks";  // the backbone's last block trains too: gradients cross the ViT
   o.freeze.blocks = 1;
   nets::VprModel single = TinyModel(3), start = TinyModel(3);
@@ -246,7 +217,7 @@ TEST(DataParallel, TwoRanksTrainStage1LikeOneRankOnTheCombinedBatch) {
 
 TEST(DataParallel, TwoRanksTrainStage2LikeOneRankEvenWithAShortLastBatch) {
   const std::string dir = test::MakeTempDir("dp_stage2");
-  const auto places = MakePlaces(dir, 5, 2);
+  const auto places = test::MakeSyntheticPlaces(dir, 5, 2, 11);
   std::vector<TripletImages> triplets;
   for (int i = 0; i < 5; ++i) {
     triplets.push_back({places[size_t(i)].images[0], places[size_t(i)].images[1],

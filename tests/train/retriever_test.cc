@@ -1,8 +1,6 @@
 #include "train/retriever.h"
 
 #include <gtest/gtest.h>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 #include <torch/torch.h>
 
 #include <filesystem>
@@ -10,34 +8,10 @@
 #include "data/core/check.h"
 #include "infer/weights/state_dict.h"
 #include "tests/test_util.h"
+#include "tests/train/retriever_fixtures.h"
 
 namespace rim::train {
 namespace {
-
-// Places whose images share a smooth random pattern (per place) plus per-image noise.
-std::vector<Place> MakePlaces(const std::string& dir, int num_places, int per_place) {
-  std::vector<Place> places;
-  cv::RNG rng(7);
-  for (int p = 0; p < num_places; ++p) {
-    cv::Mat base(8, 8, CV_8UC3);
-    rng.fill(base, cv::RNG::UNIFORM, 0, 255);
-    cv::Mat big;
-    cv::resize(base, big, cv::Size(56, 56), 0, 0, cv::INTER_CUBIC);
-    Place place;
-    place.id = "p" + std::to_string(p);
-    place.position = Eigen::Vector3d(100.0 * p, 0, 0);
-    for (int i = 0; i < per_place; ++i) {
-      cv::Mat noise(56, 56, CV_8UC3);
-      rng.fill(noise, cv::RNG::NORMAL, 0, 20);
-      cv::Mat img = big + noise;
-      std::string path = dir + "/" + place.id + "_" + std::to_string(i) + ".png";
-      cv::imwrite(path, img);
-      place.images.push_back(path);
-    }
-    places.push_back(place);
-  }
-  return places;
-}
 
 nets::VprModel TinyModel() {
   torch::manual_seed(3);
@@ -47,15 +21,9 @@ nets::VprModel TinyModel() {
 }
 
 Stage1Options TinyStage1(const std::string& out) {
-  Stage1Options o;
-  o.batch = 8;
-  o.images_per_place = 2;
-  o.height = o.width = 56;
-  o.lr = 1e-3;
-  o.progress = false;
+  Stage1Options o = test::TinyStage1Options();
   o.out_dir = out;
   o.checkpoint_every = 1;
-  o.seed = 5;
   return o;
 }
 
@@ -78,7 +46,7 @@ TEST(Stage1, PaperPolicyTrainsOnlyClusterScoreAndDustBin) {
 
 TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
   std::string dir = test::MakeTempDir("stage1");
-  auto places = MakePlaces(dir, 8, 3);
+  auto places = test::MakeSyntheticPlaces(dir, 8, 3, 7);
   nets::VprModel model = TinyModel();
   weights::TensorMap before = weights::StateDict(*model);
   for (auto& [k, t] : before.items()) before.Set(k, t.clone());
@@ -110,7 +78,7 @@ TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
 
 TEST(Stage1, CachedTokensGiveTheSameTrainingAsRecomputing) {
   std::string dir = test::MakeTempDir("stage1cache");
-  auto places = MakePlaces(dir, 6, 2);
+  auto places = test::MakeSyntheticPlaces(dir, 6, 2, 7);
   nets::VprModel a = TinyModel(), b = TinyModel();
   Stage1Options o = TinyStage1("");
   o.batch = 12;  // one step over all places: the loss of the same batch, both ways
@@ -129,7 +97,7 @@ TEST(Stage1, CachedTokensGiveTheSameTrainingAsRecomputing) {
 
 TEST(Stage1, KilledRunResumesToTheSameWeights) {
   std::string dir = test::MakeTempDir("stage1resume");
-  auto places = MakePlaces(dir, 8, 3);
+  auto places = test::MakeSyntheticPlaces(dir, 8, 3, 7);
   Stage1Options o = TinyStage1(dir + "/full");
   o.epochs = 2;
   nets::VprModel full = TinyModel();
@@ -154,7 +122,7 @@ TEST(Stage1, KilledRunResumesToTheSameWeights) {
 
 TEST(Stage2, TripletTrainingRunsAndChecksInput) {
   std::string dir = test::MakeTempDir("stage2");
-  auto places = MakePlaces(dir, 4, 2);
+  auto places = test::MakeSyntheticPlaces(dir, 4, 2, 7);
   std::vector<TripletImages> triplets;
   for (int i = 0; i < 4; ++i) {
     triplets.push_back({places[i].images[0], places[i].images[1], places[(i + 1) % 4].images[0]});
