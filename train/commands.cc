@@ -56,7 +56,7 @@ void ApplyConfig(const std::string& path, train::TrainOptions& o) {
   static const std::set<std::string> known = {
       "lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule", "end_factor",
       "seed", "height", "width", "freeze", "freeze_blocks", "cache_tokens", "checkpoint_every",
-      "validate_every", "max_steps", "images_per_place", "lambda_d", "margin", "oversample",
+      "validate_every", "max_steps", "precision", "images_per_place", "lambda_d", "margin", "oversample",
       "lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight", "cache_half",
       "val_batch", "val_stride", "val_agree_px", "val_ransac_px", "select_metric"};
   train::ApplyJsonConfig(path, known, [&](const nlohmann::json& j) {
@@ -103,6 +103,8 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   Flag<int>(c, ov, "--validate-every", [](O& o) -> int& { return o.validate_every; }, "steps between validations (0: end)");
   Flag<int>(c, ov, "--max-steps", [](O& o) -> int& { return o.max_steps; }, "stop after this many steps (0: all)");
   Flag<bool>(c, ov, "--linear-schedule", [](O& o) -> bool& { return o.linear_schedule; }, "linear learning-rate decay (true/false)");
+  Flag<std::string>(c, ov, "--precision", [](O& o) -> std::string& { return o.precision; },
+                    "training forwards: fp32 | bf16 (autocast; losses stay float32)");
 }
 
 // The process's data-parallel group, joined on first use from RANK / WORLD_SIZE / MASTER_ADDR /

@@ -45,6 +45,7 @@ inline void TrainOptionsFromJson(const nlohmann::json& j, TrainOptions& o) {
   FromJson(j, "checkpoint_every", o.checkpoint_every);
   FromJson(j, "validate_every", o.validate_every);
   FromJson(j, "max_steps", o.max_steps);
+  FromJson(j, "precision", o.precision);
 }
 
 // Reads the JSON config at `path` (nothing when the path is empty) and hands it to

@@ -326,6 +326,7 @@ nlohmann::json OptionsJson(const DistillOptions& o) {
 // ---------------------------------------------------------------------------------------------
 void DistillOptions::Check() const {
   TrainOptions::Check();
+  RIM_CHECK(precision == "fp32") << "distillation trains in fp32 only (got precision " << precision << ")";
   loss.Check();
   RIM_CHECK(val_batch > 0) << "val_batch must be positive, got " << val_batch;
   RIM_CHECK(val_stride > 0 && val_stride <= std::min(height, width))

@@ -15,6 +15,7 @@
 #include "data/core/progress.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
+#include "infer/core/precision.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
 #include "infer/eval/recall.h"
@@ -41,6 +42,7 @@ at::Tensor LoadBatch(const std::vector<std::string>& images, int height, int wid
 
 void CheckCommon(const TrainOptions& o) {
   RIM_CHECK(o.lr > 0) << "learning rate must be positive, got " << o.lr;
+  ParsePrecision(o.precision);
   RIM_CHECK(o.weight_decay >= 0) << "weight decay must be non-negative";
   RIM_CHECK(o.batch > 0) << "batch must be positive, got " << o.batch;
   RIM_CHECK(o.epochs > 0) << "epochs must be positive, got " << o.epochs;
@@ -203,13 +205,16 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
 
 // The descriptor of a batch: from cached backbone outputs when the cache holds the images,
 // else a full forward.
+// Under bf16 the networks run in autocast and the descriptors come back as float32, so losses
+// and similarities are always computed in float32.
 at::Tensor Describe(nets::VprModel& model, const std::vector<std::string>& images, int h, int w,
-                    TokenCache* cache, c10::Device device) {
+                    TokenCache* cache, c10::Device device, Precision precision = Precision::kFloat32) {
+  AutocastGuard autocast(precision, device);
   if (cache) {
     nets::BackboneOutput b = cache->Get(images);
-    return model->aggregator()->forward(b.features, b.token);
+    return model->aggregator()->forward(b.features, b.token).to(torch::kFloat32);
   }
-  return model->forward(LoadBatch(images, h, w).to(device));
+  return model->forward(LoadBatch(images, h, w).to(device)).to(torch::kFloat32);
 }
 
 }  // namespace
@@ -561,14 +566,16 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     at::Tensor lab = torch::tensor(labels[size_t(m)], torch::kLong);
     at::Tensor v;
     nets::BackboneOutput shared;
+    const Precision precision = ParsePrecision(o.precision);
     if (!c && o.freeze.BackboneFrozen()) {
+      AutocastGuard autocast(precision, device);
       {
         torch::NoGradGuard ng;
         shared = model->backbone()->forward(LoadBatch(imgs, o.height, o.width).to(device));
       }
-      v = model->aggregator()->forward(shared.features, shared.token);
+      v = model->aggregator()->forward(shared.features, shared.token).to(torch::kFloat32);
     } else {
-      v = Describe(model, imgs, o.height, o.width, c, device);
+      v = Describe(model, imgs, o.height, o.width, c, device, precision);
     }
     v = dp.AllGather(v);  // the whole batch's descriptors; gradients reach this rank's slice only
     at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, lab.to(device), ms);
@@ -581,9 +588,10 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
         torch::NoGradGuard ng;
         at::Tensor v0_new;
         if (shared.features.defined() && missing.size() == imgs.size()) {
-          v0_new = reference->aggregator()->forward(shared.features, shared.token);
+          AutocastGuard autocast(precision, device);
+          v0_new = reference->aggregator()->forward(shared.features, shared.token).to(torch::kFloat32);
         } else {
-          v0_new = Describe(reference, missing, o.height, o.width, c, device);
+          v0_new = Describe(reference, missing, o.height, o.width, c, device, precision);
         }
         for (size_t i = 0; i < missing.size(); ++i) reference_descriptors[missing[i]] = v0_new[long(i)];
       }
@@ -681,7 +689,7 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
     // A rank whose share of a short last batch is empty contributes no rows (and no gradient).
     at::Tensor v = all.empty() ? torch::zeros({0, model->config().aggregator.DescriptorDim()},
                                               torch::TensorOptions().device(device))
-                               : Describe(model, all, o.height, o.width, c, device);
+                               : Describe(model, all, o.height, o.width, c, device, ParsePrecision(o.precision));
     const int64_t b = int64_t(a.size());
     // Gathered per role, so every rank evaluates the mean over the whole batch's triplets.
     return losses::TripletMarginLoss(dp.AllGather(v.narrow(0, 0, b)), dp.AllGather(v.narrow(0, b, b)),

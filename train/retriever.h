@@ -114,6 +114,10 @@ struct TrainOptions {
   int max_steps = 0;              // stop after this many optimiser steps (0: all epochs)
   bool progress = true;
   std::string device = "cpu";
+  // Training forwards in "fp32" or "bf16" (autocast: matrix products in bfloat16, descriptors,
+  // losses and the optimiser in float32; ~1.4x faster cached Stage-1 steps on AVX512-BF16 CPUs).
+  // Validation encodes in float32 either way.
+  std::string precision = "fp32";
   // Data parallel group (train/distributed.h; not owned). Null or world 1: one process. Every rank
   // runs the same batch order; each encodes its share of a batch, the descriptors are gathered and
   // gradients summed, so the result equals one process on the combined batch.

@@ -95,6 +95,39 @@ TEST(Stage1, CachedTokensGiveTheSameTrainingAsRecomputing) {
   EXPECT_EQ(cache.size(), 12u);
 }
 
+// bf16 autocast: the same batch's loss up to bfloat16 rounding (the descriptors and the loss are
+// float32), the trainable parameters move, the frozen ones stay bit-identical.
+TEST(Stage1, Bfloat16TrainingMatchesFloat32Loss) {
+  std::string dir = test::MakeTempDir("stage1bf16");
+  auto places = test::MakeSyntheticPlaces(dir, 6, 2, 7);
+  nets::VprModel a = TinyModel(), b = TinyModel();
+  weights::TensorMap before = weights::StateDict(*b);
+  for (auto& [k, t] : before.items()) before.Set(k, t.clone());
+  Stage1Options o = TinyStage1("");
+  o.batch = 12;
+  TokenCache ca(a->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
+  TokenCache cb(b->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
+  torch::manual_seed(11);
+  TrainReport ra = TrainStage1(a, places, {}, o, &ca);
+  torch::manual_seed(11);
+  o.precision = "bf16";
+  TrainReport rb = TrainStage1(b, places, {}, o, &cb);
+  EXPECT_GT(ra.final_loss, 0.0);
+  EXPECT_NE(ra.final_loss, rb.final_loss);
+  EXPECT_NEAR(ra.final_loss, rb.final_loss, 0.03 * ra.final_loss);
+  int changed = 0;
+  const weights::TensorMap after = weights::StateDict(*b);
+  for (const auto& [k, t] : after.items()) {
+    EXPECT_EQ(t.scalar_type(), before.At(k).scalar_type()) << k;  // parameters stay float32
+    const bool trainable = k.rfind("aggregator.", 0) == 0 && k.rfind("aggregator.token_features.", 0) != 0;
+    if (trainable) changed += !at::equal(t, before.At(k));
+    else EXPECT_TRUE(at::equal(t, before.At(k))) << k;
+  }
+  EXPECT_GT(changed, 0);
+  o.precision = "fp16";
+  EXPECT_THROW(TrainStage1(b, places, {}, o, &cb), rim::Error);
+}
+
 TEST(Stage1, KilledRunResumesToTheSameWeights) {
   std::string dir = test::MakeTempDir("stage1resume");
   auto places = test::MakeSyntheticPlaces(dir, 8, 3, 7);
