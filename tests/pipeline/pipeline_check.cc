@@ -1,0 +1,259 @@
+// pipeline_check RUN_DIR — checks a finished `scripts/demo` run folder (the ctest pipeline_demo_ci
+// runs it after `RIM_DEMO_PROFILE=ci scripts/demo`). Every check prints its numbers; the exit status
+// is 1 when any fails, 2 on usage errors.
+//
+// 1. Every step produced its outputs: the .done marks, the databases and flights, pretrain / stage1 /
+//    stage2 checkpoints and validation logs, a non-empty mined triplet file (rows = summary count),
+//    ground-truth pairs, teacher, student, the export (model/rim.pt), both database indexes and
+//    report/report.json with the rim and sift pipelines over every test query.
+// 2. Stage 1 beats the pretrained start on the zero-shot test area. Both numbers come from
+//    stage1/stage1_log.jsonl: its step-0 validation is the loaded pretrained model, its last one the
+//    Stage-1 model (same process, same validation code). Compared: the sum of the six XY recalls
+//    R@1/5/10 at 25 and 50 m. R@1 alone is too coarse for a tiny model (a few queries decide it and
+//    it is often 0 before and after); the sum moves with every query whose correct view enters any
+//    Top-K, so it is stable against last-bit float differences between CPUs.
+// 3. Re-ranking beats retrieval alone (sift pipeline, report.json): XY R@1 at 25 m + XY R@1 at 50 m
+//    after re-ranking > the same sum of the retrieval order. (R@10 cannot change: re-ranking
+//    reorders the Top-10.) The rim pipeline's numbers are printed, not asserted (tiny distilled
+//    decoder in a few steps).
+// 4. PnP localizes some queries: sift joint recall at 5 m / 5 degrees > 0.
+#include <nlohmann/json.hpp>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+int failures = 0;
+
+void Report(bool ok, const std::string& what) {
+  std::cout << (ok ? "ok    " : "FAIL  ") << what << "\n";
+  if (!ok) ++failures;
+}
+
+std::string Fmt(double v) {
+  char b[32];
+  std::snprintf(b, sizeof(b), "%.4f", v);
+  return b;
+}
+
+// Data rows of a CSV file with a header line (-1 when the file is missing).
+long CsvRows(const fs::path& p) {
+  std::ifstream in(p);
+  if (!in) return -1;
+  std::string line;
+  long rows = -1;
+  while (std::getline(in, line)) {
+    if (!line.empty()) ++rows;
+  }
+  return rows < 0 ? 0 : rows;
+}
+
+bool NonEmptyFile(const fs::path& p) {
+  std::error_code ec;
+  return fs::is_regular_file(p, ec) && fs::file_size(p, ec) > 0;
+}
+
+bool NonEmptyDir(const fs::path& p) {
+  std::error_code ec;
+  return fs::is_directory(p, ec) && fs::directory_iterator(p, ec) != fs::directory_iterator();
+}
+
+std::vector<json> ReadJsonl(const fs::path& p) {
+  std::vector<json> out;
+  std::ifstream in(p);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    json j = json::parse(line, nullptr, false);
+    if (!j.is_discarded()) out.push_back(std::move(j));
+  }
+  return out;
+}
+
+bool ReadJson(const fs::path& p, json& out) {
+  std::ifstream in(p);
+  if (!in) return false;
+  out = json::parse(in, nullptr, false);
+  return !out.is_discarded();
+}
+
+// An object's number (NaN when missing, null or not a number: the report writes null for the
+// median errors of a pipeline without a finite pose).
+double Get(const json& object, const std::string& key) {
+  if (!object.is_object()) return std::nan("");
+  auto it = object.find(key);
+  return it != object.end() && it->is_number() ? it->get<double>() : std::nan("");
+}
+
+const json& Sub(const json& object, const std::string& key) {
+  static const json empty = json::object();
+  if (!object.is_object()) return empty;
+  auto it = object.find(key);
+  return it != object.end() && it->is_object() ? *it : empty;
+}
+
+const char* kXyKeys[] = {"R@1/25m/xy", "R@5/25m/xy", "R@10/25m/xy", "R@1/50m/xy", "R@5/50m/xy", "R@10/50m/xy"};
+
+double XySum(const json& recall) {
+  double s = 0;
+  for (const char* k : kXyKeys) s += Get(recall, k);
+  return s;
+}
+
+std::string XyList(const json& recall) {
+  std::string s;
+  for (const char* k : kXyKeys) s += std::string(s.empty() ? "" : " ") + k + "=" + Fmt(Get(recall, k));
+  return s;
+}
+
+// Validation recall entries of a trainer's log: {step, recall}.
+std::vector<std::pair<long, json>> Recalls(const std::vector<json>& log) {
+  std::vector<std::pair<long, json>> out;
+  for (const json& e : log) {
+    if (e.contains("recall") && e["recall"].is_object() && e.contains("step") && e["step"].is_number()) {
+      out.emplace_back(e["step"].get<long>(), e["recall"]);
+    }
+  }
+  return out;
+}
+
+const json* Pipeline(const json& report, const std::string& name) {
+  if (!report.contains("reports") || !report["reports"].is_array()) return nullptr;
+  for (const json& r : report["reports"]) {
+    if (r.is_object() && r.contains("pipeline") && r["pipeline"] == name && r.contains("metrics") &&
+        r["metrics"].is_object()) {
+      return &r;
+    }
+  }
+  return nullptr;
+}
+
+void CheckOutputs(const fs::path& run) {
+  const char* steps[] = {"render", "test_db", "flight", "test_flight", "positives", "pretrain", "stage1",
+                         "mine", "stage2", "pairs", "test_pairs", "teacher", "distill", "export", "index",
+                         "index_sift", "eval"};
+  std::string missing;
+  for (const char* s : steps) {
+    if (!fs::exists(run / (std::string(".done.") + s))) missing += std::string(" ") + s;
+  }
+  Report(missing.empty(), "every step finished (.done marks)" + (missing.empty() ? "" : ": missing" + missing));
+
+  const char* files[] = {"db/views.csv", "test_db/views.csv", "train_queries/queries.csv",
+                         "test_queries/queries.csv", "positives/views.csv", "pretrain/pretrain.safetensors",
+                         "stage1/stage1.safetensors", "stage2/stage2.safetensors", "teacher/descriptor.safetensors",
+                         "teacher/detector.safetensors", "teacher/teacher_log.jsonl", "distill/student.safetensors",
+                         "distill/distill_log.jsonl", "model/rim.pt", "model/rim_model.safetensors",
+                         "report/report.json", "report/report.md"};
+  for (const char* f : files) Report(NonEmptyFile(run / f), std::string("output ") + f);
+  for (const char* d : {"test_db/index-rim", "test_db/index-sift"}) {
+    Report(NonEmptyDir(run / d), std::string("index ") + d);
+  }
+
+  const long triplets = CsvRows(run / "mined/triplets.csv");
+  json summary;
+  const bool have_summary = ReadJson(run / "mined/triplets.json", summary);
+  const double count = have_summary ? Get(summary, "triplets") : std::nan("");
+  const long counted = std::isfinite(count) ? long(count) : -1;
+  Report(triplets > 0 && counted == triplets,
+         "mined triplets: " + std::to_string(triplets) + " rows in mined/triplets.csv, summary says " +
+             std::to_string(counted));
+  for (const char* f : {"pairs/train.csv", "pairs/test.csv"}) {
+    const long rows = CsvRows(run / f);
+    Report(rows > 0, std::string("ground-truth pairs ") + f + ": " + std::to_string(rows) + " rows");
+  }
+  for (const char* s : {"pretrain", "stage2"}) {
+    const auto rec = Recalls(ReadJsonl(run / s / (std::string(s) + "_log.jsonl")));
+    Report(rec.size() >= 2, std::string(s) + " log: " + std::to_string(rec.size()) + " validation recall entries" +
+                                (rec.empty() ? "" : ", last " + XyList(rec.back().second)));
+  }
+  long validations = 0;
+  for (const json& e : ReadJsonl(run / "distill/distill_log.jsonl")) validations += e.contains("validation");
+  Report(validations >= 2, "distill log: " + std::to_string(validations) + " validations");
+}
+
+void CheckStage1(const fs::path& run) {
+  const auto pre = Recalls(ReadJsonl(run / "pretrain/pretrain_log.jsonl"));
+  const auto rec = Recalls(ReadJsonl(run / "stage1/stage1_log.jsonl"));
+  if (rec.size() < 2 || rec.front().first != 0) {
+    Report(false, "Stage 1 beats the pretrained start: stage1/stage1_log.jsonl needs a step-0 and a final "
+                  "validation (found " + std::to_string(rec.size()) + ")");
+    return;
+  }
+  const json& start = rec.front().second;
+  const json& end = rec.back().second;
+  if (!pre.empty()) std::cout << "      pretrain final (its own log): " << XyList(pre.back().second) << "\n";
+  std::cout << "      stage1 start (pretrained):    " << XyList(start) << "\n"
+            << "      stage1 final (step " << rec.back().first << "):       " << XyList(end) << "\n";
+  const double a = XySum(start), b = XySum(end);
+  Report(std::isfinite(a) && std::isfinite(b) && b > a + 1e-9,
+         "Stage 1 beats the pretrained start (test area, sum of XY R@1/5/10 at 25+50 m): " + Fmt(a) + " -> " +
+             Fmt(b) + " (margin " + Fmt(b - a) + ")");
+}
+
+void CheckReport(const fs::path& run) {
+  json report;
+  if (!ReadJson(run / "report/report.json", report)) {
+    Report(false, "report/report.json is missing or not JSON");
+    return;
+  }
+  const long queries = CsvRows(run / "test_queries/queries.csv");
+  for (const char* name : {"rim", "sift"}) {
+    const json* p = Pipeline(report, name);
+    const double nq = p ? Get((*p)["metrics"], "queries") : std::nan("");
+    const long n = std::isfinite(nq) ? long(nq) : -1;
+    Report(p && n == queries && queries > 0 && p->contains("latency") && !(*p)["latency"].empty(),
+           std::string("report: pipeline ") + name + " evaluated on " + std::to_string(n) + " of " +
+               std::to_string(queries) + " test queries, with latency runs");
+    if (!p) continue;
+    const json& m = (*p)["metrics"];
+    const json& ret = Sub(m, "retrieval_recall");
+    const json& rr = Sub(m, "reranked_recall");
+    const double joint = Get(Sub(m, "joint_recall"), "5m/5deg");
+    std::cout << "      " << name << " retrieval: " << XyList(ret) << "\n      " << name << " re-ranked: " << XyList(rr)
+              << "\n      " << name << " PnP solver return " << Fmt(Get(m, "pnp_solver_return")) << ", joint 5m/5deg "
+              << Fmt(joint) << ", median XY error " << Fmt(Get(m, "median_error_xy_m")) << " m\n";
+    if (std::string(name) != "sift") continue;
+    const double a = Get(ret, "R@1/25m/xy") + Get(ret, "R@1/50m/xy");
+    const double b = Get(rr, "R@1/25m/xy") + Get(rr, "R@1/50m/xy");
+    Report(std::isfinite(a) && std::isfinite(b) && b > a + 1e-9,
+           "re-ranking beats retrieval (sift, XY R@1 at 25 m + at 50 m): " + Fmt(a) + " -> " + Fmt(b) + " (margin " +
+               Fmt(b - a) + ")");
+    Report(std::isfinite(joint) && joint > 0,
+           "PnP localizes queries within 5 m / 5 deg (sift): " + Fmt(joint) + " of " + std::to_string(n) + " = " +
+               std::to_string(long(std::lround(joint * double(n)))) + " queries");
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc != 2) {
+    std::cerr << "usage: pipeline_check RUN_DIR (a finished scripts/demo run folder)\n";
+    return 2;
+  }
+  const fs::path run = argv[1];
+  if (!fs::is_directory(run)) {
+    std::cerr << "pipeline_check: " << run << " is not a folder\n";
+    return 2;
+  }
+  std::ifstream profile(run / ".profile");
+  std::string name;
+  std::getline(profile, name);
+  std::cout << "pipeline_check " << run.string() << " (profile " << (name.empty() ? "?" : name) << ")\n";
+  CheckOutputs(run);
+  CheckStage1(run);
+  CheckReport(run);
+  std::cout << (failures ? "pipeline_check: " + std::to_string(failures) + " check(s) failed\n"
+                         : std::string("pipeline_check: all checks passed\n"));
+  return failures ? 1 : 0;
+}
