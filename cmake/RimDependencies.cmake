@@ -34,6 +34,17 @@ endif()
 find_package(ZLIB QUIET)
 find_package(embree 3 QUIET)
 find_package(assimp QUIET)
+# FAISS (Debian's libfaiss-dev, static) for the approximate retrieval index; optional: without it
+# `rim index --ann` and `rim localize --ann` report that the build lacks it.
+find_package(OpenMP QUIET COMPONENTS CXX)
+if(OpenMP_CXX_FOUND)
+  find_package(faiss CONFIG QUIET)
+endif()
+set(RIM_HAVE_FAISS OFF)
+if(TARGET faiss)
+  set(RIM_HAVE_FAISS ON)
+endif()
+message(STATUS "RIM: FAISS approximate index: ${RIM_HAVE_FAISS}")
 # libzip's CMake package in Debian 12 is broken (references missing tools): use pkg-config.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBZIP IMPORTED_TARGET libzip)

@@ -1,6 +1,8 @@
 #include "infer/localize/commands.h"
 
 #include <CLI/CLI.hpp>
+
+#include <chrono>
 #include <spdlog/spdlog.h>
 
 #include <cstdio>
@@ -11,6 +13,7 @@
 #include "data/core/check.h"
 #include "infer/localize/build_index.h"
 #include "infer/localize/run.h"
+#include "infer/retrieval/ann.h"
 
 namespace rim {
 namespace {
@@ -52,6 +55,7 @@ struct LocalizeCli {
   localize::LocalizeOptions loc;
   localize::RunOptions run;
   std::string report;
+  bool ann = false;
 };
 
 void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
@@ -65,6 +69,8 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
   c->add_option("--coord-noise", o.loc.coord_noise_px, "Gaussian noise of the query 2D coordinates at PnP (px)")->capture_default_str();
   c->add_option("--wrong-pairs", o.loc.wrong_pair_fraction, "fraction of 2D-3D pairs deliberately permuted")->capture_default_str();
   c->add_option("--perturb-seed", o.loc.seed, "seed of the perturbations")->capture_default_str();
+  c->add_flag("--ann", o.ann, "approximate Top-K through the index's HNSW graph (rim index --ann)");
+  c->add_option("--ann-ef", o.loc.ann_ef_search, "HNSW search list (recall vs speed)")->capture_default_str();
 }
 
 struct Session {
@@ -103,7 +109,12 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--part-size", io->part_size, "views per part file (unit of resumption)")->capture_default_str();
     c->add_flag("--half", io->half_descriptors, "store local descriptors as float16");
     c->add_flag("--overwrite", io->overwrite, "replace an index built by another model");
-    c->callback([s, io, &global] {
+    auto ann = std::make_shared<bool>(false);
+    auto ann_opts = std::make_shared<retrieval::AnnOptions>();
+    c->add_flag("--ann", *ann, "also build the approximate HNSW graph (FAISS) over the global descriptors");
+    c->add_option("--ann-m", ann_opts->hnsw_m, "HNSW degree")->capture_default_str();
+    c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")->capture_default_str();
+    c->callback([s, io, ann, ann_opts, &global] {
       Finalize(*s, global);
       io->out = s->index;
       io->progress = !global.quiet;
@@ -112,6 +123,14 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       const localize::IndexReport r = localize::BuildIndex(db, *backend, *io);
       spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s", r.dir, r.views,
                    r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
+      if (*ann) {
+        const auto t0 = std::chrono::steady_clock::now();
+        const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(r.dir, backend->Identity());
+        retrieval::AnnIndex::Build(index.global(), *ann_opts).Save(retrieval::AnnPath(r.dir));
+        spdlog::info("index {}: HNSW graph over {} descriptors in {:.1f} s -> {}", r.dir, index.size(),
+                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
+                     retrieval::AnnPath(r.dir));
+      }
     });
   }
   {
@@ -122,6 +141,7 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--report", o->report, "with ground truth: write the evaluation report into this folder");
     c->callback([o, &global] {
       Finalize(o->shared, global);
+      if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
       o->run.progress = !global.quiet;
       Session ses = Open(o->shared);
       localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
@@ -163,6 +183,7 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--compare", *backends, "several backends side by side, e.g. sift,separate (each with its default index)");
     c->callback([o, ks, warmup, lat_queries, backends, &global] {
       Finalize(o->shared, global);
+      if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
       o->run.progress = !global.quiet;
       std::vector<std::string> kinds;
       if (backends->empty()) {

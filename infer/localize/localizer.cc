@@ -32,6 +32,7 @@ void LocalizeOptions::Check() const {
   RIM_CHECK(coord_noise_px >= 0) << "coordinate noise must be >= 0, got " << coord_noise_px;
   RIM_CHECK(wrong_pair_fraction >= 0 && wrong_pair_fraction <= 1) << "wrong-pair fraction must be in [0, 1], got " << wrong_pair_fraction;
   RIM_CHECK(coord_cache > 0) << "coord_cache must be positive, got " << coord_cache;
+  RIM_CHECK(ann_ef_search > 0) << "ann_ef_search must be positive, got " << ann_ef_search;
   fundamental.Check();
   pnp.Check();
 }
@@ -63,6 +64,10 @@ Localizer::Localizer(FeatureBackend& backend, const ReferenceDb& db, const retri
       << "the index holds " << index.size() << " views but the database " << db.views().size()
       << "; rebuild it with `rim index`";
   RIM_CHECK(index.has_global()) << "the index has no global descriptors";
+  if (!options_.ann_path.empty()) {
+    ann_ = retrieval::AnnIndex::Load(options_.ann_path, index.size(), index.global().size(1));
+    ann_->set_ef_search(std::max(options_.ann_ef_search, options_.top_k));
+  }
 }
 
 const CoordinateMap& Localizer::Coordinates(int64_t view) {
@@ -113,10 +118,14 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   r.times.encode_ms = Ms(t0, t1);
 
   // 2. Retrieve.
-  const retrieval::TopK top = retrieval::TopKInnerProduct(q.global.reshape({1, -1}), index_.global(), options_.top_k);
+  const retrieval::TopK top =
+      ann_ ? ann_->Search(q.global.reshape({1, -1}), options_.top_k)
+           : retrieval::TopKInnerProduct(q.global.reshape({1, -1}), index_.global(), options_.top_k);
   auto t2 = Clock::now();
   r.times.retrieval_ms = Ms(t1, t2);
-  const int64_t k = top.indices.size(1);
+  int64_t k = top.indices.size(1);
+  const at::Tensor found = top.indices[0];
+  while (k > 0 && found[k - 1].item<int64_t>() < 0) --k;  // the graph reached fewer than K views
   for (int64_t i = 0; i < k; ++i) {
     Candidate c;
     c.view = top.indices[0][i].item<int64_t>();

@@ -30,6 +30,7 @@
 #include "data/geo/camera.h"
 #include "data/geo/geodesy.h"
 #include "infer/localize/features.h"
+#include "infer/retrieval/ann.h"
 #include "infer/retrieval/index.h"
 #include "infer/verify/verify.h"
 
@@ -47,6 +48,9 @@ struct LocalizeOptions {
   double wrong_pair_fraction = 0;       // in [0, 1]
   uint64_t seed = 0;                    // seeds the perturbations (per query: seed + query index)
   int coord_cache = 32;                 // coordinate maps kept in memory (LRU)
+  // Approximate Top-K (retrieval/ann.h): the HNSW graph file of `rim index --ann`; empty: exact.
+  std::string ann_path;
+  int ann_ef_search = 128;              // HNSW search list (>= top_k; larger: better recall)
   void Check() const;
 };
 
@@ -102,6 +106,7 @@ class Localizer {
   FeatureBackend& backend_;
   const ReferenceDb& db_;
   const retrieval::DatabaseIndex& index_;
+  std::optional<retrieval::AnnIndex> ann_;  // when options.ann_path is set
   LocalizeOptions options_;
   std::list<std::pair<int64_t, CoordinateMap>> cache_;  // most recent first
 };

@@ -207,6 +207,38 @@ TEST(LocalizeE2E, PnpStressSwitchesDegradeGracefully) {
   EXPECT_TRUE(ro.ok || !ro.reason.empty());
 }
 
+// The approximate Top-K (HNSW graph of rim index --ann) retrieves what the exact search does on
+// this small database, and the localizer gives the same poses from it.
+TEST(LocalizeE2E, ApproximateIndexGivesTheExactCandidates) {
+  if (!retrieval::AnnAvailable()) GTEST_SKIP() << "built without FAISS";
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = test::MakeTempDir("localize-ann") + "/index-sift";
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  retrieval::AnnIndex::Build(index.global()).Save(retrieval::AnnPath(io.out));
+  LocalizeOptions exact;
+  exact.top_k = 5;
+  LocalizeOptions approx = exact;
+  approx.ann_path = retrieval::AnnPath(io.out);
+  Localizer le(*backend, db, index, exact), la(*backend, db, index, approx);
+  for (int i = 0; i < 3; ++i) {
+    const QueryRow& q = w.queries[i];
+    const QueryResult re = le.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+    const QueryResult ra = la.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+    ASSERT_EQ(re.retrieved.size(), ra.retrieved.size()) << q.id;
+    for (size_t j = 0; j < re.retrieved.size(); ++j) EXPECT_EQ(re.retrieved[j].view, ra.retrieved[j].view) << q.id;
+    EXPECT_EQ(re.ok, ra.ok);
+    EXPECT_LT((re.ecef_from_cam.translation - ra.ecef_from_cam.translation).norm(), 1e-6);
+  }
+  // A graph of another database is refused when the localizer starts.
+  retrieval::AnnIndex::Build(torch::randn({4, index.global().size(1)})).Save(retrieval::AnnPath(io.out));
+  EXPECT_THROW(Localizer(*backend, db, index, approx), rim::Error);
+}
+
 TEST(LocalizeE2E, MissingCoordinateMapsFailPerQuery) {
   World& w = TheWorld();
   // A copy of the database without its coordinate maps (the index is the original's).
