@@ -12,6 +12,7 @@
 #include <functional>
 #include <string>
 
+#include "infer/match/dual_softmax_kernels.h"
 #include "infer/match/matchers.h"
 #include "infer/nets/dedode.h"
 #include "infer/nets/rim_student.h"
@@ -62,6 +63,15 @@ int main(int argc, char** argv) {
                                          o.threshold);
   });
   double t_fused = MedianMs(repeats, [&] { fused = rim::match::DualSoftmaxMatch(a, b, o); });
+  rim::match::DualSoftmaxOptions os = o;
+  os.no_simd = true;
+  rim::match::Matches scalar;
+  double t_scalar = MedianMs(repeats, [&] { scalar = rim::match::DualSoftmaxMatch(a, b, os); });
+  const auto* kernels = rim::match::detail::SelectDualSoftmaxKernels();
+  std::printf("dual-softmax without SIMD kernels (torch logsumexp + scalar sweep) %.2f ms, "
+              "identical %s; kernels: %s\n",
+              t_scalar, torch::equal(scalar.indices, ref.indices) ? "yes" : "NO",
+              kernels ? kernels->isa : "none");
   rim::match::DualSoftmaxOptions oc = o;
   oc.force_chunked = true;
   rim::match::Matches chunked;

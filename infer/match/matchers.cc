@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "data/core/check.h"
+#include "infer/match/dual_softmax_kernels.h"
 
 namespace rim::match {
 namespace {
@@ -38,11 +39,16 @@ std::pair<at::Tensor, at::Tensor> AsBatched(const at::Tensor& a, const at::Tenso
 // The official normalisation: x / x.norm(dim=-1, keepdim=True).
 at::Tensor L2Normalize(const at::Tensor& x) { return x / x.norm(2, {-1}, true); }
 
-at::Tensor Correlation(const at::Tensor& a, const at::Tensor& b, bool normalize,
-                       double inv_temperature) {
+// A B^T, the descriptors L2-normalised first when `normalize` (the official einsum's product).
+at::Tensor RawCorrelation(const at::Tensor& a, const at::Tensor& b, bool normalize) {
   at::Tensor an = normalize ? L2Normalize(a) : a;
   at::Tensor bn = normalize ? L2Normalize(b) : b;
-  at::Tensor corr = at::matmul(an, bn.transpose(-1, -2));
+  return at::matmul(an, bn.transpose(-1, -2));
+}
+
+at::Tensor Correlation(const at::Tensor& a, const at::Tensor& b, bool normalize,
+                       double inv_temperature) {
+  at::Tensor corr = RawCorrelation(a, b, normalize);
   if (inv_temperature != 1.0) corr.mul_(inv_temperature);
   return corr;
 }
@@ -113,6 +119,125 @@ Matches DualSoftmaxMatchCpu(const at::Tensor& corr_in, double threshold) {
   return result;
 }
 
+// The SIMD path (dual_softmax_kernels.h) on the raw correlation of a CPU float32 batch: one
+// pass of exp per element for the row and column log-sum-exps, then the row maxima.
+//
+// The second step needs only a few elements per row. A match (i, j) has P_ij > threshold, and
+// since lc_j >= c_ij that needs c_ij > lr_i + log(threshold): call such elements feasible. Any
+// other element k has d_ik = c_ik - lc_k / 2 <= c_ik / 2 <= D_i = (lr_i + log(threshold)) / 2,
+// while a match has d_ij > D_i. So a row whose best feasible d exceeds D_i - margin has its
+// maximum among its feasible elements, and a row whose best feasible d does not cannot match.
+// The first pass lists the feasible elements (with a margin of 0.01 on the bound, for rounding);
+// rows with more than kCap of them (a low threshold) are swept in full.
+//
+// Returns false, leaving `out` alone, when it cannot promise the official selection: non-finite
+// statistics (NaN or zero-norm descriptors) or a correlation spread too wide for one exp shift.
+bool DualSoftmaxMatchSimd(const detail::DualSoftmaxKernels& k, const at::Tensor& raw_in,
+                          const DualSoftmaxOptions& options, Matches* out) {
+  at::Tensor raw = raw_in.contiguous();
+  const int64_t batch = raw.size(0), n = raw.size(1), m = raw.size(2);
+  const float scale = static_cast<float>(options.inv_temperature);
+  constexpr float kMaxSpread = 80.0f;  // exp(-80) is still a normal float
+  constexpr int64_t kCap = 32;         // feasible elements kept per row
+  const double log_threshold = std::log(options.threshold);  // -inf for 0: no pruning
+  const int64_t parts = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), n / 8));
+  std::vector<float> lr(n), lc(m), half_lc(m), col_sum(parts * m), col_max(parts * m);
+  std::vector<int32_t> cand_count(n), cand_j(n * kCap);
+  std::vector<float> cand_c(n * kCap);
+  std::vector<int64_t> idx;
+  std::vector<float> score;
+  auto part_rows = [&](int64_t p) {
+    return std::pair<int64_t, int64_t>(n * p / parts, n * (p + 1) / parts);
+  };
+  for (int64_t b = 0; b < batch; ++b) {
+    const float* s = raw.data_ptr<float>() + b * n * m;
+    // The shift bounds every c = S * scale from above; the spread must stay below kMaxSpread.
+    float shift = scale;  // |S| <= 1 (to rounding) for normalised descriptors
+    if (!options.normalize || 2.0f * scale > kMaxSpread) {
+      float lo = 0, hi = 0;
+      k.min_max(s, n * m, &lo, &hi);
+      const float clo = lo * scale, chi = hi * scale;
+      if (!std::isfinite(clo) || !std::isfinite(chi) || chi - clo > kMaxSpread) return false;
+      shift = chi;
+    }
+    // Pruning needs the margin to dominate float rounding of c, lr and lc.
+    const bool prune = std::isfinite(log_threshold) && std::fabs(shift) < 1e3f;
+    const float feasible_offset =
+        prune ? static_cast<float>(log_threshold - 0.01) : -std::numeric_limits<float>::infinity();
+    std::fill(col_sum.begin(), col_sum.end(), 0.0f);
+    std::fill(col_max.begin(), col_max.end(), -std::numeric_limits<float>::infinity());
+    at::parallel_for(0, parts, 1, [&](int64_t p0, int64_t p1) {
+      for (int64_t p = p0; p < p1; ++p) {
+        auto [i0, i1] = part_rows(p);
+        k.row_stats(s, m, i0, i1, scale, shift, feasible_offset, kCap, lr.data(),
+                    col_sum.data() + p * m, col_max.data() + p * m, cand_count.data(),
+                    cand_j.data(), cand_c.data());
+      }
+    });
+    // Parts combine in a fixed order, so the result does not depend on thread scheduling.
+    for (int64_t p = 1; p < parts; ++p) {
+      const float* cs = col_sum.data() + p * m;
+      const float* cm = col_max.data() + p * m;
+      for (int64_t j = 0; j < m; ++j) {
+        col_sum[j] += cs[j];
+        col_max[j] = std::max(col_max[j], cm[j]);
+      }
+    }
+    for (int64_t j = 0; j < m; ++j) {
+      lc[j] = shift + std::log(col_sum[j]);
+      half_lc[j] = lc[j] * 0.5f;
+      if (!std::isfinite(lc[j])) return false;
+    }
+    for (int64_t i = 0; i < n; ++i) {
+      if (!std::isfinite(lr[i])) return false;
+    }
+    std::vector<std::vector<int64_t>> part_idx(parts);
+    std::vector<std::vector<float>> part_score(parts);
+    at::parallel_for(0, parts, 1, [&](int64_t p0, int64_t p1) {
+      std::vector<int32_t> js(m);
+      std::vector<float> cs(m);
+      for (int64_t p = p0; p < p1; ++p) {
+        auto [i0, i1] = part_rows(p);
+        for (int64_t i = i0; i < i1; ++i) {
+          const float half_lr = lr[i] * 0.5f;
+          int64_t count = 0;
+          if (prune && cand_count[i] <= kCap) {
+            const int32_t* rj = cand_j.data() + i * kCap;
+            const float* rc = cand_c.data() + i * kCap;
+            float best = -std::numeric_limits<float>::infinity();
+            for (int32_t q = 0; q < cand_count[i]; ++q) best = std::max(best, rc[q] - half_lc[rj[q]]);
+            if (!(best > 0.5 * (double(lr[i]) + log_threshold) - 0.004)) continue;
+            for (int32_t q = 0; q < cand_count[i]; ++q) {
+              if (rc[q] - half_lc[rj[q]] == best && rc[q] - half_lr == col_max[rj[q]]) {
+                js[count] = rj[q];
+                cs[count] = rc[q];
+                ++count;
+              }
+            }
+          } else {
+            count = k.row_matches(s + i * m, m, scale, half_lc.data(), half_lr, col_max.data(),
+                                  js.data(), cs.data());
+          }
+          for (int64_t q = 0; q < count; ++q) {
+            const double prob = std::exp(2.0 * cs[q] - double(lr[i]) - double(lc[js[q]]));
+            if (!(prob > options.threshold)) continue;
+            part_idx[p].insert(part_idx[p].end(), {b, i, int64_t(js[q])});
+            part_score[p].push_back(static_cast<float>(prob));
+          }
+        }
+      }
+    });
+    for (int64_t p = 0; p < parts; ++p) {
+      idx.insert(idx.end(), part_idx[p].begin(), part_idx[p].end());
+      score.insert(score.end(), part_score[p].begin(), part_score[p].end());
+    }
+  }
+  const int64_t count = static_cast<int64_t>(score.size());
+  out->indices = torch::from_blob(idx.data(), {count, 3}, torch::kLong).clone();
+  out->scores = torch::from_blob(score.data(), {count}, torch::kFloat).clone();
+  return true;
+}
+
 }  // namespace
 
 void DualSoftmaxOptions::Check() const {
@@ -153,9 +278,18 @@ Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
   auto [a, b] = AsBatched(desc_a, desc_b, "dual softmax");
   const int64_t batch = a.size(0), n = a.size(1), m = b.size(1);
   if (batch == 0 || n == 0 || m == 0) return EmptyMatches(a.options());
-  at::Tensor corr = Correlation(a, b, options.normalize, options.inv_temperature);  // (B, N, M)
-  if (corr.is_cpu() && corr.scalar_type() == torch::kFloat && !options.force_chunked) {
-    return DualSoftmaxMatchCpu(corr, options.threshold);
+  const bool cpu_float = a.is_cpu() && a.scalar_type() == torch::kFloat && !options.force_chunked;
+  const detail::DualSoftmaxKernels* kernels =
+      cpu_float && !options.no_simd ? detail::SelectDualSoftmaxKernels() : nullptr;
+  at::Tensor corr;
+  if (kernels != nullptr) {
+    corr = RawCorrelation(a, b, options.normalize);
+    Matches simd;
+    if (DualSoftmaxMatchSimd(*kernels, corr, options, &simd)) return simd;
+    if (options.inv_temperature != 1.0) corr.mul_(options.inv_temperature);  // the general path
+  } else {
+    corr = Correlation(a, b, options.normalize, options.inv_temperature);  // (B, N, M)
+    if (cpu_float) return DualSoftmaxMatchCpu(corr, options.threshold);
   }
 
   // Other devices and dtypes: torch ops on row chunks. Column softmax statistics: max and sum of exp over the rows, chunk by chunk.

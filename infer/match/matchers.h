@@ -26,8 +26,11 @@ struct DualSoftmaxOptions {
   // chunk_rows x M); <= 0 picks a size from M.
   int64_t chunk_rows = 0;
   // Use the chunked torch-op path on CPU too (it is the path of CUDA and non-float32 inputs;
-  // CPU float32 otherwise uses a single fused log-domain sweep).
+  // CPU float32 otherwise uses the SIMD kernels, or a fused log-domain sweep without them).
   bool force_chunked = false;
+  // CPU float32 without the SIMD kernels: the log-sum-exps by torch ops, then the fused sweep
+  // (the path of CPUs without AVX2; for tests and benchmarks).
+  bool no_simd = false;
   void Check() const;
 };
 
@@ -53,11 +56,14 @@ at::Tensor DualSoftmaxProbabilities(const at::Tensor& desc_a, const at::Tensor& 
                                     const DualSoftmaxOptions& options = {});
 
 // Dual-softmax matches without a second full probability matrix: the correlation is computed
-// once; on CPU (float32) one fused log-domain sweep finds row and column maxima without forming P
-// (log P = 2 corr - lse_rows - lse_cols), elsewhere P is formed chunk by chunk of rows while the
-// row maxima, candidate pairs and running column maxima are collected. The selected pairs are the
-// ones DualSoftmaxProbabilities + the official mask selects (same equality semantics, ties
-// included), in the same order; scores agree to float32 rounding.
+// once. On CPU (float32) no P is formed at all: in the log domain (log P = 2 corr - lse_rows -
+// lse_cols) AVX-512 / AVX2 kernels take one exp per element for both log-sum-exps and one sweep
+// for the row and column maxima (dual_softmax_kernels.h); CPUs without them use torch's
+// logsumexp and a scalar sweep. Elsewhere (CUDA, other dtypes, or inputs the kernels decline:
+// NaN, or a correlation spread over 80) P is formed chunk by chunk of rows while the row maxima,
+// candidate pairs and running column maxima are collected. The selected pairs are the ones
+// DualSoftmaxProbabilities + the official mask selects (same equality semantics, ties included),
+// in the same order; scores agree to float32 rounding.
 Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
                          const DualSoftmaxOptions& options = {});
 

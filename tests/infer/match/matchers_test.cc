@@ -52,7 +52,7 @@ TEST(DualSoftmax, ProbabilitiesMatchTheDefinition) {
 // for several chunk sizes, batch sizes and option sets.
 TEST(DualSoftmax, FusedEqualsReferenceSelection) {
   for (int64_t batch : {1, 3}) {
-    for (int64_t chunk : {-1, 0, 1, 7, 1000}) {  // -1: the fused CPU sweep
+    for (int64_t chunk : {-1, 0, 1, 7, 1000}) {  // -1: the CPU kernels
       for (int variant = 0; variant < 3; ++variant) {
         Planted p = MakePlanted(batch, 120, 150, 32, 0.3);
         DualSoftmaxOptions o;
