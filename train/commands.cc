@@ -95,7 +95,7 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   Flag<int>(c, ov, "--batch", [](O& o) -> int& { return o.batch; }, "images (stage 1) or triplets (stage 2) per step");
   Flag<int>(c, ov, "--epochs", [](O& o) -> int& { return o.epochs; }, "epochs");
   Flag<int>(c, ov, "--accumulate", [](O& o) -> int& { return o.accumulate; }, "gradient accumulation steps");
-  Flag<uint64_t>(c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; }, "seed of the batch order");
+  Flag<uint64_t>(c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; }, "seed of the batch order and of dropout");
   Flag<int>(c, ov, "--size", [](O& o) -> int& { return o.height; }, "input side (multiple of 14)");
   Flag<std::string>(c, ov, "--freeze", [](O& o) -> std::string& { return o.freeze.kind; }, "paper | last_blocks | all");
   Flag<int>(c, ov, "--freeze-blocks", [](O& o) -> int& { return o.freeze.blocks; }, "trainable last ViT blocks (last_blocks)");

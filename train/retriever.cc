@@ -109,6 +109,10 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   DataParallel& dp = o.parallel ? *o.parallel : single;
   const bool main_rank = dp.is_main();
   torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
+  // Dropout draws from torch's default generator, which LibTorch seeds at random per process:
+  // seeding it from the run's seed makes the same command give the same weights (rank 0 equals a
+  // single process; other ranks get their own streams). A resume restores the saved state.
+  torch::manual_seed(o.seed ^ (static_cast<uint64_t>(dp.rank()) * 0x9E3779B97F4A7C15ull));
 
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
   const std::string last = LastCheckpoint(o.out_dir);

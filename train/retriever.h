@@ -104,7 +104,7 @@ struct TrainOptions {
   int accumulate = 1;            // gradient accumulation steps per optimiser step
   bool linear_schedule = false;  // linear decay of the learning rate to lr * end_factor
   double end_factor = 0.2;
-  uint64_t seed = 0;
+  uint64_t seed = 0;              // batch order and dropout (the same seed, the same weights)
   int height = 322, width = 322;  // network input (multiple of 14)
   FreezePolicy freeze;
   bool cache_tokens = true;       // reuse frozen-backbone outputs (only when the policy allows)

@@ -153,6 +153,30 @@ TEST(Stage1, KilledRunResumesToTheSameWeights) {
   }
 }
 
+// LibTorch seeds its default generator at random per process; dropout must follow the run's
+// seed instead: whatever the generator's state before, the same seed gives the same weights, and
+// another seed other ones.
+TEST(Stage1, SameSeedGivesTheSameWeightsWhateverTheGeneratorState) {
+  std::string dir = test::MakeTempDir("stage1seed");
+  auto places = test::MakeSyntheticPlaces(dir, 6, 2, 7);
+  Stage1Options o = TinyStage1("");
+  o.epochs = 2;
+  auto train = [&](uint64_t generator_seed, uint64_t seed) {
+    nets::VprModel m = TinyModel();
+    torch::manual_seed(generator_seed);
+    o.seed = seed;
+    TrainStage1(m, places, {}, o, nullptr);
+    return weights::StateDict(*m);
+  };
+  const weights::TensorMap a = train(1, 5), b = train(2, 5), c = train(1, 6);
+  int differ = 0;
+  for (const auto& [k, t] : a.items()) {
+    EXPECT_TRUE(at::equal(t, b.At(k))) << k << " depends on the generator's state";
+    differ += !at::equal(t, c.At(k));
+  }
+  EXPECT_GT(differ, 0);
+}
+
 TEST(Stage2, TripletTrainingRunsAndChecksInput) {
   std::string dir = test::MakeTempDir("stage2");
   auto places = test::MakeSyntheticPlaces(dir, 4, 2, 7);
