@@ -47,24 +47,16 @@ struct V8 {
   static float ReduceMin(T v) {
     return _mm_cvtss_f32(Half(v, [](__m128 a, __m128 b) { return _mm_min_ps(a, b); }));
   }
-  // As V16::Exp (dual_softmax_avx512.cc), with 2^n built in the exponent bits.
-  static T Exp(T x) {
-    x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.33654f)), _mm256_set1_ps(88.0f));
-    const T n = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
-                                _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-    T r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), x);
-    r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
-    T p = _mm256_set1_ps(1.9875691500e-4f);
-    p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.3981999507e-3f));
-    p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(8.3334519073e-3f));
-    p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(4.1665795894e-2f));
-    p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.6666665459e-1f));
-    p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(5.0000001201e-1f));
-    p = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
-    // 2^n for n in [-126, 127]: (n + 127) << 23 as float bits.
+  static T Fmadd(T a, T b, T c) { return _mm256_fmadd_ps(a, b, c); }
+  static T Fnmadd(T a, T b, T c) { return _mm256_fnmadd_ps(a, b, c); }
+  static T RoundNearest(T x) {
+    return _mm256_round_ps(x, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  }
+  // n in [-126, 127] (Exp's clamp): 2^n is (n + 127) << 23 as float bits.
+  static T MulPow2(T a, T n) {
     const __m256i bits =
         _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23);
-    return _mm256_mul_ps(p, _mm256_castsi256_ps(bits));
+    return _mm256_mul_ps(a, _mm256_castsi256_ps(bits));
   }
 };
 

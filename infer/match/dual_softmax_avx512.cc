@@ -28,23 +28,12 @@ struct V16 {
   static float ReduceAdd(T v) { return _mm512_reduce_add_ps(v); }
   static float ReduceMax(T v) { return _mm512_reduce_max_ps(v); }
   static float ReduceMin(T v) { return _mm512_reduce_min_ps(v); }
-  // exp(x) to ~1 ulp on [-87, 88]: x = n ln2 + r (two-part ln2), a degree-7 polynomial for exp(r)
-  // on |r| <= ln2 / 2 (the classic single-precision minimax coefficients), then times 2^n (scalef).
-  static T Exp(T x) {
-    x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-87.33654f)), _mm512_set1_ps(88.0f));
-    const T n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
-                                     _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-    T r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
-    r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
-    T p = _mm512_set1_ps(1.9875691500e-4f);
-    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
-    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
-    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
-    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
-    p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
-    p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
-    return _mm512_scalef_ps(p, n);
+  static T Fmadd(T a, T b, T c) { return _mm512_fmadd_ps(a, b, c); }
+  static T Fnmadd(T a, T b, T c) { return _mm512_fnmadd_ps(a, b, c); }
+  static T RoundNearest(T x) {
+    return _mm512_roundscale_ps(x, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
   }
+  static T MulPow2(T a, T n) { return _mm512_scalef_ps(a, n); }
 };
 
 }  // namespace

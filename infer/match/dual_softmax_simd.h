@@ -17,6 +17,43 @@ namespace {  // NOLINT(build/namespaces): internal linkage per ISA translation u
 
 constexpr float kInf = __builtin_inff();
 
+// exp(x) to ~1 ulp on [-87, 88]: x = n ln2 + r (ln2 in two parts), a degree-7 polynomial for
+// exp(r) on |r| <= ln2 / 2 (the classic single-precision minimax coefficients), times 2^n.
+template <class V>
+__attribute__((always_inline)) inline typename V::T Exp(typename V::T x) {
+  using T = typename V::T;
+  x = V::Min(V::Max(x, V::Set1(-87.33654f)), V::Set1(88.0f));
+  const T n = V::RoundNearest(V::Mul(x, V::Set1(1.44269504088896341f)));
+  T r = V::Fnmadd(n, V::Set1(0.693359375f), x);
+  r = V::Fnmadd(n, V::Set1(-2.12194440e-4f), r);
+  T p = V::Set1(1.9875691500e-4f);
+  p = V::Fmadd(p, r, V::Set1(1.3981999507e-3f));
+  p = V::Fmadd(p, r, V::Set1(8.3334519073e-3f));
+  p = V::Fmadd(p, r, V::Set1(4.1665795894e-2f));
+  p = V::Fmadd(p, r, V::Set1(1.6666665459e-1f));
+  p = V::Fmadd(p, r, V::Set1(5.0000001201e-1f));
+  p = V::Fmadd(p, V::Mul(r, r), V::Add(r, V::Set1(1.0f)));
+  return V::MulPow2(p, n);
+}
+
+// Appends the lanes of `c` set in `mask` (index j0 + lane, value) to out_j / out_c at *count,
+// storing at most `cap` entries but counting them all.
+template <class V>
+__attribute__((always_inline)) inline void AppendLanes(int64_t j0, uint32_t mask, const typename V::T& c, int64_t cap, int32_t* out_j,
+                 float* out_c, int64_t* count) {
+  alignas(64) float lanes[V::kWidth];
+  V::Store(lanes, c);
+  while (mask != 0) {
+    const int k = __builtin_ctz(mask);
+    mask &= mask - 1;
+    if (*count < cap) {
+      out_j[*count] = static_cast<int32_t>(j0 + k);
+      out_c[*count] = lanes[k];
+    }
+    ++*count;
+  }
+}
+
 template <class V>
 void RowStats(const float* s, int64_t m, int64_t i0, int64_t i1, float scale, float shift,
               float feasible_offset, int64_t cap, float* lr, float* col_sum, float* col_max,
@@ -32,14 +69,14 @@ void RowStats(const float* s, int64_t m, int64_t i0, int64_t i1, float scale, fl
     T acc = V::Set1(0.0f), finite = V::Set1(0.0f);
     for (int64_t j = 0; j < full; j += w) {
       const T c = V::Mul(V::Load(row + j), vscale);
-      const T e = V::Exp(V::Sub(c, vshift));
+      const T e = Exp<V>(V::Sub(c, vshift));
       acc = V::Add(acc, e);
       finite = V::Add(finite, V::Sub(c, c));
       V::Store(col_sum + j, V::Add(V::Load(col_sum + j), e));
     }
     if (tail > 0) {
       const T c = V::Mul(V::LoadTail(row + full, tail, 0.0f), vscale);
-      const T e = V::ZeroTail(V::Exp(V::Sub(c, vshift)), tail);
+      const T e = V::ZeroTail(Exp<V>(V::Sub(c, vshift)), tail);
       acc = V::Add(acc, e);
       finite = V::Add(finite, V::Sub(c, c));
       V::StoreTail(col_sum + full, tail, V::Add(V::LoadTail(col_sum + full, tail, 0.0f), e));
@@ -50,21 +87,11 @@ void RowStats(const float* s, int64_t m, int64_t i0, int64_t i1, float scale, fl
     lr[i] = l;
     const T half = V::Set1(l * 0.5f);
     const T feasible = V::Set1(l + feasible_offset);
-    int32_t count = 0;
+    int64_t count = 0;
     int32_t* row_j = cand_j + i * cap;
     float* row_c = cand_c + i * cap;
     auto collect = [&](int64_t j0, uint32_t mask, const T& c) {
-      alignas(64) float lanes[V::kWidth];
-      V::Store(lanes, c);
-      while (mask != 0) {
-        const int k = __builtin_ctz(mask);
-        mask &= mask - 1;
-        if (count < cap) {
-          row_j[count] = static_cast<int32_t>(j0 + k);
-          row_c[count] = lanes[k];
-        }
-        ++count;
-      }
+      AppendLanes<V>(j0, mask, c, cap, row_j, row_c, &count);
     };
     for (int64_t j = 0; j < full; j += w) {
       const T c = V::Mul(V::Load(row + j), vscale);
@@ -79,7 +106,7 @@ void RowStats(const float* s, int64_t m, int64_t i0, int64_t i1, float scale, fl
       const uint32_t mask = V::GtMask(c, feasible) & ((1u << tail) - 1u);
       if (mask != 0) collect(full, mask, c);
     }
-    cand_count[i] = count;
+    cand_count[i] = static_cast<int32_t>(count);
   }
 }
 
@@ -104,15 +131,7 @@ int64_t RowMatches(const float* row, int64_t m, float scale, const float* half_l
   const T vhalf = V::Set1(half_lr);
   int64_t count = 0;
   auto emit = [&](int64_t j0, uint32_t mask, const T& c) {
-    alignas(64) float lanes[V::kWidth];
-    V::Store(lanes, c);
-    while (mask != 0) {
-      const int k = __builtin_ctz(mask);
-      mask &= mask - 1;
-      out_j[count] = static_cast<int32_t>(j0 + k);
-      out_c[count] = lanes[k];
-      ++count;
-    }
+    AppendLanes<V>(j0, mask, c, m, out_j, out_c, &count);
   };
   for (int64_t j = 0; j < full; j += w) {
     const T c = V::Mul(V::Load(row + j), vscale);
