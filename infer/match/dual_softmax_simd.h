@@ -39,8 +39,10 @@ __attribute__((always_inline)) inline typename V::T Exp(typename V::T x) {
 // Appends the lanes of `c` set in `mask` (index j0 + lane, value) to out_j / out_c at *count,
 // storing at most `cap` entries but counting them all.
 template <class V>
-__attribute__((always_inline)) inline void AppendLanes(int64_t j0, uint32_t mask, const typename V::T& c, int64_t cap, int32_t* out_j,
-                 float* out_c, int64_t* count) {
+__attribute__((always_inline)) inline void AppendLanes(int64_t j0, uint32_t mask,
+                                                       const typename V::T& c, int64_t cap,
+                                                       int32_t* out_j, float* out_c,
+                                                       int64_t* count) {
   alignas(64) float lanes[V::kWidth];
   V::Store(lanes, c);
   while (mask != 0) {

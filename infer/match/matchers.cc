@@ -205,7 +205,9 @@ bool DualSoftmaxMatchSimd(const detail::DualSoftmaxKernels& k, const at::Tensor&
             const int32_t* rj = cand_j.data() + i * kCap;
             const float* rc = cand_c.data() + i * kCap;
             float best = -std::numeric_limits<float>::infinity();
-            for (int32_t q = 0; q < cand_count[i]; ++q) best = std::max(best, rc[q] - half_lc[rj[q]]);
+            for (int32_t q = 0; q < cand_count[i]; ++q) {
+              best = std::max(best, rc[q] - half_lc[rj[q]]);
+            }
             if (!(best > 0.5 * (double(lr[i]) + log_threshold) - 0.004)) continue;
             for (int32_t q = 0; q < cand_count[i]; ++q) {
               if (rc[q] - half_lc[rj[q]] == best && rc[q] - half_lr == col_max[rj[q]]) {
@@ -292,7 +294,8 @@ Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
     if (cpu_float) return DualSoftmaxMatchCpu(corr, options.threshold);
   }
 
-  // Other devices and dtypes: torch ops on row chunks. Column softmax statistics: max and sum of exp over the rows, chunk by chunk.
+  // Other devices and dtypes: torch ops on row chunks. Column softmax statistics: max and sum of
+  // exp over the rows, chunk by chunk.
   int64_t rows = options.chunk_rows > 0 ? options.chunk_rows
                                         : std::max<int64_t>(8, (int64_t(1) << 17) / m);
   rows = std::min(rows, n);
