@@ -63,11 +63,12 @@ int main(int argc, char** argv) {
                                          o.threshold);
   });
   double t_fused = MedianMs(repeats, [&] { fused = rim::match::DualSoftmaxMatch(a, b, o); });
-  rim::match::DualSoftmaxOptions os = o;
-  os.no_simd = true;
-  rim::match::Matches scalar;
-  double t_scalar = MedianMs(repeats, [&] { scalar = rim::match::DualSoftmaxMatch(a, b, os); });
   const auto* kernels = rim::match::detail::SelectDualSoftmaxKernels();
+  // The path of CPUs without AVX2: the kernels switched off.
+  const auto previous = rim::match::detail::OverrideDualSoftmaxKernels({true, nullptr});
+  rim::match::Matches scalar;
+  double t_scalar = MedianMs(repeats, [&] { scalar = rim::match::DualSoftmaxMatch(a, b, o); });
+  rim::match::detail::OverrideDualSoftmaxKernels(previous);
   std::printf("dual-softmax without SIMD kernels (torch logsumexp + scalar sweep) %.2f ms, "
               "identical %s; kernels: %s\n",
               t_scalar, torch::equal(scalar.indices, ref.indices) ? "yes" : "NO",

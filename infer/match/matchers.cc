@@ -282,7 +282,7 @@ Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
   if (batch == 0 || n == 0 || m == 0) return EmptyMatches(a.options());
   const bool cpu_float = a.is_cpu() && a.scalar_type() == torch::kFloat && !options.force_chunked;
   const detail::DualSoftmaxKernels* kernels =
-      cpu_float && !options.no_simd ? detail::SelectDualSoftmaxKernels() : nullptr;
+      cpu_float ? detail::SelectDualSoftmaxKernels() : nullptr;
   at::Tensor corr;
   if (kernels != nullptr) {
     corr = RawCorrelation(a, b, options.normalize);

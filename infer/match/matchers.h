@@ -28,9 +28,6 @@ struct DualSoftmaxOptions {
   // Use the chunked torch-op path on CPU too (it is the path of CUDA and non-float32 inputs;
   // CPU float32 otherwise uses the SIMD kernels, or a fused log-domain sweep without them).
   bool force_chunked = false;
-  // CPU float32 without the SIMD kernels: the log-sum-exps by torch ops, then the fused sweep
-  // (the path of CPUs without AVX2; for tests and benchmarks).
-  bool no_simd = false;
   void Check() const;
 };
 
