@@ -24,6 +24,7 @@
 #include "infer/core/image.h"
 #include "infer/match/matchers.h"
 #include "infer/nets/dedode_config.h"
+#include "infer/nets/dedode_files.h"
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
@@ -421,47 +422,13 @@ DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int6
 }
 
 DistillTeacher LoadDistillTeacher(const std::string& descriptor_path, const std::string& dinov2_path) {
-  weights::TensorFile f = weights::ReadTensorFile(descriptor_path);
-  TensorMap state = weights::ExtractStateDict(f.tensors);
-  TensorMap vit_state = state.WithPrefixStripped("dinov2.");
-  TensorMap desc_state = WithoutPrefix(state, "dinov2.");
-  nets::DedodeDescriptorOptions o;
-  std::optional<nets::DinoV2Config> vit_config;
-  auto meta = f.metadata.find("config");
-  if (meta != f.metadata.end()) {
-    nlohmann::json j;
-    try {
-      j = nlohmann::json::parse(meta->second);
-    } catch (const nlohmann::json::exception& e) {
-      RIM_FAIL() << descriptor_path << ": malformed config metadata: " << e.what();
-    }
-    if (j.contains("descriptor")) {
-      o = nets::DedodeDescriptorOptionsFromJson(j.at("descriptor"));
-      if (j.contains("dinov2")) vit_config = nets::DinoV2Config::FromJson(j.at("dinov2"));
-    } else {
-      o = nets::DedodeDescriptorOptionsFromJson(j);
-    }
-  } else {
-    o = nets::DedodeDescriptorOptionsFromStateDict(desc_state);
-  }
-  RIM_CHECK(o.with_dinov2) << descriptor_path << ": the teacher must be a DeDoDe-G descriptor (with DINOv2)";
+  nets::DescriptorWithVit d = nets::LoadDedodeDescriptorFile(descriptor_path, dinov2_path);
+  RIM_CHECK(d.descriptor->options().with_dinov2)
+      << descriptor_path << ": the teacher must be a DeDoDe-G descriptor (with DINOv2)";
+  RIM_CHECK(d.vit) << descriptor_path << " holds no DINOv2; give its weights (dinov2_vitl14_pretrain.pth)";
   DistillTeacher t;
-  t.descriptor = nets::DedodeDescriptor(o);
-  weights::LoadStateDict(*t.descriptor, desc_state);
-  if (vit_state.empty()) {
-    RIM_CHECK(!dinov2_path.empty()) << descriptor_path
-                                    << " holds no DINOv2; give its weights (dinov2_vitl14_pretrain.pth)";
-    weights::TensorFile v = weights::ReadTensorFile(dinov2_path);
-    vit_state = weights::ExtractStateDict(v.tensors);
-    auto vm = v.metadata.find("config");
-    if (!vit_config && vm != v.metadata.end()) {
-      nlohmann::json j = nlohmann::json::parse(vm->second);
-      vit_config = nets::DinoV2Config::FromJson(j.contains("dinov2") ? j.at("dinov2") : j);
-    }
-  }
-  if (!vit_config) vit_config = nets::InferDinoV2Config(vit_state);
-  t.vit = nets::DinoVisionTransformer(*vit_config);
-  weights::LoadStateDict(*t.vit, vit_state);
+  t.descriptor = d.descriptor;
+  t.vit = d.vit;
   AttachAndFreeze(t);
   return t;
 }

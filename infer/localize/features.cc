@@ -13,6 +13,7 @@
 #include "infer/core/image.h"
 #include "infer/core/precision.h"
 #include "infer/nets/dedode.h"
+#include "infer/nets/dedode_files.h"
 #include "infer/nets/dinov2.h"
 #include "infer/nets/encode.h"
 #include "infer/nets/keypoints.h"
@@ -181,35 +182,46 @@ class SeparateBackend : public FeatureBackend {
     RIM_CHECK(global_.has_model()) << "backend 'separate' needs a SALAD retriever (--retriever or --retriever-model)";
     torch::manual_seed(o.seed);
     const bool tiny = o.separate_preset == "tiny";
-    nets::DedodeDetectorOptions det;
-    if (o.detector.empty() && tiny) {  // tiny random detector (tests, smoke runs)
-      det.vgg_depth = 11;
-      det.stages = nets::DedodeDetectorBStages();
+    if (!o.detector.empty()) {
+      detector_ = nets::LoadDedodeDetectorFile(o.detector);  // options from its metadata or shapes
+    } else {
+      nets::DedodeDetectorOptions det;
+      if (tiny) {  // tiny random detector (tests, smoke runs)
+        det.vgg_depth = 11;
+        det.stages = nets::DedodeDetectorBStages();
+      }
+      detector_ = nets::DedodeDetector(det);
     }
-    detector_ = nets::DedodeDetector(det);
-    if (!o.detector.empty()) Load(*detector_, o.detector);
-    nets::DedodeDescriptorOptions desc = nets::DedodeDescriptorBOptions();
     if (!o.descriptor.empty()) {
-      const weights::TensorMap state = weights::ExtractStateDict(weights::ReadTensorFile(o.descriptor).tensors);
-      bool g = false;
-      for (const auto& name : state.Names()) g = g || name.rfind("encoder.vgg.", 0) == 0;
-      if (g) {
+      // The official B or G file, or the descriptor of `rim train teacher` (its ViT inside).
+      nets::DescriptorWithVit d = nets::LoadDedodeDescriptorFile(o.descriptor, o.dinov2);
+      descriptor_ = d.descriptor;
+      if (descriptor_->options().with_dinov2) {
+        nets::DinoVisionTransformer vit = d.vit;
+        if (!vit) {  // official G without its ViT-L weights: random ViT-L (benchmarks)
+          vit = nets::DinoVisionTransformer(nets::DinoV2Config::ViTL14());
+          nets::InitDinoV2Weights(vit);
+        }
+        vit->eval();
+        vit->to(device_);
+        nets::AttachDinov2(descriptor_, vit);
+      }
+    } else {
+      nets::DedodeDescriptorOptions desc = nets::DedodeDescriptorBOptions();
+      if (tiny) {
+        desc.vgg_depth = 11;
+      } else {
         desc = nets::DedodeDescriptorGOptions(1024);
       }
-    } else if (tiny) {
-      desc.vgg_depth = 11;
-    } else {
-      desc = nets::DedodeDescriptorGOptions(1024);
-    }
-    descriptor_ = nets::DedodeDescriptor(desc);
-    if (!o.descriptor.empty()) Load(*descriptor_, o.descriptor);
-    if (desc.with_dinov2) {
-      nets::DinoVisionTransformer vit(nets::DinoV2Config::ViTL14());
-      if (!o.dinov2.empty()) Load(*vit, o.dinov2);
-      else nets::InitDinoV2Weights(vit);
-      vit->eval();
-      vit->to(device_);
-      nets::AttachDinov2(descriptor_, vit);
+      descriptor_ = nets::DedodeDescriptor(desc);
+      if (desc.with_dinov2) {
+        nets::DinoVisionTransformer vit(nets::DinoV2Config::ViTL14());
+        if (!o.dinov2.empty()) Load(*vit, o.dinov2);
+        else nets::InitDinoV2Weights(vit);
+        vit->eval();
+        vit->to(device_);
+        nets::AttachDinov2(descriptor_, vit);
+      }
     }
     detector_->eval();
     descriptor_->eval();

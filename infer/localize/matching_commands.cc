@@ -1,0 +1,86 @@
+#include "infer/localize/matching_commands.h"
+
+#include <CLI/CLI.hpp>
+#include <spdlog/spdlog.h>
+
+#include <cstdio>
+#include <memory>
+#include <sstream>
+
+#include "data/core/check.h"
+#include "infer/localize/matching_eval.h"
+
+namespace rim {
+namespace {
+
+struct MatchingCli {
+  std::string pairs, report, compare = "sift,separate,rim";
+  localize::BackendOptions backend;
+  localize::MatchingEvalOptions eval;
+  int64_t limit = 0;
+};
+
+}  // namespace
+
+void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
+  auto o = std::make_shared<MatchingCli>();
+  auto* c = app.add_subcommand(
+      "eval-matching",
+      "matching benchmark on ground-truth pairs (rim pairs): repeatability, correct matches and precision at "
+      "1/3/5 px, USAC-MAGSAC inliers, relative-pose AUC at 5/10/20 deg, per local-feature backend");
+  auto& b = o->backend;
+  c->add_option("--pairs", o->pairs, "pairs file of rim pairs (exact correspondences through the coordinate maps)")
+      ->required();
+  c->add_option("--report", o->report, "output folder: report.json, report.md, precision.png, matches_<backend>.png")
+      ->required();
+  c->add_option("--compare", o->compare, "backends side by side: sift, separate, rim")->capture_default_str();
+  c->add_option("--limit", o->limit, "first N pairs only (0: all)")->check(CLI::NonNegativeNumber);
+  c->add_option("--retriever", b.retriever, "SALAD weights (the global branch of sift/separate; unused by the metrics)");
+  c->add_option("--detector", b.detector, "separate: detector weights (dedode_detector_L.pth or rim train teacher's)");
+  c->add_option("--descriptor", b.descriptor, "separate: descriptor weights (dedode_descriptor_G.pth or rim train teacher's)");
+  c->add_option("--dinov2", b.dinov2, "separate: the descriptor's ViT weights when its file has none");
+  c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint (.safetensors) or rim export's archive (.pt)");
+  c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
+  c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
+  c->add_option("--ransac-px", o->eval.ransac_px, "USAC-MAGSAC threshold (px), as localization's re-ranking")
+      ->capture_default_str();
+  c->add_option("--pose-px", o->eval.pose_px, "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
+      ->capture_default_str();
+  c->callback([o, &global] {
+    localize::BackendOptions& b = o->backend;
+    b.width = b.height;
+    b.device = global.device;
+    o->eval.progress = !global.quiet;
+    std::vector<std::string> kinds;
+    std::stringstream ss(o->compare);
+    for (std::string k; std::getline(ss, k, ',');) {
+      RIM_CHECK(k == "sift" || k == "separate" || k == "rim")
+          << "rim eval-matching: unknown backend '" << k << "' in --compare (sift, separate, rim)";
+      kinds.push_back(k);
+    }
+    RIM_CHECK(!kinds.empty()) << "rim eval-matching: --compare names no backend";
+    for (const auto& k : kinds) {
+      RIM_CHECK(k != "rim" || !b.rim_model.empty()) << "rim eval-matching: backend rim needs --rim-model";
+      RIM_CHECK(k != "separate" || (!b.detector.empty() && !b.descriptor.empty()))
+          << "rim eval-matching: backend separate needs --detector and --descriptor";
+    }
+    std::vector<PairRow> pairs = ReadPairsCsv(o->pairs);
+    RIM_CHECK(!pairs.empty()) << o->pairs << ": no pairs";
+    if (o->limit > 0 && size_t(o->limit) < pairs.size()) pairs.resize(size_t(o->limit));
+    std::vector<localize::MatchingMetrics> metrics;
+    std::vector<localize::PairMatches> examples;
+    for (const auto& k : kinds) {
+      localize::BackendOptions bo = b;
+      bo.kind = k;
+      if (k == "separate" && bo.retriever.empty()) bo.retriever_model = "tiny";  // global branch unused here
+      auto backend = localize::MakeBackend(bo);
+      examples.emplace_back();
+      metrics.push_back(localize::EvaluateMatching(*backend, k, pairs, o->eval, &examples.back()));
+    }
+    localize::WriteMatchingReport(metrics, examples, o->eval, o->report);
+    std::printf("%s", localize::MatchingMarkdown(metrics, o->eval).c_str());
+    spdlog::info("matching report -> {}/report.md", o->report);
+  });
+}
+
+}  // namespace rim
