@@ -124,7 +124,10 @@ TEST(MatchingEval, SiftOnARenderedPairAndScrambledMatches) {
   const MatchingMetrics s = EvaluateMatching(bad, "scrambled", rows, e);
   EXPECT_EQ(s.matches, m.matches);
   EXPECT_LT(s.precision.at(3), 0.1);
-  EXPECT_LT(s.inliers, 0.3 * s.matches);
+  // (Fundamental inliers at 8 px are no test of wrong matches: a 1-D constraint that loose fits
+  // most random matches in a 320 x 240 image. The relative pose is.)
+  ASSERT_EQ(s.pose_errors_deg.size(), 1u);
+  EXPECT_GT(s.pose_errors_deg[0], 10);
   EXPECT_DOUBLE_EQ(s.repeatability.at(3), m.repeatability.at(3));  // same keypoints
 
   const std::string report = test::MakeTempDir("matching-eval-report");
