@@ -56,12 +56,13 @@ void ApplyConfig(const std::string& path, train::TrainOptions& o) {
   static const std::set<std::string> known = {
       "lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule", "end_factor",
       "seed", "height", "width", "freeze", "freeze_blocks", "cache_tokens", "checkpoint_every",
-      "validate_every", "max_steps", "precision", "images_per_place", "lambda_d", "margin", "oversample",
+      "validate_every", "max_steps", "precision", "places_per_batch", "images_per_place", "lambda_d", "margin", "oversample",
       "lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight", "cache_half",
       "val_batch", "val_stride", "val_agree_px", "val_ransac_px", "select_metric"};
   train::ApplyJsonConfig(path, known, [&](const nlohmann::json& j) {
     train::TrainOptionsFromJson(j, o);
     if (auto* s1 = dynamic_cast<train::Stage1Options*>(&o)) {
+      FromJson(j, "places_per_batch", s1->places_per_batch);
       FromJson(j, "images_per_place", s1->images_per_place);
       FromJson(j, "lambda_d", s1->lambda_d);
     }
@@ -92,7 +93,7 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   using O = train::TrainOptions;
   Flag<double>(c, ov, "--lr", [](O& o) -> double& { return o.lr; }, "AdamW learning rate");
   Flag<double>(c, ov, "--weight-decay", [](O& o) -> double& { return o.weight_decay; }, "AdamW weight decay");
-  Flag<int>(c, ov, "--batch", [](O& o) -> int& { return o.batch; }, "images (stage 1) or triplets (stage 2) per step");
+  Flag<int>(c, ov, "--batch", [](O& o) -> int& { return o.batch; }, "triplets per step (stage 2); Stage 1 and pretraining count places (--places-per-batch)");
   Flag<int>(c, ov, "--epochs", [](O& o) -> int& { return o.epochs; }, "epochs");
   Flag<int>(c, ov, "--accumulate", [](O& o) -> int& { return o.accumulate; }, "gradient accumulation steps");
   Flag<uint64_t>(c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; }, "seed of the batch order and of dropout");
@@ -319,6 +320,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--val-db", a->val_db, "reference database of the held-out area");
     c->add_option("--out", a->out, "output folder (checkpoints, logs, stage1.safetensors)")->required();
     AddOptionFlags(c, *overrides);
+    c->add_option("--places-per-batch", o->places_per_batch, "places per step (paper: 32; SALAD's batch counts places)");
     c->add_option("--images-per-place", o->images_per_place, "anchor + positives per place");
     c->add_option("--lambda-d", o->lambda_d, "self-distillation weight");
     c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
@@ -326,6 +328,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       train::Stage1Options opt;
       ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
+      if (c->count("--places-per-batch")) opt.places_per_batch = o->places_per_batch;
       if (c->count("--lambda-d")) opt.lambda_d = o->lambda_d;
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
@@ -354,6 +357,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--val-db", a->val_db, "reference database of the held-out area");
     c->add_option("--out", a->out, "output folder (checkpoints, logs, pretrain.safetensors)")->required();
     AddOptionFlags(c, *overrides);
+    c->add_option("--places-per-batch", o->places_per_batch, "places per step");
     c->add_option("--images-per-place", o->images_per_place, "views per place in a batch");
     c->callback([=, &global] {
       train::Stage1Options opt;
@@ -364,6 +368,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       opt.epochs = 4;
       ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
+      if (c->count("--places-per-batch")) opt.places_per_batch = o->places_per_batch;
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
       std::vector<train::Place> places;

@@ -44,7 +44,6 @@ void CheckCommon(const TrainOptions& o) {
   RIM_CHECK(o.lr > 0) << "learning rate must be positive, got " << o.lr;
   ParsePrecision(o.precision);
   RIM_CHECK(o.weight_decay >= 0) << "weight decay must be non-negative";
-  RIM_CHECK(o.batch > 0) << "batch must be positive, got " << o.batch;
   RIM_CHECK(o.epochs > 0) << "epochs must be positive, got " << o.epochs;
   RIM_CHECK(o.accumulate > 0) << "accumulate must be positive, got " << o.accumulate;
   RIM_CHECK(o.end_factor > 0 && o.end_factor <= 1) << "end_factor must be in (0, 1]";
@@ -99,7 +98,7 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   TrainReport report;
   const int64_t total_steps_all = (num_micro_batches + o.accumulate - 1) / o.accumulate;
   const int64_t total_steps = o.max_steps > 0 ? std::min<int64_t>(o.max_steps, total_steps_all) : total_steps_all;
-  RIM_CHECK(total_steps > 0) << stage << ": no training batches (too few samples for batch " << o.batch << ")";
+  RIM_CHECK(total_steps > 0) << stage << ": no training batches (too few samples for one batch)";
   std::vector<at::Tensor> params;
   for (auto& p : model->parameters()) {
     if (p.requires_grad()) params.push_back(p);
@@ -442,19 +441,23 @@ size_t TokenCache::Load(const std::string& path) {
 }
 
 // ---------------------------------------------------------------------------------------------
-void TrainOptions::Check() const { CheckCommon(*this); }
+void TrainOptions::Check() const {
+  CheckCommon(*this);
+  RIM_CHECK(batch > 0) << "batch must be positive, got " << batch;
+}
 
 void Stage1Options::Check() const {
   CheckCommon(*this);
+  RIM_CHECK(batch == 0) << stage << " counts places, not images: give places_per_batch (--places-per-batch; "
+                        << "images per step = places_per_batch x images_per_place), not batch (" << batch << ")";
   RIM_CHECK(images_per_place >= 2) << "Stage 1 needs >= 2 images per place, got " << images_per_place;
-  RIM_CHECK(batch % images_per_place == 0)
-      << "Stage 1 batch (" << batch << ") must be a multiple of images_per_place (" << images_per_place << ")";
-  RIM_CHECK(batch / images_per_place >= 2) << "Stage 1 needs >= 2 places per batch (negatives)";
+  RIM_CHECK(places_per_batch >= 2) << "Stage 1 needs >= 2 places per batch (negatives), got " << places_per_batch;
   RIM_CHECK(lambda_d >= 0) << "lambda_d must be >= 0";
 }
 
 void Stage2Options::Check() const {
   CheckCommon(*this);
+  RIM_CHECK(batch > 0) << "batch must be positive, got " << batch;
   RIM_CHECK(margin >= 0) << "triplet margin must be >= 0";
   RIM_CHECK(oversample >= 1) << "oversample must be >= 1";
 }
@@ -508,7 +511,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
 
   // Seeded batch order of all epochs: places shuffled, each contributes images_per_place images
   // (the anchor plus positives drawn without replacement, cycling when it has fewer).
-  const int places_per_batch = o.batch / o.images_per_place;
+  const int places_per_batch = o.places_per_batch;
   std::mt19937_64 rng(o.seed);
   std::vector<std::vector<std::string>> batches;
   std::vector<std::vector<int64_t>> labels;

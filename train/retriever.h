@@ -130,8 +130,14 @@ struct TrainOptions {
 };
 
 struct Stage1Options : TrainOptions {
+  // A Stage-1 batch counts places, as SALAD's GSV-Cities data module does (batch_size places x
+  // img_per_place images; the paper's "batch 32" = 32 places): places_per_batch x
+  // images_per_place images per step. `batch` (images) is not used by Stage 1 and must stay 0.
+  Stage1Options() { batch = 0; }
   std::string stage = "stage1";  // names the checkpoint, the log and the final model file
+  int places_per_batch = 32;  // places per step (paper: 32), each an anchor with its positives
   int images_per_place = 4;   // anchor + 3 positives
+  int images_per_batch() const { return places_per_batch * images_per_place; }
   double lambda_d = 0.5;      // self-distillation weight (paper: 0.5)
   double ms_alpha = 1.0, ms_beta = 50.0, ms_base = 0.0, miner_epsilon = 0.1;
   void Check() const;

@@ -5,11 +5,33 @@
 
 #include <memory>
 
+#include "data/core/check.h"
 #include "infer/nets/encode.h"
+#include "infer/nets/foundation.h"
+#include "infer/weights/safetensors.h"
 
 namespace rim {
 
 void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
+  {
+    auto dir = std::make_shared<std::string>();
+    auto record = std::make_shared<bool>(false);
+    auto* fp = app.add_subcommand(
+        "fingerprint", "check (or --record) what the foundation weights of a folder compute on a fixed image");
+    fp->add_option("DIR", *dir, "folder with retriever, teacher_descriptor, teacher_detector .safetensors")->required();
+    fp->add_flag("--record", *record, "write DIR/fingerprint.safetensors instead of checking it");
+    fp->callback([dir, record] {
+      if (*record) {
+        weights::WriteSafetensors(*dir + "/fingerprint.safetensors", nets::ComputeFingerprint(*dir),
+                                  {{"what", "rim fingerprint: outputs of the foundation weights on FingerprintImage(112)"}});
+        spdlog::info("fingerprint -> {}/fingerprint.safetensors", *dir);
+        return;
+      }
+      const nets::FingerprintCheck c = nets::CheckFingerprint(*dir);
+      RIM_CHECK(c.ok) << *dir << ": " << c.message;
+      spdlog::info("{}: the weights reproduce their fingerprint ({})", *dir, c.message);
+    });
+  }
   auto opts = std::make_shared<nets::EncodeOptions>();
   auto* encode = app.add_subcommand(
       "encode", "global SALAD descriptors (8448-d at paper size) for a folder of images");

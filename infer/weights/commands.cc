@@ -8,9 +8,11 @@
 #include <map>
 #include <sstream>
 
+#include "data/core/check.h"
 #include "data/core/fs.h"
 #include "infer/weights/load.h"
 #include "infer/weights/model_info.h"
+#include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
 
 namespace rim {
@@ -117,6 +119,39 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
   info->add_option("CHECKPOINT", *path, "checkpoint file")->required();
   info->add_flag("-s,--summary", *summary, "counts and model only, no tensor list");
   info->callback([path, summary] { PrintInfo(*path, *summary, std::cout); });
+
+  // rim pack: a safetensors checkpoint rewritten for shipping (float16 floating tensors, extra
+  // metadata such as the recipe and the git revision), every other tensor and key kept.
+  auto* pack = app.add_subcommand("pack", "rewrite a safetensors checkpoint: float16 weights, extra metadata");
+  auto in = std::make_shared<std::string>(), out = std::make_shared<std::string>();
+  auto half = std::make_shared<bool>(false);
+  auto meta = std::make_shared<std::vector<std::string>>();
+  pack->add_option("--in", *in, "input .safetensors")->required();
+  pack->add_option("--out", *out, "output .safetensors (written atomically)")->required();
+  pack->add_flag("--half", *half, "store floating-point tensors as float16 (loaders convert back)");
+  pack->add_option("--meta", *meta, "KEY=VALUE metadata to add or replace (repeatable)");
+  pack->callback([in, out, half, meta] {
+    weights::SafetensorsFile f = weights::ReadSafetensors(*in);
+    weights::TensorMap t;
+    for (const auto& [k, v] : f.tensors.items()) {
+      const bool convert = *half && v.scalar_type() == at::kFloat;
+      if (convert) {
+        const at::Tensor h = v.to(at::kHalf);
+        RIM_CHECK(at::isfinite(h).all().item<bool>()) << *in << ": tensor " << k << " overflows float16";
+        t.Set(k, h);
+      } else {
+        t.Set(k, v.clone());
+      }
+    }
+    for (const auto& kv : *meta) {
+      const size_t eq = kv.find('=');
+      RIM_CHECK(eq != std::string::npos && eq > 0) << "--meta '" << kv << "': expected KEY=VALUE";
+      f.metadata[kv.substr(0, eq)] = kv.substr(eq + 1);
+    }
+    weights::WriteSafetensors(*out, t, f.metadata);
+    std::cout << *in << " -> " << *out << " (" << t.size() << " tensors" << (*half ? ", float16" : "") << ", "
+              << FileSize(*out) << " bytes)\n";
+  });
 }
 
 }  // namespace rim

@@ -32,7 +32,7 @@ std::vector<train::Place> MakeSyntheticPlaces(const std::string& dir, int num_pl
 
 train::Stage1Options TinyStage1Options() {
   train::Stage1Options o;
-  o.batch = 8;
+  o.places_per_batch = 4;
   o.images_per_place = 2;
   o.height = o.width = 56;
   o.lr = 1e-3;

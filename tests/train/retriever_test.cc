@@ -44,6 +44,86 @@ TEST(Stage1, PaperPolicyTrainsOnlyClusterScoreAndDustBin) {
   EXPECT_THROW(ApplyFreezePolicy(model, bad), rim::Error);
 }
 
+// The paper's settings (Section 4.2) are the defaults of the options the commands start from.
+TEST(Defaults, StagesUseThePapersSettings) {
+  const Stage1Options s1;
+  EXPECT_DOUBLE_EQ(s1.lr, 6e-5);
+  EXPECT_EQ(s1.places_per_batch, 32);  // SALAD's batch counts places
+  EXPECT_EQ(s1.images_per_place, 4);
+  EXPECT_EQ(s1.images_per_batch(), 128);
+  EXPECT_EQ(s1.batch, 0);  // images: not a Stage-1 option
+  EXPECT_EQ(s1.epochs, 1);
+  EXPECT_EQ(s1.height, 322);
+  EXPECT_EQ(s1.width, 322);
+  EXPECT_DOUBLE_EQ(s1.lambda_d, 0.5);
+  EXPECT_DOUBLE_EQ(s1.ms_alpha, 1.0);
+  EXPECT_DOUBLE_EQ(s1.ms_beta, 50.0);
+  EXPECT_DOUBLE_EQ(s1.ms_base, 0.0);
+  EXPECT_DOUBLE_EQ(s1.miner_epsilon, 0.1);
+  EXPECT_EQ(s1.freeze.kind, "paper");
+  const Stage2Options s2;
+  EXPECT_DOUBLE_EQ(s2.lr, 7e-5);
+  EXPECT_EQ(s2.batch, 16);
+  EXPECT_DOUBLE_EQ(s2.margin, 0.3);
+  EXPECT_EQ(s2.oversample, 10);
+  EXPECT_EQ(s2.epochs, 1);
+  // A Stage-1 batch in images is refused, naming the option to use.
+  Stage1Options bad;
+  bad.batch = 32;
+  try {
+    bad.Check();
+    FAIL() << "batch accepted for Stage 1";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("places_per_batch"), std::string::npos) << e.what();
+  }
+  bad.batch = 0;
+  bad.places_per_batch = 1;
+  EXPECT_THROW(bad.Check(), Error);
+}
+
+// Eq. (3)'s self-distillation reference is the frozen starting model theta_0: at the first step
+// the model is theta_0 (no dropout here), so the term's gradient is zero and lambda_d changes nothing; afterwards
+// the model has moved away from theta_0, the term pulls it back and the trained weights differ.
+// (Were the reference the current model, the term would vanish at every step.)
+TEST(Stage1, SelfDistillationReferenceIsTheStartingModel) {
+  std::string dir = test::MakeTempDir("stage1-theta0");
+  auto places = test::MakeSyntheticPlaces(dir, 8, 3, 7);
+  auto train = [&](double lambda_d, std::vector<std::vector<at::Tensor>>* grads) {
+    // Without dropout, so that the training-mode descriptor at theta_0 is the reference's.
+    nets::VprModelConfig c = nets::VprModelConfig::Tiny();
+    c.aggregator.dropout = 0;
+    torch::manual_seed(3);
+    nets::VprModel model(c);
+    Stage1Options o = TinyStage1("");
+    o.epochs = 2;
+    o.lr = 1e-2;
+    o.lambda_d = lambda_d;
+    o.on_gradients = [grads](int64_t, const std::vector<at::Tensor>& params) {
+      std::vector<at::Tensor> g;
+      for (const auto& p : params) g.push_back(p.grad().defined() ? p.grad().clone() : torch::zeros_like(p));
+      grads->push_back(g);
+    };
+    TokenCache cache(model->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
+    torch::manual_seed(3);
+    TrainStage1(model, places, {}, o, &cache);
+    return weights::StateDict(*model);
+  };
+  std::vector<std::vector<at::Tensor>> g0, g1;
+  const weights::TensorMap w0 = train(0.0, &g0), w1 = train(5.0, &g1);
+  ASSERT_EQ(g0.size(), 4u);
+  ASSERT_EQ(g1.size(), g0.size());
+  double first = 0, later = 0;
+  for (size_t i = 0; i < g0[0].size(); ++i) {
+    first = std::max(first, (g0[0][i] - g1[0][i]).abs().max().item<double>());
+    later = std::max(later, (g0[1][i] - g1[1][i]).abs().max().item<double>());
+  }
+  EXPECT_LT(first, 1e-6);  // model == theta_0: no pull
+  EXPECT_GT(later, 1e-5);  // model != theta_0: pulled back
+  double diff = 0;
+  for (const auto& [k, t] : w0.items()) diff = std::max(diff, (t - w1.At(k)).abs().max().item<double>());
+  EXPECT_GT(diff, 1e-5);  // lambda_d > 0 changes the trained weights
+}
+
 TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
   std::string dir = test::MakeTempDir("stage1");
   auto places = test::MakeSyntheticPlaces(dir, 8, 3, 7);
@@ -81,7 +161,7 @@ TEST(Stage1, CachedTokensGiveTheSameTrainingAsRecomputing) {
   auto places = test::MakeSyntheticPlaces(dir, 6, 2, 7);
   nets::VprModel a = TinyModel(), b = TinyModel();
   Stage1Options o = TinyStage1("");
-  o.batch = 12;  // one step over all places: the loss of the same batch, both ways
+  o.places_per_batch = 6;  // one step over all places: the loss of the same batch, both ways
   o.lr = 1e-6;
   TokenCache cache(a->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
   torch::manual_seed(11);
@@ -104,7 +184,7 @@ TEST(Stage1, Bfloat16TrainingMatchesFloat32Loss) {
   weights::TensorMap before = weights::StateDict(*b);
   for (auto& [k, t] : before.items()) before.Set(k, t.clone());
   Stage1Options o = TinyStage1("");
-  o.batch = 12;
+  o.places_per_batch = 6;
   TokenCache ca(a->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
   TokenCache cb(b->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
   torch::manual_seed(11);

@@ -12,3 +12,5 @@ endif()
 if(EXISTS "${PROJECT_SOURCE_DIR}/infer/nets/rim_model.h")
   rim_add_test(NAME rim_model_test SRCS rim_model_test.cc LINK rim_nets)
 endif()
+# The shipped foundation weights (weights/foundation) load and reproduce their fingerprint.
+rim_add_test(NAME foundation_test SRCS foundation_test.cc LINK rim_nets)
