@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <chrono>
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -88,8 +89,15 @@ MatchPairs DualSoftmaxPairs(const ImageFeatures& q, const retrieval::ViewFeature
 
 namespace {
 
-at::Tensor NetInput(const at::Tensor& rgb, int height, int width, const torch::Device& device) {
-  return NormalizeImageNet(ResizeImage(rgb, height, width)).unsqueeze(0).to(device);
+using Clock = std::chrono::steady_clock;
+
+// The network input; adds the milliseconds it took to *preprocess_ms when given.
+at::Tensor NetInput(const at::Tensor& rgb, int height, int width, const torch::Device& device,
+                    double* preprocess_ms = nullptr) {
+  const auto t0 = Clock::now();
+  at::Tensor x = NormalizeImageNet(ResizeImage(rgb, height, width)).unsqueeze(0).to(device);
+  if (preprocess_ms) *preprocess_ms += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  return x;
 }
 
 // Global descriptor source shared by the sift and separate backends.
@@ -104,11 +112,12 @@ class GlobalBranch {
     }
   }
   bool has_model() const { return !model_.is_empty(); }
-  at::Tensor Encode(const at::Tensor& rgb) {
+  at::Tensor Encode(const at::Tensor& rgb, double* preprocess_ms) {
     if (!has_model()) return ThumbnailDescriptor(rgb);
     torch::NoGradGuard ng;
+    const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_, preprocess_ms);
     AutocastGuard autocast(ParsePrecision(options_.precision), device_);
-    return model_->forward(NetInput(rgb, options_.height, options_.width, device_))[0].to(torch::kCPU, torch::kFloat);
+    return model_->forward(x)[0].to(torch::kCPU, torch::kFloat);
   }
   std::string Describe() const {
     if (!has_model()) return "thumbnail16";
@@ -137,7 +146,8 @@ class SiftBackend : public FeatureBackend {
     ImageFeatures f;
     f.height = static_cast<int>(rgb.size(1));
     f.width = static_cast<int>(rgb.size(2));
-    f.global = global_.Encode(rgb);
+    f.global = global_.Encode(rgb, &f.preprocess_ms);
+    const auto t0 = Clock::now();
     at::Tensor grey = (rgb.to(torch::kCPU, torch::kFloat).mean(0) * 255.0).round().clamp(0, 255).to(torch::kByte).contiguous();
     cv::Mat img(f.height, f.width, CV_8UC1, grey.data_ptr<uint8_t>());
     double scale = 1.0;
@@ -147,6 +157,7 @@ class SiftBackend : public FeatureBackend {
       scale = double(options_.sift_max_side) / side;
       cv::resize(img, work, cv::Size(), scale, scale, cv::INTER_AREA);
     }
+    f.preprocess_ms += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
     std::vector<cv::KeyPoint> kps;
     cv::Mat desc;
     sift_->detectAndCompute(work, cv::noArray(), kps, desc);
@@ -232,8 +243,8 @@ class SeparateBackend : public FeatureBackend {
     ImageFeatures f;
     f.height = static_cast<int>(rgb.size(1));
     f.width = static_cast<int>(rgb.size(2));
-    f.global = global_.Encode(rgb);
-    const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_);
+    f.global = global_.Encode(rgb, &f.preprocess_ms);
+    const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_, &f.preprocess_ms);
     AutocastGuard autocast(ParsePrecision(options_.precision), device_);
     const nets::Detections d = detector_->Detect(x, options_.num_keypoints);
     f.descriptors = descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();

@@ -9,7 +9,7 @@
 //               descriptor (DeDoDe-G runs its own DINOv2-L), dual-softmax matching (normalise,
 //               inverse temperature 20, threshold 0.01): the two-backbone baseline.
 //   "rim"       one shared forward of nets::RimModel gives global descriptor, dense descriptor map
-//               and keypoints (Eq. (1) of the RIM paper); dual-softmax matching.
+//               and keypoints (Eq. (4) of the RIM paper); dual-softmax matching.
 //
 // Keypoints leave a backend in the image coordinates of the ORIGINAL input image (pixel centres
 // at i + 0.5, data/geo/camera.h), whatever size the network ran at; NormalizedToPixels is the one
@@ -34,6 +34,10 @@ struct ImageFeatures {
   at::Tensor scores;       // (N,) float32
   at::Tensor descriptors;  // (N, C)
   int width = 0, height = 0;  // the input image's size
+  // Milliseconds of Extract spent preparing the network input(s): resize, ImageNet normalisation,
+  // host-to-device copy (SIFT: the grey conversion and downscale). The paper's latency protocol
+  // excludes them (localizer.h StageTimes::paper_ms).
+  double preprocess_ms = 0;
 };
 
 // Index pairs (query keypoint, reference keypoint).

@@ -26,6 +26,7 @@ double Ms(Clock::time_point a, Clock::time_point b) {
 
 void LocalizeOptions::Check() const {
   RIM_CHECK(top_k > 0) << "top_k must be positive, got " << top_k;
+  RIM_CHECK(retrieval_depth >= 0) << "retrieval_depth must be >= 0, got " << retrieval_depth;
   RIM_CHECK(min_verified_inliers >= 0) << "min_verified_inliers must be >= 0, got " << min_verified_inliers;
   RIM_CHECK(occlusion_fraction >= 0 && occlusion_fraction < 1) << "occlusion fraction must be in [0, 1), got " << occlusion_fraction;
   RIM_CHECK(rgb_noise_sigma >= 0) << "RGB noise sigma must be >= 0, got " << rgb_noise_sigma;
@@ -66,7 +67,7 @@ Localizer::Localizer(FeatureBackend& backend, const ReferenceDb& db, const retri
   RIM_CHECK(index.has_global()) << "the index has no global descriptors";
   if (!options_.ann_path.empty()) {
     ann_ = retrieval::AnnIndex::Load(options_.ann_path, index.size(), index.global().size(1));
-    ann_->set_ef_search(std::max(options_.ann_ef_search, options_.top_k));
+    ann_->set_ef_search(std::max({options_.ann_ef_search, options_.top_k, options_.retrieval_depth}));
   }
 }
 
@@ -116,17 +117,20 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   const ImageFeatures q = backend_.Extract(rgb);
   auto t1 = Clock::now();
   r.times.encode_ms = Ms(t0, t1);
+  r.times.preprocess_ms = std::min(q.preprocess_ms, r.times.encode_ms);
 
   // 2. Retrieve.
+  const int depth = std::min<int64_t>(std::max(options_.top_k, options_.retrieval_depth), index_.size());
   const retrieval::TopK top =
-      ann_ ? ann_->Search(q.global.reshape({1, -1}), options_.top_k)
-           : retrieval::TopKInnerProduct(q.global.reshape({1, -1}), index_.global(), options_.top_k);
+      ann_ ? ann_->Search(q.global.reshape({1, -1}), depth)
+           : retrieval::TopKInnerProduct(q.global.reshape({1, -1}), index_.global(), depth);
   auto t2 = Clock::now();
   r.times.retrieval_ms = Ms(t1, t2);
-  int64_t k = top.indices.size(1);
+  int64_t listed = top.indices.size(1);
   const at::Tensor found = top.indices[0];
-  while (k > 0 && found[k - 1].item<int64_t>() < 0) --k;  // the graph reached fewer than K views
-  for (int64_t i = 0; i < k; ++i) {
+  while (listed > 0 && found[listed - 1].item<int64_t>() < 0) --listed;  // the graph reached fewer views
+  const int64_t k = std::min<int64_t>(listed, options_.top_k);  // matched and re-ranked
+  for (int64_t i = 0; i < listed; ++i) {
     Candidate c;
     c.view = top.indices[0][i].item<int64_t>();
     c.id = db_.views()[c.view].id;
@@ -145,6 +149,7 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
     matches[i] = backend_.Match(q, ref);
     auto b = Clock::now();
     r.times.matching_ms += Ms(a, b);
+    r.retrieved[i].verified = true;
     r.retrieved[i].matches = static_cast<int>(matches[i].size());
     std::vector<Eigen::Vector2d> pa, pb;
     const at::Tensor rk_t = ref.keypoints.contiguous();
@@ -162,6 +167,7 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   std::iota(order.begin(), order.end(), 0);
   std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return r.retrieved[a].inliers > r.retrieved[b].inliers; });
   for (int i : order) r.reranked.push_back(r.retrieved[i]);
+  for (int64_t i = k; i < listed; ++i) r.reranked.push_back(r.retrieved[i]);  // beyond Top-K: retrieval order
   if (k == 0) {
     r.reason = "no candidates retrieved";
     return r;
@@ -171,12 +177,15 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   auto t5 = Clock::now();
   const int best = order[0];
   const Candidate& top1 = r.retrieved[best];
-  if (top1.inliers < options_.min_verified_inliers || top1.inliers == 0) {
-    r.reason = "no verified candidate: best has " + std::to_string(top1.inliers) + " fundamental inliers (< " +
-               std::to_string(std::max(1, options_.min_verified_inliers)) + ")";
+  r.verified_inliers = top1.inliers;
+  if (options_.min_verified_inliers > 0 && top1.inliers < options_.min_verified_inliers) {
+    r.reason = "gated: the Top-1 has " + std::to_string(top1.inliers) + " fundamental inliers (< " +
+               std::to_string(options_.min_verified_inliers) + ", --min-inliers)";
     r.times.pnp_ms = Ms(t5, Clock::now());
     return r;
   }
+  // Always solve: without a fundamental matrix (fewer than 8 matches, degenerate), all matches.
+  const bool use_all = top1.inliers == 0;
   const CoordinateMap* cmap = nullptr;
   try {
     cmap = &Coordinates(top1.view);
@@ -193,7 +202,7 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   std::vector<Eigen::Vector2d> uv;
   std::vector<Eigen::Vector3d> xyz;
   for (size_t m = 0; m < matches[best].size(); ++m) {
-    if (!masks[best][m]) continue;
+    if (!use_all && !masks[best][m]) continue;
     const auto [qi, ri] = matches[best][m];
     const auto p = cmap->Sample(rk[ri][0] * sx, rk[ri][1] * sy);
     if (!p) continue;
@@ -220,12 +229,13 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   r.correspondences = static_cast<int>(uv.size());
   const verify::PnpResult pnp = verify::SolvePnp(uv, xyz, camera, db_.area().origin_ecef(), options_.pnp);
   r.times.pnp_ms = Ms(t5, Clock::now());
+  r.pnp_ran = true;
+  r.pnp_inliers = pnp.inliers;
   if (!pnp.ok) {
     r.reason = "pnp: " + pnp.reason;
     return r;
   }
   r.ok = true;
-  r.pnp_inliers = pnp.inliers;
   r.reprojection_rmse_px = pnp.rmse_px;
   r.reprojection_median_px = pnp.median_error_px;
   r.ecef_from_cam = pnp.cam_from_world.Inverse();
@@ -251,7 +261,7 @@ nlohmann::json CandidatesJson(const std::vector<Candidate>& cs) {
   nlohmann::json a = nlohmann::json::array();
   for (const auto& c : cs)
     a.push_back({{"view", c.view}, {"id", c.id}, {"retrieval_rank", c.retrieval_rank}, {"score", c.score},
-                 {"matches", c.matches}, {"inliers", c.inliers}});
+                 {"verified", c.verified}, {"matches", c.matches}, {"inliers", c.inliers}});
   return a;
 }
 
@@ -263,6 +273,7 @@ std::vector<Candidate> CandidatesFromJson(const nlohmann::json& a) {
     c.id = j.at("id").get<std::string>();
     c.retrieval_rank = j.at("retrieval_rank").get<int>();
     c.score = j.at("score").get<float>();
+    c.verified = j.value("verified", true);
     c.matches = j.at("matches").get<int>();
     c.inliers = j.at("inliers").get<int>();
     cs.push_back(c);
@@ -284,13 +295,16 @@ std::string ToJsonLine(const QueryResult& r) {
     j["pose"]["pitch_deg"] = r.attitude.pitch_deg;
     j["pose"]["roll_deg"] = r.attitude.roll_deg;
   }
-  j["pnp"] = {{"correspondences", r.correspondences}, {"inliers", r.pnp_inliers},
-              {"reprojection_rmse_px", r.reprojection_rmse_px}, {"reprojection_median_px", r.reprojection_median_px}};
+  j["verified_inliers"] = r.verified_inliers;
+  j["pnp"] = {{"ran", r.pnp_ran}, {"correspondences", r.correspondences}, {"inliers", r.pnp_inliers},
+              {"inlier_ratio", r.pnp_inlier_ratio()}, {"reprojection_rmse_px", r.reprojection_rmse_px},
+              {"reprojection_median_px", r.reprojection_median_px}};
   j["retrieved"] = CandidatesJson(r.retrieved);
   j["reranked"] = CandidatesJson(r.reranked);
   j["times_ms"] = {{"encode", r.times.encode_ms}, {"retrieval", r.times.retrieval_ms},
                    {"matching", r.times.matching_ms}, {"verification", r.times.verification_ms},
-                   {"pnp", r.times.pnp_ms}};
+                   {"pnp", r.times.pnp_ms}, {"preprocess", r.times.preprocess_ms},
+                   {"paper_protocol", r.times.paper_ms()}};
   if (r.ground_truth) j["ground_truth"] = PoseJson(*r.ground_truth);
   return j.dump();
 }
@@ -312,15 +326,17 @@ QueryResult FromJsonLine(const std::string& line) {
     GeodeticAttitudeFromPose(r.ecef_from_cam, &r.position, &r.attitude);
   }
   const auto& p = j.at("pnp");
+  r.pnp_ran = p.value("ran", r.ok);
   r.correspondences = p.at("correspondences").get<int>();
   r.pnp_inliers = p.at("inliers").get<int>();
   r.reprojection_rmse_px = p.at("reprojection_rmse_px").get<double>();
   r.reprojection_median_px = p.at("reprojection_median_px").get<double>();
   r.retrieved = CandidatesFromJson(j.at("retrieved"));
   r.reranked = CandidatesFromJson(j.at("reranked"));
+  r.verified_inliers = j.value("verified_inliers", r.reranked.empty() ? 0 : r.reranked.front().inliers);
   const auto& t = j.at("times_ms");
   r.times = {t.at("encode").get<double>(), t.at("retrieval").get<double>(), t.at("matching").get<double>(),
-             t.at("verification").get<double>(), t.at("pnp").get<double>()};
+             t.at("verification").get<double>(), t.at("pnp").get<double>(), t.value("preprocess", 0.0)};
   if (j.contains("ground_truth")) r.ground_truth = PoseFromJson(j.at("ground_truth"));
   return r;
 }

@@ -1,11 +1,12 @@
 // The "rim" backend: one shared forward of nets::RimModel (infer/nets/rim_model.h) gives the
-// global descriptor, the dense descriptor map and the keypoints (Eq. (1) of the RIM paper); the
+// global descriptor, the dense descriptor map and the keypoints (Eq. 4 of the RIM paper); the
 // keypoint descriptors are the dense map sampled at the keypoints. Dual-softmax matching.
 // The model comes from a checkpoint (a RimModel safetensors, or parts) or from the frozen archive
 // of `rim export` (a .pt file): the same forward, so the same features up to float rounding; the
 // archive fixes the input size and the number of keypoints it was exported with.
 #include <torch/torch.h>
 
+#include <chrono>
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 
@@ -69,8 +70,10 @@ class RimBackend : public FeatureBackend {
     ImageFeatures f;
     f.height = static_cast<int>(rgb.size(1));
     f.width = static_cast<int>(rgb.size(2));
+    const auto t0 = std::chrono::steady_clock::now();
     const at::Tensor x =
         NormalizeImageNet(ResizeImage(rgb, options_.height, options_.width)).unsqueeze(0).to(device_);
+    f.preprocess_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     AutocastGuard autocast(ParsePrecision(options_.precision), device_);
     const nets::RimOutput out =
         exported_ ? exported_->forward(x) : model_->forward(x, options_.num_keypoints, /*describe=*/true);

@@ -42,6 +42,9 @@ eval::PoseRecord ToPoseRecord(const QueryResult& r, const ReferenceDb& db) {
   for (const auto& c : r.retrieved) p.retrieved_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
   for (const auto& c : r.reranked) p.reranked_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
   p.ok = r.ok;
+  p.verified_inliers = r.verified_inliers;
+  p.pnp_ran = r.pnp_ran;
+  p.pnp_inliers = r.pnp_inliers;
   if (r.ok) {
     p.estimate_enu = area.EcefToEnu(r.ecef_from_cam.translation);
     p.estimate_rotation = r.ecef_from_cam.rotation;
@@ -49,29 +52,46 @@ eval::PoseRecord ToPoseRecord(const QueryResult& r, const ReferenceDb& db) {
   return p;
 }
 
+std::vector<size_t> LatencySample(size_t available, int count) {
+  RIM_CHECK(available > 0) << "latency: no queries";
+  RIM_CHECK(count > 0) << "latency: the number of timed queries must be positive, got " << count;
+  std::vector<size_t> idx;
+  for (int i = 0; i < count; ++i)
+    idx.push_back(available >= size_t(count) ? size_t(i) * available / size_t(count) : size_t(i) % available);
+  return idx;
+}
+
 std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std::vector<QueryRow>& queries,
                                                  const std::string& queries_dir, const std::vector<int>& ks,
                                                  int warmup, int num_queries, bool progress) {
   RIM_CHECK(!queries.empty()) << "latency: no queries";
-  RIM_CHECK(warmup >= 0 && num_queries > 0) << "latency: warmup must be >= 0 and queries > 0";
-  const int saved_k = localizer.options().top_k;
+  RIM_CHECK(warmup >= 0) << "latency: --warmup must be >= 0, got " << warmup;
+  RIM_CHECK(num_queries > 0) << "latency: --latency-queries must be positive, got " << num_queries;
+  RIM_CHECK(!ks.empty()) << "latency: no K given";
+  for (int k : ks) RIM_CHECK(k > 0) << "latency: K must be positive, got " << k;
+  const std::vector<size_t> timed = LatencySample(queries.size(), num_queries);
+  const int saved_k = localizer.options().top_k, saved_depth = localizer.options().retrieval_depth;
+  localizer.set_retrieval_depth(0);  // the timed gallery search is the Top-K one
   std::vector<eval::LatencySummary> out;
   ProgressBar bar("latency", static_cast<int64_t>(ks.size()) * (warmup + num_queries), progress);
   for (int k : ks) {
     localizer.set_top_k(k);
     std::vector<eval::StageLatency> times;
     for (int i = 0; i < warmup + num_queries; ++i) {
-      const QueryRow& q = queries[i % queries.size()];
-      const QueryResult r = localizer.Localize(q.id, queries_dir + "/" + q.image, q.camera, i);
+      // Warm-ups run the first timed queries; then the deterministic sample, in order.
+      const size_t qi = i < warmup ? timed[size_t(i) % timed.size()] : timed[size_t(i - warmup)];
+      const QueryRow& q = queries[qi];
+      const QueryResult r = localizer.Localize(q.id, queries_dir + "/" + q.image, q.camera, int64_t(qi));
       bar.Update(1, "K=" + std::to_string(k));
       if (i < warmup) continue;
       times.push_back({r.times.encode_ms, r.times.retrieval_ms, r.times.matching_ms, r.times.verification_ms,
-                       r.times.pnp_ms});
+                       r.times.pnp_ms, r.times.preprocess_ms});
     }
-    out.push_back(eval::SummarizeLatency(k, times));
+    out.push_back(eval::SummarizeLatency(k, times, warmup));
   }
   bar.Finish();
   localizer.set_top_k(saved_k);
+  localizer.set_retrieval_depth(saved_depth);
   return out;
 }
 

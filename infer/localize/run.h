@@ -27,7 +27,13 @@ std::vector<QueryResult> RunQueries(Localizer& localizer, const std::vector<Quer
 // Requires the ground truth.
 eval::PoseRecord ToPoseRecord(const QueryResult& r, const ReferenceDb& db);
 
-// Latency per K, one query at a time after `warmup` untimed queries (the paper's protocol).
+// The queries the latency runs time: `count` indices spread evenly over `available` queries
+// (i * available / count), cycling when there are fewer queries than `count`. Deterministic.
+std::vector<size_t> LatencySample(size_t available, int count);
+
+// Latency per K, one query at a time: `warmup` untimed queries, then `num_queries` timed ones
+// (LatencySample). Each summary has the end-to-end stage medians and the paper protocol's mean
+// (eval::LatencySummary); the paper uses 3 warm-ups and 100 queries.
 std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std::vector<QueryRow>& queries,
                                                  const std::string& queries_dir, const std::vector<int>& ks,
                                                  int warmup, int num_queries, bool progress);

@@ -11,6 +11,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
@@ -124,7 +125,22 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
     EXPECT_LT(rot, 1.0) << r.id;
     EXPECT_GE(r.pnp_inliers, 30) << r.id;
     EXPECT_LT(r.reprojection_rmse_px, 4.0) << r.id;
-    ASSERT_EQ(r.retrieved.size(), 5u);
+    // The retrieval list keeps retrieval_depth (10, clamped to the 9 views) for Recall@10; the
+    // first top_k = 5 are matched and re-ranked, the rest follow in retrieval order.
+    ASSERT_EQ(r.retrieved.size(), 9u);
+    ASSERT_EQ(r.reranked.size(), 9u);
+    for (int j = 0; j < 9; ++j) {
+      EXPECT_EQ(r.retrieved[j].verified, j < 5) << r.id << " candidate " << j;
+      EXPECT_EQ(r.reranked[j].verified, j < 5) << r.id << " re-ranked " << j;
+      if (j >= 5) EXPECT_EQ(r.reranked[j].view, r.retrieved[j].view);
+    }
+    // The reject-option inputs: the Top-1's fundamental inliers and the PnP inlier ratio.
+    EXPECT_EQ(r.verified_inliers, r.reranked[0].inliers);
+    EXPECT_TRUE(r.pnp_ran);
+    EXPECT_GT(r.pnp_inlier_ratio(), 0.5) << r.id;
+    EXPECT_LE(r.pnp_inlier_ratio(), 1.0) << r.id;
+    EXPECT_GE(r.times.preprocess_ms, 0.0);
+    EXPECT_LT(r.times.paper_ms(), r.times.total_ms());
     // Re-ranked Top-1 is the nearest grid view (the query sits within 20 m of it).
     const Eigen::Vector3d q_enu = db.area().EcefToEnu(w.queries[i].ecef_from_cam->translation);
     const Eigen::Vector3d v_enu = db.area().EcefToEnu(db.views()[r.reranked[0].view].ecef_from_cam.translation);
@@ -142,6 +158,11 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
     const QueryResult back = FromJsonLine(line);
     EXPECT_EQ(back.id, results[lines].id);
     EXPECT_EQ(back.ok, results[lines].ok);
+    EXPECT_EQ(back.verified_inliers, results[lines].verified_inliers);
+    const auto j = nlohmann::json::parse(line);
+    EXPECT_EQ(j.at("verified_inliers").get<int>(), results[lines].verified_inliers);
+    EXPECT_DOUBLE_EQ(j.at("pnp").at("inlier_ratio").get<double>(), results[lines].pnp_inlier_ratio());
+    EXPECT_TRUE(j.at("times_ms").contains("paper_protocol"));
     if (back.ok) {
       EXPECT_LT((back.ecef_from_cam.translation - results[lines].ecef_from_cam.translation).norm(), 1e-6);
     }
@@ -294,6 +315,7 @@ void RunLearnedBackend(const BackendOptions& o) {
   EXPECT_LE(v.keypoints.select(1, 1).max().item<float>(), 240.0f);
   LocalizeOptions lo;
   lo.top_k = 3;
+  lo.retrieval_depth = 0;  // the retrieval list is the Top-K
   Localizer loc(*backend, db, index, lo);
   const QueryRow& q = w.queries[0];
   const QueryResult r = loc.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
@@ -427,6 +449,75 @@ TEST(Keypoints, NormalisedToPixelsUsesPixelCentres) {
   EXPECT_FLOAT_EQ(px[0][0].item<float>(), 1.0f);   // (0.5 of 4) * 2
   EXPECT_FLOAT_EQ(px[1][0].item<float>(), 7.0f);
   EXPECT_FLOAT_EQ(px[0][1].item<float>(), 1.0f);   // y: rows of a 2-high input, 4 high image
+}
+
+// The paper's defaults: Top-5, no gate. A gate (--min-inliers) above every candidate's inlier
+// count refuses the pose with the reason; without it the same query is solved.
+TEST(LocalizeE2E, AlwaysSolvesByDefaultAndGatesOnlyWhenAsked) {
+  const LocalizeOptions defaults;
+  EXPECT_EQ(defaults.top_k, 5);
+  EXPECT_EQ(defaults.min_verified_inliers, 0);
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = DefaultIndexDir(w.db_dir, "sift");
+  io.part_size = 4;
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const QueryRow& q = w.queries[1];
+  Localizer solve(*backend, db, index, defaults);
+  const QueryResult r = solve.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  ASSERT_TRUE(r.ok) << r.reason;
+  ASSERT_GT(r.verified_inliers, 0);
+  LocalizeOptions gated = defaults;
+  gated.min_verified_inliers = r.verified_inliers + 1;
+  Localizer gate(*backend, db, index, gated);
+  const QueryResult g = gate.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  EXPECT_FALSE(g.ok);
+  EXPECT_FALSE(g.pnp_ran);
+  EXPECT_EQ(g.verified_inliers, r.verified_inliers);
+  EXPECT_NE(g.reason.find("--min-inliers"), std::string::npos) << g.reason;
+  gated.min_verified_inliers = r.verified_inliers;  // exactly enough
+  Localizer pass(*backend, db, index, gated);
+  EXPECT_TRUE(pass.Localize(q.id, w.query_dir + "/" + q.image, q.camera).ok);
+}
+
+// The latency runs time a deterministic, evenly spread sample of the queries.
+TEST(Latency, SampleIsEvenlySpreadAndCycles) {
+  EXPECT_EQ(LatencySample(10, 5), (std::vector<size_t>{0, 2, 4, 6, 8}));
+  EXPECT_EQ(LatencySample(3, 5), (std::vector<size_t>{0, 1, 2, 0, 1}));
+  EXPECT_EQ(LatencySample(200, 100).back(), 198u);
+  EXPECT_THROW(LatencySample(0, 5), rim::Error);
+  EXPECT_THROW(LatencySample(5, 0), rim::Error);
+}
+
+// MeasureLatency: warm-ups, then the sample; the paper figure is below the end-to-end total.
+TEST(Latency, MeasuresBothProtocolsPerK) {
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = DefaultIndexDir(w.db_dir, "sift");
+  io.part_size = 4;
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  Localizer loc(*backend, db, index, LocalizeOptions{});
+  const std::vector<QueryRow> three(w.queries.begin(), w.queries.begin() + 3);
+  const auto lat = MeasureLatency(loc, three, w.query_dir, {1, 3}, 1, 4, false);
+  ASSERT_EQ(lat.size(), 2u);
+  for (const auto& l : lat) {
+    EXPECT_EQ(l.queries, 4);
+    EXPECT_EQ(l.warmup, 1);
+    EXPECT_GT(l.paper_mean, 0);
+    EXPECT_GT(l.median.pnp, 0);
+    EXPECT_GE(l.median.preprocess, 0);
+  }
+  EXPECT_EQ(loc.options().top_k, 5);  // restored
+  EXPECT_EQ(loc.options().retrieval_depth, 10);
+  EXPECT_THROW(MeasureLatency(loc, three, w.query_dir, {0}, 1, 4, false), rim::Error);
 }
 
 }  // namespace
