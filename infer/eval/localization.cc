@@ -103,6 +103,40 @@ LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& re
   m.median_rotation_deg = Median(m.errors_rotation_deg);
   m.joint["5m/5deg"] = m.queries ? joint5 / n : 0.0;
   m.joint["3m/3deg"] = m.queries ? joint3 / n : 0.0;
+  // PnP R@1: the estimate within r of the truth (the finite returns' errors), over all queries.
+  for (bool xy : {false, true}) {
+    const std::vector<double>& e = xy ? m.errors_xy_m : m.errors_3d_m;
+    for (double radius : options.radii_m) {
+      const auto found = std::count_if(e.begin(), e.end(), [&](double x) { return x <= radius; });
+      m.pnp_recall[RecallKey(1, radius, xy)] = m.queries ? found / n : 0.0;
+    }
+  }
+  // The Top-1's distance to the truth before and after re-ranking (queries with candidates).
+  std::vector<double> xy_ret, xy_rr, d3_ret, d3_rr;
+  double verified = 0, pnp_inliers = 0;
+  for (const auto& r : records) {
+    verified += r.verified_inliers;
+    if (r.pnp_ran) {
+      ++m.pnp_ran;
+      pnp_inliers += r.pnp_inliers;
+    }
+    if (!r.retrieved_enu.empty()) {
+      const Eigen::Vector3d d = r.retrieved_enu.front() - r.truth_enu;
+      d3_ret.push_back(d.norm());
+      xy_ret.push_back(d.head<2>().norm());
+    }
+    if (!r.reranked_enu.empty()) {
+      const Eigen::Vector3d d = r.reranked_enu.front() - r.truth_enu;
+      d3_rr.push_back(d.norm());
+      xy_rr.push_back(d.head<2>().norm());
+    }
+  }
+  m.median_top1_xy_m_retrieval = Median(xy_ret);
+  m.median_top1_xy_m_reranked = Median(xy_rr);
+  m.median_top1_3d_m_retrieval = Median(d3_ret);
+  m.median_top1_3d_m_reranked = Median(d3_rr);
+  if (m.queries) m.mean_verified_inliers = verified / m.queries;
+  if (m.pnp_ran) m.mean_pnp_inliers = pnp_inliers / m.pnp_ran;
   return m;
 }
 
@@ -115,13 +149,25 @@ nlohmann::json LocalizationMetrics::ToJson() const {
           {"median_error_3d_m", Finite(median_3d_m)},
           {"median_error_xy_m", Finite(median_xy_m)},
           {"median_error_rotation_deg", Finite(median_rotation_deg)},
-          {"joint_recall", joint}};
+          {"joint_recall", joint},
+          {"pnp_recall", pnp_recall},
+          {"median_top1_error_xy_m", {{"retrieval", Finite(median_top1_xy_m_retrieval)},
+                                      {"reranked", Finite(median_top1_xy_m_reranked)}}},
+          {"median_top1_error_3d_m", {{"retrieval", Finite(median_top1_3d_m_retrieval)},
+                                      {"reranked", Finite(median_top1_3d_m_reranked)}}},
+          {"mean_verified_inliers", Finite(mean_verified_inliers)},
+          {"mean_pnp_inliers", Finite(mean_pnp_inliers)},
+          {"pnp_ran", pnp_ran}};
 }
 
-LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& q) {
+LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& q, int warmup) {
   LatencySummary s;
   s.k = k;
   s.queries = static_cast<int>(q.size());
+  s.warmup = warmup;
+  double paper = 0;
+  for (const auto& x : q) paper += x.paper();
+  s.paper_mean = q.empty() ? NAN : paper / q.size();
   auto med = [&](auto f) {
     std::vector<double> v;
     for (const auto& x : q) v.push_back(f(x));
@@ -132,6 +178,7 @@ LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& q) {
   s.median.matching = med([](const StageLatency& x) { return x.matching; });
   s.median.verification = med([](const StageLatency& x) { return x.verification; });
   s.median.pnp = med([](const StageLatency& x) { return x.pnp; });
+  s.median.preprocess = med([](const StageLatency& x) { return x.preprocess; });
   s.median_total = med([](const StageLatency& x) { return x.total(); });
   return s;
 }
@@ -141,13 +188,22 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
   for (const auto& r : reports) {
     nlohmann::json lat = nlohmann::json::array();
     for (const auto& l : r.latency)
-      lat.push_back({{"k", l.k}, {"queries", l.queries},
+      lat.push_back({{"k", l.k}, {"queries", l.queries}, {"warmup", l.warmup},
                      {"median_ms", {{"encode", l.median.encode}, {"retrieval", l.median.retrieval},
                                     {"matching", l.median.matching}, {"verification", l.median.verification},
-                                    {"pnp", l.median.pnp}, {"total", l.median_total}}}});
-    all.push_back({{"pipeline", r.title}, {"metrics", r.metrics.ToJson()}, {"latency", lat}});
+                                    {"pnp", l.median.pnp}, {"preprocess", l.median.preprocess},
+                                    {"total", l.median_total}}},
+                     {"paper_protocol_ms", Finite(l.paper_mean)}});
+    nlohmann::json settings = {{"min_inliers", r.min_verified_inliers}};
+    if (r.top_k > 0) settings["top_k"] = r.top_k;
+    all.push_back({{"pipeline", r.title}, {"settings", settings}, {"metrics", r.metrics.ToJson()}, {"latency", lat}});
   }
-  return {{"reports", all}};
+  return {{"reports", all},
+          {"latency_protocols",
+           {{"median_ms", "end to end per stage, median over the timed queries (resize inside encode, final PnP included)"},
+            {"paper_protocol_ms", "the paper's (Section 4.5): mean over the timed queries after the warm-ups of "
+                                  "encoding without the resize, gallery search, matching and USAC-MAGSAC; no I/O, "
+                                  "no final PnP"}}}};
 }
 
 std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
@@ -182,26 +238,47 @@ std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
   for (const auto& rep : reports) {
     const auto& m = rep.metrics;
     md << "| " << rep.title << " | " << Pct(m.solver_return) << " |";
-    for (double r : ro.radii_m) {
-      int found = 0;
-      for (double e : m.errors_xy_m) found += e <= r;
-      md << " " << Pct(m.queries ? double(found) / m.queries : 0.0) << " |";
-    }
+    for (double r : ro.radii_m) md << " " << Pct(m.pnp_recall.at(RecallKey(1, r, true))) << " |";
     md << " " << Num(m.median_3d_m) << " | " << Num(m.median_xy_m) << " | " << Num(m.median_rotation_deg) << " | "
        << Pct(m.joint.at("5m/5deg")) << " | " << Pct(m.joint.at("3m/3deg")) << " | " << m.queries << " |\n";
   }
-  md << "\nSolver return and joint recall are over all queries (failures count as misses); median errors are "
-        "over finite solver returns.\n";
+  md << "\nSolver return, PnP R@1 and joint recall are over all queries (failures count as misses); median errors "
+        "are over finite solver returns.";
+  {
+    const EvalReport& f = reports.front();
+    if (f.top_k > 0) md << " Top-K = " << f.top_k << ";";
+    md << (f.min_verified_inliers > 0
+               ? " Top-1 gate: at least " + std::to_string(f.min_verified_inliers) + " fundamental inliers."
+               : std::string(" no Top-1 gate (always solve, as the paper)."));
+  }
+  md << "\n\n## Re-ranking diagnostics (Top-1)\n\n"
+     << "| Pipeline | Median Top-1 XY (m), retrieval → re-ranked | Median Top-1 3D (m), retrieval → re-ranked | "
+        "Mean fundamental inliers | Mean PnP inliers | PnP ran |\n|---|---:|---:|---:|---:|---:|\n";
+  for (const auto& rep : reports) {
+    const auto& m = rep.metrics;
+    md << "| " << rep.title << " | " << Num(m.median_top1_xy_m_retrieval) << " → " << Num(m.median_top1_xy_m_reranked)
+       << " | " << Num(m.median_top1_3d_m_retrieval) << " → " << Num(m.median_top1_3d_m_reranked) << " | "
+       << Num(m.mean_verified_inliers, "%.1f") << " | " << Num(m.mean_pnp_inliers, "%.1f") << " | " << m.pnp_ran
+       << " |\n";
+  }
   // Latency (Table 7 / K-scaling layout).
-  md << "\n## Per-query latency (ms, median, one query at a time after warm-up)\n\n"
-     << "| Pipeline | K | Encode | Retrieval | Matching | Verification (USAC) | PnP | Total | Queries |\n"
-     << "|---|---:|---:|---:|---:|---:|---:|---:|---:|\n";
+  bool any_latency = false;
+  for (const auto& rep : reports) any_latency = any_latency || !rep.latency.empty();
+  if (!any_latency) return md.str();
+  md << "\n## Per-query latency (ms, one query at a time after warm-up)\n\n"
+     << "Stages and Total: medians, end to end (encode includes the resize, Total the final PnP). Paper protocol: "
+        "the mean over the same queries of encoding without the resize, gallery search, matching and USAC-MAGSAC "
+        "(no I/O, no final PnP), as the paper's Section 4.5 times it.\n\n"
+     << "| Pipeline | K | Encode | Retrieval | Matching | Verification (USAC) | PnP | Total | Paper protocol (mean) | "
+        "Queries (+ warm-up) |\n"
+     << "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
   for (const auto& rep : reports)
     for (const auto& l : rep.latency)
       md << "| " << rep.title << " | " << l.k << " | " << Num(l.median.encode, "%.1f") << " | "
          << Num(l.median.retrieval, "%.1f") << " | " << Num(l.median.matching, "%.1f") << " | "
          << Num(l.median.verification, "%.1f") << " | " << Num(l.median.pnp, "%.1f") << " | "
-         << Num(l.median_total, "%.1f") << " | " << l.queries << " |\n";
+         << Num(l.median_total, "%.1f") << " | " << Num(l.paper_mean, "%.1f") << " | " << l.queries << " (+"
+         << l.warmup << ") |\n";
   return md.str();
 }
 
@@ -210,84 +287,7 @@ void WriteReport(const std::vector<EvalReport>& reports, const std::string& dir)
   std::filesystem::create_directories(dir);
   WriteFileAtomic(dir + "/report.json", ReportJson(reports).dump(2) + "\n");
   WriteFileAtomic(dir + "/report.md", ReportMarkdown(reports));
-  const RecallOptions& ro = reports.front().recall;
-  // Recall bars: R@1 per radius and distance, retrieval vs re-ranked for each pipeline.
-  std::vector<std::string> cats;
-  for (bool xy : {true, false})
-    for (double r : ro.radii_m)
-      for (int k : ro.ks) cats.push_back(std::string(xy ? "XY" : "3D") + "@" + std::to_string(k) + " " + Num(r, "%g") + "m");
-  std::vector<Series> bars;
-  for (const auto& rep : reports) {
-    for (int reranked = 0; reranked < 2; ++reranked) {
-      Series s;
-      s.label = rep.title + (reranked ? " re-ranked" : " retrieval");
-      for (bool xy : {true, false})
-        for (double r : ro.radii_m)
-          for (int k : ro.ks)
-            s.y.push_back(100.0 * (reranked ? rep.metrics.reranked : rep.metrics.retrieval).at(RecallKey(k, r, xy)));
-      bars.push_back(s);
-    }
-  }
-  ChartOptions bo;
-  bo.title = "Recall@K: retrieval vs re-ranking";
-  bo.x_label = "distance (XY or 3D) @ K, radius";
-  bo.y_label = "recall (%)";
-  bo.width = 1400;
-  bo.y_max = 105;
-  DrawBarChart(dir + "/recall.png", cats, bars, bo);
-  // Latency vs K: total per pipeline, and the stages of each.
-  std::vector<Series> lines;
-  for (const auto& rep : reports) {
-    if (rep.latency.empty()) continue;
-    const char* names[] = {"total", "encode", "retrieval", "matching", "verification", "pnp"};
-    for (int stage = 0; stage < 6; ++stage) {
-      Series s;
-      s.label = rep.title + " " + names[stage];
-      for (const auto& l : rep.latency) {
-        const double v[] = {l.median_total, l.median.encode, l.median.retrieval, l.median.matching,
-                            l.median.verification, l.median.pnp};
-        s.x.push_back(l.k);
-        s.y.push_back(v[stage]);
-      }
-      lines.push_back(s);
-    }
-  }
-  if (!lines.empty()) {
-    ChartOptions lo;
-    lo.title = "Per-query latency vs K (median)";
-    lo.x_label = "K (candidates re-ranked)";
-    lo.y_label = "milliseconds";
-    lo.width = 1100;
-    DrawLineChart(dir + "/latency.png", lines, lo);
-  }
-  // Error CDFs over all queries (failures never reach 100 %).
-  std::vector<Series> cdf_t, cdf_r;
-  for (const auto& rep : reports) {
-    const auto& m = rep.metrics;
-    auto cdf = [&](std::vector<double> e, const std::string& label) {
-      std::sort(e.begin(), e.end());
-      Series s;
-      s.label = label;
-      for (size_t i = 0; i < e.size(); ++i) {
-        s.x.push_back(e[i]);
-        s.y.push_back(100.0 * (i + 1) / std::max(1, m.queries));
-      }
-      return s;
-    };
-    cdf_t.push_back(cdf(m.errors_3d_m, rep.title + " 3D"));
-    cdf_t.push_back(cdf(m.errors_xy_m, rep.title + " XY"));
-    cdf_r.push_back(cdf(m.errors_rotation_deg, rep.title + " rotation"));
-  }
-  cdf_t.insert(cdf_t.end(), cdf_r.begin(), cdf_r.end());
-  ChartOptions co;
-  co.title = "Pose error CDF (over all queries)";
-  co.x_label = "translation error (m) / rotation error (deg), axis clipped at 30";
-  co.y_label = "queries within error (%)";
-  co.y_max = 100;
-  co.step = true;
-  co.x_max = 30;
-  co.width = 1100;
-  DrawLineChart(dir + "/error_cdf.png", cdf_t, co);
+  WriteReportFigures(reports, dir);
 }
 
 }  // namespace rim::eval

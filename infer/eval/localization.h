@@ -4,11 +4,17 @@
 //     when one of its first K candidates lies within r metres), in 3D and XY (ENU at the area
 //     origin), keys as recall.h's RecallKey;
 //   - PnP solver-return rate (finite pose returned) over all queries;
+//   - PnP R@1 at radius r (Table 6): a finite pose within r metres of the truth, XY and 3D, over
+//     all queries (failures count as misses);
+//   - the Top-1's median XY / 3D distance before and after re-ranking and the mean PnP inliers
+//     (Table 4's diagnostic rows);
 //   - median 3D / XY translation and rotation errors over the finite returns only (conditional
 //     diagnostics, finite but wrong poses included);
 //   - joint t/R recall (5 m/5 deg and 3 m/3 deg, 3D translation error) over ALL queries, failures
 //     counting as misses;
-//   - per-stage latency medians over queries run one at a time after warm-up, per K.
+//   - per-stage latency medians over queries run one at a time after warm-up, per K, and beside
+//     them the paper's latency protocol (Section 4.5): the mean over its timed queries of encoding
+//     (without the resize), gallery search, matching and USAC-MAGSAC, the final PnP left out.
 #pragma once
 
 #include <Eigen/Core>
@@ -33,6 +39,9 @@ struct PoseRecord {
   bool ok = false;                             // PnP returned a finite pose
   Eigen::Vector3d estimate_enu = Eigen::Vector3d::Zero();
   Eigen::Quaterniond estimate_rotation = Eigen::Quaterniond::Identity();
+  int verified_inliers = 0;                    // fundamental inliers of the re-ranked Top-1
+  bool pnp_ran = false;                        // PnP was called on it
+  int pnp_inliers = 0;                         // its RANSAC-PnP inliers
 };
 
 struct LocalizationMetrics {
@@ -43,6 +52,13 @@ struct LocalizationMetrics {
   double solver_return = 0;       // finite / queries
   double median_3d_m = NAN, median_xy_m = NAN, median_rotation_deg = NAN;  // over finite returns
   std::map<std::string, double> joint;  // "5m/5deg", "3m/3deg" over all queries
+  RecallTable pnp_recall;               // "R@1/<r>m/{3d,xy}": finite pose within r, over all queries
+  // Median distance of the Top-1 candidate to the truth, retrieval order and re-ranked order.
+  double median_top1_xy_m_retrieval = NAN, median_top1_xy_m_reranked = NAN;
+  double median_top1_3d_m_retrieval = NAN, median_top1_3d_m_reranked = NAN;
+  double mean_verified_inliers = NAN;   // the re-ranked Top-1's fundamental inliers, all queries
+  double mean_pnp_inliers = NAN;        // PnP inliers over the queries where PnP ran
+  int pnp_ran = 0;                      // queries where PnP ran
   std::vector<double> errors_3d_m, errors_xy_m, errors_rotation_deg;  // finite returns (CDFs)
   nlohmann::json ToJson() const;
 };
@@ -58,21 +74,30 @@ RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>&
 // Stage latencies of one query (milliseconds).
 struct StageLatency {
   double encode = 0, retrieval = 0, matching = 0, verification = 0, pnp = 0;
+  double preprocess = 0;  // the part of `encode` spent on resize / normalisation / transfer
   double total() const { return encode + retrieval + matching + verification + pnp; }
+  // The paper's protocol (Section 4.5): encoding without the input preparation, gallery search,
+  // matching and USAC-MAGSAC; no PnP.
+  double paper() const { return encode - preprocess + retrieval + matching + verification; }
 };
-// Medians per stage (and of the per-query totals) for one K.
+// One K: medians per stage and of the per-query totals (end to end, ours), and the paper
+// protocol's figure, the mean of StageLatency::paper over the same timed queries.
 struct LatencySummary {
   int k = 0;
-  int queries = 0;
+  int queries = 0;        // timed queries
+  int warmup = 0;         // untimed queries before them
   StageLatency median;
   double median_total = 0;
+  double paper_mean = 0;  // ms, the paper's latency protocol
 };
-LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& per_query);
+LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& per_query, int warmup = 0);
 
 double Median(std::vector<double> v);  // NaN when empty
 
 struct EvalReport {
   std::string title;                    // e.g. the backend name
+  int top_k = 0;                        // candidates re-ranked in the accuracy run (0: not given)
+  int min_verified_inliers = 0;         // the Top-1 gate of that run (0: none, always solve)
   LocalizationMetrics metrics;
   std::vector<LatencySummary> latency;  // one per K
   RecallOptions recall;
@@ -82,7 +107,9 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports);
 // Markdown tables laid out like the paper's: re-ranking (Table 5), PnP (Table 6), latency per K
 // (Table 7 / the K-scaling table).
 std::string ReportMarkdown(const std::vector<EvalReport>& reports);
-// Writes report.json, report.md, recall.png, latency.png, error_cdf.png into `dir` (plots.h).
+// Writes report.json, report.md and the figures of plots.h (recall.png, latency.png,
+// error_cdf.png, drawn by gnuplot) into `dir`. Without gnuplot the PNGs are skipped with a
+// warning (their data and scripts are still written); the reports are written either way.
 void WriteReport(const std::vector<EvalReport>& reports, const std::string& dir);
 
 }  // namespace rim::eval

@@ -1,1 +1,1 @@
-rim_add_test(NAME eval_test SRCS recall_test.cc localization_test.cc LINK rim_eval opencv_core opencv_imgproc opencv_imgcodecs)
+rim_add_test(NAME eval_test SRCS recall_test.cc localization_test.cc LINK rim_eval)
