@@ -1,184 +1,323 @@
 #include "infer/eval/plots.h"
 
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
+#include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
-#include <limits>
+#include <cstdlib>
+#include <filesystem>
+#include <sstream>
 
 #include "data/core/check.h"
+#include "data/core/fs.h"
 
 namespace rim::eval {
 namespace {
 
-const cv::Scalar kPalette[] = {{180, 119, 31}, {14, 127, 255}, {44, 160, 44}, {40, 39, 214},
-                               {189, 103, 148}, {75, 86, 140}, {194, 119, 227}, {127, 127, 127}};
-constexpr int kFont = cv::FONT_HERSHEY_SIMPLEX;
+namespace fs = std::filesystem;
 
-cv::Scalar Colour(size_t i) { return kPalette[i % (sizeof(kPalette) / sizeof(kPalette[0]))]; }
-
-double NiceStep(double range, int target) {
-  const double raw = range / std::max(1, target);
-  const double p = std::pow(10.0, std::floor(std::log10(raw)));
-  for (double m : {1.0, 2.0, 2.5, 5.0, 10.0})
-    if (m * p >= raw) return m * p;
-  return 10 * p;
+// One colour per pipeline (the names the backends have), then a fallback palette.
+std::string PipelineColour(const std::string& title, size_t index) {
+  if (title == "sift") return "#1f77b4";
+  if (title == "separate") return "#2ca02c";
+  if (title == "rim") return "#d62728";
+  static const char* fallback[] = {"#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"};
+  return fallback[index % (sizeof(fallback) / sizeof(fallback[0]))];
 }
 
-std::string Format(double v) {
-  char buf[32];
-  if (std::abs(v) >= 100 || v == std::round(v)) std::snprintf(buf, sizeof(buf), "%.0f", v);
-  else if (std::abs(v) >= 1) std::snprintf(buf, sizeof(buf), "%.1f", v);
-  else std::snprintf(buf, sizeof(buf), "%.2f", v);
+// The colour mixed with white (fraction of white in [0, 1]).
+std::string Lighter(const std::string& hex, double white) {
+  unsigned r = 0, g = 0, b = 0;
+  std::sscanf(hex.c_str(), "#%02x%02x%02x", &r, &g, &b);
+  auto mix = [&](unsigned c) { return unsigned(std::lround(c + (255 - c) * white)); };
+  char buf[8];
+  std::snprintf(buf, sizeof(buf), "#%02x%02x%02x", mix(r), mix(g), mix(b));
   return buf;
 }
 
-void Text(cv::Mat& img, const std::string& s, cv::Point at, double scale, int align_x = 0, int align_y = 0,
-          const cv::Scalar& colour = {0, 0, 0}, int thickness = 1) {
-  int base = 0;
-  const cv::Size sz = cv::getTextSize(s, kFont, scale, thickness, &base);
-  at.x -= align_x == 0 ? 0 : (align_x == 1 ? sz.width / 2 : sz.width);
-  at.y += align_y == 0 ? 0 : (align_y == 1 ? sz.height / 2 : sz.height);
-  cv::putText(img, s, at, kFont, scale, colour, thickness, cv::LINE_AA);
+// A gnuplot string literal.
+std::string Quote(const std::string& s) {
+  std::string out = "\"";
+  for (char c : s) {
+    if (c == '"' || c == '\\') out += '\\';
+    out += c;
+  }
+  return out + "\"";
 }
 
-struct Frame {
-  cv::Mat img;
-  cv::Rect plot;
-  double x0, x1, y0, y1;
-  int X(double x) const { return plot.x + int(std::lround((x - x0) / (x1 - x0) * plot.width)); }
-  int Y(double y) const { return plot.y + plot.height - int(std::lround((y - y0) / (y1 - y0) * plot.height)); }
-};
-
-Frame MakeFrame(const ChartOptions& o, double x0, double x1, double y0, double y1, bool x_ticks) {
-  Frame f;
-  f.img = cv::Mat(o.height, o.width, CV_8UC3, cv::Scalar(255, 255, 255));
-  f.plot = cv::Rect(90, 60, o.width - 90 - 230, o.height - 60 - 80);
-  f.x0 = x0;
-  f.x1 = x1 > x0 ? x1 : x0 + 1;
-  f.y0 = y0;
-  f.y1 = y1 > y0 ? y1 : y0 + 1;
-  cv::rectangle(f.img, f.plot, {0, 0, 0}, 1);
-  const double ys = NiceStep(f.y1 - f.y0, 6);
-  for (double y = std::ceil(f.y0 / ys) * ys; y <= f.y1 + 1e-9; y += ys) {
-    const int py = f.Y(y);
-    cv::line(f.img, {f.plot.x, py}, {f.plot.x + f.plot.width, py}, {225, 225, 225}, 1);
-    cv::line(f.img, {f.plot.x - 5, py}, {f.plot.x, py}, {0, 0, 0}, 1);
-    Text(f.img, Format(y), {f.plot.x - 8, py}, 0.5, 2, 1);
-  }
-  if (x_ticks) {
-    const double xs = NiceStep(f.x1 - f.x0, 8);
-    for (double x = std::ceil(f.x0 / xs) * xs; x <= f.x1 + 1e-9; x += xs) {
-      const int px = f.X(x);
-      cv::line(f.img, {px, f.plot.y + f.plot.height}, {px, f.plot.y + f.plot.height + 5}, {0, 0, 0}, 1);
-      Text(f.img, Format(x), {px, f.plot.y + f.plot.height + 10}, 0.5, 1, 2);
-    }
-  }
-  Text(f.img, o.title, {f.plot.x + f.plot.width / 2, 35}, 0.75, 1, 0, {0, 0, 0}, 2);
-  Text(f.img, o.x_label, {f.plot.x + f.plot.width / 2, o.height - 25}, 0.6, 1, 0);
-  // Vertical y label: draw horizontally into a buffer and rotate.
-  int base = 0;
-  const cv::Size sz = cv::getTextSize(o.y_label, kFont, 0.6, 1, &base);
-  cv::Mat label(sz.height + base + 4, sz.width + 4, CV_8UC3, cv::Scalar(255, 255, 255));
-  cv::putText(label, o.y_label, {2, sz.height + 1}, kFont, 0.6, {0, 0, 0}, 1, cv::LINE_AA);
-  cv::Mat rotated;
-  cv::rotate(label, rotated, cv::ROTATE_90_COUNTERCLOCKWISE);
-  const int ly = std::max(0, f.plot.y + f.plot.height / 2 - rotated.rows / 2);
-  if (ly + rotated.rows <= f.img.rows && rotated.cols + 10 <= f.img.cols)
-    rotated.copyTo(f.img(cv::Rect(10, ly, rotated.cols, rotated.rows)));
-  return f;
+// A shell word.
+std::string ShellQuote(const std::string& s) {
+  std::string out = "'";
+  for (char c : s) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return out + "'";
 }
 
-void Legend(Frame& f, const std::vector<Series>& series) {
-  const int x = f.plot.x + f.plot.width + 15;
-  int y = f.plot.y + 10;
-  for (size_t i = 0; i < series.size(); ++i) {
-    cv::rectangle(f.img, cv::Rect(x, y, 18, 12), Colour(i), cv::FILLED);
-    Text(f.img, series[i].label, {x + 26, y + 6}, 0.5, 0, 1);
-    y += 24;
-  }
+std::string Fmt(double v, const char* fmt = "%.6g") {
+  if (!std::isfinite(v)) return "NaN";
+  char buf[64];
+  std::snprintf(buf, sizeof(buf), fmt, v);
+  return buf;
 }
 
-void Save(const std::string& path, const cv::Mat& img) {
-  RIM_CHECK(cv::imwrite(path, img)) << "cannot write plot " << path;
+// "#rrggbb" as the integer gnuplot's `lc rgb variable` reads from a data column.
+std::string RgbNumber(const std::string& hex) { return std::to_string(std::stoul(hex.substr(1), nullptr, 16)); }
+
+std::string Radius(double r) { return Fmt(r, "%g") + " m"; }
+
+// The header every figure shares: terminal, output, fonts.
+std::string Header(const std::string& png, int width, int height) {
+  std::ostringstream s;
+  s << "# Written by rim eval (infer/eval/plots.cc); run: gnuplot <this file>\n"
+    << "set terminal pngcairo size " << width << "," << height << " enhanced font \"DejaVu Sans,11\" notransparent\n"
+    << "set output " << Quote(png) << "\n"
+    << "set encoding utf8\n"
+    << "set style fill solid 1.0 border -1\n"
+    << "set grid ytics lc rgb \"#dddddd\" lt 1\n"
+    << "set border 3\nset tics nomirror\n";
+  return s.str();
 }
 
 }  // namespace
 
-void DrawBarChart(const std::string& path, const std::vector<std::string>& categories,
-                  const std::vector<Series>& series, const ChartOptions& o) {
-  RIM_CHECK(!categories.empty() && !series.empty()) << "bar chart " << path << ": nothing to draw";
-  double hi = o.y_max;
-  if (hi <= o.y_min) {
-    hi = o.y_min;
-    for (const auto& s : series)
-      for (double v : s.y)
-        if (std::isfinite(v)) hi = std::max(hi, v);
-    hi = hi > o.y_min ? hi * 1.1 : o.y_min + 1;
-  }
-  Frame f = MakeFrame(o, 0, double(categories.size()), o.y_min, hi, false);
-  const double group = 1.0, bar = 0.8 / series.size();
-  for (size_t c = 0; c < categories.size(); ++c) {
-    const int cx = f.X(c * group + 0.5);
-    Text(f.img, categories[c], {cx, f.plot.y + f.plot.height + 10}, 0.4, 1, 2);
-    for (size_t s = 0; s < series.size(); ++s) {
-      RIM_CHECK(series[s].y.size() == categories.size())
-          << "bar chart " << path << ": series '" << series[s].label << "' has " << series[s].y.size()
-          << " values for " << categories.size() << " categories";
-      const double v = series[s].y[c];
-      if (!std::isfinite(v)) continue;
-      const double left = c * group + 0.1 + s * bar;
-      cv::rectangle(f.img, cv::Point(f.X(left), f.Y(std::min(v, hi))), cv::Point(f.X(left + bar) - 1, f.Y(o.y_min)),
-                    Colour(s), cv::FILLED);
-      Text(f.img, Format(v), {f.X(left + bar / 2), f.Y(std::min(v, hi)) - 4}, 0.35, 1, 0);
-    }
-  }
-  Legend(f, series);
-  Save(path, f.img);
+std::string GnuplotProgram() {
+  const char* env = std::getenv("RIM_GNUPLOT");
+  return env && *env ? env : "gnuplot";
 }
 
-void DrawLineChart(const std::string& path, const std::vector<Series>& series, const ChartOptions& o) {
-  RIM_CHECK(!series.empty()) << "line chart " << path << ": nothing to draw";
-  double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, hi = o.y_max;
-  double data_hi = o.y_min;
-  for (const auto& s : series) {
-    RIM_CHECK(s.x.size() == s.y.size()) << "line chart " << path << ": series '" << s.label << "' x/y sizes differ";
-    for (size_t i = 0; i < s.x.size(); ++i) {
-      if (!std::isfinite(s.x[i]) || !std::isfinite(s.y[i])) continue;
-      if (o.x_max > 0 && s.x[i] > o.x_max) continue;
-      x0 = std::min(x0, s.x[i]);
-      x1 = std::max(x1, s.x[i]);
-      data_hi = std::max(data_hi, s.y[i]);
+bool GnuplotAvailable() {
+  const std::string cmd = "printf 'set terminal pngcairo\\n' | " + ShellQuote(GnuplotProgram()) + " >/dev/null 2>&1";
+  return std::system(cmd.c_str()) == 0;
+}
+
+void RunGnuplot(const std::string& script) {
+  const std::string err = script + ".stderr";
+  const std::string cmd = ShellQuote(GnuplotProgram()) + " " + ShellQuote(script) + " 2>" + ShellQuote(err);
+  const int rc = std::system(cmd.c_str());
+  std::string message;
+  if (fs::exists(err)) {
+    message = ReadFileToString(err);
+    fs::remove(err);
+  }
+  RIM_CHECK(rc == 0) << "gnuplot failed on " << script << " (exit status " << rc << "): " << message;
+}
+
+std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std::string& png) {
+  RIM_CHECK(!reports.empty()) << "recall figure: no pipelines";
+  const RecallOptions& ro = reports.front().recall;
+  const size_t panels = 2 * ro.radii_m.size(), bars = 2 * reports.size();
+  const int cols = int(std::min<size_t>(2, ro.radii_m.size()));
+  const int rows = int((panels + cols - 1) / cols);
+  std::ostringstream s;
+  s << Header(png, 560 * cols + 220, 380 * rows + 70);
+  // One datablock per panel: x, value, colour, label.
+  const double width = 0.8 / bars;
+  int panel = 0;
+  for (bool xy : {true, false}) {
+    for (double r : ro.radii_m) {
+      s << "$panel" << panel++ << " << EOD\n";
+      for (size_t c = 0; c < ro.ks.size(); ++c) {
+        for (size_t p = 0; p < reports.size(); ++p) {
+          for (int reranked = 0; reranked < 2; ++reranked) {
+            const RecallTable& t = reranked ? reports[p].metrics.reranked : reports[p].metrics.retrieval;
+            const auto it = t.find(RecallKey(ro.ks[c], r, xy));
+            const double v = it == t.end() ? NAN : 100.0 * it->second;
+            const size_t b = 2 * p + size_t(reranked);
+            const std::string colour = PipelineColour(reports[p].title, p);
+            s << Fmt(double(c) - 0.4 + width * (double(b) + 0.5)) << " " << Fmt(v) << " "
+              << RgbNumber(reranked ? colour : Lighter(colour, 0.55)) << " " << Quote(Fmt(v, "%.1f")) << "\n";
+          }
+        }
+      }
+      s << "EOD\n";
     }
   }
-  if (!std::isfinite(x0)) x0 = 0, x1 = 1;
-  if (o.step) x0 = std::min(x0, 0.0);
-  if (o.x_max > 0) x1 = o.x_max;
-  if (hi <= o.y_min) hi = data_hi > o.y_min ? data_hi * 1.1 : o.y_min + 1;
-  Frame f = MakeFrame(o, x0, x1 > x0 ? x1 : x0 + 1, o.y_min, hi, true);
-  cv::Mat& img = f.img;
-  for (size_t s = 0; s < series.size(); ++s) {
-    std::vector<cv::Point> pts;
-    double prev_y = o.y_min;
-    for (size_t i = 0; i < series[s].x.size(); ++i) {
-      const double x = series[s].x[i], y = series[s].y[i];
-      if (!std::isfinite(x) || !std::isfinite(y)) continue;
-      if (o.x_max > 0 && x > o.x_max) break;
-      if (o.step) pts.emplace_back(f.X(x), f.Y(prev_y));
-      pts.emplace_back(f.X(x), f.Y(y));
-      prev_y = y;
+  s << "set multiplot layout " << rows << "," << cols << " title "
+    << Quote("Recall@K (%): retrieval order (light) vs after re-ranking (dark)"
+             + (reports.front().top_k > 0 ? ", Top-K = " + std::to_string(reports.front().top_k) + " re-ranked" : ""))
+    << " font \",14\"\n";
+  s << "set yrange [0:112]\nset ytics 0,20,100\nset ylabel \"recall (%)\"\n";
+  s << "set xrange [-0.5:" << Fmt(ro.ks.size() - 0.5) << "]\nset xtics (";
+  for (size_t c = 0; c < ro.ks.size(); ++c) s << (c ? ", " : "") << Quote("R@" + std::to_string(ro.ks[c])) << " " << c;
+  s << ")\nset boxwidth " << Fmt(width * 0.92) << " absolute\n";
+  s << "set key outside right top vertical Left reverse samplen 1.5 width 1\n";
+  const std::string label_font = bars > 4 ? "\",8\" rotate by 90 left offset 0,0.3" : "\",9\" center offset 0,0.6";
+  panel = 0;
+  for (bool xy : {true, false}) {
+    for (double r : ro.radii_m) {
+      s << "set title " << Quote(std::string(xy ? "XY" : "3D") + " distance, radius " + Radius(r)) << "\n";
+      s << "plot $panel" << panel << " using 1:2:3 with boxes lc rgb variable notitle, \\\n"
+        << "     $panel" << panel << " using 1:2:4 with labels font " << label_font << " notitle";
+      // The legend, once per panel (gnuplot keys are per plot): pipeline x order.
+      for (size_t p = 0; p < reports.size(); ++p) {
+        const std::string colour = PipelineColour(reports[p].title, p);
+        s << ", \\\n     NaN with boxes lc rgb " << Quote(Lighter(colour, 0.55)) << " title "
+          << Quote(reports[p].title + " retrieval") << ", \\\n     NaN with boxes lc rgb " << Quote(colour)
+          << " title " << Quote(reports[p].title + " re-ranked");
+      }
+      s << "\n";
+      ++panel;
     }
-    if (pts.empty()) continue;
-    if (o.step) pts.emplace_back(f.X(f.x1), f.Y(prev_y));
-    cv::polylines(img, pts, false, Colour(s), 2, cv::LINE_AA);
-    if (!o.step)
-      for (const auto& p : pts) cv::circle(img, p, 4, Colour(s), cv::FILLED, cv::LINE_AA);
   }
-  Legend(f, series);
-  Save(path, img);
+  s << "unset multiplot\n";
+  return s.str();
+}
+
+std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const std::string& png) {
+  std::vector<int> ks;
+  for (const auto& r : reports)
+    for (const auto& l : r.latency)
+      if (std::find(ks.begin(), ks.end(), l.k) == ks.end()) ks.push_back(l.k);
+  RIM_CHECK(!ks.empty()) << "latency figure: no latency runs";
+  std::sort(ks.begin(), ks.end());
+  struct Stage {
+    const char* name;
+    const char* colour;
+  };
+  const Stage stages[] = {{"input preparation (resize)", "#c7c7c7"}, {"encoding", "#4e79a7"},
+                          {"gallery search", "#f28e2b"},             {"matching", "#59a14f"},
+                          {"USAC-MAGSAC", "#b07aa1"},                {"PnP", "#e15759"}};
+  const size_t n = reports.size();
+  const double width = std::min(0.8 / n, 0.3);
+  std::ostringstream s;
+  s << Header(png, std::max<int>(900, int(ks.size() * n) * 110 + 360), 560);
+  // Segments: x, y, xlow, xhigh, ylow, yhigh, colour. Paper protocol marks: x, y.
+  std::ostringstream seg, mark, tics;
+  double top = 0;
+  for (size_t c = 0; c < ks.size(); ++c) {
+    for (size_t p = 0; p < n; ++p) {
+      const double x = double(c) - 0.4 + (0.8 / n) * (double(p) + 0.5);
+      tics << (tics.tellp() > 0 ? ", " : "") << Quote(reports[p].title + "\\nK = " + std::to_string(ks[c])) << " "
+           << Fmt(x);
+      const LatencySummary* l = nullptr;
+      for (const auto& x : reports[p].latency)
+        if (x.k == ks[c]) l = &x;
+      if (!l) continue;
+      const StageLatency& m = l->median;
+      const double v[] = {m.preprocess, std::max(0.0, m.encode - m.preprocess), m.retrieval, m.matching,
+                          m.verification, m.pnp};
+      double y = 0;
+      for (size_t st = 0; st < 6; ++st) {
+        if (!std::isfinite(v[st]) || v[st] <= 0) continue;
+        seg << Fmt(x) << " " << Fmt(y + v[st] / 2) << " " << Fmt(x - width / 2) << " " << Fmt(x + width / 2) << " "
+            << Fmt(y) << " " << Fmt(y + v[st]) << " " << RgbNumber(stages[st].colour) << "\n";
+        y += v[st];
+      }
+      top = std::max(top, y);
+      if (std::isfinite(l->paper_mean)) {
+        mark << Fmt(x) << " " << Fmt(l->paper_mean) << " " << Quote(Fmt(l->paper_mean, "%.0f")) << "\n";
+        top = std::max(top, l->paper_mean);
+      }
+    }
+  }
+  s << "$segments << EOD\n" << seg.str() << "EOD\n$paper << EOD\n" << mark.str() << "EOD\n";
+  s << "set title " << Quote("Per-query latency per pipeline and K: stage medians stacked (ms)") << " font \",14\"\n"
+    << "set ylabel \"milliseconds\"\nset yrange [0:" << Fmt(top > 0 ? top * 1.15 : 1) << "]\n"
+    << "set xrange [-0.5:" << Fmt(ks.size() - 0.5) << "]\nset xtics (" << tics.str() << ")\n"
+    << "set key outside right top vertical Left reverse samplen 1.5\n";
+  s << "plot $segments using 1:2:3:4:5:6:7 with boxxyerror lc rgb variable notitle";
+  for (int st = 5; st >= 0; --st)
+    s << ", \\\n     NaN with boxes lc rgb " << Quote(stages[st].colour) << " title " << Quote(stages[st].name);
+  s << ", \\\n     $paper using 1:2 with points pt 9 ps 1.8 lc rgb \"black\" title "
+    << Quote("paper protocol (mean): encoding without resize + search + matching + USAC, no PnP")
+    << ", \\\n     $paper using 1:2:3 with labels offset 0,1.1 font \",9\" notitle\n";
+  return s.str();
+}
+
+std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const std::string& png) {
+  RIM_CHECK(!reports.empty()) << "error CDF figure: no pipelines";
+  std::ostringstream s;
+  s << Header(png, 1300, 520);
+  double lo = 1e9, hi = 0;
+  auto block = [&](const std::string& name, std::vector<double> e, int queries) {
+    std::sort(e.begin(), e.end());
+    s << "$" << name << " << EOD\n";
+    for (size_t i = 0; i < e.size(); ++i) {
+      const double x = std::max(e[i], 1e-3);
+      lo = std::min(lo, x);
+      hi = std::max(hi, x);
+      s << Fmt(x) << " " << Fmt(100.0 * double(i + 1) / std::max(1, queries)) << "\n";
+    }
+    s << "EOD\n";
+    return !e.empty();
+  };
+  std::vector<std::array<bool, 3>> has(reports.size());
+  for (size_t p = 0; p < reports.size(); ++p) {
+    const auto& m = reports[p].metrics;
+    has[p][0] = block("t3d" + std::to_string(p), m.errors_3d_m, m.queries);
+    has[p][1] = block("txy" + std::to_string(p), m.errors_xy_m, m.queries);
+    has[p][2] = block("rot" + std::to_string(p), m.errors_rotation_deg, m.queries);
+  }
+  const double x0 = std::pow(10.0, std::floor(std::log10(std::max(1e-3, std::min(lo, 0.1)))));
+  const double x1 = std::pow(10.0, std::ceil(std::log10(std::max(hi, 100.0))));
+  s << "set multiplot layout 1,2 title " << Quote("Pose error CDF over all queries (failures never reach 100 %)")
+    << " font \",14\"\n"
+    << "set logscale x\nset xrange [" << Fmt(x0) << ":" << Fmt(x1) << "]\nset format x \"10^{%L}\"\n"
+    << "set yrange [0:100]\nset ylabel \"queries within the error (%)\"\nset grid xtics ytics lc rgb \"#dddddd\"\n"
+    << "set key left top Left reverse samplen 2.5\n";
+  for (int panel = 0; panel < 2; ++panel) {
+    s << "unset arrow\n";
+    for (double t : panel == 0 ? std::vector<double>{3, 5, 25, 50} : std::vector<double>{3, 5})
+      s << "set arrow from " << Fmt(t) << ",0 to " << Fmt(t) << ",100 nohead dt 3 lc rgb \"#999999\"\n";
+    s << "set title " << Quote(panel == 0 ? "translation error (dotted: 3, 5, 25, 50 m)" : "rotation error (dotted: 3, 5°)")
+      << "\nset xlabel " << Quote(panel == 0 ? "metres (log)" : "degrees (log)") << "\nplot ";
+    bool first = true;
+    for (size_t p = 0; p < reports.size(); ++p) {
+      const std::string colour = PipelineColour(reports[p].title, p), id = std::to_string(p);
+      auto line = [&](const std::string& block_name, bool present, const std::string& title, int dash) {
+        s << (first ? "" : ", \\\n     ");
+        first = false;
+        if (present)
+          s << "$" << block_name << " using 1:2 with steps lw 2 dt " << dash << " lc rgb " << Quote(colour) << " title "
+            << Quote(title);
+        else
+          s << "NaN with lines lw 2 dt " << dash << " lc rgb " << Quote(colour) << " title "
+            << Quote(title + " (no finite pose)");
+      };
+      if (panel == 0) {
+        line("t3d" + id, has[p][0], reports[p].title + " 3D", 1);
+        line("txy" + id, has[p][1], reports[p].title + " XY", 2);
+      } else {
+        line("rot" + id, has[p][2], reports[p].title, 1);
+      }
+    }
+    s << "\n";
+  }
+  s << "unset multiplot\n";
+  return s.str();
+}
+
+FigureFiles WriteReportFigures(const std::vector<EvalReport>& reports, const std::string& dir) {
+  RIM_CHECK(!reports.empty()) << "figures: no pipelines";
+  FigureFiles out;
+  const std::string fig = dir + "/figures";
+  fs::create_directories(fig);
+  bool latency = false;
+  for (const auto& r : reports) latency = latency || !r.latency.empty();
+  std::vector<std::pair<std::string, std::string>> jobs;  // name, script
+  jobs.emplace_back("recall", RecallFigureScript(reports, dir + "/recall.png"));
+  if (latency) jobs.emplace_back("latency", LatencyFigureScript(reports, dir + "/latency.png"));
+  jobs.emplace_back("error_cdf", ErrorCdfFigureScript(reports, dir + "/error_cdf.png"));
+  for (const auto& [name, script] : jobs) {
+    const std::string path = fig + "/" + name + ".gp";
+    WriteFileAtomic(path, script);
+    out.scripts.push_back(path);
+  }
+  out.gnuplot = GnuplotAvailable();
+  if (!out.gnuplot) {
+    spdlog::warn("figures: '{}' (with the pngcairo terminal) is not available, so no PNG was drawn; install "
+                 "Debian's gnuplot-nox (scripts/setup) or set RIM_GNUPLOT, then run gnuplot on {}/*.gp",
+                 GnuplotProgram(), fig);
+    return out;
+  }
+  for (size_t i = 0; i < jobs.size(); ++i) {
+    RunGnuplot(out.scripts[i]);
+    const std::string png = dir + "/" + jobs[i].first + ".png";
+    RIM_CHECK(fs::exists(png) && fs::file_size(png) > 0) << "gnuplot wrote no " << png;
+    out.pngs.push_back(png);
+  }
+  return out;
 }
 
 }  // namespace rim::eval
