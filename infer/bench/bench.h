@@ -1,4 +1,4 @@
-// Benchmark of the SALAD retriever (issue 2, "Speed and memory"): the VPR model (ViT-B/14 +
+// Benchmark of the SALAD retriever (paper Section 4.5, "Latency and Efficiency"): the VPR model (ViT-B/14 +
 // SALAD by default) with random weights at 322x322, for each batch size a warm-up and then the
 // median of N timed forward passes under InferenceMode, plus the process's peak RSS; and, in
 // the same run, SALAD's matrix-product aggregation against the official materialising one.

@@ -143,7 +143,7 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
     };
     for (int w = 0; w < o.warmup; ++w) backend->Extract(picture(-1 - w));
     // Per K: per-query stage times.
-    std::map<int, std::vector<std::array<double, 6>>> times;
+    std::map<int, std::vector<std::array<double, 8>>> times;
     std::map<int, std::vector<double>> top1_matches, top1_inliers;
     std::map<int, bool> pose_ok;
     for (int q = 0; q < o.queries; ++q) {
@@ -151,6 +151,7 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
       const auto t0 = Clock::now();
       localize::ImageFeatures f = backend->Extract(rgb);
       const double encode = Ms(t0, Clock::now());
+      const double preprocess = std::min(f.preprocess_ms, encode);
       // Random weights give nearly parallel descriptors that no matcher can pair: the timed
       // matching works on random unit descriptors of the same shape (same cost, real matches).
       f.descriptors = torch::nn::functional::normalize(torch::randn(f.descriptors.sizes()),
@@ -207,7 +208,8 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
         }
         const verify::PnpResult pnp = verify::SolvePnp(uv, xyz, cam, origin_ecef);
         const double pnp_ms = Ms(p0, Clock::now());
-        times[k].push_back({encode, retrieval, m, v, pnp_ms, encode + retrieval + m + v + pnp_ms});
+        times[k].push_back({encode, retrieval, m, v, pnp_ms, encode + retrieval + m + v + pnp_ms, preprocess,
+                            encode - preprocess + retrieval + m + v});
         top1_matches[k].push_back(double(matches[best].size()));
         top1_inliers[k].push_back(double(fund[best].inliers));
         pose_ok[k] = (q == 0 || pose_ok[k]) && pnp.ok;
@@ -228,6 +230,12 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
       row.verification_ms = col(3);
       row.pnp_ms = col(4);
       row.total_ms = col(5);
+      row.preprocess_ms = col(6);
+      double paper = 0;
+      for (const auto& t : times[k]) paper += t[7];
+      row.paper_ms = times[k].empty() ? 0 : paper / double(times[k].size());
+      row.queries = o.queries;
+      row.warmup = o.warmup;
       row.matches = MedianOf(top1_matches[k]);
       row.inliers = MedianOf(top1_inliers[k]);
       row.pose_ok = pose_ok[k];
@@ -239,20 +247,31 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
 
 std::string FormatQueryBenchReport(const QueryBenchReport& r) {
   std::string s = "runtime: " + r.runtime + "\n";
-  s += "per query, median ms (one query at a time after warm-up; synthetic database, random weights)\n";
-  s += fmt::format("{:<9} {:>3} {:>9} {:>9} {:>9} {:>9} {:>7} {:>9}  {:>7} {:>7} {}\n", "path", "K", "encode",
-                   "retrieval", "matching", "verify", "PnP", "total", "matches", "inliers", "pose");
-  std::map<int, std::pair<double, double>> by_k;
+  const int queries = r.rows.empty() ? 0 : r.rows.front().queries, warmup = r.rows.empty() ? 0 : r.rows.front().warmup;
+  s += fmt::format("per query, one at a time after {} warm-up queries, {} timed (synthetic database, random weights)\n",
+                   warmup, queries);
+  s += "  stages, total: medians, end to end (encode includes the input preparation, total the PnP)\n";
+  s += fmt::format("  paper: the paper's latency protocol, the mean of encode without the input preparation + "
+                   "retrieval + matching + verify, no PnP (the paper averages 100 queries after 3 warm-ups{})\n",
+                   queries == 100 && warmup == 3 ? "; as here" : "");
+  s += fmt::format("{:<9} {:>3} {:>9} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9}  {:>7} {:>7} {}\n", "path", "K", "encode",
+                   "retrieval", "matching", "verify", "PnP", "total", "paper", "matches", "inliers", "pose");
+  std::map<int, std::pair<double, double>> by_k, paper_by_k;
   for (const auto& x : r.rows) {
-    s += fmt::format("{:<9} {:>3} {:>9.1f} {:>9.1f} {:>9.1f} {:>9.1f} {:>7.1f} {:>9.1f}  {:>7.0f} {:>7.0f} {}\n",
+    s += fmt::format("{:<9} {:>3} {:>9.1f} {:>9.1f} {:>9.1f} {:>9.1f} {:>7.1f} {:>9.1f} {:>9.1f}  {:>7.0f} {:>7.0f} {}\n",
                      x.path, x.k, x.encode_ms, x.retrieval_ms, x.matching_ms, x.verification_ms, x.pnp_ms,
-                     x.total_ms, x.matches, x.inliers, x.pose_ok ? "ok" : "FAILED");
+                     x.total_ms, x.paper_ms, x.matches, x.inliers, x.pose_ok ? "ok" : "FAILED");
     (x.path == "rim" ? by_k[x.k].first : by_k[x.k].second) = x.total_ms;
+    (x.path == "rim" ? paper_by_k[x.k].first : paper_by_k[x.k].second) = x.paper_ms;
   }
   for (const auto& [k, p] : by_k) {
-    if (p.second > 0) s += fmt::format("K={}: separate / rim = {:.2f}x\n", k, p.second / p.first);
-    if (k == 5 && p.first > 0) {
-      s += fmt::format("K=5: official separate pipeline 2936 ms / rim = {:.2f}x (bar: >= 2x)\n", 2936.0 / p.first);
+    const auto& pp = paper_by_k[k];
+    if (p.second > 0)
+      s += fmt::format("K={}: separate / rim = {:.2f}x end to end, {:.2f}x paper protocol\n", k, p.second / p.first,
+                       pp.second / pp.first);
+    if (k == 5 && p.first > 0 && pp.first > 0) {
+      s += fmt::format("K=5: official separate pipeline 2936 ms / rim = {:.2f}x end to end, {:.2f}x paper protocol "
+                       "(bar: >= 2x)\n", 2936.0 / p.first, 2936.0 / pp.first);
     }
   }
   return s;

@@ -1,8 +1,12 @@
-// The paper's latency protocol (issue 7, "Speed"; paper Section 4.5): one query at a time after
-// warm-up, 322 x 322, 2,000 keypoints, Top-K over a brute-force index of 17,400 8448-d views,
+// Per-query latency as the paper measures it (Section 4.5): one query at a time after three
+// warm-ups, 322 x 322, 2,000 keypoints, Top-K over a brute-force index of 17,400 8448-d views,
 // K dual-softmax matchings against the candidates' cached features, K USAC-MAGSAC verifications
 // and one RANSAC-PnP, for the RIM path (one shared backbone pass) and the separate path (SALAD +
 // DeDoDe detector L + descriptor G, two backbones). Random weights of the paper shapes.
+// Two figures per path and K: the end-to-end median of our per-query totals (every stage, the
+// input preparation and the PnP included), and the paper protocol's: the mean over the timed
+// queries of encoding without the input preparation, gallery search, matching and USAC-MAGSAC
+// (no I/O, resize or final PnP). The paper averages 100 queries (--queries 100, the default).
 //
 // Every stage calls what `rim localize` calls (localize::MakeBackend's Extract and Match,
 // retrieval::TopKInnerProduct, verify::VerifyFundamental, verify::SolvePnp). The database is
@@ -27,8 +31,8 @@ struct QueryBenchOptions {
   int64_t num_keypoints = 2000;    // per image
   int64_t views = 17400;           // database size (global descriptors)
   std::vector<int> ks{5, 10, 20};  // candidates re-ranked
-  int warmup = 2;                  // untimed queries per path
-  int queries = 5;                 // timed queries per path (median per stage)
+  int warmup = 3;                  // untimed queries per path (the paper: 3)
+  int queries = 100;               // timed queries per path (the paper: 100)
   bool separate = true;            // also time SALAD + DeDoDe-G (ViT-L: slow)
   std::string device = "cpu";
   std::string precision = "fp32";  // networks: fp32 | bf16 (autocast)
@@ -40,7 +44,10 @@ struct QueryStageTimes {
   int k = 0;
   // Medians over the timed queries (ms).
   double encode_ms = 0, retrieval_ms = 0, matching_ms = 0, verification_ms = 0, pnp_ms = 0;
-  double total_ms = 0;  // median of the per-query totals
+  double total_ms = 0;  // median of the per-query totals (end to end)
+  double preprocess_ms = 0;  // median input preparation (inside encode_ms)
+  double paper_ms = 0;  // the paper protocol: mean of encode - preprocess + retrieval + matching + verification
+  int queries = 0, warmup = 0;
   double matches = 0, inliers = 0;  // median matches and fundamental inliers of the top-1
   bool pose_ok = false;             // PnP returned a pose on every timed query
 };

@@ -1,4 +1,4 @@
-// Benchmark of the RIM inference graph (issue 3, "Speed and memory"; paper Section 3.4,
+// Benchmark of the RIM inference graph (paper Section 3.4,
 // "Single-pass inference and computational cost"): at each input size, batch 1, random weights of
 // the paper shapes, the median time and the peak memory of
 //   the DeDoDe detector L (forward + top-k), the student's VGG19-BN stream, the student decoder

@@ -97,9 +97,18 @@ TEST(Bench, QueryLatencyProtocolSolvesItsSyntheticScene) {
     EXPECT_GT(row.inliers, 0.75 * row.matches);
     EXPECT_LE(row.inliers, row.matches);
     EXPECT_TRUE(row.pose_ok);
+    // The paper protocol leaves out the input preparation and the PnP: with two timed queries the
+    // total's median is their mean, so the paper figure is below it by at least the PnP time.
+    EXPECT_EQ(row.queries, 2);
+    EXPECT_GT(row.paper_ms, 0);
+    EXPECT_GE(row.preprocess_ms, 0);
+    EXPECT_LT(row.paper_ms, row.total_ms);
+    EXPECT_GE(row.paper_ms, row.retrieval_ms + row.matching_ms);
   }
   const std::string table = FormatQueryBenchReport(r);
   EXPECT_NE(table.find("separate / rim"), std::string::npos);
+  EXPECT_NE(table.find("paper protocol"), std::string::npos) << table;
+  EXPECT_NE(table.find("after 0 warm-up queries, 2 timed"), std::string::npos) << table;
   o.ks = {60};  // more candidates than views
   EXPECT_THROW(RunQueryBench(o), rim::Error);
   o.ks = {1};
