@@ -2,6 +2,7 @@
 
 #include <CLI/CLI.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <spdlog/spdlog.h>
 
@@ -35,7 +36,11 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
   c->add_option("--descriptor", b.descriptor, "separate: DeDoDe descriptor weights (dedode_descriptor_G.pth)");
   c->add_option("--dinov2", b.dinov2, "separate: ViT-L/14 weights for descriptor G");
   c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint (.safetensors) or the archive of rim export (.pt)");
-  c->add_option("--rim-preset", b.rim_preset, "rim: preset for random init without a checkpoint")->capture_default_str();
+  c->add_option("--rim-preset", b.rim_preset,
+                 "rim without --rim-model: random-init model of this preset (tiny | paper; smoke runs only)");
+  c->add_option("--separate-preset", b.separate_preset,
+                "separate without --detector/--descriptor: random-init DeDoDe of this preset (tiny | paper; smoke "
+                "runs only)");
   c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
   c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")->capture_default_str();
@@ -48,6 +53,41 @@ void Finalize(Shared& s, const GlobalOptions& g) {
   s.backend.width = s.backend.height;
   s.backend.device = g.device;
   if (s.index.empty()) s.index = localize::DefaultIndexDir(s.db, s.backend.kind);
+}
+
+bool Given(const CLI::App* c, const char* flag) { return c->count(flag) > 0; }
+
+// Refuses backend options that none of `kinds` reads, and backends whose weights would silently be
+// random: rim needs --rim-model or an explicit --rim-preset; separate needs --detector and
+// --descriptor or an explicit --separate-preset.
+void CheckBackendFlags(const CLI::App* c, const std::vector<std::string>& kinds, const std::string& command) {
+  auto uses = [&](const char* kind) { return std::find(kinds.begin(), kinds.end(), kind) != kinds.end(); };
+  const bool sift = uses("sift"), separate = uses("separate"), rim = uses("rim");
+  const std::string which = "rim " + command + ": ";
+  const bool rim_random = rim && !Given(c, "--rim-model");
+  auto only = [&](const char* flag, bool applies, const char* who) {
+    RIM_CHECK(!Given(c, flag) || applies) << which << flag << " applies to " << who << " only";
+  };
+  only("--sift-ratio", sift, "--backend sift");
+  only("--descriptor", separate, "--backend separate");
+  only("--dinov2", separate, "--backend separate");
+  only("--separate-preset", separate, "--backend separate");
+  only("--rim-model", rim, "--backend rim");
+  only("--rim-preset", rim, "--backend rim");
+  only("--detector", separate || rim_random, "--backend separate (and rim with --rim-preset)");
+  only("--retriever", sift || separate || rim_random, "--backend sift|separate (and rim with --rim-preset)");
+  only("--retriever-model", sift || separate || rim_random, "--backend sift|separate (and rim with --rim-preset)");
+  RIM_CHECK(!(Given(c, "--rim-model") && Given(c, "--rim-preset")))
+      << which << "--rim-model and --rim-preset exclude each other (--rim-preset builds a random model)";
+  RIM_CHECK(!rim || Given(c, "--rim-model") || Given(c, "--rim-preset"))
+      << which << "--backend rim needs --rim-model (the RimModel checkpoint or the archive of rim export); "
+      << "--rim-preset tiny|paper builds a random-init model for smoke runs";
+  if (separate && !Given(c, "--separate-preset")) {
+    RIM_CHECK(Given(c, "--detector") && Given(c, "--descriptor"))
+        << which << "--backend separate needs --detector and --descriptor (dedode_detector_L.pth, "
+        << "dedode_descriptor_G.pth with --dinov2); --separate-preset tiny|paper builds random-init ones for "
+        << "smoke runs";
+  }
 }
 
 struct LocalizeCli {
@@ -63,7 +103,9 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
   c->add_option("--queries", o.run.queries_dir, "query folder with queries.csv")->required();
   c->add_option("--k", o.loc.top_k, "candidates retrieved and re-ranked (Top-K)")->capture_default_str();
   c->add_option("--limit", o.run.limit, "first N queries only");
-  c->add_option("--min-inliers", o.loc.min_verified_inliers, "fundamental inliers the Top-1 needs")->capture_default_str();
+  c->add_option("--min-inliers", o.loc.min_verified_inliers,
+                 "gate: a Top-1 with fewer fundamental inliers gets no pose (0: no gate, always solve, as the paper)")
+      ->capture_default_str();
   c->add_option("--occlusion", o.loc.occlusion_fraction, "central occlusion: fraction of the image area")->capture_default_str();
   c->add_option("--rgb-noise", o.loc.rgb_noise_sigma, "Gaussian RGB noise sigma (8-bit units)")->capture_default_str();
   c->add_option("--coord-noise", o.loc.coord_noise_px, "Gaussian noise of the query 2D coordinates at PnP (px)")->capture_default_str();
@@ -87,14 +129,23 @@ Session Open(const Shared& s) {
   return ses;
 }
 
-std::vector<int> ParseInts(const std::string& list) {
+std::vector<int> ParseInts(const std::string& list, const char* flag) {
   std::vector<int> v;
   std::stringstream ss(list);
   std::string item;
   while (std::getline(ss, item, ',')) {
-    RIM_CHECK(!item.empty()) << "bad integer list '" << list << "'";
-    v.push_back(std::stoi(item));
+    size_t used = 0;
+    int x = 0;
+    try {
+      x = std::stoi(item, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    RIM_CHECK(!item.empty() && used == item.size() && x > 0)
+        << flag << ": '" << list << "' is not a comma-separated list of positive integers";
+    v.push_back(x);
   }
+  RIM_CHECK(!v.empty()) << flag << ": no value";
   return v;
 }
 
@@ -114,7 +165,8 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_flag("--ann", *ann, "also build the approximate HNSW graph (FAISS) over the global descriptors");
     c->add_option("--ann-m", ann_opts->hnsw_m, "HNSW degree")->capture_default_str();
     c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")->capture_default_str();
-    c->callback([s, io, ann, ann_opts, &global] {
+    c->callback([c, s, io, ann, ann_opts, &global] {
+      CheckBackendFlags(c, {s->backend.kind}, "index");
       Finalize(*s, global);
       io->out = s->index;
       io->progress = !global.quiet;
@@ -139,13 +191,20 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     AddLocalizeOptions(c, *o);
     c->add_option("--out", o->run.out, "results, one JSON line per query")->required();
     c->add_option("--report", o->report, "with ground truth: write the evaluation report into this folder");
-    c->callback([o, &global] {
+    c->callback([c, o, &global] {
+      CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
+      RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim localize: --ann-ef applies with --ann only";
       Finalize(o->shared, global);
       if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
       o->run.progress = !global.quiet;
+      const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
+      if (!o->report.empty()) {
+        for (const auto& q : queries)
+          RIM_CHECK(q.ecef_from_cam) << "rim localize: --report needs ground truth, but query " << q.id
+                                     << " has none";
+      }
       Session ses = Open(o->shared);
       localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
-      const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
       const auto results = localize::RunQueries(loc, queries, o->run);
       int ok = 0;
       std::vector<eval::PoseRecord> records;
@@ -157,6 +216,8 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       if (!records.empty() && records.size() == results.size()) {
         eval::EvalReport rep;
         rep.title = o->shared.backend.kind;
+        rep.top_k = o->loc.top_k;
+        rep.min_verified_inliers = o->loc.min_verified_inliers;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
         spdlog::info("PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
                      100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"), rep.metrics.median_3d_m);
@@ -171,27 +232,46 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     auto o = std::make_shared<LocalizeCli>();
     auto ks = std::make_shared<std::string>("5,10,20");
     auto warmup = std::make_shared<int>(3);
-    auto lat_queries = std::make_shared<int>(20);
+    auto lat_queries = std::make_shared<int>(100);
     auto backends = std::make_shared<std::string>();
     auto* c = app.add_subcommand("eval", "paper metrics (recall before/after re-ranking, PnP, joint t/R) and latency per K");
     AddLocalizeOptions(c, *o);
     c->add_option("--report", o->report, "output folder: report.json, report.md, recall/latency/error_cdf PNGs")->required();
     c->add_option("--out", o->run.out, "also write the per-query results (JSON lines; <report>/<backend>.jsonl by default)");
     c->add_option("--latency-k", *ks, "K values of the latency runs")->capture_default_str();
-    c->add_option("--warmup", *warmup, "untimed queries before each latency run")->capture_default_str();
-    c->add_option("--latency-queries", *lat_queries, "timed queries per K (one at a time)")->capture_default_str();
+    c->add_option("--warmup", *warmup, "untimed queries before each latency run (the paper: 3)")->capture_default_str();
+    c->add_option("--latency-queries", *lat_queries,
+                  "timed queries per K, one at a time, spread evenly over the query set (the paper: 100)")
+        ->capture_default_str();
     c->add_option("--compare", *backends, "several backends side by side, e.g. sift,separate (each with its default index)");
-    c->callback([o, ks, warmup, lat_queries, backends, &global] {
-      Finalize(o->shared, global);
-      if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
-      o->run.progress = !global.quiet;
+    c->callback([c, o, ks, warmup, lat_queries, backends, &global] {
       std::vector<std::string> kinds;
       if (backends->empty()) {
         kinds.push_back(o->shared.backend.kind);
       } else {
+        RIM_CHECK(!Given(c, "--backend")) << "rim eval: --backend and --compare exclude each other (--compare "
+                                          << "lists the backends)";
         std::stringstream ss(*backends);
-        for (std::string k; std::getline(ss, k, ',');) kinds.push_back(k);
+        for (std::string k; std::getline(ss, k, ',');) {
+          RIM_CHECK(k == "sift" || k == "separate" || k == "rim")
+              << "rim eval: --compare: unknown backend '" << k << "' (sift, separate, rim)";
+          RIM_CHECK(std::find(kinds.begin(), kinds.end(), k) == kinds.end())
+              << "rim eval: --compare names " << k << " twice";
+          kinds.push_back(k);
+        }
+        RIM_CHECK(!kinds.empty()) << "rim eval: --compare lists no backend";
       }
+      CheckBackendFlags(c, kinds, "eval");
+      RIM_CHECK(kinds.size() == 1 || !Given(c, "--index"))
+          << "rim eval: --index names one index; with several --compare backends each uses <db>/index-<backend>";
+      RIM_CHECK(kinds.size() == 1 || !Given(c, "--out"))
+          << "rim eval: --out names one file; with several --compare backends the results go to "
+          << "<report>/<backend>.jsonl";
+      RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim eval: --ann-ef applies with --ann only";
+      const std::vector<int> latency_ks = ParseInts(*ks, "--latency-k");
+      o->shared.backend.kind = kinds.front();
+      Finalize(o->shared, global);
+      o->run.progress = !global.quiet;
       const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
       for (const auto& q : queries) RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
       std::vector<eval::EvalReport> reports;
@@ -199,8 +279,10 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         Shared s = o->shared;
         s.backend.kind = kind;
         if (kinds.size() > 1 || s.index.empty()) s.index = localize::DefaultIndexDir(s.db, kind);
+        localize::LocalizeOptions lo = o->loc;
+        if (o->ann) lo.ann_path = retrieval::AnnPath(s.index);
         Session ses = Open(s);
-        localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
+        localize::Localizer loc(*ses.backend, ses.db, *ses.index, lo);
         localize::RunOptions run = o->run;
         if (run.out.empty() || kinds.size() > 1) run.out = o->report + "/" + kind + ".jsonl";
         std::filesystem::create_directories(o->report);
@@ -209,8 +291,10 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         for (const auto& r : results) records.push_back(localize::ToPoseRecord(r, ses.db));
         eval::EvalReport rep;
         rep.title = kind;
+        rep.top_k = lo.top_k;
+        rep.min_verified_inliers = lo.min_verified_inliers;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
-        rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, ParseInts(*ks), *warmup,
+        rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,
                                                *lat_queries, o->run.progress);
         reports.push_back(rep);
       }

@@ -1,2 +1,3 @@
 rim_add_test(NAME localize_test SRCS localize_test.cc
   LINK rim_localize rim_export rim_mesh rim_render rim_db opencv_core opencv_imgproc opencv_imgcodecs)
+rim_add_test(NAME localize_commands_test SRCS commands_test.cc LINK rim_localize_commands)

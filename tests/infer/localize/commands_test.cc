@@ -1,0 +1,102 @@
+// `rim index`, `rim localize` and `rim eval` through the real CLI: options no selected backend
+// reads, and backends whose weights would silently be random, are refused with an error naming
+// the option, before any data is read (the paths below do not exist).
+#include "infer/localize/commands.h"
+
+#include <gtest/gtest.h>
+
+#include <CLI/CLI.hpp>
+
+#include <string>
+#include <vector>
+
+#include "data/core/check.h"
+
+namespace rim {
+namespace {
+
+// The error message of running `args`, or "" when it ran without one.
+std::string ErrorOf(std::vector<std::string> args) {
+  CLI::App app;
+  GlobalOptions global;
+  AddLocalizeCommands(app, global);
+  std::vector<std::string> rev(args.rbegin(), args.rend());
+  try {
+    app.parse(rev);
+  } catch (const rim::Error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+void ExpectRefused(const std::vector<std::string>& args, const std::string& needle) {
+  std::string all;
+  for (const auto& a : args) all += a + " ";
+  const std::string e = ErrorOf(args);
+  EXPECT_NE(e.find(needle), std::string::npos) << all << "-> '" << e << "'";
+}
+
+const std::vector<std::string> kLocalize = {"localize", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
+                                            "--out", "/nonexistent/out.jsonl"};
+const std::vector<std::string> kEval = {"eval", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
+                                        "--report", "/nonexistent/report"};
+
+std::vector<std::string> With(std::vector<std::string> base, const std::vector<std::string>& more) {
+  base.insert(base.end(), more.begin(), more.end());
+  return base;
+}
+
+TEST(LocalizeCommands, RimWithoutAModelIsRefused) {
+  ExpectRefused(With(kLocalize, {"--backend", "rim"}), "--backend rim needs --rim-model");
+  ExpectRefused({"index", "--db", "/nonexistent/db", "--backend", "rim"}, "--backend rim needs --rim-model");
+  ExpectRefused(With(kEval, {"--compare", "sift,rim"}), "--backend rim needs --rim-model");
+  ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--rim-preset", "tiny"}),
+                "--rim-model and --rim-preset exclude each other");
+}
+
+TEST(LocalizeCommands, SeparateWithoutWeightsIsRefused) {
+  ExpectRefused(With(kLocalize, {"--backend", "separate", "--retriever-model", "tiny"}),
+                "--backend separate needs --detector and --descriptor");
+  ExpectRefused(With(kLocalize, {"--backend", "separate", "--detector", "d.pth"}),
+                "--backend separate needs --detector and --descriptor");
+}
+
+TEST(LocalizeCommands, OptionsOfAnotherBackendAreRefused) {
+  ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--sift-ratio", "0.7"}),
+                "--sift-ratio applies to --backend sift only");
+  ExpectRefused(With(kLocalize, {"--rim-model", "m.pt"}), "--rim-model applies to --backend rim only");
+  ExpectRefused(With(kLocalize, {"--descriptor", "g.pth"}), "--descriptor applies to --backend separate only");
+  ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--retriever", "r.ckpt"}),
+                "--retriever applies to");
+  ExpectRefused(With(kLocalize, {"--ann-ef", "64"}), "--ann-ef applies with --ann only");
+}
+
+TEST(LocalizeCommands, EvalCompareIsChecked) {
+  ExpectRefused(With(kEval, {"--backend", "sift", "--compare", "sift,separate"}),
+                "--backend and --compare exclude each other");
+  ExpectRefused(With(kEval, {"--compare", "sift,orb"}), "unknown backend 'orb'");
+  ExpectRefused(With(kEval, {"--compare", "sift,sift"}), "names sift twice");
+  ExpectRefused(With(kEval, {"--compare", "sift,rim", "--rim-model", "m.pt", "--out", "x.jsonl"}),
+                "--out names one file");
+  ExpectRefused(With(kEval, {"--compare", "sift,rim", "--rim-model", "m.pt", "--index", "i"}),
+                "--index names one index");
+  ExpectRefused(With(kEval, {"--latency-k", "5,x"}), "--latency-k");
+  ExpectRefused(With(kEval, {"--latency-k", "5,0"}), "positive integers");
+}
+
+TEST(LocalizeCommands, DefaultsAreThePapers) {
+  CLI::App app;
+  GlobalOptions global;
+  AddLocalizeCommands(app, global);
+  for (const char* cmd : {"localize", "eval"}) {
+    CLI::App* c = app.get_subcommand(cmd);
+    EXPECT_EQ(c->get_option("--k")->get_default_str(), "5") << cmd;
+    EXPECT_EQ(c->get_option("--min-inliers")->get_default_str(), "0") << cmd;
+  }
+  CLI::App* e = app.get_subcommand("eval");
+  EXPECT_EQ(e->get_option("--warmup")->get_default_str(), "3");
+  EXPECT_EQ(e->get_option("--latency-queries")->get_default_str(), "100");
+}
+
+}  // namespace
+}  // namespace rim
