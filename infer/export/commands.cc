@@ -31,7 +31,19 @@ double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
   return (a - b).abs().max().item<double>();
 }
 
-void RunExport(ExportCommand& c, const GlobalOptions& global) {
+void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cmd) {
+  RIM_CHECK(c.size == 0 || (cmd.count("--height") == 0 && cmd.count("--width") == 0))
+      << "rim export: --size sets both sides; give it or --height/--width, not both";
+  if (c.model.empty() && cmd.count("--preset") == 0) {
+    // Without the one-file model, a missing part would silently be random: ask for it.
+    const std::pair<const char*, const std::string*> parts[] = {
+        {"--retriever", &c.sources.retriever}, {"--student", &c.sources.student}, {"--detector", &c.sources.detector}};
+    for (const auto& [flag, path] : parts) {
+      RIM_CHECK(!path->empty()) << "rim export: give --model, or all of --retriever, --student and --detector (no "
+                               << flag << "); --preset paper|tiny builds the missing parts with random weights "
+                               << "on purpose";
+    }
+  }
   RIM_CHECK(global.device == "cpu")
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
@@ -114,7 +126,7 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_flag("--check,!--no-check", c->check,
                 "reload the archive and compare it with the C++ modules on a random input")
       ->capture_default_str();
-  cmd->callback([c, &global] { RunExport(*c, global); });
+  cmd->callback([c, cmd, &global] { RunExport(*c, global, *cmd); });
 }
 
 }  // namespace rim

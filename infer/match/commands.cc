@@ -5,6 +5,7 @@
 
 #include <memory>
 
+#include "data/core/check.h"
 #include "infer/match/pair_match.h"
 
 namespace rim {
@@ -41,7 +42,9 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   cmd->add_option("--max-draw", o->max_draw, "matches drawn (highest scores; 0: all)")
       ->capture_default_str();
-  cmd->callback([o, size, &global] {
+  cmd->callback([cmd, o, size, &global] {
+    RIM_CHECK(*size == 0 || (cmd->count("--height") == 0 && cmd->count("--width") == 0))
+        << "rim match: --size sets both sides; give it or --height/--width, not both";
     if (*size > 0) o->height = o->width = *size;
     o->device = global.device;
     match::PairMatchResult r = match::MatchImagePair(*o);

@@ -5,6 +5,7 @@
 
 #include <memory>
 
+#include "data/core/check.h"
 #include "infer/nets/encode.h"
 
 namespace rim {
@@ -30,7 +31,9 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   encode->add_flag("--recursive", opts->recursive, "include images in sub-folders");
   encode->add_option("--seed", opts->seed, "seed of the random weights (no --weights)");
-  encode->callback([opts, size_opt, &global] {
+  encode->callback([encode, opts, size_opt, &global] {
+    RIM_CHECK(*size_opt == 0 || (encode->count("--height") == 0 && encode->count("--width") == 0))
+        << "rim encode: --size sets both sides; give it or --height/--width, not both";
     if (*size_opt > 0) opts->height = opts->width = *size_opt;
     opts->device = global.device;
     opts->progress = !global.quiet;
