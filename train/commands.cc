@@ -52,14 +52,30 @@ struct DistillArgs {
 using train::Flag;
 using train::FromJson;
 
+// The JSON keys a command reads: those of every trainer's options, then the stage's own. A key
+// another stage reads (e.g. "margin" in a Stage-1 config) is refused as unknown, and so are
+// "freeze" / "freeze_blocks" for distillation, which trains only the student decoder.
+std::set<std::string> KnownConfigKeys(const train::TrainOptions& o) {
+  std::set<std::string> known = {"lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule",
+                                 "end_factor", "seed", "height", "width", "freeze", "freeze_blocks",
+                                 "cache_tokens", "checkpoint_every", "validate_every", "max_steps", "precision"};
+  if (dynamic_cast<const train::Stage1Options*>(&o)) known.insert({"images_per_place", "lambda_d"});
+  if (dynamic_cast<const train::Stage2Options*>(&o)) known.insert({"margin", "oversample"});
+  if (dynamic_cast<const train::DistillOptions*>(&o)) {
+    known.erase("freeze");
+    known.erase("freeze_blocks");
+    known.insert({"lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight", "cache_half",
+                  "val_batch", "val_stride", "val_agree_px", "val_ransac_px", "select_metric"});
+  }
+  return known;
+}
+
 void ApplyConfig(const std::string& path, train::TrainOptions& o) {
-  static const std::set<std::string> known = {
-      "lr", "weight_decay", "batch", "epochs", "accumulate", "linear_schedule", "end_factor",
-      "seed", "height", "width", "freeze", "freeze_blocks", "cache_tokens", "checkpoint_every",
-      "validate_every", "max_steps", "precision", "images_per_place", "lambda_d", "margin", "oversample",
-      "lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight", "cache_half",
-      "val_batch", "val_stride", "val_agree_px", "val_ransac_px", "select_metric"};
-  train::ApplyJsonConfig(path, known, [&](const nlohmann::json& j) {
+  train::ApplyJsonConfig(path, KnownConfigKeys(o), [&](const nlohmann::json& j) {
+    // The networks here take square inputs (width = height, set by "height" or --size).
+    RIM_CHECK(!j.contains("width") || (j.contains("height") && j.at("width") == j.at("height")))
+        << path << ": \"width\" " << j.at("width").dump()
+        << " differs from \"height\"; inputs are square here: set \"height\" (or --size) alone";
     train::TrainOptionsFromJson(j, o);
     if (auto* s1 = dynamic_cast<train::Stage1Options*>(&o)) {
       FromJson(j, "images_per_place", s1->images_per_place);
@@ -88,7 +104,9 @@ void ApplyConfig(const std::string& path, train::TrainOptions& o) {
 // Flags for the options, applied after the config file: a flag given explicitly wins.
 using Override = train::OptionOverride<train::TrainOptions>;
 
-void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
+// `distill`: --freeze / --freeze-blocks are refused (distillation trains only the student decoder;
+// the retriever, VGG stream and detector stay frozen, Eq. 7 of the paper).
+void AddOptionFlags(CLI::App* c, std::vector<Override>& ov, bool distill = false) {
   using O = train::TrainOptions;
   Flag<double>(c, ov, "--lr", [](O& o) -> double& { return o.lr; }, "AdamW learning rate");
   Flag<double>(c, ov, "--weight-decay", [](O& o) -> double& { return o.weight_decay; }, "AdamW weight decay");
@@ -97,8 +115,22 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov) {
   Flag<int>(c, ov, "--accumulate", [](O& o) -> int& { return o.accumulate; }, "gradient accumulation steps");
   Flag<uint64_t>(c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; }, "seed of the batch order and of dropout");
   Flag<int>(c, ov, "--size", [](O& o) -> int& { return o.height; }, "input side (multiple of 14)");
-  Flag<std::string>(c, ov, "--freeze", [](O& o) -> std::string& { return o.freeze.kind; }, "paper | last_blocks | all");
-  Flag<int>(c, ov, "--freeze-blocks", [](O& o) -> int& { return o.freeze.blocks; }, "trainable last ViT blocks (last_blocks)");
+  if (distill) {
+    for (const char* flag : {"--freeze", "--freeze-blocks"}) {
+      auto value = std::make_shared<std::string>();
+      auto* opt = c->add_option(flag, *value, "refused: distillation trains only the student decoder");
+      ov.push_back([opt, flag](O&) {
+        RIM_CHECK(opt->count() == 0) << "rim train distill: " << flag << " does not apply: distillation trains "
+                                     << "only the student decoder (the retriever, VGG stream and detector stay "
+                                     << "frozen, Eq. 7)";
+      });
+    }
+  } else {
+    Flag<std::string>(c, ov, "--freeze", [](O& o) -> std::string& { return o.freeze.kind; }, "paper | last_blocks | all");
+    Flag<int>(c, ov, "--freeze-blocks", [](O& o) -> int& { return o.freeze.blocks; }, "trainable last ViT blocks (last_blocks)");
+  }
+  Flag<double>(c, ov, "--end-factor", [](O& o) -> double& { return o.end_factor; },
+               "--linear-schedule: the last step's learning rate is lr * end_factor");
   Flag<int>(c, ov, "--checkpoint-every", [](O& o) -> int& { return o.checkpoint_every; }, "steps between checkpoints");
   Flag<int>(c, ov, "--validate-every", [](O& o) -> int& { return o.validate_every; }, "steps between validations (0: end)");
   Flag<int>(c, ov, "--max-steps", [](O& o) -> int& { return o.max_steps; }, "stop after this many steps (0: all)");
@@ -142,6 +174,8 @@ train::ValidationSet MaybeValidation(const TrainArgs& a) {
 }
 
 nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
+  RIM_CHECK(a.weights.empty() || a.model.empty())
+      << "--model " << a.model << " builds a random-init model; it does not apply with the weights " << a.weights;
   nets::VprModel m = a.weights.empty() || fs::path(a.weights).extension() != ".safetensors"
                          ? nets::BuildVprModel(a.weights, a.model, 0)
                          : train::LoadModel(a.weights);
@@ -484,7 +518,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--val-ref-pairs", d->ref_pairs, "reference-reference validation pairs")->capture_default_str();
     c->add_option("--out", a->out, "output folder (last.safetensors, student.safetensors, distill_log.jsonl)")->required();
     c->add_option("--seed-init", d->init_seed, "seed of random initialisations")->capture_default_str();
-    AddOptionFlags(c, *overrides);
+    AddOptionFlags(c, *overrides, /*distill=*/true);
     c->add_flag("--no-cache", a->no_cache, "recompute both ViTs every step (no token caches)");
     c->add_flag("--fp32-cache", d->fp32_cache, "float32 token caches (default float16)");
     c->callback([=, &global] {
@@ -495,6 +529,10 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       RIM_CHECK(!d->teacher.empty() || !d->teacher_preset.empty())
           << "rim train distill: give --teacher (and --teacher-dinov2) or --teacher-config tiny|paper";
       RIM_CHECK(d->teacher.empty() || d->teacher_preset.empty()) << "--teacher and --teacher-config exclude each other";
+      RIM_CHECK(d->teacher_dinov2.empty() || !d->teacher.empty())
+          << "rim train distill: --teacher-dinov2 is the DINOv2 of --teacher; it does not apply with --teacher-config";
+      RIM_CHECK(d->student.empty() || d->student_preset.empty())
+          << "rim train distill: --student starts from a checkpoint; --student-config (a fresh layout) does not apply";
       train::DistillTeacher teacher = d->teacher.empty()
                                           ? train::MakeDistillTeacher(d->teacher_preset, d->init_seed)
                                           : train::LoadDistillTeacher(d->teacher, d->teacher_dinov2);

@@ -61,7 +61,11 @@ void ApplyJsonConfig(const std::string& path, const std::set<std::string>& known
     RIM_FAIL() << path << ": malformed JSON config: " << e.what();
   }
   for (auto it = j.begin(); it != j.end(); ++it) {
-    RIM_CHECK(known.count(it.key())) << path << ": unknown option '" << it.key() << "'";
+    if (known.count(it.key())) continue;
+    std::string keys;
+    for (const auto& k : known) keys += (keys.empty() ? "" : ", ") + k;
+    RIM_FAIL() << path << ": unknown option '" << it.key() << "': this command does not read it (it reads: " << keys
+               << ")";
   }
   try {
     apply(j);

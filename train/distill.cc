@@ -315,6 +315,7 @@ HalfCacheError MeasureHalfError(const Models& m, const std::vector<std::string>&
 nlohmann::json OptionsJson(const DistillOptions& o) {
   return {{"lr", o.lr}, {"weight_decay", o.weight_decay}, {"batch", o.batch}, {"epochs", o.epochs},
           {"accumulate", o.accumulate}, {"seed", o.seed}, {"height", o.height}, {"width", o.width},
+          {"linear_schedule", o.linear_schedule}, {"end_factor", o.end_factor},
           {"lambda_mse", o.loss.lambda_mse}, {"lambda_cos", o.loss.lambda_cos}, {"lambda_sgn", o.loss.lambda_sgn},
           {"hard_fraction", o.loss.hard_fraction}, {"hard_weight", o.loss.hard_weight},
           {"cache_tokens", o.cache_tokens}, {"cache_half", o.cache_half}, {"val_stride", o.val_stride}, {"val_agree_px", o.val_agree_px},
@@ -679,6 +680,13 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   int64_t images = 0;
   double last_loss = 0;
   for (int64_t step = start_step; step < total_steps; ++step) {
+    // Linear decay to lr * end_factor over the whole schedule (max_steps cuts it like a kill, so a
+    // resumed run keeps the learning rates of an uninterrupted one).
+    if (o.linear_schedule) {
+      const double frac = steps_all > 1 ? double(step) / double(steps_all - 1) : 1.0;
+      for (auto& g : opt.param_groups())
+        static_cast<torch::optim::AdamWOptions&>(g.options()).lr(o.lr * (1.0 - (1.0 - o.end_factor) * frac));
+    }
     opt.zero_grad();
     double loss_sum = 0, mse = 0, cs = 0, sg = 0;
     int micro = 0;
@@ -730,8 +738,9 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     char postfix[64];
     std::snprintf(postfix, sizeof(postfix), "loss=%.4f", last_loss);
     bar.Update(1, postfix);
+    const double lr = static_cast<torch::optim::AdamWOptions&>(opt.param_groups().front().options()).lr();
     log.Write({{"stage", "distill"}, {"step", done}, {"loss", last_loss}, {"mse", mse / k}, {"cos", cs / k},
-               {"sgn", sg / k}, {"images_per_s", double(images) / std::max(1e-9, Seconds(t0))}});
+               {"sgn", sg / k}, {"lr", lr}, {"images_per_s", double(images) / std::max(1e-9, Seconds(t0))}});
     if (validate_at.count(done)) {
       validate_and_keep(done);
       StudentTrainMode(student, true);
