@@ -94,7 +94,7 @@ TEST(Distill, OnlyTheDecoderChangesAndGlobalDescriptorsStayBitIdentical) {
   DistillOptions o = TinyOptions("");
   DistillReport r = TrainDistill(s.retriever, s.student, s.teacher, images, {}, o);
   EXPECT_EQ(r.steps, 6);  // 6 images / batch 2 x 2 epochs
-  // Eq. (9): g_after(I) == g_before(I), bit for bit; nothing of the retriever or teacher moved.
+  // Eq. (8): g_after(I) == g_before(I), bit for bit; nothing of the retriever or teacher moved.
   const at::Tensor after = EncodeImages(s.retriever, images, kSize, kSize, 4, nullptr, false);
   EXPECT_TRUE(at::equal(before, after));
   for (const auto& [name, ref, now] :
@@ -272,6 +272,32 @@ TEST(Distill, TeacherAndStudentCheckpointsRoundTrip) {
   // The paper student keeps RimStudent's ~5.6 M decoder.
   nets::RimStudentOptions paper = nets::RimStudentOptionsFromJson(nets::RimStudentOptionsToJson(nets::RimStudentOptions{}));
   EXPECT_EQ(nets::RimStudentOptionsToJson(paper), nets::RimStudentOptionsToJson(nets::RimStudentOptions{}));
+}
+
+// --linear-schedule: the learning rate decays linearly from lr to lr * end_factor over the
+// schedule's steps (the per-step log records it); without it, it stays at lr.
+TEST(Distill, LinearScheduleDecaysTheLearningRate) {
+  const std::string dir = test::MakeTempDir("distill_schedule");
+  auto images = MakeImages(dir, 4);
+  for (bool linear : {true, false}) {
+    Models s = MakeModels();
+    const std::string out = dir + (linear ? "/linear" : "/constant");
+    DistillOptions o = TinyOptions(out);  // 4 images, batch 2, 2 epochs: 4 steps
+    o.linear_schedule = linear;
+    o.end_factor = 0.25;
+    TrainDistill(s.retriever, s.student, s.teacher, images, {}, o);
+    std::ifstream log(out + "/distill_log.jsonl");
+    std::vector<double> lr;
+    for (std::string line; std::getline(log, line);) {
+      const auto j = nlohmann::json::parse(line);
+      if (j.contains("lr")) lr.push_back(j.at("lr").get<double>());
+    }
+    ASSERT_EQ(lr.size(), 4u);
+    for (int i = 0; i < 4; ++i) {
+      const double expected = linear ? o.lr * (1.0 - 0.75 * i / 3.0) : o.lr;
+      EXPECT_NEAR(lr[size_t(i)], expected, 1e-12) << (linear ? "linear" : "constant") << " step " << i;
+    }
+  }
 }
 
 }  // namespace
