@@ -1,4 +1,4 @@
-// Losses of the teacher trained on rendered correspondences (issue 8; the DeDoDe recipe of
+// Losses of the teacher trained on rendered correspondences (the DeDoDe recipe of
 // Edstedt et al., "DeDoDe: Detect, Don't Describe", 3DV 2024, which the RIM paper's Section 3.4
 // teacher follows).
 //

@@ -1,4 +1,4 @@
-// Local-descriptor distillation loss of the RIM student decoder (RIM paper, Section 3.4, Eq. (7)):
+// Local-descriptor distillation loss of the RIM student decoder (RIM paper, Section 3.4, Eq. (9)):
 //
 //   L = 1/(HW) sum_{u,v} w(u,v) [ l_mse ||S~ - T~||_2^2 + l_cos (1 - cos(S~, T~))
 //                                  + l_sgn sum_c ReLU(-S~_c T~_c) ]_{u,v}
@@ -6,7 +6,7 @@
 // on dense maps S = D_S (student) and T = D_T (teacher), (B, C, H, W), made "channel-normalised"
 // by L2-normalising each pixel's C-vector: X~ = X / max(||X||_2, eps) (eps = 1e-8; F.normalize).
 // Per pixel, with s = S~(u,v), t = T~(u,v):
-//   mse(u,v) = sum_c (s_c - t_c)^2   — the squared L2 norm of Eq. (7), summed (not averaged) over
+//   mse(u,v) = sum_c (s_c - t_c)^2   — the squared L2 norm of Eq. (9), summed (not averaged) over
 //                                      channels; for unit vectors it equals 2 (1 - cos)
 //   cos(u,v) = 1 - <s, t> / (||s|| ||t||)   (= 1 - <s, t> for non-zero pixels)
 //   sgn(u,v) = sum_c ReLU(-s_c t_c)  — the channel-wise sign-consistency penalty, summed over
@@ -39,7 +39,7 @@ struct LocalDistillOptions {
 
 // The per-pixel terms and the weight, each (B, H, W) (for tests, logs and diagnostics).
 struct LocalDistillTerms {
-  at::Tensor mse, cos, sgn;  // the three terms of Eq. (7), unweighted
+  at::Tensor mse, cos, sgn;  // the three terms of Eq. (9), unweighted
   at::Tensor pixel_loss;     // l = lambda-weighted sum
   at::Tensor weight;         // w (no gradient), mean 1 per image
   at::Tensor loss;           // scalar: mean over the batch of mean_{u,v}(w * l)
@@ -51,7 +51,7 @@ at::Tensor ChannelNormalize(const at::Tensor& map);
 // The hard-pixel weight w of a per-pixel loss (B, H, W) (detached inside), see above.
 at::Tensor HardPixelWeights(const at::Tensor& pixel_loss, double hard_fraction, double hard_weight);
 
-// Eq. (7) for student and teacher maps of the same shape (B, C, H, W); the teacher is detached.
+// Eq. (9) for student and teacher maps of the same shape (B, C, H, W); the teacher is detached.
 LocalDistillTerms LocalDistillationTerms(const at::Tensor& student, const at::Tensor& teacher,
                                          const LocalDistillOptions& options = {});
 at::Tensor LocalDistillationLoss(const at::Tensor& student, const at::Tensor& teacher,

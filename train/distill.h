@@ -2,7 +2,7 @@
 // decoder psi learns the dense descriptors D_T of a frozen DeDoDe-G teacher (DINOv2-L + VGG19-BN
 // + G decoder) from the frozen, shared DINOv2-B token field of the adapted retriever. Only psi
 // trains; the retriever (backbone + SALAD), the student's VGG stream and the detector stay
-// frozen, so the global descriptor is unchanged by construction (Eq. (9)).
+// frozen, so the global descriptor is unchanged by construction (Eq. (8)).
 //
 // One step on a batch of images x:   (all under NoGrad except the student decoder)
 //   V    = VGG(x)                    teacher and student share one VGG pass when their VGG
@@ -60,7 +60,7 @@ struct DistillOptions : TrainOptions {
     height = width = 518;
     checkpoint_every = 100;
   }
-  losses::LocalDistillOptions loss;  // Eq. (7) weights (1.0, 0.5, 0.1), 20 % hard pixels
+  losses::LocalDistillOptions loss;  // Eq. (9) weights (1.0, 0.5, 0.1), 20 % hard pixels
   bool cache_half = true;            // float16 token caches (float32 otherwise)
   // Validation: every validate_every steps, or at the end of every epoch when 0.
   int val_batch = 4;                 // images per validation forward

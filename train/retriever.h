@@ -52,7 +52,7 @@ struct Place {
 // with a warning; none at all is an error.
 std::vector<Place> LoadPlaces(const std::string& queries_csv, const std::string& positives_dir);
 
-// Places for pretraining from rendered references alone (issue 8: the tiny retriever has no
+// Places for pretraining from rendered references alone (the tiny retriever has no
 // pretrained start, so it first learns places on the references, the SALAD recipe with the
 // backbone trainable): the views of a database grouped by their grid position (ix, iy), every
 // altitude, pitch and yaw rendered there being one place. With `cell_m` > 0, views are grouped

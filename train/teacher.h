@@ -1,4 +1,4 @@
-// Teacher training on rendered correspondences (issue 8; the DeDoDe recipe behind the RIM paper's
+// Teacher training on rendered correspondences (the DeDoDe recipe behind the RIM paper's
 // Section 3.4 teacher): a DeDoDe-G descriptor (VGG stream + frozen DINOv2 + G decoder, any
 // width/depth) and a DeDoDe keypoint detector trained on pairs of rendered views whose dense
 // ground-truth correspondences come from their coordinate maps (data/db/correspondence.h,

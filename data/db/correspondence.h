@@ -1,4 +1,4 @@
-// Ground-truth dense correspondences between two rendered views (issue 8, teacher training on
+// Ground-truth dense correspondences between two rendered views (for teacher training on
 // rendered correspondences; the geometry of Eq. (1)-(2) of the RIM paper).
 //
 // Every view of a reference database (and every simulated query) keeps its camera, its pose

@@ -1,4 +1,4 @@
-// Overlapping view pairs with exact dense correspondences (issue 8: teacher training on rendered
+// Overlapping view pairs with exact dense correspondences (for teacher training on rendered
 // correspondences): the pair sampler behind `rim pairs` and the pairs file the teacher reads.
 //
 // Candidates are all reference-reference pairs of one or more databases and/or every simulated

@@ -1,4 +1,4 @@
-// Retrieval recall as the paper reports it (Section 4.1, Tables 1-4): a query counts as found at
+// Retrieval recall as the paper reports it (Section 4.1; Tables 2-3 and the supplementary XY tables): a query counts as found at
 // K and radius r when one of its Top-K database views lies within r metres of the query's true
 // camera position. Distances are measured in the ENU frame at the area origin, in 3D and in the
 // horizontal plane (XY, ignoring the up axis).

@@ -1,4 +1,4 @@
-// The deployable RIM graph (Section 3.5 / issue 7): one frozen TorchScript archive, traced from our
+// The deployable RIM graph (Section 3.4, Eq. 4 of the RIM paper): one frozen TorchScript archive, traced from our
 // C++ RimModel at a fixed input size, that maps an image batch to the global descriptor, the dense
 // descriptor map (optional), the keypoints, their scores and the descriptors at the keypoints.
 //

@@ -225,7 +225,7 @@ RimOutput RimModelImpl::forward(const at::Tensor& images, int64_t num_keypoints,
       << "RIM model input must be (B, 3, H, W) with H, W multiples of 14, got " << images.sizes();
   RIM_CHECK(num_keypoints >= 0) << "num_keypoints must be >= 0, got " << num_keypoints;
   RimOutput out;
-  // F_B(I): the one backbone pass; both heads read the same tensors (Eq. 1).
+  // F_B(I): the one backbone pass; both heads read the same tensors (Eq. 4).
   const BackboneOutput tokens = retriever_->backbone()->forward(images);
   out.global = retriever_->aggregator()->forward(tokens.features, tokens.token);
   out.dense = student_->forward(images, tokens.features);

@@ -1,5 +1,5 @@
-// The RIM inference model (Section 3.4 of the RIM paper, Eq. (1) "shared single-image computation
-// graph"): one DINOv2-B backbone forward gives the token field F_B(I), which the SALAD head A_phi
+// The RIM inference model (Section 3.4 of the RIM paper, Eq. (4), the shared single-image
+// computation graph): one DINOv2-B backbone forward gives the token field F_B(I), which the SALAD head A_phi
 // aggregates into the global descriptor g(I) and the student decoder Psi_psi turns, together with
 // the VGG19 detail stream V_omega, into the dense local-descriptor map D(I); the frozen DeDoDe
 // L-upright detector H_eta gives the keypoints K(I), and d(I) = S(D(I), K(I)) samples D at K.

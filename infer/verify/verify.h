@@ -6,7 +6,8 @@
 //
 // Pose: the Top-1 candidate's inlier matches are lifted through its coordinate map to 3D points
 // (ECEF, given relative to the area origin in double so no absolute-ECEF float ever appears) and
-// the camera pose is solved by RANSAC-PnP, then refined by Levenberg-Marquardt on the inliers.
+// the camera pose is solved by RANSAC-PnP (Eq. 12), then refined by Levenberg-Marquardt on the
+// inliers.
 //
 // Image coordinates follow data/geo/camera.h: continuous, pixel centres at (i + 0.5).
 // Both functions report failure in the result (ok = false with a reason) instead of throwing for

@@ -25,7 +25,7 @@ const std::map<std::string, ComputeFn>& Registry() { return MutableRegistry(); }
 
 namespace {
 
-// Components a later issue implements: skipped (with a message) until registered.
+// Components not implemented here yet: skipped (with a message) until registered.
 const std::set<std::string> kLaterComponents = {
     "dedode_vgg_encoder",   "dedode_detector",       "dedode_descriptor",
     "dual_softmax_matcher", "multi_similarity_loss", "triplet_margin_loss"};
@@ -59,7 +59,7 @@ void RunCase(const std::string& name) {
     if (kLaterComponents.count(component)) {
       std::printf("parity %s skipped (component %s not implemented yet)\n", name.c_str(),
                   component.c_str());
-      GTEST_SKIP() << "component " << component << " is implemented by a later issue";
+      GTEST_SKIP() << "component " << component << " is not implemented yet";
     }
     FAIL() << "case " << name << ": no implementation registered for component " << component;
   }
