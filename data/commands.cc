@@ -34,7 +34,10 @@ struct MeshArgs {
   uint64_t world_seed = 0;  // 0: the preset's seed
   double world_texel = 0.25;
 
+  const CLI::App* app = nullptr;  // the command, to tell given flags from defaults
+
   void Add(CLI::App* c, int default_variant = 0) {
+    app = c;
     world_variant = default_variant;
     c->add_option("--mesh", mesh, "mesh file (OBJ/PLY/glTF/GLB) or synthetic:<train|urban|park>")->capture_default_str();
     c->add_option("--georef", georef, "georeference JSON (default: <mesh stem>.georef.json beside the mesh)");
@@ -52,7 +55,19 @@ struct MeshArgs {
     if (world_seed) o.seed = world_seed;
     return o;
   }
+  // The flags of the other kind of mesh are refused rather than ignored.
+  void CheckFlags() const {
+    if (!app) return;
+    if (synthetic()) {
+      RIM_CHECK(app->count("--georef") == 0) << "--georef applies to a mesh file, not to " << mesh
+                                             << " (the synthetic world has its own origin)";
+      return;
+    }
+    for (const char* f : {"--world-size", "--world-variant", "--world-seed", "--world-texel"})
+      RIM_CHECK(app->count(f) == 0) << f << " applies to --mesh synthetic:<area>, not to the mesh file " << mesh;
+  }
   Mesh Load() const {
+    CheckFlags();
     if (synthetic()) return MakeSyntheticWorld(World());
     Georeference g;
     if (!georef.empty()) g = Georeference::FromJsonFile(georef);
@@ -68,13 +83,17 @@ struct MeshArgs {
 struct CameraArgs {
   int width = 720, height = 480;
   double hfov = 60, focal = 0;
+  const CLI::App* app = nullptr;
   void Add(CLI::App* c) {
+    app = c;
     c->add_option("--width", width, "image width")->capture_default_str();
     c->add_option("--height", height, "image height")->capture_default_str();
     c->add_option("--hfov", hfov, "horizontal field of view (degrees)")->capture_default_str();
     c->add_option("--focal", focal, "focal length in pixels (overrides --hfov)");
   }
   PinholeCamera Camera() const {
+    RIM_CHECK(!app || app->count("--focal") == 0 || app->count("--hfov") == 0)
+        << "--focal and --hfov both set the focal length; give one";
     return focal > 0 ? PinholeCamera::FromFocal(width, height, focal) : PinholeCamera::FromHorizontalFov(width, height, hfov);
   }
 };
@@ -326,6 +345,15 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--alt-offset", *alt_offset, "added to DJI altitudes (m)");
     cam->Add(c);
     c->callback([=] {
+      RIM_CHECK(crossloc->empty() || dji->empty()) << "rim import-queries: --crossloc and --dji exclude each other";
+      if (!crossloc->empty()) {
+        for (const char* f : {"--out", "--alt-offset", "--width", "--height", "--hfov", "--focal"})
+          RIM_CHECK(c->count(f) == 0) << "rim import-queries: " << f << " applies to --dji only (CrossLoc brings "
+                                      << "its intrinsics and writes <dir>/queries.csv)";
+      } else {
+        for (const char* f : {"--split", "--origin"})
+          RIM_CHECK(c->count(f) == 0) << "rim import-queries: " << f << " applies to --crossloc only";
+      }
       if (!crossloc->empty()) {
         const auto o = ParseList(*origin, "--origin");
         RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";

@@ -1,0 +1,51 @@
+// The data commands through the real CLI: flags of the other kind of input are refused, not ignored.
+#include "data/commands.h"
+
+#include <gtest/gtest.h>
+
+#include <CLI/CLI.hpp>
+
+#include <string>
+#include <vector>
+
+#include "data/core/check.h"
+
+namespace rim {
+namespace {
+
+std::string ErrorOf(std::vector<std::string> args) {
+  CLI::App app;
+  GlobalOptions global;
+  global.quiet = true;
+  AddDataCommands(app, global);
+  std::vector<std::string> rev(args.rbegin(), args.rend());
+  try {
+    app.parse(rev);
+  } catch (const rim::Error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+TEST(DataCommands, ImportQueriesRefusesTheOtherFormatsFlags) {
+  std::string e = ErrorOf({"import-queries", "--crossloc", "/nonexistent/c", "--out", "q.csv"});
+  EXPECT_NE(e.find("--out applies to --dji only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--crossloc", "/nonexistent/c", "--hfov", "70"});
+  EXPECT_NE(e.find("--hfov applies to --dji only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--origin", "1,2,3"});
+  EXPECT_NE(e.find("--origin applies to --crossloc only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--crossloc", "/nonexistent/c"});
+  EXPECT_NE(e.find("exclude each other"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--focal", "500", "--hfov", "60"});
+  EXPECT_NE(e.find("--focal and --hfov"), std::string::npos) << e;
+}
+
+TEST(DataCommands, MeshFlagsOfTheOtherKindAreRefused) {
+  std::string e = ErrorOf({"render", "--mesh", "synthetic:urban", "--georef", "g.json", "--out", "/nonexistent/db"});
+  EXPECT_NE(e.find("--georef applies to a mesh file"), std::string::npos) << e;
+  e = ErrorOf({"render", "--mesh", "/nonexistent/area.glb", "--world-size", "300", "--out", "/nonexistent/db"});
+  EXPECT_NE(e.find("--world-size applies to --mesh synthetic"), std::string::npos) << e;
+}
+
+}  // namespace
+}  // namespace rim
