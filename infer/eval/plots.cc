@@ -37,10 +37,14 @@ std::string Lighter(const std::string& hex, double white) {
   return buf;
 }
 
-// A gnuplot string literal.
+// A gnuplot string literal (double quotes: a line break becomes \\n).
 std::string Quote(const std::string& s) {
   std::string out = "\"";
   for (char c : s) {
+    if (c == '\n') {
+      out += "\\n";  // gnuplot turns it back into a line break
+      continue;
+    }
     if (c == '"' || c == '\\') out += '\\';
     out += c;
   }
@@ -70,7 +74,7 @@ std::string Radius(double r) { return Fmt(r, "%g") + " m"; }
 std::string Header(const std::string& png, int width, int height) {
   std::ostringstream s;
   s << "# Written by rim eval (infer/eval/plots.cc); run: gnuplot <this file>\n"
-    << "set terminal pngcairo size " << width << "," << height << " enhanced font \"DejaVu Sans,11\" notransparent\n"
+    << "set terminal pngcairo size " << width << "," << height << " noenhanced font \"DejaVu Sans,11\" notransparent\n"
     << "set output " << Quote(png) << "\n"
     << "set encoding utf8\n"
     << "set style fill solid 1.0 border -1\n"
@@ -110,7 +114,7 @@ std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std
   const int cols = int(std::min<size_t>(2, ro.radii_m.size()));
   const int rows = int((panels + cols - 1) / cols);
   std::ostringstream s;
-  s << Header(png, 560 * cols + 220, 380 * rows + 70);
+  s << Header(png, 620 * cols, 380 * rows + 110);
   // One datablock per panel: x, value, colour, label.
   const double width = 0.8 / bars;
   int panel = 0;
@@ -133,23 +137,26 @@ std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std
       s << "EOD\n";
     }
   }
+  // The panels leave the top 14 % of the canvas to the title and the one legend.
   s << "set multiplot layout " << rows << "," << cols << " title "
     << Quote("Recall@K (%): retrieval order (light) vs after re-ranking (dark)"
              + (reports.front().top_k > 0 ? ", Top-K = " + std::to_string(reports.front().top_k) + " re-ranked" : ""))
-    << " font \",14\"\n";
-  s << "set yrange [0:112]\nset ytics 0,20,100\nset ylabel \"recall (%)\"\n";
+    << " font \",14\" margins 0.07,0.98,0.06,0.86 spacing 0.07,0.1\n";
+  s << "set yrange [0:118]\nset ytics 0,20,100\nset ylabel \"recall (%)\"\n";
   s << "set xrange [-0.5:" << Fmt(ro.ks.size() - 0.5) << "]\nset xtics (";
   for (size_t c = 0; c < ro.ks.size(); ++c) s << (c ? ", " : "") << Quote("R@" + std::to_string(ro.ks[c])) << " " << c;
   s << ")\nset boxwidth " << Fmt(width * 0.92) << " absolute\n";
-  s << "set key outside right top vertical Left reverse samplen 1.5 width 1\n";
-  const std::string label_font = bars > 4 ? "\",8\" rotate by 90 left offset 0,0.3" : "\",9\" center offset 0,0.6";
+  s << "set key at screen 0.5,0.925 center center horizontal Left reverse samplen 1.5 width 2\n";
+  // One label per bar, vertical above it, so that neighbours never overlap.
+  const std::string label_font = "\",8\" rotate by 90 left offset 0,0.25";
   panel = 0;
   for (bool xy : {true, false}) {
     for (double r : ro.radii_m) {
+      if (panel == 1) s << "unset key\n";  // the legend once, at the top
       s << "set title " << Quote(std::string(xy ? "XY" : "3D") + " distance, radius " + Radius(r)) << "\n";
       s << "plot $panel" << panel << " using 1:2:3 with boxes lc rgb variable notitle, \\\n"
         << "     $panel" << panel << " using 1:2:4 with labels font " << label_font << " notitle";
-      // The legend, once per panel (gnuplot keys are per plot): pipeline x order.
+      // The legend entries (shown by the first panel only), in the bars' order.
       for (size_t p = 0; p < reports.size(); ++p) {
         const std::string colour = PipelineColour(reports[p].title, p);
         s << ", \\\n     NaN with boxes lc rgb " << Quote(Lighter(colour, 0.55)) << " title "
@@ -181,18 +188,17 @@ std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const st
   const size_t n = reports.size();
   const double width = std::min(0.8 / n, 0.3);
   std::ostringstream s;
-  s << Header(png, std::max<int>(900, int(ks.size() * n) * 110 + 360), 560);
-  // Segments: x, y, xlow, xhigh, ylow, yhigh, colour. Paper protocol marks: x, y.
-  std::ostringstream seg, mark, tics;
+  s << Header(png, std::max<int>(1000, int(ks.size() * n) * 120 + 200), 640);
+  // Segments: x, y, xlow, xhigh, ylow, yhigh, colour. Marks: x, paper figure. Labels: x, top, text.
+  std::ostringstream seg, mark, text, tics;
   double top = 0;
   for (size_t c = 0; c < ks.size(); ++c) {
     for (size_t p = 0; p < n; ++p) {
       const double x = double(c) - 0.4 + (0.8 / n) * (double(p) + 0.5);
-      tics << (tics.tellp() > 0 ? ", " : "") << Quote(reports[p].title + "\\nK = " + std::to_string(ks[c])) << " "
-           << Fmt(x);
+      tics << (tics.tellp() > 0 ? ", " : "") << Quote(reports[p].title) << " " << Fmt(x);
       const LatencySummary* l = nullptr;
-      for (const auto& x : reports[p].latency)
-        if (x.k == ks[c]) l = &x;
+      for (const auto& run : reports[p].latency)
+        if (run.k == ks[c]) l = &run;
       if (!l) continue;
       const StageLatency& m = l->median;
       const double v[] = {m.preprocess, std::max(0.0, m.encode - m.preprocess), m.retrieval, m.matching,
@@ -205,23 +211,36 @@ std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const st
         y += v[st];
       }
       top = std::max(top, y);
+      std::string label = Fmt(y, y >= 100 ? "%.0f" : "%.1f");
       if (std::isfinite(l->paper_mean)) {
-        mark << Fmt(x) << " " << Fmt(l->paper_mean) << " " << Quote(Fmt(l->paper_mean, "%.0f")) << "\n";
+        mark << Fmt(x) << " " << Fmt(l->paper_mean) << "\n";
         top = std::max(top, l->paper_mean);
+        label += "\npaper " + Fmt(l->paper_mean, l->paper_mean >= 100 ? "%.0f" : "%.1f");
       }
+      text << Fmt(x) << " " << Fmt(std::max(y, std::isfinite(l->paper_mean) ? l->paper_mean : 0.0)) << " "
+           << Quote(label) << "\n";
     }
   }
-  s << "$segments << EOD\n" << seg.str() << "EOD\n$paper << EOD\n" << mark.str() << "EOD\n";
-  s << "set title " << Quote("Per-query latency per pipeline and K: stage medians stacked (ms)") << " font \",14\"\n"
-    << "set ylabel \"milliseconds\"\nset yrange [0:" << Fmt(top > 0 ? top * 1.15 : 1) << "]\n"
+  s << "$segments << EOD\n" << seg.str() << "EOD\n$paper << EOD\n" << mark.str() << "EOD\n$totals << EOD\n"
+    << text.str() << "EOD\n";
+  s << "set label 100 " << Quote("Per-query latency (ms): stage medians stacked per pipeline and K")
+    << " at screen 0.5,0.965 center font \",14\"\n"
+    << "set label 101 " << Quote("paper protocol: the mean of encoding without resize + search + matching + USAC-MAGSAC, no PnP; "
+                 "above each bar: stacked total and paper figure")
+    << " at screen 0.5,0.925 center font \",10\"\n"
+    << "set ylabel \"milliseconds\"\nset yrange [0:" << Fmt(top > 0 ? top * 1.22 : 1) << "]\n"
     << "set xrange [-0.5:" << Fmt(ks.size() - 0.5) << "]\nset xtics (" << tics.str() << ")\n"
-    << "set key outside right top vertical Left reverse samplen 1.5\n";
+    << "set bmargin 6\nset tmargin 8\n"
+    << "set key at screen 0.5,0.855 center center horizontal maxcols 4 Left reverse samplen 1.5 width 1\n";
+  for (size_t c = 0; c < ks.size(); ++c)
+    s << "set label " << c + 1 << " " << Quote("K = " + std::to_string(ks[c])) << " at first " << c
+      << ", graph -0.11 center font \",12\"\n";
   s << "plot $segments using 1:2:3:4:5:6:7 with boxxyerror lc rgb variable notitle";
-  for (int st = 5; st >= 0; --st)
+  for (int st = 0; st < 6; ++st)
     s << ", \\\n     NaN with boxes lc rgb " << Quote(stages[st].colour) << " title " << Quote(stages[st].name);
-  s << ", \\\n     $paper using 1:2 with points pt 9 ps 1.8 lc rgb \"black\" title "
-    << Quote("paper protocol (mean): encoding without resize + search + matching + USAC, no PnP")
-    << ", \\\n     $paper using 1:2:3 with labels offset 0,1.1 font \",9\" notitle\n";
+  s << ", \\\n     $paper using 1:2 with points pt 9 ps 1.6 lc rgb \"black\" title "
+    << Quote("paper protocol (mean)")
+    << ", \\\n     $totals using 1:2:3 with labels offset 0,1.6 font \",9\" notitle\n";
   return s.str();
 }
 
@@ -230,16 +249,25 @@ std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const s
   std::ostringstream s;
   s << Header(png, 1300, 520);
   double lo = 1e9, hi = 0;
+  for (const auto& r : reports)
+    for (const auto* e : {&r.metrics.errors_3d_m, &r.metrics.errors_xy_m, &r.metrics.errors_rotation_deg})
+      for (double v : *e) {
+        if (!std::isfinite(v)) continue;
+        lo = std::min(lo, std::max(v, 1e-3));
+        hi = std::max(hi, v);
+      }
+  const double x0 = std::pow(10.0, std::floor(std::log10(std::max(1e-3, std::min(lo, 0.1)))));
+  const double x1 = std::pow(10.0, std::ceil(std::log10(std::max(hi, 100.0))));
+  // A step curve from 0 % at the axis start, up by 1/queries at each error, flat to the axis end.
   auto block = [&](const std::string& name, std::vector<double> e, int queries) {
     std::sort(e.begin(), e.end());
-    s << "$" << name << " << EOD\n";
+    s << "$" << name << " << EOD\n" << Fmt(x0) << " 0\n";
+    double y = 0;
     for (size_t i = 0; i < e.size(); ++i) {
-      const double x = std::max(e[i], 1e-3);
-      lo = std::min(lo, x);
-      hi = std::max(hi, x);
-      s << Fmt(x) << " " << Fmt(100.0 * double(i + 1) / std::max(1, queries)) << "\n";
+      y = 100.0 * double(i + 1) / std::max(1, queries);
+      s << Fmt(std::max(e[i], x0)) << " " << Fmt(y) << "\n";
     }
-    s << "EOD\n";
+    s << Fmt(x1) << " " << Fmt(y) << "\nEOD\n";
     return !e.empty();
   };
   std::vector<std::array<bool, 3>> has(reports.size());
@@ -249,11 +277,9 @@ std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const s
     has[p][1] = block("txy" + std::to_string(p), m.errors_xy_m, m.queries);
     has[p][2] = block("rot" + std::to_string(p), m.errors_rotation_deg, m.queries);
   }
-  const double x0 = std::pow(10.0, std::floor(std::log10(std::max(1e-3, std::min(lo, 0.1)))));
-  const double x1 = std::pow(10.0, std::ceil(std::log10(std::max(hi, 100.0))));
   s << "set multiplot layout 1,2 title " << Quote("Pose error CDF over all queries (failures never reach 100 %)")
     << " font \",14\"\n"
-    << "set logscale x\nset xrange [" << Fmt(x0) << ":" << Fmt(x1) << "]\nset format x \"10^{%L}\"\n"
+    << "set logscale x\nset xrange [" << Fmt(x0) << ":" << Fmt(x1) << "]\nset format x \"%g\"\n"
     << "set yrange [0:100]\nset ylabel \"queries within the error (%)\"\nset grid xtics ytics lc rgb \"#dddddd\"\n"
     << "set key left top Left reverse samplen 2.5\n";
   for (int panel = 0; panel < 2; ++panel) {

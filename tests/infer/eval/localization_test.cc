@@ -199,8 +199,9 @@ TEST(Report, FigureScriptsLabelEveryBarOnce) {
   EXPECT_GE(rows, 1u);
   const std::string latency = LatencyFigureScript(reports, "/tmp/l.png");
   EXPECT_NE(latency.find("boxxyerror"), std::string::npos);
-  EXPECT_NE(latency.find("paper protocol (mean)"), std::string::npos);
-  EXPECT_NE(latency.find("\"rim\\nK = 20\""), std::string::npos) << latency;
+  EXPECT_NE(latency.find("\"paper protocol (mean)\""), std::string::npos);
+  EXPECT_NE(latency.find("\"K = 20\" at first 2"), std::string::npos) << latency;
+  EXPECT_NE(latency.find("\"64.0\\npaper 60.5\""), std::string::npos) << latency;  // total and paper, K = 20
   const std::string cdf = ErrorCdfFigureScript(reports, "/tmp/c.png");
   EXPECT_NE(cdf.find("set logscale x"), std::string::npos);
   EXPECT_NE(cdf.find("\"sift XY\""), std::string::npos);
