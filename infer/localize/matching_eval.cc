@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <limits>
 #include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
 #include <sstream>
 
 #include "data/core/check.h"
@@ -321,22 +322,29 @@ void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics, const std:
   }
   WriteFileAtomic(dir + "/report.json", j.dump(2) + "\n");
   WriteFileAtomic(dir + "/report.md", MatchingMarkdown(metrics, o));
-  std::vector<eval::Series> series;
-  for (const auto& m : metrics) {
-    eval::Series s;
-    s.label = m.backend;
-    for (double t : o.pixel_thresholds) {
-      s.x.push_back(t);
-      s.y.push_back(100 * m.precision.at(t));
-    }
-    series.push_back(s);
+  // Precision vs threshold, one line per backend (gnuplot; the script is kept beside the PNG).
+  std::ostringstream gp;
+  gp << "set terminal pngcairo size 900,560 font 'sans,11'\nset output '" << dir << "/precision.png'\n"
+     << "set title 'Matching precision vs correctness threshold (ground-truth pairs)'\n"
+     << "set xlabel 'threshold (px)'\nset ylabel 'precision (%)'\nset yrange [0:100]\nset grid\n"
+     << "set key top left\nset xtics (";
+  for (size_t i = 0; i < o.pixel_thresholds.size(); ++i) gp << (i ? ", " : "") << o.pixel_thresholds[i];
+  gp << ")\nplot ";
+  for (size_t k = 0; k < metrics.size(); ++k) {
+    gp << (k ? ", " : "") << "'-' using 1:2 with linespoints lw 2 pt 7 title '" << metrics[k].backend << "'";
   }
-  eval::ChartOptions c;
-  c.title = "Matching precision vs threshold (ground-truth pairs)";
-  c.x_label = "threshold (px)";
-  c.y_label = "precision (%)";
-  c.y_max = 100;
-  eval::DrawLineChart(dir + "/precision.png", series, c);
+  gp << "\n";
+  for (const auto& m : metrics) {
+    for (double t : o.pixel_thresholds) gp << t << " " << 100 * m.precision.at(t) << "\n";
+    gp << "e\n";
+  }
+  std::filesystem::create_directories(dir + "/figures");
+  WriteFileAtomic(dir + "/figures/precision.gp", gp.str());
+  if (eval::GnuplotAvailable()) {
+    eval::RunGnuplot(dir + "/figures/precision.gp");
+  } else {
+    spdlog::warn("gnuplot is missing (Debian package gnuplot-nox): {}/precision.png not drawn", dir);
+  }
   for (size_t k = 0; k < examples.size() && k < metrics.size(); ++k) {
     if (!examples[k].image_a.empty()) DrawMatches(examples[k], metrics[k].backend, dir + "/matches_" + metrics[k].backend + ".png");
   }

@@ -15,6 +15,7 @@
 #include "data/mesh/world.h"
 #include "data/render/renderer.h"
 #include "data/render/sampler.h"
+#include "infer/eval/plots.h"
 #include "infer/localize/matching_eval.h"
 #include "tests/test_util.h"
 
@@ -133,7 +134,8 @@ TEST(MatchingEval, SiftOnARenderedPairAndScrambledMatches) {
   const std::string report = test::MakeTempDir("matching-eval-report");
   WriteMatchingReport({m, s}, {example, {}}, e, report);
   EXPECT_TRUE(std::filesystem::exists(report + "/report.json"));
-  EXPECT_TRUE(std::filesystem::exists(report + "/precision.png"));
+  EXPECT_TRUE(std::filesystem::exists(report + "/figures/precision.gp"));
+  if (eval::GnuplotAvailable()) EXPECT_TRUE(std::filesystem::exists(report + "/precision.png"));
   EXPECT_TRUE(std::filesystem::exists(report + "/matches_sift.png"));
 }
 

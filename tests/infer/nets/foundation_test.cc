@@ -7,6 +7,7 @@
 
 #include <filesystem>
 
+#include "data/core/check.h"
 #include "infer/nets/foundation.h"
 #include "infer/weights/safetensors.h"
 #include "tests/test_util.h"
