@@ -140,24 +140,30 @@ const json* Pipeline(const json& report, const std::string& name) {
   return nullptr;
 }
 
-void CheckOutputs(const fs::path& run) {
-  const char* steps[] = {"render", "test_db", "flight", "test_flight", "positives", "pretrain", "stage1",
-                         "mine", "stage2", "pairs", "test_pairs", "teacher", "distill", "export", "index",
-                         "index_sift", "eval"};
+// `scratch`: the run pretrained its own retriever (RIM_DEMO_START=scratch); otherwise it started from
+// the foundation weights and has no pretrain step.
+void CheckOutputs(const fs::path& run, bool scratch) {
+  std::vector<std::string> steps = {"render", "test_db", "flight", "test_flight", "positives", "stage1",
+                                    "mine", "stage2", "pairs", "test_pairs", "teacher", "distill", "export", "index",
+                                    "index_separate", "index_sift", "matching", "eval"};
+  if (scratch) steps.push_back("pretrain");
   std::string missing;
-  for (const char* s : steps) {
-    if (!fs::exists(run / (std::string(".done.") + s))) missing += std::string(" ") + s;
+  for (const auto& s : steps) {
+    if (!fs::exists(run / (".done." + s))) missing += " " + s;
   }
   Report(missing.empty(), "every step finished (.done marks)" + (missing.empty() ? "" : ": missing" + missing));
 
-  const char* files[] = {"db/views.csv", "test_db/views.csv", "train_queries/queries.csv",
-                         "test_queries/queries.csv", "positives/views.csv", "pretrain/pretrain.safetensors",
-                         "stage1/stage1.safetensors", "stage2/stage2.safetensors", "teacher/descriptor.safetensors",
-                         "teacher/detector.safetensors", "teacher/teacher_log.jsonl", "distill/student.safetensors",
-                         "distill/distill_log.jsonl", "model/rim.pt", "model/rim_model.safetensors",
-                         "report/report.json", "report/report.md"};
-  for (const char* f : files) Report(NonEmptyFile(run / f), std::string("output ") + f);
-  for (const char* d : {"test_db/index-rim", "test_db/index-sift"}) {
+  std::vector<std::string> files = {"db/views.csv", "test_db/views.csv", "train_queries/queries.csv",
+                                    "test_queries/queries.csv", "positives/views.csv",
+                                    "stage1/stage1.safetensors", "stage2/stage2.safetensors",
+                                    "teacher/descriptor.safetensors", "teacher/detector.safetensors",
+                                    "teacher/teacher_log.jsonl", "distill/student.safetensors",
+                                    "distill/distill_log.jsonl", "model/rim.pt", "model/rim_model.safetensors",
+                                    "matching/report.json", "matching/report.md", "report/report.json",
+                                    "report/report.md"};
+  if (scratch) files.push_back("pretrain/pretrain.safetensors");
+  for (const auto& f : files) Report(NonEmptyFile(run / f), "output " + f);
+  for (const char* d : {"test_db/index-rim", "test_db/index-separate", "test_db/index-sift"}) {
     Report(NonEmptyDir(run / d), std::string("index ") + d);
   }
 
@@ -174,6 +180,7 @@ void CheckOutputs(const fs::path& run) {
     Report(rows > 0, std::string("ground-truth pairs ") + f + ": " + std::to_string(rows) + " rows");
   }
   for (const char* s : {"pretrain", "stage2"}) {
+    if (!scratch && std::string(s) == "pretrain") continue;
     const auto rec = Recalls(ReadJsonl(run / s / (std::string(s) + "_log.jsonl")));
     Report(rec.size() >= 2, std::string(s) + " log: " + std::to_string(rec.size()) + " validation recall entries" +
                                 (rec.empty() ? "" : ", last " + XyList(rec.back().second)));
@@ -253,7 +260,8 @@ int main(int argc, char** argv) {
   std::string name;
   std::getline(profile, name);
   std::cout << "pipeline_check " << run.string() << " (profile " << (name.empty() ? "?" : name) << ")\n";
-  CheckOutputs(run);
+  const bool scratch = name.find("scratch") != std::string::npos;
+  CheckOutputs(run, scratch);
   CheckStage1(run);
   CheckReport(run);
   std::cout << (failures ? "pipeline_check: " + std::to_string(failures) + " check(s) failed\n"
