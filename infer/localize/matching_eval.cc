@@ -249,7 +249,7 @@ std::string Key(double v) {
 void DrawMatches(const PairMatches& e, const std::string& title, const std::string& path) {
   cv::Mat a = cv::imread(e.image_a, cv::IMREAD_COLOR), b = cv::imread(e.image_b, cv::IMREAD_COLOR);
   RIM_CHECK(!a.empty() && !b.empty()) << "cannot read " << e.image_a << " or " << e.image_b;
-  const int scale = std::max(1, 640 / std::max(1, a.cols + b.cols));
+  const int scale = std::max(1, 1000 / std::max(1, a.cols + b.cols));  // small images drawn larger
   cv::resize(a, a, {}, scale, scale, cv::INTER_NEAREST);
   cv::resize(b, b, {}, scale, scale, cv::INTER_NEAREST);
   const int header = 28;
