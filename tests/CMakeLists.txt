@@ -12,7 +12,7 @@ if(TARGET rim_infer_core)
 endif()
 
 # tests/<top>/CMakeLists.txt for each top-level source folder; each adds its own sub-folders.
-foreach(folder core data infer losses mining train apps)
+foreach(folder core data infer losses mining train apps robustness)
   if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${folder}/CMakeLists.txt")
     add_subdirectory(${folder})
   endif()

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <fstream>
 #include <limits>
 
 #include "data/core/check.h"
@@ -16,6 +17,9 @@ namespace {
 constexpr char kMagic[8] = {'R', 'I', 'M', 'C', 'M', 'A', 'P', '1'};
 constexpr uint32_t kMaxQ = (1u << 24) - 1;
 constexpr size_t kHeaderBytes = 8 + 2 * 4 + 4 * 8 + 7 * 8 + 3 * 8 + 2 * 8 + 8 + 8;
+constexpr uint32_t kMaxSide = 16384;      // pixels per side a header may announce
+constexpr double kMaxDepthStep = 1.0;     // metres; rendering uses 1 mm (coarsened only for huge ranges)
+constexpr uint64_t kMaxDeflateRatio = 1032;
 
 template <typename T>
 void Put(std::string* s, T v) {
@@ -139,13 +143,19 @@ std::string CoordinateMap::Encode() const {
 
 void CoordinateMap::Write(const std::string& path) const { WriteFileAtomic(path, Encode()); }
 
-CoordinateMap CoordinateMap::Parse(const std::string& s, const std::string& path, bool header_only) {
+CoordinateMap CoordinateMap::Parse(const std::string& s, uint64_t file_size, const std::string& path,
+                                   bool header_only) {
   RIM_CHECK(s.size() >= kHeaderBytes && std::memcmp(s.data(), kMagic, 8) == 0)
       << "'" << path << "' is not a RIM coordinate map (bad magic or truncated header)";
   size_t pos = 8;
   CoordinateMap m;
-  m.camera_.width = static_cast<int>(Get<uint32_t>(s, &pos));
-  m.camera_.height = static_cast<int>(Get<uint32_t>(s, &pos));
+  // Every header value is range-checked before anything is allocated from it.
+  const uint32_t width = Get<uint32_t>(s, &pos), height = Get<uint32_t>(s, &pos);
+  RIM_CHECK(width >= 1 && width <= kMaxSide && height >= 1 && height <= kMaxSide)
+      << "'" << path << "': header size " << width << "x" << height << " is out of range (1.." << kMaxSide
+      << " pixels per side)";
+  m.camera_.width = static_cast<int>(width);
+  m.camera_.height = static_cast<int>(height);
   m.camera_.fx = Get<double>(s, &pos);
   m.camera_.fy = Get<double>(s, &pos);
   m.camera_.cx = Get<double>(s, &pos);
@@ -153,7 +163,6 @@ CoordinateMap CoordinateMap::Parse(const std::string& s, const std::string& path
   double qv[4], t[3];
   for (double& v : qv) v = Get<double>(s, &pos);
   for (double& v : t) v = Get<double>(s, &pos);
-  m.ecef_from_cam_ = Rigid3d(Eigen::Quaterniond(qv[0], qv[1], qv[2], qv[3]), Eigen::Vector3d(t[0], t[1], t[2]));
   for (int k = 0; k < 3; ++k) m.origin_ecef_[k] = Get<double>(s, &pos);
   m.depth_min_ = Get<double>(s, &pos);
   m.depth_step_ = Get<double>(s, &pos);
@@ -164,9 +173,31 @@ CoordinateMap CoordinateMap::Parse(const std::string& s, const std::string& path
   } catch (const Error& e) {
     RIM_FAIL() << "'" << path << "': bad camera in header: " << e.what();
   }
-  RIM_CHECK(std::isfinite(m.depth_min_) && m.depth_step_ > 0) << "'" << path << "': bad depth quantisation";
-  RIM_CHECK(s.size() == pos + packed) << "'" << path << "' is truncated: " << s.size() << " bytes, expected "
-                                      << pos + packed;
+  const Eigen::Quaterniond q(qv[0], qv[1], qv[2], qv[3]);
+  RIM_CHECK(q.coeffs().allFinite() && std::abs(q.norm() - 1.0) <= 1e-6)
+      << "'" << path << "': header rotation is not a unit quaternion (" << qv[0] << ", " << qv[1] << ", " << qv[2]
+      << ", " << qv[3] << "; norm " << q.norm() << ")";
+  RIM_CHECK(std::isfinite(t[0]) && std::isfinite(t[1]) && std::isfinite(t[2]))
+      << "'" << path << "': header camera position is not finite (" << t[0] << ", " << t[1] << ", " << t[2] << ")";
+  RIM_CHECK(m.origin_ecef_.allFinite()) << "'" << path << "': header area origin is not finite ("
+                                        << m.origin_ecef_.transpose() << ")";
+  m.ecef_from_cam_ = Rigid3d(q, Eigen::Vector3d(t[0], t[1], t[2]));
+  RIM_CHECK(std::isfinite(m.depth_min_)) << "'" << path << "': header depth_min " << m.depth_min_ << " is not finite";
+  RIM_CHECK(std::isfinite(m.depth_step_) && m.depth_step_ > 0 && m.depth_step_ <= kMaxDepthStep)
+      << "'" << path << "': header depth step " << m.depth_step_ << " m is out of range (0, " << kMaxDepthStep
+      << " m]";
+  const int64_t pixels = static_cast<int64_t>(width) * height;
+  RIM_CHECK(m.num_valid_ >= 0 && m.num_valid_ <= pixels)
+      << "'" << path << "': header says " << m.num_valid_ << " valid pixels for a " << width << "x" << height
+      << " map";
+  RIM_CHECK(packed <= file_size - pos && file_size == pos + packed)
+      << "'" << path << "' is truncated or has trailing bytes: " << file_size << " bytes, header announces "
+      << packed << " payload bytes after the " << pos << "-byte header";
+  // deflate never compresses more than ~1032:1: a size that this payload cannot hold is refused
+  // before its planes are allocated.
+  RIM_CHECK(static_cast<uint64_t>(3 * pixels) <= kMaxDeflateRatio * packed + 1024)
+      << "'" << path << "': a " << packed << "-byte payload cannot hold a " << width << "x" << height
+      << " map (header size inconsistent with the file size)";
   if (header_only) return m;
   const size_t n = static_cast<size_t>(m.camera_.width) * m.camera_.height;
   std::string planes(3 * n, '\0');
@@ -192,11 +223,19 @@ CoordinateMap CoordinateMap::Parse(const std::string& s, const std::string& path
   return m;
 }
 
-CoordinateMap CoordinateMap::Read(const std::string& path) { return Parse(ReadFileToString(path), path, false); }
+CoordinateMap CoordinateMap::Read(const std::string& path) {
+  const std::string s = ReadFileToString(path);
+  return Parse(s, s.size(), path, false);
+}
 
 CoordinateMap CoordinateMap::ReadHeader(const std::string& path) {
-  std::string head = ReadFileToString(path);  // small files; header parse validates the size too
-  return Parse(head, path, true);
+  // Only the header is read; the payload size it announces is checked against the file size.
+  std::ifstream in(path, std::ios::binary);
+  RIM_CHECK(in.good()) << "cannot open '" << path << "'";
+  std::string head(kHeaderBytes, '\0');
+  in.read(&head[0], static_cast<std::streamsize>(head.size()));
+  head.resize(static_cast<size_t>(in.gcount()));
+  return Parse(head, FileSize(path), path, true);
 }
 
 }  // namespace rim

@@ -37,7 +37,10 @@ class CoordinateMap {
                                  const Eigen::Vector3d& origin_ecef, const std::vector<float>& depth,
                                  double depth_step_m = 1e-3);
   static CoordinateMap Read(const std::string& path);
-  // Reads only the header (camera, pose, origin, counts): for resuming and manifests.
+  // Reads only the header (camera, pose, origin, counts): for resuming and manifests. Both readers
+  // range-check every header value (size <= 16384 per side, finite positive intrinsics, unit
+  // quaternion, finite pose and origin, depth step in (0, 1 m], num_valid <= width * height, a
+  // payload size that matches the file and can hold the announced size) before allocating.
   static CoordinateMap ReadHeader(const std::string& path);
   void Write(const std::string& path) const;  // atomic
   std::string Encode() const;
@@ -61,7 +64,8 @@ class CoordinateMap {
 
  private:
   size_t Index(int col, int row) const { return static_cast<size_t>(row) * camera_.width + col; }
-  static CoordinateMap Parse(const std::string& bytes, const std::string& path, bool header_only);
+  // bytes: the whole file, or (header_only) at least its header; file_size: the file's size.
+  static CoordinateMap Parse(const std::string& bytes, uint64_t file_size, const std::string& path, bool header_only);
 
   PinholeCamera camera_;
   Rigid3d ecef_from_cam_;
