@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <sstream>
 
 #include "data/core/check.h"
@@ -80,6 +81,20 @@ std::string CsvLine(const std::vector<std::string>& fields) {
     out += fields[i];
   }
   return out + "\n";
+}
+
+std::string CheckManifestPath(const std::string& path, const std::string& where, const std::string& column) {
+  RIM_CHECK(!path.empty()) << where << ": " << column << " path is empty";
+  const std::filesystem::path p(path);
+  RIM_CHECK(!p.is_absolute() && !p.has_root_name() && !p.has_root_directory())
+      << where << ": " << column << " path '" << path
+      << "' is absolute; manifest paths must be relative to the manifest's folder";
+  const std::filesystem::path n = p.lexically_normal();
+  const std::string first = n.empty() ? std::string() : n.begin()->string();
+  RIM_CHECK(!n.empty() && first != ".." && n != "." && n.filename() != "")
+      << where << ": " << column << " path '" << path
+      << "' leaves the manifest's folder (or names the folder itself); manifest paths must stay inside it";
+  return n.string();
 }
 
 std::string FormatDouble(double v) {

@@ -54,6 +54,7 @@ std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
     q.id = t.Get(r, "id");
     q.image = t.Get(r, "image");
     RIM_CHECK(!q.id.empty() && !q.image.empty()) << t.Where(r) << ": empty id or image";
+    q.image = CheckManifestPath(q.image, t.Where(r) + " (query " + q.id + ")", "image");
     q.camera.width = t.GetInt(r, "width");
     q.camera.height = t.GetInt(r, "height");
     q.camera.fx = t.GetDouble(r, "fx");
