@@ -122,6 +122,9 @@ void PrintReport(const BuildReport& r, const std::string& dir) {
     std::cout << "bytes/pixel: images " << static_cast<double>(r.image_bytes) / r.pixels << ", coordinate maps "
               << static_cast<double>(r.coord_bytes) / r.pixels << " (paper: 12)\n";
   }
+  if (r.stale_temp_removed > 0) {
+    std::cout << "removed " << r.stale_temp_removed << " temporary file(s) left by an interrupted run\n";
+  }
   std::cout << "database: " << dir << "\n";
 }
 
@@ -159,6 +162,7 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
          yaws = std::make_shared<std::string>(), shard = std::make_shared<std::string>("0/1"),
          format = std::make_shared<std::string>("jpg");
     auto min_valid = std::make_shared<double>(0.5);
+    auto overwrite = std::make_shared<bool>(false);
     mesh->Add(c);
     cam->Add(c);
     c->add_option("--out", *out, "database folder")->required();
@@ -172,6 +176,9 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--min-valid", *min_valid, "drop views with a smaller fraction of valid pixels")->capture_default_str();
     c->add_option("--format", *format, "jpg | png")->capture_default_str();
     c->add_option("--shard", *shard, "render slice i of n (i/n)")->capture_default_str();
+    c->add_flag("--overwrite", *overwrite,
+                "render again the views in --out that another request (pose, camera, area) rendered; without it "
+                "such a resume is refused");
     c->callback([=, &global] {
       const Mesh m = mesh->Load();
       GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
@@ -194,6 +201,7 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
       o.min_valid_fraction = *min_valid;
       o.progress = !global.quiet;
       o.manifest = sh.count == 1 ? "views.csv" : "views." + sh.Suffix() + ".csv";
+      o.overwrite = *overwrite;
       spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count, *out);
       const Renderer renderer(m, global.threads);
       PrintReport(BuildDatabase(renderer, views, *out, o), *out);

@@ -12,6 +12,11 @@
 #include <map>
 #include <optional>
 #include <regex>
+#include <sstream>
+#include <limits>
+
+#include <signal.h>
+#include <cerrno>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
@@ -58,6 +63,8 @@ std::vector<ViewRow> ReadViewsCsv(const std::string& path) {
     v.image = t.Get(r, "image");
     v.coords = t.Get(r, "coords");
     RIM_CHECK(!v.id.empty() && !v.image.empty() && !v.coords.empty()) << t.Where(r) << ": empty id, image or coords";
+    v.image = CheckManifestPath(v.image, t.Where(r) + " (id " + v.id + ")", "image");
+    v.coords = CheckManifestPath(v.coords, t.Where(r) + " (id " + v.id + ")", "coords");
     const Eigen::Vector3d pos(t.GetDouble(r, "x_ecef"), t.GetDouble(r, "y_ecef"), t.GetDouble(r, "z_ecef"));
     const Eigen::Quaterniond q(t.GetDouble(r, "qw"), t.GetDouble(r, "qx"), t.GetDouble(r, "qy"), t.GetDouble(r, "qz"));
     RIM_CHECK(pos.allFinite() && q.coeffs().allFinite()) << t.Where(r) << " (id " << v.id << "): pose is not finite";
@@ -116,6 +123,8 @@ void BuildOptions::Check() const {
   RIM_CHECK(jpeg_quality >= 1 && jpeg_quality <= 100) << "JPEG quality must be in [1, 100]";
   RIM_CHECK(depth_step_m > 0 && depth_step_m <= 0.01) << "depth step must be in (0, 1 cm]";
   RIM_CHECK(min_valid_fraction >= 0 && min_valid_fraction <= 1) << "min_valid_fraction must be in [0, 1]";
+  RIM_CHECK(camera.width <= 16384 && camera.height <= 16384)
+      << "image size " << camera.width << "x" << camera.height << " is too large (at most 16384 per side)";
 }
 
 namespace {
@@ -150,23 +159,126 @@ ViewRow RowFor(const ViewSpec& s, const std::string& image, const std::string& c
   return r;
 }
 
-}  // namespace
+// What a view on disk was rendered with (a coordinate map header or a .dropped marker).
+struct RenderedAs {
+  PinholeCamera camera;
+  Rigid3d ecef_from_cam;
+  Eigen::Vector3d origin_ecef;
+};
 
-BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
-                          const BuildOptions& o) {
-  o.Check();
+void CheckRenderedAs(const RenderedAs& head, const ViewRow& row, const Eigen::Vector3d& origin_ecef,
+                     const std::string& what) {
+  RIM_CHECK(head.camera.width == row.camera.width && head.camera.height == row.camera.height)
+      << what << " is " << head.camera.width << "x" << head.camera.height << " but the row declares "
+      << row.camera.width << "x" << row.camera.height;
+  const PinholeCamera& a = head.camera;
+  const PinholeCamera& b = row.camera;
+  const double tol = 1e-6 * std::max(1.0, std::abs(b.fx));
+  RIM_CHECK(std::abs(a.fx - b.fx) <= tol && std::abs(a.fy - b.fy) <= tol && std::abs(a.cx - b.cx) <= tol &&
+            std::abs(a.cy - b.cy) <= tol)
+      << what << " has intrinsics fx=" << a.fx << " fy=" << a.fy << " cx=" << a.cx << " cy=" << a.cy
+      << " but the row declares fx=" << b.fx << " fy=" << b.fy << " cx=" << b.cx << " cy=" << b.cy;
+  const double moved = (head.ecef_from_cam.translation - row.ecef_from_cam.translation).norm();
+  RIM_CHECK(moved <= kCrossCheckPositionM)
+      << what << " was rendered from a camera position " << moved << " m away from the row's pose (tolerance "
+      << kCrossCheckPositionM << " m)";
+  const double turned = head.ecef_from_cam.rotation.angularDistance(row.ecef_from_cam.rotation);
+  RIM_CHECK(turned <= kCrossCheckRotationRad)
+      << what << " was rendered with a camera rotation " << turned << " rad away from the row's (tolerance "
+      << kCrossCheckRotationRad << " rad)";
+  const double shifted = (head.origin_ecef - origin_ecef).norm();
+  RIM_CHECK(shifted <= kCrossCheckPositionM)
+      << what << " is relative to an area origin " << shifted << " m away from area.json's (tolerance "
+      << kCrossCheckPositionM << " m)";
+}
+
+RenderedAs AsRendered(const CoordinateMap& m) { return {m.camera(), m.ecef_from_cam(), m.origin_ecef()}; }
+
+// A .dropped marker records what was rendered: "valid_fraction f" then
+// "view tx ty tz qw qx qy qz width height fx fy cx cy ox oy oz".
+std::string DroppedMarker(double valid_fraction, const ViewSpec& s, const PinholeCamera& c,
+                          const Eigen::Vector3d& origin) {
+  const auto& t = s.ecef_from_cam.translation;
+  const auto& q = s.ecef_from_cam.rotation;
+  std::string out = "valid_fraction " + FormatDouble(valid_fraction) + "\nview";
+  for (double v : {t.x(), t.y(), t.z(), q.w(), q.x(), q.y(), q.z(), double(c.width), double(c.height), c.fx, c.fy,
+                   c.cx, c.cy, origin.x(), origin.y(), origin.z()})
+    out += " " + FormatDouble(v);
+  return out + "\n";
+}
+
+// The coordinate-map header a marker stands for (nullopt: an old marker without the view line).
+std::optional<RenderedAs> MarkerHeader(const std::string& path) {
+  std::istringstream in(ReadFileToString(path));
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("view ", 0) != 0) continue;
+    std::istringstream ls(line.substr(5));
+    double v[16];
+    for (double& x : v)
+      RIM_CHECK(ls >> x) << "'" << path << "': unreadable view line";
+    RenderedAs r;
+    RIM_CHECK(v[7] >= 0 && v[7] <= 1e9 && v[8] >= 0 && v[8] <= 1e9) << "'" << path << "': bad size in the view line";
+    r.camera.width = static_cast<int>(v[7]);
+    r.camera.height = static_cast<int>(v[8]);
+    r.camera.fx = v[9];
+    r.camera.fy = v[10];
+    r.camera.cx = v[11];
+    r.camera.cy = v[12];
+    r.ecef_from_cam = Rigid3d(Eigen::Quaterniond(v[3], v[4], v[5], v[6]), Eigen::Vector3d(v[0], v[1], v[2]));
+    r.origin_ecef = Eigen::Vector3d(v[13], v[14], v[15]);
+    return r;
+  }
+  return std::nullopt;
+}
+
+// Removes "<name>.tmp-<pid>" files (WriteFileAtomic's temporaries) of processes that no longer run.
+int64_t RemoveStaleTempFiles(const fs::path& folder) {
+  static const std::regex tmp(R"(.*\.tmp-(\d+))");
+  int64_t removed = 0;
+  std::error_code ec;
+  if (!fs::is_directory(folder, ec)) return 0;
+  for (const auto& e : fs::directory_iterator(folder)) {
+    std::smatch m;
+    const std::string name = e.path().filename().string();
+    if (!e.is_regular_file(ec) || !std::regex_match(name, m, tmp)) continue;
+    const long long pid = std::stoll(m[1].str());
+    const bool dead = pid <= 0 || pid > std::numeric_limits<pid_t>::max() ||
+                      (::kill(static_cast<pid_t>(pid), 0) != 0 && errno == ESRCH);
+    if (dead && fs::remove(e.path(), ec)) ++removed;
+  }
+  return removed;
+}
+
+BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
+                              const BuildOptions& o, BuildReport* report) {
+  BuildReport& rep = *report;
   fs::create_directories(fs::path(dir) / "images");
   fs::create_directories(fs::path(dir) / "coords");
+  for (const char* sub : {"", "images", "coords"}) rep.stale_temp_removed += RemoveStaleTempFiles(fs::path(dir) / sub);
   const EnuFrame& area = renderer.mesh().area;
   const std::string area_path = dir + "/area.json";
-  if (fs::exists(area_path)) {
+  if (fs::exists(area_path) && !o.overwrite) {
     const EnuFrame old = ReadAreaJson(area_path);
     RIM_CHECK((old.origin_ecef() - area.origin_ecef()).norm() < 1e-6)
-        << "'" << area_path << "' has another area origin than the mesh: refusing to mix databases";
+        << "'" << area_path << "' has another area origin than the mesh: refusing to mix databases "
+        << "(--overwrite to start over)";
   } else {
     WriteAreaJson(area_path, area, "rendered by rim render");
   }
-  BuildReport rep;
+  // Is the view on disk (its coordinate map header, or a .dropped marker) the one requested?
+  // Returns false when it differs and `overwrite` asks to render it again; throws otherwise.
+  auto same_view = [&](const RenderedAs& head, const ViewSpec& s, const std::string& path) {
+    try {
+      CheckRenderedAs(head, RowFor(s, "", "", o.camera, 0), area.origin_ecef(), "'" + path + "'");
+      return true;
+    } catch (const Error& e) {
+      if (o.overwrite) return false;
+      RIM_FAIL() << "cannot resume: view " << s.id << " in '" << dir << "' was rendered by another request (" << e.what()
+                 << "); pass --overwrite to render such views again, or use another --out";
+    }
+    return false;
+  };
   const auto start = std::chrono::steady_clock::now();
   std::vector<ViewRow> rows;
   ProgressBar bar(o.label, static_cast<int64_t>(views.size()), o.progress);
@@ -176,16 +288,25 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
     const std::string image_path = dir + "/" + image, coords_path = dir + "/" + coords;
     const std::string dropped_path = dir + "/coords/" + s.id + ".dropped";
     if (fs::exists(dropped_path)) {
-      ++rep.dropped;
-      bar.Update(1, "resumed");
-      continue;
+      const std::optional<RenderedAs> head = MarkerHeader(dropped_path);  // old markers: render again
+      if (head && same_view(*head, s, dropped_path)) {
+        ++rep.dropped;
+        bar.Update(1, "resumed");
+        continue;
+      }
+      fs::remove(dropped_path);
     }
+    std::optional<CoordinateMap> head;
     if (fs::exists(coords_path) && fs::exists(image_path)) {
-      const CoordinateMap head = CoordinateMap::ReadHeader(coords_path);
-      RIM_CHECK(head.width() == o.camera.width && head.height() == o.camera.height)
-          << "'" << coords_path << "' was rendered at " << head.width() << "x" << head.height() << ", this run uses "
-          << o.camera.width << "x" << o.camera.height;
-      rows.push_back(RowFor(s, image, coords, o.camera, static_cast<double>(head.num_valid()) / npix));
+      try {
+        head = CoordinateMap::ReadHeader(coords_path);
+      } catch (const Error& e) {  // a damaged map: rendered again only when asked to
+        RIM_CHECK(o.overwrite) << "cannot resume: view " << s.id << " in '" << dir << "': " << e.what()
+                               << "; pass --overwrite to render it again";
+      }
+    }
+    if (head && same_view(AsRendered(*head), s, coords_path)) {
+      rows.push_back(RowFor(s, image, coords, o.camera, static_cast<double>(head->num_valid()) / npix));
       ++rep.resumed;
       rep.image_bytes += FileSize(image_path);
       rep.coord_bytes += FileSize(coords_path);
@@ -196,12 +317,16 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
     const RenderedView v = renderer.Render(o.camera, s.ecef_from_cam, o.render);
     ++rep.rendered;
     if (v.valid_fraction() < o.min_valid_fraction) {
-      WriteFileAtomic(dropped_path, "valid_fraction " + FormatDouble(v.valid_fraction()) + "\n");
+      // A view of another request under this id (--overwrite) must not look complete later.
+      fs::remove(coords_path);
+      fs::remove(image_path);
+      WriteFileAtomic(dropped_path, DroppedMarker(v.valid_fraction(), s, o.camera, area.origin_ecef()));
       ++rep.dropped;
       bar.Update(1);
       continue;
     }
     const std::string jpg = EncodeImage(v, o);
+    fs::remove(coords_path);  // an older view's map must not mark the new image complete
     WriteFileAtomic(image_path, jpg);
     const std::string cmap =
         CoordinateMap::FromDepth(o.camera, s.ecef_from_cam, area.origin_ecef(), v.depth, o.depth_step_m).Encode();
@@ -217,6 +342,23 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
   rep.kept = static_cast<int64_t>(rows.size());
   rep.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return rep;
+}
+
+}  // namespace
+
+BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
+                          const BuildOptions& o) {
+  o.Check();
+  const bool created = !fs::exists(dir);
+  BuildReport rep;
+  try {
+    return BuildDatabaseInto(renderer, views, dir, o, &rep);
+  } catch (...) {
+    // Nothing half-made: a folder this call created and in which no view was completed goes again.
+    std::error_code ec;
+    if (created && rep.rendered == 0 && rep.resumed == 0 && rep.dropped == 0) fs::remove_all(dir, ec);
+    throw;
+  }
 }
 
 int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& out) {
@@ -276,6 +418,12 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
   return static_cast<int64_t>(all.size());
 }
 
+void CheckCoordinateHeader(const CoordinateMap& head, const ViewRow& row, const Eigen::Vector3d& origin_ecef,
+                           const std::string& coords_path, const std::string& where) {
+  CheckRenderedAs({head.camera(), head.ecef_from_cam(), head.origin_ecef()}, row, origin_ecef,
+                  where + " (id " + row.id + "): coordinate map '" + coords_path + "'");
+}
+
 ReferenceDb ReferenceDb::Open(const std::string& dir, bool require_coordinates) {
   ReferenceDb db;
   db.dir_ = dir;
@@ -283,17 +431,24 @@ ReferenceDb ReferenceDb::Open(const std::string& dir, bool require_coordinates) 
   db.views_ = ReadViewsCsv(dir + "/views.csv");
   for (size_t i = 0; i < db.views_.size(); ++i) {
     const ViewRow& v = db.views_[i];
-    RIM_CHECK(fs::exists(db.Path(v.image))) << "'" << dir << "/views.csv' row " << i + 2 << " (id " << v.id
-                                             << "): image '" << v.image << "' is missing";
-    RIM_CHECK(!require_coordinates || fs::exists(db.Path(v.coords))) << "'" << dir << "/views.csv' row " << i + 2 << " (id " << v.id
-                                              << "): coordinate map '" << v.coords << "' is missing";
+    const std::string where = "'" + dir + "/views.csv' row " + std::to_string(i + 2);
+    RIM_CHECK(fs::is_regular_file(db.Path(v.image))) << where << " (id " << v.id << "): image '" << v.image
+                                                      << "' is missing";
+    if (!require_coordinates) continue;
+    RIM_CHECK(fs::is_regular_file(db.Path(v.coords))) << where << " (id " << v.id << "): coordinate map '"
+                                                       << v.coords << "' is missing";
+    CheckCoordinateHeader(CoordinateMap::ReadHeader(db.Path(v.coords)), v, db.area_.origin_ecef(), db.Path(v.coords),
+                          where);
   }
   return db;
 }
 
 CoordinateMap ReferenceDb::LoadCoordinates(size_t i) const {
   RIM_CHECK(i < views_.size()) << "view index " << i << " out of range (" << views_.size() << " views)";
-  return CoordinateMap::Read(Path(views_[i].coords));
+  CoordinateMap m = CoordinateMap::Read(Path(views_[i].coords));
+  CheckCoordinateHeader(m, views_[i], area_.origin_ecef(), Path(views_[i].coords),
+                        "'" + dir_ + "/views.csv' row " + std::to_string(i + 2));
+  return m;
 }
 
 }  // namespace rim

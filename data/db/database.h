@@ -35,7 +35,8 @@ struct ViewRow {
 };
 
 void WriteViewsCsv(const std::string& path, const std::vector<ViewRow>& rows);
-// Validates every row (finite pose, unit quaternion, positive intrinsics); errors name the file
+// Validates every row (finite pose, unit quaternion, positive intrinsics, image and coords paths
+// relative and inside the folder: CheckManifestPath); errors name the file
 // and row.
 std::vector<ViewRow> ReadViewsCsv(const std::string& path);
 
@@ -52,6 +53,10 @@ struct BuildOptions {
   std::string manifest = "views.csv";
   bool progress = true;
   std::string label = "render";
+  // A resumed view must have been rendered with this request's pose, camera and area origin (read
+  // from its coordinate map header, or from its .dropped marker); one that differs is an error
+  // naming the view and what differs, unless `overwrite`, which renders such views again.
+  bool overwrite = false;
 
   void Check() const;
 };
@@ -65,9 +70,12 @@ struct BuildReport {
   uint64_t image_bytes = 0;
   uint64_t coord_bytes = 0;
   int64_t pixels = 0;     // pixels of kept views
+  int64_t stale_temp_removed = 0;  // leftover "*.tmp-<pid>" files of dead processes removed at start
 };
 
-// Renders `views` (already sharded) into `dir` and writes the manifest `options.manifest`.
+// Renders `views` (already sharded) into `dir` and writes the manifest `options.manifest`. Starts by
+// removing temporary files left by killed runs; an error before any view is complete removes a
+// `dir` that this call created.
 BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
                           const BuildOptions& options);
 
@@ -76,17 +84,27 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
 // the same n exactly once and identical area origins. Returns the number of rows.
 int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& out);
 
+// Tolerances of the cross-checks between a coordinate map's header and its manifest row / area.
+constexpr double kCrossCheckPositionM = 0.01;   // camera centre and area origin (1 cm)
+constexpr double kCrossCheckRotationRad = 1e-6;  // camera rotation
+// Refuses a coordinate map whose header (size, intrinsics, pose, origin) disagrees with its views.csv
+// row or the area origin; `where` names the manifest row, the error names the view and the file.
+void CheckCoordinateHeader(const CoordinateMap& head, const ViewRow& row, const Eigen::Vector3d& origin_ecef,
+                           const std::string& coords_path, const std::string& where);
+
 // A database opened for reading: the manifest and area, with per-view files loaded on demand.
 class ReferenceDb {
  public:
-  // Checks that every view's image and coordinate map exist; with require_coordinates = false a
-  // missing coordinate map is left to LoadCoordinates (which throws naming it), so a localizer can
-  // report it per query instead of refusing the whole database.
+  // Checks that every view's image and coordinate map exist and that each coordinate map's header
+  // agrees with its row and area.json (CheckCoordinateHeader; only headers are read); with
+  // require_coordinates = false missing or disagreeing coordinate maps are left to LoadCoordinates
+  // (which throws naming them), so a localizer can report them per query instead of refusing the
+  // whole database.
   static ReferenceDb Open(const std::string& dir, bool require_coordinates = true);
   const EnuFrame& area() const { return area_; }
   const std::vector<ViewRow>& views() const { return views_; }
   std::string Path(const std::string& relative) const { return dir_ + "/" + relative; }
-  CoordinateMap LoadCoordinates(size_t i) const;
+  CoordinateMap LoadCoordinates(size_t i) const;  // cross-checked with its row and the area
 
  private:
   std::string dir_;

@@ -218,6 +218,7 @@ std::string WriteAnalyticDb(const std::vector<Rigid3d>& poses) {
   std::filesystem::create_directories(dir + "/coords");
   std::filesystem::create_directories(dir + "/images");
   const Scene plane;
+  const EnuFrame area(Geodetic{46.5, 6.6, 400});  // the maps' origin must agree with area.json
   std::vector<ViewRow> rows;
   for (size_t i = 0; i < poses.size(); ++i) {
     ViewRow v;
@@ -227,13 +228,13 @@ std::string WriteAnalyticDb(const std::vector<Rigid3d>& poses) {
     v.coords = "coords/" + v.id + ".rcm";
     v.ecef_from_cam = poses[i];
     v.camera = kCam;
-    CoordinateMap::FromDepth(kCam, poses[i], Eigen::Vector3d::Zero(), plane.Render(kCam, poses[i]).depth)
+    CoordinateMap::FromDepth(kCam, poses[i], area.origin_ecef(), plane.Render(kCam, poses[i]).depth)
         .Write(dir + "/" + v.coords);
     std::ofstream(dir + "/" + v.image) << "not read";
     rows.push_back(v);
   }
   WriteViewsCsv(dir + "/views.csv", rows);
-  WriteAreaJson(dir + "/area.json", EnuFrame(Geodetic{46.5, 6.6, 400}), "test");
+  WriteAreaJson(dir + "/area.json", area, "test");
   return dir;
 }
 
