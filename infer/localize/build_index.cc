@@ -43,6 +43,10 @@ IndexReport BuildIndex(const ReferenceDb& db, FeatureBackend& backend, const Ind
       } catch (const Error& err) {
         RIM_FAIL() << "index: view " << row.id << ": " << err.what();
       }
+      // The manifest's intrinsics (and so the coordinate map) belong to the declared size.
+      RIM_CHECK(rgb.size(2) == row.camera.width && rgb.size(1) == row.camera.height)
+          << "index: view " << row.id << ": image '" << db.Path(row.image) << "' is " << rgb.size(2) << "x"
+          << rgb.size(1) << " but views.csv declares " << row.camera.width << "x" << row.camera.height;
       ImageFeatures f = backend.Extract(rgb);
       report.keypoints += f.keypoints.size(0);
       part.views.push_back({f.keypoints, f.scores, f.descriptors});
