@@ -260,6 +260,37 @@ TEST(LocalizeE2E, ApproximateIndexGivesTheExactCandidates) {
   EXPECT_THROW(Localizer(*backend, db, index, approx), rim::Error);
 }
 
+TEST(LocalizeE2E, IndexRefusesAnImageOfAnotherSizeThanDeclared) {
+  World& w = TheWorld();
+  const std::string copy = test::MakeTempDir("localize-badsize") + "/db";
+  fs::create_directories(copy);
+  fs::copy_file(w.db_dir + "/views.csv", copy + "/views.csv");
+  fs::copy_file(w.db_dir + "/area.json", copy + "/area.json");
+  fs::copy(w.db_dir + "/images", copy + "/images", fs::copy_options::recursive);
+  fs::copy(w.db_dir + "/coords", copy + "/coords", fs::copy_options::recursive);
+  const ReferenceDb db = ReferenceDb::Open(copy);
+  const ViewRow& row = db.views()[1];
+  cv::Mat img = cv::imread(db.Path(row.image), cv::IMREAD_COLOR), half;
+  cv::resize(img, half, cv::Size(img.cols / 2, img.rows / 2));
+  cv::imwrite(db.Path(row.image), half);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = copy + "/index-sift";
+  io.progress = false;
+  std::string e;
+  try {
+    BuildIndex(db, *backend, io);
+  } catch (const rim::Error& err) {
+    e = err.what();
+  }
+  EXPECT_NE(e.find("view " + row.id), std::string::npos) << e;
+  EXPECT_NE(e.find("but views.csv declares " + std::to_string(row.camera.width) + "x" +
+                   std::to_string(row.camera.height)),
+            std::string::npos)
+      << e;
+  fs::remove_all(fs::path(copy).parent_path());
+}
+
 TEST(LocalizeE2E, MissingCoordinateMapsFailPerQuery) {
   World& w = TheWorld();
   // A copy of the database without its coordinate maps (the index is the original's).
