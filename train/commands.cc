@@ -120,7 +120,8 @@ void AddOptionFlags(CLI::App* c, std::vector<Override>& ov, bool distill = false
     for (const char* flag : {"--freeze", "--freeze-blocks"}) {
       auto value = std::make_shared<std::string>();
       auto* opt = c->add_option(flag, *value, "refused: distillation trains only the student decoder");
-      ov.push_back([opt, flag](O&) {
+      // The lambda owns `value`: CLI11 writes the parsed text into it (freed otherwise).
+      ov.push_back([opt, flag, value](O&) {
         RIM_CHECK(opt->count() == 0) << "rim train distill: " << flag << " does not apply: distillation trains "
                                      << "only the student decoder (the retriever, VGG stream and detector stay "
                                      << "frozen, Eq. 7)";
