@@ -20,6 +20,7 @@
 #include "infer/core/image.h"
 #include "infer/match/matchers.h"
 #include "infer/nets/dedode_config.h"
+#include "infer/nets/dedode_files.h"
 #include "infer/nets/rim_model.h"
 #include "infer/nets/vpr_model.h"
 #include "infer/weights/load.h"
@@ -447,15 +448,7 @@ void SaveTeacherDetector(const std::string& path, const TeacherModels& m,
   weights::WriteSafetensors(path, weights::StateDict(*m.detector), meta);
 }
 
-nets::DedodeDetector LoadTeacherDetector(const std::string& path) {
-  weights::TensorFile f = weights::ReadTensorFile(path);
-  const TensorMap state = weights::ExtractStateDict(f.tensors);
-  const nlohmann::json j = ParseConfig(f.metadata, path);
-  nets::DedodeDetector d(j.is_object() ? nets::DedodeDetectorOptionsFromJson(j) : nets::InferDedodeDetectorOptions(state));
-  weights::LoadStateDict(*d, state);
-  d->eval();
-  return d;
-}
+nets::DedodeDetector LoadTeacherDetector(const std::string& path) { return nets::LoadDedodeDetectorFile(path); }
 
 void TeacherOptions::Check() const {
   TrainOptions::Check();

@@ -29,24 +29,45 @@ at::Tensor FingerprintImage(int64_t size) {
   return NormalizeImageNet(torch::stack({r, g, b}).clamp(0, 1));
 }
 
-weights::TensorMap ComputeFingerprint(const std::string& dir, int64_t size) {
+namespace {
+
+// The three models of a foundation folder, each loaded once.
+struct FoundationModels {
+  VprModel retriever{nullptr};
+  DescriptorWithVit descriptor;
+  DedodeDetector detector{nullptr};
+};
+
+FoundationModels LoadFoundation(const std::string& dir) {
+  FoundationModels m;
+  m.retriever = BuildVprModel(dir + "/retriever.safetensors", "", 0);
+  m.descriptor = LoadDedodeDescriptorFile(dir + "/teacher_descriptor.safetensors");
+  RIM_CHECK(m.descriptor.vit) << dir << "/teacher_descriptor.safetensors holds no ViT";
+  AttachDinov2(m.descriptor.descriptor, m.descriptor.vit);
+  m.detector = LoadDedodeDetectorFile(dir + "/teacher_detector.safetensors");
+  return m;
+}
+
+weights::TensorMap Fingerprint(FoundationModels& m, int64_t size) {
   torch::NoGradGuard ng;
   const at::Tensor x = FingerprintImage(size).unsqueeze(0);
   weights::TensorMap out;
-  VprModel retriever = BuildVprModel(dir + "/retriever.safetensors", "", 0);
-  out.Set("global", retriever->forward(x)[0].contiguous());
-  DescriptorWithVit d = LoadDedodeDescriptorFile(dir + "/teacher_descriptor.safetensors");
-  RIM_CHECK(d.vit) << dir << "/teacher_descriptor.safetensors holds no ViT";
-  AttachDinov2(d.descriptor, d.vit);
-  const at::Tensor dense = d.descriptor->forward(x)[0];
+  out.Set("global", m.retriever->forward(x)[0].contiguous());
+  const at::Tensor dense = m.descriptor.descriptor->forward(x)[0];
   out.Set("dense", dense.index({torch::indexing::Slice(), torch::indexing::Slice(0, torch::indexing::None, 4),
                                 torch::indexing::Slice(0, torch::indexing::None, 4)})
                        .contiguous());
-  DedodeDetector det = LoadDedodeDetectorFile(dir + "/teacher_detector.safetensors");
-  const Detections k = det->Detect(x, 64);
+  const Detections k = m.detector->Detect(x, 64);
   out.Set("keypoints", k.keypoints[0].contiguous());
   out.Set("scores", k.confidence[0].contiguous());
   return out;
+}
+
+}  // namespace
+
+weights::TensorMap ComputeFingerprint(const std::string& dir, int64_t size) {
+  FoundationModels m = LoadFoundation(dir);
+  return Fingerprint(m, size);
 }
 
 namespace {
@@ -82,7 +103,8 @@ void CompareConfig(const std::string& path, const nlohmann::json& built, Fingerp
 FingerprintCheck CheckFingerprint(const std::string& dir) {
   FingerprintCheck c;
   const weights::SafetensorsFile ref = weights::ReadSafetensors(dir + "/fingerprint.safetensors");
-  const weights::TensorMap now = ComputeFingerprint(dir);
+  FoundationModels m = LoadFoundation(dir);
+  const weights::TensorMap now = Fingerprint(m, 112);
   std::ostringstream s;
   const at::Tensor g0 = ref.tensors.At("global").to(torch::kFloat), g1 = now.At("global");
   const double cos = (g0 * g1).sum().item<double>() / (g0.norm() * g1.norm()).item<double>();
@@ -93,17 +115,12 @@ FingerprintCheck CheckFingerprint(const std::string& dir) {
     c.ok = false;
     c.message = "fingerprint differs: " + s.str() + "; ";
   }
-  {
-    VprModel r = BuildVprModel(dir + "/retriever.safetensors", "", 0);
-    CompareConfig(dir + "/retriever.safetensors", r->config().ToJson(), c);
-    DescriptorWithVit d = LoadDedodeDescriptorFile(dir + "/teacher_descriptor.safetensors");
-    CompareConfig(dir + "/teacher_descriptor.safetensors",
-                  {{"descriptor", DedodeDescriptorOptionsToJson(d.descriptor->options())},
-                   {"dinov2", d.vit->config().ToJson()}},
-                  c);
-    DedodeDetector det = LoadDedodeDetectorFile(dir + "/teacher_detector.safetensors");
-    CompareConfig(dir + "/teacher_detector.safetensors", DedodeDetectorOptionsToJson(det->options()), c);
-  }
+  CompareConfig(dir + "/retriever.safetensors", m.retriever->config().ToJson(), c);
+  CompareConfig(dir + "/teacher_descriptor.safetensors",
+                {{"descriptor", DedodeDescriptorOptionsToJson(m.descriptor.descriptor->options())},
+                 {"dinov2", m.descriptor.vit->config().ToJson()}},
+                c);
+  CompareConfig(dir + "/teacher_detector.safetensors", DedodeDetectorOptionsToJson(m.detector->options()), c);
   if (c.ok) c.message = s.str();
   return c;
 }

@@ -10,31 +10,17 @@
 #include <vector>
 
 #include "data/core/check.h"
+#include "tests/cli_util.h"
 #include "data/core/fs.h"
 #include "tests/test_util.h"
 
 namespace rim {
 namespace {
 
-std::string ErrorOf(std::vector<std::string> args) {
-  CLI::App app;
-  GlobalOptions global;
-  global.quiet = true;
-  AddTrainCommands(app, global);
-  std::vector<std::string> rev(args.rbegin(), args.rend());
-  try {
-    app.parse(rev);
-  } catch (const rim::Error& e) {
-    return e.what();
-  }
-  return "";
-}
+std::string ErrorOf(const std::vector<std::string>& args) { return test::CommandError(&AddTrainCommands, args); }
 
 void ExpectRefused(const std::vector<std::string>& args, const std::string& needle) {
-  std::string all;
-  for (const auto& a : args) all += a + " ";
-  const std::string e = ErrorOf(args);
-  EXPECT_NE(e.find(needle), std::string::npos) << all << "-> '" << e << "'";
+  test::ExpectCommandRefused(&AddTrainCommands, args, needle);
 }
 
 std::vector<std::string> Distill(const std::vector<std::string>& more) {

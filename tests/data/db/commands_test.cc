@@ -9,23 +9,12 @@
 #include <vector>
 
 #include "data/core/check.h"
+#include "tests/cli_util.h"
 
 namespace rim {
 namespace {
 
-std::string ErrorOf(std::vector<std::string> args) {
-  CLI::App app;
-  GlobalOptions global;
-  global.quiet = true;
-  AddDataCommands(app, global);
-  std::vector<std::string> rev(args.rbegin(), args.rend());
-  try {
-    app.parse(rev);
-  } catch (const rim::Error& e) {
-    return e.what();
-  }
-  return "";
-}
+std::string ErrorOf(const std::vector<std::string>& args) { return test::CommandError(&AddDataCommands, args); }
 
 TEST(DataCommands, ImportQueriesRefusesTheOtherFormatsFlags) {
   std::string e = ErrorOf({"import-queries", "--crossloc", "/nonexistent/c", "--out", "q.csv"});

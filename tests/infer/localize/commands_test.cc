@@ -11,29 +11,15 @@
 #include <vector>
 
 #include "data/core/check.h"
+#include "tests/cli_util.h"
 
 namespace rim {
 namespace {
 
-// The error message of running `args`, or "" when it ran without one.
-std::string ErrorOf(std::vector<std::string> args) {
-  CLI::App app;
-  GlobalOptions global;
-  AddLocalizeCommands(app, global);
-  std::vector<std::string> rev(args.rbegin(), args.rend());
-  try {
-    app.parse(rev);
-  } catch (const rim::Error& e) {
-    return e.what();
-  }
-  return "";
-}
+std::string ErrorOf(const std::vector<std::string>& args) { return test::CommandError(&AddLocalizeCommands, args); }
 
 void ExpectRefused(const std::vector<std::string>& args, const std::string& needle) {
-  std::string all;
-  for (const auto& a : args) all += a + " ";
-  const std::string e = ErrorOf(args);
-  EXPECT_NE(e.find(needle), std::string::npos) << all << "-> '" << e << "'";
+  test::ExpectCommandRefused(&AddLocalizeCommands, args, needle);
 }
 
 const std::vector<std::string> kLocalize = {"localize", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
