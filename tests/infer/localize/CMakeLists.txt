@@ -3,3 +3,5 @@ rim_add_test(NAME localize_test SRCS localize_test.cc
 rim_add_test(NAME matching_eval_test SRCS matching_eval_test.cc
   LINK rim_localize rim_mesh rim_render rim_db)
 rim_add_test(NAME localize_commands_test SRCS commands_test.cc LINK rim_localize_commands)
+rim_add_test(NAME conventions_test SRCS conventions_test.cc
+  LINK rim_localize rim_mesh rim_render rim_db opencv_core opencv_imgproc opencv_imgcodecs)

@@ -1,0 +1,180 @@
+// The coordinate conventions between the stages of the RIM path, pinned by scenes with a known
+// answer (issue: detector output -> descriptor sampling -> matching -> PnP):
+//   - descriptor sampling reads the cell whose centre a keypoint names (normalised x = (2 i + 1) / W - 1);
+//   - keypoints leave the backend in the camera convention of the ORIGINAL image (centre at i + 0.5),
+//     whatever size the network ran at;
+//   - PnP lifts them through the reference coordinate map at the same convention.
+// The planted two-view scene: the query is the reference view itself, rendered at another
+// resolution with the camera scaled to match. The network sees (almost) the same input for both,
+// so every stage must agree to a small fraction of a pixel and PnP must return the reference pose.
+// Measured: the path as it is recovers the pose within 6 mm and 0.002 degrees, with a median
+// reprojection error of 0.002 px. A half-pixel slip (the backend's keypoints converted with the
+// OpenCV convention instead of the camera one, tried once) gives 0.12-0.18 m, 0.024-0.038 degrees
+// and 0.02-0.04 px: each bound below sits between the two.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <filesystem>
+
+#include "data/db/database.h"
+#include "data/db/queries.h"
+#include "data/geo/rigid3.h"
+#include "data/mesh/world.h"
+#include "data/render/renderer.h"
+#include "data/render/sampler.h"
+#include "infer/localize/build_index.h"
+#include "infer/localize/features.h"
+#include "infer/localize/localizer.h"
+#include "infer/nets/dedode.h"
+#include "infer/nets/keypoints.h"
+#include "infer/nets/rim_model.h"
+#include "tests/test_util.h"
+
+namespace rim::localize {
+namespace {
+namespace fs = std::filesystem;
+
+// A dense map whose channels hold each cell's own column and row: sampling at the normalised
+// centre of cell (i, j) must return exactly (i, j), and half way between two centres their mean.
+TEST(Conventions, DescriptorSamplingReadsTheCellAKeypointNames) {
+  const int64_t w = 7, h = 5;
+  at::Tensor cols = torch::arange(w, torch::kFloat).view({1, w}).expand({h, w});
+  at::Tensor rows = torch::arange(h, torch::kFloat).view({h, 1}).expand({h, w});
+  at::Tensor dense = torch::stack({cols, rows}).unsqueeze(0);  // (1, 2, H, W)
+  std::vector<float> centres;
+  for (int j = 0; j < h; ++j) {
+    for (int i = 0; i < w; ++i) {
+      centres.push_back(float(i) + 0.5f);
+      centres.push_back(float(j) + 0.5f);
+    }
+  }
+  at::Tensor px = torch::tensor(centres).view({1, -1, 2});
+  at::Tensor kp = nets::PixelToNormalized(px, w, h, nets::PixelConvention::kCamera);
+  // The normalised centre of cell i is (2 i + 1) / W - 1 (DeDoDe's convention).
+  EXPECT_NEAR(kp[0][1][0].item<float>(), 3.0f / 7.0f - 1.0f, 1e-6f);
+  at::Tensor s = nets::SampleDescriptors(dense, kp);  // (1, N, 2)
+  for (int j = 0; j < h; ++j) {
+    for (int i = 0; i < w; ++i) {
+      const int n = j * int(w) + i;
+      EXPECT_NEAR(s[0][n][0].item<float>(), float(i), 1e-5f) << "cell " << i << "," << j;
+      EXPECT_NEAR(s[0][n][1].item<float>(), float(j), 1e-5f) << "cell " << i << "," << j;
+    }
+  }
+  // Between the centres of cells (2, 1) and (3, 2): bilinear, the mean of both coordinates.
+  at::Tensor mid = nets::PixelToNormalized(torch::tensor({3.0f, 2.0f}).view({1, 1, 2}), w, h,
+                                           nets::PixelConvention::kCamera);
+  at::Tensor m = nets::SampleDescriptors(dense, mid);
+  EXPECT_NEAR(m[0][0][0].item<float>(), 2.5f, 1e-5f);
+  EXPECT_NEAR(m[0][0][1].item<float>(), 1.5f, 1e-5f);
+  // The backend's conversion to image pixels is the inverse at any image size (a resize keeps the
+  // normalised frame): the same keypoint is at twice the pixel coordinates in a twice-as-large image.
+  at::Tensor u1 = NormalizedToPixels(kp[0], int(w), int(h));
+  at::Tensor u2 = NormalizedToPixels(kp[0], int(2 * w), int(2 * h));
+  EXPECT_LT((u1 - px[0]).abs().max().item<float>(), 1e-5f);
+  EXPECT_LT((u2 - 2 * px[0]).abs().max().item<float>(), 1e-5f);
+}
+
+struct PlantedScene {
+  std::string db_dir, query_dir;
+  std::vector<QueryRow> queries;
+};
+
+// Four oblique reference views (224 x 168) over a synthetic town; the queries are view 0 rendered
+// at 2x and 1.5x its resolution with the camera scaled to match, so their answer is view 0's pose.
+PlantedScene& Scene() {
+  static PlantedScene* s = [] {
+    auto* s = new PlantedScene;
+    WorldOptions wo = WorldPreset("urban");
+    wo.size_m = 240;
+    wo.texel_m = 0.5;
+    const Mesh mesh = MakeSyntheticWorld(wo);
+    const Renderer renderer(mesh, 2);
+    const std::string root = test::MakeTempDir("conventions");
+    s->db_dir = root + "/db";
+    s->query_dir = root + "/queries";
+    GridOptions g;
+    g.x_min = g.y_min = -20;
+    g.x_max = g.y_max = 20;
+    g.spacing_m = 40;
+    g.altitudes_m = {560};
+    g.pitches_deg = {-80};
+    g.yaws_deg = {30};
+    BuildOptions b;
+    b.camera = PinholeCamera::FromHorizontalFov(224, 168, 60.0);
+    b.image_format = "png";
+    b.progress = false;
+    const std::vector<ViewSpec> views = GridViews(mesh.area, g);
+    BuildDatabase(renderer, views, s->db_dir, b);
+    fs::create_directories(s->query_dir + "/images");
+    const Rigid3d pose = views[0].ecef_from_cam;
+    const std::pair<int, int> sizes[] = {{448, 336}, {336, 252}};
+    for (const auto& [qw, qh] : sizes) {
+      const PinholeCamera qcam = b.camera.Scaled(qw, qh);
+      const RenderedView v = renderer.Render(qcam, pose);
+      cv::Mat rgb(v.height, v.width, CV_8UC3, const_cast<uint8_t*>(v.rgb.data())), bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      const std::string id = "q" + std::to_string(qw);
+      const std::string name = "images/" + id + ".png";
+      cv::imwrite(s->query_dir + "/" + name, bgr);
+      s->queries.push_back({id, name, qcam, pose});
+    }
+    return s;
+  }();
+  return *s;
+}
+
+TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
+  PlantedScene& s = Scene();
+  const ReferenceDb db = ReferenceDb::Open(s.db_dir);
+  ASSERT_EQ(db.views().size(), 4u);
+  // The shipped foundation retriever and detector (keypoints on image structure, spread over the
+  // view) with a random student: the two views are the same scene, so even random descriptors
+  // match it, and the answer must come from the geometry alone.
+  const std::string foundation = test::SourceDir() + "/weights/foundation";
+  nets::RimModelSources parts;
+  parts.retriever = foundation + "/retriever.safetensors";
+  parts.detector = foundation + "/teacher_detector.safetensors";
+  parts.preset = "tiny";
+  const std::string model = test::MakeTempDir("conventions-model") + "/rim.safetensors";
+  nets::SaveRimModel(nets::BuildRimModel(parts), model);
+  BackendOptions o;
+  o.kind = "rim";
+  o.rim_model = model;
+  o.height = o.width = 112;
+  o.num_keypoints = 512;
+  o.dual_softmax.threshold = 0;  // mutual nearest neighbours: random descriptors give flat softmaxes
+  auto backend = MakeBackend(o);
+  IndexOptions io;
+  io.out = test::MakeTempDir("conventions-index") + "/index";
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  LocalizeOptions lo;
+  lo.top_k = 4;
+  // Tight thresholds: a correct match is the same network cell in both views (reprojection well
+  // under a pixel); a neighbouring cell (1.5 px or more away) must not steer the pose.
+  lo.fundamental.threshold_px = 1.0;
+  lo.pnp.reprojection_px = 1.0;
+  Localizer loc(*backend, db, index, lo);
+  const std::string view0 = db.views()[0].id;
+  for (const QueryRow& q : s.queries) {
+    const QueryResult r = loc.Localize(q.id, s.query_dir + "/" + q.image, q.camera);
+    ASSERT_TRUE(r.ok) << q.id << ": " << r.reason;
+    ASSERT_FALSE(r.reranked.empty());
+    EXPECT_EQ(r.reranked[0].id, view0) << q.id << ": verified on another view";
+    EXPECT_GE(r.pnp_inliers, 200) << q.id;
+    const Rigid3d& truth = *q.ecef_from_cam;
+    const double centre_m = (r.ecef_from_cam.translation - truth.translation).norm();
+    const double rot_deg = RotationAngle(r.ecef_from_cam.rotation, truth.rotation) * 180 / M_PI;
+    EXPECT_LT(centre_m, 0.03) << q.id;
+    EXPECT_LT(rot_deg, 0.008) << q.id;
+    EXPECT_LT(r.reprojection_median_px, 0.01) << q.id;
+  }
+}
+
+}  // namespace
+}  // namespace rim::localize
