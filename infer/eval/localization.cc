@@ -196,6 +196,9 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
                      {"paper_protocol_ms", Finite(l.paper_mean)}});
     nlohmann::json settings = {{"min_inliers", r.min_verified_inliers}};
     if (r.top_k > 0) settings["top_k"] = r.top_k;
+    if (r.verify_px > 0) settings["verify_px"] = r.verify_px;
+    if (r.pnp_px > 0) settings["pnp_px"] = r.pnp_px;
+    if (r.match_threshold >= 0) settings["match_threshold"] = r.match_threshold;
     all.push_back({{"pipeline", r.title}, {"settings", settings}, {"metrics", r.metrics.ToJson()}, {"latency", lat}});
   }
   return {{"reports", all},

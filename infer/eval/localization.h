@@ -98,6 +98,9 @@ struct EvalReport {
   std::string title;                    // e.g. the backend name
   int top_k = 0;                        // candidates re-ranked in the accuracy run (0: not given)
   int min_verified_inliers = 0;         // the Top-1 gate of that run (0: none, always solve)
+  double verify_px = 0;                 // USAC-MAGSAC and RANSAC-PnP thresholds of that run (px; 0: not given)
+  double pnp_px = 0;
+  double match_threshold = -1;          // dual-softmax threshold (< 0: not given / not dual-softmax)
   LocalizationMetrics metrics;
   std::vector<LatencySummary> latency;  // one per K
   RecallOptions recall;

@@ -45,6 +45,9 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
   c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")->capture_default_str();
   c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
+  c->add_option("--match-threshold", b.dual_softmax.threshold,
+                "separate/rim: dual-softmax match threshold (a match needs P above it; DeDoDe's 0.01)")
+      ->capture_default_str();
   c->add_option("--precision", b.precision, "network precision: fp32 | bf16 (autocast; same for index and queries)")
       ->capture_default_str();
 }
@@ -72,6 +75,7 @@ void CheckBackendFlags(const CLI::App* c, const std::vector<std::string>& kinds,
   only("--descriptor", separate, "--backend separate");
   only("--dinov2", separate, "--backend separate");
   only("--separate-preset", separate, "--backend separate");
+  only("--match-threshold", separate || rim, "--backend separate|rim");
   only("--rim-model", rim, "--backend rim");
   only("--rim-preset", rim, "--backend rim");
   only("--detector", separate || rim_random, "--backend separate (and rim with --rim-preset)");
@@ -105,6 +109,11 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
   c->add_option("--limit", o.run.limit, "first N queries only");
   c->add_option("--min-inliers", o.loc.min_verified_inliers,
                  "gate: a Top-1 with fewer fundamental inliers gets no pose (0: no gate, always solve, as the paper)")
+      ->capture_default_str();
+  c->add_option("--verify-px", o.loc.fundamental.threshold_px,
+                 "USAC-MAGSAC fundamental inlier threshold in pixels of the query image (the paper's 8 at 322 px)")
+      ->capture_default_str();
+  c->add_option("--pnp-px", o.loc.pnp.reprojection_px, "RANSAC-PnP inlier threshold in pixels of the query image")
       ->capture_default_str();
   c->add_option("--occlusion", o.loc.occlusion_fraction, "central occlusion: fraction of the image area")->capture_default_str();
   c->add_option("--rgb-noise", o.loc.rgb_noise_sigma, "Gaussian RGB noise sigma (8-bit units)")->capture_default_str();
@@ -218,6 +227,9 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         rep.title = o->shared.backend.kind;
         rep.top_k = o->loc.top_k;
         rep.min_verified_inliers = o->loc.min_verified_inliers;
+        rep.verify_px = o->loc.fundamental.threshold_px;
+        rep.pnp_px = o->loc.pnp.reprojection_px;
+        if (o->shared.backend.kind != "sift") rep.match_threshold = o->shared.backend.dual_softmax.threshold;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
         spdlog::info("PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
                      100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"), rep.metrics.median_3d_m);
@@ -293,6 +305,9 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         rep.title = kind;
         rep.top_k = lo.top_k;
         rep.min_verified_inliers = lo.min_verified_inliers;
+        rep.verify_px = lo.fundamental.threshold_px;
+        rep.pnp_px = lo.pnp.reprojection_px;
+        if (kind != "sift") rep.match_threshold = s.backend.dual_softmax.threshold;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
         rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,
                                                *lat_queries, o->run.progress);

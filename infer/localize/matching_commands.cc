@@ -42,6 +42,9 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint (.safetensors) or rim export's archive (.pt)");
   c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
+  c->add_option("--match-threshold", b.dual_softmax.threshold,
+                "separate/rim: dual-softmax match threshold, as localization's --match-threshold")
+      ->capture_default_str();
   c->add_option("--ransac-px", o->eval.ransac_px, "USAC-MAGSAC threshold (px), as localization's re-ranking")
       ->capture_default_str();
   c->add_option("--pose-px", o->eval.pose_px, "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")

@@ -15,11 +15,13 @@
 //    a few minutes of training), so a sum with it passed by a single query in one run. With the
 //    paper's self-distillation 0.5 (the full demo) this sum did not rise: the check can fail.
 //    All six XY recalls are printed.
-// 3. Re-ranking beats retrieval alone (report.json): sift, XY R@1 at 25 m + XY R@1 at 50 m after
+// 3. The R@1 ordering of the paper (CheckStage2): Stage 2 above the start at 50 m, Stage 2 at least
+//    Stage 1 at 25 m + 50 m (the ci profile adapts the retriever as the full one does).
+// 4. Re-ranking beats retrieval alone (report.json): sift, XY R@1 at 25 m + XY R@1 at 50 m after
 //    re-ranking > the same sum of the retrieval order; rim, XY R@1 at 50 m (at 25 m the tiny
 //    distilled descriptors do not re-rank better than retrieval: 6.2 -> 1.9 % in the full demo).
 //    (R@K cannot change: re-ranking reorders the Top-K.)
-// 4. PnP localizes some queries: joint recall at 5 m / 5 degrees > 0, sift and rim.
+// 5. PnP localizes some queries: joint recall at 5 m / 5 degrees > 0, sift and rim.
 #include <nlohmann/json.hpp>
 
 #include <cmath>
@@ -212,6 +214,34 @@ void CheckStage1(const fs::path& run) {
              Fmt(XySum(end)) + ")");
 }
 
+// The paper's ordering on R@1 (issue 16): start -> Stage 1 -> Stage 2 on XY R@1 at 50 m, the
+// start and Stage 1 from stage1/stage1_log.jsonl (step 0 and last), Stage 2 from the last entry of
+// stage2/stage2_log.jsonl (the same validation code). Checked: Stage 2 above the start at 50 m, and
+// Stage 2 at least Stage 1 at 25 m + 50 m. Measured margins (adaptation study, 3 seeds, the demo's
+// settings): Stage 2 - start +2.9 +- 1.3 points at 50 m, Stage 2 - Stage 1 +3.3 (sum of both radii);
+// Stage 1 - start at R@1 is +0.4 +- 1.0 (below the seed spread: not checked, README).
+void CheckStage2(const fs::path& run) {
+  const auto s1 = Recalls(ReadJsonl(run / "stage1/stage1_log.jsonl"));
+  const auto s2 = Recalls(ReadJsonl(run / "stage2/stage2_log.jsonl"));
+  if (s1.size() < 2 || s1.front().first != 0 || s2.empty()) {
+    Report(false, "R@1 ordering: stage1 needs a step-0 and a final validation, stage2 a final one");
+    return;
+  }
+  const json& start = s1.front().second;
+  const json& one = s1.back().second;
+  const json& two = s2.back().second;
+  std::cout << "      stage2 final (step " << s2.back().first << "):       " << XyList(two) << "\n";
+  const double a = Get(start, "R@1/50m/xy"), c = Get(two, "R@1/50m/xy");
+  Report(std::isfinite(a) && std::isfinite(c) && c > a + 1e-9,
+         "Stage 2 beats the pretrained start (test area, XY R@1 at 50 m): " + Fmt(a) + " -> " + Fmt(c) +
+             " (margin " + Fmt(c - a) + ")");
+  const double b1 = Get(one, "R@1/25m/xy") + Get(one, "R@1/50m/xy");
+  const double b2 = Get(two, "R@1/25m/xy") + Get(two, "R@1/50m/xy");
+  Report(std::isfinite(b1) && std::isfinite(b2) && b2 >= b1 - 1e-9,
+         "Stage 2 at least Stage 1 (test area, XY R@1 at 25 m + at 50 m): " + Fmt(b1) + " -> " + Fmt(b2) +
+             " (margin " + Fmt(b2 - b1) + ")");
+}
+
 void CheckReport(const fs::path& run) {
   json report;
   if (!ReadJson(run / "report/report.json", report)) {
@@ -267,6 +297,7 @@ int main(int argc, char** argv) {
   const bool scratch = name.find("scratch") != std::string::npos;
   CheckOutputs(run, scratch);
   CheckStage1(run);
+  CheckStage2(run);
   CheckReport(run);
   std::cout << (failures ? "pipeline_check: " + std::to_string(failures) + " check(s) failed\n"
                          : std::string("pipeline_check: all checks passed\n"));
