@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 
 #include <chrono>
+#include <cmath>
 #include <ctime>
 #include <filesystem>
 #include <iostream>
@@ -12,6 +13,7 @@
 #include <thread>
 
 #include "data/core/check.h"
+#include "data/core/lock.h"
 #include "data/db/database.h"
 #include "data/db/pairs.h"
 #include "data/db/queries.h"
@@ -94,6 +96,12 @@ struct CameraArgs {
   PinholeCamera Camera() const {
     RIM_CHECK(!app || app->count("--focal") == 0 || app->count("--hfov") == 0)
         << "--focal and --hfov both set the focal length; give one";
+    // Given values are used or refused, never replaced by a default (--focal -5 used --hfov).
+    RIM_CHECK(width > 0 && height > 0) << "--width and --height must be positive, got " << width << "x" << height;
+    RIM_CHECK(!app || app->count("--focal") == 0 || (std::isfinite(focal) && focal > 0))
+        << "--focal must be a positive number of pixels, got " << focal;
+    RIM_CHECK(std::isfinite(hfov) && hfov > 0 && hfov < 180)
+        << "--hfov must be between 0 and 180 degrees, got " << hfov;
     return focal > 0 ? PinholeCamera::FromFocal(width, height, focal) : PinholeCamera::FromHorizontalFov(width, height, hfov);
   }
 };
@@ -179,11 +187,20 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_flag("--overwrite", *overwrite,
                 "render again the views in --out that another request (pose, camera, area) rendered; without it "
                 "such a resume is refused");
+    auto allow_empty = std::make_shared<bool>(false);
+    c->add_flag("--allow-empty", *allow_empty, "a database without views (all dropped, or an empty shard) is not an error");
     c->callback([=, &global] {
       const Mesh m = mesh->Load();
       GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
       RIM_CHECK(*preset == "park" || *preset == "urbanscape") << "unknown grid preset '" << *preset << "'";
-      if (*spacing > 0) g.spacing_m = *spacing;
+      if (c->count("--spacing")) {  // 0 or -40 used to fall back to the preset's spacing
+        RIM_CHECK(std::isfinite(*spacing) && *spacing > 0) << "--spacing must be a positive distance (m), got " << *spacing;
+        g.spacing_m = *spacing;
+      }
+      RIM_CHECK(c->count("--extent") == 0 || (std::isfinite(*extent) && *extent > 0))
+          << "--extent must be a positive half-size (m), got " << *extent;
+      RIM_CHECK(std::isfinite(*min_valid) && *min_valid >= 0 && *min_valid <= 1)
+          << "--min-valid must be a fraction in [0, 1], got " << *min_valid;
       if (!altitudes->empty()) g.altitudes_m = ParseList(*altitudes, "--altitudes");
       if (!pitches->empty()) g.pitches_deg = ParseList(*pitches, "--pitches");
       if (!yaws->empty()) g.yaws_deg = ParseList(*yaws, "--yaws");
@@ -204,6 +221,7 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
       o.overwrite = *overwrite;
       spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count, *out);
       const Renderer renderer(m, global.threads);
+      o.allow_empty = *allow_empty;
       PrintReport(BuildDatabase(renderer, views, *out, o), *out);
     });
   }
@@ -296,6 +314,8 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--db", *dbs, "reference database folder(s): reference-reference pairs, partners of the queries")->required();
     c->add_option("--queries", *queries, "query set(s) (queries.csv with coords/ from rim queries): query-reference pairs");
     c->add_flag("--no-ref-pairs", *no_ref_pairs, "only query-reference pairs");
+    auto allow_empty = std::make_shared<bool>(false);
+    c->add_flag("--allow-empty", *allow_empty, "no pair is not an error (an empty pairs file is written)");
     c->add_option("--out", *out, "pairs file (.csv)")->required();
     c->add_option("--min-overlap", po->min_overlap, "smaller of both visible fractions, lower bound")->capture_default_str();
     c->add_option("--max-overlap", po->max_overlap, "upper bound")->capture_default_str();
@@ -319,6 +339,7 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
         qs.insert(qs.end(), v.begin(), v.end());
       }
       RIM_CHECK(!*no_ref_pairs || !qs.empty()) << "--no-ref-pairs needs --queries";
+      const OutputLock lock = OutputLock::File(*out, "rim pairs");
       std::vector<PairRow> rows;
       auto run = [&](const std::vector<PairView>& first, const std::vector<PairView>& second, bool same, const char* what) {
         PairReport rep;
@@ -331,6 +352,10 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
       };
       if (!*no_ref_pairs) run(refs, refs, true, "reference-reference");
       if (!qs.empty()) run(qs, refs, false, "query-reference");
+      RIM_CHECK(!rows.empty() || *allow_empty)
+          << "rim pairs: no pair satisfies the bounds (overlap " << po->min_overlap << "-" << po->max_overlap << ", angle "
+          << po->min_angle_deg << "-" << po->max_angle_deg << " deg, distance " << po->min_distance_m << "-"
+          << po->max_distance_m << " m); nothing written to '" << *out << "' (--allow-empty writes an empty file)";
       WritePairsCsv(*out, rows);
       double mean = 0;
       for (const auto& r : rows) mean += r.overlap / std::max<size_t>(1, rows.size());

@@ -20,6 +20,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/core/lock.h"
 #include "data/core/progress.h"
 #include "data/db/csv.h"
 
@@ -56,15 +57,28 @@ std::vector<ViewRow> ReadViewsCsv(const std::string& path) {
   const CsvTable t = CsvTable::Read(path);
   for (const auto& c : kViewColumns) RIM_CHECK(t.has(c)) << "'" << path << "' has no column '" << c << "'";
   std::vector<ViewRow> rows;
+  std::map<std::string, size_t> ids, files;  // first row of each id and of each image / coords path
   for (size_t r = 0; r < t.rows(); ++r) {
     ViewRow v;
-    v.index = static_cast<int64_t>(t.GetDouble(r, "index"));
+    const double index = t.GetDouble(r, "index");
+    RIM_CHECK(std::isfinite(index) && index == std::floor(index) && index >= 0 && index < 9.0e15)
+        << t.Where(r) << ": column 'index' must be a non-negative integer, got '" << t.Get(r, "index") << "'";
+    v.index = static_cast<int64_t>(index);
     v.id = t.Get(r, "id");
     v.image = t.Get(r, "image");
     v.coords = t.Get(r, "coords");
     RIM_CHECK(!v.id.empty() && !v.image.empty() && !v.coords.empty()) << t.Where(r) << ": empty id, image or coords";
     v.image = CheckManifestPath(v.image, t.Where(r) + " (id " + v.id + ")", "image");
     v.coords = CheckManifestPath(v.coords, t.Where(r) + " (id " + v.id + ")", "coords");
+    // Duplicates: a view listed twice (or two views on one file) would be retrieved twice, or
+    // pose a view with another's coordinates.
+    const auto [id_at, new_id] = ids.emplace(v.id, r);
+    RIM_CHECK(new_id) << t.Where(r) << ": view id " << v.id << " already appears in row " << id_at->second + 2;
+    for (const std::string& f : {v.image, v.coords}) {
+      const auto [at, fresh] = files.emplace(f, r);
+      RIM_CHECK(fresh) << t.Where(r) << " (id " << v.id << "): '" << f << "' is already the file of row "
+                       << at->second + 2;
+    }
     const Eigen::Vector3d pos(t.GetDouble(r, "x_ecef"), t.GetDouble(r, "y_ecef"), t.GetDouble(r, "z_ecef"));
     const Eigen::Quaterniond q(t.GetDouble(r, "qw"), t.GetDouble(r, "qx"), t.GetDouble(r, "qy"), t.GetDouble(r, "qz"));
     RIM_CHECK(pos.allFinite() && q.coeffs().allFinite()) << t.Where(r) << " (id " << v.id << "): pose is not finite";
@@ -338,6 +352,10 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
     bar.Update(1);
   }
   bar.Finish();
+  RIM_CHECK(!rows.empty() || o.allow_empty)
+      << "rim " << o.label << ": no view was kept in '" << dir << "' (" << views.size() << " requested, " << rep.dropped
+      << " dropped by the valid-pixel rule, min " << o.min_valid_fraction << "); nothing written to " << o.manifest
+      << ": check the grid (--extent, --altitudes, --pitches) against the mesh, or pass --allow-empty";
   WriteViewsCsv(dir + "/" + o.manifest, rows);
   rep.kept = static_cast<int64_t>(rows.size());
   rep.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -351,7 +369,10 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
   o.Check();
   const bool created = !fs::exists(dir);
   BuildReport rep;
+  OutputLock lock;
   try {
+    // One writer at a time: two renders into one folder mixed their views (issue 17).
+    lock = OutputLock::Folder(dir, "rim " + o.label);
     return BuildDatabaseInto(renderer, views, dir, o, &rep);
   } catch (...) {
     // Nothing half-made: a folder this call created and in which no view was completed goes again.
@@ -389,6 +410,7 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
   }
   RIM_CHECK(count > 0) << "no views.shard-<i>-of-<n>.csv manifest in the input folders";
   for (int i = 0; i < count; ++i) RIM_CHECK(shards.count(i)) << "shard " << i << " of " << count << " is missing";
+  const OutputLock lock = OutputLock::Folder(out, "rim render-merge");  // not while a shard renders there
   fs::create_directories(fs::path(out) / "images");
   fs::create_directories(fs::path(out) / "coords");
   std::vector<ViewRow> all;

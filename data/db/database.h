@@ -57,6 +57,9 @@ struct BuildOptions {
   // from its coordinate map header, or from its .dropped marker); one that differs is an error
   // naming the view and what differs, unless `overwrite`, which renders such views again.
   bool overwrite = false;
+  // false: a build that keeps no view (all dropped, an empty grid or shard) is an error and writes
+  // no manifest (rim render without --allow-empty).
+  bool allow_empty = true;
 
   void Check() const;
 };

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -13,6 +14,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/core/lock.h"
 #include "data/core/progress.h"
 #include "data/db/coord_map.h"
 #include "data/db/csv.h"
@@ -49,11 +51,14 @@ void WriteQueriesCsv(const std::string& path, const std::vector<QueryRow>& rows)
 std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
   const CsvTable t = CsvTable::Read(path);
   std::vector<QueryRow> rows;
+  std::map<std::string, size_t> ids;  // first row of each id
   for (size_t r = 0; r < t.rows(); ++r) {
     QueryRow q;
     q.id = t.Get(r, "id");
     q.image = t.Get(r, "image");
     RIM_CHECK(!q.id.empty() && !q.image.empty()) << t.Where(r) << ": empty id or image";
+    const auto [first, fresh] = ids.emplace(q.id, r);
+    RIM_CHECK(fresh) << t.Where(r) << ": query id " << q.id << " already appears in row " << first->second + 2;
     q.image = CheckManifestPath(q.image, t.Where(r) + " (query " + q.id + ")", "image");
     q.camera.width = t.GetInt(r, "width");
     q.camera.height = t.GetInt(r, "height");
@@ -203,6 +208,7 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
   const EnuFrame& area = renderer.mesh().area;
   const double lim = half_size_m - o.margin_m;
   RIM_CHECK(lim > 0) << "area half-size " << half_size_m << " m leaves no room for a " << o.margin_m << " m margin";
+  const OutputLock lock = OutputLock::Folder(dir, "rim queries");
   fs::create_directories(fs::path(dir) / "images");
   std::mt19937_64 rng(o.seed);
   auto uni = [&rng](double a, double b) { return a + (b - a) * ((rng() >> 11) * (1.0 / 9007199254740992.0)); };

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "data/core/check.h"
+#include "data/core/lock.h"
 #include "infer/localize/build_index.h"
 #include "infer/localize/run.h"
 #include "infer/retrieval/ann.h"
@@ -115,6 +116,19 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
   c->add_option("--ann-ef", o.loc.ann_ef_search, "HNSW search list (recall vs speed)")->capture_default_str();
 }
 
+// Numbers a run would otherwise take silently (issue 17: --limit -1 ran every query).
+void CheckBackendNumbers(const localize::BackendOptions& b, const char* command) {
+  RIM_CHECK(b.height >= 14 && b.height % 14 == 0)
+      << "rim " << command << ": --size must be a positive multiple of 14, got " << b.height;
+  RIM_CHECK(b.num_keypoints >= 1) << "rim " << command << ": --keypoints must be at least 1, got " << b.num_keypoints;
+}
+
+void CheckRunOptions(const LocalizeCli& o, const char* command) {
+  RIM_CHECK(o.run.limit >= 0) << "rim " << command << ": --limit must be 0 (all queries) or more, got " << o.run.limit;
+  RIM_CHECK(o.loc.top_k >= 1) << "rim " << command << ": --k must be at least 1, got " << o.loc.top_k;
+  CheckBackendNumbers(o.shared.backend, command);
+}
+
 struct Session {
   std::unique_ptr<localize::FeatureBackend> backend;
   ReferenceDb db;
@@ -167,11 +181,13 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")->capture_default_str();
     c->callback([c, s, io, ann, ann_opts, &global] {
       CheckBackendFlags(c, {s->backend.kind}, "index");
+      CheckBackendNumbers(s->backend, "index");
       Finalize(*s, global);
       io->out = s->index;
       io->progress = !global.quiet;
-      auto backend = localize::MakeBackend(s->backend);
       const ReferenceDb db = ReferenceDb::Open(s->db);
+      const OutputLock lock = OutputLock::Folder(io->out, "rim index");  // the parts and the HNSW graph
+      auto backend = localize::MakeBackend(s->backend);
       const localize::IndexReport r = localize::BuildIndex(db, *backend, *io);
       spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s", r.dir, r.views,
                    r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
@@ -193,6 +209,7 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--report", o->report, "with ground truth: write the evaluation report into this folder");
     c->callback([c, o, &global] {
       CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
+      CheckRunOptions(*o, "localize");
       RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim localize: --ann-ef applies with --ann only";
       Finalize(o->shared, global);
       if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
@@ -205,6 +222,8 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       }
       Session ses = Open(o->shared);
       localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
+      const OutputLock out_lock = OutputLock::File(o->run.out, "rim localize");
+      const OutputLock report_lock = o->report.empty() ? OutputLock() : OutputLock::Folder(o->report, "rim localize");
       const auto results = localize::RunQueries(loc, queries, o->run);
       int ok = 0;
       std::vector<eval::PoseRecord> records;
@@ -262,6 +281,7 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         RIM_CHECK(!kinds.empty()) << "rim eval: --compare lists no backend";
       }
       CheckBackendFlags(c, kinds, "eval");
+      CheckRunOptions(*o, "eval");
       RIM_CHECK(kinds.size() == 1 || !Given(c, "--index"))
           << "rim eval: --index names one index; with several --compare backends each uses <db>/index-<backend>";
       RIM_CHECK(kinds.size() == 1 || !Given(c, "--out"))
@@ -274,6 +294,8 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       o->run.progress = !global.quiet;
       const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
       for (const auto& q : queries) RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
+      const OutputLock report_lock = OutputLock::Folder(o->report, "rim eval");  // its <backend>.jsonl too
+      const OutputLock out_lock = o->run.out.empty() ? OutputLock() : OutputLock::File(o->run.out, "rim eval");
       std::vector<eval::EvalReport> reports;
       for (const auto& kind : kinds) {
         Shared s = o->shared;
