@@ -9,11 +9,14 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <set>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/core/lock.h"
+#include "data/core/run_manifest.h"
 #include "data/core/progress.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
@@ -39,6 +42,7 @@ struct TrainArgs {
   std::string config, weights, model = "", out, queries, positives, val_queries, val_db;
   std::string device;
   bool no_cache = false;
+  bool overwrite = false;  // --overwrite: start over instead of resuming (run.json)
 };
 
 struct DistillArgs {
@@ -175,14 +179,58 @@ train::ValidationSet MaybeValidation(const TrainArgs& a) {
   return train::LoadValidationSet(a.val_queries, a.val_db);
 }
 
-nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
+void CheckModelSource(const TrainArgs& a) {
   RIM_CHECK(a.weights.empty() || a.model.empty())
       << "--model " << a.model << " builds a random-init model; it does not apply with the weights " << a.weights;
+}
+
+nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
+  CheckModelSource(a);
   nets::VprModel m = a.weights.empty() || fs::path(a.weights).extension() != ".safetensors"
                          ? nets::BuildVprModel(a.weights, a.model, 0)
                          : train::LoadModel(a.weights);
   m->to(device);
   return m;
+}
+
+// What a training run's manifest records of its options: the shared ones, the stage's own and the
+// random-init preset.
+nlohmann::json RequestOptions(const train::TrainOptions& o, const TrainArgs& a) {
+  nlohmann::json j = train::TrainOptionsRequest(o);
+  if (!a.model.empty()) j["model"] = a.model;
+  if (auto* s1 = dynamic_cast<const train::Stage1Options*>(&o)) {
+    j["places_per_batch"] = s1->places_per_batch;
+    j["images_per_place"] = s1->images_per_place;
+    j["lambda_d"] = s1->lambda_d;
+  }
+  if (auto* s2 = dynamic_cast<const train::Stage2Options*>(&o)) {
+    j["margin"] = s2->margin;
+    j["oversample"] = s2->oversample;
+  }
+  if (auto* d = dynamic_cast<const train::DistillOptions*>(&o)) {
+    j["lambda_mse"] = d->loss.lambda_mse;
+    j["lambda_cos"] = d->loss.lambda_cos;
+    j["lambda_sgn"] = d->loss.lambda_sgn;
+    j["hard_fraction"] = d->loss.hard_fraction;
+    j["hard_weight"] = d->loss.hard_weight;
+    j["cache_half"] = d->cache_half;
+    j["val_stride"] = d->val_stride;  // validation picks student.safetensors
+    j["val_agree_px"] = d->val_agree_px;
+    j["val_ransac_px"] = d->val_ransac_px;
+    j["select_metric"] = d->select_metric;
+  }
+  return j;
+}
+
+// The files a retriever stage writes into --out (what --overwrite removes).
+std::vector<std::string> StageOutputs(const std::string& stage) {
+  return {"last.safetensors", stage + "_log.jsonl", stage + ".safetensors"};
+}
+
+void AddOverwriteFlag(CLI::App* c, TrainArgs& a) {
+  c->add_flag("--overwrite", a.overwrite,
+              "start over in --out (its earlier run's checkpoint, log and model are removed); without it a run "
+              "resumes only with the request it was started with (run.json)");
 }
 
 void PrintReport(const char* stage, const train::TrainReport& r) {
@@ -359,12 +407,21 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--images-per-place", o->images_per_place, "anchor + positives per place");
     c->add_option("--lambda-d", o->lambda_d, "self-distillation weight");
     c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
+    AddOverwriteFlag(c, *a);
     c->callback([=, &global] {
       train::Stage1Options opt;
       ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
       if (c->count("--places-per-batch")) opt.places_per_batch = o->places_per_batch;
       if (c->count("--lambda-d")) opt.lambda_d = o->lambda_d;
+      CheckModelSource(*a);
+      opt.Check();  // before anything is written into --out
+      const OutputLock lock = train::StartRun(
+          a->out, "rim train stage1", RequestOptions(opt, *a),
+          {{"--weights", InputFingerprint(a->weights)}, {"--queries", InputFingerprint(a->queries)},
+           {"--positives", InputFingerprint(a->positives)}},
+          a->overwrite, StageOutputs(opt.stage), ProcessGroup().is_main());
+      ProcessGroup().Barrier();  // every rank resumes what rank 0 kept
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
       auto places = train::LoadPlaces(a->queries, a->positives);
@@ -394,6 +451,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     AddOptionFlags(c, *overrides);
     c->add_option("--places-per-batch", o->places_per_batch, "places per step");
     c->add_option("--images-per-place", o->images_per_place, "views per place in a batch");
+    AddOverwriteFlag(c, *a);
     c->callback([=, &global] {
       train::Stage1Options opt;
       opt.stage = "pretrain";
@@ -404,6 +462,15 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
       if (c->count("--places-per-batch")) opt.places_per_batch = o->places_per_batch;
+      CheckModelSource(*a);
+      opt.Check();  // before anything is written into --out
+      nlohmann::json request = RequestOptions(opt, *a);
+      request["cell"] = *cell;
+      const OutputLock lock = train::StartRun(
+          a->out, "rim train pretrain", request,
+          {{"--weights", InputFingerprint(a->weights)}, {"--db", train::InputFingerprints(*dbs)}}, a->overwrite,
+          StageOutputs(opt.stage), ProcessGroup().is_main());
+      ProcessGroup().Barrier();
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
       std::vector<train::Place> places;
@@ -439,6 +506,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       nets::VprModel model = train::LoadModel(*weights);
       model->to(device);
       Gallery a = QueryImages(*queries), g = DbImages(*gallery);
+      const OutputLock lock = OutputLock::File(*out, "rim mine");  // the triplets and their summary
       train::TokenCache cache(model->backbone(), *size, *size, device);
       at::Tensor va = train::EncodeImages(model, a.images, *size, *size, 8, &cache, !global.quiet);
       at::Tensor vg = train::EncodeImages(model, g.images, *size, *size, 8, &cache, !global.quiet);
@@ -481,11 +549,20 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--margin", o->margin, "triplet margin");
     c->add_option("--oversample", o->oversample, "passes over the triplet pool per epoch");
     c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
+    AddOverwriteFlag(c, *a);
     c->callback([=, &global] {
       train::Stage2Options opt;
       ResolveOptions(opt, *a, global, *overrides);
       if (c->count("--margin")) opt.margin = o->margin;
       if (c->count("--oversample")) opt.oversample = o->oversample;
+      CheckModelSource(*a);
+      opt.Check();  // before anything is written into --out
+      const OutputLock lock = train::StartRun(
+          a->out, "rim train stage2", RequestOptions(opt, *a),
+          {{"--weights", InputFingerprint(a->weights)}, {"--triplets", InputFingerprint(*triplets)},
+           {"--queries", InputFingerprint(a->queries)}, {"--gallery", train::InputFingerprints(*gallery)}},
+          a->overwrite, StageOutputs("stage2"), ProcessGroup().is_main());
+      ProcessGroup().Barrier();
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = ModelFrom(*a, device);
       Gallery q = QueryImages(a->queries), g = DbImages(*gallery);
@@ -527,6 +604,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     AddOptionFlags(c, *overrides, /*distill=*/true);
     c->add_flag("--no-cache", a->no_cache, "recompute both ViTs every step (no token caches)");
     c->add_flag("--fp32-cache", d->fp32_cache, "float32 token caches (default float16)");
+    AddOverwriteFlag(c, *a);
     c->callback([=, &global] {
       train::DistillOptions opt;
       ResolveOptions(opt, *a, global, *overrides);
@@ -539,6 +617,24 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
           << "rim train distill: --teacher-dinov2 is the DINOv2 of --teacher; it does not apply with --teacher-config";
       RIM_CHECK(d->student.empty() || d->student_preset.empty())
           << "rim train distill: --student starts from a checkpoint; --student-config (a fresh layout) does not apply";
+      CheckModelSource(*a);
+      opt.Check();  // before anything is written into --out
+      nlohmann::json request = RequestOptions(opt, *a);
+      for (const auto& [k, v] : std::map<std::string, std::string>{{"teacher_config", d->teacher_preset},
+                                                                   {"student_config", d->student_preset}})
+        if (!v.empty()) request[k] = v;
+      request["seed_init"] = d->init_seed;
+      request["val_neighbours"] = d->neighbours;
+      request["val_ref_pairs"] = d->ref_pairs;
+      const OutputLock lock = train::StartRun(
+          a->out, "rim train distill", request,
+          {{"--retriever", InputFingerprint(a->weights)}, {"--teacher", InputFingerprint(d->teacher)},
+           {"--teacher-dinov2", InputFingerprint(d->teacher_dinov2)}, {"--student", InputFingerprint(d->student)},
+           {"--db", train::InputFingerprints(d->dbs)}, {"--queries", train::InputFingerprints(d->queries)},
+           {"--val-queries", InputFingerprint(a->val_queries)}, {"--val-db", InputFingerprint(a->val_db)}},
+          a->overwrite, {"last.safetensors", "distill_log.jsonl", "student.safetensors", "student_last.safetensors"},
+          ProcessGroup().is_main());
+      ProcessGroup().Barrier();
       train::DistillTeacher teacher = d->teacher.empty()
                                           ? train::MakeDistillTeacher(d->teacher_preset, d->init_seed)
                                           : train::LoadDistillTeacher(d->teacher, d->teacher_dinov2);

@@ -720,13 +720,23 @@ void SaveModel(const std::string& path, nets::VprModel& model,
 nets::VprModel LoadModel(const std::string& path) {
   weights::TensorFile f = weights::ReadTensorFile(path);
   nets::VprModelConfig config;
-  if (f.metadata.count("config")) {
-    config = nets::VprModelConfig::FromJson(nlohmann::json::parse(f.metadata["config"]));
-  } else {
-    config = nets::VprModelConfig::FromStateDict(weights::ExtractStateDict(f.tensors));
+  try {  // the errors name the file
+    if (f.metadata.count("config")) {
+      config = nets::VprModelConfig::FromJson(nlohmann::json::parse(f.metadata["config"]));
+    } else {
+      config = nets::VprModelConfig::FromStateDict(weights::ExtractStateDict(f.tensors));
+    }
+  } catch (const nlohmann::json::exception& e) {
+    RIM_FAIL() << path << ": malformed model config in the metadata: " << e.what();
+  } catch (const Error& e) {
+    RIM_FAIL() << path << ": " << e.what();
   }
   nets::VprModel model(config);
-  weights::LoadStateDict(*model, weights::ExtractStateDict(f.tensors));
+  try {
+    weights::LoadStateDict(*model, weights::ExtractStateDict(f.tensors));
+  } catch (const Error& e) {
+    RIM_FAIL() << "cannot load " << path << ": " << e.what();
+  }
   model->eval();
   return model;
 }

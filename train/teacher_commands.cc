@@ -67,7 +67,7 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
   auto* c = train_cmd->add_subcommand("teacher", "DeDoDe-G descriptor + detector on rendered correspondences (rim pairs)");
   struct Args {
     std::string config, pairs, val_pairs, out, preset = "tiny", descriptor, dinov2, detector;
-    bool no_cache = false, no_detector = false, no_descriptor = false, freeze_vgg = false;
+    bool no_cache = false, no_detector = false, no_descriptor = false, freeze_vgg = false, overwrite = false;
   };
   auto a = std::make_shared<Args>();
   auto overrides = std::make_shared<std::vector<train::OptionOverride<train::TeacherOptions>>>();
@@ -111,6 +111,9 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_flag("--no-detector", a->no_detector, "train the descriptor only");
   c->add_flag("--no-descriptor", a->no_descriptor, "train the detector only");
   c->add_flag("--no-cache", a->no_cache, "recompute the frozen DINOv2 every step");
+  c->add_flag("--overwrite", a->overwrite,
+              "start over in --out (its earlier run's checkpoint, log and models are removed); without it a run "
+              "resumes only with the request it was started with (run.json)");
   c->callback([=, &global] {
     train::TeacherOptions opt;
     ApplyTeacherConfig(a->config, opt);
@@ -122,6 +125,30 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
     opt.out_dir = a->out;
     opt.device = global.device;
     opt.progress = !global.quiet;
+    opt.Check();  // before anything is written into --out
+    nlohmann::json request = train::TrainOptionsRequest(opt);
+    request.erase("accumulate");  // not teacher options
+    request.erase("freeze");
+    request.erase("freeze_blocks");
+    request["width"] = opt.width;
+    request["model"] = a->preset;
+    request["num_keypoints"] = opt.num_keypoints;
+    request["match_fraction"] = opt.match_fraction;
+    request["exclusion_px"] = opt.exclusion_px;
+    request["inv_temperature"] = opt.dual_softmax.inv_temperature;
+    request["detector_targets"] = opt.detector_targets;
+    request["target_radius_px"] = opt.target_radius_px;
+    request["detector_weight"] = opt.detector_weight;
+    request["train_descriptor"] = opt.train_descriptor;
+    request["train_detector"] = opt.train_detector;
+    request["train_vgg"] = opt.train_vgg;
+    request["vgg_lr_factor"] = opt.vgg_lr_factor;
+    request["swap_pairs"] = opt.swap_pairs;
+    const OutputLock lock = train::StartRun(
+        a->out, "rim train teacher", request,
+        {{"--pairs", InputFingerprint(a->pairs)}, {"--descriptor", InputFingerprint(a->descriptor)},
+         {"--dinov2", InputFingerprint(a->dinov2)}, {"--detector", InputFingerprint(a->detector)}},
+        a->overwrite, {"last.safetensors", "teacher_log.jsonl", "descriptor.safetensors", "detector.safetensors"});
     train::TeacherModels models = train::LoadTeacherModels(a->preset, opt.seed, a->descriptor, a->dinov2, a->detector);
     const auto pairs = train::TeacherPairsFromRows(ReadPairsCsv(a->pairs));
     std::vector<train::TeacherPair> val;
