@@ -11,6 +11,8 @@
 #include <set>
 
 #include "data/core/check.h"
+#include "data/core/fs.h"
+#include "data/core/image_file.h"
 
 namespace rim {
 
@@ -19,7 +21,10 @@ namespace F = torch::nn::functional;
 
 at::Tensor ReadImageRgb(const std::string& path) {
   RIM_CHECK(fs::is_regular_file(path)) << "image " << path << " does not exist";
-  cv::Mat raw = cv::imread(path, cv::IMREAD_UNCHANGED);
+  // Truncated JPEG/PNG files and absurd sizes are refused before decoding (data/core/image_file.h).
+  std::string bytes = ReadFileToString(path);
+  ProbeImageBytes(bytes, path);
+  cv::Mat raw = cv::imdecode(cv::Mat(1, static_cast<int>(bytes.size()), CV_8U, bytes.data()), cv::IMREAD_UNCHANGED);
   RIM_CHECK(!raw.empty()) << "cannot decode image " << path << " (unsupported or corrupt file)";
   RIM_CHECK(raw.depth() == CV_8U || raw.depth() == CV_16U)
       << "image " << path << " has an unsupported pixel depth (expected 8 or 16 bit)";

@@ -2,10 +2,16 @@
 
 #include <torch/torch.h>
 
+#include <spdlog/spdlog.h>
+#include <sys/stat.h>
+
+#include <cerrno>
 #include <chrono>
+#include <cstring>
 
 #include "data/core/check.h"
 #include "data/core/progress.h"
+#include "data/core/run_manifest.h"
 #include "infer/core/image.h"
 
 namespace rim::localize {
@@ -18,6 +24,61 @@ std::string DefaultIndexDir(const std::string& database_dir, const std::string& 
   return database_dir + "/index-" + backend;
 }
 
+namespace {
+
+struct FileStamp {
+  uint64_t bytes = 0;
+  int64_t mtime_ns = 0;
+};
+
+FileStamp Stamp(const std::string& path) {
+  struct stat st;
+  RIM_CHECK(::stat(path.c_str(), &st) == 0) << "cannot stat '" << path << "': " << std::strerror(errno);
+  return {static_cast<uint64_t>(st.st_size), static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
+}
+
+}  // namespace
+
+std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
+  std::vector<retrieval::IndexedView> out;
+  out.reserve(db.views().size());
+  for (const ViewRow& row : db.views()) {
+    const std::string path = db.Path(row.image);
+    const FileStamp st = Stamp(path);
+    out.push_back({row.id, row.image, st.bytes, st.mtime_ns, FileFingerprint(path).at("hash").get<std::string>()});
+  }
+  return out;
+}
+
+void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db) {
+  const auto& views = db.views();
+  RIM_CHECK(index.size() == static_cast<int64_t>(views.size()))
+      << "index " << index.dir() << " holds " << index.size() << " views but the database " << db.Path("views.csv")
+      << " has " << views.size() << "; rebuild it with `rim index --overwrite`";
+  if (index.views().empty()) {
+    spdlog::warn("index {} was built before indexes recorded their views: it cannot be checked against {}; "
+                 "rebuild it with `rim index --overwrite`", index.dir(), db.Path("views.csv"));
+    return;
+  }
+  for (size_t i = 0; i < views.size(); ++i) {
+    const retrieval::IndexedView& was = index.views()[i];
+    const ViewRow& row = views[i];
+    RIM_CHECK(was.id == row.id) << "index " << index.dir() << " was built from other views: row " << i + 2 << " of "
+                                << db.Path("views.csv") << " is view " << row.id << " but the index has " << was.id
+                                << " there (views.csv reordered or edited?); rebuild it with `rim index --overwrite`";
+    RIM_CHECK(was.image == row.image) << "index " << index.dir() << ": view " << row.id << " now has the image '"
+                                      << row.image << "', the index was built from '" << was.image
+                                      << "'; rebuild it with `rim index --overwrite`";
+    const std::string path = db.Path(row.image);
+    const FileStamp st = Stamp(path);
+    bool same = st.bytes == was.bytes;
+    if (same && st.mtime_ns != was.mtime_ns) same = FileFingerprint(path).at("hash").get<std::string>() == was.hash;
+    RIM_CHECK(same) << "index " << index.dir() << ": the image '" << path << "' of view " << row.id
+                    << " changed after the index was built (" << was.bytes << " -> " << st.bytes
+                    << " bytes); rebuild it with `rim index --overwrite`";
+  }
+}
+
 IndexReport BuildIndex(const ReferenceDb& db, FeatureBackend& backend, const IndexOptions& options) {
   options.Check();
   const auto start = std::chrono::steady_clock::now();
@@ -25,7 +86,8 @@ IndexReport BuildIndex(const ReferenceDb& db, FeatureBackend& backend, const Ind
   IndexReport report;
   report.dir = options.out;
   report.views = static_cast<int64_t>(db.views().size());
-  retrieval::IndexWriter writer(options.out, identity, report.views, options.part_size, options.overwrite);
+  retrieval::IndexWriter writer(options.out, identity, report.views, options.part_size, options.overwrite,
+                                IndexedViews(db));
   ProgressBar bar("index " + identity.backend, report.views, options.progress);
   for (int64_t p = 0; p < writer.num_parts(); ++p) {
     const int64_t b = writer.PartBegin(p), e = writer.PartEnd(p);

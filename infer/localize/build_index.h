@@ -9,6 +9,7 @@
 
 #include "data/db/database.h"
 #include "infer/localize/features.h"
+#include "infer/retrieval/index.h"
 
 namespace rim::localize {
 
@@ -31,6 +32,15 @@ struct IndexReport {
 };
 
 std::string DefaultIndexDir(const std::string& database_dir, const std::string& backend);
+
+// What the index records of each view of `db` (id, image, size, mtime, content hash).
+std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db);
+
+// Refuses an index built from other views than `db` holds now: another count, another id at a
+// row (views.csv reordered or edited), or an image whose content changed since `rim index`
+// (size, or the hash when the modification time differs). An index made before views were
+// recorded is accepted with a warning.
+void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db);
 
 // Throws rim::Error naming the view when one of its images cannot be read (an index must be
 // complete: a view without features would silently never be retrieved).

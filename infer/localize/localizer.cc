@@ -12,6 +12,7 @@
 
 #include "data/core/check.h"
 #include "infer/core/image.h"
+#include "infer/localize/build_index.h"
 #include "infer/retrieval/topk.h"
 
 namespace rim::localize {
@@ -61,9 +62,7 @@ Localizer::Localizer(FeatureBackend& backend, const ReferenceDb& db, const retri
                      const LocalizeOptions& options)
     : backend_(backend), db_(db), index_(index), options_(options) {
   options_.Check();
-  RIM_CHECK(index.size() == static_cast<int64_t>(db.views().size()))
-      << "the index holds " << index.size() << " views but the database " << db.views().size()
-      << "; rebuild it with `rim index`";
+  CheckIndexViews(index, db);  // count, ids per row, image contents
   RIM_CHECK(index.has_global()) << "the index has no global descriptors";
   if (!options_.ann_path.empty()) {
     ann_ = retrieval::AnnIndex::Load(options_.ann_path, index.size(), index.global().size(1));

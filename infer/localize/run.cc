@@ -1,6 +1,9 @@
 #include "infer/localize/run.h"
 
+#include <c10/util/Exception.h>
+
 #include <fstream>
+#include <new>
 
 #include "data/core/check.h"
 #include "data/core/progress.h"
@@ -9,6 +12,7 @@ namespace rim::localize {
 
 std::vector<QueryResult> RunQueries(Localizer& localizer, const std::vector<QueryRow>& queries,
                                     const RunOptions& options) {
+  RIM_CHECK(options.limit >= 0) << "--limit must be 0 (all queries) or more, got " << options.limit;
   std::ofstream out;
   if (!options.out.empty()) {
     out.open(options.out);
@@ -20,7 +24,22 @@ std::vector<QueryResult> RunQueries(Localizer& localizer, const std::vector<Quer
   int ok = 0;
   for (size_t i = 0; i < n; ++i) {
     const QueryRow& q = queries[i];
-    QueryResult r = localizer.Localize(q.id, options.queries_dir + "/" + q.image, q.camera, static_cast<int64_t>(i));
+    // One query's failure (a damaged coordinate map, out of memory on a huge image) is that
+    // query's result, not the end of the run (issue 17).
+    QueryResult r;
+    try {
+      r = localizer.Localize(q.id, options.queries_dir + "/" + q.image, q.camera, static_cast<int64_t>(i));
+    } catch (const c10::Error& e) {
+      r = QueryResult();
+      r.reason = std::string("failed: ") + e.what_without_backtrace();
+    } catch (const std::bad_alloc&) {
+      r = QueryResult();
+      r.reason = "out of memory while localizing this query";
+    } catch (const std::exception& e) {
+      r = QueryResult();
+      r.reason = std::string("failed: ") + e.what();
+    }
+    r.id = q.id;
     r.image = q.image;
     r.ground_truth = q.ecef_from_cam;
     ok += r.ok;

@@ -55,7 +55,14 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
   encode->callback([encode, opts, size_opt, &global] {
     RIM_CHECK(*size_opt == 0 || (encode->count("--height") == 0 && encode->count("--width") == 0))
         << "rim encode: --size sets both sides; give it or --height/--width, not both";
-    if (*size_opt > 0) opts->height = opts->width = *size_opt;
+    if (encode->count("--size")) {  // --size 0 or -14 used to encode at 322 silently
+      RIM_CHECK(*size_opt >= 14 && *size_opt % 14 == 0)
+          << "rim encode: --size must be a positive multiple of 14, got " << *size_opt;
+      opts->height = opts->width = *size_opt;
+    }
+    for (const auto& [flag, v] : {std::pair<const char*, int>{"--height", opts->height}, {"--width", opts->width}})
+      RIM_CHECK(v >= 14 && v % 14 == 0) << "rim encode: " << flag << " must be a positive multiple of 14, got " << v;
+    RIM_CHECK(opts->batch >= 1) << "rim encode: --batch must be at least 1, got " << opts->batch;
     opts->device = global.device;
     opts->progress = !global.quiet;
     nets::EncodeResult r = nets::EncodeFolder(*opts);

@@ -129,11 +129,28 @@ const at::Tensor& MappedTensors::At(const std::string& name) const {
   return it->second;
 }
 
+namespace {
+nlohmann::json ViewsJson(const std::vector<IndexedView>& views) {
+  nlohmann::json j = nlohmann::json::array();
+  for (const IndexedView& v : views) {
+    j.push_back({{"id", v.id}, {"image", v.image}, {"bytes", v.bytes}, {"mtime_ns", v.mtime_ns}, {"hash", v.hash}});
+  }
+  return j;
+}
+}  // namespace
+
 IndexWriter::IndexWriter(const std::string& dir, const IndexIdentity& identity, int64_t num_views,
-                         int64_t part_size, bool overwrite)
-    : dir_(dir), identity_(identity), num_views_(num_views), part_size_(part_size) {
+                         int64_t part_size, bool overwrite, std::vector<IndexedView> views)
+    : dir_(dir), identity_(identity), num_views_(num_views), part_size_(part_size), views_(std::move(views)) {
   RIM_CHECK(num_views > 0) << "index " << dir << ": no views to index";
   RIM_CHECK(part_size > 0) << "index " << dir << ": part size must be positive, got " << part_size;
+  RIM_CHECK(views_.empty() || static_cast<int64_t>(views_.size()) == num_views)
+      << "index " << dir << ": " << views_.size() << " view records for " << num_views << " views";
+  if (!views_.empty()) {
+    std::string all;
+    for (const IndexedView& v : views_) all += v.id + '\n' + v.hash + '\n';
+    views_hash_ = Fingerprint(all);
+  }
   fs::create_directories(dir);
   // Parts of another model or another partition are removed only when asked to.
   for (const auto& entry : fs::directory_iterator(dir)) {
@@ -145,14 +162,16 @@ IndexWriter::IndexWriter(const std::string& dir, const IndexIdentity& identity, 
     bool same = false;
     try {
       CheckIdentity(m.metadata(), identity_, entry.path().string());
+      const auto views_it = m.metadata().find("views");
       same = m.metadata().count("part_size") && m.metadata().at("part_size") == std::to_string(part_size) &&
-             m.metadata().count("num_views") && m.metadata().at("num_views") == std::to_string(num_views);
+             m.metadata().count("num_views") && m.metadata().at("num_views") == std::to_string(num_views) &&
+             (views_it == m.metadata().end() ? std::string() : views_it->second) == views_hash_;
     } catch (const Error&) {
       if (!overwrite) throw;
     }
     if (!same) {
-      RIM_CHECK(overwrite) << entry.path().string() << " belongs to another index build (model, view count or "
-                           << "part size differ); pass --overwrite to rebuild";
+      RIM_CHECK(overwrite) << entry.path().string() << " belongs to another index build (model, views, view "
+                           << "count or part size differ); pass --overwrite to rebuild";
       fs::remove(entry.path());
     }
   }
@@ -193,6 +212,7 @@ void IndexWriter::WritePart(int64_t p, const PartData& data, bool half_descripto
   meta["part_size"] = std::to_string(part_size_);
   meta["num_views"] = std::to_string(num_views_);
   meta["first_view"] = std::to_string(PartBegin(p));
+  if (!views_hash_.empty()) meta["views"] = views_hash_;
   weights::WriteSafetensors(dir_ + "/" + PartName(PartBegin(p)), t, meta);
 }
 
@@ -211,10 +231,12 @@ void IndexWriter::Finish() const {
   auto meta = IdentityMetadata(identity_);
   meta["part_size"] = std::to_string(part_size_);
   meta["num_views"] = std::to_string(num_views_);
+  if (!views_hash_.empty()) meta["views"] = views_hash_;
   weights::WriteSafetensors(dir_ + "/global.safetensors", t, meta);
   nlohmann::json j = {{"version", kFormatVersion}, {"backend", identity_.backend},
                       {"fingerprint", identity_.fingerprint}, {"config", identity_.config},
                       {"num_views", num_views_}, {"part_size", part_size_}, {"parts", parts}};
+  if (!views_.empty()) j["views"] = ViewsJson(views_);
   WriteFileAtomic(dir_ + "/index.json", j.dump(2) + "\n");
 }
 
@@ -236,7 +258,21 @@ DatabaseIndex DatabaseIndex::Open(const std::string& dir, const IndexIdentity& e
   if (!expected.fingerprint.empty()) {
     CheckIdentity(IdentityMetadata(index.identity_), expected, "index " + dir);
   }
+  index.dir_ = dir;
   index.num_views_ = j.at("num_views").get<int64_t>();
+  if (j.contains("views")) {
+    try {
+      for (const auto& v : j.at("views")) {
+        index.views_.push_back({v.at("id").get<std::string>(), v.at("image").get<std::string>(),
+                                v.at("bytes").get<uint64_t>(), v.at("mtime_ns").get<int64_t>(),
+                                v.at("hash").get<std::string>()});
+      }
+    } catch (const nlohmann::json::exception& e) {
+      RIM_FAIL() << json_path << ": malformed \"views\": " << e.what();
+    }
+    RIM_CHECK(static_cast<int64_t>(index.views_.size()) == index.num_views_)
+        << json_path << ": " << index.views_.size() << " view records for " << index.num_views_ << " views";
+  }
   const MappedTensors global = MappedTensors::Open(dir + "/global.safetensors");
   CheckIdentity(global.metadata(), index.identity_, dir + "/global.safetensors");
   index.global_ = global.At("global");

@@ -36,6 +36,17 @@ struct IndexIdentity {
   std::string config;       // human-readable config (JSON) of the model / backend
 };
 
+// A view the index was built from (index.json "views"): its id and image with the image's size,
+// modification time and content hash, so that an index is refused when views.csv was reordered
+// or edited, or an image changed after `rim index` (localize/build_index.h CheckIndexViews).
+struct IndexedView {
+  std::string id;
+  std::string image;    // relative to the database folder
+  uint64_t bytes = 0;   // image file size
+  int64_t mtime_ns = 0;  // image modification time (a copied database has new ones: the hash decides)
+  std::string hash;     // FileFingerprint hash of the image
+};
+
 // One view's cached local features; views of the mapped file (read-only, zero-copy).
 struct ViewFeatures {
   at::Tensor keypoints;    // (n, 2) float32 image coordinates of the reference view
@@ -69,8 +80,10 @@ class IndexWriter {
  public:
   // Prepares `dir` for an index of `num_views` views in parts of `part_size` views. When the
   // folder already holds an index of another identity, throws unless `overwrite`.
+  // `views` (when given, one per view) are recorded in index.json and, as one hash, in every part:
+  // parts of a build over other views (rows reordered, an image changed) are not resumed.
   IndexWriter(const std::string& dir, const IndexIdentity& identity, int64_t num_views, int64_t part_size,
-              bool overwrite = false);
+              bool overwrite = false, std::vector<IndexedView> views = {});
   int64_t num_parts() const { return (num_views_ + part_size_ - 1) / part_size_; }
   int64_t part_size() const { return part_size_; }
   // Views [first, end) of part p.
@@ -87,6 +100,8 @@ class IndexWriter {
   IndexIdentity identity_;
   int64_t num_views_;
   int64_t part_size_;
+  std::vector<IndexedView> views_;
+  std::string views_hash_;  // "" without views
 };
 
 class DatabaseIndex {
@@ -98,12 +113,17 @@ class DatabaseIndex {
 
   int64_t size() const { return num_views_; }
   const IndexIdentity& identity() const { return identity_; }
+  const std::string& dir() const { return dir_; }
+  // The views it was built from; empty for an index made before they were recorded.
+  const std::vector<IndexedView>& views() const { return views_; }
   bool has_global() const { return global_.defined(); }
   const at::Tensor& global() const { return global_; }  // (N, D) float32, mapped
   ViewFeatures View(int64_t i) const;                    // zero-copy slices
 
  private:
   IndexIdentity identity_;
+  std::string dir_;
+  std::vector<IndexedView> views_;
   int64_t num_views_ = 0;
   at::Tensor global_;
   std::vector<MappedTensors> parts_;

@@ -72,11 +72,26 @@ LoadReport LoadStateDict(torch::nn::Module& module, const TensorMap& checkpoint,
                       " cannot go into " + c10::toString(dst.scalar_type()));
     }
   }
+  // NaN / Inf weights gave 100 % NaN descriptors with exit 0 (issue 17): refused, naming them.
+  std::vector<std::string> non_finite;
+  for (const auto& [name, dst] : target.items()) {
+    const at::Tensor* src = source.Find(name);
+    if (!src || !src->defined() || !at::isFloatingType(src->scalar_type()) || src->numel() == 0) continue;
+    if (at::isfinite(*src).all().item<bool>()) continue;
+    const int64_t bad = (~at::isfinite(*src)).sum().item<int64_t>();
+    non_finite.push_back(name + " (" + std::to_string(bad) + " of " + std::to_string(src->numel()) + " values)");
+  }
   for (const auto& [name, src] : source.items()) {
     if (!target.Contains(name)) {
       report.unexpected.push_back(name);
       unexpected.push_back(name + " " + Shape(src));
     }
+  }
+  if (!non_finite.empty()) {
+    std::ostringstream msg;
+    msg << "checkpoint has non-finite weights (NaN or Inf)";
+    ListSome(msg, "in", non_finite);
+    RIM_FAIL() << msg.str();
   }
   const bool fail = !wrong.empty() || (options.strict && (!missing.empty() || !unexpected.empty()));
   if (fail) {
