@@ -15,7 +15,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   rim::GlobalOptions global;
   app.add_option("--device", global.device, "cpu, cuda or cuda:N")->capture_default_str();
-  app.add_option("--threads", global.threads, "intra-op threads (0 = LibTorch default)");
+  app.add_option("--threads", global.threads, "intra-op threads (0 = LibTorch default)")
+      ->check(CLI::Range(0, 4096));  // --threads -5 used to be accepted
   app.add_flag("-q,--quiet", global.quiet, "no progress bars");
   app.add_flag("-v,--verbose", global.verbose, "debug logging");
   app.parse_complete_callback([&] {

@@ -33,8 +33,12 @@ CsvTable CsvTable::Read(const std::string& path) {
   std::istringstream in(ReadFileToString(path));
   std::string line;
   RIM_CHECK(std::getline(in, line)) << "'" << path << "' is empty (expected a CSV header)";
+  if (line.rfind("\xEF\xBB\xBF", 0) == 0) line.erase(0, 3);  // a UTF-8 byte-order mark (spreadsheet exports)
   const auto header = Split(line);
-  for (size_t i = 0; i < header.size(); ++i) t.columns_[header[i]] = i;
+  for (size_t i = 0; i < header.size(); ++i) {
+    RIM_CHECK(t.columns_.emplace(header[i], i).second) << "'" << path << "': column '" << header[i]
+                                                       << "' appears twice in the header";
+  }
   size_t n = 1;
   while (std::getline(in, line)) {
     ++n;
@@ -67,6 +71,8 @@ double CsvTable::GetDouble(size_t r, const std::string& column) const {
 int GetIntImpl(const CsvTable& t, size_t r, const std::string& column) {
   const double v = t.GetDouble(r, column);
   RIM_CHECK(std::isfinite(v) && v == std::floor(v)) << t.Where(r) << ": column '" << column << "' is not an integer";
+  RIM_CHECK(std::abs(v) <= 2147483647.0) << t.Where(r) << ": column '" << column << "' value " << t.Get(r, column)
+                                         << " is out of range";
   return static_cast<int>(v);
 }
 

@@ -9,13 +9,16 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <iomanip>
 #include <map>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/core/image_file.h"
 
 namespace rim {
 namespace fs = std::filesystem;
@@ -103,7 +106,51 @@ bool LoadTexture(const aiScene* scene, const std::string& mesh_path, std::string
   fs::path p(tex_path);
   if (p.is_relative()) p = fs::path(mesh_path).parent_path() / p;
   if (!fs::exists(p)) return false;
+  ProbeImageFile(p.string());  // a truncated or huge texture is an error naming it, not grey
   return DecodeImage(cv::imread(p.string(), cv::IMREAD_COLOR), false, out);
+}
+
+// Checks that assimp is not told to trust: a GLB whose header or chunk lengths exceed the file
+// (a 47-byte file claiming a 4 GB chunk took 4.4 GB before "No suitable reader found") is refused
+// before it is read; an OBJ whose material library is missing warns (it renders grey).
+void CheckMeshFile(const std::string& path, const std::string& ext) {
+  const uint64_t size = FileSize(path);
+  if (ext == ".glb") {
+    std::ifstream in(path, std::ios::binary);
+    auto u32 = [&](uint64_t at) {
+      unsigned char b[4] = {0, 0, 0, 0};
+      in.seekg(static_cast<std::streamoff>(at));
+      in.read(reinterpret_cast<char*>(b), 4);
+      RIM_CHECK(in.gcount() == 4) << "mesh '" << path << "' is truncated: a GLB header at byte " << at
+                                  << " ends the file (" << size << " bytes)";
+      return uint32_t(b[0]) | uint32_t(b[1]) << 8 | uint32_t(b[2]) << 16 | uint32_t(b[3]) << 24;
+    };
+    RIM_CHECK(size >= 12 && u32(0) == 0x46546C67u) << "mesh '" << path << "' is not a GLB file (no 'glTF' header)";
+    const uint64_t total = u32(8);
+    RIM_CHECK(total <= size) << "mesh '" << path << "' claims " << total << " bytes but the file has " << size
+                             << " (truncated or corrupt GLB)";
+    for (uint64_t at = 12; at < total;) {
+      const uint64_t length = u32(at);
+      RIM_CHECK(at + 8 + length <= total) << "mesh '" << path << "': GLB chunk at byte " << at << " claims " << length
+                                          << " bytes but only " << (total > at + 8 ? total - at - 8 : 0)
+                                          << " remain (truncated or corrupt GLB)";
+      at += 8 + length;
+    }
+  } else if (ext == ".obj") {
+    std::ifstream in(path);
+    std::string line;
+    while (std::getline(in, line)) {
+      if (line.rfind("mtllib", 0) != 0 || line.size() < 7 || !std::isspace(static_cast<unsigned char>(line[6]))) continue;
+      std::string name = line.substr(7);
+      while (!name.empty() && std::isspace(static_cast<unsigned char>(name.back()))) name.pop_back();
+      while (!name.empty() && std::isspace(static_cast<unsigned char>(name.front()))) name.erase(0, 1);
+      const fs::path lib = fs::path(path).parent_path() / name;
+      if (!name.empty() && !fs::exists(lib)) {
+        spdlog::warn("mesh '{}': material library '{}' not found; its materials and textures are missing (the "
+                     "mesh renders in a flat grey)", path, lib.string());
+      }
+    }
+  }
 }
 
 }  // namespace
@@ -125,6 +172,7 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
   UpAxis up = georef.up_axis;
   if (up == UpAxis::kAuto) up = (ext == ".gltf" || ext == ".glb") ? UpAxis::kY : UpAxis::kZ;
 
+  CheckMeshFile(path, ext);
   const aiScene* scene = importer.ReadFile(
       path, aiProcess_Triangulate | aiProcess_JoinIdenticalVertices | aiProcess_PreTransformVertices |
                 aiProcess_SortByPType);

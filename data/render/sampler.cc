@@ -141,14 +141,22 @@ std::vector<ViewSpec> PoseNearViews(const Rigid3d& ecef_from_cam, const std::str
 }
 
 Shard Shard::Parse(const std::string& s) {
+  // Digits only, within range: "0/99999999999" used to overflow sscanf's %d.
+  constexpr long long kMaxShards = 1000000;
+  const size_t slash = s.find('/');
+  auto number = [&](const std::string& part, const char* what) {
+    RIM_CHECK(!part.empty() && part.size() <= 18 && part.find_first_not_of("0123456789") == std::string::npos)
+        << "shard must look like i/n (for example 0/4), got '" << s << "'";
+    const long long v = std::stoll(part);
+    RIM_CHECK(v <= kMaxShards) << "shard '" << s << "': " << what << " " << part << " is out of range (at most "
+                               << kMaxShards << ")";
+    return static_cast<int>(v);
+  };
+  RIM_CHECK(slash != std::string::npos) << "shard must look like i/n (for example 0/4), got '" << s << "'";
   Shard sh;
-  char slash = 0;
-  int consumed = 0;
-  const int n = std::sscanf(s.c_str(), "%d%c%d%n", &sh.index, &slash, &sh.count, &consumed);
-  RIM_CHECK(n == 3 && slash == '/' && consumed == static_cast<int>(s.size()))
-      << "shard must look like i/n (for example 0/4), got '" << s << "'";
-  RIM_CHECK(sh.count >= 1 && sh.index >= 0 && sh.index < sh.count)
-      << "shard i/n needs 0 <= i < n, got '" << s << "'";
+  sh.index = number(s.substr(0, slash), "index");
+  sh.count = number(s.substr(slash + 1), "count");
+  RIM_CHECK(sh.count >= 1 && sh.index < sh.count) << "shard i/n needs 0 <= i < n, got '" << s << "'";
   return sh;
 }
 

@@ -1,0 +1,208 @@
+// Issue 17, through the real CLI on a tiny rendered world:
+//   - item 2: `rim train pretrain` resumes only the request that started its --out (another --lr,
+//     --seed, --size or --db is refused naming it, nothing written; --overwrite starts over), and
+//     refuses an --out another command is writing into
+//   - item 3: an index records the views it was built from; localize refuses it after views.csv
+//     is reordered or an image changes, and `rim index` refuses an index folder in use
+#include <gtest/gtest.h>
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <functional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "data/commands.h"
+#include "data/core/check.h"
+#include "data/core/fs.h"
+#include "data/core/lock.h"
+#include "data/db/database.h"
+#include "data/mesh/world.h"
+#include "infer/localize/build_index.h"
+#include "infer/localize/commands.h"
+#include "infer/retrieval/index.h"
+#include "tests/cli_util.h"
+#include "tests/test_util.h"
+#include "train/commands.h"
+
+namespace rim {
+namespace {
+namespace fs = std::filesystem;
+
+#define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
+
+std::string Pid() { return "PID " + std::to_string(::getpid()); }
+
+const std::vector<std::string> kWorld = {"--mesh", "synthetic:train", "--world-size", "180", "--world-texel", "0.5",
+                                         "--width", "64", "--height", "48"};
+
+std::vector<std::string> Cat(std::vector<std::string> a, const std::vector<std::string>& b) {
+  a.insert(a.end(), b.begin(), b.end());
+  return a;
+}
+
+// A 3 x 3 grid with four yaws (nine places of four views) rendered once for the suite.
+const std::string& TinyDb(int variant = 0) {
+  static std::string dbs[2];
+  if (dbs[variant].empty()) {
+    dbs[variant] = test::MakeTempDir("rob-train-db");
+    const std::string e = test::CommandError(
+        &AddDataCommands, Cat(Cat({"render"}, kWorld),
+                              {"--spacing", "40", "--extent", "40", "--altitudes", variant ? "600" : "560", "--pitches",
+                               "-90", "--yaws", "0,90,180,270", "--out", dbs[variant]}));
+    EXPECT_EQ(e, "");
+  }
+  return dbs[variant];
+}
+
+std::string Train(const std::vector<std::string>& more) {
+  return test::CommandError(&AddTrainCommands, Cat({"train", "pretrain", "--model", "tiny", "--places-per-batch", "2",
+                                                    "--images-per-place", "2", "--max-steps", "2",
+                                                    "--checkpoint-every", "1", "--size", "56"},
+                                                   more));
+}
+
+TEST(TrainResume, AnotherRequestIsRefusedNamingItAndNothingIsWritten) {
+  const std::string out = test::MakeTempDir("rob-train") + "/run";
+  ASSERT_EQ(Train({"--db", TinyDb(), "--out", out}), "");
+  ASSERT_TRUE(fs::exists(out + "/run.json"));
+  const std::string checkpoint = ReadFileToString(out + "/last.safetensors");
+  const std::string manifest = ReadFileToString(out + "/run.json");
+  const std::string log = ReadFileToString(out + "/pretrain_log.jsonl");
+
+  std::string e = Train({"--db", TinyDb(), "--out", out, "--lr", "0.001"});
+  EXPECT_HAS(e, "cannot resume '" + out + "'");
+  EXPECT_HAS(e, "option lr: 0.0001 before, 0.001 now");
+  EXPECT_HAS(e, "--overwrite");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out, "--seed", "3"}), "option seed: 0 before, 3 now");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out, "--size", "84"}), "option size: 56 before, 84 now");
+  e = Train({"--db", TinyDb(1), "--out", out});
+  EXPECT_HAS(e, "input --db[0] views.csv: '" + TinyDb(1) + "' differs from '" + TinyDb() + "'");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--db", TinyDb(1), "--out", out}), "input --db[1]");
+  EXPECT_EQ(ReadFileToString(out + "/last.safetensors"), checkpoint);
+  EXPECT_EQ(ReadFileToString(out + "/run.json"), manifest);
+  EXPECT_EQ(ReadFileToString(out + "/pretrain_log.jsonl"), log);
+
+  // The same request resumes (options that do not change the result may differ).
+  EXPECT_EQ(Train({"--db", TinyDb(), "--out", out, "--checkpoint-every", "5"}), "");
+  // --overwrite starts over with the new request.
+  EXPECT_EQ(Train({"--db", TinyDb(), "--out", out, "--lr", "0.001", "--overwrite"}), "");
+  EXPECT_NE(ReadFileToString(out + "/run.json").find("0.001"), std::string::npos);
+  EXPECT_EQ(Train({"--db", TinyDb(), "--out", out, "--lr", "0.001"}), "");
+  fs::remove_all(fs::path(out).parent_path());
+}
+
+TEST(TrainResume, AnOutputFolderInUseIsRefused) {
+  const std::string out = test::MakeTempDir("rob-train-busy");
+  const OutputLock other = OutputLock::Folder(out, "rim train pretrain");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out}), "'" + out + "' is in use by " + Pid() + " (rim train pretrain)");
+  EXPECT_FALSE(fs::exists(out + "/run.json"));
+  EXPECT_FALSE(fs::exists(out + "/last.safetensors"));
+  fs::remove_all(out);
+}
+
+// ---- the index and the views it was built from (item 3) ----
+
+struct Indexed {
+  std::string db, queries;
+};
+
+// A copy of the tiny database with a sift index, and two query images.
+Indexed MakeIndexed() {
+  Indexed x;
+  x.db = test::MakeTempDir("rob-index-db");
+  fs::copy(TinyDb(), x.db, fs::copy_options::recursive | fs::copy_options::overwrite_existing);
+  EXPECT_EQ(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
+                                                      "tiny", "--size", "28", "--keypoints", "64"}),
+            "");
+  x.queries = test::MakeTempDir("rob-index-q");
+  EXPECT_EQ(test::CommandError(&AddDataCommands, Cat(Cat({"queries"}, kWorld), {"--num", "2", "--out", x.queries})), "");
+  return x;
+}
+
+std::string Localize(const Indexed& x, const std::string& out) {
+  return test::CommandError(&AddLocalizeCommands, {"localize", "--db", x.db, "--queries", x.queries, "--backend", "sift",
+                                                   "--retriever-model", "tiny", "--size", "28", "--keypoints", "64",
+                                                   "--out", out});
+}
+
+TEST(IndexViews, ReorderedViewsCsvIsRefused) {
+  const Indexed x = MakeIndexed();
+  const std::string out = x.queries + "/poses.jsonl";
+  ASSERT_EQ(Localize(x, out), "");
+  // Reverse the data rows of views.csv (the issue: exit 0, other Top-K, worse poses).
+  std::istringstream in(ReadFileToString(x.db + "/views.csv"));
+  std::string header, line;
+  std::getline(in, header);
+  std::vector<std::string> rows;
+  while (std::getline(in, line)) rows.push_back(line);
+  std::reverse(rows.begin(), rows.end());
+  std::string csv = header + "\n";
+  for (const auto& r : rows) csv += r + "\n";
+  WriteFileAtomic(x.db + "/views.csv", csv);
+  fs::remove(out);
+  const std::string e = Localize(x, out);
+  EXPECT_HAS(e, "was built from other views");
+  EXPECT_HAS(e, "row 2 of " + x.db + "/views.csv");
+  EXPECT_HAS(e, "reordered");
+  EXPECT_HAS(e, "rim index --overwrite");
+  EXPECT_FALSE(fs::exists(out));
+  fs::remove_all(x.db);
+  fs::remove_all(x.queries);
+}
+
+TEST(IndexViews, ChangedImageIsRefusedACopiedDatabaseIsNot) {
+  const Indexed x = MakeIndexed();
+  const ReferenceDb db = ReferenceDb::Open(x.db);
+  const std::string dir = localize::DefaultIndexDir(x.db, "sift");
+  localize::CheckIndexViews(retrieval::DatabaseIndex::Open(dir), db);  // as built
+  // A copy (new modification times, same bytes) still passes: the hash decides.
+  const std::string image = db.Path(db.views()[4].image);
+  const std::string bytes = ReadFileToString(image);
+  fs::remove(image);
+  WriteFileAtomic(image, bytes);
+  fs::last_write_time(image, fs::last_write_time(image) + std::chrono::hours(1));
+  localize::CheckIndexViews(retrieval::DatabaseIndex::Open(dir), db);
+  // Another picture under the same name.
+  cv::Mat m = cv::imread(image);
+  cv::rectangle(m, {10, 10}, {40, 30}, cv::Scalar(0, 0, 255), -1);
+  cv::imwrite(image, m);
+  std::string e;
+  try {
+    localize::CheckIndexViews(retrieval::DatabaseIndex::Open(dir), db);
+  } catch (const Error& err) {
+    e = err.what();
+  }
+  EXPECT_HAS(e, "the image '" + image + "' of view " + db.views()[4].id + " changed after the index was built");
+  EXPECT_HAS(Localize(x, x.queries + "/poses.jsonl"), "changed after the index was built");
+  // Resuming the index over the changed view is refused too (its part holds the old one).
+  EXPECT_HAS(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
+                                                       "tiny", "--size", "28", "--keypoints", "64"}),
+             "belongs to another index build");
+  EXPECT_EQ(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
+                                                      "tiny", "--size", "28", "--keypoints", "64", "--overwrite"}),
+            "");
+  EXPECT_EQ(Localize(x, x.queries + "/poses2.jsonl"), "");
+  fs::remove_all(x.db);
+  fs::remove_all(x.queries);
+}
+
+TEST(IndexViews, IndexFolderInUseIsRefused) {
+  const std::string db = test::MakeTempDir("rob-index-busy");
+  fs::copy(TinyDb(), db, fs::copy_options::recursive);
+  const OutputLock other = OutputLock::Folder(db + "/index-sift", "rim index");
+  EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
+                                {"index", "--db", db, "--backend", "sift", "--retriever-model", "tiny", "--size", "28"}),
+             "'" + db + "/index-sift' is in use by " + Pid() + " (rim index)");
+  EXPECT_FALSE(fs::exists(db + "/index-sift/index.json"));
+  fs::remove_all(db);
+}
+
+}  // namespace
+}  // namespace rim
