@@ -11,3 +11,17 @@ target_include_directories(checkpoint_fuzzer PRIVATE "${PROJECT_SOURCE_DIR}")
 target_compile_options(checkpoint_fuzzer PRIVATE -g -O1 -fsanitize=fuzzer,address)
 target_link_options(checkpoint_fuzzer PRIVATE -fsanitize=fuzzer,address)
 target_link_libraries(checkpoint_fuzzer PRIVATE rim_core rim_torch)
+
+# The coordinate-map and views.csv readers (issue 17), with their own seeds in fuzz/driver.cc's
+# --write-seeds from the normal build: build/tests/robustness/coord_map_fuzz --write-seeds DIR.
+set(db "${PROJECT_SOURCE_DIR}/data/db")
+add_executable(coord_map_fuzzer coord_map_fuzzer.cc ${db}/coord_map.cc)
+add_executable(views_csv_fuzzer views_csv_fuzzer.cc ${db}/csv.cc ${db}/database.cc ${db}/coord_map.cc)
+target_link_libraries(coord_map_fuzzer PRIVATE rim_geo rim_core ZLIB::ZLIB)
+target_link_libraries(views_csv_fuzzer PRIVATE rim_render rim_mesh rim_geo rim_core ZLIB::ZLIB opencv_core
+  opencv_imgproc opencv_imgcodecs nlohmann_json::nlohmann_json)
+foreach(t coord_map_fuzzer views_csv_fuzzer)
+  target_include_directories(${t} PRIVATE "${PROJECT_SOURCE_DIR}")
+  target_compile_options(${t} PRIVATE -g -O1 -fsanitize=fuzzer,address)
+  target_link_options(${t} PRIVATE -fsanitize=fuzzer,address)
+endforeach()

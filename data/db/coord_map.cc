@@ -181,8 +181,22 @@ CoordinateMap CoordinateMap::Parse(const std::string& s, uint64_t file_size, con
       << "'" << path << "': header camera position is not finite (" << t[0] << ", " << t[1] << ", " << t[2] << ")";
   RIM_CHECK(m.origin_ecef_.allFinite()) << "'" << path << "': header area origin is not finite ("
                                         << m.origin_ecef_.transpose() << ")";
+  // Plausible magnitudes, so that every point the map gives is finite (found by fuzz/coord_map_fuzzer.cc:
+  // a finite but huge position, depth or a tiny focal length overflowed to infinity).
+  constexpr double kMaxCoordinate = 1e9, kMaxDepth = 1e8, kMinFocal = 1e-3, kMaxIntrinsic = 1e8;
+  RIM_CHECK(std::abs(t[0]) <= kMaxCoordinate && std::abs(t[1]) <= kMaxCoordinate && std::abs(t[2]) <= kMaxCoordinate &&
+            m.origin_ecef_.cwiseAbs().maxCoeff() <= kMaxCoordinate)
+      << "'" << path << "': header camera position (" << t[0] << ", " << t[1] << ", " << t[2] << ") or area origin ("
+      << m.origin_ecef_.transpose() << ") is farther than " << kMaxCoordinate << " m from the Earth's centre";
+  RIM_CHECK(m.camera_.fx >= kMinFocal && m.camera_.fy >= kMinFocal && m.camera_.fx <= kMaxIntrinsic &&
+            m.camera_.fy <= kMaxIntrinsic && std::abs(m.camera_.cx) <= kMaxIntrinsic &&
+            std::abs(m.camera_.cy) <= kMaxIntrinsic)
+      << "'" << path << "': bad camera in header: intrinsics fx=" << m.camera_.fx << " fy=" << m.camera_.fy
+      << " cx=" << m.camera_.cx << " cy=" << m.camera_.cy << " are out of range";
   m.ecef_from_cam_ = Rigid3d(q, Eigen::Vector3d(t[0], t[1], t[2]));
   RIM_CHECK(std::isfinite(m.depth_min_)) << "'" << path << "': header depth_min " << m.depth_min_ << " is not finite";
+  RIM_CHECK(std::abs(m.depth_min_) <= kMaxDepth) << "'" << path << "': header depth_min " << m.depth_min_
+                                                 << " m is out of range (at most " << kMaxDepth << " m)";
   RIM_CHECK(std::isfinite(m.depth_step_) && m.depth_step_ > 0 && m.depth_step_ <= kMaxDepthStep)
       << "'" << path << "': header depth step " << m.depth_step_ << " m is out of range (0, " << kMaxDepthStep
       << " m]";
@@ -226,6 +240,10 @@ CoordinateMap CoordinateMap::Parse(const std::string& s, uint64_t file_size, con
 CoordinateMap CoordinateMap::Read(const std::string& path) {
   const std::string s = ReadFileToString(path);
   return Parse(s, s.size(), path, false);
+}
+
+CoordinateMap CoordinateMap::Decode(const std::string& bytes, const std::string& name) {
+  return Parse(bytes, bytes.size(), name, false);
 }
 
 CoordinateMap CoordinateMap::ReadHeader(const std::string& path) {

@@ -42,6 +42,8 @@ class CoordinateMap {
   // quaternion, finite pose and origin, depth step in (0, 1 m], num_valid <= width * height, a
   // payload size that matches the file and can hold the announced size) before allocating.
   static CoordinateMap ReadHeader(const std::string& path);
+  // The reader on bytes already in memory (`name` for the messages): the same checks as Read.
+  static CoordinateMap Decode(const std::string& bytes, const std::string& name);
   void Write(const std::string& path) const;  // atomic
   std::string Encode() const;
 

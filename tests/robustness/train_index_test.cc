@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <filesystem>
 #include <functional>
+#include <limits>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -23,13 +24,18 @@
 #include "data/core/fs.h"
 #include "data/core/lock.h"
 #include "data/db/database.h"
+#include "data/db/queries.h"
 #include "data/mesh/world.h"
 #include "infer/localize/build_index.h"
+#include "infer/nets/commands.h"
+#include "infer/nets/vpr_model.h"
+#include "infer/weights/state_dict.h"
 #include "infer/localize/commands.h"
 #include "infer/retrieval/index.h"
 #include "tests/cli_util.h"
 #include "tests/test_util.h"
 #include "train/commands.h"
+#include "train/retriever.h"
 
 namespace rim {
 namespace {
@@ -119,7 +125,7 @@ Indexed MakeIndexed() {
   x.db = test::MakeTempDir("rob-index-db");
   fs::copy(TinyDb(), x.db, fs::copy_options::recursive | fs::copy_options::overwrite_existing);
   EXPECT_EQ(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
-                                                      "tiny", "--size", "28", "--keypoints", "64"}),
+                                                      "tiny", "--size", "56", "--keypoints", "64"}),
             "");
   x.queries = test::MakeTempDir("rob-index-q");
   EXPECT_EQ(test::CommandError(&AddDataCommands, Cat(Cat({"queries"}, kWorld), {"--num", "2", "--out", x.queries})), "");
@@ -128,7 +134,7 @@ Indexed MakeIndexed() {
 
 std::string Localize(const Indexed& x, const std::string& out) {
   return test::CommandError(&AddLocalizeCommands, {"localize", "--db", x.db, "--queries", x.queries, "--backend", "sift",
-                                                   "--retriever-model", "tiny", "--size", "28", "--keypoints", "64",
+                                                   "--retriever-model", "tiny", "--size", "56", "--keypoints", "64",
                                                    "--out", out});
 }
 
@@ -183,10 +189,10 @@ TEST(IndexViews, ChangedImageIsRefusedACopiedDatabaseIsNot) {
   EXPECT_HAS(Localize(x, x.queries + "/poses.jsonl"), "changed after the index was built");
   // Resuming the index over the changed view is refused too (its part holds the old one).
   EXPECT_HAS(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
-                                                       "tiny", "--size", "28", "--keypoints", "64"}),
+                                                       "tiny", "--size", "56", "--keypoints", "64"}),
              "belongs to another index build");
   EXPECT_EQ(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
-                                                      "tiny", "--size", "28", "--keypoints", "64", "--overwrite"}),
+                                                      "tiny", "--size", "56", "--keypoints", "64", "--overwrite"}),
             "");
   EXPECT_EQ(Localize(x, x.queries + "/poses2.jsonl"), "");
   fs::remove_all(x.db);
@@ -198,10 +204,112 @@ TEST(IndexViews, IndexFolderInUseIsRefused) {
   fs::copy(TinyDb(), db, fs::copy_options::recursive);
   const OutputLock other = OutputLock::Folder(db + "/index-sift", "rim index");
   EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
-                                {"index", "--db", db, "--backend", "sift", "--retriever-model", "tiny", "--size", "28"}),
+                                {"index", "--db", db, "--backend", "sift", "--retriever-model", "tiny", "--size", "56"}),
              "'" + db + "/index-sift' is in use by " + Pid() + " (rim index)");
   EXPECT_FALSE(fs::exists(db + "/index-sift/index.json"));
   fs::remove_all(db);
+}
+
+// ---- silent values (item 6), the torch side ----
+
+TEST(SilentValues, NonFiniteWeightsAreRefusedAtLoadNamingTheTensors) {
+  const std::string dir = test::MakeTempDir("rob-nan");
+  nets::VprModel model(nets::VprModelConfig::Preset("tiny"));
+  weights::TensorMap state = weights::StateDict(*model);
+  std::string poisoned;
+  {
+    torch::NoGradGuard ng;
+    for (const auto& [name, t] : state.items()) {
+      if (t.is_floating_point() && t.numel() > 4 && poisoned.empty()) {
+        poisoned = name;
+        at::Tensor w = t;
+        w.view({-1})[0] = std::numeric_limits<float>::quiet_NaN();
+        w.view({-1})[1] = std::numeric_limits<float>::infinity();
+      }
+    }
+  }
+  train::SaveModel(dir + "/nan.safetensors", model);
+  std::string e;
+  try {
+    train::LoadModel(dir + "/nan.safetensors");
+  } catch (const Error& err) {
+    e = err.what();
+  }
+  EXPECT_HAS(e, "cannot load " + dir + "/nan.safetensors");
+  EXPECT_HAS(e, "non-finite weights (NaN or Inf)");
+  EXPECT_HAS(e, poisoned + " (2 of ");
+  // The encode command reads weights through the other loader: refused the same way.
+  cv::imwrite(dir + "/a.png", cv::Mat(56, 56, CV_8UC3, cv::Scalar(10, 20, 30)));
+  e = test::CommandError(&AddNetsCommands, {"encode", "--weights", dir + "/nan.safetensors", "--images", dir, "--out",
+                                            dir + "/d.safetensors"});
+  EXPECT_HAS(e, "non-finite weights");
+  EXPECT_FALSE(fs::exists(dir + "/d.safetensors"));
+  fs::remove_all(dir);
+}
+
+TEST(SilentValues, SizesAndCountsAreRangeChecked) {
+  for (const char* size : {"0", "-14", "100"}) {
+    EXPECT_HAS(test::CommandError(&AddNetsCommands, {"encode", "--images", "/nonexistent", "--out", "/nonexistent/d",
+                                                     "--model", "tiny", "--size", size}),
+               std::string("--size must be a positive multiple of 14, got ") + size);
+  }
+  const std::vector<std::string> loc = {"localize", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
+                                        "--out", "/nonexistent/o.jsonl", "--retriever-model", "tiny"};
+  auto with = [&](std::vector<std::string> a, const std::vector<std::string>& more) {
+    a.insert(a.end(), more.begin(), more.end());
+    return test::CommandError(&AddLocalizeCommands, a);
+  };
+  EXPECT_HAS(with(loc, {"--limit", "-1"}), "--limit must be 0 (all queries) or more, got -1");
+  EXPECT_HAS(with(loc, {"--k", "0"}), "--k must be at least 1");
+  EXPECT_HAS(with(loc, {"--size", "-14"}), "--size must be a positive multiple of 14, got -14");
+  EXPECT_FALSE(fs::exists("/nonexistent"));
+}
+
+std::string Config(const std::string& json) {
+  const std::string path = test::MakeTempDir("rob-config") + "/config.json";
+  WriteFileAtomic(path, json);
+  return path;
+}
+
+TEST(SilentValues, ConfigIntegersDoNotWrapOrTruncate) {
+  const std::vector<std::string> stage2 = {"train", "stage2", "--weights", "/nonexistent/w.safetensors", "--triplets",
+                                           "/nonexistent/t.csv", "--queries", "/nonexistent/q.csv", "--gallery",
+                                           "/nonexistent/g", "--out", "/nonexistent/out", "--config"};
+  auto run = [&](const std::string& json) {
+    std::vector<std::string> a = stage2;
+    a.push_back(Config(json));
+    return test::CommandError(&AddTrainCommands, a);
+  };
+  EXPECT_HAS(run(R"({"batch": 4294967304})"), "\"batch\" is out of range (-2147483648 to 2147483647), got 4294967304");
+  EXPECT_HAS(run(R"({"batch": 8.7})"), "\"batch\" must be a whole number, got 8.7");
+  EXPECT_HAS(run(R"({"batch": -3})"), "batch must be positive, got -3");
+  EXPECT_HAS(run(R"({"seed": -1})"), "\"seed\" is out of range (0 to 18446744073709551615), got -1");
+  EXPECT_HAS(run(R"({"lr": "fast"})"), "\"lr\" must be a number");
+  EXPECT_HAS(run(R"({"linear_schedule": 1})"), "\"linear_schedule\" must be true or false");
+  EXPECT_HAS(run(R"([1, 2])"), "a JSON config is an object");
+  EXPECT_HAS(run(R"({"batch": 4294967304})"), "config.json: ");  // names the file
+  EXPECT_FALSE(fs::exists("/nonexistent"));
+}
+
+TEST(PerQueryFailures, AnUnreadableQueryIsThatQuerysFailure) {
+  const Indexed x = MakeIndexed();
+  const std::vector<QueryRow> queries = ReadQueriesCsv(x.queries + "/queries.csv");
+  ASSERT_EQ(queries.size(), 2u);
+  const std::string image = x.queries + "/" + queries[0].image;
+  const std::string bytes = ReadFileToString(image);
+  WriteFileAtomic(image, bytes.substr(0, bytes.size() / 2));  // a truncated JPEG
+  const std::string out = x.queries + "/poses.jsonl";
+  ASSERT_EQ(Localize(x, out), "");
+  std::istringstream lines(ReadFileToString(out));
+  std::string first, second;
+  ASSERT_TRUE(std::getline(lines, first));
+  ASSERT_TRUE(std::getline(lines, second));  // the run went on after the failure
+  EXPECT_HAS(first, "\"ok\":false");
+  EXPECT_HAS(first, "is truncated or corrupt");
+  EXPECT_HAS(first, queries[0].image);
+  EXPECT_EQ(second.find("truncated"), std::string::npos) << second;
+  fs::remove_all(x.db);
+  fs::remove_all(x.queries);
 }
 
 }  // namespace
