@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <fstream>
 #include <set>
 #include <string>
 #include <vector>
@@ -27,7 +28,10 @@ const std::string& ScratchPath() {
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string bytes(reinterpret_cast<const char*>(data), size);
-  rim::WriteFileAtomic(ScratchPath(), bytes);
+  {
+    std::ofstream out(ScratchPath(), std::ios::binary | std::ios::trunc);  // no fsync: thousands a second
+    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  }
   try {
     const std::vector<rim::ViewRow> rows = rim::ReadViewsCsv(ScratchPath());
     std::set<std::string> ids;

@@ -74,6 +74,8 @@ TEST(OutputLock, AnotherProcessesLockIsRefusedAndGoesWhenItDies) {
   ASSERT_EQ(::pipe(quit), 0);
   const pid_t child = ::fork();
   if (child == 0) {
+    ::close(ready[0]);
+    ::close(quit[1]);  // else its own copy keeps the pipe open: read() would never see the end
     try {
       OutputLock held = OutputLock::Folder(dir, "rim index");
       char c = 1;
@@ -205,7 +207,7 @@ TEST(LockedOutputs, PairsIntoAFileInUseIsRefused) {
 
 // ---- run manifests ----
 
-struct Run {
+struct FakeRun {
   std::string dir, db;
   nlohmann::json options = {{"lr", 1e-4}, {"seed", 0}, {"size", 112}};
   nlohmann::json Inputs() const { return {{"--db", nlohmann::json::array({InputFingerprint(db)})}}; }
@@ -214,8 +216,8 @@ struct Run {
   }
 };
 
-Run MakeRun() {
-  Run r;
+FakeRun MakeRun() {
+  FakeRun r;
   r.dir = test::MakeTempDir("manifest");
   r.db = test::MakeTempDir("manifest-db");
   WriteFileAtomic(r.db + "/views.csv", "index,id\n0,v0\n1,v1\n");
@@ -224,31 +226,31 @@ Run MakeRun() {
 }
 
 TEST(RunManifest, SameRequestResumesAnotherIsRefusedNamingWhatDiffers) {
-  Run r = MakeRun();
+  FakeRun r = MakeRun();
   ASSERT_EQ(r.Start(), RunStart::kFresh);
   ASSERT_TRUE(fs::exists(r.dir + "/run.json"));
   WriteFileAtomic(r.dir + "/last.safetensors", "checkpoint");
   EXPECT_EQ(r.Start(), RunStart::kResume);
   const std::string manifest = ReadFileToString(r.dir + "/run.json");
 
-  Run lr = r;
+  FakeRun lr = r;
   lr.options["lr"] = 1e-3;
   std::string e = ErrorOf([&] { lr.Start(); });
   EXPECT_HAS(e, "cannot resume '" + r.dir + "'");
   EXPECT_HAS(e, "option lr: 0.0001 before, 0.001 now");
   EXPECT_HAS(e, "--overwrite");
-  Run two = r;
+  FakeRun two = r;
   two.options["seed"] = 7;
   two.options["size"] = 224;
   e = ErrorOf([&] { two.Start(); });
   EXPECT_HAS(e, "option seed: 0 before, 7 now");
   EXPECT_HAS(e, "option size: 112 before, 224 now");
-  Run added = r;
+  FakeRun added = r;
   added.options["lambda_d"] = 0.5;
   EXPECT_HAS(ErrorOf([&] { added.Start(); }), "option lambda_d: (not set) before, 0.5 now");
 
   // Another database: other contents are refused, the same contents under another path resume.
-  Run other_db = r;
+  FakeRun other_db = r;
   other_db.db = test::MakeTempDir("manifest-db2");
   WriteFileAtomic(other_db.db + "/views.csv", "index,id\n0,v1\n1,v0\n");  // the rows reversed
   WriteFileAtomic(other_db.db + "/area.json", "{}\n");
@@ -273,7 +275,7 @@ TEST(RunManifest, SameRequestResumesAnotherIsRefusedNamingWhatDiffers) {
 }
 
 TEST(RunManifest, EarlierRunWithoutManifestIsAdoptedAndAMalformedOneNeedsOverwrite) {
-  Run r = MakeRun();
+  FakeRun r = MakeRun();
   WriteFileAtomic(r.dir + "/last.safetensors", "checkpoint of an older rim");
   EXPECT_EQ(r.Start(), RunStart::kAdopted);
   EXPECT_TRUE(fs::exists(r.dir + "/run.json"));
