@@ -11,6 +11,7 @@
 #include <spdlog/sinks/ostream_sink.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -69,10 +70,21 @@ const std::vector<std::string> kRender = {"render", "--mesh", "synthetic:train",
                                           "--world-texel", "0.5", "--width", "64", "--height", "48",
                                           "--altitudes", "560", "--pitches", "-90", "--yaws", "0"};
 
+// kRender with `more` (flag value pairs, or a lone flag) replacing or added to its options.
 std::string Render(const std::string& out, const std::vector<std::string>& more) {
   std::vector<std::string> a = kRender;
   a.insert(a.end(), {"--out", out});
-  a.insert(a.end(), more.begin(), more.end());
+  for (size_t i = 0; i < more.size(); ++i) {
+    const bool has_value = i + 1 < more.size() && more[i + 1].rfind("--", 0) != 0;
+    auto at = std::find(a.begin(), a.end(), more[i]);
+    if (has_value && at != a.end()) {
+      *(at + 1) = more[i + 1];
+    } else {
+      a.push_back(more[i]);
+      if (has_value) a.push_back(more[i + 1]);
+    }
+    if (has_value) ++i;
+  }
   return test::CommandError(&AddDataCommands, a);
 }
 
