@@ -23,6 +23,13 @@ void DinoV2Config::Check() const {
   RIM_CHECK(embed_dim > 0 && num_heads > 0 && embed_dim % num_heads == 0)
       << "DINOv2 embed_dim " << embed_dim << " must be divisible by num_heads " << num_heads;
   RIM_CHECK(depth > 0) << "DINOv2 depth must be positive, got " << depth;
+  // Upper bounds far above every official model (ViT-g/14: depth 40, width 1536): a config of
+  // depth 100000 in a file's metadata used to build for 29 s until memory ran out.
+  RIM_CHECK(depth <= 256 && embed_dim <= 16384 && num_heads <= 256 && img_size <= 8192 && patch_size <= 256 &&
+            in_chans <= 64 && mlp_ratio <= 64)
+      << "DINOv2 config out of range (depth " << depth << " <= 256, embed_dim " << embed_dim << " <= 16384, num_heads "
+      << num_heads << " <= 256, img_size " << img_size << " <= 8192, patch_size " << patch_size << " <= 256, in_chans "
+      << in_chans << " <= 64, mlp_ratio " << mlp_ratio << " <= 64)";
   RIM_CHECK(mlp_ratio > 0) << "DINOv2 mlp_ratio must be positive, got " << mlp_ratio;
   RIM_CHECK(ffn_layer == "mlp" || ffn_layer == "swiglufused" || ffn_layer == "swiglu")
       << "DINOv2 ffn_layer '" << ffn_layer

@@ -23,6 +23,11 @@ void SaladConfig::Check() const {
       << ", hidden_dim " << hidden_dim << ")";
   RIM_CHECK(dropout >= 0 && dropout < 1) << "SALAD dropout must be in [0, 1), got " << dropout;
   RIM_CHECK(sinkhorn_iters >= 0) << "SALAD sinkhorn_iters must be >= 0, got " << sinkhorn_iters;
+  RIM_CHECK(num_channels <= 16384 && num_clusters <= 4096 && cluster_dim <= 4096 && token_dim <= 16384 &&
+            hidden_dim <= 16384 && sinkhorn_iters <= 10000)
+      << "SALAD config out of range (num_channels " << num_channels << " <= 16384, num_clusters " << num_clusters
+      << " <= 4096, cluster_dim " << cluster_dim << " <= 4096, token_dim " << token_dim << " <= 16384, hidden_dim "
+      << hidden_dim << " <= 16384, sinkhorn_iters " << sinkhorn_iters << " <= 10000)";
 }
 
 SaladConfig SaladConfig::Paper(int num_channels) {

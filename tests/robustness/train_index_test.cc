@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
@@ -29,6 +30,7 @@
 #include "infer/localize/build_index.h"
 #include "infer/nets/commands.h"
 #include "infer/nets/vpr_model.h"
+#include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
 #include "infer/localize/commands.h"
 #include "infer/retrieval/index.h"
@@ -244,6 +246,23 @@ TEST(SilentValues, NonFiniteWeightsAreRefusedAtLoadNamingTheTensors) {
                                             dir + "/d.safetensors"});
   EXPECT_HAS(e, "non-finite weights");
   EXPECT_FALSE(fs::exists(dir + "/d.safetensors"));
+  fs::remove_all(dir);
+}
+
+TEST(SilentValues, AbsurdModelConfigIsRefusedNamingTheFile) {
+  const std::string dir = test::MakeTempDir("rob-config-depth");
+  nets::VprModel model(nets::VprModelConfig::Preset("tiny"));
+  nlohmann::json config = model->config().ToJson();
+  config["backbone"]["model"]["depth"] = 100000;  // built for 29 s until memory ran out
+  weights::WriteSafetensors(dir + "/deep.safetensors", weights::StateDict(*model), {{"config", config.dump()}});
+  std::string e;
+  try {
+    train::LoadModel(dir + "/deep.safetensors");
+  } catch (const Error& err) {
+    e = err.what();
+  }
+  EXPECT_HAS(e, dir + "/deep.safetensors: ");
+  EXPECT_HAS(e, "DINOv2 config out of range (depth 100000 <= 256");
   fs::remove_all(dir);
 }
 
