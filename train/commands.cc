@@ -501,7 +501,10 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
     c->add_option("--tau-d", o->tau_d, "negatives are farther than this (m)")->capture_default_str();
     c->add_option("--tau-s", o->tau_s, "negatives are more similar than this (cosine)")->capture_default_str();
     c->add_option("--size", *size, "input side (multiple of 14)")->capture_default_str();
+    auto allow_empty = std::make_shared<bool>(false);
+    c->add_flag("--allow-empty", *allow_empty, "no triplet is not an error (an empty triplet file is written)");
     c->callback([=, &global] {
+      RIM_CHECK(*size >= 14 && *size % 14 == 0) << "rim mine: --size must be a positive multiple of 14, got " << *size;
       const c10::Device device = ParseDevice(global.device);
       nets::VprModel model = train::LoadModel(*weights);
       model->to(device);
@@ -514,6 +517,11 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
       auto report = mining::MineHardNegatives(va, a.positions, vg, g.positions, *o,
                                               [&](int64_t done, int64_t) { bar.Update(done - bar.count()); });
       bar.Finish();
+      RIM_CHECK(!report.triplets.empty() || *allow_empty)
+          << "rim mine: no triplet: none of the " << report.anchors << " anchors has a view more similar than --tau-s "
+          << o->tau_s << " farther than --tau-d " << o->tau_d << " m (" << report.anchors_without_positive
+          << " without a co-located positive); nothing written to '" << *out
+          << "' (--allow-empty writes the empty file; Stage 2 needs triplets)";
       if (fs::path(*out).has_parent_path()) fs::create_directories(fs::path(*out).parent_path());
       mining::WriteTripletsCsv(*out, report, a.images, g.images);
       nlohmann::json summary = {{"anchors", report.anchors},

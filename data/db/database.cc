@@ -20,6 +20,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/core/image_file.h"
 #include "data/core/lock.h"
 #include "data/core/progress.h"
 #include "data/db/csv.h"
@@ -313,10 +314,14 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
     std::optional<CoordinateMap> head;
     if (fs::exists(coords_path) && fs::exists(image_path)) {
       try {
-        head = CoordinateMap::ReadHeader(coords_path);
-      } catch (const Error& e) {  // a damaged map: rendered again only when asked to
+        // The whole map (a bit flip in its payload fails zlib's checksum) and the image's
+        // structure (a truncated JPEG) are checked, not only the map's header.
+        head = CoordinateMap::Read(coords_path);
+        ProbeImageFile(image_path);
+      } catch (const Error& e) {  // a damaged view: rendered again only when asked to
         RIM_CHECK(o.overwrite) << "cannot resume: view " << s.id << " in '" << dir << "': " << e.what()
                                << "; pass --overwrite to render it again";
+        head.reset();
       }
     }
     if (head && same_view(AsRendered(*head), s, coords_path)) {

@@ -465,6 +465,39 @@ TEST(RenderResume, DamagedCoordinateMapIsNotResumedSilently) {
   fs::remove_all(dir);
 }
 
+TEST(RenderResume, TruncatedImageOrFlippedPayloadIsNotResumed) {
+  const Renderer renderer(TinyWorld(), 2);
+  const std::string dir = test::MakeTempDir("rob-damaged-view");
+  GridOptions g = TinyGrid({0});
+  g.x_max = g.y_max = -40;  // one view
+  const auto views = GridViews(TinyWorld().area, g);
+  ASSERT_EQ(BuildDatabase(renderer, views, dir, TinyOptions()).rendered, 1);
+  BuildOptions over = TinyOptions();
+  over.overwrite = true;
+  // A truncated JPEG (issue 17, item 7: "a resumed render keeps a truncated JPEG").
+  const std::string image = dir + "/images/" + views[0].id + ".jpg";
+  const std::string jpg = ReadFileToString(image);
+  WriteFileAtomic(image, jpg.substr(0, jpg.size() / 2));
+  std::string e = ErrorOf([&] { BuildDatabase(renderer, views, dir, TinyOptions()); });
+  EXPECT_HAS(e, "cannot resume: view " + views[0].id);
+  EXPECT_HAS(e, views[0].id + ".jpg' is truncated or corrupt");
+  EXPECT_HAS(e, "--overwrite");
+  EXPECT_EQ(BuildDatabase(renderer, views, dir, over).rendered, 1);
+  EXPECT_EQ(ReadFileToString(image).size(), jpg.size());
+  // A bit flipped in the coordinate map's compressed payload (its header still reads).
+  const std::string coords = dir + "/coords/" + views[0].id + ".rcm";
+  std::string bytes = ReadFileToString(coords);
+  bytes[bytes.size() - 9] = static_cast<char>(bytes[bytes.size() - 9] ^ 0x10);
+  WriteFileAtomic(coords, bytes);
+  EXPECT_NO_THROW(CoordinateMap::ReadHeader(coords));
+  e = ErrorOf([&] { BuildDatabase(renderer, views, dir, TinyOptions()); });
+  EXPECT_HAS(e, "cannot resume: view " + views[0].id);
+  EXPECT_HAS(e, views[0].id + ".rcm");
+  EXPECT_EQ(BuildDatabase(renderer, views, dir, over).rendered, 1);
+  EXPECT_EQ(BuildDatabase(renderer, views, dir, TinyOptions()).resumed, 1);
+  fs::remove_all(dir);
+}
+
 pid_t DeadPid() {
   const pid_t pid = ::fork();
   if (pid == 0) ::_exit(0);
