@@ -4,12 +4,19 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
+#include <torch/version.h>
 
+#include <algorithm>
+#include <chrono>
 #include <filesystem>
+#include <vector>
 #include <memory>
 
 #include "data/core/check.h"
 #include "infer/export/exported_rim.h"
+#ifdef RIM_HAVE_ONNX
+#include "infer/export/onnx_rim.h"
+#endif
 
 namespace rim {
 namespace {
@@ -23,6 +30,9 @@ struct ExportCommand {
   bool no_dense = false;
   bool no_describe = false;
   bool check = true;
+  std::string format = "torchscript";
+  bool half = false;
+  int time_runs = 0;
   deploy::ExportOptions options;
 };
 
@@ -44,6 +54,20 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
                                << "on purpose";
     }
   }
+  RIM_CHECK(c.format == "torchscript" || c.format == "onnx")
+      << "rim export: unknown --format '" << c.format << "' (torchscript or onnx)";
+  RIM_CHECK(c.time_runs >= 0) << "rim export: --time-runs must be >= 0";
+  RIM_CHECK(c.time_runs == 0 || c.format == "torchscript")
+      << "rim export: --time-runs times the TorchScript archive in LibTorch; time an ONNX file "
+         "in ONNX Runtime with `node scripts/onnx_run.js MODEL IN OUT --runs N`";
+  RIM_CHECK(!c.half || c.format == "onnx")
+      << "rim export: --half is supported for --format onnx only (the TorchScript archive is "
+         "traced on the CPU, where LibTorch 1.13 has no float16 convolution)";
+#ifndef RIM_HAVE_ONNX
+  RIM_CHECK(c.format != "onnx")
+      << "rim export: this build has no ONNX writer (libonnx-dev was missing at configure time; "
+         "scripts/setup installs it, then rebuild)";
+#endif
   RIM_CHECK(global.device == "cpu")
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
@@ -69,14 +93,48 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
     nets::SaveRimModel(model, c.save_model);
     spdlog::info("RIM model checkpoint -> {}", c.save_model);
   }
+#ifdef RIM_HAVE_ONNX
+  if (c.format == "onnx") {
+    deploy::OnnxExportOptions onnx_options;
+    onnx_options.half = c.half;
+    deploy::ExportInfo info = deploy::ExportRimModelOnnx(model, c.options, onnx_options, c.out);
+    spdlog::info(
+        "exported ONNX (opset 17, {}) {}x{} batch {} ({} keypoints; outputs {}) -> {}; "
+        "onnx::checker and shape inference passed (run it with ONNX Runtime: README, "
+        "\"ONNX export\")",
+        c.half ? "float16" : "float32", info.height, info.width, info.batch, info.num_keypoints,
+        fmt::join(info.outputs, ", "), c.out);
+    if (info.num_keypoints > 3840) {
+      spdlog::warn("TensorRT's TopK takes k <= 3840; this graph asks for {}", info.num_keypoints);
+    }
+    return;
+  }
+#endif
   deploy::ExportInfo info = deploy::ExportRimModel(model, c.options, c.out);
   spdlog::info("exported {}x{} batch {} ({} keypoints; outputs {}) -> {}", info.height, info.width,
                info.batch, info.num_keypoints, fmt::join(info.outputs, ", "), c.out);
-  if (!c.check) return;
+  if (!c.check && c.time_runs == 0) return;
   deploy::ExportedRimModel exported(c.out);
   torch::manual_seed(1);
   const at::Tensor x = torch::randn({info.batch, 3, info.height, info.width});
   c10::InferenceMode guard;
+  if (c.time_runs > 0) {
+    // The frozen archive as an application runs it: 2 untimed passes, then the median.
+    for (int i = 0; i < 2; ++i) exported.forward(x);
+    std::vector<double> ms;
+    for (int i = 0; i < c.time_runs; ++i) {
+      const auto t0 = std::chrono::steady_clock::now();
+      exported.forward(x);
+      ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    }
+    std::sort(ms.begin(), ms.end());
+    const size_t n = ms.size();
+    const double median = n % 2 ? ms[n / 2] : (ms[n / 2 - 1] + ms[n / 2]) / 2;
+    spdlog::info("LibTorch {} on the archive: median {:.2f} ms over {} runs ({} intra-op thread(s), "
+                 "2 warm-up)",
+                 TORCH_VERSION, median, n, at::get_num_threads());
+    if (!c.check) return;
+  }
   nets::RimOutput a = model->forward(x, info.num_keypoints, c.options.describe);
   nets::RimOutput b = exported.forward(x);
   spdlog::info(
@@ -93,8 +151,8 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
   auto c = std::make_shared<ExportCommand>();
   auto* cmd = app.add_subcommand(
       "export",
-      "frozen TorchScript archive of the RIM model (image -> global descriptor, dense map, "
-      "keypoints, scores, descriptors at the keypoints)");
+      "frozen TorchScript archive (or ONNX graph, --format onnx) of the RIM model (image -> "
+      "global descriptor, dense map, keypoints, scores, descriptors at the keypoints)");
   cmd->footer(
       "The archive's input is a (batch, 3, H, W) float32 RGB tensor normalised with the mean/std "
       "stored in it; its size is fixed at export. Metadata: extra/rim.json (and the string "
@@ -103,7 +161,14 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
       "Python (untested here): extra = {'rim.json': ''}; m = torch.jit.load('rim.pt', "
       "_extra_files=extra); info = json.loads(extra['rim.json']); outs = dict(zip(info['outputs'], "
       "m(x)))");
-  cmd->add_option("--out", c->out, "output archive (.pt)")->required();
+  cmd->add_option("--out", c->out, "output file (.pt archive, or .onnx with --format onnx)")
+      ->required();
+  cmd->add_option("--format", c->format,
+                  "torchscript (frozen archive) or onnx (opset 17: ONNX Runtime, TensorRT, "
+                  "OpenVINO)")
+      ->capture_default_str();
+  cmd->add_flag("--half", c->half,
+                "--format onnx: float16 weights and activations (input and outputs float32)");
   cmd->add_option("--model", c->model, "one-file RimModel checkpoint (rim export --save-model)");
   cmd->add_option("--retriever", c->sources.retriever,
                   "retriever weights: dino_salad.ckpt or our safetensors (empty: random)");
@@ -123,6 +188,9 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   cmd->add_flag("--no-dense", c->no_dense, "leave the dense map out of the outputs");
   cmd->add_flag("--no-describe", c->no_describe, "leave descriptors at keypoints out");
+  cmd->add_option("--time-runs", c->time_runs,
+                  "after writing a TorchScript archive, time N forwards of it in LibTorch (median; "
+                  "set --threads to compare with ONNX Runtime's intra-op threads)");
   cmd->add_flag("--check,!--no-check", c->check,
                 "reload the archive and compare it with the C++ modules on a random input")
       ->capture_default_str();
