@@ -345,6 +345,46 @@ TEST_F(OnnxExportTest, FullModelMatchesRimModelInOnnxRuntime) {
   EXPECT_LT(c.score_diff, 1e-5 * max_score);
 }
 
+// --half: float16 weights and activations (input and outputs float32), the delicate parts in
+// float32; compared with the float32 C++ model at looser, measured bounds.
+TEST_F(OnnxExportTest, HalfModelInOnnxRuntime) {
+  ExportOptions o;
+  o.height = 70;
+  o.width = 84;
+  o.batch = 2;
+  o.num_keypoints = 50;
+  OnnxExportOptions half;
+  half.half = true;
+  const std::string path = dir_ + "/rim_half.onnx";
+  ExportRimModelOnnx(model_, o, half, path);
+  const OnnxFileInfo file = ReadOnnxFile(path);
+  EXPECT_EQ(nlohmann::json::parse(file.metadata.at("rim.json")).at("precision"), "float16");
+  // Nearly all weights are float16 (float32: Sinkhorn marginals, coverage taps, keypoint grid).
+  EXPECT_GT(file.initializer_elements.at("FLOAT16"), 20 * file.initializer_elements.at("FLOAT"));
+  SKIP_WITHOUT_ORT();
+  const at::Tensor x = FixedImages(o.batch, o.height, o.width);
+  auto ort = RunOrt(path, {{"images", x}}, dir_);
+  for (const auto& [name, t] : ort) EXPECT_EQ(t.scalar_type(), torch::kFloat) << name;
+  torch::NoGradGuard no_grad;
+  const nets::RimOutput ref = model_->forward(x, o.num_keypoints);
+  const double cos = MinCosine(ort.at("global"), ref.global);
+  const double dense = MaxAbs(ort.at("dense"), ref.dense) / ref.dense.abs().max().item<double>();
+  const double dense_cos = MinCosine(ort.at("dense").flatten(1), ref.dense.flatten(1));
+  // Keypoints: the share of the float32 set that float16 finds too.
+  const at::Tensor a = PixelIndex(ort.at("keypoints"), o.height, o.width);
+  const at::Tensor r = PixelIndex(ref.keypoints, o.height, o.width);
+  const double shared = (a.unsqueeze(2) == r.unsqueeze(1)).any(2).to(torch::kFloat).mean().item<double>();
+  const double desc = MaxAbs(ort.at("descriptors"), nets::SampleDescriptors(ort.at("dense"), ort.at("keypoints")));
+  std::printf(
+      "[onnx] full model float16: global min cosine %.6f, dense max |diff| / max |dense| %.3g (cosine "
+      "%.6f), keypoints shared with float32 %.1f %%, descriptors vs the graph's own dense %.3g\n",
+      cos, dense, dense_cos, 100 * shared, desc);
+  EXPECT_GT(cos, 0.999);
+  EXPECT_GT(dense_cos, 0.999);
+  EXPECT_GT(shared, 0.8);
+  EXPECT_LT(desc, 1e-5);
+}
+
 // Global + dense only, and global + keypoints without descriptors or dense map.
 TEST_F(OnnxExportTest, OutputSubsets) {
   ExportOptions o;
