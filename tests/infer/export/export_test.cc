@@ -163,6 +163,19 @@ TEST_F(ExportTest, CorruptOrForeignArchivesFailClearly) {
   }
 }
 
+// An ONNX export handed to the LibTorch loader says what it is and where to run it.
+TEST(ExportedRimModel, RefusesOnnxFilesByName) {
+  const std::string dir = test::MakeTempDir("rim_export_onnx_name");
+  WriteFileAtomic(dir + "/rim.onnx", std::string(16, '\0'));
+  try {
+    ExportedRimModel m(dir + "/rim.onnx");
+    ADD_FAILURE() << "expected rim::Error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("is an ONNX export"), std::string::npos) << e.what();
+  }
+  std::filesystem::remove_all(dir);
+}
+
 TEST(ExportOptions, Check) {
   ExportOptions o;
   o.height = 50;

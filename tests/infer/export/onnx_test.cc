@@ -410,6 +410,32 @@ TEST_F(OnnxExportTest, OutputSubsets) {
   EXPECT_GT(MinCosine(ort.at("global"), model_->forward(x, 0).global), 0.9999);
 }
 
+// The README's snippet is scripts/onnx_example.js verbatim, and it runs on an export.
+TEST_F(OnnxExportTest, ReadmeSnippetRuns) {
+  const std::string snippet = ReadFileToString(test::SourceDir() + "/scripts/onnx_example.js");
+  const std::string readme = ReadFileToString(test::SourceDir() + "/README.md");
+  EXPECT_NE(readme.find("```js\n" + snippet + "```"), std::string::npos)
+      << "README's ONNX Runtime snippet must be scripts/onnx_example.js verbatim";
+  SKIP_WITHOUT_ORT();
+  ExportOptions o;
+  o.height = o.width = 56;
+  o.batch = 1;
+  o.num_keypoints = 8;
+  ExportRimModelOnnx(model_, o, {}, dir_ + "/rim.onnx");
+  int status = 0;
+  const std::string out = test::Shell(
+      "NODE_PATH=" + test::Quote(test::SourceDir() + "/.ort/node_modules") + " node " +
+          test::Quote(test::SourceDir() + "/scripts/onnx_example.js") + " " + test::Quote(dir_ + "/rim.onnx"),
+      &status);
+  ASSERT_EQ(status, 0) << out;
+  const int64_t d = model_->config().retriever.aggregator.DescriptorDim();
+  for (const std::string& line : {"global 1x" + std::to_string(d), std::string("dense 1x256x56x56"),
+                                 std::string("keypoints 1x8x2"), std::string("scores 1x8"),
+                                 std::string("descriptors 1x8x256"), std::string("best keypoint")}) {
+    EXPECT_NE(out.find(line), std::string::npos) << line << " not in:\n" << out;
+  }
+}
+
 // A SALAD that would meet fewer patches than clusters is refused by name.
 TEST_F(OnnxExportTest, TooSmallForSaladIsRefused) {
   ExportOptions o;
