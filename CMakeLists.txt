@@ -13,6 +13,14 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 option(RIM_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(RIM_BUILD_FUZZERS "Build libFuzzer targets (needs clang)" OFF)
 option(RIM_USE_TCMALLOC "Link tcmalloc_minimal into executables" ON)
+option(RIM_WERROR "Treat warnings (-Wall -Wextra -Wshadow) as errors (CI: scripts/test)" OFF)
+set(RIM_SANITIZE "" CACHE STRING
+    "Sanitizers for every target, e.g. address,undefined (scripts/sanitize; implies no tcmalloc)")
+if(RIM_SANITIZE)
+  add_compile_options(-fsanitize=${RIM_SANITIZE} -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=${RIM_SANITIZE})
+  set(RIM_USE_TCMALLOC OFF CACHE BOOL "" FORCE)  # ASan brings its own allocator
+endif()
 
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM)
@@ -33,21 +41,32 @@ if(RIM_BUILD_TESTS)
 endif()
 
 # Folders in dependency order (DESIGN.md): data/geo -> data/{mesh,render,db} -> infer -> losses
-# -> mining -> train. A folder is added when it has a CMakeLists.txt, so parts can land one by one.
+# -> mining -> train -> apps.
 set(RIM_FOLDERS
-  data/core data/geo data/mesh data/render data/db data/datasets
+  data/core data/geo data/mesh data/render data/db
   infer/core infer/weights infer/nets infer/match infer/retrieval infer/verify infer/localize infer/export
   infer/eval infer/bench
-  losses mining train apps tests)
-if(NOT RIM_BUILD_TESTS)
-  list(REMOVE_ITEM RIM_FOLDERS tests)
-endif()
+  losses mining train apps)
 foreach(folder IN LISTS RIM_FOLDERS)
-  if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${folder}/CMakeLists.txt")
-    add_subdirectory(${folder})
-  endif()
+  add_subdirectory(${folder})
 endforeach()
+if(RIM_BUILD_TESTS)
+  add_subdirectory(tests)
+  rim_add_torch_free_tests_target()
+endif()
 if(RIM_BUILD_FUZZERS)
   add_subdirectory(fuzz)
 endif()
+
+# What ships onboard (localize, export, verify and their commands) never reaches the offline code:
+# training, losses, mining, or the builders of reference data (Embree renderer, assimp meshes).
+rim_must_not_reach(
+  TARGETS rim_verify rim_export rim_export_commands rim_localize rim_localize_commands
+          rim_matching_commands rim_retrieval rim_db
+  NOT_REACH rim_train rim_teacher rim_losses rim_mining rim_db_build rim_render rim_mesh embree
+            assimp::assimp)
+# Inference never reaches training (DESIGN.md: no arrow runs back).
+rim_must_not_reach(
+  TARGETS rim_infer_core rim_weights rim_nets rim_match rim_eval rim_bench
+  NOT_REACH rim_train rim_teacher rim_losses rim_mining)
 rim_check_layering()

@@ -12,7 +12,9 @@
 #include <thread>
 
 #include "data/core/check.h"
+#include "data/db/build.h"
 #include "data/db/database.h"
+#include "data/db/flight.h"
 #include "data/db/pairs.h"
 #include "data/db/queries.h"
 #include "data/mesh/load.h"

@@ -1,4 +1,3 @@
 rim_add_library(NAME rim_losses
-  SRCS metric_losses.cc local_distill.cc
+  SRCS metric_losses.cc local_distill.cc correspondence.cc
   PUBLIC_LINK rim_infer_core)
-target_sources(rim_losses PRIVATE correspondence.cc)

@@ -4,6 +4,8 @@
 #include <filesystem>
 #include <random>
 
+#include "data/core/check.h"
+
 namespace rim::test {
 
 std::string ReferenceDir() {
@@ -22,6 +24,17 @@ std::string MakeTempDir(const std::string& tag) {
     if (fs::create_directories(p)) return p.string();
   }
   return (fs::temp_directory_path() / ("rim-" + tag)).string();
+}
+
+std::string ErrorOf(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const Error& e) {
+    return e.what();
+  } catch (const std::exception& e) {
+    return std::string("NOT A rim::Error: ") + e.what();
+  }
+  return "";
 }
 
 }  // namespace rim::test

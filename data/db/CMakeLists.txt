@@ -1,14 +1,21 @@
-# On-disk reference databases (manifest, coordinate maps), query sets and importers, simulated
-# flights. No torch.
+# Reading reference databases and query sets (manifests, coordinate maps, importers, ground-truth
+# correspondences and pairs): geometry only, what the onboard localizer links. No torch.
 rim_add_library(NAME rim_db NO_TORCH
   SRCS csv.cc coord_map.cc correspondence.cc database.cc pairs.cc queries.cc
-  PUBLIC_LINK rim_render rim_mesh rim_geo
+  PUBLIC_LINK rim_geo
   PRIVATE_LINK ZLIB::ZLIB opencv_core opencv_imgproc opencv_imgcodecs nlohmann_json::nlohmann_json)
+
+# Building them (offline): rendering databases with the Embree renderer, merging shards, simulated
+# flights. No torch.
+rim_add_library(NAME rim_db_build NO_TORCH
+  SRCS build.cc flight.cc
+  PUBLIC_LINK rim_db rim_render rim_mesh rim_geo
+  PRIVATE_LINK opencv_core opencv_imgproc opencv_imgcodecs)
 
 # `rim` subcommands for the data steps (data/commands.{h,cc}).
 rim_add_library(NAME rim_data_commands NO_TORCH
   SRCS ${PROJECT_SOURCE_DIR}/data/commands.cc
-  PUBLIC_LINK rim_db CLI11::CLI11
+  PUBLIC_LINK rim_db_build CLI11::CLI11
   PRIVATE_LINK opencv_core spdlog::spdlog)
 rim_add_commands(TARGET rim_data_commands HEADER data/commands.h FUNCTION rim::AddDataCommands)
 

@@ -1,6 +1,5 @@
-# One sub-folder per data/ module (tests/data/<module>/CMakeLists.txt when present).
-foreach(sub core geo mesh render db datasets)
-  if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${sub}/CMakeLists.txt")
-    add_subdirectory(${sub})
-  endif()
-endforeach()
+# One sub-folder per data/ module.
+add_subdirectory(geo)
+add_subdirectory(mesh)
+add_subdirectory(render)
+add_subdirectory(db)

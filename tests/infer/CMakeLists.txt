@@ -1,6 +1,4 @@
-# One sub-folder per infer/ module (tests/infer/<module>/CMakeLists.txt when present).
-foreach(sub core weights nets match retrieval verify localize export eval)
-  if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${sub}/CMakeLists.txt")
-    add_subdirectory(${sub})
-  endif()
+# One sub-folder per infer/ module.
+foreach(sub weights nets match retrieval verify localize export eval)
+  add_subdirectory(${sub})
 endforeach()

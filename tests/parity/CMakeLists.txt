@@ -1,12 +1,17 @@
-# Parity against the official implementations: one test per fixture case (ctest -R parity).
-# Each component adds its <component>_parity.cc here; libraries that exist are linked.
-file(GLOB parity_components CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*_parity.cc")
-set(parity_links rim_weights)
-foreach(lib rim_nets rim_match rim_losses)
-  if(TARGET ${lib})
-    list(APPEND parity_links ${lib})
-  endif()
-endforeach()
-rim_add_test(NAME parity_test PREFIX ""
-  SRCS parity_test.cc ${parity_components}
-  LINK ${parity_links} LABELS parity)
+# Parity against the official implementations (ctest -R parity). The ctest entries are made when
+# ctest runs, from the fixture root that run is given ($RIM_REFERENCE_DIR, default
+# ../shared/reference): parity_cases.cmake lists its cases every time (no cached list), one entry
+# parity.<case> each, and one failing entry parity.no_cases when it has none. A component adds its
+# <component>_parity.cc here; a case whose component is not registered fails.
+rim_add_test(NAME parity_test NO_DISCOVERY
+  SRCS parity_test.cc
+       dinov2_vit_parity.cc salad_aggregator_parity.cc dino_salad_parity.cc
+       dedode_vgg_encoder_parity.cc dedode_detector_parity.cc dedode_descriptor_parity.cc
+       dual_softmax_matcher_parity.cc losses_parity.cc
+  LINK rim_weights rim_nets rim_match rim_losses)
+set(RIM_PARITY_DEFAULT_ROOT "${PROJECT_SOURCE_DIR}/../shared/reference")
+set(RIM_PARITY_SOURCE_DIR "${PROJECT_SOURCE_DIR}")
+configure_file(parity_cases.cmake.in "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake.gen" @ONLY)
+file(GENERATE OUTPUT "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake"
+     INPUT "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake.gen")
+set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake")

@@ -1,5 +1,7 @@
 // Parity harness: every case under $RIM_REFERENCE_DIR/cases (default ../shared/reference/cases) is
-// discovered by listing the directory and becomes one gtest test `parity.<case>` (ctest -R parity).
+// discovered by listing the directory when the binary starts and becomes one gtest test
+// `parity.<case>`; ctest lists the same root each time it runs (parity_cases.cmake), one entry
+// per case (ctest -R parity). No case found, or a case whose component is not registered, fails.
 // A component registers how to build its module from case.json and compute the outputs:
 //
 //   RIM_REGISTER_PARITY(dinov2_vit, [](const rim::parity::Case& c) { ...; return outputs; });

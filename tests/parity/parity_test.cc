@@ -1,10 +1,11 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
-#include <set>
 
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
@@ -24,11 +25,6 @@ void Register(const std::string& component, ComputeFn fn) {
 const std::map<std::string, ComputeFn>& Registry() { return MutableRegistry(); }
 
 namespace {
-
-// Components not implemented here yet: skipped (with a message) until registered.
-const std::set<std::string> kLaterComponents = {
-    "dedode_vgg_encoder",   "dedode_detector",       "dedode_descriptor",
-    "dual_softmax_matcher", "multi_similarity_loss", "triplet_margin_loss"};
 
 std::string CasesDir() { return test::ReferenceDir() + "/cases"; }
 
@@ -55,14 +51,9 @@ void RunCase(const std::string& name) {
   }
   const std::string component = c.spec.at("component");
   auto it = Registry().find(component);
-  if (it == Registry().end()) {
-    if (kLaterComponents.count(component)) {
-      std::printf("parity %s skipped (component %s not implemented yet)\n", name.c_str(),
-                  component.c_str());
-      GTEST_SKIP() << "component " << component << " is not implemented yet";
-    }
-    FAIL() << "case " << name << ": no implementation registered for component " << component;
-  }
+  // A component without an implementation (a *_parity.cc dropped from the build) fails, never skips.
+  ASSERT_TRUE(it != Registry().end()) << "case " << name << ": no implementation registered for component "
+                                       << component;
   c.io = weights::ReadSafetensors((dir / "io.safetensors").string()).tensors;
   if (c.spec.contains("extra_weights")) {
     for (auto e = c.spec["extra_weights"].begin(); e != c.spec["extra_weights"].end(); ++e) {
@@ -150,9 +141,29 @@ class NoCasesTest : public ::testing::Test {
   }
 };
 
+class MissingCaseTest : public ::testing::Test {
+ public:
+  explicit MissingCaseTest(std::string name) : name_(std::move(name)) {}
+  void TestBody() override { FAIL() << "no parity case " << name_ << " under " << CasesDir(); }
+
+ private:
+  std::string name_;
+};
+
+// Every case of the root, or with RIM_PARITY_CASE=<case> (how ctest runs them: parity_cases.cmake)
+// only that one; a run that would check no case registers a failing test instead.
 struct RegisterCases {
   RegisterCases() {
     auto names = ListCases();
+    if (const char* only = std::getenv("RIM_PARITY_CASE"); only && *only) {
+      const std::string n = only;
+      if (std::find(names.begin(), names.end(), n) == names.end()) {
+        ::testing::RegisterTest("parity", n.c_str(), nullptr, nullptr, __FILE__, __LINE__,
+                                [n]() -> ::testing::Test* { return new MissingCaseTest(n); });
+        return;
+      }
+      names = {n};
+    }
     if (names.empty()) {
       ::testing::RegisterTest("parity", "no_cases", nullptr, nullptr, __FILE__, __LINE__,
                               []() -> ::testing::Test* { return new NoCasesTest; });

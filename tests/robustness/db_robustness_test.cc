@@ -24,6 +24,7 @@
 #include "data/core/fs.h"
 #include "data/db/coord_map.h"
 #include "data/db/csv.h"
+#include "data/db/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"
@@ -33,16 +34,7 @@ namespace rim {
 namespace {
 namespace fs = std::filesystem;
 
-std::string ErrorOf(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return e.what();
-  } catch (const std::exception& e) {
-    return std::string("NOT A rim::Error: ") + e.what();
-  }
-  return "";
-}
+using test::ErrorOf;
 
 #define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
 

@@ -257,7 +257,31 @@ TEST(Stage1, SameSeedGivesTheSameWeightsWhateverTheGeneratorState) {
   EXPECT_GT(differ, 0);
 }
 
-TEST(Stage2, TripletTrainingRunsAndChecksInput) {
+// Mean triplet hinge max(0, d(a, p) - d(a, n) + margin) and mean gap d(a, n) - d(a, p) of the
+// model's descriptors (Euclidean, as torch's TripletMarginLoss).
+struct TripletStats {
+  double loss = 0, gap = 0;
+};
+TripletStats MeasureTriplets(nets::VprModel& model, const std::vector<TripletImages>& triplets, double margin,
+                             TokenCache* cache) {
+  std::vector<std::string> a, p, n;
+  for (const auto& t : triplets) {
+    a.push_back(t.anchor);
+    p.push_back(t.positive);
+    n.push_back(t.negative);
+  }
+  const at::Tensor da = EncodeImages(model, a, 56, 56, 8, cache, false);
+  const at::Tensor dp = EncodeImages(model, p, 56, 56, 8, cache, false);
+  const at::Tensor dn = EncodeImages(model, n, 56, 56, 8, cache, false);
+  const at::Tensor ap = (da - dp).norm(2, 1), an = (da - dn).norm(2, 1);
+  return {torch::clamp_min(ap - an + margin, 0).mean().item<double>(), (an - ap).mean().item<double>()};
+}
+
+// On a fixed tiny batch (4 triplets: two noisy images of a place, a neighbouring place's image),
+// Stage 2 does what it is for: the triplet loss falls and the anchor-negative distance grows
+// against the anchor-positive one. The margin is wide (1.0 on unit descriptors) so every triplet
+// starts inside it.
+TEST(Stage2, TripletTrainingSeparatesNegativesOnAFixedBatch) {
   std::string dir = test::MakeTempDir("stage2");
   auto places = test::MakeSyntheticPlaces(dir, 4, 2, 7);
   std::vector<TripletImages> triplets;
@@ -268,12 +292,32 @@ TEST(Stage2, TripletTrainingRunsAndChecksInput) {
   Stage2Options o;
   o.batch = 4;
   o.oversample = 2;
+  o.epochs = 4;
+  o.lr = 1e-3;
+  o.margin = 1.0;
+  o.height = o.width = 56;
+  o.progress = false;
+  o.seed = 5;
+  TokenCache cache(model->backbone(), 56, 56, torch::kCPU);
+  const TripletStats before = MeasureTriplets(model, triplets, o.margin, &cache);
+  ASSERT_GT(before.loss, 0.1) << "the batch must start inside the margin";
+  const TrainReport r = TrainStage2(model, triplets, {}, o, &cache);
+  EXPECT_EQ(r.steps, 8);  // 4 triplets x 2 (oversampling) / batch 4, 4 epochs
+  const TripletStats after = MeasureTriplets(model, triplets, o.margin, &cache);
+  EXPECT_LT(after.loss, 0.8 * before.loss) << "before " << before.loss;
+  EXPECT_GT(after.gap, before.gap + 0.05) << "before " << before.gap;
+  EXPECT_NEAR(r.final_loss, after.loss, 0.5 * before.loss);  // the last step's loss, same batch
+}
+
+TEST(Stage2, RefusesNoTripletsAndANegativeMargin) {
+  std::string dir = test::MakeTempDir("stage2check");
+  auto places = test::MakeSyntheticPlaces(dir, 2, 2, 7);
+  const std::vector<TripletImages> triplets = {{places[0].images[0], places[0].images[1], places[1].images[0]}};
+  nets::VprModel model = TinyModel();
+  Stage2Options o;
   o.height = o.width = 56;
   o.progress = false;
   TokenCache cache(model->backbone(), 56, 56, torch::kCPU);
-  TrainReport r = TrainStage2(model, triplets, {}, o, &cache);
-  EXPECT_EQ(r.steps, 2);
-  EXPECT_TRUE(std::isfinite(r.final_loss));
   EXPECT_THROW(TrainStage2(model, {}, {}, o, &cache), rim::Error);
   o.margin = -1;
   EXPECT_THROW(TrainStage2(model, triplets, {}, o, &cache), rim::Error);

@@ -12,7 +12,9 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/db/build.h"
 #include "data/db/database.h"
+#include "data/db/flight.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"
 #include "tests/test_util.h"
@@ -21,14 +23,7 @@ namespace rim {
 namespace {
 namespace fs = std::filesystem;
 
-std::string ErrorOf(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return e.what();
-  }
-  return "";
-}
+using test::ErrorOf;
 
 // A small synthetic world (terrain, buildings, trees): realistic depth discontinuities.
 const Mesh& World() {

@@ -15,9 +15,7 @@
 namespace rim::deploy {
 namespace {
 
-double MaxAbs(const at::Tensor& a, const at::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using test::MaxAbs;
 
 class ExportTest : public ::testing::Test {
  protected:

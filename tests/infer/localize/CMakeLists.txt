@@ -1,5 +1,5 @@
 rim_add_test(NAME localize_test SRCS localize_test.cc
-  LINK rim_localize rim_export rim_mesh rim_render rim_db opencv_core opencv_imgproc opencv_imgcodecs)
+  LINK rim_localize rim_export rim_db_build opencv_core opencv_imgproc opencv_imgcodecs)
 rim_add_test(NAME matching_eval_test SRCS matching_eval_test.cc
-  LINK rim_localize rim_mesh rim_render rim_db)
+  LINK rim_localize rim_db_build)
 rim_add_test(NAME localize_commands_test SRCS commands_test.cc LINK rim_localize_commands)

@@ -15,6 +15,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/db/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"
@@ -204,14 +205,17 @@ TEST(LocalizeE2E, PnpStressSwitchesDegradeGracefully) {
   ASSERT_TRUE(rw.ok) << rw.reason;
   EXPECT_LT(rw.pnp_inliers, r0.pnp_inliers * 0.7);
   EXPECT_LT((rw.ecef_from_cam.translation - q.ecef_from_cam->translation).norm(), 5.0);
-  // Every pair wrong: no consistent pose with enough inliers (or a bad one), never a throw.
+  // Every pair wrong (each query point gets another one's 3D point): PnP runs on the same number
+  // of pairs, finds no 12 consistent ones and reports that as the query's failure, never a throw.
   wrong.wrong_pair_fraction = 1.0;
   wrong.pnp.min_inliers = 12;
   Localizer lw1(*backend, db, index, wrong);
   const QueryResult rw1 = lw1.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
-  if (rw1.ok) {
-    EXPECT_LT(rw1.pnp_inliers, r0.pnp_inliers / 4);
-  }
+  EXPECT_TRUE(rw1.pnp_ran);
+  EXPECT_EQ(rw1.correspondences, r0.correspondences);
+  EXPECT_FALSE(rw1.ok) << "a pose from only wrong pairs, with " << rw1.pnp_inliers << " inliers";
+  EXPECT_EQ(rw1.reason.rfind("pnp: ", 0), 0u) << rw1.reason;
+  EXPECT_LT(rw1.pnp_inliers, 12);
   // Coordinate noise raises the reprojection error.
   LocalizeOptions noisy = clean;
   noisy.coord_noise_px = 3.0;
@@ -225,7 +229,12 @@ TEST(LocalizeE2E, PnpStressSwitchesDegradeGracefully) {
   occl.rgb_noise_sigma = 10;
   Localizer lo(*backend, db, index, occl);
   const QueryResult ro = lo.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
-  EXPECT_TRUE(ro.ok || !ro.reason.empty());
+  // A third of the image hidden and sensor noise: SIFT still finds the right view and the pose,
+  // from fewer correspondences than the clean image.
+  ASSERT_TRUE(ro.ok) << ro.reason;
+  EXPECT_EQ(ro.reranked[0].view, r0.reranked[0].view);
+  EXPECT_LT(ro.correspondences, r0.correspondences);
+  EXPECT_LT((ro.ecef_from_cam.translation - q.ecef_from_cam->translation).norm(), 5.0);
 }
 
 // The approximate Top-K (HNSW graph of rim index --ann) retrieves what the exact search does on
@@ -350,9 +359,20 @@ void RunLearnedBackend(const BackendOptions& o) {
   Localizer loc(*backend, db, index, lo);
   const QueryRow& q = w.queries[0];
   const QueryResult r = loc.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
-  EXPECT_EQ(r.retrieved.size(), 3u);
-  EXPECT_TRUE(r.ok || !r.reason.empty());
+  // Every stage runs: three candidates matched and verified, re-ranked by their inliers, and PnP
+  // called on the Top-1's correspondences (random weights: its pose is not checked, only that a
+  // query without one says why PnP gave none).
+  ASSERT_EQ(r.retrieved.size(), 3u);
+  ASSERT_EQ(r.reranked.size(), 3u);
+  for (int j = 0; j < 3; ++j) EXPECT_TRUE(r.reranked[j].verified) << j;
+  EXPECT_GE(r.reranked[0].inliers, r.reranked[1].inliers);
+  EXPECT_GE(r.reranked[1].inliers, r.reranked[2].inliers);
+  EXPECT_EQ(r.verified_inliers, r.reranked[0].inliers);
+  EXPECT_TRUE(r.pnp_ran) << r.reason;
+  EXPECT_GT(r.correspondences, 0);
+  if (!r.ok) EXPECT_EQ(r.reason.rfind("pnp: ", 0), 0u) << r.reason;
   EXPECT_GT(r.times.encode_ms, 0.0);
+  EXPECT_GT(r.times.matching_ms, 0.0);
 }
 
 TEST(LearnedBackends, RimSharedForward) {

@@ -31,9 +31,7 @@ at::Tensor Images(int64_t b, int64_t h, int64_t w) {
   return torch::randn({b, 3, h, w});
 }
 
-double MaxAbs(const at::Tensor& a, const at::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using test::MaxAbs;
 
 TEST(RimModel, OneBackbonePassPerForward) {
   RimModel model = TinyModel();

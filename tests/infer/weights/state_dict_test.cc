@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 
 #include "data/core/check.h"
+#include "tests/test_util.h"
 
 namespace rim::weights {
 namespace {
@@ -56,15 +57,7 @@ const std::vector<std::string> kNetKeys = {
     "norm.bias",
 };
 
-template <typename F>
-std::string ErrorOf(F&& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return e.what();
-  }
-  return "";
-}
+using test::ErrorOf;
 
 // Random values for every key of `net`, in float16 (as the fixtures store them) with an int64
 // num_batches_tracked.
