@@ -7,7 +7,7 @@
 namespace rim::losses {
 
 void DualSoftmaxLossOptions::Check() const {
-  RIM_CHECK(inv_temperature > 0) << "dual-softmax inverse temperature must be positive, got " << inv_temperature;
+  RIM_CHECK_GT(inv_temperature, 0) << "dual-softmax inverse temperature must be positive";
 }
 
 at::Tensor DualLogSoftmax(const at::Tensor& desc_a, const at::Tensor& desc_b, const DualSoftmaxLossOptions& o) {
@@ -28,7 +28,7 @@ at::Tensor DualSoftmaxCorrespondenceLoss(const at::Tensor& desc_a, const at::Ten
                                          const DualSoftmaxLossOptions& o) {
   RIM_CHECK(matches.dim() == 2 && matches.size(1) == 2 && matches.size(0) > 0)
       << "matches must be (K, 2) with K > 0, got " << matches.sizes();
-  RIM_CHECK(matches.scalar_type() == torch::kLong) << "matches must be int64";
+  RIM_CHECK_EQ(matches.scalar_type(), torch::kLong) << "matches must be int64";
   RIM_CHECK(matches.select(1, 0).max().item<int64_t>() < desc_a.size(0) &&
             matches.select(1, 1).max().item<int64_t>() < desc_b.size(0) && matches.min().item<int64_t>() >= 0)
       << "match indices out of range for " << desc_a.size(0) << " x " << desc_b.size(0) << " keypoints";

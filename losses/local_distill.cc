@@ -14,16 +14,16 @@ void LocalDistillOptions::Check() const {
       << ", " << lambda_sgn << ")";
   RIM_CHECK(hard_fraction >= 0 && hard_fraction <= 1)
       << "hard_fraction must be in [0, 1], got " << hard_fraction;
-  RIM_CHECK(hard_weight >= 1) << "hard_weight must be >= 1, got " << hard_weight;
+  RIM_CHECK_GE(hard_weight, 1) << "hard_weight must be >= 1";
 }
 
 at::Tensor ChannelNormalize(const at::Tensor& map) {
-  RIM_CHECK(map.dim() == 4) << "channel normalisation expects (B, C, H, W), got " << map.sizes();
+  RIM_CHECK_EQ(map.dim(), 4) << "channel normalisation expects (B, C, H, W), got " << map.sizes();
   return map / map.norm(2, 1, /*keepdim=*/true).clamp_min(1e-8);
 }
 
 at::Tensor HardPixelWeights(const at::Tensor& pixel_loss, double hard_fraction, double hard_weight) {
-  RIM_CHECK(pixel_loss.dim() == 3) << "per-pixel loss must be (B, H, W), got " << pixel_loss.sizes();
+  RIM_CHECK_EQ(pixel_loss.dim(), 3) << "per-pixel loss must be (B, H, W), got " << pixel_loss.sizes();
   RIM_CHECK(hard_fraction >= 0 && hard_fraction <= 1 && hard_weight >= 1)
       << "hard-pixel weights need hard_fraction in [0, 1] and hard_weight >= 1";
   const int64_t b = pixel_loss.size(0), n = pixel_loss.size(1) * pixel_loss.size(2);

@@ -14,7 +14,7 @@ at::Tensor Normalized(const at::Tensor& x) {
 }
 
 void CheckEmbeddings(const at::Tensor& embeddings, const char* what) {
-  RIM_CHECK(embeddings.dim() == 2) << what << " must be (B, D), got " << embeddings.sizes();
+  RIM_CHECK_EQ(embeddings.dim(), 2) << what << " must be (B, D), got " << embeddings.sizes();
   RIM_CHECK(at::isFloatingType(embeddings.scalar_type()))
       << what << " must be floating point, got " << embeddings.scalar_type();
 }
@@ -32,9 +32,9 @@ at::Tensor LogOnePlusSumExp(const at::Tensor& x, const at::Tensor& mask) {
 }  // namespace
 
 void MultiSimilarityOptions::Check() const {
-  RIM_CHECK(alpha > 0) << "multi-similarity alpha must be positive, got " << alpha;
-  RIM_CHECK(beta > 0) << "multi-similarity beta must be positive, got " << beta;
-  RIM_CHECK(miner_epsilon >= 0) << "miner epsilon must be non-negative, got " << miner_epsilon;
+  RIM_CHECK_GT(alpha, 0) << "multi-similarity alpha must be positive";
+  RIM_CHECK_GT(beta, 0) << "multi-similarity beta must be positive";
+  RIM_CHECK_GE(miner_epsilon, 0) << "miner epsilon must be non-negative";
 }
 
 MinedPairs MineMultiSimilarity(const at::Tensor& embeddings, const at::Tensor& labels,
@@ -106,7 +106,7 @@ at::Tensor TripletMarginLoss(const at::Tensor& anchor, const at::Tensor& positiv
   RIM_CHECK(positive.sizes() == anchor.sizes() && negative.sizes() == anchor.sizes())
       << "triplet shapes differ: anchor " << anchor.sizes() << ", positive " << positive.sizes()
       << ", negative " << negative.sizes();
-  RIM_CHECK(margin >= 0) << "triplet margin must be non-negative, got " << margin;
+  RIM_CHECK_GE(margin, 0) << "triplet margin must be non-negative";
   at::Tensor d_ap = (anchor - positive + eps).norm(2, 1);
   at::Tensor d_an = (anchor - negative + eps).norm(2, 1);
   return torch::clamp_min(d_ap - d_an + margin, 0.0).mean();
@@ -115,10 +115,10 @@ at::Tensor TripletMarginLoss(const at::Tensor& anchor, const at::Tensor& positiv
 at::Tensor DescriptorSelfDistillation(const at::Tensor& descriptors, const at::Tensor& reference,
                                       double lambda) {
   CheckEmbeddings(descriptors, "descriptors");
-  RIM_CHECK(reference.sizes() == descriptors.sizes())
+  RIM_CHECK_EQ(reference.sizes(), descriptors.sizes())
       << "self-distillation reference has shape " << reference.sizes() << ", descriptors "
       << descriptors.sizes();
-  RIM_CHECK(lambda >= 0) << "self-distillation weight must be non-negative, got " << lambda;
+  RIM_CHECK_GE(lambda, 0) << "self-distillation weight must be non-negative";
   return lambda * (descriptors - reference.detach()).pow(2).sum(1).mean();
 }
 

@@ -57,7 +57,7 @@ at::Tensor Normalize(const at::Tensor& x) {
 }  // namespace
 
 void MiningOptions::Check() const {
-  RIM_CHECK(top_m > 0) << "mining top_m must be positive, got " << top_m;
+  RIM_CHECK_GT(top_m, 0) << "mining top_m must be positive";
   RIM_CHECK(tau_d > 0 && std::isfinite(tau_d)) << "mining tau_d must be positive, got " << tau_d;
   RIM_CHECK(tau_s >= -1 && tau_s <= 1) << "mining tau_s is a cosine in [-1, 1], got " << tau_s;
   RIM_CHECK(anchor_chunk > 0 && gallery_chunk > 0) << "mining chunk sizes must be positive";
@@ -205,7 +205,7 @@ std::vector<Triplet> ReadTripletsCsv(const std::string& path) {
     std::stringstream ss(line);
     std::string cell;
     while (std::getline(ss, cell, ',')) f.push_back(cell);
-    RIM_CHECK(f.size() == 10) << path << ":" << row << ": expected 10 fields, got " << f.size();
+    RIM_CHECK_EQ(f.size(), 10) << path << ":" << row << ": expected 10 fields, got " << f.size();
     Triplet t;
     try {
       t.anchor = std::stoll(f[0]);

@@ -330,11 +330,11 @@ void DistillOptions::Check() const {
   TrainOptions::Check();
   RIM_CHECK(precision == "fp32") << "distillation trains in fp32 only (got precision " << precision << ")";
   loss.Check();
-  RIM_CHECK(val_batch > 0) << "val_batch must be positive, got " << val_batch;
+  RIM_CHECK_GT(val_batch, 0) << "val_batch must be positive";
   RIM_CHECK(val_stride > 0 && val_stride <= std::min(height, width))
       << "val_stride must be in [1, " << std::min(height, width) << "], got " << val_stride;
-  RIM_CHECK(val_agree_px >= 0) << "val_agree_px must be >= 0, got " << val_agree_px;
-  RIM_CHECK(val_ransac_px > 0) << "val_ransac_px must be positive, got " << val_ransac_px;
+  RIM_CHECK_GE(val_agree_px, 0) << "val_agree_px must be >= 0";
+  RIM_CHECK_GT(val_ransac_px, 0) << "val_ransac_px must be positive";
   RIM_CHECK(select_metric == "cosine" || select_metric == "agreement")
       << "select_metric must be cosine or agreement, got '" << select_metric << "'";
 }
@@ -363,7 +363,7 @@ std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv, con
   RIM_CHECK(neighbours >= 0 && ref_pairs >= 0) << "validation pair counts must be >= 0";
   ReferenceDb db = ReferenceDb::Open(db_dir);
   const auto& views = db.views();
-  RIM_CHECK(views.size() >= 2) << db_dir << ": validation needs at least 2 reference views";
+  RIM_CHECK_GE(views.size(), 2) << db_dir << ": validation needs at least 2 reference views";
   std::vector<double> yaw;
   for (const auto& v : views) yaw.push_back(YawOf(v.ecef_from_cam, db.area()));
   // Views within 45 degrees of `heading`, nearest first, excluding `skip` and those closer than
@@ -410,7 +410,7 @@ DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int6
     o = nets::TinyDedodeDescriptorGOptions(vit.embed_dim, descriptor_dim);
   } else if (preset == "paper") {
     vit = nets::DinoV2Config::ViTL14();
-    RIM_CHECK(descriptor_dim == 256) << "the paper teacher (DeDoDe-G) has 256-d descriptors, asked for " << descriptor_dim;
+    RIM_CHECK_EQ(descriptor_dim, 256) << "the paper teacher (DeDoDe-G) has 256-d descriptors, asked for " << descriptor_dim;
     o = nets::DedodeDescriptorGOptions(vit.embed_dim);
   } else {
     RIM_FAIL() << "unknown teacher preset '" << preset << "' (expected tiny or paper)";
@@ -482,10 +482,10 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   o.Check();
   RIM_CHECK(!train_images.empty()) << "distillation needs training images";
   RIM_CHECK(teacher.descriptor && teacher.descriptor->has_dinov2()) << "distillation needs a DeDoDe-G teacher with its DINOv2";
-  RIM_CHECK(student->options().descriptor_dim == teacher.descriptor->options().descriptor_dim)
+  RIM_CHECK_EQ(student->options().descriptor_dim, teacher.descriptor->options().descriptor_dim)
       << "student emits " << student->options().descriptor_dim << " channels, the teacher "
       << teacher.descriptor->options().descriptor_dim;
-  RIM_CHECK(student->options().token_dim == retriever->config().backbone.model.embed_dim)
+  RIM_CHECK_EQ(student->options().token_dim, retriever->config().backbone.model.embed_dim)
       << "student expects " << student->options().token_dim << "-d tokens, the retriever gives "
       << retriever->config().backbone.model.embed_dim;
   const c10::Device device = ParseDevice(o.device);

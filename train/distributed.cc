@@ -46,7 +46,7 @@ class ProcessGroupHandle {
 };
 
 void DistributedOptions::Check() const {
-  RIM_CHECK(world_size >= 1) << "WORLD_SIZE must be >= 1, got " << world_size;
+  RIM_CHECK_GE(world_size, 1) << "WORLD_SIZE must be >= 1";
   RIM_CHECK(rank >= 0 && rank < world_size) << "RANK " << rank << " is outside [0, WORLD_SIZE=" << world_size << ")";
   RIM_CHECK(master_port >= 1 && master_port <= 65535) << "MASTER_PORT " << master_port << " is outside 1..65535";
   RIM_CHECK(!master_addr.empty()) << "MASTER_ADDR is empty";
@@ -56,7 +56,7 @@ void DistributedOptions::Check() const {
   RIM_CHECK(backend != "nccl") << "this build has no NCCL process group (configure with -DRIM_WITH_NCCL=ON "
                                << "against a CUDA LibTorch built with NCCL); use the gloo backend";
 #endif
-  RIM_CHECK(timeout.count() > 0) << "distributed timeout must be positive";
+  RIM_CHECK_GT(timeout.count(), 0) << "distributed timeout must be positive";
 }
 
 DistributedOptions DistributedOptionsFromEnvironment() {
@@ -130,7 +130,7 @@ at::Tensor ToWire(const at::Tensor& t, bool gloo) {
 
 at::Tensor DataParallel::AllGather(const at::Tensor& local) {
   if (!active()) return local;
-  RIM_CHECK(local.dim() >= 1) << "AllGather needs at least one dimension";
+  RIM_CHECK_GE(local.dim(), 1) << "AllGather needs at least one dimension";
   const bool gloo = group_->gloo;
   // Row counts first: ranks may hold different shares.
   std::vector<at::Tensor> count_in{ToWire(torch::full({1}, local.size(0), torch::kInt64), gloo)};

@@ -41,15 +41,15 @@ at::Tensor LoadBatch(const std::vector<std::string>& images, int height, int wid
 }
 
 void CheckCommon(const TrainOptions& o) {
-  RIM_CHECK(o.lr > 0) << "learning rate must be positive, got " << o.lr;
+  RIM_CHECK_GT(o.lr, 0) << "learning rate must be positive";
   ParsePrecision(o.precision);
-  RIM_CHECK(o.weight_decay >= 0) << "weight decay must be non-negative";
-  RIM_CHECK(o.epochs > 0) << "epochs must be positive, got " << o.epochs;
-  RIM_CHECK(o.accumulate > 0) << "accumulate must be positive, got " << o.accumulate;
+  RIM_CHECK_GE(o.weight_decay, 0) << "weight decay must be non-negative";
+  RIM_CHECK_GT(o.epochs, 0) << "epochs must be positive";
+  RIM_CHECK_GT(o.accumulate, 0) << "accumulate must be positive";
   RIM_CHECK(o.end_factor > 0 && o.end_factor <= 1) << "end_factor must be in (0, 1]";
   RIM_CHECK(o.height > 0 && o.width > 0 && o.height % 14 == 0 && o.width % 14 == 0)
       << "input size must be a positive multiple of 14, got " << o.height << "x" << o.width;
-  RIM_CHECK(o.checkpoint_every > 0) << "checkpoint_every must be positive";
+  RIM_CHECK_GT(o.checkpoint_every, 0) << "checkpoint_every must be positive";
   RIM_CHECK(o.max_steps >= 0 && o.validate_every >= 0) << "max_steps/validate_every must be >= 0";
   o.freeze.Check();
 }
@@ -98,7 +98,7 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   TrainReport report;
   const int64_t total_steps_all = (num_micro_batches + o.accumulate - 1) / o.accumulate;
   const int64_t total_steps = o.max_steps > 0 ? std::min<int64_t>(o.max_steps, total_steps_all) : total_steps_all;
-  RIM_CHECK(total_steps > 0) << stage << ": no training batches (too few samples for one batch)";
+  RIM_CHECK_GT(total_steps, 0) << stage << ": no training batches (too few samples for one batch)";
   std::vector<at::Tensor> params;
   for (auto& p : model->parameters()) {
     if (p.requires_grad()) params.push_back(p);
@@ -226,7 +226,7 @@ at::Tensor Describe(nets::VprModel& model, const std::vector<std::string>& image
 void FreezePolicy::Check() const {
   RIM_CHECK(kind == "paper" || kind == "last_blocks" || kind == "all")
       << "freeze policy must be paper, last_blocks or all, got '" << kind << "'";
-  RIM_CHECK(blocks >= 0) << "freeze policy blocks must be >= 0, got " << blocks;
+  RIM_CHECK_GE(blocks, 0) << "freeze policy blocks must be >= 0";
 }
 
 int64_t ApplyFreezePolicy(nets::VprModel& model, const FreezePolicy& policy) {
@@ -443,23 +443,23 @@ size_t TokenCache::Load(const std::string& path) {
 // ---------------------------------------------------------------------------------------------
 void TrainOptions::Check() const {
   CheckCommon(*this);
-  RIM_CHECK(batch > 0) << "batch must be positive, got " << batch;
+  RIM_CHECK_GT(batch, 0) << "batch must be positive";
 }
 
 void Stage1Options::Check() const {
   CheckCommon(*this);
-  RIM_CHECK(batch == 0) << stage << " counts places, not images: give places_per_batch (--places-per-batch; "
+  RIM_CHECK_EQ(batch, 0) << stage << " counts places, not images: give places_per_batch (--places-per-batch; "
                         << "images per step = places_per_batch x images_per_place), not batch (" << batch << ")";
-  RIM_CHECK(images_per_place >= 2) << "Stage 1 needs >= 2 images per place, got " << images_per_place;
-  RIM_CHECK(places_per_batch >= 2) << "Stage 1 needs >= 2 places per batch (negatives), got " << places_per_batch;
-  RIM_CHECK(lambda_d >= 0) << "lambda_d must be >= 0";
+  RIM_CHECK_GE(images_per_place, 2) << "Stage 1 needs >= 2 images per place";
+  RIM_CHECK_GE(places_per_batch, 2) << "Stage 1 needs >= 2 places per batch (negatives)";
+  RIM_CHECK_GE(lambda_d, 0) << "lambda_d must be >= 0";
 }
 
 void Stage2Options::Check() const {
   CheckCommon(*this);
-  RIM_CHECK(batch > 0) << "batch must be positive, got " << batch;
-  RIM_CHECK(margin >= 0) << "triplet margin must be >= 0";
-  RIM_CHECK(oversample >= 1) << "oversample must be >= 1";
+  RIM_CHECK_GT(batch, 0) << "batch must be positive";
+  RIM_CHECK_GE(margin, 0) << "triplet margin must be >= 0";
+  RIM_CHECK_GE(oversample, 1) << "oversample must be >= 1";
 }
 
 at::Tensor EncodeImages(nets::VprModel& model, const std::vector<std::string>& images, int height,
@@ -493,7 +493,7 @@ std::map<std::string, double> Validate(nets::VprModel& model, const ValidationSe
 TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
                         const ValidationSet& validation, const Stage1Options& o, TokenCache* cache) {
   o.Check();
-  RIM_CHECK(places.size() >= 2) << "Stage 1 needs at least 2 places, got " << places.size();
+  RIM_CHECK_GE(places.size(), 2) << "Stage 1 needs at least 2 places";
   const c10::Device device = ParseDevice(o.device);
   model->to(device);
   BroadcastModel(model, o.parallel);
@@ -524,7 +524,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
       std::vector<int64_t> lab;
       for (int k = 0; k < places_per_batch; ++k) {
         const Place& p = places[order[b + size_t(k)]];
-        RIM_CHECK(p.images.size() >= 2) << "place " << p.id << " has no positive";
+        RIM_CHECK_GE(p.images.size(), 2) << "place " << p.id << " has no positive";
         std::vector<std::string> pos(p.images.begin() + 1, p.images.end());
         std::shuffle(pos.begin(), pos.end(), rng);
         imgs.push_back(p.images[0]);
@@ -633,7 +633,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     for (const auto& [k, t] : in.items()) {
       if (!StartsWith(k, prefix)) continue;
       const size_t i = std::stoul(k.substr(prefix.size()));
-      RIM_CHECK(i < image_list.size()) << "checkpoint reference descriptor " << i << " does not fit these places";
+      RIM_CHECK_LT(i, image_list.size()) << "checkpoint reference descriptor " << i << " does not fit these places";
       reference_descriptors[image_list[i]] = t.to(device);
     }
   };

@@ -452,12 +452,12 @@ nets::DedodeDetector LoadTeacherDetector(const std::string& path) { return nets:
 
 void TeacherOptions::Check() const {
   TrainOptions::Check();
-  RIM_CHECK(num_keypoints >= 2) << "num_keypoints must be >= 2, got " << num_keypoints;
+  RIM_CHECK_GE(num_keypoints, 2) << "num_keypoints must be >= 2";
   RIM_CHECK(match_fraction > 0 && match_fraction <= 1) << "match_fraction must be in (0, 1], got " << match_fraction;
   RIM_CHECK(exclusion_px >= 0 && target_radius_px > 0 && val_threshold_px > 0) << "pixel radii must be positive";
   RIM_CHECK(detector_targets > 0 && val_keypoints > 0) << "detector_targets and val_keypoints must be positive";
-  RIM_CHECK(detector_weight >= 0) << "detector_weight must be >= 0";
-  RIM_CHECK(vgg_lr_factor >= 0) << "vgg_lr_factor must be >= 0";
+  RIM_CHECK_GE(detector_weight, 0) << "detector_weight must be >= 0";
+  RIM_CHECK_GE(vgg_lr_factor, 0) << "vgg_lr_factor must be >= 0";
   RIM_CHECK(train_descriptor || train_detector) << "nothing to train (train_descriptor and train_detector both off)";
   dual_softmax.Check();
   geometry.Check();

@@ -10,6 +10,11 @@ CheckFailure::CheckFailure(const char* file, int line, const char* condition) {
   if (condition) stream_ << "check failed: " << condition << ": ";
 }
 
+CheckFailure::CheckFailure(const char* file, int line, const char* condition, const std::string& values)
+    : CheckFailure(file, line, nullptr) {
+  stream_ << "check failed: " << condition << " (" << values << "): ";
+}
+
 CheckFailure::~CheckFailure() noexcept(false) { throw Error(stream_.str()); }
 
 }  // namespace rim::internal

@@ -263,7 +263,7 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
       shards[i] = {in, e.path().string()};
     }
   }
-  RIM_CHECK(count > 0) << "no views.shard-<i>-of-<n>.csv manifest in the input folders";
+  RIM_CHECK_GT(count, 0) << "no views.shard-<i>-of-<n>.csv manifest in the input folders";
   for (int i = 0; i < count; ++i) RIM_CHECK(shards.count(i)) << "shard " << i << " of " << count << " is missing";
   fs::create_directories(fs::path(out) / "images");
   fs::create_directories(fs::path(out) / "coords");

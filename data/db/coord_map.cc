@@ -42,7 +42,7 @@ CoordinateMap CoordinateMap::FromDepth(const PinholeCamera& camera, const Rigid3
   camera.Check();
   RIM_CHECK(depth.size() == static_cast<size_t>(camera.width) * camera.height)
       << "depth buffer has " << depth.size() << " values for a " << camera.width << "x" << camera.height << " camera";
-  RIM_CHECK(depth_step_m > 0) << "depth step must be positive, got " << depth_step_m;
+  RIM_CHECK_GT(depth_step_m, 0) << "depth step must be positive";
   CoordinateMap m;
   m.camera_ = camera;
   m.ecef_from_cam_ = ecef_from_cam;
@@ -219,7 +219,7 @@ CoordinateMap CoordinateMap::Parse(const std::string& s, uint64_t file_size, con
       valid += left != 0;
     }
   }
-  RIM_CHECK(valid == m.num_valid_) << "'" << path << "': " << valid << " valid pixels, header says " << m.num_valid_;
+  RIM_CHECK_EQ(valid, m.num_valid_) << "'" << path << "': " << valid << " valid pixels, header says " << m.num_valid_;
   return m;
 }
 

@@ -129,11 +129,11 @@ void ViewGeometry::Check() const {
 }
 
 void CorrespondenceOptions::Check() const {
-  RIM_CHECK(stride >= 1) << "correspondence stride must be >= 1, got " << stride;
+  RIM_CHECK_GE(stride, 1) << "correspondence stride must be >= 1";
   RIM_CHECK(abs_tolerance_m >= 0 && rel_tolerance >= 0 && (abs_tolerance_m > 0 || rel_tolerance > 0))
       << "depth tolerances must be >= 0 and not both 0, got " << abs_tolerance_m << " m, " << rel_tolerance;
-  RIM_CHECK(edge_ratio >= 0) << "edge_ratio must be >= 0, got " << edge_ratio;
-  RIM_CHECK(border_px >= 0) << "border_px must be >= 0, got " << border_px;
+  RIM_CHECK_GE(edge_ratio, 0) << "edge_ratio must be >= 0";
+  RIM_CHECK_GE(border_px, 0) << "border_px must be >= 0";
 }
 
 Correspondences ComputeCorrespondences(const ViewGeometry& a, const ViewGeometry& b, const CorrespondenceOptions& o) {

@@ -40,7 +40,7 @@ CsvTable CsvTable::Read(const std::string& path) {
     ++n;
     if (line.empty() || line == "\r") continue;
     auto fields = Split(line);
-    RIM_CHECK(fields.size() == header.size()) << "'" << path << "' row " << n << ": " << fields.size()
+    RIM_CHECK_EQ(fields.size(), header.size()) << "'" << path << "' row " << n << ": " << fields.size()
                                               << " fields, header has " << header.size();
     t.rows_.push_back(std::move(fields));
   }

@@ -116,15 +116,15 @@ void CheckRenderedAs(const RenderedAs& head, const ViewRow& row, const Eigen::Ve
       << what << " has intrinsics fx=" << a.fx << " fy=" << a.fy << " cx=" << a.cx << " cy=" << a.cy
       << " but the row declares fx=" << b.fx << " fy=" << b.fy << " cx=" << b.cx << " cy=" << b.cy;
   const double moved = (head.ecef_from_cam.translation - row.ecef_from_cam.translation).norm();
-  RIM_CHECK(moved <= kCrossCheckPositionM)
+  RIM_CHECK_LE(moved, kCrossCheckPositionM)
       << what << " was rendered from a camera position " << moved << " m away from the row's pose (tolerance "
       << kCrossCheckPositionM << " m)";
   const double turned = head.ecef_from_cam.rotation.angularDistance(row.ecef_from_cam.rotation);
-  RIM_CHECK(turned <= kCrossCheckRotationRad)
+  RIM_CHECK_LE(turned, kCrossCheckRotationRad)
       << what << " was rendered with a camera rotation " << turned << " rad away from the row's (tolerance "
       << kCrossCheckRotationRad << " rad)";
   const double shifted = (head.origin_ecef - origin_ecef).norm();
-  RIM_CHECK(shifted <= kCrossCheckPositionM)
+  RIM_CHECK_LE(shifted, kCrossCheckPositionM)
       << what << " is relative to an area origin " << shifted << " m away from area.json's (tolerance "
       << kCrossCheckPositionM << " m)";
 }
@@ -155,7 +155,7 @@ ReferenceDb ReferenceDb::Open(const std::string& dir, bool require_coordinates) 
 }
 
 CoordinateMap ReferenceDb::LoadCoordinates(size_t i) const {
-  RIM_CHECK(i < views_.size()) << "view index " << i << " out of range (" << views_.size() << " views)";
+  RIM_CHECK_LT(i, views_.size()) << "view index " << i << " out of range (" << views_.size() << " views)";
   CoordinateMap m = CoordinateMap::Read(Path(views_[i].coords));
   CheckCoordinateHeader(m, views_[i], area_.origin_ecef(), Path(views_[i].coords),
                         "'" + dir_ + "/views.csv' row " + std::to_string(i + 2));

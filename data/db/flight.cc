@@ -20,10 +20,10 @@ namespace fs = std::filesystem;
 
 void FlightOptions::Check() const {
   camera.Check();
-  RIM_CHECK(num_images > 0) << "num_images must be positive";
+  RIM_CHECK_GT(num_images, 0) << "num_images must be positive";
   RIM_CHECK(altitude_max_m >= altitude_min_m && pitch_max_deg >= pitch_min_deg) << "empty altitude or pitch range";
   RIM_CHECK(pitch_min_deg >= -90 && pitch_max_deg <= 0) << "pitch range must be within [-90, 0]";
-  RIM_CHECK(step_m > 0) << "step must be positive";
+  RIM_CHECK_GT(step_m, 0) << "step must be positive";
   RIM_CHECK(exposure_min > 0 && exposure_max >= exposure_min) << "bad exposure range";
   RIM_CHECK(jpeg_min >= 1 && jpeg_max <= 100 && jpeg_max >= jpeg_min) << "bad JPEG quality range";
 }
@@ -33,7 +33,7 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
   o.Check();
   const EnuFrame& area = renderer.mesh().area;
   const double lim = half_size_m - o.margin_m;
-  RIM_CHECK(lim > 0) << "area half-size " << half_size_m << " m leaves no room for a " << o.margin_m << " m margin";
+  RIM_CHECK_GT(lim, 0) << "area half-size " << half_size_m << " m leaves no room for a " << o.margin_m << " m margin";
   fs::create_directories(fs::path(dir) / "images");
   std::mt19937_64 rng(o.seed);
   auto uni = [&rng](double a, double b) { return a + (b - a) * ((rng() >> 11) * (1.0 / 9007199254740992.0)); };

@@ -65,7 +65,7 @@ void PairOptions::Check() const {
       << "angle bounds must satisfy 0 <= min <= max, got [" << min_angle_deg << ", " << max_angle_deg << "]";
   RIM_CHECK(min_distance_m >= 0 && min_distance_m <= max_distance_m)
       << "distance bounds must satisfy 0 <= min <= max, got [" << min_distance_m << ", " << max_distance_m << "]";
-  RIM_CHECK(overlap_width >= 4) << "overlap_width must be >= 4, got " << overlap_width;
+  RIM_CHECK_GE(overlap_width, 4) << "overlap_width must be >= 4";
   RIM_CHECK(max_pairs_per_view >= 0 && max_pairs >= 0) << "pair caps must be >= 0";
   geometry.Check();
 }

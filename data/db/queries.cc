@@ -87,7 +87,7 @@ std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
                                                  << rot.norm() << " is not 1";
       q.ecef_from_cam = Rigid3d(rot, Eigen::Vector3d(v[0], v[1], v[2]));
     } else if (has_columns) {
-      RIM_CHECK(empty == 7) << t.Where(r) << " (query " << q.id << "): ground-truth pose is partial (" << 7 - empty
+      RIM_CHECK_EQ(empty, 7) << t.Where(r) << " (query " << q.id << "): ground-truth pose is partial (" << 7 - empty
                             << " of 7 fields set)";
     }
     rows.push_back(std::move(q));
@@ -131,7 +131,7 @@ std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& 
     const fs::path pose = base / "poses" / (stem + ".txt");
     if (fs::exists(pose)) {
       const std::vector<double> m = ReadNumbers(pose.string());
-      RIM_CHECK(m.size() >= 12) << "'" << pose.string() << "': expected a 4x4 camera-to-world matrix";
+      RIM_CHECK_GE(m.size(), 12) << "'" << pose.string() << "': expected a 4x4 camera-to-world matrix";
       Eigen::Matrix4d mat = Eigen::Matrix4d::Identity();
       for (int i = 0; i < 12; ++i) mat(i / 4, i % 4) = m[i];
       RIM_CHECK(mat.allFinite()) << "'" << pose.string() << "': pose contains NaN or Inf";

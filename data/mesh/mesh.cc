@@ -55,7 +55,7 @@ void Mesh::Check(const std::string& what) const {
   RIM_CHECK(uvs.empty() || uvs.size() == vertices.size()) << "mesh '" << what << "': uv count != vertex count";
   RIM_CHECK(colors.empty() || colors.size() == vertices.size())
       << "mesh '" << what << "': colour count != vertex count";
-  RIM_CHECK(face_material.size() == faces.size()) << "mesh '" << what << "': one material index per face needed";
+  RIM_CHECK_EQ(face_material.size(), faces.size()) << "mesh '" << what << "': one material index per face needed";
   for (size_t f = 0; f < faces.size(); ++f) {
     RIM_CHECK(face_material[f] >= 0 && face_material[f] < static_cast<int>(materials.size()))
         << "mesh '" << what << "': face " << f << " has material " << face_material[f] << " of " << materials.size();

@@ -571,7 +571,7 @@ void WorldOptions::Check() const {
   RIM_CHECK(terrain_cell_m > 0 && terrain_cell_m <= size_m / 4) << "terrain cell must be in (0, size/4], got " << terrain_cell_m;
   RIM_CHECK(texel_m >= 0.02 && size_m / texel_m <= 16384)
       << "ground texture would be " << size_m / texel_m << " texels wide (max 16384): raise texel_m";
-  RIM_CHECK(variant >= 0) << "variant must be >= 0, got " << variant;
+  RIM_CHECK_GE(variant, 0) << "variant must be >= 0";
   RIM_CHECK(changed_buildings >= 0 && changed_buildings <= 1) << "changed_buildings must be in [0, 1]";
 }
 

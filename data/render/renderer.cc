@@ -16,7 +16,7 @@ namespace rim {
 void RenderOptions::Check() const {
   RIM_CHECK(sun_in_enu.allFinite() && sun_in_enu.norm() > 0) << "sun direction must be a non-zero vector";
   RIM_CHECK(ambient >= 0 && diffuse >= 0) << "ambient and diffuse must be >= 0";
-  RIM_CHECK(threads >= 0) << "threads must be >= 0, got " << threads;
+  RIM_CHECK_GE(threads, 0) << "threads must be >= 0";
 }
 
 struct Renderer::Impl {
@@ -28,7 +28,7 @@ namespace {
 
 void ThrowIfEmbreeError(RTCDevice device, const char* what) {
   const RTCError err = rtcGetDeviceError(device);
-  RIM_CHECK(err == RTC_ERROR_NONE) << "Embree error " << static_cast<int>(err) << " during " << what;
+  RIM_CHECK_EQ(err, RTC_ERROR_NONE) << "Embree error " << static_cast<int>(err) << " during " << what;
 }
 
 int ResolveThreads(int threads) {

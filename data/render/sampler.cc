@@ -98,7 +98,7 @@ std::vector<ViewSpec> GridViews(const EnuFrame& area, const GridOptions& o) {
 }
 
 void PositiveOptions::Check() const {
-  RIM_CHECK(count >= 0) << "positive count must be >= 0, got " << count;
+  RIM_CHECK_GE(count, 0) << "positive count must be >= 0";
   RIM_CHECK(max_horizontal_m >= 0 && max_vertical_m >= 0 && max_yaw_deg >= 0 && max_pitch_deg >= 0 && max_roll_deg >= 0)
       << "perturbation bounds must be >= 0";
 }

@@ -23,9 +23,9 @@ namespace rim::bench {
 void BenchOptions::Check() const {
   RIM_CHECK(size > 0 && size % 14 == 0) << "bench size must be a positive multiple of 14, got " << size;
   RIM_CHECK(!batches.empty()) << "bench needs at least one batch size";
-  for (int b : batches) RIM_CHECK(b > 0) << "batch sizes must be positive, got " << b;
+  for (int b : batches) RIM_CHECK_GT(b, 0) << "batch sizes must be positive";
   RIM_CHECK(warmup >= 0 && runs > 0) << "bench needs runs > 0 and warmup >= 0";
-  RIM_CHECK(aggregation_batch > 0) << "aggregation batch must be positive";
+  RIM_CHECK_GT(aggregation_batch, 0) << "aggregation batch must be positive";
   ParsePrecision(precision);
 }
 

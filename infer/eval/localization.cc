@@ -48,7 +48,7 @@ double Median(std::vector<double> v) {
 
 RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
                                 const std::vector<Eigen::Vector3d>& truth_enu, const RecallOptions& options) {
-  RIM_CHECK(ranked_enu.size() == truth_enu.size())
+  RIM_CHECK_EQ(ranked_enu.size(), truth_enu.size())
       << "recall: " << ranked_enu.size() << " rankings for " << truth_enu.size() << " queries";
   RecallTable table;
   const double nq = static_cast<double>(truth_enu.size());

@@ -104,7 +104,7 @@ void RunGnuplot(const std::string& script) {
     message = ReadFileToString(err);
     fs::remove(err);
   }
-  RIM_CHECK(rc == 0) << "gnuplot failed on " << script << " (exit status " << rc << "): " << message;
+  RIM_CHECK_EQ(rc, 0) << "gnuplot failed on " << script << " (exit status " << rc << "): " << message;
 }
 
 std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std::string& png) {

@@ -59,7 +59,7 @@ std::vector<std::string> OutputNames(const ExportOptions& o) {
 void ExportOptions::Check() const {
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "export size must be a positive multiple of 14, got " << height << "x" << width;
-  RIM_CHECK(batch > 0) << "export batch must be positive, got " << batch;
+  RIM_CHECK_GT(batch, 0) << "export batch must be positive";
   RIM_CHECK(num_keypoints >= 0 && num_keypoints <= int64_t(height) * width)
       << "num_keypoints must lie in 0.." << int64_t(height) * width << ", got " << num_keypoints;
 }
@@ -90,7 +90,7 @@ ExportInfo ExportInfo::FromJson(const nlohmann::json& j) {
   ExportInfo info;
   try {
     info.format_version = j.at("format_version").get<int>();
-    RIM_CHECK(info.format_version == 1)
+    RIM_CHECK_EQ(info.format_version, 1)
         << "RIM export format version " << info.format_version << " is not supported (1 is)";
     info.rim_version = j.value("rim_version", std::string());
     info.torch_version = j.value("torch_version", std::string());
@@ -231,7 +231,7 @@ nets::RimOutput ExportedRimModel::forward(const at::Tensor& images) {
   }
   RIM_CHECK(result.isTuple()) << "the exported RIM graph did not return a tuple";
   const std::vector<c10::IValue> values = result.toTupleRef().elements().vec();
-  RIM_CHECK(values.size() == info_.outputs.size())
+  RIM_CHECK_EQ(values.size(), info_.outputs.size())
       << "the exported RIM graph returned " << values.size() << " outputs, its metadata names "
       << info_.outputs.size();
   nets::RimOutput out;

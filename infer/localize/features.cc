@@ -29,9 +29,9 @@ void BackendOptions::Check() const {
       << "unknown local-feature backend '" << kind << "' (sift, separate or rim)";
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "network input " << width << "x" << height << " must be positive multiples of 14";
-  RIM_CHECK(num_keypoints > 0) << "num_keypoints must be positive, got " << num_keypoints;
+  RIM_CHECK_GT(num_keypoints, 0) << "num_keypoints must be positive";
   RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1) << "sift ratio must be in (0, 1], got " << sift_ratio;
-  RIM_CHECK(sift_max_side >= 64) << "sift_max_side must be at least 64, got " << sift_max_side;
+  RIM_CHECK_GE(sift_max_side, 64) << "sift_max_side must be at least 64";
   ParsePrecision(precision);
   RIM_CHECK(separate_preset == "tiny" || separate_preset == "paper")
       << "unknown separate preset '" << separate_preset << "' (tiny or paper)";

@@ -53,8 +53,8 @@ eval::PoseRecord ToPoseRecord(const QueryResult& r, const ReferenceDb& db) {
 }
 
 std::vector<size_t> LatencySample(size_t available, int count) {
-  RIM_CHECK(available > 0) << "latency: no queries";
-  RIM_CHECK(count > 0) << "latency: the number of timed queries must be positive, got " << count;
+  RIM_CHECK_GT(available, 0) << "latency: no queries";
+  RIM_CHECK_GT(count, 0) << "latency: the number of timed queries must be positive";
   std::vector<size_t> idx;
   for (int i = 0; i < count; ++i)
     idx.push_back(available >= size_t(count) ? size_t(i) * available / size_t(count) : size_t(i) % available);
@@ -65,10 +65,10 @@ std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std
                                                  const std::string& queries_dir, const std::vector<int>& ks,
                                                  int warmup, int num_queries, bool progress) {
   RIM_CHECK(!queries.empty()) << "latency: no queries";
-  RIM_CHECK(warmup >= 0) << "latency: --warmup must be >= 0, got " << warmup;
-  RIM_CHECK(num_queries > 0) << "latency: --latency-queries must be positive, got " << num_queries;
+  RIM_CHECK_GE(warmup, 0) << "latency: --warmup must be >= 0";
+  RIM_CHECK_GT(num_queries, 0) << "latency: --latency-queries must be positive";
   RIM_CHECK(!ks.empty()) << "latency: no K given";
-  for (int k : ks) RIM_CHECK(k > 0) << "latency: K must be positive, got " << k;
+  for (int k : ks) RIM_CHECK_GT(k, 0) << "latency: K must be positive";
   const std::vector<size_t> timed = LatencySample(queries.size(), num_queries);
   const int saved_k = localizer.options().top_k, saved_depth = localizer.options().retrieval_depth;
   localizer.set_retrieval_depth(0);  // the timed gallery search is the Top-K one

@@ -30,7 +30,7 @@ std::pair<at::Tensor, at::Tensor> AsBatched(const at::Tensor& a, const at::Tenso
                                       << b3.sizes();
   RIM_CHECK(a3.size(2) == b3.size(2)) << what << ": descriptor widths differ: " << a3.sizes()
                                       << " vs " << b3.sizes();
-  RIM_CHECK(a3.device() == b3.device()) << what << ": descriptors on different devices";
+  RIM_CHECK_EQ(a3.device(), b3.device()) << what << ": descriptors on different devices";
   RIM_CHECK(at::isFloatingType(a3.scalar_type()) && a3.scalar_type() == b3.scalar_type())
       << what << ": descriptors must share one floating dtype";
   return {a3, b3};
@@ -243,8 +243,7 @@ bool DualSoftmaxMatchSimd(const detail::DualSoftmaxKernels& k, const at::Tensor&
 }  // namespace
 
 void DualSoftmaxOptions::Check() const {
-  RIM_CHECK(inv_temperature > 0) << "dual softmax: inv_temperature must be > 0, got "
-                                 << inv_temperature;
+  RIM_CHECK_GT(inv_temperature, 0) << "dual softmax: inv_temperature must be > 0";
   RIM_CHECK(threshold >= 0 && threshold < 1)
       << "dual softmax: threshold must lie in [0, 1), got " << threshold;
 }
@@ -264,7 +263,7 @@ at::Tensor DualSoftmaxProbabilities(const at::Tensor& desc_a, const at::Tensor& 
 }
 
 Matches SelectMutualMaxima(const at::Tensor& P, double threshold) {
-  RIM_CHECK(P.dim() == 3) << "SelectMutualMaxima: P must be (B, N, M), got " << P.sizes();
+  RIM_CHECK_EQ(P.dim(), 3) << "SelectMutualMaxima: P must be (B, N, M), got " << P.sizes();
   if (P.numel() == 0) return EmptyMatches(P.options());
   at::Tensor mask = (P == std::get<0>(P.max(-1, true))) * (P == std::get<0>(P.max(-2, true))) *
                     (P > threshold);

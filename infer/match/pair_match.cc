@@ -67,7 +67,7 @@ nets::DedodeDescriptor MakeDescriptor(const PairMatchOptions& o, bool g) {
   if (!o.weights.empty()) {
     state = ReadState(o.weights, "descriptor");
     options = nets::DedodeDescriptorOptionsFromStateDict(state);
-    RIM_CHECK(options.with_dinov2 == g)
+    RIM_CHECK_EQ(options.with_dinov2, g)
         << o.weights << " is a DeDoDe descriptor " << (options.with_dinov2 ? "G" : "B")
         << " but --local is " << o.local;
   } else {
@@ -170,7 +170,7 @@ void PairMatchOptions::Check() const {
   RIM_CHECK(num_keypoints > 0 && num_keypoints <= int64_t(height) * width)
       << "--num-keypoints must lie in 1.." << int64_t(height) * width << ", got "
       << num_keypoints;
-  RIM_CHECK(max_draw >= 0) << "--max-draw must be >= 0, got " << max_draw;
+  RIM_CHECK_GE(max_draw, 0) << "--max-draw must be >= 0";
   dual_softmax.Check();
 }
 

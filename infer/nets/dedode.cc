@@ -48,8 +48,7 @@ void ConvRefinerOptions::Check() const {
       << out_dim;
   RIM_CHECK(kernel_size > 0 && kernel_size % 2 == 1)
       << "ConvRefiner kernel_size must be odd, got " << kernel_size;
-  RIM_CHECK(hidden_blocks >= 0) << "ConvRefiner hidden_blocks must be >= 0, got "
-                                << hidden_blocks;
+  RIM_CHECK_GE(hidden_blocks, 0) << "ConvRefiner hidden_blocks must be >= 0";
 }
 
 ConvRefinerImpl::ConvRefinerImpl(const ConvRefinerOptions& options) : options_(options) {
@@ -80,11 +79,11 @@ at::Tensor ConvRefinerImpl::forward(const at::Tensor& feats) {
 DecoderImpl::DecoderImpl(const std::vector<DecoderStage>& stages, int64_t num_prototypes)
     : num_prototypes_(num_prototypes) {
   RIM_CHECK(!stages.empty()) << "DeDoDe decoder needs at least one scale";
-  RIM_CHECK(num_prototypes > 0) << "num_prototypes must be positive, got " << num_prototypes;
+  RIM_CHECK_GT(num_prototypes, 0) << "num_prototypes must be positive";
   std::vector<std::pair<std::string, std::shared_ptr<torch::nn::Module>>> refiners;
   for (const auto& s : stages) {
     RIM_CHECK(std::find(scales_.begin(), scales_.end(), s.scale) == scales_.end()) << "DeDoDe decoder: scale '" << s.scale << "' twice";
-    RIM_CHECK(s.refiner.out_dim >= num_prototypes)
+    RIM_CHECK_GE(s.refiner.out_dim, num_prototypes)
         << "DeDoDe decoder scale " << s.scale << ": out_dim " << s.refiner.out_dim
         << " < num_prototypes " << num_prototypes;
     refiners.emplace_back(s.scale, ConvRefiner(s.refiner).ptr());
@@ -152,7 +151,7 @@ void DedodeDetectorOptions::Check() const {
 void DedodeDescriptorOptions::Check() const {
   RIM_CHECK(vgg_depth == 11 || vgg_depth == 13 || vgg_depth == 19)
       << "DeDoDe encoder VGG size must be 11, 13 or 19, got " << vgg_depth;
-  RIM_CHECK(descriptor_dim > 0) << "descriptor_dim must be positive";
+  RIM_CHECK_GT(descriptor_dim, 0) << "descriptor_dim must be positive";
   const size_t expected = with_dinov2 ? 5 : 4;
   RIM_CHECK(stages.empty() || stages.size() == expected)
       << "DeDoDe descriptor " << (with_dinov2 ? "G" : "B") << " decodes " << expected
@@ -169,7 +168,7 @@ at::Tensor NormalizedPixelGrid(int64_t height, int64_t width, const at::TensorOp
 
 Detections SampleKeypointsTopK(const at::Tensor& keypoint_p, int64_t num_keypoints,
                                bool remove_borders) {
-  RIM_CHECK(keypoint_p.dim() == 3) << "score map must be (B, H, W), got " << keypoint_p.sizes();
+  RIM_CHECK_EQ(keypoint_p.dim(), 3) << "score map must be (B, H, W), got " << keypoint_p.sizes();
   const int64_t b = keypoint_p.size(0), h = keypoint_p.size(1), w = keypoint_p.size(2);
   RIM_CHECK(num_keypoints > 0 && num_keypoints <= h * w)
       << "num_keypoints must lie in 1.." << h * w << ", got " << num_keypoints;
@@ -214,7 +213,7 @@ DedodeDetectorImpl::DedodeDetectorImpl(const DedodeDetectorOptions& options)
 at::Tensor DedodeDetectorImpl::forward(const at::Tensor& image) {
   std::vector<at::Tensor> feats = encoder_->forward(image);
   const auto& scales = decoder_->scales();
-  RIM_CHECK(feats.size() == scales.size()) << "encoder gives " << feats.size()
+  RIM_CHECK_EQ(feats.size(), scales.size()) << "encoder gives " << feats.size()
                                            << " maps for " << scales.size() << " scales";
   at::Tensor logits, context;
   const int64_t n = static_cast<int64_t>(scales.size());
@@ -237,7 +236,7 @@ at::Tensor DedodeDetectorImpl::forward(const at::Tensor& image) {
 
 Detections DedodeDetectorImpl::DetectFromLogits(const at::Tensor& logits,
                                                 int64_t num_keypoints) const {
-  RIM_CHECK(logits.dim() == 4) << "logits must be (B, K, H, W), got " << logits.sizes();
+  RIM_CHECK_EQ(logits.dim(), 4) << "logits must be (B, K, H, W), got " << logits.sizes();
   const int64_t b = logits.size(0), k = logits.size(1), h = logits.size(2), w = logits.size(3);
   at::Tensor p = logits.reshape({b, k * h * w}).softmax(-1).reshape({b, k, h * w}).sum(1);
   return SampleKeypointsTopK(p.reshape({b, h, w}), num_keypoints, options_.remove_borders);
@@ -301,7 +300,7 @@ at::Tensor DedodeDescriptorImpl::Decode(const std::vector<at::Tensor>& vgg_featu
     feats.push_back(tokens);
   }
   const auto& scales = decoder_->scales();
-  RIM_CHECK(feats.size() == scales.size()) << "encoder gives " << feats.size() << " maps for "
+  RIM_CHECK_EQ(feats.size(), scales.size()) << "encoder gives " << feats.size() << " maps for "
                                            << scales.size() << " scales";
   at::Tensor descriptor, context;
   const int64_t n = static_cast<int64_t>(scales.size());
@@ -328,10 +327,10 @@ at::Tensor DedodeDescriptorImpl::forward(const at::Tensor& image) {
 }
 
 void AttachDinov2(DedodeDescriptor& descriptor, DinoVisionTransformer vit) {
-  RIM_CHECK(vit->config().embed_dim == descriptor->options().dinov2_dim)
+  RIM_CHECK_EQ(vit->config().embed_dim, descriptor->options().dinov2_dim)
       << "DeDoDe-G expects a DINOv2 of width " << descriptor->options().dinov2_dim << ", got "
       << vit->config().embed_dim;
-  RIM_CHECK(vit->config().patch_size == 14) << "DeDoDe-G expects 14-pixel patches";
+  RIM_CHECK_EQ(vit->config().patch_size, 14) << "DeDoDe-G expects 14-pixel patches";
   DinoVisionTransformer model = vit;
   descriptor->AttachDinov2(vit.ptr(), [model](const at::Tensor& image) mutable {
     const int64_t b = image.size(0), h = image.size(2) / 14, w = image.size(3) / 14;
@@ -342,7 +341,7 @@ void AttachDinov2(DedodeDescriptor& descriptor, DinoVisionTransformer vit) {
 }
 
 at::Tensor SampleDescriptors(const at::Tensor& dense, const at::Tensor& keypoints) {
-  RIM_CHECK(dense.dim() == 4) << "dense descriptors must be (B, C, H, W), got " << dense.sizes();
+  RIM_CHECK_EQ(dense.dim(), 4) << "dense descriptors must be (B, C, H, W), got " << dense.sizes();
   RIM_CHECK(keypoints.dim() == 3 && keypoints.size(2) == 2 && keypoints.size(0) == dense.size(0))
       << "keypoints must be (B, N, 2) with B = " << dense.size(0) << ", got "
       << keypoints.sizes();

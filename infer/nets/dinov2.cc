@@ -19,19 +19,19 @@ void DinoV2Config::Check() const {
   RIM_CHECK(patch_size > 0 && img_size > 0 && img_size % patch_size == 0)
       << "DINOv2 img_size " << img_size << " must be a positive multiple of patch_size "
       << patch_size;
-  RIM_CHECK(in_chans > 0) << "DINOv2 in_chans must be positive, got " << in_chans;
+  RIM_CHECK_GT(in_chans, 0) << "DINOv2 in_chans must be positive";
   RIM_CHECK(embed_dim > 0 && num_heads > 0 && embed_dim % num_heads == 0)
       << "DINOv2 embed_dim " << embed_dim << " must be divisible by num_heads " << num_heads;
-  RIM_CHECK(depth > 0) << "DINOv2 depth must be positive, got " << depth;
-  RIM_CHECK(mlp_ratio > 0) << "DINOv2 mlp_ratio must be positive, got " << mlp_ratio;
+  RIM_CHECK_GT(depth, 0) << "DINOv2 depth must be positive";
+  RIM_CHECK_GT(mlp_ratio, 0) << "DINOv2 mlp_ratio must be positive";
   RIM_CHECK(ffn_layer == "mlp" || ffn_layer == "swiglufused" || ffn_layer == "swiglu")
       << "DINOv2 ffn_layer '" << ffn_layer
       << "' is not supported (expected mlp, swiglufused or swiglu)";
-  RIM_CHECK(num_register_tokens >= 0)
-      << "DINOv2 num_register_tokens must be >= 0, got " << num_register_tokens;
-  RIM_CHECK(interpolate_offset >= 0)
-      << "DINOv2 interpolate_offset must be >= 0, got " << interpolate_offset;
-  RIM_CHECK(layer_norm_eps > 0) << "DINOv2 layer_norm_eps must be positive";
+  RIM_CHECK_GE(num_register_tokens, 0)
+      << "DINOv2 num_register_tokens must be >= 0";
+  RIM_CHECK_GE(interpolate_offset, 0)
+      << "DINOv2 interpolate_offset must be >= 0";
+  RIM_CHECK_GT(layer_norm_eps, 0) << "DINOv2 layer_norm_eps must be positive";
 }
 
 int DinoV2Config::FfnHiddenDim() const {
@@ -154,7 +154,7 @@ PatchEmbedImpl::PatchEmbedImpl(int in_chans, int embed_dim, int patch_size)
 }
 
 at::Tensor PatchEmbedImpl::forward(const at::Tensor& x) {
-  RIM_CHECK(x.dim() == 4) << "DINOv2 input must be (B, C, H, W), got " << x.sizes();
+  RIM_CHECK_EQ(x.dim(), 4) << "DINOv2 input must be (B, C, H, W), got " << x.sizes();
   const int64_t h = x.size(2), w = x.size(3);
   RIM_CHECK(h > 0 && w > 0 && h % patch_size_ == 0 && w % patch_size_ == 0)
       << "DINOv2 input sides must be positive multiples of the patch size " << patch_size_

@@ -23,7 +23,7 @@ void EncodeOptions::Check() const {
   ParsePrecision(precision);
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "input size must be a positive multiple of 14, got " << height << "x" << width;
-  RIM_CHECK(batch > 0) << "--batch must be positive, got " << batch;
+  RIM_CHECK_GT(batch, 0) << "--batch must be positive";
 }
 
 VprModel BuildVprModel(const std::string& weights_path, const std::string& model, uint64_t seed) {

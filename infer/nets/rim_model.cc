@@ -132,7 +132,7 @@ RimStudentOptions InferRimStudentOptions(const weights::TensorMap& state) {
   // VGG map (512, 256, 128, 64 channels for scales 8, 4, 2, 1).
   const int64_t next_in = o.stages[1].refiner.in_dim;
   o.descriptor_dim = o.stages[0].refiner.out_dim - (next_in - 512);
-  RIM_CHECK(o.descriptor_dim > 0) << what << ": cannot infer the descriptor width";
+  RIM_CHECK_GT(o.descriptor_dim, 0) << what << ": cannot infer the descriptor width";
   o.Check();
   return o;
 }
@@ -153,10 +153,10 @@ void RimModelConfig::Check() const {
   retriever.Check();
   student.Check();
   detector.Check();
-  RIM_CHECK(retriever.backbone.model.patch_size == 14)
+  RIM_CHECK_EQ(retriever.backbone.model.patch_size, 14)
       << "RIM model: the student decodes a stride-14 token grid, the backbone has "
       << retriever.backbone.model.patch_size << "-pixel patches";
-  RIM_CHECK(student.token_dim == retriever.backbone.model.embed_dim)
+  RIM_CHECK_EQ(student.token_dim, retriever.backbone.model.embed_dim)
       << "RIM model: the student takes " << student.token_dim
       << "-d tokens but the retriever's backbone is " << retriever.backbone.model.embed_dim
       << " wide";
@@ -223,7 +223,7 @@ RimOutput RimModelImpl::forward(const at::Tensor& images, int64_t num_keypoints,
   RIM_CHECK(images.dim() == 4 && images.size(1) == 3 && images.size(2) % 14 == 0 &&
             images.size(3) % 14 == 0)
       << "RIM model input must be (B, 3, H, W) with H, W multiples of 14, got " << images.sizes();
-  RIM_CHECK(num_keypoints >= 0) << "num_keypoints must be >= 0, got " << num_keypoints;
+  RIM_CHECK_GE(num_keypoints, 0) << "num_keypoints must be >= 0";
   RimOutput out;
   // F_B(I): the one backbone pass; both heads read the same tensors (Eq. 4).
   const BackboneOutput tokens = retriever_->backbone()->forward(images);

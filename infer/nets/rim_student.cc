@@ -62,7 +62,7 @@ RimStudentImpl::RimStudentImpl(const RimStudentOptions& options) : options_(opti
 
 at::Tensor RimStudentImpl::TokenMap(const at::Tensor& tokens, int64_t height, int64_t width) {
   if (tokens.dim() == 4) return tokens;
-  RIM_CHECK(tokens.dim() == 3) << "tokens must be (B, N, C) or (B, C, h, w), got "
+  RIM_CHECK_EQ(tokens.dim(), 3) << "tokens must be (B, N, C) or (B, C, h, w), got "
                                << tokens.sizes();
   const int64_t h = height / 14, w = width / 14;
   RIM_CHECK(tokens.size(1) == h * w) << "tokens: " << tokens.size(1) << " patches for a "
@@ -85,7 +85,7 @@ at::Tensor RimStudentImpl::Decode(const std::vector<at::Tensor>& vgg_features,
   std::vector<at::Tensor> feats = vgg_features;
   feats.push_back(top);
   const auto& scales = decoder_->scales();
-  RIM_CHECK(feats.size() == scales.size()) << "RIM student: " << feats.size() << " maps for "
+  RIM_CHECK_EQ(feats.size(), scales.size()) << "RIM student: " << feats.size() << " maps for "
                                            << scales.size() << " scales";
   namespace F = torch::nn::functional;
   at::Tensor descriptor, context;

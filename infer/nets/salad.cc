@@ -22,7 +22,7 @@ void SaladConfig::Check() const {
       << num_clusters << ", cluster_dim " << cluster_dim << ", token_dim " << token_dim
       << ", hidden_dim " << hidden_dim << ")";
   RIM_CHECK(dropout >= 0 && dropout < 1) << "SALAD dropout must be in [0, 1), got " << dropout;
-  RIM_CHECK(sinkhorn_iters >= 0) << "SALAD sinkhorn_iters must be >= 0, got " << sinkhorn_iters;
+  RIM_CHECK_GE(sinkhorn_iters, 0) << "SALAD sinkhorn_iters must be >= 0";
 }
 
 SaladConfig SaladConfig::Paper(int num_channels) {
@@ -59,9 +59,9 @@ nlohmann::json SaladConfig::ToJson() const {
 
 at::Tensor SinkhornLogMatchingProbs(const at::Tensor& scores, const at::Tensor& dust_bin,
                                     int iters) {
-  RIM_CHECK(scores.dim() == 3) << "Sinkhorn scores must be (B, m, n), got " << scores.sizes();
+  RIM_CHECK_EQ(scores.dim(), 3) << "Sinkhorn scores must be (B, m, n), got " << scores.sizes();
   const int64_t b = scores.size(0), m = scores.size(1), n = scores.size(2);
-  RIM_CHECK(n > m) << "SALAD needs more local features than clusters (n " << n << " <= m " << m
+  RIM_CHECK_GT(n, m) << "SALAD needs more local features than clusters (n " << n << " <= m " << m
                    << "): the dust bin's mass log(n - m) is undefined";
   const auto opts = scores.options();
   // Augmented score matrix: the dust-bin row holds the (learned) scalar.

@@ -25,7 +25,7 @@ void VggOptions::Check() const {
   RIM_CHECK(num_pools >= 1 && num_pools <= 5) << "VGG num_pools must be in 1..5, got "
                                               << num_pools;
   RIM_CHECK(!classifier || num_pools == 5) << "the VGG classifier needs all 5 pools";
-  RIM_CHECK(num_classes > 0) << "VGG num_classes must be positive, got " << num_classes;
+  RIM_CHECK_GT(num_classes, 0) << "VGG num_classes must be positive";
   RIM_CHECK(!container.empty()) << "VGG container name is empty";
 }
 

@@ -36,7 +36,7 @@ void DinoV2BackboneImpl::SetTrainableBlocks(int n) {
 }
 
 BackboneOutput DinoV2BackboneImpl::forward(const at::Tensor& x) {
-  RIM_CHECK(x.dim() == 4) << "backbone input must be (B, 3, H, W), got " << x.sizes();
+  RIM_CHECK_EQ(x.dim(), 4) << "backbone input must be (B, 3, H, W), got " << x.sizes();
   const int64_t b = x.size(0), h = x.size(2), w = x.size(3);
   const int depth = model_->depth();
   const int frozen = depth - num_trainable_;
@@ -64,7 +64,7 @@ BackboneOutput DinoV2BackboneImpl::forward(const at::Tensor& x) {
 void VprModelConfig::Check() const {
   backbone.model.Check();
   aggregator.Check();
-  RIM_CHECK(aggregator.num_channels == backbone.model.embed_dim)
+  RIM_CHECK_EQ(aggregator.num_channels, backbone.model.embed_dim)
       << "SALAD num_channels " << aggregator.num_channels << " != backbone width "
       << backbone.model.embed_dim;
 }
@@ -130,7 +130,7 @@ const at::Tensor& Need(const weights::TensorMap& state, const std::string& key) 
 DinoV2Config InferDinoV2Config(const weights::TensorMap& state, const std::string& prefix) {
   DinoV2Config c;
   const at::Tensor& cls = Need(state, prefix + "cls_token");
-  RIM_CHECK(cls.dim() == 3) << prefix << "cls_token must be (1, 1, D), got " << cls.sizes();
+  RIM_CHECK_EQ(cls.dim(), 3) << prefix << "cls_token must be (1, 1, D), got " << cls.sizes();
   c.embed_dim = static_cast<int>(cls.size(2));
   c.num_heads = std::max(1, c.embed_dim / 64);
   const at::Tensor& proj = Need(state, prefix + "patch_embed.proj.weight");
@@ -151,7 +151,7 @@ DinoV2Config InferDinoV2Config(const weights::TensorMap& state, const std::strin
     const size_t dot = name.find('.', bp.size());
     depth = std::max(depth, std::stoi(name.substr(bp.size(), dot - bp.size())) + 1);
   }
-  RIM_CHECK(depth > 0) << "state dict has no " << bp << "* keys";
+  RIM_CHECK_GT(depth, 0) << "state dict has no " << bp << "* keys";
   c.depth = depth;
   const std::string b0 = bp + "0.";
   if (const at::Tensor* fc1 = state.Find(b0 + "mlp.fc1.weight")) {

@@ -19,8 +19,8 @@ namespace rim::retrieval {
 
 void AnnOptions::Check() const {
   RIM_CHECK(hnsw_m >= 4 && hnsw_m <= 256) << "HNSW degree must lie in 4..256, got " << hnsw_m;
-  RIM_CHECK(ef_construction >= hnsw_m) << "ef_construction (" << ef_construction << ") must be >= the degree";
-  RIM_CHECK(ef_search >= 1) << "ef_search must be positive, got " << ef_search;
+  RIM_CHECK_GE(ef_construction, hnsw_m) << "ef_construction (" << ef_construction << ") must be >= the degree";
+  RIM_CHECK_GE(ef_search, 1) << "ef_search must be positive";
 }
 
 std::string AnnPath(const std::string& index_dir) { return index_dir + "/ann-hnsw.faiss"; }
@@ -58,7 +58,7 @@ AnnIndex AnnIndex::Load(const std::string& path, int64_t expected_rows, int64_t 
   }
   auto* hnsw = dynamic_cast<faiss::IndexHNSWFlat*>(idx.get());
   RIM_CHECK(hnsw != nullptr) << "ANN index " << path << " is not an HNSW inner-product index";
-  RIM_CHECK(hnsw->metric_type == faiss::METRIC_INNER_PRODUCT) << "ANN index " << path << " does not use inner products";
+  RIM_CHECK_EQ(hnsw->metric_type, faiss::METRIC_INNER_PRODUCT) << "ANN index " << path << " does not use inner products";
   RIM_CHECK(hnsw->ntotal == expected_rows && hnsw->d == expected_dim)
       << "ANN index " << path << " holds " << hnsw->ntotal << " x " << hnsw->d << " descriptors, the database index "
       << expected_rows << " x " << expected_dim << ": rebuild it with rim index --ann";
@@ -84,7 +84,7 @@ TopK AnnIndex::Search(const at::Tensor& queries, int64_t k) const {
   RIM_CHECK(queries.dim() == 2 && queries.size(1) == dim())
       << "ANN queries must be (Q, " << dim() << "), got " << queries.sizes();
   k = std::min<int64_t>(k, size());
-  RIM_CHECK(k > 0) << "ANN search needs k > 0";
+  RIM_CHECK_GT(k, 0) << "ANN search needs k > 0";
   const at::Tensor q = queries.to(torch::kCPU, torch::kFloat32).contiguous();
   at::Tensor scores = torch::empty({q.size(0), k}, torch::kFloat32);
   at::Tensor labels = torch::empty({q.size(0), k}, torch::kInt64);
@@ -96,7 +96,7 @@ TopK AnnIndex::Search(const at::Tensor& queries, int64_t k) const {
 }
 
 void AnnIndex::set_ef_search(int ef) {
-  RIM_CHECK(ef >= 1) << "ef_search must be positive, got " << ef;
+  RIM_CHECK_GE(ef, 1) << "ef_search must be positive";
   impl_->index->hnsw.efSearch = ef;
 }
 

@@ -33,7 +33,7 @@ TopK TopKInnerProduct(const at::Tensor& queries, const at::Tensor& database, int
       << "top-k: needs (Q, D) queries and (N, D) database descriptors, got " << queries.sizes()
       << " and " << database.sizes();
   RIM_CHECK(database.size(0) > 0) << "top-k: the database is empty";
-  RIM_CHECK(k > 0) << "top-k: k must be positive, got " << k;
+  RIM_CHECK_GT(k, 0) << "top-k: k must be positive";
   torch::NoGradGuard no_grad;
   const int64_t n = database.size(0), nq = queries.size(0);
   k = std::min(k, n);

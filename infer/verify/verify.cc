@@ -27,22 +27,22 @@ std::vector<cv::Point2d> ToCv(const std::vector<Eigen::Vector2d>& p) {
 void FundamentalOptions::Check() const {
   RIM_CHECK(threshold_px > 0 && std::isfinite(threshold_px)) << "fundamental: threshold must be positive, got " << threshold_px;
   RIM_CHECK(confidence > 0 && confidence < 1) << "fundamental: confidence must be in (0, 1), got " << confidence;
-  RIM_CHECK(max_iters > 0) << "fundamental: max_iters must be positive, got " << max_iters;
+  RIM_CHECK_GT(max_iters, 0) << "fundamental: max_iters must be positive";
 }
 
 void PnpOptions::Check() const {
   RIM_CHECK(reprojection_px > 0 && std::isfinite(reprojection_px)) << "pnp: reprojection threshold must be positive, got " << reprojection_px;
   RIM_CHECK(confidence > 0 && confidence < 1) << "pnp: confidence must be in (0, 1), got " << confidence;
-  RIM_CHECK(max_iters > 0) << "pnp: max_iters must be positive, got " << max_iters;
-  RIM_CHECK(min_points >= 4) << "pnp: min_points must be at least 4, got " << min_points;
-  RIM_CHECK(min_inliers >= 4) << "pnp: min_inliers must be at least 4, got " << min_inliers;
+  RIM_CHECK_GT(max_iters, 0) << "pnp: max_iters must be positive";
+  RIM_CHECK_GE(min_points, 4) << "pnp: min_points must be at least 4";
+  RIM_CHECK_GE(min_inliers, 4) << "pnp: min_inliers must be at least 4";
 }
 
 FundamentalResult VerifyFundamental(const std::vector<Eigen::Vector2d>& points_a,
                                     const std::vector<Eigen::Vector2d>& points_b,
                                     const FundamentalOptions& options) {
   options.Check();
-  RIM_CHECK(points_a.size() == points_b.size())
+  RIM_CHECK_EQ(points_a.size(), points_b.size())
       << "fundamental: " << points_a.size() << " points in A but " << points_b.size() << " in B";
   FundamentalResult r;
   r.inlier_mask.assign(points_a.size(), 0);
@@ -89,7 +89,7 @@ PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv, const std::vector<Eig
                    const PnpOptions& options) {
   options.Check();
   camera.Check();
-  RIM_CHECK(uv.size() == points_in_area.size())
+  RIM_CHECK_EQ(uv.size(), points_in_area.size())
       << "pnp: " << uv.size() << " image points but " << points_in_area.size() << " 3D points";
   PnpResult r;
   if (static_cast<int>(uv.size()) < options.min_points) {

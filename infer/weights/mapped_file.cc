@@ -15,7 +15,7 @@ namespace rim::weights {
 
 MappedFile::MappedFile(const std::string& path) {
   const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  RIM_CHECK(fd >= 0) << path << ": cannot open (" << std::strerror(errno) << ")";
+  RIM_CHECK_GE(fd, 0) << path << ": cannot open (" << std::strerror(errno) << ")";
   struct stat st {};
   if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
     ::close(fd);

@@ -38,7 +38,7 @@ class Flattener {
   Flattener(const std::string& what, size_t budget) : what_(what), budget_(budget) {}
 
   void Walk(const Value& v, const std::string& path, int depth) {
-    RIM_CHECK(depth <= kMaxDepth) << what_ << ": objects nested deeper than " << kMaxDepth
+    RIM_CHECK_LE(depth, kMaxDepth) << what_ << ": objects nested deeper than " << kMaxDepth
                                   << " levels at '" << path << "'";
     RIM_CHECK(visits_++ < budget_) << what_ << ": object graph too large to walk (shared "
                                       "containers referenced many times)";

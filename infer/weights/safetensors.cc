@@ -43,7 +43,7 @@ const char* DtypeName(at::ScalarType type) {
 
 SafetensorsFile ParseSafetensorsView(std::string_view bytes, const std::string& what,
                                      const std::function<void(std::string_view)>& copied) {
-  RIM_CHECK(bytes.size() >= 8) << what << ": too short for a safetensors file (" << bytes.size()
+  RIM_CHECK_GE(bytes.size(), 8) << what << ": too short for a safetensors file (" << bytes.size()
                                << " bytes)";
   uint64_t header_len = 0;
   for (int i = 7; i >= 0; --i) header_len = (header_len << 8) | uint8_t(bytes[i]);

@@ -43,7 +43,7 @@ class Reader {
 
 StoredZip::StoredZip(std::string_view b, std::string what) : what_(std::move(what)) {
   Reader r(b, what_);
-  RIM_CHECK(b.size() >= kEocdSize) << what_ << ": too short for a zip archive (" << b.size()
+  RIM_CHECK_GE(b.size(), kEocdSize) << what_ << ": too short for a zip archive (" << b.size()
                                    << " bytes)";
   // The end-of-central-directory record: the last signature whose comment reaches the file end.
   uint64_t eocd = UINT64_MAX;
@@ -54,7 +54,7 @@ StoredZip::StoredZip(std::string_view b, std::string what) : what_(std::move(wha
       break;
     }
   }
-  RIM_CHECK(eocd != UINT64_MAX) << what_
+  RIM_CHECK_NE(eocd, UINT64_MAX) << what_
                                 << ": not a zip archive (no end-of-central-directory record)";
   uint64_t count = r.U16(eocd + 10);
   uint64_t cd_size = r.U32(eocd + 12);
