@@ -9,6 +9,7 @@
 #include <unordered_map>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 #include "data/core/fs.h"
 
 namespace rim::mining {
@@ -194,7 +195,7 @@ std::vector<Triplet> ReadTripletsCsv(const std::string& path) {
   std::ifstream in(path);
   RIM_CHECK(in.good()) << "cannot open triplet file '" << path << "'";
   std::string line;
-  RIM_CHECK(std::getline(in, line) && line.rfind("anchor,positive,negative", 0) == 0)
+  RIM_CHECK(std::getline(in, line) && StartsWith(line, "anchor,positive,negative"))
       << path << ": not a triplet file (missing header)";
   std::vector<Triplet> out;
   int row = 1;

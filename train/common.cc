@@ -14,9 +14,6 @@ double Seconds(std::chrono::steady_clock::time_point since) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
 }
 
-bool StartsWith(const std::string& s, const std::string& prefix) {
-  return s.compare(0, prefix.size(), prefix) == 0;
-}
 
 weights::TensorMap WithoutPrefix(const weights::TensorMap& m, const std::string& prefix) {
   weights::TensorMap out;

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "infer/weights/tensor_map.h"
+#include "data/core/strings.h"
 
 namespace torch::nn {
 class Module;
@@ -26,8 +27,6 @@ namespace rim::train {
 
 // Seconds of wall time since `since`.
 double Seconds(std::chrono::steady_clock::time_point since);
-
-bool StartsWith(const std::string& s, const std::string& prefix);
 
 // The entries of `m` whose names do not start with `prefix` (order kept).
 weights::TensorMap WithoutPrefix(const weights::TensorMap& m, const std::string& prefix);

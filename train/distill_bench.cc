@@ -15,13 +15,14 @@
 #include <string>
 
 #include "train/distill.h"
+#include "data/core/strings.h"
 
 namespace {
 // VmHWM of this process in MiB (0 when /proc is not there).
 double PeakRssMiB() {
   std::ifstream in("/proc/self/status");
   for (std::string line; std::getline(in, line);) {
-    if (line.rfind("VmHWM:", 0) == 0) return std::atof(line.c_str() + 6) / 1024.0;
+    if (rim::StartsWith(line, "VmHWM:")) return std::atof(line.c_str() + 6) / 1024.0;
   }
   return 0;
 }

@@ -6,6 +6,7 @@
 #include <set>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
@@ -24,8 +25,6 @@ template <typename T>
 void Get(const nlohmann::json& j, const char* key, T& value) {
   if (j.contains(key)) value = j.at(key).get<T>();
 }
-
-bool StartsWith(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
 
 }  // namespace
 

@@ -7,6 +7,7 @@
 #include <set>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 
 namespace rim::nets {
 
@@ -74,7 +75,7 @@ DinoV2Config DinoV2Config::Tiny() {
 
 DinoV2Config DinoV2Config::Preset(const std::string& name) {
   std::string n = name;
-  if (n.rfind("dinov2_", 0) == 0) n = n.substr(7);
+  if (StartsWith(n, "dinov2_")) n = n.substr(7);
   if (n == "vits14") return ViTS14();
   if (n == "vitb14") return ViTB14();
   if (n == "vitl14") return ViTL14();

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 #include "infer/nets/encode.h"
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
@@ -47,7 +48,7 @@ int VggDepthFromConvCount(int convs, const std::string& what) {
 int CountConvs(const weights::TensorMap& state, const std::string& prefix) {
   int convs = 0;
   for (const auto& [name, t] : state.items()) {
-    if (name.rfind(prefix, 0) == 0 && t.dim() == 4 &&
+    if (StartsWith(name, prefix) && t.dim() == 4 &&
         name.size() > 7 && name.compare(name.size() - 7, 7, ".weight") == 0) {
       ++convs;
     }

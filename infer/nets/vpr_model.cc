@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 
 namespace rim::nets {
 
@@ -25,10 +26,10 @@ void DinoV2BackboneImpl::SetTrainableBlocks(int n) {
   for (auto& p : model_->named_parameters()) {
     bool trainable = false;
     const std::string& name = p.key();
-    if (name.rfind("blocks.", 0) == 0) {
+    if (StartsWith(name, "blocks.")) {
       const int index = std::stoi(name.substr(7, name.find('.', 7) - 7));
       trainable = index >= first_trainable;
-    } else if (name.rfind("norm.", 0) == 0) {
+    } else if (StartsWith(name, "norm.")) {
       trainable = config_.norm_layer;
     }
     p.value().set_requires_grad(trainable);

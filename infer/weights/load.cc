@@ -3,6 +3,7 @@
 #include <fstream>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 #include "data/core/fs.h"
 #include "infer/weights/mapped_file.h"
 #include "infer/weights/pytorch_checkpoint.h"
@@ -17,7 +18,7 @@ TensorFile ReadTensorFile(const std::string& path) {
   TensorFile out;
   // Zip archives (torch.save since 1.6) start with "PK\x03\x04"; a bare pickle (0x80) is the
   // legacy torch.save format, which the PyTorch reader names in its error.
-  if ((bytes.size() >= 4 && bytes.compare(0, 4, "PK\x03\x04") == 0) ||
+  if (StartsWith(bytes, "PK\x03\x04") ||
       (!bytes.empty() && uint8_t(bytes[0]) == 0x80)) {
     out.tensors = ParseTorchCheckpointView(bytes, path, release);
     out.format = "pytorch";

@@ -7,16 +7,11 @@
 #include <cmath>
 #include <set>
 #include <sstream>
+#include "data/core/strings.h"
 
 namespace rim::weights {
 namespace {
 
-bool StartsWith(const std::string& s, const std::string& p) {
-  return s.size() >= p.size() && s.compare(0, p.size(), p) == 0;
-}
-bool EndsWith(const std::string& s, const std::string& p) {
-  return s.size() >= p.size() && s.compare(s.size() - p.size(), p.size(), p) == 0;
-}
 
 // Every prefix P such that P + suffix is a key.
 std::vector<std::string> PrefixesOf(const TensorMap& m, const std::string& suffix) {

@@ -6,6 +6,7 @@
 #include <unordered_set>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 
 namespace rim::weights {
 namespace {
@@ -20,7 +21,6 @@ void Collect(const torch::nn::Module& module, const std::string& prefix, TensorM
   for (const auto& c : module.named_children()) Collect(*c.value(), prefix + c.key() + ".", out);
 }
 
-bool StartsWith(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
 
 std::string Shape(const at::Tensor& t) {
   std::ostringstream s;

@@ -13,6 +13,7 @@
 #include "infer/nets/dedode_config.h"
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
+#include "data/core/strings.h"
 #include "tests/test_util.h"
 
 namespace rim::train {
@@ -107,7 +108,7 @@ TEST(Distill, OnlyTheDecoderChangesAndGlobalDescriptorsStayBitIdentical) {
   int changed = 0, decoder_params = 0;
   const weights::TensorMap st = weights::StateDict(*s.student);
   for (const auto& [k, t] : st.items()) {
-    if (k.rfind("encoder.", 0) == 0) {
+    if (StartsWith(k, "encoder.")) {
       EXPECT_TRUE(at::equal(t, student0.At(k))) << k << " is frozen but changed";
     } else if (k.find("running") == std::string::npos && k.find("num_batches") == std::string::npos) {
       ++decoder_params;

@@ -7,6 +7,7 @@
 
 #include "data/core/check.h"
 #include "infer/weights/state_dict.h"
+#include "data/core/strings.h"
 #include "tests/test_util.h"
 #include "tests/train/retriever_fixtures.h"
 
@@ -33,7 +34,7 @@ TEST(Stage1, PaperPolicyTrainsOnlyClusterScoreAndDustBin) {
   int64_t expected = 0;
   for (const auto& p : model->named_parameters()) {
     const std::string& k = p.key();
-    if (k.rfind("aggregator.", 0) == 0 && k.rfind("aggregator.token_features.", 0) != 0) expected += p.value().numel();
+    if (StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.")) expected += p.value().numel();
   }
   EXPECT_EQ(ApplyFreezePolicy(model, paper), expected);
   FreezePolicy all{"all", 0};
@@ -138,7 +139,7 @@ TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
   int changed = 0;
   const weights::TensorMap after = weights::StateDict(*model);
   for (const auto& [k, t] : after.items()) {
-    const bool trainable = k.rfind("aggregator.", 0) == 0 && k.rfind("aggregator.token_features.", 0) != 0;
+    const bool trainable = StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.");
     if (trainable) {
       changed += !at::equal(t, before.At(k));
     } else {
@@ -199,7 +200,7 @@ TEST(Stage1, Bfloat16TrainingMatchesFloat32Loss) {
   const weights::TensorMap after = weights::StateDict(*b);
   for (const auto& [k, t] : after.items()) {
     EXPECT_EQ(t.scalar_type(), before.At(k).scalar_type()) << k;  // parameters stay float32
-    const bool trainable = k.rfind("aggregator.", 0) == 0 && k.rfind("aggregator.token_features.", 0) != 0;
+    const bool trainable = StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.");
     if (trainable) changed += !at::equal(t, before.At(k));
     else EXPECT_TRUE(at::equal(t, before.At(k))) << k;
   }

@@ -7,6 +7,7 @@
 
 #include "data/mesh/load.h"
 #include "data/mesh/world.h"
+#include "data/core/strings.h"
 #include "tests/test_util.h"
 
 namespace rim {
@@ -44,7 +45,7 @@ TEST(World, HasTerrainBuildingsAndTrees) {
   EXPECT_GT(box.max().z(), 15.0f);  // buildings stand above the terrain
   int facade_faces = 0, tree_faces = 0;
   for (int f : m.face_material) {
-    facade_faces += m.materials[f].name.rfind("facade", 0) == 0;
+    facade_faces += StartsWith(m.materials[f].name, "facade");
     tree_faces += m.materials[f].name == "foliage";
   }
   EXPECT_GT(facade_faces, 40);

@@ -8,6 +8,7 @@
 #include "data/core/check.h"
 #include "infer/nets/vgg.h"
 #include "tests/infer/nets/state_dict_order.h"
+#include "data/core/strings.h"
 #include "tests/test_util.h"
 
 namespace rim::nets {
@@ -296,8 +297,8 @@ TEST(Dedode, DescriptorGUsesTheAttachedViT) {
   EXPECT_TRUE(torch::allclose(tokens.flatten(2).transpose(1, 2), patch));
   EXPECT_EQ(g->forward(image).sizes().vec(), (std::vector<int64_t>{1, 256, 42, 56}));
   // The ViT's parameters are not part of G's state_dict.
-  for (const auto& p : g->named_parameters()) EXPECT_EQ(p.key().rfind("encoder.vgg.", 0) == 0 ||
-                                                            p.key().rfind("decoder.", 0) == 0,
+  for (const auto& p : g->named_parameters()) EXPECT_EQ(StartsWith(p.key(), "encoder.vgg.") ||
+                                                            StartsWith(p.key(), "decoder."),
                                                         true)
       << p.key();
   EXPECT_THROW(g->forward(torch::randn({1, 3, 40, 56})), rim::Error);  // not a multiple of 14

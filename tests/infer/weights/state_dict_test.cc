@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 #include "tests/test_util.h"
 
 namespace rim::weights {
@@ -113,7 +114,7 @@ TEST(LoadStateDict, PrefixesSelectAndRename) {
   TensorMap block;
   const TensorMap all = RandomHalfWeights(net);
   for (const auto& [n, t] : all.items()) {
-    if (n.rfind("blocks.0.", 0) == 0) block.Set(n.substr(9), t);
+    if (StartsWith(n, "blocks.0.")) block.Set(n.substr(9), t);
   }
   LoadOptions o2;
   o2.add_prefix = "blocks.1.";
