@@ -26,8 +26,12 @@ torch::nn::Sequential MakeBlock(int64_t in_dim, int64_t out_dim, bool dw, int64_
       torch::nn::Conv2d(torch::nn::Conv2dOptions(out_dim, out_dim, 1)));
 }
 
-DecoderStage Stage(const std::string& scale, int64_t in, int64_t hidden, int64_t out,
-                   int64_t hidden_blocks) {
+std::vector<int64_t> SpatialSize(const at::Tensor& x) { return {x.size(-2), x.size(-1)}; }
+
+}  // namespace
+
+DecoderStage MakeDecoderStage(const std::string& scale, int64_t in, int64_t hidden, int64_t out,
+                              int64_t hidden_blocks) {
   DecoderStage s;
   s.scale = scale;
   s.refiner.in_dim = in;
@@ -37,10 +41,6 @@ DecoderStage Stage(const std::string& scale, int64_t in, int64_t hidden, int64_t
   s.refiner.residual = true;
   return s;
 }
-
-std::vector<int64_t> SpatialSize(const at::Tensor& x) { return {x.size(-2), x.size(-1)}; }
-
-}  // namespace
 
 void ConvRefinerOptions::Check() const {
   RIM_CHECK(in_dim > 0 && hidden_dim > 0 && out_dim > 0)
@@ -107,24 +107,24 @@ std::pair<at::Tensor, at::Tensor> DecoderImpl::forward(const at::Tensor& feature
 // ---------------------------------------------------------------------------------------------
 
 std::vector<DecoderStage> DedodeDetectorLStages() {
-  return {Stage("8", 512, 512, 256 + 1, 8), Stage("4", 256 + 256, 256, 128 + 1, 8),
-          Stage("2", 128 + 128, 128, 64 + 1, 8), Stage("1", 64 + 64, 64, 1 + 1, 8)};
+  return {MakeDecoderStage("8", 512, 512, 256 + 1, 8), MakeDecoderStage("4", 256 + 256, 256, 128 + 1, 8),
+          MakeDecoderStage("2", 128 + 128, 128, 64 + 1, 8), MakeDecoderStage("1", 64 + 64, 64, 1 + 1, 8)};
 }
 
 std::vector<DecoderStage> DedodeDetectorBStages() {
-  return {Stage("8", 512, 512, 256 + 1, 5), Stage("4", 256 + 256, 256, 128 + 1, 5),
-          Stage("2", 128 + 128, 64, 32 + 1, 5), Stage("1", 64 + 32, 32, 1 + 1, 5)};
+  return {MakeDecoderStage("8", 512, 512, 256 + 1, 5), MakeDecoderStage("4", 256 + 256, 256, 128 + 1, 5),
+          MakeDecoderStage("2", 128 + 128, 64, 32 + 1, 5), MakeDecoderStage("1", 64 + 32, 32, 1 + 1, 5)};
 }
 
 std::vector<DecoderStage> DedodeDescriptorBStages() {
-  return {Stage("8", 512, 512, 256 + 256, 5), Stage("4", 256 + 256, 256, 128 + 256, 5),
-          Stage("2", 128 + 128, 64, 32 + 256, 5), Stage("1", 64 + 32, 32, 1 + 256, 5)};
+  return {MakeDecoderStage("8", 512, 512, 256 + 256, 5), MakeDecoderStage("4", 256 + 256, 256, 128 + 256, 5),
+          MakeDecoderStage("2", 128 + 128, 64, 32 + 256, 5), MakeDecoderStage("1", 64 + 32, 32, 1 + 256, 5)};
 }
 
 std::vector<DecoderStage> DedodeDescriptorGStages(int64_t dinov2_dim) {
-  return {Stage("14", dinov2_dim, 768, 512 + 256, 5), Stage("8", 512 + 512, 512, 256 + 256, 5),
-          Stage("4", 256 + 256, 256, 128 + 256, 5), Stage("2", 128 + 128, 64, 32 + 256, 5),
-          Stage("1", 64 + 32, 32, 1 + 256, 5)};
+  return {MakeDecoderStage("14", dinov2_dim, 768, 512 + 256, 5), MakeDecoderStage("8", 512 + 512, 512, 256 + 256, 5),
+          MakeDecoderStage("4", 256 + 256, 256, 128 + 256, 5), MakeDecoderStage("2", 128 + 128, 64, 32 + 256, 5),
+          MakeDecoderStage("1", 64 + 32, 32, 1 + 256, 5)};
 }
 
 DedodeDescriptorOptions DedodeDescriptorBOptions() {

@@ -63,6 +63,10 @@ struct DecoderStage {
   std::string scale;
   ConvRefinerOptions refiner;
 };
+// The stage every official DeDoDe decoder uses: a residual ConvRefiner in -> hidden -> out with
+// `hidden_blocks` hidden blocks (3x3, not depthwise).
+DecoderStage MakeDecoderStage(const std::string& scale, int64_t in, int64_t hidden, int64_t out,
+                              int64_t hidden_blocks);
 
 // DeDoDe.decoder.Decoder: a ModuleDict `layers` of ConvRefiners in coarse-to-fine key order.
 // Each scale's output splits into num_prototypes logits (or descriptor channels) and context;

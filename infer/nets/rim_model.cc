@@ -18,18 +18,6 @@
 namespace rim::nets {
 namespace {
 
-DecoderStage MakeStage(const std::string& scale, int64_t in, int64_t hidden, int64_t out,
-                       int64_t hidden_blocks) {
-  DecoderStage s;
-  s.scale = scale;
-  s.refiner.in_dim = in;
-  s.refiner.hidden_dim = hidden;
-  s.refiner.out_dim = out;
-  s.refiner.hidden_blocks = hidden_blocks;
-  s.refiner.residual = true;
-  return s;
-}
-
 // VGG depth from the number of convs kept in DeDoDe's features[:N] (4 blocks): 11 -> 6,
 // 13 -> 8, 16 -> 10, 19 -> 12 (torchvision's configs A, B, D, E).
 int VggDepthFromConvCount(int convs, const std::string& what) {
@@ -48,8 +36,7 @@ int VggDepthFromConvCount(int convs, const std::string& what) {
 int CountConvs(const weights::TensorMap& state, const std::string& prefix) {
   int convs = 0;
   for (const auto& [name, t] : state.items()) {
-    if (StartsWith(name, prefix) && t.dim() == 4 &&
-        name.size() > 7 && name.compare(name.size() - 7, 7, ".weight") == 0) {
+    if (StartsWith(name, prefix) && t.dim() == 4 && EndsWith(name, ".weight")) {
       ++convs;
     }
   }
@@ -61,7 +48,7 @@ std::vector<DecoderStage> InferStages(const weights::TensorMap& state, const std
   const std::string p = "decoder.layers.";
   std::map<int, std::string> scales;  // numeric scale -> key (sorted ascending)
   for (const auto& name : state.Names()) {
-    if (name.rfind(p, 0) != 0) continue;
+    if (!StartsWith(name, p)) continue;
     const std::string scale = name.substr(p.size(), name.find('.', p.size()) - p.size());
     RIM_CHECK(!scale.empty() && std::all_of(scale.begin(), scale.end(), ::isdigit))
         << what << ": unexpected decoder key " << name;
@@ -74,7 +61,7 @@ std::vector<DecoderStage> InferStages(const weights::TensorMap& state, const std
     const std::string q = p + it->second + ".";
     const at::Tensor& in = state.At(q + "block1.0.weight");
     const at::Tensor& out = state.At(q + "out_conv.weight");
-    DecoderStage s = MakeStage(it->second, in.size(1), in.size(0), out.size(0), 0);
+    DecoderStage s = MakeDecoderStage(it->second, in.size(1), in.size(0), out.size(0), 0);
     while (const at::Tensor* w =
                state.Find(q + "hidden_blocks." + std::to_string(s.refiner.hidden_blocks) +
                           ".0.weight")) {
@@ -178,8 +165,8 @@ RimModelConfig RimModelConfig::Tiny() {
   const int64_t d = c.retriever.backbone.model.embed_dim;
   c.student = TinyRimStudentOptions(d, 256);
   c.detector.vgg_depth = 11;
-  c.detector.stages = {MakeStage("8", 512, 32, 16 + 1, 1), MakeStage("4", 256 + 16, 16, 8 + 1, 1),
-                       MakeStage("2", 128 + 8, 8, 4 + 1, 1), MakeStage("1", 64 + 4, 8, 1 + 1, 1)};
+  c.detector.stages = {MakeDecoderStage("8", 512, 32, 16 + 1, 1), MakeDecoderStage("4", 256 + 16, 16, 8 + 1, 1),
+                       MakeDecoderStage("2", 128 + 8, 8, 4 + 1, 1), MakeDecoderStage("1", 64 + 4, 8, 1 + 1, 1)};
   return c;
 }
 
