@@ -1,6 +1,7 @@
 #include "infer/nets/dedode_config.h"
 
 #include <algorithm>
+#include <cctype>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <set>
@@ -115,46 +116,49 @@ DedodeDescriptorOptions DedodeDescriptorOptionsFromStateDict(const weights::Tens
   for (const auto& [k, t] : state.items()) {
     if (StartsWith(k, "encoder.vgg.")) o.with_dinov2 = true;
     const bool enc = StartsWith(k, "encoder.layers.") || StartsWith(k, "encoder.vgg.layers.");
-    if (enc && k.size() > 7 && k.compare(k.size() - 7, 7, ".weight") == 0 && t.dim() == 4) ++convs;
+    if (enc && EndsWith(k, ".weight") && t.dim() == 4) ++convs;
   }
   static const std::map<int, int> depth_of = {{6, 11}, {8, 13}, {12, 19}};
   RIM_CHECK(depth_of.count(convs)) << "DeDoDe descriptor state dict: " << convs
                                    << " encoder convs match no VGG-BN stream (6, 8, 12)";
   o.vgg_depth = depth_of.at(convs);
-  std::vector<std::string> scales;
-  for (const auto& [k, t] : state.items()) {
-    const std::string p = "decoder.layers.";
-    if (!StartsWith(k, p)) continue;
-    const std::string scale = k.substr(p.size(), k.find('.', p.size()) - p.size());
-    if (std::find(scales.begin(), scales.end(), scale) == scales.end()) scales.push_back(scale);
-  }
-  std::sort(scales.begin(), scales.end(), [](const auto& a, const auto& b) { return std::stoi(a) > std::stoi(b); });
-  RIM_CHECK(!scales.empty()) << "DeDoDe descriptor state dict has no decoder.layers.*";
-  for (const auto& scale : scales) {
-    const std::string p = "decoder.layers." + scale + ".";
-    DecoderStage s;
-    s.scale = scale;
-    const at::Tensor& in = state.At(p + "block1.0.weight");  // (hidden, in, 1, 1)
-    const at::Tensor& out = state.At(p + "out_conv.weight");  // (out, hidden, 1, 1)
-    s.refiner.in_dim = in.size(1);
-    s.refiner.hidden_dim = in.size(0);
-    s.refiner.out_dim = out.size(0);
-    s.refiner.residual = true;
-    int64_t blocks = 0;
-    while (state.Contains(p + "hidden_blocks." + std::to_string(blocks) + ".0.weight")) ++blocks;
-    s.refiner.hidden_blocks = blocks;
-    if (blocks > 0) {
-      const at::Tensor& h = state.At(p + "hidden_blocks.0.0.weight");  // (hidden, 1 | hidden, k, k)
-      s.refiner.dw = h.size(1) == 1 && s.refiner.hidden_dim > 1;
-      s.refiner.kernel_size = h.size(-1);
-    }
-    o.stages.push_back(s);
-  }
+  o.stages = DecoderStagesFromStateDict(state, "DeDoDe descriptor state dict");
   o.descriptor_dim = o.stages.back().refiner.out_dim - 1;  // the finest stage: descriptors + 1
   if (o.with_dinov2) o.dinov2_dim = o.stages.front().refiner.in_dim;
   o.Check();
   return o;
 }
+
+std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& state, const std::string& what) {
+  const std::string p = "decoder.layers.";
+  std::map<int, std::string> scales;  // numeric scale -> key (sorted ascending)
+  for (const auto& name : state.Names()) {
+    if (!StartsWith(name, p)) continue;
+    const std::string scale = name.substr(p.size(), name.find('.', p.size()) - p.size());
+    RIM_CHECK(!scale.empty() && std::all_of(scale.begin(), scale.end(), ::isdigit))
+        << what << ": unexpected decoder key " << name;
+    scales[std::stoi(scale)] = scale;
+  }
+  RIM_CHECK(!scales.empty()) << what << ": no decoder.layers.* keys (" << state.size()
+                             << " tensors)";
+  std::vector<DecoderStage> stages;
+  for (auto it = scales.rbegin(); it != scales.rend(); ++it) {
+    const std::string q = p + it->second + ".";
+    const at::Tensor& in = state.At(q + "block1.0.weight");
+    const at::Tensor& out = state.At(q + "out_conv.weight");
+    DecoderStage s = MakeDecoderStage(it->second, in.size(1), in.size(0), out.size(0), 0);
+    while (const at::Tensor* w =
+               state.Find(q + "hidden_blocks." + std::to_string(s.refiner.hidden_blocks) +
+                          ".0.weight")) {
+      s.refiner.kernel_size = w->size(-1);
+      s.refiner.dw = w->size(1) == 1 && s.refiner.hidden_dim > 1;
+      ++s.refiner.hidden_blocks;
+    }
+    stages.push_back(s);
+  }
+  return stages;
+}
+
 
 std::vector<DecoderStage> TinyDescriptorGStages(int64_t top_in, int64_t d) {
   auto stage = [](const char* scale, int64_t in, int64_t hidden, int64_t out) {

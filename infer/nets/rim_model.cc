@@ -43,37 +43,6 @@ int CountConvs(const weights::TensorMap& state, const std::string& prefix) {
   return convs;
 }
 
-// The decoder stages of a state dict, keyed decoder.layers.<scale>.*, coarse to fine.
-std::vector<DecoderStage> InferStages(const weights::TensorMap& state, const std::string& what) {
-  const std::string p = "decoder.layers.";
-  std::map<int, std::string> scales;  // numeric scale -> key (sorted ascending)
-  for (const auto& name : state.Names()) {
-    if (!StartsWith(name, p)) continue;
-    const std::string scale = name.substr(p.size(), name.find('.', p.size()) - p.size());
-    RIM_CHECK(!scale.empty() && std::all_of(scale.begin(), scale.end(), ::isdigit))
-        << what << ": unexpected decoder key " << name;
-    scales[std::stoi(scale)] = scale;
-  }
-  RIM_CHECK(!scales.empty()) << what << ": no decoder.layers.* keys (" << state.size()
-                             << " tensors)";
-  std::vector<DecoderStage> stages;
-  for (auto it = scales.rbegin(); it != scales.rend(); ++it) {
-    const std::string q = p + it->second + ".";
-    const at::Tensor& in = state.At(q + "block1.0.weight");
-    const at::Tensor& out = state.At(q + "out_conv.weight");
-    DecoderStage s = MakeDecoderStage(it->second, in.size(1), in.size(0), out.size(0), 0);
-    while (const at::Tensor* w =
-               state.Find(q + "hidden_blocks." + std::to_string(s.refiner.hidden_blocks) +
-                          ".0.weight")) {
-      s.refiner.kernel_size = w->size(-1);
-      s.refiner.dw = w->size(1) == 1 && s.refiner.hidden_dim > 1;
-      ++s.refiner.hidden_blocks;
-    }
-    stages.push_back(s);
-  }
-  return stages;
-}
-
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
@@ -98,7 +67,7 @@ RimStudentOptions InferRimStudentOptions(const weights::TensorMap& state) {
   const std::string what = "RIM student checkpoint";
   RimStudentOptions o;
   o.vgg_depth = VggDepthFromConvCount(CountConvs(state, "encoder.vgg.layers."), what);
-  o.stages = InferStages(state, what);
+  o.stages = DecoderStagesFromStateDict(state, what);
   RIM_CHECK(o.stages.size() == 5 && o.stages.front().scale == "14")
       << what << ": decoder scales must be 14, 8, 4, 2, 1";
   const int64_t top_in = o.stages.front().refiner.in_dim;
@@ -129,7 +98,7 @@ DedodeDetectorOptions InferDedodeDetectorOptions(const weights::TensorMap& state
   const std::string what = "DeDoDe detector checkpoint";
   DedodeDetectorOptions o;
   o.vgg_depth = VggDepthFromConvCount(CountConvs(state, "encoder.layers."), what);
-  o.stages = InferStages(state, what);
+  o.stages = DecoderStagesFromStateDict(state, what);
   o.Check();
   return o;
 }
