@@ -24,16 +24,16 @@ message(STATUS "LibTorch ${Torch_VERSION} from ${Torch_DIR} (CUDA: ${RIM_TORCH_H
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs calib3d features2d)
 # Debian ships GeographicLib's find module outside CMake's default module path.
 list(APPEND CMAKE_MODULE_PATH /usr/share/cmake/geographiclib /usr/share/cmake/GeographicLib)
-find_package(GeographicLib QUIET)
-if(GeographicLib_FOUND AND NOT TARGET GeographicLib::GeographicLib)
+find_package(GeographicLib REQUIRED)
+if(NOT TARGET GeographicLib::GeographicLib)
   add_library(GeographicLib::GeographicLib INTERFACE IMPORTED)
   set_target_properties(GeographicLib::GeographicLib PROPERTIES
     INTERFACE_LINK_LIBRARIES "${GeographicLib_LIBRARIES}"
     INTERFACE_INCLUDE_DIRECTORIES "${GeographicLib_INCLUDE_DIRS}")
 endif()
-find_package(ZLIB QUIET)
-find_package(embree 3 QUIET)
-find_package(assimp QUIET)
+find_package(ZLIB REQUIRED)
+find_package(embree 3 REQUIRED)
+find_package(assimp REQUIRED)
 # FAISS (Debian's libfaiss-dev, static) for the approximate retrieval index; optional: without it
 # `rim index --ann` and `rim localize --ann` report that the build lacks it.
 find_package(OpenMP QUIET COMPONENTS CXX)
