@@ -1,4 +1,4 @@
 # One sub-folder per infer/ module.
-foreach(sub weights nets match retrieval verify localize export eval)
+foreach(sub core weights nets match retrieval verify localize export eval bench)
   add_subdirectory(${sub})
 endforeach()

@@ -1,7 +1,6 @@
 rim_add_test(NAME nets_test
-  SRCS dinov2_test.cc salad_test.cc vpr_model_test.cc image_test.cc encode_test.cc
+  SRCS dinov2_test.cc salad_test.cc vpr_model_test.cc encode_test.cc
   LINK rim_nets opencv_core opencv_imgcodecs)
-rim_add_test(NAME bench_test SRCS bench_test.cc LINK rim_bench)
 # VGG streams, DeDoDe detector/descriptors, RIM student decoder.
 rim_add_test(NAME dedode_test SRCS dedode_test.cc rim_student_test.cc LINK rim_nets)
 # The RIM model (shared backbone: global + dense + keypoints), keypoint frames.

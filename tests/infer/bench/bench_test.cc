@@ -5,8 +5,6 @@
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
 #include "infer/bench/query_bench.h"
-#include "infer/core/precision.h"
-#include "tests/test_util.h"
 
 #include <torch/torch.h>
 
@@ -31,30 +29,6 @@ TEST(Bench, TinyModelReport) {
   EXPECT_NE(FormatReport(r).find("images/s"), std::string::npos);
   o.size = 50;
   EXPECT_THROW(RunBench(o), rim::Error);
-}
-
-TEST(Precision, AutocastGuardScopesBfloat16MatrixProducts) {
-  const at::Tensor a = torch::randn({8, 16}), b = torch::randn({16, 4});
-  const at::Tensor fp32 = at::mm(a, b);  // the float32 product, computed outside any autocast
-  EXPECT_EQ(fp32.scalar_type(), torch::kFloat32);
-  {
-    AutocastGuard g(Precision::kBFloat16, c10::Device(c10::kCPU));
-    const at::Tensor c = at::mm(a, b);
-    EXPECT_EQ(c.scalar_type(), torch::kBFloat16);
-    // bfloat16 keeps 8 mantissa bits: the product is close to float32's (relative error ~2^-8 per
-    // operand, entries of size ~4 here), but not equal to it.
-    const double err = test::MaxAbs(c.to(torch::kFloat32), fp32);
-    EXPECT_GT(err, 1e-4) << "the autocast product equals float32's: not computed in bfloat16";
-    EXPECT_TRUE(test::AllNear(c.to(torch::kFloat32), fp32, 0.1));
-    {
-      AutocastGuard off(Precision::kFloat32, c10::Device(c10::kCPU));  // no-op inside
-      EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kBFloat16);
-    }
-  }
-  EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kFloat32);  // restored
-  EXPECT_EQ(ParsePrecision("bf16"), Precision::kBFloat16);
-  EXPECT_EQ(PrecisionName(ParsePrecision("fp32")), "fp32");
-  EXPECT_THROW(ParsePrecision("fp8"), rim::Error);
 }
 
 TEST(Bench, Bfloat16ReportsItsDistanceToFloat32) {
