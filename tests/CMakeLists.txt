@@ -17,3 +17,11 @@ add_subdirectory(train)
 add_subdirectory(robustness)
 add_subdirectory(parity)
 add_subdirectory(pipeline)  # the demo pipeline end to end (ctest -L pipeline)
+
+# The configure-time layering check fails when a rule is broken (a throw-away project).
+add_test(NAME layering_rule_fails
+  COMMAND ${CMAKE_COMMAND} -S "${CMAKE_CURRENT_SOURCE_DIR}/cmake/layering"
+          -B "${CMAKE_CURRENT_BINARY_DIR}/layering_check" -DRIM_HELPERS=${PROJECT_SOURCE_DIR}/cmake/RimHelpers.cmake)
+set_tests_properties(layering_rule_fails PROPERTIES LABELS torch_free
+  # CMake wraps the message: any run of blanks and newlines between its words.
+  PASS_REGULAR_EXPRESSION "onboard_lib[ \r\n]+must[ \r\n]+not[ \r\n]+reach[ \r\n]+forbidden_lib,[ \r\n]+but[ \r\n]+links[ \r\n]+it:[ \r\n]+onboard_lib[ \r\n]+->[ \r\n]+mid_lib[ \r\n]+->[ \r\n]+forbidden_lib")
