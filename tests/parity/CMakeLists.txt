@@ -15,3 +15,10 @@ configure_file(parity_cases.cmake.in "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.c
 file(GENERATE OUTPUT "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake"
      INPUT "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake.gen")
 set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES "${CMAKE_CURRENT_BINARY_DIR}/parity_cases.cmake")
+
+# The listing itself: other roots give their cases (or a failing parity.no_cases), and the default
+# root's cases come back on the next run.
+add_test(NAME parity_listing
+  COMMAND bash "${CMAKE_CURRENT_SOURCE_DIR}/listing_test.sh" "${CMAKE_CURRENT_BINARY_DIR}"
+          "${RIM_PARITY_DEFAULT_ROOT}")
+set_tests_properties(parity_listing PROPERTIES LABELS parity)
