@@ -16,8 +16,6 @@
 namespace rim {
 namespace {
 
-std::string ErrorOf(const std::vector<std::string>& args) { return test::CommandError(&AddLocalizeCommands, args); }
-
 void ExpectRefused(const std::vector<std::string>& args, const std::string& needle) {
   test::ExpectCommandRefused(&AddLocalizeCommands, args, needle);
 }

@@ -133,7 +133,9 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
     for (int j = 0; j < 9; ++j) {
       EXPECT_EQ(r.retrieved[j].verified, j < 5) << r.id << " candidate " << j;
       EXPECT_EQ(r.reranked[j].verified, j < 5) << r.id << " re-ranked " << j;
-      if (j >= 5) EXPECT_EQ(r.reranked[j].view, r.retrieved[j].view);
+      if (j >= 5) {
+        EXPECT_EQ(r.reranked[j].view, r.retrieved[j].view);
+      }
     }
     // The reject-option inputs: the Top-1's fundamental inliers and the PnP inlier ratio.
     EXPECT_EQ(r.verified_inliers, r.reranked[0].inliers);
@@ -370,7 +372,9 @@ void RunLearnedBackend(const BackendOptions& o) {
   EXPECT_EQ(r.verified_inliers, r.reranked[0].inliers);
   EXPECT_TRUE(r.pnp_ran) << r.reason;
   EXPECT_GT(r.correspondences, 0);
-  if (!r.ok) EXPECT_EQ(r.reason.rfind("pnp: ", 0), 0u) << r.reason;
+  if (!r.ok) {
+    EXPECT_EQ(r.reason.rfind("pnp: ", 0), 0u) << r.reason;
+  }
   EXPECT_GT(r.times.encode_ms, 0.0);
   EXPECT_GT(r.times.matching_ms, 0.0);
 }

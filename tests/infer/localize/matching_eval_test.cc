@@ -136,7 +136,9 @@ TEST(MatchingEval, SiftOnARenderedPairAndScrambledMatches) {
   WriteMatchingReport({m, s}, {example, {}}, e, report);
   EXPECT_TRUE(std::filesystem::exists(report + "/report.json"));
   EXPECT_TRUE(std::filesystem::exists(report + "/figures/precision.gp"));
-  if (eval::GnuplotAvailable()) EXPECT_TRUE(std::filesystem::exists(report + "/precision.png"));
+  if (eval::GnuplotAvailable()) {
+    EXPECT_TRUE(std::filesystem::exists(report + "/precision.png"));
+  }
   EXPECT_TRUE(std::filesystem::exists(report + "/matches_sift.png"));
 }
 
