@@ -274,7 +274,7 @@ TripletStats MeasureTriplets(nets::VprModel& model, const std::vector<TripletIma
   const at::Tensor da = EncodeImages(model, a, 56, 56, 8, cache, false);
   const at::Tensor dp = EncodeImages(model, p, 56, 56, 8, cache, false);
   const at::Tensor dn = EncodeImages(model, n, 56, 56, 8, cache, false);
-  const at::Tensor ap = (da - dp).norm(2, 1), an = (da - dn).norm(2, 1);
+  const at::Tensor ap = (da - dp).pow(2).sum(1).sqrt(), an = (da - dn).pow(2).sum(1).sqrt();
   return {torch::clamp_min(ap - an + margin, 0).mean().item<double>(), (an - ap).mean().item<double>()};
 }
 
