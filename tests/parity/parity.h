@@ -32,7 +32,7 @@ struct Case {
   std::map<std::string, weights::TensorMap> extra;  // extra_weights: name -> tensors
 
   const nlohmann::json& config() const { return spec.at("config"); }
-  const at::Tensor& Input(const std::string& name) const { return io.At(name); }
+  const at::Tensor& Input(const std::string& key) const { return io.At(key); }
 };
 
 // Computes the case's outputs (names as in case.json "outputs"); may omit none.
