@@ -14,7 +14,9 @@
 
 #include "data/core/check.h"
 #include "data/core/lock.h"
+#include "data/db/build.h"
 #include "data/db/database.h"
+#include "data/db/flight.h"
 #include "data/db/pairs.h"
 #include "data/db/queries.h"
 #include "data/mesh/load.h"

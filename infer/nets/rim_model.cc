@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
 #include "infer/nets/encode.h"
 #include "infer/weights/load.h"
 #include "infer/weights/safetensors.h"
@@ -16,18 +17,6 @@
 
 namespace rim::nets {
 namespace {
-
-DecoderStage MakeStage(const std::string& scale, int64_t in, int64_t hidden, int64_t out,
-                       int64_t hidden_blocks) {
-  DecoderStage s;
-  s.scale = scale;
-  s.refiner.in_dim = in;
-  s.refiner.hidden_dim = hidden;
-  s.refiner.out_dim = out;
-  s.refiner.hidden_blocks = hidden_blocks;
-  s.refiner.residual = true;
-  return s;
-}
 
 // VGG depth from the number of convs kept in DeDoDe's features[:N] (4 blocks): 11 -> 6,
 // 13 -> 8, 16 -> 10, 19 -> 12 (torchvision's configs A, B, D, E).
@@ -47,43 +36,11 @@ int VggDepthFromConvCount(int convs, const std::string& what) {
 int CountConvs(const weights::TensorMap& state, const std::string& prefix) {
   int convs = 0;
   for (const auto& [name, t] : state.items()) {
-    if (name.rfind(prefix, 0) == 0 && t.dim() == 4 &&
-        name.size() > 7 && name.compare(name.size() - 7, 7, ".weight") == 0) {
+    if (StartsWith(name, prefix) && t.dim() == 4 && EndsWith(name, ".weight")) {
       ++convs;
     }
   }
   return convs;
-}
-
-// The decoder stages of a state dict, keyed decoder.layers.<scale>.*, coarse to fine.
-std::vector<DecoderStage> InferStages(const weights::TensorMap& state, const std::string& what) {
-  const std::string p = "decoder.layers.";
-  std::map<int, std::string> scales;  // numeric scale -> key (sorted ascending)
-  for (const auto& name : state.Names()) {
-    if (name.rfind(p, 0) != 0) continue;
-    const std::string scale = name.substr(p.size(), name.find('.', p.size()) - p.size());
-    RIM_CHECK(!scale.empty() && std::all_of(scale.begin(), scale.end(), ::isdigit))
-        << what << ": unexpected decoder key " << name;
-    scales[std::stoi(scale)] = scale;
-  }
-  RIM_CHECK(!scales.empty()) << what << ": no decoder.layers.* keys (" << state.size()
-                             << " tensors)";
-  std::vector<DecoderStage> stages;
-  for (auto it = scales.rbegin(); it != scales.rend(); ++it) {
-    const std::string q = p + it->second + ".";
-    const at::Tensor& in = state.At(q + "block1.0.weight");
-    const at::Tensor& out = state.At(q + "out_conv.weight");
-    DecoderStage s = MakeStage(it->second, in.size(1), in.size(0), out.size(0), 0);
-    while (const at::Tensor* w =
-               state.Find(q + "hidden_blocks." + std::to_string(s.refiner.hidden_blocks) +
-                          ".0.weight")) {
-      s.refiner.kernel_size = w->size(-1);
-      s.refiner.dw = w->size(1) == 1 && s.refiner.hidden_dim > 1;
-      ++s.refiner.hidden_blocks;
-    }
-    stages.push_back(s);
-  }
-  return stages;
 }
 
 }  // namespace
@@ -110,7 +67,7 @@ RimStudentOptions InferRimStudentOptions(const weights::TensorMap& state) {
   const std::string what = "RIM student checkpoint";
   RimStudentOptions o;
   o.vgg_depth = VggDepthFromConvCount(CountConvs(state, "encoder.vgg.layers."), what);
-  o.stages = InferStages(state, what);
+  o.stages = DecoderStagesFromStateDict(state, what);
   RIM_CHECK(o.stages.size() == 5 && o.stages.front().scale == "14")
       << what << ": decoder scales must be 14, 8, 4, 2, 1";
   const int64_t top_in = o.stages.front().refiner.in_dim;
@@ -132,7 +89,7 @@ RimStudentOptions InferRimStudentOptions(const weights::TensorMap& state) {
   // VGG map (512, 256, 128, 64 channels for scales 8, 4, 2, 1).
   const int64_t next_in = o.stages[1].refiner.in_dim;
   o.descriptor_dim = o.stages[0].refiner.out_dim - (next_in - 512);
-  RIM_CHECK(o.descriptor_dim > 0) << what << ": cannot infer the descriptor width";
+  RIM_CHECK_GT(o.descriptor_dim, 0) << what << ": cannot infer the descriptor width";
   o.Check();
   return o;
 }
@@ -141,7 +98,7 @@ DedodeDetectorOptions InferDedodeDetectorOptions(const weights::TensorMap& state
   const std::string what = "DeDoDe detector checkpoint";
   DedodeDetectorOptions o;
   o.vgg_depth = VggDepthFromConvCount(CountConvs(state, "encoder.layers."), what);
-  o.stages = InferStages(state, what);
+  o.stages = DecoderStagesFromStateDict(state, what);
   o.Check();
   return o;
 }
@@ -153,10 +110,10 @@ void RimModelConfig::Check() const {
   retriever.Check();
   student.Check();
   detector.Check();
-  RIM_CHECK(retriever.backbone.model.patch_size == 14)
+  RIM_CHECK_EQ(retriever.backbone.model.patch_size, 14)
       << "RIM model: the student decodes a stride-14 token grid, the backbone has "
       << retriever.backbone.model.patch_size << "-pixel patches";
-  RIM_CHECK(student.token_dim == retriever.backbone.model.embed_dim)
+  RIM_CHECK_EQ(student.token_dim, retriever.backbone.model.embed_dim)
       << "RIM model: the student takes " << student.token_dim
       << "-d tokens but the retriever's backbone is " << retriever.backbone.model.embed_dim
       << " wide";
@@ -177,8 +134,8 @@ RimModelConfig RimModelConfig::Tiny() {
   const int64_t d = c.retriever.backbone.model.embed_dim;
   c.student = TinyRimStudentOptions(d, 256);
   c.detector.vgg_depth = 11;
-  c.detector.stages = {MakeStage("8", 512, 32, 16 + 1, 1), MakeStage("4", 256 + 16, 16, 8 + 1, 1),
-                       MakeStage("2", 128 + 8, 8, 4 + 1, 1), MakeStage("1", 64 + 4, 8, 1 + 1, 1)};
+  c.detector.stages = {MakeDecoderStage("8", 512, 32, 16 + 1, 1), MakeDecoderStage("4", 256 + 16, 16, 8 + 1, 1),
+                       MakeDecoderStage("2", 128 + 8, 8, 4 + 1, 1), MakeDecoderStage("1", 64 + 4, 8, 1 + 1, 1)};
   return c;
 }
 
@@ -223,7 +180,7 @@ RimOutput RimModelImpl::forward(const at::Tensor& images, int64_t num_keypoints,
   RIM_CHECK(images.dim() == 4 && images.size(1) == 3 && images.size(2) % 14 == 0 &&
             images.size(3) % 14 == 0)
       << "RIM model input must be (B, 3, H, W) with H, W multiples of 14, got " << images.sizes();
-  RIM_CHECK(num_keypoints >= 0) << "num_keypoints must be >= 0, got " << num_keypoints;
+  RIM_CHECK_GE(num_keypoints, 0) << "num_keypoints must be >= 0";
   RimOutput out;
   // F_B(I): the one backbone pass; both heads read the same tensors (Eq. 4).
   const BackboneOutput tokens = retriever_->backbone()->forward(images);

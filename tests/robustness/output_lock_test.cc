@@ -20,6 +20,7 @@
 #include "data/core/fs.h"
 #include "data/core/lock.h"
 #include "data/core/run_manifest.h"
+#include "data/db/build.h"
 #include "data/db/database.h"
 #include "data/mesh/world.h"
 #include "tests/cli_util.h"

@@ -20,6 +20,7 @@
 
 #include <filesystem>
 
+#include "data/db/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/geo/rigid3.h"

@@ -4,6 +4,8 @@
 #include <torch/torch.h>
 
 #include "data/core/check.h"
+#include "data/core/strings.h"
+#include "tests/test_util.h"
 
 namespace rim::weights {
 namespace {
@@ -56,15 +58,7 @@ const std::vector<std::string> kNetKeys = {
     "norm.bias",
 };
 
-template <typename F>
-std::string ErrorOf(F&& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return e.what();
-  }
-  return "";
-}
+using test::ErrorOf;
 
 // Random values for every key of `net`, in float16 (as the fixtures store them) with an int64
 // num_batches_tracked.
@@ -120,7 +114,7 @@ TEST(LoadStateDict, PrefixesSelectAndRename) {
   TensorMap block;
   const TensorMap all = RandomHalfWeights(net);
   for (const auto& [n, t] : all.items()) {
-    if (n.rfind("blocks.0.", 0) == 0) block.Set(n.substr(9), t);
+    if (StartsWith(n, "blocks.0.")) block.Set(n.substr(9), t);
   }
   LoadOptions o2;
   o2.add_prefix = "blocks.1.";

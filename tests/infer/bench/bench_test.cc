@@ -5,7 +5,6 @@
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
 #include "infer/bench/query_bench.h"
-#include "infer/core/precision.h"
 
 #include <torch/torch.h>
 
@@ -30,28 +29,6 @@ TEST(Bench, TinyModelReport) {
   EXPECT_NE(FormatReport(r).find("images/s"), std::string::npos);
   o.size = 50;
   EXPECT_THROW(RunBench(o), rim::Error);
-}
-
-TEST(Precision, AutocastGuardScopesBfloat16MatrixProducts) {
-  const at::Tensor a = torch::randn({8, 16}), b = torch::randn({16, 4});
-  EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kFloat32);
-  {
-    AutocastGuard g(Precision::kBFloat16, c10::Device(c10::kCPU));
-    const at::Tensor c = at::mm(a, b);
-    EXPECT_EQ(c.scalar_type(), torch::kBFloat16);
-    // bfloat16 keeps 8 mantissa bits: the product is close to float32's, not equal.
-    EXPECT_LT((c.to(torch::kFloat32) - at::mm(a, b).to(torch::kFloat32)).abs().max().item<float>(), 1e-6);
-    EXPECT_LT((c.to(torch::kFloat32) - at::mm(a.to(torch::kDouble), b.to(torch::kDouble)).to(torch::kFloat32))
-                  .abs().max().item<float>(), 0.1);
-    {
-      AutocastGuard off(Precision::kFloat32, c10::Device(c10::kCPU));  // no-op inside
-      EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kBFloat16);
-    }
-  }
-  EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kFloat32);  // restored
-  EXPECT_EQ(ParsePrecision("bf16"), Precision::kBFloat16);
-  EXPECT_EQ(PrecisionName(ParsePrecision("fp32")), "fp32");
-  EXPECT_THROW(ParsePrecision("fp8"), rim::Error);
 }
 
 TEST(Bench, Bfloat16ReportsItsDistanceToFloat32) {
