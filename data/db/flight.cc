@@ -35,6 +35,7 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
   const EnuFrame& area = renderer.mesh().area;
   const double lim = half_size_m - o.margin_m;
   RIM_CHECK_GT(lim, 0) << "area half-size " << half_size_m << " m leaves no room for a " << o.margin_m << " m margin";
+  const OutputLock lock = OutputLock::Folder(dir, "rim queries");
   fs::create_directories(fs::path(dir) / "images");
   std::mt19937_64 rng(o.seed);
   auto uni = [&rng](double a, double b) { return a + (b - a) * ((rng() >> 11) * (1.0 / 9007199254740992.0)); };
@@ -108,4 +109,3 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
 }
 
 }  // namespace rim
-  const OutputLock lock = OutputLock::Folder(dir, "rim queries");
