@@ -192,7 +192,9 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
                   "after writing a TorchScript archive, time N forwards of it in LibTorch (median; "
                   "set --threads to compare with ONNX Runtime's intra-op threads)");
   cmd->add_flag("--check,!--no-check", c->check,
-                "reload the archive and compare it with the C++ modules on a random input")
+                "reload the TorchScript archive and compare it with the C++ modules on a random input "
+                "(an ONNX file always passes onnx::checker and shape inference before it is "
+                "written; tests/infer/export/onnx_test.cc compares it in ONNX Runtime)")
       ->capture_default_str();
   cmd->callback([c, cmd, &global] { RunExport(*c, global, *cmd); });
 }

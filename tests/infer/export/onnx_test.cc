@@ -8,6 +8,7 @@
 #include <torch/torch.h>
 
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -277,7 +278,7 @@ TEST_F(OnnxExportTest, DetectorTopKInOnnxRuntime) {
 struct FullComparison {
   double global_cos = 0, global_diff = 0, dense_diff = 0, score_diff = 0, desc_diff = 0,
          desc_at_ort_diff = 0;
-  int swaps = 0;
+  int swaps = 0, reordered = 0;
 };
 
 FullComparison CompareFull(nets::RimModel& model, const std::map<std::string, at::Tensor>& ort,
@@ -294,7 +295,11 @@ FullComparison CompareFull(nets::RimModel& model, const std::map<std::string, at
   c.score_diff = MaxAbs(std::get<0>(ort.at("scores").sort(-1, true)), std::get<0>(ref.scores.sort(-1, true)));
   // The descriptors at the runtime's own keypoints, sampled from the C++ dense map.
   c.desc_at_ort_diff = MaxAbs(ort.at("descriptors"), nets::SampleDescriptors(ref.dense, ort.at("keypoints")));
-  c.desc_diff = c.swaps == 0 ? MaxAbs(ort.at("descriptors"), ref.descriptors) : c.desc_at_ort_diff;
+  // Row by row where both list the same keypoint at the same rank (near-ties may reorder).
+  const at::Tensor same = (ort.at("keypoints") == ref.keypoints).all(-1);  // (B, N)
+  c.reordered = static_cast<int>(same.numel() - same.sum().item<int64_t>());
+  const at::Tensor rows = (ort.at("descriptors") - ref.descriptors).abs().amax(-1).masked_select(same);
+  c.desc_diff = rows.numel() > 0 ? rows.max().item<double>() : 0.0;
   return c;
 }
 
@@ -336,8 +341,9 @@ TEST_F(OnnxExportTest, FullModelMatchesRimModelInOnnxRuntime) {
   const FullComparison c = CompareFull(model_, ort, x, o.num_keypoints, 1e-5 * max_score);
   std::printf(
       "[onnx] full model float32: global min cosine %.9f (max diff %.3g), dense %.3g, scores %.3g, "
-      "descriptors %.3g (at ORT keypoints %.3g), %d tie swaps\n",
-      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, c.desc_diff, c.desc_at_ort_diff, c.swaps);
+      "descriptors %.3g (at ORT keypoints %.3g), %d tie swaps, %d reordered\n",
+      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, c.desc_diff, c.desc_at_ort_diff, c.swaps,
+      c.reordered);
   EXPECT_GT(c.global_cos, 0.9999);
   EXPECT_LT(c.dense_diff, 1e-4);
   EXPECT_LT(c.desc_diff, 1e-4);
@@ -383,6 +389,36 @@ TEST_F(OnnxExportTest, HalfModelInOnnxRuntime) {
   EXPECT_GT(dense_cos, 0.999);
   EXPECT_GT(shared, 0.8);
   EXPECT_LT(desc, 1e-5);
+}
+
+// The paper shapes (ViT-B/14 + SALAD 8448, VGG19-BN student, detector L) at 322 x 322 with 2,000
+// keypoints, random weights: minutes on a 2-core CPU, so only with RIM_ONNX_PAPER=1.
+TEST(OnnxExportPaper, PaperShapesInOnnxRuntime) {
+  if (!std::getenv("RIM_ONNX_PAPER")) GTEST_SKIP() << "set RIM_ONNX_PAPER=1 to compare the paper shapes (slow)";
+  SKIP_WITHOUT_ORT();
+  const std::string dir = test::MakeTempDir("rim_onnx_paper");
+  nets::RimModelSources sources;
+  sources.preset = "paper";
+  nets::RimModel model = nets::BuildRimModel(sources);
+  ExportOptions o;  // 322 x 322, batch 1, 2,000 keypoints
+  ExportRimModelOnnx(model, o, {}, dir + "/rim.onnx");
+  const at::Tensor x = FixedImages(o.batch, o.height, o.width);
+  auto ort = RunOrt(dir + "/rim.onnx", {{"images", x}}, dir);
+  fs::remove_all(dir);
+  torch::NoGradGuard no_grad;
+  const double max_score = model->forward(x, o.num_keypoints).scores.max().item<double>();
+  const FullComparison c = CompareFull(model, ort, x, o.num_keypoints, 1e-5 * max_score);
+  std::printf(
+      "[onnx] paper shapes float32: global min cosine %.9f (max diff %.3g), dense %.3g, scores %.3g "
+      "(max %.3g), descriptors %.3g (at ORT keypoints %.3g), %d tie swaps, %d of %ld reordered within "
+      "ties\n",
+      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, max_score, c.desc_diff, c.desc_at_ort_diff,
+      c.swaps, c.reordered, static_cast<long>(o.num_keypoints));
+  EXPECT_GT(c.global_cos, 0.9999);
+  EXPECT_LT(c.dense_diff, 1e-4);
+  EXPECT_LT(c.desc_diff, 1e-4);
+  EXPECT_LT(c.desc_at_ort_diff, 1e-4);
+  EXPECT_LT(c.score_diff, 1e-5 * max_score);
 }
 
 // Global + dense only, and global + keypoints without descriptors or dense map.
