@@ -390,6 +390,22 @@ std::string EmitDetectorLogits(OnnxGraph& g, nets::DedodeDetector& detector,
   return EmitDecoder(g, P, detector->options().stages, 1, feats, batch, /*cubic_deltas=*/true);
 }
 
+std::string EmitDedodeDescriptor(OnnxGraph& g, nets::DedodeDescriptor& descriptor,
+                                 const std::string& image, const std::string& token_map,
+                                 int64_t batch, int64_t height, int64_t width) {
+  torch::NoGradGuard no_grad;
+  const nets::DedodeDescriptorOptions& o = descriptor->options();
+  RIM_CHECK(o.with_dinov2 == !token_map.empty())
+      << (o.with_dinov2 ? "ONNX export: DeDoDe-G decodes its DINOv2's token map; emit the attached "
+                          "ViT (EmitDinoV2) and pass its (B, C, H/14, W/14) map"
+                        : "ONNX export: DeDoDe-B takes no token map");
+  Params P(*descriptor, "DeDoDe descriptor");
+  nets::VggFeatures vgg = descriptor->vgg();
+  std::vector<OnnxMap> feats = EmitVgg(g, vgg, image, height, width);
+  if (o.with_dinov2) feats.push_back({token_map, o.dinov2_dim, height / 14, width / 14});
+  return EmitDecoder(g, P, o.stages, o.descriptor_dim, feats, batch, /*cubic_deltas=*/false);
+}
+
 OnnxDetections EmitTopK(OnnxGraph& g, const std::string& logits, int64_t batch, int64_t height,
                         int64_t width, int64_t num_keypoints, bool remove_borders) {
   torch::NoGradGuard no_grad;

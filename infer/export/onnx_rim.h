@@ -84,6 +84,12 @@ std::string EmitStudent(OnnxGraph& g, nets::RimStudent& student, const std::stri
 std::string EmitDetectorLogits(OnnxGraph& g, nets::DedodeDetector& detector,
                                const std::string& image, int64_t batch, int64_t height,
                                int64_t width);
+// A DeDoDe descriptor's dense map (B, descriptor_dim, H, W), float32 (DedodeDescriptor::Decode on
+// its VGG stream). B takes no token map; G decodes the token map (B, C, H/14, W/14) of its
+// attached DINOv2, which the caller emits (EmitDinoV2): the ViT is attached, not owned.
+std::string EmitDedodeDescriptor(OnnxGraph& g, nets::DedodeDescriptor& descriptor,
+                                 const std::string& image, const std::string& token_map,
+                                 int64_t batch, int64_t height, int64_t width);
 // DetectFromLogits: float32 keypoints (B, N, 2) and scores (B, N) from float32 logits.
 struct OnnxDetections {
   std::string keypoints, scores;

@@ -196,5 +196,55 @@ TEST_F(OnnxParityTest, DedodeDetector) {
                std::get<0>(c.io.At("confidence").to(torch::kFloat).sort(-1, true)));
 }
 
+// dedode_descriptor_B / _G: the dense description grid and the descriptions sampled at given
+// keypoints (G: its DINOv2-L-shaped ViT emitted too, its patch tokens feeding the "14" scale).
+void DescriptorParity(const ParityCase& c, const std::string& dir) {
+  const auto& cfg = c.spec.at("config");
+  nets::DedodeDescriptorOptions o;
+  o.vgg_depth = parity::DedodeVggDepth(cfg.at("encoder"));
+  o.with_dinov2 = cfg.at("encoder").value("class", "") == "DeDoDe.encoder.VGG_DINOv2";
+  o.stages = parity::DedodeStages(cfg.at("decoder"));
+  o.descriptor_dim = cfg.at("decoder").at("args").value("num_prototypes", 256);
+  if (o.with_dinov2) o.dinov2_dim = o.stages.front().refiner.in_dim;
+  nets::DedodeDescriptor descriptor(o);
+  parity::LoadStrict(*descriptor, c.weights);
+  descriptor->eval();
+  const at::Tensor x = c.io.At("image").to(torch::kFloat), kps = c.io.At("keypoints").to(torch::kFloat);
+  const int64_t b = x.size(0), h = x.size(2), w = x.size(3);
+  OnnxGraph g("descriptor");
+  const std::string image = g.Input("image", {b, 3, h, w}, OnnxType::kFloat);
+  std::string tokens;
+  if (o.with_dinov2) {
+    nets::DinoVisionTransformer vit(nets::DinoV2Config::FromJson(cfg.at("frozen_dinov2").at("args")));
+    nlohmann::json file = c.spec.at("extra_weights").at("dinov2_weights");
+    if (file.is_array()) file = file.at(0);
+    parity::LoadStrict(*vit, weights::ReadTensorFile(c.dir + "/" + file.get<std::string>()).tensors);
+    vit->eval();
+    const int64_t d = vit->config().embed_dim, r = vit->config().num_register_tokens;
+    const std::string t = EmitDinoV2(g, vit, image, b, h, w, true);
+    const std::string patches = g.Op("Slice", {t, g.Ints({1 + r}), g.Ints({1 + r + (h / 14) * (w / 14)}), g.Ints({1})});
+    tokens = g.Op("Reshape", {g.Op("Transpose", {patches}, {OnnxAttr::Ints("perm", {0, 2, 1})}),
+                              g.Ints({b, d, h / 14, w / 14})});
+  }
+  const std::string dense = EmitDedodeDescriptor(g, descriptor, image, tokens, b, h, w);
+  g.Output(dense, "description_grid", {b, o.descriptor_dim, h, w}, OnnxType::kFloat);
+  g.Output(EmitSampleDescriptors(g, dense, g.Input("keypoints", kps.sizes().vec(), OnnxType::kFloat)),
+           "descriptions", {b, kps.size(1), o.descriptor_dim}, OnnxType::kFloat);
+  g.Save(dir + "/descriptor.onnx", {}, "test", "");
+  auto ort = test::RunOrt(dir + "/descriptor.onnx", {{"image", x}, {"keypoints", kps}}, dir);
+  ExpectWithin(c, "description_grid", ort.at("description_grid"), c.io.At("description_grid"));
+  ExpectWithin(c, "descriptions", ort.at("descriptions"), c.io.At("descriptions"));
+}
+
+TEST_F(OnnxParityTest, DedodeDescriptorB) {
+  LOAD_CASE_OR_SKIP(c, "dedode_descriptor_B");
+  DescriptorParity(c, dir_);
+}
+
+TEST_F(OnnxParityTest, DedodeDescriptorG) {
+  LOAD_CASE_OR_SKIP(c, "dedode_descriptor_G");
+  DescriptorParity(c, dir_);
+}
+
 }  // namespace
 }  // namespace rim::deploy
