@@ -5,10 +5,13 @@
 #include <torch/csrc/autograd/profiler_legacy.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <set>
 
@@ -454,10 +457,34 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
                                 {"triplets", report.triplets.size()},
                                 {"top_m", o->top_m}, {"tau_d", o->tau_d}, {"tau_s", o->tau_s},
                                 {"seconds", report.seconds}};
+      // The distributions that choose tau_d, tau_s and M (issue 16): how far and how similar the
+      // mined negatives are, against the positives they are paired with, and triplets per anchor.
+      std::map<std::string, std::vector<double>> dists;
+      std::map<int64_t, double> per_anchor;
+      for (const mining::Triplet& t : report.triplets) {
+        dists["negative_distance_m"].push_back(t.dist_negative);
+        dists["negative_cosine"].push_back(t.cos_negative);
+        dists["positive_distance_m"].push_back(t.dist_positive);
+        dists["positive_cosine"].push_back(t.cos_positive);
+        per_anchor[t.anchor] += 1;
+      }
+      for (const auto& [a, n] : per_anchor) dists["triplets_per_anchor"].push_back(n);
+      nlohmann::json quantiles = nlohmann::json::object();
+      for (auto& [name, v] : dists) {
+        std::sort(v.begin(), v.end());
+        auto q = [&v](double f) { return v[size_t(std::lround(f * double(v.size() - 1)))]; };
+        quantiles[name] = {{"min", v.front()}, {"p10", q(0.1)}, {"median", q(0.5)}, {"p90", q(0.9)}, {"max", v.back()}};
+      }
+      summary["quantiles"] = quantiles;
       WriteFileAtomic(fs::path(*out).replace_extension(".json").string(), summary.dump(2) + "\n");
       std::cout << "mined " << report.triplets.size() << " triplets: " << report.anchors_with_negatives << " of "
                 << report.anchors << " anchors have a visually similar view farther than " << o->tau_d << " m ("
                 << report.anchors_without_positive << " without a co-located positive) -> " << *out << "\n";
+      for (const auto& [name, q] : quantiles.items()) {
+        std::cout << "  " << name << ": min " << q["min"].get<double>() << ", p10 " << q["p10"].get<double>()
+                  << ", median " << q["median"].get<double>() << ", p90 " << q["p90"].get<double>() << ", max "
+                  << q["max"].get<double>() << "\n";
+      }
     });
   }
 

@@ -178,6 +178,23 @@ void CheckOutputs(const fs::path& run, bool scratch) {
   Report(triplets > 0 && counted == triplets,
          "mined triplets: " + std::to_string(triplets) + " rows in mined/triplets.csv, summary says " +
              std::to_string(counted));
+  // The mining summary's distributions obey the mining rule: every negative farther than tau_d,
+  // every positive within tau_d / 3 (Algorithm 1 of the paper), quantiles in order.
+  if (have_summary) {
+    const json& q = Sub(summary, "quantiles");
+    const double tau_d = Get(summary, "tau_d");
+    const json& nd = Sub(q, "negative_distance_m");
+    const json& pd = Sub(q, "positive_distance_m");
+    const json& nc = Sub(q, "negative_cosine");
+    auto ordered = [](const json& d) {
+      return Get(d, "min") <= Get(d, "p10") && Get(d, "p10") <= Get(d, "median") &&
+             Get(d, "median") <= Get(d, "p90") && Get(d, "p90") <= Get(d, "max");
+    };
+    Report(Get(nd, "min") > tau_d && Get(pd, "max") < tau_d / 3 && ordered(nd) && ordered(pd) && ordered(nc),
+           "mining summary: negatives " + Fmt(Get(nd, "min")) + " / " + Fmt(Get(nd, "median")) + " / " +
+               Fmt(Get(nd, "max")) + " m (min / median / max; tau_d " + Fmt(tau_d) + "), cosine median " +
+               Fmt(Get(nc, "median")) + ", positives within " + Fmt(Get(pd, "max")) + " m");
+  }
   for (const char* f : {"pairs/train.csv", "pairs/test.csv"}) {
     const long rows = CsvRows(run / f);
     Report(rows > 0, std::string("ground-truth pairs ") + f + ": " + std::to_string(rows) + " rows");
