@@ -50,9 +50,9 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--pose-px", o->eval.pose_px, "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
       ->capture_default_str();
   c->callback([o, &global] {
-    localize::BackendOptions& b = o->backend;
-    b.width = b.height;
-    b.device = global.device;
+    localize::BackendOptions& opts = o->backend;
+    opts.width = opts.height;
+    opts.device = global.device;
     o->eval.progress = !global.quiet;
     std::vector<std::string> kinds;
     std::stringstream ss(o->compare);
@@ -63,8 +63,8 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
     }
     RIM_CHECK(!kinds.empty()) << "rim eval-matching: --compare names no backend";
     for (const auto& k : kinds) {
-      RIM_CHECK(k != "rim" || !b.rim_model.empty()) << "rim eval-matching: backend rim needs --rim-model";
-      RIM_CHECK(k != "separate" || (!b.detector.empty() && !b.descriptor.empty()))
+      RIM_CHECK(k != "rim" || !opts.rim_model.empty()) << "rim eval-matching: backend rim needs --rim-model";
+      RIM_CHECK(k != "separate" || (!opts.detector.empty() && !opts.descriptor.empty()))
           << "rim eval-matching: backend separate needs --detector and --descriptor";
     }
     std::vector<PairRow> pairs = ReadPairsCsv(o->pairs);
@@ -73,7 +73,7 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
     std::vector<localize::MatchingMetrics> metrics;
     std::vector<localize::PairMatches> examples;
     for (const auto& k : kinds) {
-      localize::BackendOptions bo = b;
+      localize::BackendOptions bo = opts;
       bo.kind = k;
       if (k == "separate" && bo.retriever.empty()) bo.retriever_model = "tiny";  // global branch unused here
       auto backend = localize::MakeBackend(bo);
