@@ -19,6 +19,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "data/commands.h"
 #include "data/core/check.h"
@@ -69,11 +70,24 @@ const std::string& TinyDb(int variant = 0) {
   return dbs[variant];
 }
 
+// `rim train pretrain` on the tiny database; `more` (flag value pairs or lone flags) replaces or
+// adds options.
 std::string Train(const std::vector<std::string>& more) {
-  return test::CommandError(&AddTrainCommands, Cat({"train", "pretrain", "--model", "tiny", "--places-per-batch", "2",
-                                                    "--images-per-place", "2", "--max-steps", "2",
-                                                    "--checkpoint-every", "1", "--size", "56"},
-                                                   more));
+  std::vector<std::string> a = {"train", "pretrain", "--model", "tiny", "--places-per-batch", "2",
+                                "--images-per-place", "2", "--max-steps", "2", "--checkpoint-every", "1",
+                                "--size", "56"};
+  for (size_t i = 0; i < more.size(); ++i) {
+    const bool has_value = i + 1 < more.size() && more[i + 1].rfind("--", 0) != 0;
+    auto at = std::find(a.begin(), a.end(), more[i]);
+    if (has_value && at != a.end() && more[i] != "--db") {
+      *(at + 1) = more[i + 1];
+    } else {
+      a.push_back(more[i]);
+      if (has_value) a.push_back(more[i + 1]);
+    }
+    if (has_value) ++i;
+  }
+  return test::CommandError(&AddTrainCommands, a);
 }
 
 TEST(TrainResume, AnotherRequestIsRefusedNamingItAndNothingIsWritten) {
