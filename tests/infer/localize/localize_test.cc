@@ -43,7 +43,7 @@ struct World {
 // 3 x 3 nadir views 40 m apart, 160 m above ground; three queries between them (other yaw,
 // pitch, focal length and image size) plus one whose image file is garbage.
 World& TheWorld() {
-  static World* w = [] {
+  static World* world = [] {
     auto* w = new World;
     WorldOptions o = WorldPreset("urban");
     o.size_m = 240;
@@ -85,7 +85,7 @@ World& TheWorld() {
     WriteQueriesCsv(w->query_dir + "/queries.csv", w->queries);
     return w;
   }();
-  return *w;
+  return *world;
 }
 
 BackendOptions Sift() {
