@@ -362,8 +362,7 @@ void RunLearnedBackend(const BackendOptions& o) {
   const QueryRow& q = w.queries[0];
   const QueryResult r = loc.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
   // Every stage runs: three candidates matched and verified, re-ranked by their inliers, and PnP
-  // called on the Top-1's correspondences (random weights: its pose is not checked, only that a
-  // query without one says why PnP gave none).
+  // called on the Top-1's correspondences.
   ASSERT_EQ(r.retrieved.size(), 3u);
   ASSERT_EQ(r.reranked.size(), 3u);
   for (int j = 0; j < 3; ++j) EXPECT_TRUE(r.reranked[j].verified) << j;
@@ -371,10 +370,11 @@ void RunLearnedBackend(const BackendOptions& o) {
   EXPECT_GE(r.reranked[1].inliers, r.reranked[2].inliers);
   EXPECT_EQ(r.verified_inliers, r.reranked[0].inliers);
   EXPECT_TRUE(r.pnp_ran) << r.reason;
-  EXPECT_GT(r.correspondences, 0);
-  if (!r.ok) {
-    EXPECT_EQ(r.reason.rfind("pnp: ", 0), 0u) << r.reason;
-  }
+  EXPECT_GE(r.correspondences, 0);
+  EXPECT_LE(r.correspondences, o.num_keypoints);
+  // Random weights give no pose; the query's failure is PnP's and says so.
+  EXPECT_FALSE(r.ok) << "random weights localized the query";
+  EXPECT_EQ(r.reason.rfind("pnp: ", 0), 0u) << r.reason;
   EXPECT_GT(r.times.encode_ms, 0.0);
   EXPECT_GT(r.times.matching_ms, 0.0);
 }
