@@ -543,7 +543,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
         dists["positive_cosine"].push_back(t.cos_positive);
         per_anchor[t.anchor] += 1;
       }
-      for (const auto& [a, n] : per_anchor) dists["triplets_per_anchor"].push_back(n);
+      for (const auto& [anchor_index, n] : per_anchor) dists["triplets_per_anchor"].push_back(n);
       nlohmann::json quantiles = nlohmann::json::object();
       for (auto& [name, v] : dists) {
         std::sort(v.begin(), v.end());

@@ -87,7 +87,7 @@ struct PlantedScene {
 // Four oblique reference views (224 x 168) over a synthetic town; the queries are view 0 rendered
 // at 2x and 1.5x its resolution with the camera scaled to match, so their answer is view 0's pose.
 PlantedScene& Scene() {
-  static PlantedScene* s = [] {
+  static PlantedScene* scene = [] {
     auto* s = new PlantedScene;
     WorldOptions wo = WorldPreset("urban");
     wo.size_m = 240;
@@ -125,7 +125,7 @@ PlantedScene& Scene() {
     }
     return s;
   }();
-  return *s;
+  return *scene;
 }
 
 TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
