@@ -8,5 +8,5 @@ add_test(NAME pipeline_demo_ci
   COMMAND bash "${CMAKE_CURRENT_SOURCE_DIR}/run_pipeline_ci.sh" "${PROJECT_SOURCE_DIR}" "${PROJECT_BINARY_DIR}"
           "$<TARGET_FILE:pipeline_check>")
 # PROCESSORS 2: under `ctest -j2` no other test shares the two cores with it (its timings and the
-# TIMEOUT assume them).
-set_tests_properties(pipeline_demo_ci PROPERTIES LABELS pipeline TIMEOUT 1200 PROCESSORS 2)
+# TIMEOUT assume them; the full Stage 2 of the retriever adaptation takes most of its time).
+set_tests_properties(pipeline_demo_ci PROPERTIES LABELS pipeline TIMEOUT 2400 PROCESSORS 2)
