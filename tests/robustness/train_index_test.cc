@@ -315,7 +315,7 @@ TEST(SilentValues, ConfigIntegersDoNotWrapOrTruncate) {
   };
   EXPECT_HAS(run(R"({"batch": 4294967304})"), "\"batch\" is out of range (-2147483648 to 2147483647), got 4294967304");
   EXPECT_HAS(run(R"({"batch": 8.7})"), "\"batch\" must be a whole number, got 8.7");
-  EXPECT_HAS(run(R"({"batch": -3})"), "batch must be positive, got -3");
+  EXPECT_HAS(run(R"({"batch": -3})"), "batch > 0 (-3 vs 0): batch must be positive");
   EXPECT_HAS(run(R"({"seed": -1})"), "\"seed\" is out of range (0 to 18446744073709551615), got -1");
   EXPECT_HAS(run(R"({"lr": "fast"})"), "\"lr\" must be a number");
   EXPECT_HAS(run(R"({"linear_schedule": 1})"), "\"linear_schedule\" must be true or false");
