@@ -39,16 +39,7 @@ namespace rim {
 namespace {
 namespace fs = std::filesystem;
 
-std::string ErrorOf(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return e.what();
-  } catch (const std::exception& e) {
-    return std::string("NOT A rim::Error: ") + e.what();
-  }
-  return "";
-}
+using test::ErrorOf;
 
 #define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
 
