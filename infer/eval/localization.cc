@@ -198,6 +198,7 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
     if (r.top_k > 0) settings["top_k"] = r.top_k;
     if (r.verify_px > 0) settings["verify_px"] = r.verify_px;
     if (r.pnp_px > 0) settings["pnp_px"] = r.pnp_px;
+    if (r.threshold_side > 0) settings["threshold_side"] = r.threshold_side;
     if (r.match_threshold >= 0) settings["match_threshold"] = r.match_threshold;
     all.push_back({{"pipeline", r.title}, {"settings", settings}, {"metrics", r.metrics.ToJson()}, {"latency", lat}});
   }
@@ -253,6 +254,11 @@ std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
     md << (f.min_verified_inliers > 0
                ? " Top-1 gate: at least " + std::to_string(f.min_verified_inliers) + " fundamental inliers."
                : std::string(" no Top-1 gate (always solve, as the paper)."));
+    if (f.verify_px > 0)
+      md << " USAC-MAGSAC at " << Num(f.verify_px, "%g") << " px, RANSAC-PnP at " << Num(f.pnp_px, "%g") << " px"
+         << (f.threshold_side > 0 ? " of the query resized to a longer side of " + Num(f.threshold_side, "%g") +
+                                        " px (scaled to its size, as the paper's 8 px at 322 px)."
+                                  : std::string(" of the query image."));
   }
   md << "\n\n## Re-ranking diagnostics (Top-1)\n\n"
      << "| Pipeline | Median Top-1 XY (m), retrieval → re-ranked | Median Top-1 3D (m), retrieval → re-ranked | "

@@ -100,6 +100,7 @@ struct EvalReport {
   int min_verified_inliers = 0;         // the Top-1 gate of that run (0: none, always solve)
   double verify_px = 0;                 // USAC-MAGSAC and RANSAC-PnP thresholds of that run (px; 0: not given)
   double pnp_px = 0;
+  double threshold_side = 0;            // > 0: verify_px / pnp_px are pixels at this longer query side
   double match_threshold = -1;          // dual-softmax threshold (< 0: not given / not dual-softmax)
   LocalizationMetrics metrics;
   std::vector<LatencySummary> latency;  // one per K

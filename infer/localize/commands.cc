@@ -112,9 +112,13 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
                  "gate: a Top-1 with fewer fundamental inliers gets no pose (0: no gate, always solve, as the paper)")
       ->capture_default_str();
   c->add_option("--verify-px", o.loc.fundamental.threshold_px,
-                 "USAC-MAGSAC fundamental inlier threshold in pixels of the query image (the paper's 8 at 322 px)")
+                 "USAC-MAGSAC fundamental inlier threshold, pixels at --threshold-side (the paper's 8 at 322 px)")
       ->capture_default_str();
-  c->add_option("--pnp-px", o.loc.pnp.reprojection_px, "RANSAC-PnP inlier threshold in pixels of the query image")
+  c->add_option("--pnp-px", o.loc.pnp.reprojection_px, "RANSAC-PnP inlier threshold, pixels at --threshold-side")
+      ->capture_default_str();
+  c->add_option("--threshold-side", o.loc.threshold_side,
+                 "the thresholds are pixels of the query resized to this longer side and scale to each query "
+                 "(the paper's 322: 8 px is 5.57 px on a 224 x 168 query); 0: pixels of the query as given")
       ->capture_default_str();
   c->add_option("--occlusion", o.loc.occlusion_fraction, "central occlusion: fraction of the image area")->capture_default_str();
   c->add_option("--rgb-noise", o.loc.rgb_noise_sigma, "Gaussian RGB noise sigma (8-bit units)")->capture_default_str();
@@ -248,6 +252,7 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         rep.min_verified_inliers = o->loc.min_verified_inliers;
         rep.verify_px = o->loc.fundamental.threshold_px;
         rep.pnp_px = o->loc.pnp.reprojection_px;
+        rep.threshold_side = o->loc.threshold_side;
         if (o->shared.backend.kind != "sift") rep.match_threshold = o->shared.backend.dual_softmax.threshold;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
         spdlog::info("PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
@@ -329,6 +334,7 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         rep.min_verified_inliers = lo.min_verified_inliers;
         rep.verify_px = lo.fundamental.threshold_px;
         rep.pnp_px = lo.pnp.reprojection_px;
+        rep.threshold_side = lo.threshold_side;
         if (kind != "sift") rep.match_threshold = s.backend.dual_softmax.threshold;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
         rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,

@@ -35,6 +35,8 @@ void LocalizeOptions::Check() const {
   RIM_CHECK(wrong_pair_fraction >= 0 && wrong_pair_fraction <= 1) << "wrong-pair fraction must be in [0, 1], got " << wrong_pair_fraction;
   RIM_CHECK(coord_cache > 0) << "coord_cache must be positive, got " << coord_cache;
   RIM_CHECK(ann_ef_search > 0) << "ann_ef_search must be positive, got " << ann_ef_search;
+  RIM_CHECK(threshold_side >= 0 && std::isfinite(threshold_side))
+      << "threshold side must be 0 (query pixels) or positive, got " << threshold_side;
   fundamental.Check();
   pnp.Check();
 }
@@ -110,6 +112,10 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   const uint64_t seed = options_.seed * 1000003ull + static_cast<uint64_t>(query_index);
   at::Tensor rgb = OccludeCentre(rgb_in, options_.occlusion_fraction);
   rgb = AddRgbNoise(rgb, options_.rgb_noise_sigma, seed);
+  verify::FundamentalOptions fundamental = options_.fundamental;
+  verify::PnpOptions pnp_options = options_.pnp;
+  fundamental.threshold_px = verify::ScaledThresholdPx(fundamental.threshold_px, width, height, options_.threshold_side);
+  pnp_options.reprojection_px = verify::ScaledThresholdPx(pnp_options.reprojection_px, width, height, options_.threshold_side);
 
   // 1. Encode.
   auto t0 = Clock::now();
@@ -157,7 +163,7 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
       pa.emplace_back(qk[qi][0], qk[qi][1]);
       pb.emplace_back(rk[ri][0], rk[ri][1]);
     }
-    const verify::FundamentalResult f = verify::VerifyFundamental(pa, pb, options_.fundamental);
+    const verify::FundamentalResult f = verify::VerifyFundamental(pa, pb, fundamental);
     r.retrieved[i].inliers = f.inliers;
     masks[i] = f.inlier_mask;
     r.times.verification_ms += Ms(b, Clock::now());
@@ -226,7 +232,7 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
     }
   }
   r.correspondences = static_cast<int>(uv.size());
-  const verify::PnpResult pnp = verify::SolvePnp(uv, xyz, camera, db_.area().origin_ecef(), options_.pnp);
+  const verify::PnpResult pnp = verify::SolvePnp(uv, xyz, camera, db_.area().origin_ecef(), pnp_options);
   r.times.pnp_ms = Ms(t5, Clock::now());
   r.pnp_ran = true;
   r.pnp_inliers = pnp.inliers;

@@ -3,8 +3,8 @@
 //   2. Top-K reference views by inner product of global descriptors (exact, chunked; Eq. 5), the
 //      list kept to `retrieval_depth` views for retrieval Recall@K;
 //   3. match the query against each candidate's cached features (the DatabaseIndex);
-//   4. verify each candidate with a USAC-MAGSAC fundamental matrix (8 px) and re-rank the
-//      candidates by inlier count (ties: retrieval score);
+//   4. verify each candidate with a USAC-MAGSAC fundamental matrix (8 px at 322 px, scaled to
+//      the query) and re-rank the candidates by inlier count (ties: retrieval score);
 //   5. lift the re-ranked Top-1's inlier matches through its coordinate map to 3D points (ECEF
 //      relative to the area origin, double) and solve the pose by RANSAC-PnP + LM refinement
 //      (Eq. 12 of the paper).
@@ -50,6 +50,10 @@ struct LocalizeOptions {
   int retrieval_depth = 10;
   verify::FundamentalOptions fundamental;  // USAC-MAGSAC, 8 px, 0.999
   verify::PnpOptions pnp;               // RANSAC-PnP (8 px) + LM refinement
+  // > 0: fundamental.threshold_px and pnp.reprojection_px are pixels of the query resized so that
+  // its longer side is this many pixels, and scale to each query's size (the paper's 8 px at 322:
+  // 5.57 px on a 224 x 168 query). 0: they are pixels of the query image as given.
+  double threshold_side = verify::kPaperQuerySidePx;
   // Gate: a Top-1 with fewer fundamental inliers gets no pose. 0 (default): no gate, always solve.
   int min_verified_inliers = 0;
   // Robustness switches (see above); all off by default.

@@ -47,6 +47,9 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   c->add_option("--ransac-px", o->eval.ransac_px, "USAC-MAGSAC threshold (px), as localization's re-ranking")
       ->capture_default_str();
+  c->add_option("--threshold-side", o->eval.threshold_side,
+                "--ransac-px is in pixels of the image resized to this longer side, as localization's (0: image pixels)")
+      ->capture_default_str();
   c->add_option("--pose-px", o->eval.pose_px, "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
       ->capture_default_str();
   c->callback([o, &global] {

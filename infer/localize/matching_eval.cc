@@ -73,6 +73,7 @@ void MatchingEvalOptions::Check() const {
   for (double t : pixel_thresholds) RIM_CHECK(t > 0 && std::isfinite(t)) << "pixel threshold must be positive, got " << t;
   for (double t : pose_thresholds_deg) RIM_CHECK(t > 0 && t <= 180) << "pose threshold must be in (0, 180], got " << t;
   RIM_CHECK(ransac_px > 0 && pose_px > 0) << "RANSAC thresholds must be positive";
+  RIM_CHECK(threshold_side >= 0) << "threshold side must be 0 (image pixels) or positive, got " << threshold_side;
 }
 
 std::map<double, double> PoseAuc(std::vector<double> errors, const std::vector<double>& thresholds) {
@@ -202,7 +203,8 @@ MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& nam
     for (double t : options.pixel_thresholds) acc.correct[t] += pair_correct[t];
     m.correct_per_pair.push_back(double(pair_correct[mid]));
     verify::FundamentalOptions fo;
-    fo.threshold_px = options.ransac_px;
+    fo.threshold_px = verify::ScaledThresholdPx(options.ransac_px, ga.camera.width, ga.camera.height,
+                                                options.threshold_side);
     const verify::FundamentalResult f = verify::VerifyFundamental(pa, pb, fo);
     acc.inliers += f.ok ? f.inliers : 0;
     // Relative pose cam_b_from_cam_a.
@@ -299,7 +301,8 @@ std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics, const 
     s << "\n";
   }
   s << "\nPose AUC in %. Matches with each backend's own matcher (as in localization); USAC-MAGSAC at "
-    << o.ransac_px << " px; relative pose from the essential matrix (RANSAC " << o.pose_px << " px).\n";
+    << o.ransac_px << " px" << (o.threshold_side > 0 ? " at " + f(o.threshold_side, "%g") + " px (scaled to the image)" : "")
+    << "; relative pose from the essential matrix (RANSAC " << o.pose_px << " px).\n";
   return s.str();
 }
 
@@ -308,7 +311,7 @@ void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics, const std:
   std::filesystem::create_directories(dir);
   nlohmann::json j = nlohmann::json::object();
   j["options"] = {{"pixel_thresholds", o.pixel_thresholds}, {"pose_thresholds_deg", o.pose_thresholds_deg},
-                  {"ransac_px", o.ransac_px}, {"pose_px", o.pose_px}};
+                  {"ransac_px", o.ransac_px}, {"threshold_side", o.threshold_side}, {"pose_px", o.pose_px}};
   for (const auto& m : metrics) {
     nlohmann::json b = {{"pairs", m.pairs}, {"keypoints", m.keypoints}, {"matches", m.matches}, {"inliers", m.inliers},
                         {"pose_errors_deg", m.pose_errors_deg}, {"correct_per_pair", m.correct_per_pair}};

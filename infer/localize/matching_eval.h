@@ -22,6 +22,7 @@
 
 #include "data/db/pairs.h"
 #include "infer/localize/features.h"
+#include "infer/verify/verify.h"
 
 namespace rim::localize {
 
@@ -29,6 +30,9 @@ struct MatchingEvalOptions {
   std::vector<double> pixel_thresholds = {1, 3, 5};
   std::vector<double> pose_thresholds_deg = {5, 10, 20};
   double ransac_px = 8.0;  // USAC-MAGSAC (the localizer's re-ranking threshold, the paper's 8 px)
+  // As the localizer's: ransac_px is in pixels of image A resized to this longer side (the paper's
+  // 322) and scales to its size; 0: pixels of the image as given.
+  double threshold_side = verify::kPaperQuerySidePx;
   double pose_px = 0.5;    // essential-matrix RANSAC threshold (MegaDepth-1500: 0.5 px)
   bool progress = true;
   void Check() const;

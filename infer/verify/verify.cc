@@ -24,6 +24,12 @@ std::vector<cv::Point2d> ToCv(const std::vector<Eigen::Vector2d>& p) {
 
 }  // namespace
 
+double ScaledThresholdPx(double threshold_px, int width, int height, double reference_side) {
+  if (reference_side <= 0) return threshold_px;
+  RIM_CHECK(width > 0 && height > 0) << "threshold scaling: image size " << width << " x " << height;
+  return threshold_px * double(std::max(width, height)) / reference_side;
+}
+
 void FundamentalOptions::Check() const {
   RIM_CHECK(threshold_px > 0 && std::isfinite(threshold_px)) << "fundamental: threshold must be positive, got " << threshold_px;
   RIM_CHECK(confidence > 0 && confidence < 1) << "fundamental: confidence must be in (0, 1), got " << confidence;

@@ -24,6 +24,14 @@
 
 namespace rim::verify {
 
+// The paper verifies at 8 px on queries resized to 322 x 322. A threshold given "at 322 px" is the
+// same fraction of the image at another size: ScaledThresholdPx(8, 224, 168, 322) = 5.57 px.
+inline constexpr double kPaperThresholdPx = 8.0;
+inline constexpr double kPaperQuerySidePx = 322.0;
+// threshold_px in pixels of an image whose longer side is reference_side, expressed in pixels of a
+// width x height image; reference_side <= 0: threshold_px unchanged (already the image's pixels).
+double ScaledThresholdPx(double threshold_px, int width, int height, double reference_side);
+
 struct FundamentalOptions {
   double threshold_px = 8.0;   // USAC-MAGSAC inlier threshold (the paper's 8 px)
   double confidence = 0.999;   // RANSAC confidence in (0, 1)

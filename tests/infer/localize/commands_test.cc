@@ -76,6 +76,9 @@ TEST(LocalizeCommands, DefaultsAreThePapers) {
     CLI::App* c = app.get_subcommand(cmd);
     EXPECT_EQ(c->get_option("--k")->get_default_str(), "5") << cmd;
     EXPECT_EQ(c->get_option("--min-inliers")->get_default_str(), "0") << cmd;
+    // The paper's 8 px on queries resized to 322 px, scaled to each query (5.57 px at 224 x 168).
+    EXPECT_EQ(c->get_option("--verify-px")->get_default_str(), "8") << cmd;
+    EXPECT_EQ(c->get_option("--threshold-side")->get_default_str(), "322") << cmd;
   }
   CLI::App* e = app.get_subcommand("eval");
   EXPECT_EQ(e->get_option("--warmup")->get_default_str(), "3");

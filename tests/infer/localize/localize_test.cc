@@ -539,6 +539,57 @@ TEST(LocalizeE2E, AlwaysSolvesByDefaultAndGatesOnlyWhenAsked) {
   EXPECT_TRUE(pass.Localize(q.id, w.query_dir + "/" + q.image, q.camera).ok);
 }
 
+// The paper's 8 px are pixels of a query resized to 322 px; the localizer scales them to each
+// query (threshold_side), and threshold_side = 0 takes them as the query's own pixels.
+TEST(LocalizeE2E, ThresholdsArePixelsAtTheReferenceSideAndScaleToTheQuery) {
+  EXPECT_NEAR(verify::ScaledThresholdPx(8, 224, 168, 322), 8.0 * 224 / 322, 1e-12);  // 5.57 px
+  EXPECT_DOUBLE_EQ(verify::ScaledThresholdPx(8, 322, 322, 322), 8.0);
+  EXPECT_DOUBLE_EQ(verify::ScaledThresholdPx(8, 100, 644, 322), 16.0);  // the longer side
+  EXPECT_DOUBLE_EQ(verify::ScaledThresholdPx(8, 224, 168, 0), 8.0);
+  const LocalizeOptions defaults;
+  EXPECT_DOUBLE_EQ(defaults.threshold_side, 322.0);
+  EXPECT_DOUBLE_EQ(defaults.fundamental.threshold_px, 8.0);
+  EXPECT_DOUBLE_EQ(defaults.pnp.reprojection_px, 8.0);
+  World& w = TheWorld();
+  const ReferenceDb db = ReferenceDb::Open(w.db_dir);
+  auto backend = MakeBackend(Sift());
+  IndexOptions io;
+  io.out = DefaultIndexDir(w.db_dir, "sift");
+  io.part_size = 4;
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const QueryRow& q = w.queries[1];
+  const cv::Mat image = cv::imread(w.query_dir + "/" + q.image);
+  ASSERT_FALSE(image.empty());
+  ASSERT_NE(std::max(image.cols, image.rows), 322);  // so that scaling changes the thresholds
+  auto run = [&](const LocalizeOptions& o) {
+    Localizer loc(*backend, db, index, o);
+    return loc.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
+  };
+  const QueryResult scaled = run(defaults);
+  // The same thresholds given in the query's own pixels give the same candidates and pose.
+  LocalizeOptions absolute = defaults;
+  absolute.threshold_side = 0;
+  absolute.fundamental.threshold_px = verify::ScaledThresholdPx(8, image.cols, image.rows, 322);
+  absolute.pnp.reprojection_px = absolute.fundamental.threshold_px;
+  const QueryResult same = run(absolute);
+  ASSERT_TRUE(scaled.ok) << scaled.reason;
+  ASSERT_TRUE(same.ok) << same.reason;
+  ASSERT_EQ(same.reranked.size(), scaled.reranked.size());
+  for (size_t i = 0; i < scaled.reranked.size(); ++i) EXPECT_EQ(same.reranked[i].inliers, scaled.reranked[i].inliers) << i;
+  EXPECT_EQ(same.pnp_inliers, scaled.pnp_inliers);
+  EXPECT_LT((same.ecef_from_cam.translation - scaled.ecef_from_cam.translation).norm(), 1e-9);
+  // A threshold far below the scaled one keeps fewer fundamental inliers: the option takes effect.
+  LocalizeOptions tight = defaults;
+  tight.fundamental.threshold_px = 0.05;
+  const QueryResult t = run(tight);
+  EXPECT_LT(t.verified_inliers, scaled.verified_inliers);
+  LocalizeOptions bad = defaults;
+  bad.threshold_side = -1;
+  EXPECT_THROW(bad.Check(), Error);
+}
+
 // The latency runs time a deterministic, evenly spread sample of the queries.
 TEST(Latency, SampleIsEvenlySpreadAndCycles) {
   EXPECT_EQ(LatencySample(10, 5), (std::vector<size_t>{0, 2, 4, 6, 8}));
