@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "data/core/check.h"
+#include "tests/test_util.h"
 
 namespace rim::losses {
 namespace {
@@ -96,6 +97,30 @@ TEST(SelfDistillation, MeanSquaredDistanceTimesLambda) {
   l.backward();
   // d/dv = lambda * 2 (v - v0) / B
   EXPECT_TRUE(torch::allclose(v.grad(), torch::tensor({{0.5, 0.0}, {0.0, -1.0}}, torch::kDouble)));
+}
+
+// CUDA variant: Stage 1's and Stage 2's losses on a GPU equal the CPU's, gradients included.
+// Skips without a CUDA device.
+TEST(MetricLosses, CudaEqualsCpu) {
+  if (!torch::cuda::is_available()) GTEST_SKIP() << "no CUDA device: CUDA variant skipped";
+  torch::manual_seed(5);
+  const at::Tensor v = torch::nn::functional::normalize(torch::randn({16, 32}),
+                                                        torch::nn::functional::NormalizeFuncOptions().dim(1));
+  const at::Tensor v0 = torch::nn::functional::normalize(v + 0.1 * torch::randn({16, 32}),
+                                                         torch::nn::functional::NormalizeFuncOptions().dim(1));
+  const at::Tensor labels = torch::arange(4).repeat_interleave(4);
+  auto run = [&](const torch::Device& d) {
+    at::Tensor x = v.to(d).detach().requires_grad_(true);
+    at::Tensor loss = MultiSimilarityLossWithMiner(x, labels.to(d)) + DescriptorSelfDistillation(x, v0.to(d), 0.5) +
+                      TripletMarginLoss(x.slice(0, 0, 4), x.slice(0, 4, 8), x.slice(0, 8, 12));
+    loss.backward();
+    return std::make_pair(loss.detach().cpu(), x.grad().cpu());
+  };
+  const auto [cpu_loss, cpu_grad] = run(torch::Device(torch::kCPU));
+  const auto [cuda_loss, cuda_grad] = run(torch::Device(torch::kCUDA));
+  EXPECT_TRUE(test::AllNear(cuda_loss, cpu_loss, 1e-5, 1e-5));
+  EXPECT_TRUE(test::AllNear(cuda_grad, cpu_grad, 1e-5, 1e-5));
+  EXPECT_GT(cpu_loss.item<double>(), 0);
 }
 
 }  // namespace

@@ -35,5 +35,22 @@ TEST(Precision, AutocastGuardScopesBfloat16MatrixProducts) {
   EXPECT_THROW(ParsePrecision("fp8"), rim::Error);
 }
 
+// CUDA variant: on a GPU the guard switches CUDA's autocast (not the CPU's) and restores it.
+// Skips without a CUDA device.
+TEST(Precision, CudaAutocastGuardScopesBfloat16MatrixProducts) {
+  if (!torch::cuda::is_available()) GTEST_SKIP() << "no CUDA device: CUDA variant skipped";
+  const c10::Device gpu(c10::kCUDA);
+  const at::Tensor a = torch::randn({8, 16}).to(gpu), b = torch::randn({16, 4}).to(gpu);
+  const at::Tensor fp32 = at::mm(a, b);
+  {
+    AutocastGuard g(Precision::kBFloat16, gpu);
+    const at::Tensor c = at::mm(a, b);
+    EXPECT_EQ(c.scalar_type(), torch::kBFloat16);
+    EXPECT_TRUE(test::AllNear(c.to(torch::kFloat32), fp32, 0.1));
+    EXPECT_EQ(at::mm(a.cpu(), b.cpu()).scalar_type(), torch::kFloat32);  // the CPU is not switched
+  }
+  EXPECT_EQ(at::mm(a, b).scalar_type(), torch::kFloat32);  // restored
+}
+
 }  // namespace
 }  // namespace rim

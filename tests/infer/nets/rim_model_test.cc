@@ -122,6 +122,23 @@ TEST(RimModel, KeypointsScoresAndDescriptors) {
   EXPECT_TRUE(torch::equal(nodesc.keypoints, out.keypoints));
 }
 
+// CUDA variant: the same weights on a GPU give the CPU's outputs (float32 reductions in another
+// order: global and dense to 1e-4, the same keypoints). Skips without a CUDA device.
+TEST(RimModel, CudaForwardMatchesCpu) {
+  if (!torch::cuda::is_available()) GTEST_SKIP() << "no CUDA device: CUDA variant skipped";
+  RimModel model = TinyModel();
+  c10::InferenceMode guard;
+  const at::Tensor x = Images(2, 56, 84);
+  const RimOutput cpu = model->forward(x, 50);
+  model->to(torch::Device(torch::kCUDA));
+  const RimOutput cuda = model->forward(x.to(torch::kCUDA), 50);
+  ASSERT_TRUE(cuda.global.is_cuda());
+  EXPECT_TRUE(test::AllNear(cuda.global, cpu.global, 1e-4));
+  EXPECT_TRUE(test::AllNear(cuda.dense, cpu.dense, 1e-4, 1e-4));
+  EXPECT_TRUE(torch::equal(cuda.keypoints.cpu(), cpu.keypoints));
+  EXPECT_TRUE(test::AllNear(cuda.descriptors, cpu.descriptors, 1e-4, 1e-4));
+}
+
 TEST(RimModel, RejectsBadInput) {
   RimModel model = TinyModel();
   c10::InferenceMode guard;
