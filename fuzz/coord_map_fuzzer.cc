@@ -3,7 +3,8 @@
 // exception, crash or sanitizer report is a finding. Built two ways:
 //   - libFuzzer (clang, -DRIM_BUILD_FUZZERS=ON): build-fuzz/fuzz/coord_map_fuzzer CORPUS
 //   - the bounded-time driver of the normal build (fuzz/driver.cc, AddressSanitizer with g++):
-//     build/tests/robustness/coord_map_fuzz --seconds 25 (ctest fuzz_coord_map, part of scripts/test)
+//     build/tests/robustness/coord_map_fuzz --seconds 25 (ctest fuzz_coord_map, part of
+//     scripts/test)
 #include <cmath>
 #include <cstdint>
 #include <string>
@@ -43,7 +44,9 @@ std::vector<std::string> RimFuzzSeeds() {
     if (variant == 2) {
       for (size_t i = 0; i < depth.size(); i += 2) depth[i] = NAN;
     }
-    seeds.push_back(rim::CoordinateMap::FromDepth(cam, rim::Rigid3d(), Eigen::Vector3d(1, 2, 3), depth).Encode());
+    seeds.push_back(
+        rim::CoordinateMap::FromDepth(cam, rim::Rigid3d(), Eigen::Vector3d(1, 2, 3), depth)
+            .Encode());
   }
   return seeds;
 }

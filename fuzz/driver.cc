@@ -3,7 +3,8 @@
 // the command line, for --seconds, under AddressSanitizer. Mutations derive from (seed, iteration)
 // only, so a finding is reproduced with --seed S --iteration N. Exit status 0: no finding.
 //
-//   build/tests/robustness/coord_map_fuzz --seconds 25 [--seed 1] [--iteration N] [--write-seeds DIR] [FILES...]
+//   build/tests/robustness/coord_map_fuzz --seconds 25 [--seed 1] [--iteration N] [--write-seeds
+//   DIR] [FILES...]
 #include <sanitizer/common_interface_defs.h>
 #include <unistd.h>
 
@@ -29,8 +30,9 @@ long long g_iteration = -1;
 
 void ReportIteration() {
   char buf[160];
-  const int n = std::snprintf(buf, sizeof(buf), "\nfuzz driver: finding at --seed %llu --iteration %lld\n",
-                              static_cast<unsigned long long>(g_seed), g_iteration);
+  const int n =
+      std::snprintf(buf, sizeof(buf), "\nfuzz driver: finding at --seed %llu --iteration %lld\n",
+                    static_cast<unsigned long long>(g_seed), g_iteration);
   if (n > 0 && ::write(2, buf, static_cast<size_t>(n)) < 0) {
   }
 }
@@ -44,10 +46,35 @@ void OnSignal(int sig) {
 // Byte-level mutations in the spirit of libFuzzer's: flips, interesting values, copies, erasures,
 // insertions, truncation, and tokens of the formats (CSV separators, numbers that break parsers).
 std::string Mutate(std::string s, std::mt19937_64& rng) {
-  static const char* kTokens[] = {",", "\n", "\r\n", "..", "../", "/", "nan", "inf", "-inf", "1e308", "-1",
-                                  "0",  "4294967296", "99999999999999999999", "\xEF\xBB\xBF", "\"", "  "};
-  static const uint64_t kValues[] = {0, 1, 0x7F, 0x80, 0xFF, 0x7FFF, 0xFFFF, 0x7FFFFFFF, 0xFFFFFFFF,
-                                     0x7FF0000000000000ull, 0x7FF8000000000000ull, 0xFFFFFFFFFFFFFFFFull};
+  static const char* kTokens[] = {",",
+                                  "\n",
+                                  "\r\n",
+                                  "..",
+                                  "../",
+                                  "/",
+                                  "nan",
+                                  "inf",
+                                  "-inf",
+                                  "1e308",
+                                  "-1",
+                                  "0",
+                                  "4294967296",
+                                  "99999999999999999999",
+                                  "\xEF\xBB\xBF",
+                                  "\"",
+                                  "  "};
+  static const uint64_t kValues[] = {0,
+                                     1,
+                                     0x7F,
+                                     0x80,
+                                     0xFF,
+                                     0x7FFF,
+                                     0xFFFF,
+                                     0x7FFFFFFF,
+                                     0xFFFFFFFF,
+                                     0x7FF0000000000000ull,
+                                     0x7FF8000000000000ull,
+                                     0xFFFFFFFFFFFFFFFFull};
   const int rounds = 1 + static_cast<int>(rng() % 4);
   for (int k = 0; k < rounds; ++k) {
     const size_t n = s.size();
@@ -126,7 +153,8 @@ int main(int argc, char** argv) {
   __sanitizer_set_death_callback(ReportIteration);
   for (int sig : {SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL}) std::signal(sig, OnSignal);
   // The seeds themselves first, then mutations until the time is up.
-  for (const std::string& s : pool) LLVMFuzzerTestOneInput(reinterpret_cast<const uint8_t*>(s.data()), s.size());
+  for (const std::string& s : pool)
+    LLVMFuzzerTestOneInput(reinterpret_cast<const uint8_t*>(s.data()), s.size());
   const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
   long long runs = 0;
   for (long long it = only >= 0 ? only : 0;; ++it) {

@@ -29,7 +29,8 @@ const std::string& ScratchPath() {
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string bytes(reinterpret_cast<const char*>(data), size);
   {
-    std::ofstream out(ScratchPath(), std::ios::binary | std::ios::trunc);  // no fsync: thousands a second
+    std::ofstream out(ScratchPath(),
+                      std::ios::binary | std::ios::trunc);  // no fsync: thousands a second
     out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
   }
   try {

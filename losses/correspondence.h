@@ -26,10 +26,12 @@ struct DualSoftmaxLossOptions {
 };
 
 // log P (N, M) of two descriptor sets (N, C), (M, C).
-at::Tensor DualLogSoftmax(const at::Tensor& desc_a, const at::Tensor& desc_b, const DualSoftmaxLossOptions& options = {});
+at::Tensor DualLogSoftmax(const at::Tensor& desc_a, const at::Tensor& desc_b,
+                          const DualSoftmaxLossOptions& options = {});
 
 // Mean of -log P over the matches (K, 2) int64 (index in A, index in B); K > 0.
-at::Tensor DualSoftmaxCorrespondenceLoss(const at::Tensor& desc_a, const at::Tensor& desc_b, const at::Tensor& matches,
+at::Tensor DualSoftmaxCorrespondenceLoss(const at::Tensor& desc_a, const at::Tensor& desc_b,
+                                         const at::Tensor& matches,
                                          const DualSoftmaxLossOptions& options = {});
 
 // Mean of -log softmax(logits over all H * W pixels) at flat pixel indices `targets` (K,) int64;

@@ -22,8 +22,10 @@ at::Tensor ChannelNormalize(const at::Tensor& map) {
   return map / map.norm(2, 1, /*keepdim=*/true).clamp_min(1e-8);
 }
 
-at::Tensor HardPixelWeights(const at::Tensor& pixel_loss, double hard_fraction, double hard_weight) {
-  RIM_CHECK_EQ(pixel_loss.dim(), 3) << "per-pixel loss must be (B, H, W), got " << pixel_loss.sizes();
+at::Tensor HardPixelWeights(const at::Tensor& pixel_loss, double hard_fraction,
+                            double hard_weight) {
+  RIM_CHECK_EQ(pixel_loss.dim(), 3)
+      << "per-pixel loss must be (B, H, W), got " << pixel_loss.sizes();
   RIM_CHECK(hard_fraction >= 0 && hard_fraction <= 1 && hard_weight >= 1)
       << "hard-pixel weights need hard_fraction in [0, 1] and hard_weight >= 1";
   const int64_t b = pixel_loss.size(0), n = pixel_loss.size(1) * pixel_loss.size(2);
@@ -41,8 +43,8 @@ LocalDistillTerms LocalDistillationTerms(const at::Tensor& student, const at::Te
                                          const LocalDistillOptions& o) {
   o.Check();
   RIM_CHECK(student.dim() == 4 && student.sizes() == teacher.sizes())
-      << "distillation maps must both be (B, C, H, W) of one shape, got student "
-      << student.sizes() << " and teacher " << teacher.sizes();
+      << "distillation maps must both be (B, C, H, W) of one shape, got student " << student.sizes()
+      << " and teacher " << teacher.sizes();
   const at::Tensor s = ChannelNormalize(student.to(torch::kFloat));
   const at::Tensor t = ChannelNormalize(teacher.detach().to(torch::kFloat));
   LocalDistillTerms out;

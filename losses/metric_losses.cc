@@ -10,7 +10,8 @@ namespace rim::losses {
 namespace {
 
 at::Tensor Normalized(const at::Tensor& x) {
-  return torch::nn::functional::normalize(x, torch::nn::functional::NormalizeFuncOptions().p(2).dim(1));
+  return torch::nn::functional::normalize(
+      x, torch::nn::functional::NormalizeFuncOptions().p(2).dim(1));
 }
 
 void CheckEmbeddings(const at::Tensor& embeddings, const char* what) {
@@ -86,14 +87,14 @@ at::Tensor MultiSimilarityLoss(const at::Tensor& embeddings, const MinedPairs& p
   };
   at::Tensor pos_mask = mask_from(pairs.a1, pairs.p);
   at::Tensor neg_mask = mask_from(pairs.a2, pairs.n);
-  at::Tensor pos = LogOnePlusSumExp(-options.alpha * (sim - options.base), pos_mask) / options.alpha;
+  at::Tensor pos =
+      LogOnePlusSumExp(-options.alpha * (sim - options.base), pos_mask) / options.alpha;
   at::Tensor neg = LogOnePlusSumExp(options.beta * (sim - options.base), neg_mask) / options.beta;
   return (pos + neg).mean();
 }
 
 at::Tensor MultiSimilarityLossWithMiner(const at::Tensor& embeddings, const at::Tensor& labels,
-                                        const MultiSimilarityOptions& options,
-                                        MinedPairs* mined) {
+                                        const MultiSimilarityOptions& options, MinedPairs* mined) {
   MinedPairs pairs = MineMultiSimilarity(embeddings, labels, options.miner_epsilon);
   at::Tensor loss = MultiSimilarityLoss(embeddings, pairs, options);
   if (mined) *mined = std::move(pairs);

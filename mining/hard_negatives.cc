@@ -18,7 +18,8 @@ namespace {
 // Spatial hash of points in cubic cells of side `cell`.
 class PointGrid {
  public:
-  PointGrid(const std::vector<Eigen::Vector3d>& points, double cell) : points_(points), cell_(cell) {
+  PointGrid(const std::vector<Eigen::Vector3d>& points, double cell)
+      : points_(points), cell_(cell) {
     for (size_t i = 0; i < points.size(); ++i) cells_[Key(Cell(points[i]))].push_back(int64_t(i));
   }
   // Indices within `radius` (< cell) of p.
@@ -51,9 +52,7 @@ class PointGrid {
   std::unordered_map<int64_t, std::vector<int64_t>> cells_;
 };
 
-at::Tensor Normalize(const at::Tensor& x) {
-  return x / x.norm(2, 1, true).clamp_min(1e-12);
-}
+at::Tensor Normalize(const at::Tensor& x) { return x / x.norm(2, 1, true).clamp_min(1e-12); }
 
 }  // namespace
 
@@ -77,9 +76,11 @@ MiningReport MineHardNegatives(const at::Tensor& anchor_descriptors,
       << anchor_descriptors.sizes() << " and " << gallery_descriptors.sizes();
   const int64_t num_a = anchor_descriptors.size(0), num_g = gallery_descriptors.size(0);
   RIM_CHECK(int64_t(anchor_positions.size()) == num_a)
-      << "mining: " << anchor_positions.size() << " anchor positions for " << num_a << " descriptors";
+      << "mining: " << anchor_positions.size() << " anchor positions for " << num_a
+      << " descriptors";
   RIM_CHECK(int64_t(gallery_positions.size()) == num_g)
-      << "mining: " << gallery_positions.size() << " gallery positions for " << num_g << " descriptors";
+      << "mining: " << gallery_positions.size() << " gallery positions for " << num_g
+      << " descriptors";
   RIM_CHECK(!options.anchors_in_gallery || num_a == num_g)
       << "anchors_in_gallery needs as many anchors as gallery views";
   for (const auto* positions : {&anchor_positions, &gallery_positions}) {
@@ -97,7 +98,8 @@ MiningReport MineHardNegatives(const at::Tensor& anchor_descriptors,
 
   for (int64_t a0 = 0; a0 < num_a; a0 += options.anchor_chunk) {
     const int64_t na = std::min(options.anchor_chunk, num_a - a0);
-    at::Tensor anchors = Normalize(anchor_descriptors.narrow(0, a0, na).to(gallery.device()).to(torch::kFloat));
+    at::Tensor anchors =
+        Normalize(anchor_descriptors.narrow(0, a0, na).to(gallery.device()).to(torch::kFloat));
     // Running Top-M over gallery chunks.
     at::Tensor best_sim, best_idx;
     for (int64_t g0 = 0; g0 < num_g; g0 += options.gallery_chunk) {
@@ -144,7 +146,8 @@ MiningReport MineHardNegatives(const at::Tensor& anchor_descriptors,
       if (negatives.empty()) continue;
       ++report.anchors_with_negatives;
       std::vector<int64_t> near = grid.Within(ta, options.tau_d / 3.0);
-      if (options.anchors_in_gallery) near.erase(std::remove(near.begin(), near.end(), a), near.end());
+      if (options.anchors_in_gallery)
+        near.erase(std::remove(near.begin(), near.end(), a), near.end());
       if (near.empty()) {
         ++report.anchors_without_positive;
         continue;
@@ -167,8 +170,7 @@ MiningReport MineHardNegatives(const at::Tensor& anchor_descriptors,
     }
     if (progress) progress(a0 + na, num_a);
   }
-  report.seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
 
@@ -183,10 +185,10 @@ void WriteTripletsCsv(const std::string& path, const MiningReport& report,
            "cos_negative,dist_positive_m,dist_negative_m\n";
     out.precision(9);
     for (const Triplet& t : report.triplets) {
-      out << t.anchor << ',' << t.positive << ',' << t.negative << ',' << name(anchor_names, t.anchor)
-          << ',' << name(gallery_names, t.positive) << ',' << name(gallery_names, t.negative) << ','
-          << t.cos_positive << ',' << t.cos_negative << ',' << t.dist_positive << ','
-          << t.dist_negative << '\n';
+      out << t.anchor << ',' << t.positive << ',' << t.negative << ','
+          << name(anchor_names, t.anchor) << ',' << name(gallery_names, t.positive) << ','
+          << name(gallery_names, t.negative) << ',' << t.cos_positive << ',' << t.cos_negative
+          << ',' << t.dist_positive << ',' << t.dist_negative << '\n';
     }
   });
 }

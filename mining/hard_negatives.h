@@ -23,22 +23,22 @@
 namespace rim::mining {
 
 struct MiningOptions {
-  int top_m = 20;                 // Top-M cap of the neighbour list
-  double tau_d = 50.0;            // metres: a negative is farther than this (3D)
-  double tau_s = 0.5;             // cosine: a negative is more similar than this
-  int64_t anchor_chunk = 256;     // anchors per similarity block
-  int64_t gallery_chunk = 8192;   // gallery views per similarity block
+  int top_m = 20;                // Top-M cap of the neighbour list
+  double tau_d = 50.0;           // metres: a negative is farther than this (3D)
+  double tau_s = 0.5;            // cosine: a negative is more similar than this
+  int64_t anchor_chunk = 256;    // anchors per similarity block
+  int64_t gallery_chunk = 8192;  // gallery views per similarity block
   // When anchors are themselves gallery views, skip the gallery view with the same index.
   bool anchors_in_gallery = false;
   void Check() const;
 };
 
 struct Triplet {
-  int64_t anchor = -1;     // anchor index
-  int64_t positive = -1;   // gallery index
-  int64_t negative = -1;   // gallery index
-  float cos_negative = 0;  // cos(V_a, V_n)
-  float cos_positive = 0;  // cos(V_a, V_p)
+  int64_t anchor = -1;       // anchor index
+  int64_t positive = -1;     // gallery index
+  int64_t negative = -1;     // gallery index
+  float cos_negative = 0;    // cos(V_a, V_n)
+  float cos_positive = 0;    // cos(V_a, V_p)
   double dist_negative = 0;  // ||t_a - t_n|| (m)
   double dist_positive = 0;  // ||t_a - t_p|| (m)
 };
@@ -46,8 +46,8 @@ struct Triplet {
 struct MiningReport {
   std::vector<Triplet> triplets;
   int64_t anchors = 0;
-  int64_t anchors_with_negatives = 0;   // anchors with >= 1 negative passing both rules
-  int64_t anchors_without_positive = 0; // of those, anchors with no co-located positive
+  int64_t anchors_with_negatives = 0;    // anchors with >= 1 negative passing both rules
+  int64_t anchors_without_positive = 0;  // of those, anchors with no co-located positive
   double seconds = 0;
 };
 

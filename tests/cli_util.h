@@ -31,7 +31,8 @@ std::string CommandError(AddCommands add, const std::vector<std::string>& args) 
 
 // Expects the command line to fail with a message containing `needle`.
 template <typename AddCommands>
-void ExpectCommandRefused(AddCommands add, const std::vector<std::string>& args, const std::string& needle) {
+void ExpectCommandRefused(AddCommands add, const std::vector<std::string>& args,
+                          const std::string& needle) {
   std::string all;
   for (const auto& a : args) all += a + " ";
   const std::string e = CommandError(add, args);

@@ -41,7 +41,8 @@ double MaxAbs(const Tensor& a, const Tensor& b) {
 // |got - want| <= atol + rtol |want| everywhere; a failure names the shapes, the largest error and
 // how many elements exceed the tolerance.
 template <typename Tensor>
-::testing::AssertionResult AllNear(const Tensor& got, const Tensor& want, double atol, double rtol = 0) {
+::testing::AssertionResult AllNear(const Tensor& got, const Tensor& want, double atol,
+                                   double rtol = 0) {
   using ScalarType = std::decay_t<decltype(got.scalar_type())>;
   if (got.sizes() != want.sizes()) {
     std::ostringstream why;
@@ -55,9 +56,10 @@ template <typename Tensor>
   const int64_t bad = (err > atol + rtol * w.abs()).sum().template item<int64_t>();
   const int64_t non_finite = g.isfinite().logical_not().sum().template item<int64_t>();
   if (bad == 0 && non_finite == 0) return ::testing::AssertionSuccess();
-  return ::testing::AssertionFailure() << "max |got - want| = " << err.max().template item<double>() << " > "
-                                       << atol << " + " << rtol << " |want| at " << bad << " of " << got.numel()
-                                       << " elements" << (non_finite ? " (" + std::to_string(non_finite) + " non-finite)" : "");
+  return ::testing::AssertionFailure()
+         << "max |got - want| = " << err.max().template item<double>() << " > " << atol << " + "
+         << rtol << " |want| at " << bad << " of " << got.numel() << " elements"
+         << (non_finite ? " (" + std::to_string(non_finite) + " non-finite)" : "");
 }
 
 }  // namespace rim::test

@@ -14,7 +14,6 @@ double Seconds(std::chrono::steady_clock::time_point since) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
 }
 
-
 weights::TensorMap WithoutPrefix(const weights::TensorMap& m, const std::string& prefix) {
   weights::TensorMap out;
   for (const auto& [k, t] : m.items()) {

@@ -38,22 +38,26 @@ template <typename T>
 void FromJson(const nlohmann::json& j, const char* key, T& value) {
   if (!j.contains(key)) return;
   const nlohmann::json& v = j.at(key);
-  auto fail = [&](const std::string& what) { throw ConfigValueError("\"" + std::string(key) + "\" " + what + ", got " + v.dump()); };
+  auto fail = [&](const std::string& what) {
+    throw ConfigValueError("\"" + std::string(key) + "\" " + what + ", got " + v.dump());
+  };
   if constexpr (std::is_same_v<T, bool>) {
     if (!v.is_boolean()) fail("must be true or false");
     value = v.get<bool>();
   } else if constexpr (std::is_integral_v<T>) {
     if (!v.is_number_integer()) fail("must be a whole number");
-    const bool fits = v.is_number_unsigned()
-                          ? v.get<uint64_t>() <= static_cast<uint64_t>(std::numeric_limits<T>::max())
-                          : v.get<int64_t>() >= static_cast<int64_t>(std::numeric_limits<T>::min()) &&
-                                (std::is_unsigned_v<T> ||
-                                 v.get<int64_t>() <= static_cast<int64_t>(std::numeric_limits<T>::max()));
+    const bool fits =
+        v.is_number_unsigned()
+            ? v.get<uint64_t>() <= static_cast<uint64_t>(std::numeric_limits<T>::max())
+            : v.get<int64_t>() >= static_cast<int64_t>(std::numeric_limits<T>::min()) &&
+                  (std::is_unsigned_v<T> ||
+                   v.get<int64_t>() <= static_cast<int64_t>(std::numeric_limits<T>::max()));
     if (!fits) {
       fail("is out of range (" + std::to_string(std::numeric_limits<T>::min()) + " to " +
            std::to_string(std::numeric_limits<T>::max()) + ")");
     }
-    value = v.is_number_unsigned() ? static_cast<T>(v.get<uint64_t>()) : static_cast<T>(v.get<int64_t>());
+    value = v.is_number_unsigned() ? static_cast<T>(v.get<uint64_t>())
+                                   : static_cast<T>(v.get<int64_t>());
   } else if constexpr (std::is_floating_point_v<T>) {
     if (!v.is_number()) fail("must be a number");
     value = v.get<T>();
@@ -113,14 +117,15 @@ inline nlohmann::json TrainOptionsRequest(const TrainOptions& o) {
 // lock) and checks its run manifest — a resume must ask for what started the run (another option
 // or input is refused naming it; `overwrite` removes the earlier run's `outputs` and starts
 // over). Only the writing process (`writer`: rank 0 of a data-parallel group) does either.
-inline OutputLock StartRun(const std::string& out, const std::string& command, const nlohmann::json& options,
-                           const nlohmann::json& inputs, bool overwrite, const std::vector<std::string>& outputs,
+inline OutputLock StartRun(const std::string& out, const std::string& command,
+                           const nlohmann::json& options, const nlohmann::json& inputs,
+                           bool overwrite, const std::vector<std::string>& outputs,
                            bool writer = true) {
   if (!writer) return {};
   OutputLock lock = OutputLock::Folder(out, command);
   if (PrepareRun(out, {command, options, inputs}, overwrite, outputs) == RunStart::kOverwritten) {
-    std::fprintf(stderr, "%s: --overwrite: the earlier run's outputs in '%s' were removed\n", command.c_str(),
-                 out.c_str());
+    std::fprintf(stderr, "%s: --overwrite: the earlier run's outputs in '%s' were removed\n",
+                 command.c_str(), out.c_str());
   }
   return lock;
 }
@@ -144,14 +149,16 @@ void ApplyJsonConfig(const std::string& path, const std::set<std::string>& known
   } catch (const nlohmann::json::exception& e) {
     RIM_FAIL() << path << ": malformed JSON config: " << e.what();
   }
-  RIM_CHECK(j.is_object()) << path << ": a JSON config is an object of option names and values ({\"lr\": 1e-4, ...}), got "
-                           << j.type_name();
+  RIM_CHECK(j.is_object())
+      << path
+      << ": a JSON config is an object of option names and values ({\"lr\": 1e-4, ...}), got "
+      << j.type_name();
   for (auto it = j.begin(); it != j.end(); ++it) {
     if (known.count(it.key())) continue;
     std::string keys;
     for (const auto& k : known) keys += (keys.empty() ? "" : ", ") + k;
-    RIM_FAIL() << path << ": unknown option '" << it.key() << "': this command does not read it (it reads: " << keys
-               << ")";
+    RIM_FAIL() << path << ": unknown option '" << it.key()
+               << "': this command does not read it (it reads: " << keys << ")";
   }
   try {
     apply(j);

@@ -37,7 +37,8 @@ using weights::TensorMap;
 
 namespace {
 
-at::Tensor LoadImages(const std::vector<std::string>& images, int height, int width, c10::Device device) {
+at::Tensor LoadImages(const std::vector<std::string>& images, int height, int width,
+                      c10::Device device) {
   std::vector<at::Tensor> v;
   v.reserve(images.size());
   for (const auto& p : images) v.push_back(LoadNetworkImage(p, height, width));
@@ -51,7 +52,8 @@ double HeadingDiff(double a, double b) {
 }
 
 double YawOf(const Rigid3d& ecef_from_cam, const EnuFrame& area) {
-  const Eigen::Matrix3d r = area.ecef_from_enu_rotation().transpose() * ecef_from_cam.RotationMatrix();
+  const Eigen::Matrix3d r =
+      area.ecef_from_enu_rotation().transpose() * ecef_from_cam.RotationMatrix();
   return YawPitchRollFromEnu(r).yaw_deg;
 }
 
@@ -103,8 +105,8 @@ struct Models {
     return teacher.descriptor->PatchTokens(x);
   }
   // Teacher map (no grad) and the student's VGG maps for a batch.
-  std::pair<at::Tensor, std::vector<at::Tensor>> TeacherAndStudentVgg(const std::vector<std::string>& names,
-                                                                      const at::Tensor& x) const {
+  std::pair<at::Tensor, std::vector<at::Tensor>> TeacherAndStudentVgg(
+      const std::vector<std::string>& names, const at::Tensor& x) const {
     torch::NoGradGuard ng;
     std::vector<at::Tensor> vt = teacher.descriptor->vgg()->forward(x);
     at::Tensor dt = teacher.descriptor->Decode(vt, TeacherTokens(names, x));
@@ -115,19 +117,21 @@ struct Models {
 
 // Grid descriptors (B, N, C), L2-normalised, of dense maps, and the grid's pixel coordinates.
 at::Tensor GridIndex(int64_t size, int stride, c10::Device device) {
-  return torch::arange(stride / 2, size, stride, torch::TensorOptions().dtype(torch::kLong).device(device));
+  return torch::arange(stride / 2, size, stride,
+                       torch::TensorOptions().dtype(torch::kLong).device(device));
 }
 at::Tensor SampleGrid(const at::Tensor& dense, int stride) {
   at::Tensor ys = GridIndex(dense.size(2), stride, dense.device());
   at::Tensor xs = GridIndex(dense.size(3), stride, dense.device());
   at::Tensor g = dense.index_select(2, ys).index_select(3, xs);  // (B, C, gh, gw)
-  g = g.flatten(2).transpose(1, 2);                               // (B, N, C), row-major
+  g = g.flatten(2).transpose(1, 2);                              // (B, N, C), row-major
   return g / g.norm(2, -1, true).clamp_min(1e-8);
 }
 std::vector<cv::Point2f> GridPixels(int height, int width, int stride) {
   std::vector<cv::Point2f> p;
   for (int y = stride / 2; y < height; y += stride) {
-    for (int x = stride / 2; x < width; x += stride) p.emplace_back(float(x) + 0.5f, float(y) + 0.5f);
+    for (int x = stride / 2; x < width; x += stride)
+      p.emplace_back(float(x) + 0.5f, float(y) + 0.5f);
   }
   return p;
 }
@@ -184,7 +188,8 @@ class Validator {
     if (pairs_.empty()) return r;
     std::vector<at::Tensor> sg = Encode(/*teacher=*/false);
     double cos_sum = 0;
-    for (size_t i = 0; i < images_.size(); ++i) cos_sum += (sg[i] * teacher_grid_[i]).sum(-1).mean().item<double>();
+    for (size_t i = 0; i < images_.size(); ++i)
+      cos_sum += (sg[i] * teacher_grid_[i]).sum(-1).mean().item<double>();
     r.cosine = cos_sum / double(images_.size());
     std::map<std::string, std::pair<int64_t, int64_t>> by_kind;  // kind -> (agreed, teacher)
     int64_t agreed = 0, exact = 0, total = 0;
@@ -214,7 +219,8 @@ class Validator {
     const double n = double(pairs_.size());
     r.agreement = total > 0 ? double(agreed) / double(total) : 0.0;
     r.exact_agreement = total > 0 ? double(exact) / double(total) : 0.0;
-    for (const auto& [kind, c] : by_kind) r.agreement_by_kind[kind] = c.second > 0 ? double(c.first) / double(c.second) : 0.0;
+    for (const auto& [kind, c] : by_kind)
+      r.agreement_by_kind[kind] = c.second > 0 ? double(c.first) / double(c.second) : 0.0;
     r.student_inliers = si / n;
     r.teacher_inliers = ti / n;
     r.student_matches = sm / n;
@@ -229,12 +235,14 @@ class Validator {
     StudentTrainMode(m_.student, false);
     std::vector<at::Tensor> out;
     for (size_t b0 = 0; b0 < images_.size(); b0 += size_t(o_.val_batch)) {
-      std::vector<std::string> names(images_.begin() + long(b0),
-                                     images_.begin() + long(std::min(images_.size(), b0 + size_t(o_.val_batch))));
+      std::vector<std::string> names(
+          images_.begin() + long(b0),
+          images_.begin() + long(std::min(images_.size(), b0 + size_t(o_.val_batch))));
       at::Tensor x = LoadImages(names, o_.height, o_.width, m_.device);
       at::Tensor dense;
       if (teacher) {
-        dense = m_.teacher.descriptor->Decode(m_.teacher.descriptor->vgg()->forward(x), m_.TeacherTokens(names, x));
+        dense = m_.teacher.descriptor->Decode(m_.teacher.descriptor->vgg()->forward(x),
+                                              m_.TeacherTokens(names, x));
       } else {
         dense = m_.student->Decode(m_.student->vgg()->forward(x), m_.StudentTokens(names, x));
       }
@@ -289,10 +297,12 @@ std::pair<double, double> MapCosine(const at::Tensor& a, const at::Tensor& b) {
   return {c.mean().item<double>(), c.min().item<double>()};
 }
 
-HalfCacheError MeasureHalfError(const Models& m, const std::vector<std::string>& images, int batch) {
+HalfCacheError MeasureHalfError(const Models& m, const std::vector<std::string>& images,
+                                int batch) {
   torch::NoGradGuard ng;
   HalfCacheError e;
-  std::vector<std::string> names(images.begin(), images.begin() + long(std::min<size_t>(images.size(), size_t(batch))));
+  std::vector<std::string> names(
+      images.begin(), images.begin() + long(std::min<size_t>(images.size(), size_t(batch))));
   if (names.empty()) return e;
   const bool was_training = m.student->is_training();
   StudentTrainMode(m.student, false);
@@ -314,13 +324,27 @@ HalfCacheError MeasureHalfError(const Models& m, const std::vector<std::string>&
 }
 
 nlohmann::json OptionsJson(const DistillOptions& o) {
-  return {{"lr", o.lr}, {"weight_decay", o.weight_decay}, {"batch", o.batch}, {"epochs", o.epochs},
-          {"accumulate", o.accumulate}, {"seed", o.seed}, {"height", o.height}, {"width", o.width},
-          {"linear_schedule", o.linear_schedule}, {"end_factor", o.end_factor},
-          {"lambda_mse", o.loss.lambda_mse}, {"lambda_cos", o.loss.lambda_cos}, {"lambda_sgn", o.loss.lambda_sgn},
-          {"hard_fraction", o.loss.hard_fraction}, {"hard_weight", o.loss.hard_weight},
-          {"cache_tokens", o.cache_tokens}, {"cache_half", o.cache_half}, {"val_stride", o.val_stride}, {"val_agree_px", o.val_agree_px},
-          {"val_ransac_px", o.val_ransac_px}, {"select_metric", o.select_metric}};
+  return {{"lr", o.lr},
+          {"weight_decay", o.weight_decay},
+          {"batch", o.batch},
+          {"epochs", o.epochs},
+          {"accumulate", o.accumulate},
+          {"seed", o.seed},
+          {"height", o.height},
+          {"width", o.width},
+          {"linear_schedule", o.linear_schedule},
+          {"end_factor", o.end_factor},
+          {"lambda_mse", o.loss.lambda_mse},
+          {"lambda_cos", o.loss.lambda_cos},
+          {"lambda_sgn", o.loss.lambda_sgn},
+          {"hard_fraction", o.loss.hard_fraction},
+          {"hard_weight", o.loss.hard_weight},
+          {"cache_tokens", o.cache_tokens},
+          {"cache_half", o.cache_half},
+          {"val_stride", o.val_stride},
+          {"val_agree_px", o.val_agree_px},
+          {"val_ransac_px", o.val_ransac_px},
+          {"select_metric", o.select_metric}};
 }
 
 }  // namespace
@@ -328,7 +352,8 @@ nlohmann::json OptionsJson(const DistillOptions& o) {
 // ---------------------------------------------------------------------------------------------
 void DistillOptions::Check() const {
   TrainOptions::Check();
-  RIM_CHECK(precision == "fp32") << "distillation trains in fp32 only (got precision " << precision << ")";
+  RIM_CHECK(precision == "fp32") << "distillation trains in fp32 only (got precision " << precision
+                                 << ")";
   loss.Check();
   RIM_CHECK_GT(val_batch, 0) << "val_batch must be positive";
   RIM_CHECK(val_stride > 0 && val_stride <= std::min(height, width))
@@ -354,12 +379,14 @@ std::vector<std::string> DistillTrainingImages(const std::vector<std::string>& d
     const std::string qdir = fs::path(csv).parent_path().string();
     for (const QueryRow& q : ReadQueriesCsv(csv)) add((fs::path(qdir) / q.image).string());
   }
-  RIM_CHECK(!out.empty()) << "distillation: no training images in the given databases and query sets";
+  RIM_CHECK(!out.empty())
+      << "distillation: no training images in the given databases and query sets";
   return out;
 }
 
-std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv, const std::string& db_dir,
-                                             int neighbours, int ref_pairs) {
+std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv,
+                                             const std::string& db_dir, int neighbours,
+                                             int ref_pairs) {
   RIM_CHECK(neighbours >= 0 && ref_pairs >= 0) << "validation pair counts must be >= 0";
   ReferenceDb db = ReferenceDb::Open(db_dir);
   const auto& views = db.views();
@@ -383,9 +410,11 @@ std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv, con
     const std::string qdir = fs::path(queries_csv).parent_path().string();
     for (const QueryRow& q : ReadQueriesCsv(queries_csv)) {
       if (!q.ecef_from_cam) continue;
-      auto cand = nearest(q.ecef_from_cam->translation, YawOf(*q.ecef_from_cam, db.area()), -1, -1.0);
+      auto cand =
+          nearest(q.ecef_from_cam->translation, YawOf(*q.ecef_from_cam, db.area()), -1, -1.0);
       for (size_t k = 0; k < cand.size() && k < size_t(neighbours); ++k) {
-        pairs.push_back({(fs::path(qdir) / q.image).string(), db.Path(views[cand[k].second].image), "uav-ref"});
+        pairs.push_back(
+            {(fs::path(qdir) / q.image).string(), db.Path(views[cand[k].second].image), "uav-ref"});
       }
     }
   }
@@ -394,13 +423,16 @@ std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv, con
     const size_t i = k * views.size() / n;
     auto cand = nearest(views[i].ecef_from_cam.translation, yaw[i], int64_t(i), 0.01);
     if (cand.empty()) continue;
-    pairs.push_back({db.Path(views[i].image), db.Path(views[cand.front().second].image), "ref-ref"});
+    pairs.push_back(
+        {db.Path(views[i].image), db.Path(views[cand.front().second].image), "ref-ref"});
   }
-  RIM_CHECK(!pairs.empty()) << "no validation pair could be formed from " << queries_csv << " and " << db_dir;
+  RIM_CHECK(!pairs.empty()) << "no validation pair could be formed from " << queries_csv << " and "
+                            << db_dir;
   return pairs;
 }
 
-DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int64_t descriptor_dim) {
+DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed,
+                                  int64_t descriptor_dim) {
   torch::manual_seed(seed);
   DistillTeacher t;
   nets::DinoV2Config vit;
@@ -410,7 +442,8 @@ DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int6
     o = nets::TinyDedodeDescriptorGOptions(vit.embed_dim, descriptor_dim);
   } else if (preset == "paper") {
     vit = nets::DinoV2Config::ViTL14();
-    RIM_CHECK_EQ(descriptor_dim, 256) << "the paper teacher (DeDoDe-G) has 256-d descriptors, asked for " << descriptor_dim;
+    RIM_CHECK_EQ(descriptor_dim, 256)
+        << "the paper teacher (DeDoDe-G) has 256-d descriptors, asked for " << descriptor_dim;
     o = nets::DedodeDescriptorGOptions(vit.embed_dim);
   } else {
     RIM_FAIL() << "unknown teacher preset '" << preset << "' (expected tiny or paper)";
@@ -422,11 +455,13 @@ DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int6
   return t;
 }
 
-DistillTeacher LoadDistillTeacher(const std::string& descriptor_path, const std::string& dinov2_path) {
+DistillTeacher LoadDistillTeacher(const std::string& descriptor_path,
+                                  const std::string& dinov2_path) {
   nets::DescriptorWithVit d = nets::LoadDedodeDescriptorFile(descriptor_path, dinov2_path);
   RIM_CHECK(d.descriptor->options().with_dinov2)
       << descriptor_path << ": the teacher must be a DeDoDe-G descriptor (with DINOv2)";
-  RIM_CHECK(d.vit) << descriptor_path << " holds no DINOv2; give its weights (dinov2_vitl14_pretrain.pth)";
+  RIM_CHECK(d.vit) << descriptor_path
+                   << " holds no DINOv2; give its weights (dinov2_vitl14_pretrain.pth)";
   DistillTeacher t;
   t.descriptor = d.descriptor;
   t.vit = d.vit;
@@ -460,7 +495,8 @@ nets::RimStudent MakeDistillStudent(const std::string& preset, const nets::VprMo
   return s;
 }
 
-std::vector<std::pair<std::string, at::Tensor>> StudentTrainableParameters(nets::RimStudent& student) {
+std::vector<std::pair<std::string, at::Tensor>> StudentTrainableParameters(
+    nets::RimStudent& student) {
   std::vector<std::pair<std::string, at::Tensor>> out;
   for (auto& p : student->named_parameters()) {
     if (!StartsWith(p.key(), "encoder.")) out.emplace_back(p.key(), p.value());
@@ -468,20 +504,23 @@ std::vector<std::pair<std::string, at::Tensor>> StudentTrainableParameters(nets:
   return out;
 }
 
-DistillMetrics ValidateDistill(nets::VprModel& retriever, nets::RimStudent& student, DistillTeacher& teacher,
-                               const std::vector<DistillPair>& pairs, const DistillOptions& o) {
+DistillMetrics ValidateDistill(nets::VprModel& retriever, nets::RimStudent& student,
+                               DistillTeacher& teacher, const std::vector<DistillPair>& pairs,
+                               const DistillOptions& o) {
   o.Check();
   Models m{retriever, student, teacher, ParseDevice(o.device), o.height, o.width};
   Validator v(m, pairs, o);
   return v.Run();
 }
 
-DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student, DistillTeacher& teacher,
-                           const std::vector<std::string>& train_images, const std::vector<DistillPair>& val_pairs,
-                           const DistillOptions& o, const GradientReducer& reduce) {
+DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
+                           DistillTeacher& teacher, const std::vector<std::string>& train_images,
+                           const std::vector<DistillPair>& val_pairs, const DistillOptions& o,
+                           const GradientReducer& reduce) {
   o.Check();
   RIM_CHECK(!train_images.empty()) << "distillation needs training images";
-  RIM_CHECK(teacher.descriptor && teacher.descriptor->has_dinov2()) << "distillation needs a DeDoDe-G teacher with its DINOv2";
+  RIM_CHECK(teacher.descriptor && teacher.descriptor->has_dinov2())
+      << "distillation needs a DeDoDe-G teacher with its DINOv2";
   RIM_CHECK_EQ(student->options().descriptor_dim, teacher.descriptor->options().descriptor_dim)
       << "student emits " << student->options().descriptor_dim << " channels, the teacher "
       << teacher.descriptor->options().descriptor_dim;
@@ -522,8 +561,9 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   }
   Models m{retriever, student, teacher, device, o.height, o.width};
   m.share_vgg = SameVgg(student, teacher);
-  spdlog::info("distill: {} trainable decoder parameters, {} images, {} validation pairs, VGG pass {}", trainable,
-               train_images.size(), val_pairs.size(), m.share_vgg ? "shared" : "separate");
+  spdlog::info(
+      "distill: {} trainable decoder parameters, {} images, {} validation pairs, VGG pass {}",
+      trainable, train_images.size(), val_pairs.size(), m.share_vgg ? "shared" : "separate");
 
   // Token caches: both frozen ViTs once per image (validation images too).
   DistillReport report;
@@ -532,7 +572,8 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     std::vector<std::string> all = train_images;
     for (const auto& p : val_pairs) all.insert(all.end(), {p.a, p.b});
     if (o.cache_half) report.half_error = MeasureHalfError(m, train_images, o.batch);
-    student_cache = std::make_unique<TokenCache>(retriever->backbone(), o.height, o.width, device, o.cache_half);
+    student_cache = std::make_unique<TokenCache>(retriever->backbone(), o.height, o.width, device,
+                                                 o.cache_half);
     auto desc = teacher.descriptor;
     teacher_cache = std::make_unique<TokenCache>(
         [desc](const at::Tensor& x) {
@@ -558,14 +599,16 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     std::shuffle(order.begin(), order.end(), rng);
     for (size_t b = 0; b < order.size(); b += size_t(o.batch)) {
       std::vector<std::string> names;
-      for (size_t i = b; i < std::min(order.size(), b + size_t(o.batch)); ++i) names.push_back(train_images[order[i]]);
+      for (size_t i = b; i < std::min(order.size(), b + size_t(o.batch)); ++i)
+        names.push_back(train_images[order[i]]);
       batches.push_back(std::move(names));
     }
     epoch_end.push_back(int64_t(batches.size()));
   }
   const int64_t micro_total = int64_t(batches.size());
   const int64_t steps_all = (micro_total + o.accumulate - 1) / o.accumulate;
-  const int64_t total_steps = o.max_steps > 0 ? std::min<int64_t>(o.max_steps, steps_all) : steps_all;
+  const int64_t total_steps =
+      o.max_steps > 0 ? std::min<int64_t>(o.max_steps, steps_all) : steps_all;
   // Steps after which validation runs.
   std::set<int64_t> validate_at;
   if (o.validate_every > 0) {
@@ -587,15 +630,16 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   nlohmann::json best_json;
   if (!last.empty() && fs::exists(last)) {
     weights::SafetensorsFile ck = weights::ReadSafetensors(last);
-    RIM_CHECK(ck.metadata["stage"] == "distill") << last << ": not a distillation checkpoint (stage '"
-                                                 << ck.metadata["stage"] << "')";
+    RIM_CHECK(ck.metadata["stage"] == "distill")
+        << last << ": not a distillation checkpoint (stage '" << ck.metadata["stage"] << "')";
     LoadPrefixed(*student, ck.tensors, "student.");
     RestoreAdamWState(opt, named, ck.tensors, nlohmann::json::parse(ck.metadata.at("optim_steps")));
     if (const at::Tensor* r = ck.tensors.Find("rng.cpu")) SetCpuRngState(*r);
     start_step = std::stoll(ck.metadata.at("step"));
     best_value = std::strtod(ck.metadata.at("best_value").c_str(), nullptr);
     report.best_step = std::stoll(ck.metadata.at("best_step"));
-    if (ck.metadata.count("best_metrics")) best_json = nlohmann::json::parse(ck.metadata.at("best_metrics"));
+    if (ck.metadata.count("best_metrics"))
+      best_json = nlohmann::json::parse(ck.metadata.at("best_metrics"));
     report.resumed_from = start_step;
     spdlog::info("distill: resuming from {} at step {}/{}", last, start_step, total_steps);
   }
@@ -607,9 +651,13 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     const nlohmann::json steps = SaveAdamWState(opt, named, out);
     out.Set("rng.cpu", CpuRngState());
     std::map<std::string, std::string> meta = {
-        {"stage", "distill"}, {"step", std::to_string(step)}, {"optim_steps", steps.dump()},
-        {"best_value", ExactDouble(best_value)}, {"best_step", std::to_string(report.best_step)},
-        {"best_metrics", best_json.dump()}, {"options", options_json},
+        {"stage", "distill"},
+        {"step", std::to_string(step)},
+        {"optim_steps", steps.dump()},
+        {"best_value", ExactDouble(best_value)},
+        {"best_step", std::to_string(report.best_step)},
+        {"best_metrics", best_json.dump()},
+        {"options", options_json},
         {"config", nets::RimStudentOptionsToJson(student->options()).dump()}};
     weights::WriteSafetensors(last, out, meta);
   };
@@ -619,10 +667,13 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   if (!val_pairs.empty()) {
     validator = std::make_unique<Validator>(m, val_pairs, o);
     report.initial = validator->Run();
-    log.Write({{"stage", "distill"}, {"step", start_step}, {"validation", MetricsJson(report.initial)}});
-    spdlog::info("distill: validation at step {}: cosine {:.4f}, agreement {:.4f}, inliers {:.1f} (teacher {:.1f})",
-                 start_step, report.initial.cosine, report.initial.agreement, report.initial.student_inliers,
-                 report.initial.teacher_inliers);
+    log.Write(
+        {{"stage", "distill"}, {"step", start_step}, {"validation", MetricsJson(report.initial)}});
+    spdlog::info(
+        "distill: validation at step {}: cosine {:.4f}, agreement {:.4f}, inliers {:.1f} (teacher "
+        "{:.1f})",
+        start_step, report.initial.cosine, report.initial.agreement, report.initial.student_inliers,
+        report.initial.teacher_inliers);
   }
   auto validate_and_keep = [&](int64_t done) {
     if (!validator) return;
@@ -635,8 +686,11 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
       report.best_step = done;
       best_json = MetricsJson(r);
       if (!best_path.empty() && main_rank) {
-        nets::SaveRimStudent(best_path, student, {{"stage", "distill"}, {"step", std::to_string(done)},
-                                                  {"metrics", best_json.dump()}, {"options", options_json}});
+        nets::SaveRimStudent(best_path, student,
+                             {{"stage", "distill"},
+                              {"step", std::to_string(done)},
+                              {"metrics", best_json.dump()},
+                              {"options", options_json}});
       }
     }
   };
@@ -652,12 +706,14 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     if (o.linear_schedule) {
       const double frac = steps_all > 1 ? double(step) / double(steps_all - 1) : 1.0;
       for (auto& g : opt.param_groups())
-        static_cast<torch::optim::AdamWOptions&>(g.options()).lr(o.lr * (1.0 - (1.0 - o.end_factor) * frac));
+        static_cast<torch::optim::AdamWOptions&>(g.options())
+            .lr(o.lr * (1.0 - (1.0 - o.end_factor) * frac));
     }
     opt.zero_grad();
     double loss_sum = 0, mse = 0, cs = 0, sg = 0;
     int micro = 0;
-    for (int64_t mb = step * o.accumulate; mb < std::min<int64_t>((step + 1) * o.accumulate, micro_total); ++mb) {
+    for (int64_t mb = step * o.accumulate;
+         mb < std::min<int64_t>((step + 1) * o.accumulate, micro_total); ++mb) {
       // This rank's share of the batch; the loss is scaled so that the ranks' gradients sum to
       // the gradient of the whole batch's mean (the decoder's BatchNorm sees the local share).
       const auto& batch_names = batches[size_t(mb)];
@@ -705,9 +761,16 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     char postfix[64];
     std::snprintf(postfix, sizeof(postfix), "loss=%.4f", last_loss);
     bar.Update(1, postfix);
-    const double lr = static_cast<torch::optim::AdamWOptions&>(opt.param_groups().front().options()).lr();
-    log.Write({{"stage", "distill"}, {"step", done}, {"loss", last_loss}, {"mse", mse / k}, {"cos", cs / k},
-               {"sgn", sg / k}, {"lr", lr}, {"images_per_s", double(images) / std::max(1e-9, Seconds(t0))}});
+    const double lr =
+        static_cast<torch::optim::AdamWOptions&>(opt.param_groups().front().options()).lr();
+    log.Write({{"stage", "distill"},
+               {"step", done},
+               {"loss", last_loss},
+               {"mse", mse / k},
+               {"cos", cs / k},
+               {"sgn", sg / k},
+               {"lr", lr},
+               {"images_per_s", double(images) / std::max(1e-9, Seconds(t0))}});
     if (validate_at.count(done)) {
       validate_and_keep(done);
       StudentTrainMode(student, true);
@@ -721,7 +784,9 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   report.images_per_second = double(images) / std::max(1e-9, Seconds(t0));
   if (validator && (start_step >= total_steps || !validate_at.count(total_steps))) {
     report.final_metrics = validator->Run();
-    log.Write({{"stage", "distill"}, {"step", total_steps}, {"validation", MetricsJson(report.final_metrics)}});
+    log.Write({{"stage", "distill"},
+               {"step", total_steps},
+               {"validation", MetricsJson(report.final_metrics)}});
   }
   if (!best_json.is_null()) {
     report.best.cosine = best_json.value("cosine", 0.0);
@@ -733,8 +798,9 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   }
   if (!o.out_dir.empty() && main_rank) {
     report.last_checkpoint = o.out_dir + "/student_last.safetensors";
-    nets::SaveRimStudent(report.last_checkpoint, student,
-                         {{"stage", "distill"}, {"step", std::to_string(total_steps)}, {"options", options_json}});
+    nets::SaveRimStudent(
+        report.last_checkpoint, student,
+        {{"stage", "distill"}, {"step", std::to_string(total_steps)}, {"options", options_json}});
     if (fs::exists(best_path)) {
       report.best_checkpoint = best_path;
     } else {

@@ -63,10 +63,10 @@ struct DistillOptions : TrainOptions {
   losses::LocalDistillOptions loss;  // Eq. (9) weights (1.0, 0.5, 0.1), 20 % hard pixels
   bool cache_half = true;            // float16 token caches (float32 otherwise)
   // Validation: every validate_every steps, or at the end of every epoch when 0.
-  int val_batch = 4;                 // images per validation forward
-  int val_stride = 8;                // grid stride (px) of the sampled descriptors
-  double val_agree_px = 8;           // a reproduced match lands within this (px) of the teacher's
-  double val_ransac_px = 8.0;        // USAC-MAGSAC threshold (px)
+  int val_batch = 4;           // images per validation forward
+  int val_stride = 8;          // grid stride (px) of the sampled descriptors
+  double val_agree_px = 8;     // a reproduced match lands within this (px) of the teacher's
+  double val_ransac_px = 8.0;  // USAC-MAGSAC threshold (px)
   std::string select_metric = "cosine";  // "cosine" or "agreement": best checkpoint
   void Check() const;
 };
@@ -88,8 +88,9 @@ std::vector<std::string> DistillTrainingImages(const std::vector<std::string>& d
 //   ref-ref: `ref_pairs` reference views spread evenly over the database, each with its nearest
 //            view at another position (> 1 cm away) within 45 degrees of heading.
 // Queries or views without such a neighbour are skipped; no pair at all is an error.
-std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv, const std::string& db_dir,
-                                             int neighbours = 2, int ref_pairs = 16);
+std::vector<DistillPair> MakeValidationPairs(const std::string& queries_csv,
+                                             const std::string& db_dir, int neighbours = 2,
+                                             int ref_pairs = 16);
 
 // The frozen teacher: the DeDoDe-G descriptor and the DINOv2 it reads (attached, not owned by
 // the descriptor's state dict).
@@ -102,10 +103,12 @@ struct DistillTeacher {
 // "descriptor" and optionally "dinov2" configs; the ViT's weights may travel inside the file as
 // "dinov2.*"); `dinov2_path` the official dinov2_vitl14_pretrain.pth (or a safetensors ViT), not
 // needed when the descriptor file holds the ViT. Frozen, eval mode.
-DistillTeacher LoadDistillTeacher(const std::string& descriptor_path, const std::string& dinov2_path);
+DistillTeacher LoadDistillTeacher(const std::string& descriptor_path,
+                                  const std::string& dinov2_path);
 // A randomly initialised teacher from a preset ("tiny": DinoV2Config::Tiny + the tiny G decoder;
 // "paper": ViT-L/14 + DeDoDe-G), for smoke tests.
-DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed, int64_t descriptor_dim = 256);
+DistillTeacher MakeDistillTeacher(const std::string& preset, uint64_t seed,
+                                  int64_t descriptor_dim = 256);
 
 // A fresh student for a retriever and a teacher: "paper" (native-768 layout on the retriever's
 // width) or "tiny", descriptor_dim = the teacher's; the frozen VGG stream is copied from the
@@ -114,11 +117,11 @@ nets::RimStudent MakeDistillStudent(const std::string& preset, const nets::VprMo
                                     const DistillTeacher& teacher, uint64_t seed);
 
 struct DistillMetrics {
-  double cosine = 0;            // mean cos(D_S, D_T) on the validation grids
-  double agreement = 0;         // pooled fraction of the teacher's MNN matches reproduced
-  double exact_agreement = 0;   // the same, same grid point required
-  double student_inliers = 0;   // mean USAC-MAGSAC inliers per pair, student matches
-  double teacher_inliers = 0;   // the same for the teacher's matches
+  double cosine = 0;           // mean cos(D_S, D_T) on the validation grids
+  double agreement = 0;        // pooled fraction of the teacher's MNN matches reproduced
+  double exact_agreement = 0;  // the same, same grid point required
+  double student_inliers = 0;  // mean USAC-MAGSAC inliers per pair, student matches
+  double teacher_inliers = 0;  // the same for the teacher's matches
   double student_matches = 0, teacher_matches = 0;  // mean MNN matches per pair
   std::map<std::string, double> agreement_by_kind;  // "uav-ref", "ref-ref"
   int64_t pairs = 0;
@@ -142,7 +145,7 @@ struct DistillReport {
   double cache_seconds = 0;      // time spent filling both token caches
   DistillMetrics initial, final_metrics, best;
   int64_t best_step = 0;
-  HalfCacheError half_error;     // measured when float16 caches are used
+  HalfCacheError half_error;  // measured when float16 caches are used
   std::string best_checkpoint, last_checkpoint;
 };
 
@@ -162,7 +165,8 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
                            const GradientReducer& reduce = {});
 
 // The trainable part of a student: every parameter outside encoder.* (the VGG stream).
-std::vector<std::pair<std::string, at::Tensor>> StudentTrainableParameters(nets::RimStudent& student);
+std::vector<std::pair<std::string, at::Tensor>> StudentTrainableParameters(
+    nets::RimStudent& student);
 
 // Validation metrics of the current student (no training).
 DistillMetrics ValidateDistill(nets::VprModel& retriever, nets::RimStudent& student,

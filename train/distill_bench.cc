@@ -42,20 +42,34 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    if (a == "--db") db = next();
-    else if (a == "--queries") queries = next();
-    else if (a == "--val-queries") val_queries = next();
-    else if (a == "--out") out = next();
-    else if (a == "--preset") preset = next();
-    else if (a == "--size") size = std::atoi(next().c_str());
-    else if (a == "--epochs") epochs = std::atoi(next().c_str());
-    else if (a == "--batch") batch = std::atoi(next().c_str());
-    else if (a == "--max-steps") max_steps = std::atoi(next().c_str());
-    else if (a == "--max-images") max_images = std::atoi(next().c_str());
-    else if (a == "--threads") threads = std::atoi(next().c_str());
-    else if (a == "--lr") lr = std::atof(next().c_str());
-    else if (a == "--no-cache") no_cache = true;
-    else if (a == "--fp32-cache") fp32_cache = true;
+    if (a == "--db")
+      db = next();
+    else if (a == "--queries")
+      queries = next();
+    else if (a == "--val-queries")
+      val_queries = next();
+    else if (a == "--out")
+      out = next();
+    else if (a == "--preset")
+      preset = next();
+    else if (a == "--size")
+      size = std::atoi(next().c_str());
+    else if (a == "--epochs")
+      epochs = std::atoi(next().c_str());
+    else if (a == "--batch")
+      batch = std::atoi(next().c_str());
+    else if (a == "--max-steps")
+      max_steps = std::atoi(next().c_str());
+    else if (a == "--max-images")
+      max_images = std::atoi(next().c_str());
+    else if (a == "--threads")
+      threads = std::atoi(next().c_str());
+    else if (a == "--lr")
+      lr = std::atof(next().c_str());
+    else if (a == "--no-cache")
+      no_cache = true;
+    else if (a == "--fp32-cache")
+      fp32_cache = true;
     else {
       std::fprintf(stderr, "unknown argument %s\n", a.c_str());
       return 2;
@@ -89,27 +103,32 @@ int main(int argc, char** argv) {
     auto images = rim::train::DistillTrainingImages({db}, qs);
     if (max_images > 0 && size_t(max_images) < images.size()) images.resize(size_t(max_images));
     std::vector<rim::train::DistillPair> pairs;
-    if (max_steps == 0 || !val_queries.empty()) pairs = rim::train::MakeValidationPairs(val_queries, db, 2, 16);
+    if (max_steps == 0 || !val_queries.empty())
+      pairs = rim::train::MakeValidationPairs(val_queries, db, 2, 16);
     auto r = rim::train::TrainDistill(retriever, student, teacher, images, pairs, o);
-    std::printf("distill_bench %s %dx%d batch %d: %lld steps, %zu images, final loss %.4f, %.2f images/s "
-                "(caches %s, fill %.1f s), peak RSS %.0f MiB\n",
-                preset.c_str(), size, size, batch, static_cast<long long>(r.steps), images.size(), r.final_loss,
-                r.images_per_second, no_cache ? "off" : (fp32_cache ? "fp32" : "fp16"), r.cache_seconds,
-                PeakRssMiB());
+    std::printf(
+        "distill_bench %s %dx%d batch %d: %lld steps, %zu images, final loss %.4f, %.2f images/s "
+        "(caches %s, fill %.1f s), peak RSS %.0f MiB\n",
+        preset.c_str(), size, size, batch, static_cast<long long>(r.steps), images.size(),
+        r.final_loss, r.images_per_second, no_cache ? "off" : (fp32_cache ? "fp32" : "fp16"),
+        r.cache_seconds, PeakRssMiB());
     if (r.half_error.images > 0) {
-      std::printf("  fp16 cache: token rel err teacher %.2e student %.2e; map cos (fp16 vs fp32) teacher mean %.6f "
-                  "min %.6f, student mean %.6f min %.6f\n",
-                  r.half_error.teacher_token_rel, r.half_error.student_token_rel, r.half_error.teacher_map_cos_mean,
-                  r.half_error.teacher_map_cos_min, r.half_error.student_map_cos_mean,
-                  r.half_error.student_map_cos_min);
+      std::printf(
+          "  fp16 cache: token rel err teacher %.2e student %.2e; map cos (fp16 vs fp32) teacher "
+          "mean %.6f "
+          "min %.6f, student mean %.6f min %.6f\n",
+          r.half_error.teacher_token_rel, r.half_error.student_token_rel,
+          r.half_error.teacher_map_cos_mean, r.half_error.teacher_map_cos_min,
+          r.half_error.student_map_cos_mean, r.half_error.student_map_cos_min);
     }
-    for (const auto& [name, m] : {std::pair{"initial", r.initial}, std::pair{"final", r.final_metrics},
-                                  std::pair{"best", r.best}}) {
+    for (const auto& [name, m] : {std::pair{"initial", r.initial},
+                                  std::pair{"final", r.final_metrics}, std::pair{"best", r.best}}) {
       if (m.pairs == 0) continue;
-      std::printf("  %-7s cosine %.4f agreement %.4f (exact %.4f) inliers student %.1f teacher %.1f "
-                  "(MNN %.1f / %.1f, %lld pairs)\n",
-                  name, m.cosine, m.agreement, m.exact_agreement, m.student_inliers, m.teacher_inliers,
-                  m.student_matches, m.teacher_matches, static_cast<long long>(m.pairs));
+      std::printf(
+          "  %-7s cosine %.4f agreement %.4f (exact %.4f) inliers student %.1f teacher %.1f "
+          "(MNN %.1f / %.1f, %lld pairs)\n",
+          name, m.cosine, m.agreement, m.exact_agreement, m.student_inliers, m.teacher_inliers,
+          m.student_matches, m.teacher_matches, static_cast<long long>(m.pairs));
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "distill_bench: %s\n", e.what());

@@ -31,8 +31,8 @@ int64_t ParseInt(const std::string& text, const char* name) {
   } catch (const std::exception&) {
     used = 0;
   }
-  RIM_CHECK(used == text.size() && !text.empty()) << "environment " << name << "='" << text
-                                                  << "' is not an integer";
+  RIM_CHECK(used == text.size() && !text.empty())
+      << "environment " << name << "='" << text << "' is not an integer";
   return v;
 }
 
@@ -47,14 +47,17 @@ class ProcessGroupHandle {
 
 void DistributedOptions::Check() const {
   RIM_CHECK_GE(world_size, 1) << "WORLD_SIZE must be >= 1";
-  RIM_CHECK(rank >= 0 && rank < world_size) << "RANK " << rank << " is outside [0, WORLD_SIZE=" << world_size << ")";
-  RIM_CHECK(master_port >= 1 && master_port <= 65535) << "MASTER_PORT " << master_port << " is outside 1..65535";
+  RIM_CHECK(rank >= 0 && rank < world_size)
+      << "RANK " << rank << " is outside [0, WORLD_SIZE=" << world_size << ")";
+  RIM_CHECK(master_port >= 1 && master_port <= 65535)
+      << "MASTER_PORT " << master_port << " is outside 1..65535";
   RIM_CHECK(!master_addr.empty()) << "MASTER_ADDR is empty";
-  RIM_CHECK(backend == "gloo" || backend == "nccl") << "distributed backend '" << backend
-                                                    << "' is not one of gloo, nccl";
+  RIM_CHECK(backend == "gloo" || backend == "nccl")
+      << "distributed backend '" << backend << "' is not one of gloo, nccl";
 #ifndef RIM_WITH_NCCL
-  RIM_CHECK(backend != "nccl") << "this build has no NCCL process group (configure with -DRIM_WITH_NCCL=ON "
-                               << "against a CUDA LibTorch built with NCCL); use the gloo backend";
+  RIM_CHECK(backend != "nccl")
+      << "this build has no NCCL process group (configure with -DRIM_WITH_NCCL=ON "
+      << "against a CUDA LibTorch built with NCCL); use the gloo backend";
 #endif
   RIM_CHECK_GT(timeout.count(), 0) << "distributed timeout must be positive";
 }
@@ -65,12 +68,14 @@ DistributedOptions DistributedOptionsFromEnvironment() {
   if (world.empty()) return o;
   o.world_size = int(ParseInt(world, "WORLD_SIZE"));
   const std::string rank = Env("RANK");
-  RIM_CHECK(!rank.empty() || o.world_size == 1) << "WORLD_SIZE=" << world << " is set but RANK is not";
+  RIM_CHECK(!rank.empty() || o.world_size == 1)
+      << "WORLD_SIZE=" << world << " is set but RANK is not";
   if (!rank.empty()) o.rank = int(ParseInt(rank, "RANK"));
   if (!Env("MASTER_ADDR").empty()) o.master_addr = Env("MASTER_ADDR");
   if (!Env("MASTER_PORT").empty()) o.master_port = int(ParseInt(Env("MASTER_PORT"), "MASTER_PORT"));
   if (!Env("RIM_DIST_BACKEND").empty()) o.backend = Env("RIM_DIST_BACKEND");
-  if (!Env("RIM_DIST_TIMEOUT_S").empty()) o.timeout = std::chrono::seconds(ParseInt(Env("RIM_DIST_TIMEOUT_S"), "RIM_DIST_TIMEOUT_S"));
+  if (!Env("RIM_DIST_TIMEOUT_S").empty())
+    o.timeout = std::chrono::seconds(ParseInt(Env("RIM_DIST_TIMEOUT_S"), "RIM_DIST_TIMEOUT_S"));
   o.Check();
   return o;
 }
@@ -95,20 +100,20 @@ DataParallel::DataParallel(const DistributedOptions& options) : options_(options
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname(options_.master_addr));
       go->threads = 2;
       group_->group = c10::make_intrusive<c10d::ProcessGroupGloo>(group_->store, options_.rank,
-                                                                 options_.world_size, go);
+                                                                  options_.world_size, go);
     } else {
 #ifdef RIM_WITH_NCCL
       group_->gloo = false;
       group_->group = c10::make_intrusive<c10d::ProcessGroupNCCL>(group_->store, options_.rank,
-                                                                 options_.world_size);
+                                                                  options_.world_size);
 #endif
     }
   } catch (const rim::Error&) {
     throw;
   } catch (const std::exception& e) {
-    RIM_FAIL() << "rank " << options_.rank << " of " << options_.world_size << " could not join the "
-               << options_.backend << " group at " << options_.master_addr << ":" << options_.master_port
-               << ": " << e.what();
+    RIM_FAIL() << "rank " << options_.rank << " of " << options_.world_size
+               << " could not join the " << options_.backend << " group at " << options_.master_addr
+               << ":" << options_.master_port << ": " << e.what();
   }
 }
 

@@ -91,13 +91,15 @@ void BroadcastModel(nets::VprModel& model, DataParallel* dp) {
 template <typename MicroBatchLoss>
 TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num_micro_batches,
                     const TrainOptions& o, const ValidationSet& validation, TokenCache* cache,
-                    MicroBatchLoss&& micro_batch_loss, const std::function<int64_t(int64_t)>& images_in,
+                    MicroBatchLoss&& micro_batch_loss,
+                    const std::function<int64_t(int64_t)>& images_in,
                     std::map<std::string, std::string> meta_extra,
                     const std::function<void(TensorMap&)>& save_extra,
                     const std::function<void(const TensorMap&)>& load_extra) {
   TrainReport report;
   const int64_t total_steps_all = (num_micro_batches + o.accumulate - 1) / o.accumulate;
-  const int64_t total_steps = o.max_steps > 0 ? std::min<int64_t>(o.max_steps, total_steps_all) : total_steps_all;
+  const int64_t total_steps =
+      o.max_steps > 0 ? std::min<int64_t>(o.max_steps, total_steps_all) : total_steps_all;
   RIM_CHECK_GT(total_steps, 0) << stage << ": no training batches (too few samples for one batch)";
   std::vector<at::Tensor> params;
   for (auto& p : model->parameters()) {
@@ -157,14 +159,17 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     if (o.linear_schedule) {
       double frac = total_steps > 1 ? double(step) / double(total_steps - 1) : 1.0;
       double lr = o.lr * (1.0 - (1.0 - o.end_factor) * frac);
-      for (auto& g : opt.param_groups()) static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
+      for (auto& g : opt.param_groups())
+        static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
     }
     opt.zero_grad();
     double loss_sum = 0;
     int micro = 0;
-    for (int64_t m = step * o.accumulate; m < std::min<int64_t>((step + 1) * o.accumulate, num_micro_batches); ++m) {
+    for (int64_t m = step * o.accumulate;
+         m < std::min<int64_t>((step + 1) * o.accumulate, num_micro_batches); ++m) {
       at::Tensor loss = micro_batch_loss(m);
-      RIM_CHECK(std::isfinite(loss.item<double>())) << stage << ": loss became non-finite at step " << step;
+      RIM_CHECK(std::isfinite(loss.item<double>()))
+          << stage << ": loss became non-finite at step " << step;
       if (loss.requires_grad()) (loss / o.accumulate).backward();  // false: this rank had no rows
       loss_sum += loss.item<double>();
       images += images_in(m);
@@ -178,10 +183,12 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     char postfix[64];
     std::snprintf(postfix, sizeof(postfix), "loss=%.4f", last_loss);
     bar.Update(1, postfix);
-    nlohmann::json entry = {{"stage", stage}, {"step", done}, {"loss", last_loss},
+    nlohmann::json entry = {{"stage", stage},
+                            {"step", done},
+                            {"loss", last_loss},
                             {"images_per_s", images / std::max(1e-9, Seconds(t0))}};
-    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total_steps && !validation.empty() &&
-        main_rank) {
+    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total_steps &&
+        !validation.empty() && main_rank) {
       entry["recall"] = Validate(model, validation, o.height, o.width, cache, false);
       model->train();
     }
@@ -200,7 +207,9 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   model->eval();
   if (!o.out_dir.empty()) {
     report.checkpoint = o.out_dir + "/" + stage + ".safetensors";
-    if (main_rank) SaveModel(report.checkpoint, model, {{"stage", stage}, {"steps", std::to_string(total_steps)}});
+    if (main_rank)
+      SaveModel(report.checkpoint, model,
+                {{"stage", stage}, {"steps", std::to_string(total_steps)}});
   }
   dp.Barrier();  // the other ranks return once the final model is on disk
   return report;
@@ -211,7 +220,8 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
 // Under bf16 the networks run in autocast and the descriptors come back as float32, so losses
 // and similarities are always computed in float32.
 at::Tensor Describe(nets::VprModel& model, const std::vector<std::string>& images, int h, int w,
-                    TokenCache* cache, c10::Device device, Precision precision = Precision::kFloat32) {
+                    TokenCache* cache, c10::Device device,
+                    Precision precision = Precision::kFloat32) {
   AutocastGuard autocast(precision, device);
   if (cache) {
     nets::BackboneOutput b = cache->Get(images);
@@ -234,7 +244,9 @@ int64_t ApplyFreezePolicy(nets::VprModel& model, const FreezePolicy& policy) {
   const int depth = model->config().backbone.model.depth;
   RIM_CHECK(policy.kind != "last_blocks" || policy.blocks <= depth)
       << "freeze policy last_blocks=" << policy.blocks << " but the ViT has " << depth << " blocks";
-  const int trainable_blocks = policy.kind == "all" ? depth : policy.kind == "last_blocks" ? policy.blocks : 0;
+  const int trainable_blocks = policy.kind == "all"           ? depth
+                               : policy.kind == "last_blocks" ? policy.blocks
+                                                              : 0;
   model->backbone()->SetTrainableBlocks(trainable_blocks);
   int64_t count = 0;
   for (auto& p : model->named_parameters()) {
@@ -281,14 +293,16 @@ std::vector<Place> LoadPlaces(const std::string& queries_csv, const std::string&
     p.position = q.ecef_from_cam->translation;
     places.push_back(std::move(p));
   }
-  if (skipped > 0) spdlog::warn("{}: {} queries without pose-near positives skipped", queries_csv, skipped);
+  if (skipped > 0)
+    spdlog::warn("{}: {} queries without pose-near positives skipped", queries_csv, skipped);
   RIM_CHECK(!places.empty()) << queries_csv << ": no query has positives in " << positives_dir
                              << " (ids must be <query id>_pos<k>)";
   return places;
 }
 
 std::vector<Place> PlacesFromDatabase(const std::string& db_dir, double cell_m) {
-  RIM_CHECK(std::isfinite(cell_m) && cell_m >= 0) << "place cell size must be >= 0 m, got " << cell_m;
+  RIM_CHECK(std::isfinite(cell_m) && cell_m >= 0)
+      << "place cell size must be >= 0 m, got " << cell_m;
   ReferenceDb db = ReferenceDb::Open(db_dir);
   const EnuFrame& area = db.area();
   std::map<std::pair<int64_t, int64_t>, Place> groups;
@@ -312,15 +326,16 @@ std::vector<Place> PlacesFromDatabase(const std::string& db_dir, double cell_m) 
     p.images.push_back(db.Path(v.image));
   }
   if (ungridded > 0) {
-    spdlog::warn("{}: {} views without grid indices skipped (group them with a cell size instead)", db_dir,
-                 ungridded);
+    spdlog::warn("{}: {} views without grid indices skipped (group them with a cell size instead)",
+                 db_dir, ungridded);
   }
   std::vector<Place> places;
   for (auto& [key, p] : groups) {
     if (p.images.size() >= 2) places.push_back(std::move(p));
   }
   RIM_CHECK(!places.empty()) << db_dir << ": no place with two or more views to pretrain on ("
-                             << db.views().size() << " views; render several yaws/pitches/altitudes per "
+                             << db.views().size()
+                             << " views; render several yaws/pitches/altitudes per "
                              << "grid position, or give a cell size)";
   return places;
 }
@@ -335,7 +350,8 @@ ValidationSet LoadValidationSet(const std::string& queries_csv, const std::strin
   }
   const std::string qdir = fs::path(queries_csv).parent_path().string();
   for (const QueryRow& q : ReadQueriesCsv(queries_csv)) {
-    RIM_CHECK(q.ecef_from_cam.has_value()) << queries_csv << ": validation query " << q.id << " has no ground truth";
+    RIM_CHECK(q.ecef_from_cam.has_value())
+        << queries_csv << ": validation query " << q.id << " has no ground truth";
     v.query_images.push_back((fs::path(qdir) / q.image).string());
     v.query_enu.push_back(area.EcefToEnu(q.ecef_from_cam->translation));
   }
@@ -343,7 +359,8 @@ ValidationSet LoadValidationSet(const std::string& queries_csv, const std::strin
 }
 
 // ---------------------------------------------------------------------------------------------
-TokenCache::TokenCache(nets::DinoV2Backbone backbone, int height, int width, c10::Device device, bool half)
+TokenCache::TokenCache(nets::DinoV2Backbone backbone, int height, int width, c10::Device device,
+                       bool half)
     : TokenCache(
           [backbone](const at::Tensor& x) mutable {
             const bool was_training = backbone->is_training();
@@ -369,9 +386,11 @@ void TokenCache::Add(const std::vector<std::string>& images, int batch, bool pro
   torch::NoGradGuard no_grad;
   ProgressBar bar("token cache", int64_t(todo.size()), progress);
   auto slice = [&](size_t b0) {
-    return std::vector<std::string>(todo.begin() + long(b0), todo.begin() + long(std::min(todo.size(), b0 + size_t(batch))));
+    return std::vector<std::string>(todo.begin() + long(b0),
+                                    todo.begin() + long(std::min(todo.size(), b0 + size_t(batch))));
   };
-  std::future<at::Tensor> next = std::async(std::launch::async, LoadBatch, slice(0), height_, width_);
+  std::future<at::Tensor> next =
+      std::async(std::launch::async, LoadBatch, slice(0), height_, width_);
   for (size_t b0 = 0; b0 < todo.size(); b0 += size_t(batch)) {
     auto names = slice(b0);
     at::Tensor x = next.get();
@@ -418,8 +437,10 @@ void TokenCache::Save(const std::string& path) const {
     m.Set("features." + std::to_string(i), features_[i]);
     m.Set("token." + std::to_string(i), tokens_[i]);
   }
-  weights::WriteSafetensors(path, m, {{"names", names.dump()}, {"height", std::to_string(height_)},
-                                      {"width", std::to_string(width_)}});
+  weights::WriteSafetensors(path, m,
+                            {{"names", names.dump()},
+                             {"height", std::to_string(height_)},
+                             {"width", std::to_string(width_)}});
 }
 
 size_t TokenCache::Load(const std::string& path) {
@@ -448,8 +469,9 @@ void TrainOptions::Check() const {
 
 void Stage1Options::Check() const {
   CheckCommon(*this);
-  RIM_CHECK_EQ(batch, 0) << stage << " counts places, not images: give places_per_batch (--places-per-batch; "
-                        << "images per step = places_per_batch x images_per_place), not batch (" << batch << ")";
+  RIM_CHECK_EQ(batch, 0)
+      << stage << " counts places, not images: give places_per_batch (--places-per-batch; "
+      << "images per step = places_per_batch x images_per_place), not batch (" << batch << ")";
   RIM_CHECK_GE(images_per_place, 2) << "Stage 1 needs >= 2 images per place";
   RIM_CHECK_GE(places_per_batch, 2) << "Stage 1 needs >= 2 places per batch (negatives)";
   RIM_CHECK_GE(lambda_d, 0) << "lambda_d must be >= 0";
@@ -471,8 +493,9 @@ at::Tensor EncodeImages(nets::VprModel& model, const std::vector<std::string>& i
   if (cache) cache->Add(images, batch, progress);
   std::vector<at::Tensor> out;
   for (size_t b0 = 0; b0 < images.size(); b0 += size_t(batch)) {
-    std::vector<std::string> names(images.begin() + long(b0),
-                                   images.begin() + long(std::min(images.size(), b0 + size_t(batch))));
+    std::vector<std::string> names(
+        images.begin() + long(b0),
+        images.begin() + long(std::min(images.size(), b0 + size_t(batch))));
     out.push_back(Describe(model, names, height, width, cache, device).to(torch::kCPU));
   }
   if (was_training) model->train();
@@ -491,7 +514,8 @@ std::map<std::string, double> Validate(nets::VprModel& model, const ValidationSe
 }
 
 TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
-                        const ValidationSet& validation, const Stage1Options& o, TokenCache* cache) {
+                        const ValidationSet& validation, const Stage1Options& o,
+                        TokenCache* cache) {
   o.Check();
   RIM_CHECK_GE(places.size(), 2) << "Stage 1 needs at least 2 places";
   const c10::Device device = ParseDevice(o.device);
@@ -519,7 +543,8 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     std::vector<size_t> order(places.size());
     std::iota(order.begin(), order.end(), 0);
     std::shuffle(order.begin(), order.end(), rng);
-    for (size_t b = 0; b + size_t(places_per_batch) <= order.size(); b += size_t(places_per_batch)) {
+    for (size_t b = 0; b + size_t(places_per_batch) <= order.size();
+         b += size_t(places_per_batch)) {
       std::vector<std::string> imgs;
       std::vector<int64_t> lab;
       for (int k = 0; k < places_per_batch; ++k) {
@@ -596,15 +621,18 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
         at::Tensor v0_new;
         if (shared.features.defined() && missing.size() == imgs.size()) {
           AutocastGuard autocast(precision, device);
-          v0_new = reference->aggregator()->forward(shared.features, shared.token).to(torch::kFloat32);
+          v0_new =
+              reference->aggregator()->forward(shared.features, shared.token).to(torch::kFloat32);
         } else {
           v0_new = Describe(reference, missing, o.height, o.width, c, device, precision);
         }
-        for (size_t i = 0; i < missing.size(); ++i) reference_descriptors[missing[i]] = v0_new[long(i)];
+        for (size_t i = 0; i < missing.size(); ++i)
+          reference_descriptors[missing[i]] = v0_new[long(i)];
       }
       std::vector<at::Tensor> v0;
       for (const auto& name : imgs) v0.push_back(reference_descriptors.at(name));
-      loss = loss + losses::DescriptorSelfDistillation(v, dp.AllGather(torch::stack(v0)), o.lambda_d);
+      loss =
+          loss + losses::DescriptorSelfDistillation(v, dp.AllGather(torch::stack(v0)), o.lambda_d);
     }
     return loss;
   };
@@ -633,24 +661,27 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     for (const auto& [k, t] : in.items()) {
       if (!StartsWith(k, prefix)) continue;
       const size_t i = std::stoul(k.substr(prefix.size()));
-      RIM_CHECK_LT(i, image_list.size()) << "checkpoint reference descriptor " << i << " does not fit these places";
+      RIM_CHECK_LT(i, image_list.size())
+          << "checkpoint reference descriptor " << i << " does not fit these places";
       reference_descriptors[image_list[i]] = t.to(device);
     }
   };
-  return RunLoop(o.stage, model, int64_t(batches.size()), o, validation, c, micro,
-                 [&](int64_t m) { return int64_t(batches[size_t(m)].size()); }, meta, save_extra, load_extra);
+  return RunLoop(
+      o.stage, model, int64_t(batches.size()), o, validation, c, micro,
+      [&](int64_t m) { return int64_t(batches[size_t(m)].size()); }, meta, save_extra, load_extra);
 }
 
 TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>& triplets,
-                        const ValidationSet& validation, const Stage2Options& o, TokenCache* cache) {
+                        const ValidationSet& validation, const Stage2Options& o,
+                        TokenCache* cache) {
   o.Check();
   RIM_CHECK(!triplets.empty()) << "Stage 2 needs mined triplets, got none";
   const c10::Device device = ParseDevice(o.device);
   model->to(device);
   BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
-  spdlog::info("stage2: {} trainable parameters (policy {}), {} triplets x{}", trainable, o.freeze.kind,
-               triplets.size(), o.oversample);
+  spdlog::info("stage2: {} trainable parameters (policy {}), {} triplets x{}", trainable,
+               o.freeze.kind, triplets.size(), o.oversample);
   const bool use_cache = cache && o.cache_tokens && o.freeze.BackboneFrozen();
   TokenCache* c = use_cache ? cache : nullptr;
   std::mt19937_64 rng(o.seed);
@@ -667,7 +698,8 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
   DataParallel& dp = o.parallel ? *o.parallel : single;
   // This rank's share [begin, end) of batch m's triplets in the pool.
   auto share = [&](int64_t m) {
-    const size_t b0 = size_t(m) * size_t(o.batch), b1 = std::min(pool.size(), size_t(m + 1) * size_t(o.batch));
+    const size_t b0 = size_t(m) * size_t(o.batch),
+                 b1 = std::min(pool.size(), size_t(m + 1) * size_t(o.batch));
     const auto [lo, hi] = dp.Share(int64_t(b1 - b0));
     return std::make_pair(b0 + size_t(lo), b0 + size_t(hi));
   };
@@ -696,17 +728,20 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
     // A rank whose share of a short last batch is empty contributes no rows (and no gradient).
     at::Tensor v = all.empty() ? torch::zeros({0, model->config().aggregator.DescriptorDim()},
                                               torch::TensorOptions().device(device))
-                               : Describe(model, all, o.height, o.width, c, device, ParsePrecision(o.precision));
+                               : Describe(model, all, o.height, o.width, c, device,
+                                          ParsePrecision(o.precision));
     const int64_t b = int64_t(a.size());
     // Gathered per role, so every rank evaluates the mean over the whole batch's triplets.
-    return losses::TripletMarginLoss(dp.AllGather(v.narrow(0, 0, b)), dp.AllGather(v.narrow(0, b, b)),
+    return losses::TripletMarginLoss(dp.AllGather(v.narrow(0, 0, b)),
+                                     dp.AllGather(v.narrow(0, b, b)),
                                      dp.AllGather(v.narrow(0, 2 * b, b)), o.margin);
   };
   auto images_in = [&](int64_t m) {
     return 3 * std::min<int64_t>(o.batch, int64_t(pool.size()) - m * o.batch);
   };
-  return RunLoop("stage2", model, num_batches, o, validation, c, micro, images_in,
-                 {{"margin", std::to_string(o.margin)}}, [](TensorMap&) {}, [](const TensorMap&) {});
+  return RunLoop(
+      "stage2", model, num_batches, o, validation, c, micro, images_in,
+      {{"margin", std::to_string(o.margin)}}, [](TensorMap&) {}, [](const TensorMap&) {});
 }
 
 void SaveModel(const std::string& path, nets::VprModel& model,

@@ -43,7 +43,7 @@ int64_t ApplyFreezePolicy(nets::VprModel& model, const FreezePolicy& policy);
 // One place of Stage 1: a real UAV anchor first, then its pose-near rendered positives.
 struct Place {
   std::string id;
-  std::vector<std::string> images;  // absolute paths, anchor first
+  std::vector<std::string> images;                     // absolute paths, anchor first
   Eigen::Vector3d position = Eigen::Vector3d::Zero();  // anchor position (ENU or ECEF, metres)
 };
 
@@ -107,11 +107,11 @@ struct TrainOptions {
   uint64_t seed = 0;              // batch order and dropout (the same seed, the same weights)
   int height = 322, width = 322;  // network input (multiple of 14)
   FreezePolicy freeze;
-  bool cache_tokens = true;       // reuse frozen-backbone outputs (only when the policy allows)
-  std::string out_dir;            // checkpoints, logs
-  int checkpoint_every = 50;      // optimiser steps between checkpoints (and at the end)
-  int validate_every = 0;         // optimiser steps between validations (0: at the end only)
-  int max_steps = 0;              // stop after this many optimiser steps (0: all epochs)
+  bool cache_tokens = true;   // reuse frozen-backbone outputs (only when the policy allows)
+  std::string out_dir;        // checkpoints, logs
+  int checkpoint_every = 50;  // optimiser steps between checkpoints (and at the end)
+  int validate_every = 0;     // optimiser steps between validations (0: at the end only)
+  int max_steps = 0;          // stop after this many optimiser steps (0: all epochs)
   bool progress = true;
   std::string device = "cpu";
   // Training forwards in "fp32" or "bf16" (autocast: matrix products in bfloat16, descriptors,
@@ -135,10 +135,10 @@ struct Stage1Options : TrainOptions {
   // images_per_place images per step. `batch` (images) is not used by Stage 1 and must stay 0.
   Stage1Options() { batch = 0; }
   std::string stage = "stage1";  // names the checkpoint, the log and the final model file
-  int places_per_batch = 32;  // places per step (paper: 32), each an anchor with its positives
-  int images_per_place = 4;   // anchor + 3 positives
+  int places_per_batch = 32;     // places per step (paper: 32), each an anchor with its positives
+  int images_per_place = 4;      // anchor + 3 positives
   int images_per_batch() const { return places_per_batch * images_per_place; }
-  double lambda_d = 0.5;      // self-distillation weight (paper: 0.5)
+  double lambda_d = 0.5;  // self-distillation weight (paper: 0.5)
   double ms_alpha = 1.0, ms_beta = 50.0, ms_base = 0.0, miner_epsilon = 0.1;
   void Check() const;
 };
@@ -166,13 +166,13 @@ struct ValidationSet {
 ValidationSet LoadValidationSet(const std::string& queries_csv, const std::string& db_dir);
 
 struct TrainReport {
-  int64_t steps = 0;           // optimiser steps done in total (including resumed ones)
-  int64_t resumed_from = 0;    // step of the checkpoint the run started from (0: fresh)
+  int64_t steps = 0;         // optimiser steps done in total (including resumed ones)
+  int64_t resumed_from = 0;  // step of the checkpoint the run started from (0: fresh)
   double final_loss = 0;
   double images_per_second = 0;  // training throughput (excluding the one-off cache build)
   double cache_seconds = 0;      // time spent encoding images into the token cache
   std::map<std::string, double> initial_recall, final_recall;  // on the validation set
-  std::string checkpoint;        // path of the final checkpoint
+  std::string checkpoint;                                      // path of the final checkpoint
 };
 
 // Stage 1 from `model` (modified in place). The frozen reference v_theta0 is a deep copy taken at

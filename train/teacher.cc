@@ -34,7 +34,8 @@ using weights::TensorMap;
 
 namespace {
 
-nlohmann::json ParseConfig(const std::map<std::string, std::string>& meta, const std::string& path) {
+nlohmann::json ParseConfig(const std::map<std::string, std::string>& meta,
+                           const std::string& path) {
   auto it = meta.find("config");
   if (it == meta.end()) return nlohmann::json();
   try {
@@ -61,7 +62,7 @@ struct ViewData {
   at::Tensor image;   // (3, H, W) ImageNet-normalised
   at::Tensor tokens;  // (C, H/14, W/14) frozen-ViT patch tokens (undefined without the cache)
   ViewGeometry geometry;
-  cv::Mat grey;       // 8-bit, H x W (Shi-Tomasi corners)
+  cv::Mat grey;                          // 8-bit, H x W (Shi-Tomasi corners)
   std::vector<Eigen::Vector2d> corners;  // detector_targets corners, pixel centres
 };
 
@@ -70,12 +71,14 @@ std::vector<Eigen::Vector2d> Corners(const cv::Mat& grey, int count) {
   cv::goodFeaturesToTrack(grey, pts, count, 0.01, 2.0);
   std::vector<Eigen::Vector2d> out;
   // OpenCV's pixel (c, r) has its centre at integer coordinates; ours at (c + 0.5, r + 0.5).
-  for (const auto& p : pts) out.emplace_back(std::floor(p.x + 0.5) + 0.5, std::floor(p.y + 0.5) + 0.5);
+  for (const auto& p : pts)
+    out.emplace_back(std::floor(p.x + 0.5) + 0.5, std::floor(p.y + 0.5) + 0.5);
   return out;
 }
 
 int64_t FlatIndex(const Eigen::Vector2d& uv, int w, int h) {
-  const int c = std::clamp(static_cast<int>(uv.x()), 0, w - 1), r = std::clamp(static_cast<int>(uv.y()), 0, h - 1);
+  const int c = std::clamp(static_cast<int>(uv.x()), 0, w - 1),
+            r = std::clamp(static_cast<int>(uv.y()), 0, h - 1);
   return static_cast<int64_t>(r) * w + c;
 }
 
@@ -94,7 +97,8 @@ std::vector<Eigen::Vector2d> ToPixels(const at::Tensor& keypoints, int w, int h)
   const at::Tensor k = keypoints.to(torch::kCPU).to(torch::kDouble).contiguous();
   const double* p = k.data_ptr<double>();
   std::vector<Eigen::Vector2d> out(static_cast<size_t>(k.size(0)));
-  for (size_t i = 0; i < out.size(); ++i) out[i] = {(p[2 * i] + 1) * w / 2, (p[2 * i + 1] + 1) * h / 2};
+  for (size_t i = 0; i < out.size(); ++i)
+    out[i] = {(p[2 * i] + 1) * w / 2, (p[2 * i + 1] + 1) * h / 2};
   return out;
 }
 
@@ -104,7 +108,8 @@ struct PairSample {
   int64_t matched = 0;  // the first `matched` of each list correspond
 };
 
-PairSample SampleKeypoints(const ViewData& a, const ViewData& b, const TeacherOptions& o, std::mt19937_64& rng) {
+PairSample SampleKeypoints(const ViewData& a, const ViewData& b, const TeacherOptions& o,
+                           std::mt19937_64& rng) {
   const Correspondences c = ComputeCorrespondences(a.geometry, b.geometry, o.geometry);
   PairSample s;
   const int k = o.num_keypoints;
@@ -125,7 +130,8 @@ PairSample SampleKeypoints(const ViewData& a, const ViewData& b, const TeacherOp
       const Eigen::Vector2d& p = kps[i];
       for (int y = static_cast<int>(p.y()) - r; y <= static_cast<int>(p.y()) + r; ++y)
         for (int x = static_cast<int>(p.x()) - r; x <= static_cast<int>(p.x()) + r; ++x)
-          if (x >= 0 && y >= 0 && x < w && y < h && (Eigen::Vector2d(x + 0.5, y + 0.5) - p).norm() < o.exclusion_px)
+          if (x >= 0 && y >= 0 && x < w && y < h &&
+              (Eigen::Vector2d(x + 0.5, y + 0.5) - p).norm() < o.exclusion_px)
             blocked[static_cast<size_t>(y) * w + x] = 1;
     }
     std::uniform_int_distribution<int> ux(0, w - 1), uy(0, h - 1);
@@ -142,7 +148,8 @@ PairSample SampleKeypoints(const ViewData& a, const ViewData& b, const TeacherOp
 }
 
 // 3D-consistent corner targets (flat pixel indices) of a pair.
-std::pair<std::vector<int64_t>, std::vector<int64_t>> DetectorTargets(const ViewData& a, const ViewData& b,
+std::pair<std::vector<int64_t>, std::vector<int64_t>> DetectorTargets(const ViewData& a,
+                                                                      const ViewData& b,
                                                                       const TeacherOptions& o) {
   std::vector<Eigen::Vector2d> warped;
   const auto visible = WarpPoints(a.geometry, b.geometry, a.corners, &warped, o.geometry);
@@ -166,14 +173,17 @@ std::pair<std::vector<int64_t>, std::vector<int64_t>> DetectorTargets(const View
 
 class TeacherData {
  public:
-  TeacherData(TeacherModels& m, const TeacherOptions& o) : m_(m), o_(o), device_(ParseDevice(o.device)) {}
+  TeacherData(TeacherModels& m, const TeacherOptions& o)
+      : m_(m), o_(o), device_(ParseDevice(o.device)) {}
 
   // Loads every image of the pairs once (image, geometry, corners, cached ViT tokens).
   void Add(const std::vector<TeacherPair>& pairs) {
     std::vector<std::pair<std::string, std::string>> todo;
     for (const auto& p : pairs) {
-      for (const auto& v : {std::make_pair(p.image_a, p.coords_a), std::make_pair(p.image_b, p.coords_b)}) {
-        if (!views_.count(v.first) && std::find(todo.begin(), todo.end(), v) == todo.end()) todo.push_back(v);
+      for (const auto& v :
+           {std::make_pair(p.image_a, p.coords_a), std::make_pair(p.image_b, p.coords_b)}) {
+        if (!views_.count(v.first) && std::find(todo.begin(), todo.end(), v) == todo.end())
+          todo.push_back(v);
       }
     }
     if (todo.empty()) return;
@@ -192,7 +202,9 @@ class TeacherData {
       cv::cvtColor(small, v.grey, cv::COLOR_BGR2GRAY);
       v.corners = Corners(v.grey, o_.detector_targets);
       if (o_.cache_tokens) {
-        v.tokens = m_.descriptor->PatchTokens(v.image.unsqueeze(0).to(device_))[0].to(torch::kCPU).to(torch::kHalf);
+        v.tokens = m_.descriptor->PatchTokens(v.image.unsqueeze(0).to(device_))[0]
+                       .to(torch::kCPU)
+                       .to(torch::kHalf);
       }
       views_.emplace(image, std::move(v));
       bar.Update(1);
@@ -211,7 +223,8 @@ class TeacherData {
       if (o_.cache_tokens) t.push_back(At(n).tokens);
     }
     at::Tensor xs = torch::stack(x).to(device_);
-    at::Tensor ts = o_.cache_tokens ? torch::stack(t).to(device_).to(torch::kFloat) : m_.descriptor->PatchTokens(xs);
+    at::Tensor ts = o_.cache_tokens ? torch::stack(t).to(device_).to(torch::kFloat)
+                                    : m_.descriptor->PatchTokens(xs);
     return {xs, ts};
   }
 
@@ -224,7 +237,8 @@ class TeacherData {
 };
 
 // Dense descriptors with the VGG stream frozen (no graph) or training.
-at::Tensor Describe(nets::DedodeDescriptor& d, const at::Tensor& x, const at::Tensor& tokens, bool train_vgg) {
+at::Tensor Describe(nets::DedodeDescriptor& d, const at::Tensor& x, const at::Tensor& tokens,
+                    bool train_vgg) {
   std::vector<at::Tensor> feats;
   if (train_vgg) {
     feats = d->vgg()->forward(x);
@@ -263,7 +277,8 @@ TeacherMetrics Evaluate(TeacherModels& m, TeacherData& data, const std::vector<T
   for (const TeacherPair& p : pairs) {
     const ViewData &a = data.At(p.image_a), &b = data.At(p.image_b);
     auto [x, tokens] = data.Batch({p.image_a, p.image_b});
-    const nets::Detections det = m.detector->DetectFromLogits(m.detector->forward(x), o.val_keypoints);
+    const nets::Detections det =
+        m.detector->DetectFromLogits(m.detector->forward(x), o.val_keypoints);
     const at::Tensor dense = m.descriptor->Decode(m.descriptor->vgg()->forward(x), tokens);
     const at::Tensor desc = nets::SampleDescriptors(dense, det.keypoints);  // (2, N, C)
     const auto ka = ToPixels(det.keypoints[0], w, h), kb = ToPixels(det.keypoints[1], w, h);
@@ -279,7 +294,10 @@ TeacherMetrics Evaluate(TeacherModels& m, TeacherData& data, const std::vector<T
     for (int64_t k = 0; k < mm.size(); ++k) {
       const int64_t i = idx[k][1].item<int64_t>(), j = idx[k][2].item<int64_t>();
       ++matches;
-      if (visible[static_cast<size_t>(i)] && (warped[static_cast<size_t>(i)] - kb[static_cast<size_t>(j)]).norm() <= o.val_threshold_px) ++correct;
+      if (visible[static_cast<size_t>(i)] &&
+          (warped[static_cast<size_t>(i)] - kb[static_cast<size_t>(j)]).norm() <=
+              o.val_threshold_px)
+        ++correct;
     }
   }
   r.pairs = static_cast<int64_t>(pairs.size());
@@ -294,7 +312,8 @@ TeacherMetrics Evaluate(TeacherModels& m, TeacherData& data, const std::vector<T
 }
 
 // Trainable parameters by checkpoint name ("descriptor.<key>", "detector.<key>").
-std::vector<std::pair<std::string, at::Tensor>> SetTrainable(TeacherModels& m, const TeacherOptions& o) {
+std::vector<std::pair<std::string, at::Tensor>> SetTrainable(TeacherModels& m,
+                                                             const TeacherOptions& o) {
   std::vector<std::pair<std::string, at::Tensor>> out;
   auto visit = [&](torch::nn::Module& module, const std::string& prefix, bool enabled) {
     for (auto& p : module.named_parameters()) {
@@ -321,13 +340,24 @@ void SetTrainMode(TeacherModels& m, const TeacherOptions& o) {
 }
 
 nlohmann::json OptionsJson(const TeacherOptions& o) {
-  return {{"lr", o.lr}, {"weight_decay", o.weight_decay}, {"batch", o.batch}, {"epochs", o.epochs},
-          {"seed", o.seed}, {"height", o.height}, {"width", o.width}, {"num_keypoints", o.num_keypoints},
-          {"match_fraction", o.match_fraction}, {"inv_temperature", o.dual_softmax.inv_temperature},
-          {"detector_targets", o.detector_targets}, {"target_radius_px", o.target_radius_px},
-          {"detector_weight", o.detector_weight}, {"train_descriptor", o.train_descriptor},
+  return {{"lr", o.lr},
+          {"weight_decay", o.weight_decay},
+          {"batch", o.batch},
+          {"epochs", o.epochs},
+          {"seed", o.seed},
+          {"height", o.height},
+          {"width", o.width},
+          {"num_keypoints", o.num_keypoints},
+          {"match_fraction", o.match_fraction},
+          {"inv_temperature", o.dual_softmax.inv_temperature},
+          {"detector_targets", o.detector_targets},
+          {"target_radius_px", o.target_radius_px},
+          {"detector_weight", o.detector_weight},
+          {"train_descriptor", o.train_descriptor},
           {"vgg_lr_factor", o.vgg_lr_factor},
-          {"train_detector", o.train_detector}, {"train_vgg", o.train_vgg}, {"max_steps", o.max_steps}};
+          {"train_detector", o.train_detector},
+          {"train_vgg", o.train_vgg},
+          {"max_steps", o.max_steps}};
 }
 
 nlohmann::json MetricsJson(const TeacherMetrics& m) {
@@ -349,29 +379,38 @@ TeacherMetrics MetricsFromJson(const nlohmann::json& j) {
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
-nets::DedodeDetectorOptions TinyDedodeDetectorOptions() { return nets::RimModelConfig::Tiny().detector; }
+nets::DedodeDetectorOptions TinyDedodeDetectorOptions() {
+  return nets::RimModelConfig::Tiny().detector;
+}
 
 TeacherModels MakeTeacherModels(const std::string& preset, uint64_t seed) {
-  RIM_CHECK(preset == "tiny" || preset == "paper") << "teacher preset must be tiny or paper, got '" << preset << "'";
+  RIM_CHECK(preset == "tiny" || preset == "paper")
+      << "teacher preset must be tiny or paper, got '" << preset << "'";
   torch::manual_seed(seed);
   TeacherModels m;
   const bool tiny = preset == "tiny";
   m.vit = FrozenVit(tiny ? nets::DinoV2Config::Tiny() : nets::DinoV2Config::ViTL14(), nullptr);
   const int64_t dim = m.vit->config().embed_dim;
-  m.descriptor = nets::DedodeDescriptor(tiny ? nets::TinyDedodeDescriptorGOptions(dim) : nets::DedodeDescriptorGOptions(dim));
+  m.descriptor = nets::DedodeDescriptor(tiny ? nets::TinyDedodeDescriptorGOptions(dim)
+                                             : nets::DedodeDescriptorGOptions(dim));
   nets::AttachDinov2(m.descriptor, m.vit);
-  m.detector = nets::DedodeDetector(tiny ? TinyDedodeDetectorOptions() : nets::DedodeDetectorOptions{});
+  m.detector =
+      nets::DedodeDetector(tiny ? TinyDedodeDetectorOptions() : nets::DedodeDetectorOptions{});
   return m;
 }
 
-TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed, const std::string& descriptor,
-                                const std::string& dinov2, const std::string& detector) {
-  if (descriptor.empty() && dinov2.empty() && detector.empty()) return MakeTeacherModels(preset, seed);
-  RIM_CHECK(preset == "tiny" || preset == "paper") << "teacher preset must be tiny or paper, got '" << preset << "'";
+TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed,
+                                const std::string& descriptor, const std::string& dinov2,
+                                const std::string& detector) {
+  if (descriptor.empty() && dinov2.empty() && detector.empty())
+    return MakeTeacherModels(preset, seed);
+  RIM_CHECK(preset == "tiny" || preset == "paper")
+      << "teacher preset must be tiny or paper, got '" << preset << "'";
   const bool tiny = preset == "tiny";
   torch::manual_seed(seed);
   TeacherModels m;
-  // The descriptor file (official .pth: options from its shapes; ours: config metadata, ViT inside).
+  // The descriptor file (official .pth: options from its shapes; ours: config metadata, ViT
+  // inside).
   TensorMap desc_state, vit_state;
   std::optional<nets::DedodeDescriptorOptions> desc_options;
   std::optional<nets::DinoV2Config> vit_config;
@@ -389,7 +428,8 @@ TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed, const 
     } else {
       desc_options = nets::DedodeDescriptorOptionsFromStateDict(desc_state);
     }
-    RIM_CHECK(desc_options->with_dinov2) << descriptor << ": the teacher descriptor must be DeDoDe-G (with DINOv2)";
+    RIM_CHECK(desc_options->with_dinov2)
+        << descriptor << ": the teacher descriptor must be DeDoDe-G (with DINOv2)";
   }
   if (!dinov2.empty()) {
     weights::TensorFile v = weights::ReadTensorFile(dinov2);
@@ -397,7 +437,8 @@ TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed, const 
     if (vit_state.Contains("dinov2.cls_token")) vit_state = vit_state.WithPrefixStripped("dinov2.");
     const nlohmann::json j = ParseConfig(v.metadata, dinov2);
     vit_config.reset();
-    if (j.is_object()) vit_config = nets::DinoV2Config::FromJson(j.contains("dinov2") ? j.at("dinov2") : j);
+    if (j.is_object())
+      vit_config = nets::DinoV2Config::FromJson(j.contains("dinov2") ? j.at("dinov2") : j);
   }
   if (!vit_state.empty()) {
     m.vit = FrozenVit(vit_config ? *vit_config : nets::InferDinoV2Config(vit_state), &vit_state);
@@ -411,7 +452,8 @@ TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed, const 
     m.descriptor = nets::DedodeDescriptor(*desc_options);
     weights::LoadStateDict(*m.descriptor, desc_state);
   } else {
-    m.descriptor = nets::DedodeDescriptor(tiny ? nets::TinyDedodeDescriptorGOptions(dim) : nets::DedodeDescriptorGOptions(dim));
+    m.descriptor = nets::DedodeDescriptor(tiny ? nets::TinyDedodeDescriptorGOptions(dim)
+                                               : nets::DedodeDescriptorGOptions(dim));
   }
   nets::AttachDinov2(m.descriptor, m.vit);
   if (!detector.empty()) {
@@ -422,7 +464,8 @@ TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed, const 
                                                     : nets::InferDedodeDetectorOptions(state));
     weights::LoadStateDict(*m.detector, state);
   } else {
-    m.detector = nets::DedodeDetector(tiny ? TinyDedodeDetectorOptions() : nets::DedodeDetectorOptions{});
+    m.detector =
+        nets::DedodeDetector(tiny ? TinyDedodeDetectorOptions() : nets::DedodeDetectorOptions{});
   }
   return m;
 }
@@ -434,9 +477,10 @@ void SaveTeacherDescriptor(const std::string& path, const TeacherModels& m,
   for (const auto& [k, t] : vit.items()) out.Set("dinov2." + k, t);
   std::map<std::string, std::string> meta = extra_metadata;
   meta["model"] = "dedode.descriptor_g";
-  meta["config"] = nlohmann::json{{"descriptor", nets::DedodeDescriptorOptionsToJson(m.descriptor->options())},
-                                  {"dinov2", m.vit->config().ToJson()}}
-                       .dump();
+  meta["config"] =
+      nlohmann::json{{"descriptor", nets::DedodeDescriptorOptionsToJson(m.descriptor->options())},
+                     {"dinov2", m.vit->config().ToJson()}}
+          .dump();
   weights::WriteSafetensors(path, out, meta);
 }
 
@@ -448,17 +492,23 @@ void SaveTeacherDetector(const std::string& path, const TeacherModels& m,
   weights::WriteSafetensors(path, weights::StateDict(*m.detector), meta);
 }
 
-nets::DedodeDetector LoadTeacherDetector(const std::string& path) { return nets::LoadDedodeDetectorFile(path); }
+nets::DedodeDetector LoadTeacherDetector(const std::string& path) {
+  return nets::LoadDedodeDetectorFile(path);
+}
 
 void TeacherOptions::Check() const {
   TrainOptions::Check();
   RIM_CHECK_GE(num_keypoints, 2) << "num_keypoints must be >= 2";
-  RIM_CHECK(match_fraction > 0 && match_fraction <= 1) << "match_fraction must be in (0, 1], got " << match_fraction;
-  RIM_CHECK(exclusion_px >= 0 && target_radius_px > 0 && val_threshold_px > 0) << "pixel radii must be positive";
-  RIM_CHECK(detector_targets > 0 && val_keypoints > 0) << "detector_targets and val_keypoints must be positive";
+  RIM_CHECK(match_fraction > 0 && match_fraction <= 1)
+      << "match_fraction must be in (0, 1], got " << match_fraction;
+  RIM_CHECK(exclusion_px >= 0 && target_radius_px > 0 && val_threshold_px > 0)
+      << "pixel radii must be positive";
+  RIM_CHECK(detector_targets > 0 && val_keypoints > 0)
+      << "detector_targets and val_keypoints must be positive";
   RIM_CHECK_GE(detector_weight, 0) << "detector_weight must be >= 0";
   RIM_CHECK_GE(vgg_lr_factor, 0) << "vgg_lr_factor must be >= 0";
-  RIM_CHECK(train_descriptor || train_detector) << "nothing to train (train_descriptor and train_detector both off)";
+  RIM_CHECK(train_descriptor || train_detector)
+      << "nothing to train (train_descriptor and train_detector both off)";
   dual_softmax.Check();
   geometry.Check();
 }
@@ -470,11 +520,16 @@ std::vector<TeacherPair> TeacherPairsFromRows(const std::vector<PairRow>& rows) 
 }
 
 std::map<std::string, double> TeacherMetrics::ToMap() const {
-  return {{"precision", precision}, {"repeatability", repeatability}, {"corner_repeatability", corner_repeatability},
-          {"matches", matches}, {"correct", correct}, {"pairs", static_cast<double>(pairs)}};
+  return {{"precision", precision},
+          {"repeatability", repeatability},
+          {"corner_repeatability", corner_repeatability},
+          {"matches", matches},
+          {"correct", correct},
+          {"pairs", static_cast<double>(pairs)}};
 }
 
-TeacherMetrics EvaluateTeacher(TeacherModels& models, const std::vector<TeacherPair>& pairs, const TeacherOptions& o) {
+TeacherMetrics EvaluateTeacher(TeacherModels& models, const std::vector<TeacherPair>& pairs,
+                               const TeacherOptions& o) {
   TeacherData data(models, o);
   data.Add(pairs);
   return Evaluate(models, data, pairs, o);
@@ -484,7 +539,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
                            const std::vector<TeacherPair>& val_pairs, const TeacherOptions& o) {
   o.Check();
   RIM_CHECK(!pairs.empty()) << "teacher training needs pairs, got none";
-  RIM_CHECK(m.descriptor && m.vit && m.detector && m.descriptor->has_dinov2()) << "teacher models incomplete";
+  RIM_CHECK(m.descriptor && m.vit && m.detector && m.descriptor->has_dinov2())
+      << "teacher models incomplete";
   const c10::Device device = ParseDevice(o.device);
   m.descriptor->to(device);
   m.vit->to(device);
@@ -499,20 +555,23 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   std::vector<torch::optim::OptimizerParamGroup> groups;
   std::vector<double> base_lr;
   if (!decoder_params.empty()) {
-    groups.emplace_back(decoder_params, std::make_unique<torch::optim::AdamWOptions>(
-                                            torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay)));
+    groups.emplace_back(decoder_params,
+                        std::make_unique<torch::optim::AdamWOptions>(
+                            torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay)));
     base_lr.push_back(o.lr);
   }
   if (!vgg_params.empty()) {
     const double lr = o.lr * o.vgg_lr_factor;
-    groups.emplace_back(vgg_params, std::make_unique<torch::optim::AdamWOptions>(
-                                        torch::optim::AdamWOptions(lr).weight_decay(o.weight_decay)));
+    groups.emplace_back(vgg_params,
+                        std::make_unique<torch::optim::AdamWOptions>(
+                            torch::optim::AdamWOptions(lr).weight_decay(o.weight_decay)));
     base_lr.push_back(lr);
   }
   torch::optim::AdamW opt(groups, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
 
   const int64_t per_epoch = (static_cast<int64_t>(pairs.size()) + o.batch - 1) / o.batch;
-  const int64_t total = o.max_steps > 0 ? std::min<int64_t>(o.max_steps, per_epoch * o.epochs) : per_epoch * o.epochs;
+  const int64_t total =
+      o.max_steps > 0 ? std::min<int64_t>(o.max_steps, per_epoch * o.epochs) : per_epoch * o.epochs;
   // The seeded order of all epochs.
   std::vector<size_t> order;
   {
@@ -568,12 +627,16 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
     const nlohmann::json steps = SaveAdamWState(opt, named, out);
     out.Set("rng.cpu", CpuRngState());
     std::map<std::string, std::string> meta = {
-        {"stage", "teacher"}, {"step", std::to_string(step)}, {"optim_steps", steps.dump()},
+        {"stage", "teacher"},
+        {"step", std::to_string(step)},
+        {"optim_steps", steps.dump()},
         {"options", OptionsJson(o).dump()},
-        {"config", nlohmann::json{{"descriptor", nets::DedodeDescriptorOptionsToJson(m.descriptor->options())},
-                                  {"dinov2", m.vit->config().ToJson()},
-                                  {"detector", nets::DedodeDetectorOptionsToJson(m.detector->options())}}
-                       .dump()}};
+        {"config",
+         nlohmann::json{
+             {"descriptor", nets::DedodeDescriptorOptionsToJson(m.descriptor->options())},
+             {"dinov2", m.vit->config().ToJson()},
+             {"detector", nets::DedodeDetectorOptionsToJson(m.detector->options())}}
+             .dump()}};
     if (!val_pairs.empty()) meta["before"] = MetricsJson(report.before).dump();
     weights::WriteSafetensors(last, out, meta);
   };
@@ -584,7 +647,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   const int w = o.width, h = o.height;
   for (int64_t step = start; step < total; ++step) {
     if (o.linear_schedule) {
-      const double frac = total > 1 ? static_cast<double>(step) / static_cast<double>(total - 1) : 1.0;
+      const double frac =
+          total > 1 ? static_cast<double>(step) / static_cast<double>(total - 1) : 1.0;
       for (size_t g = 0; g < opt.param_groups().size(); ++g)
         static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[g].options())
             .lr(base_lr[g] * (1.0 - (1.0 - o.end_factor) * frac));
@@ -593,8 +657,10 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
     std::mt19937_64 rng(SplitMix64(o.seed * 0x9E3779B97F4A7C15ull + static_cast<uint64_t>(step)));
     std::vector<std::string> names;
     std::vector<std::pair<size_t, size_t>> batch_pairs;  // image indices in `names`
-    const size_t e0 = static_cast<size_t>(step % per_epoch) * o.batch + static_cast<size_t>(step / per_epoch) * pairs.size();
-    const size_t e1 = std::min(e0 + o.batch, static_cast<size_t>(step / per_epoch + 1) * pairs.size());
+    const size_t e0 = static_cast<size_t>(step % per_epoch) * o.batch +
+                      static_cast<size_t>(step / per_epoch) * pairs.size();
+    const size_t e1 =
+        std::min(e0 + o.batch, static_cast<size_t>(step / per_epoch + 1) * pairs.size());
     for (size_t i = e0; i < e1; ++i) {
       const TeacherPair& p = pairs[order[i]];
       const bool swap = o.swap_pairs && (rng() & 1);
@@ -615,10 +681,13 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
       if (o.train_descriptor) {
         const PairSample s = SampleKeypoints(a, b, o, rng);
         if (s.matched >= 1) {
-          const at::Tensor da = nets::SampleDescriptors(dense.narrow(0, ia, 1), Normalised(s.kp_a, w, h).to(device))[0];
-          const at::Tensor db = nets::SampleDescriptors(dense.narrow(0, ib, 1), Normalised(s.kp_b, w, h).to(device))[0];
+          const at::Tensor da = nets::SampleDescriptors(dense.narrow(0, ia, 1),
+                                                        Normalised(s.kp_a, w, h).to(device))[0];
+          const at::Tensor db = nets::SampleDescriptors(dense.narrow(0, ib, 1),
+                                                        Normalised(s.kp_b, w, h).to(device))[0];
           const at::Tensor ids = torch::arange(s.matched, torch::kLong);
-          const at::Tensor l = losses::DualSoftmaxCorrespondenceLoss(da, db, torch::stack({ids, ids}, 1), o.dual_softmax);
+          const at::Tensor l = losses::DualSoftmaxCorrespondenceLoss(
+              da, db, torch::stack({ids, ids}, 1), o.dual_softmax);
           desc_loss = desc_loss.defined() ? desc_loss + l : l;
           ++desc_terms;
         }
@@ -626,8 +695,9 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
       if (o.train_detector) {
         const auto [ta, tb] = DetectorTargets(a, b, o);
         if (!ta.empty()) {
-          const at::Tensor l = 0.5 * (losses::KeypointLikelihoodLoss(logits[ia], torch::tensor(ta, torch::kLong)) +
-                                      losses::KeypointLikelihoodLoss(logits[ib], torch::tensor(tb, torch::kLong)));
+          const at::Tensor l =
+              0.5 * (losses::KeypointLikelihoodLoss(logits[ia], torch::tensor(ta, torch::kLong)) +
+                     losses::KeypointLikelihoodLoss(logits[ib], torch::tensor(tb, torch::kLong)));
           det_loss = det_loss.defined() ? det_loss + l : l;
           ++det_terms;
         }
@@ -646,7 +716,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
       loss = loss.defined() ? loss + o.detector_weight * det_loss : o.detector_weight * det_loss;
     }
     if (loss.defined()) {
-      RIM_CHECK(std::isfinite(loss.item<double>())) << "teacher: loss became non-finite at step " << step;
+      RIM_CHECK(std::isfinite(loss.item<double>()))
+          << "teacher: loss became non-finite at step " << step;
       loss.backward();
       opt.step();
       report.final_loss = loss.item<double>();
@@ -657,10 +728,12 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
     char postfix[96];
     std::snprintf(postfix, sizeof(postfix), "desc=%.3f det=%.3f", dl, kl);
     bar.Update(1, postfix);
-    nlohmann::json entry = {{"stage", "teacher"}, {"step", done}, {"loss", report.final_loss},
-                            {"descriptor_loss", dl}, {"detector_loss", kl}, {"pairs", batch_pairs.size()},
+    nlohmann::json entry = {{"stage", "teacher"},        {"step", done},
+                            {"loss", report.final_loss}, {"descriptor_loss", dl},
+                            {"detector_loss", kl},       {"pairs", batch_pairs.size()},
                             {"seconds", Seconds(t0)}};
-    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total && !val_pairs.empty()) {
+    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total &&
+        !val_pairs.empty()) {
       entry["validation"] = MetricsJson(Evaluate(m, data, val_pairs, o));
       SetTrainMode(m, o);
     }
@@ -677,8 +750,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   m.descriptor->eval();
   m.detector->eval();
   if (!o.out_dir.empty()) {
-    const std::map<std::string, std::string> meta = {{"stage", "teacher"}, {"steps", std::to_string(total)},
-                                                     {"options", OptionsJson(o).dump()}};
+    const std::map<std::string, std::string> meta = {
+        {"stage", "teacher"}, {"steps", std::to_string(total)}, {"options", OptionsJson(o).dump()}};
     report.descriptor_checkpoint = o.out_dir + "/descriptor.safetensors";
     report.detector_checkpoint = o.out_dir + "/detector.safetensors";
     SaveTeacherDescriptor(report.descriptor_checkpoint, m, meta);

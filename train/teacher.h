@@ -75,8 +75,9 @@ TeacherModels MakeTeacherModels(const std::string& preset, uint64_t seed);
 //               (which may carry the ViT as "dinov2.*")
 //   dinov2      dinov2_vitl14_pretrain.pth (or any ViT state dict / safetensors with a config)
 //   detector    dedode_detector_L.pth or our detector.safetensors
-TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed, const std::string& descriptor,
-                                const std::string& dinov2, const std::string& detector);
+TeacherModels LoadTeacherModels(const std::string& preset, uint64_t seed,
+                                const std::string& descriptor, const std::string& dinov2,
+                                const std::string& detector);
 
 void SaveTeacherDescriptor(const std::string& path, const TeacherModels& m,
                            const std::map<std::string, std::string>& extra_metadata = {});
@@ -87,28 +88,28 @@ nets::DedodeDetector LoadTeacherDetector(const std::string& path);
 
 struct TeacherOptions : TrainOptions {
   TeacherOptions() {
-    lr = 2e-4;             // decoders (DeDoDe-G: 2e-4)
-    weight_decay = 1e-5;   // DeDoDe-G: 1e-5
-    batch = 4;             // pairs per step
+    lr = 2e-4;            // decoders (DeDoDe-G: 2e-4)
+    weight_decay = 1e-5;  // DeDoDe-G: 1e-5
+    batch = 4;            // pairs per step
     epochs = 1;
     height = 224;
     width = 224;
     checkpoint_every = 50;
   }
-  int num_keypoints = 512;        // sampled keypoints per image for the descriptor loss
-  double match_fraction = 0.75;   // of them with a ground-truth match
-  double exclusion_px = 3;        // distractors at least this far from matched keypoints
+  int num_keypoints = 512;       // sampled keypoints per image for the descriptor loss
+  double match_fraction = 0.75;  // of them with a ground-truth match
+  double exclusion_px = 3;       // distractors at least this far from matched keypoints
   losses::DualSoftmaxLossOptions dual_softmax;  // inverse temperature 20, normalised
   int detector_targets = 256;     // Shi-Tomasi corners per image considered as targets
   double target_radius_px = 1.5;  // 3D-consistency radius of the detector targets
   double detector_weight = 1.0;   // weight of the detector loss
   bool train_descriptor = true, train_detector = true;
-  bool train_vgg = true;          // the VGG streams train (false: decoders only)
-  double vgg_lr_factor = 0.05;    // VGG learning rate = lr * factor (DeDoDe-G: 1e-5 vs 2e-4)
-  bool swap_pairs = true;         // randomly swap A and B per sample
-  int val_keypoints = 256;        // detections per image in validation
-  double val_threshold_px = 3;    // correctness radius in validation
-  CorrespondenceOptions geometry; // visibility test of the ground truth
+  bool train_vgg = true;           // the VGG streams train (false: decoders only)
+  double vgg_lr_factor = 0.05;     // VGG learning rate = lr * factor (DeDoDe-G: 1e-5 vs 2e-4)
+  bool swap_pairs = true;          // randomly swap A and B per sample
+  int val_keypoints = 256;         // detections per image in validation
+  double val_threshold_px = 3;     // correctness radius in validation
+  CorrespondenceOptions geometry;  // visibility test of the ground truth
   void Check() const;
 };
 
@@ -119,11 +120,11 @@ struct TeacherPair {
 std::vector<TeacherPair> TeacherPairsFromRows(const std::vector<PairRow>& rows);
 
 struct TeacherMetrics {
-  double precision = 0;       // MNN match precision at val_threshold_px
-  double repeatability = 0;   // detector repeatability at val_threshold_px
+  double precision = 0;             // MNN match precision at val_threshold_px
+  double repeatability = 0;         // detector repeatability at val_threshold_px
   double corner_repeatability = 0;  // Shi-Tomasi corners, same count
-  double matches = 0;         // mean MNN matches per pair
-  double correct = 0;         // mean correct MNN matches per pair
+  double matches = 0;               // mean MNN matches per pair
+  double correct = 0;               // mean correct MNN matches per pair
   int64_t pairs = 0;
   std::map<std::string, double> ToMap() const;
 };
@@ -139,7 +140,8 @@ struct TeacherReport {
 
 // Trains `models` in place on `pairs`; validates on `val_pairs` (may be empty) before and after.
 TeacherReport TrainTeacher(TeacherModels& models, const std::vector<TeacherPair>& pairs,
-                           const std::vector<TeacherPair>& val_pairs, const TeacherOptions& options);
+                           const std::vector<TeacherPair>& val_pairs,
+                           const TeacherOptions& options);
 
 // The validation metrics of the models on pairs at the options' resolution.
 TeacherMetrics EvaluateTeacher(TeacherModels& models, const std::vector<TeacherPair>& pairs,

@@ -10,7 +10,8 @@ CheckFailure::CheckFailure(const char* file, int line, const char* condition) {
   if (condition) stream_ << "check failed: " << condition << ": ";
 }
 
-CheckFailure::CheckFailure(const char* file, int line, const char* condition, const std::string& values)
+CheckFailure::CheckFailure(const char* file, int line, const char* condition,
+                           const std::string& values)
     : CheckFailure(file, line, nullptr) {
   stream_ << "check failed: " << condition << " (" << values << "): ";
 }

@@ -58,7 +58,8 @@ struct CheckOpResult {
 
 template <typename T>
 void PrintCheckValue(std::ostream& os, const T& v) {
-  if constexpr (std::is_same_v<T, char> || std::is_same_v<T, signed char> || std::is_same_v<T, unsigned char>) {
+  if constexpr (std::is_same_v<T, char> || std::is_same_v<T, signed char> ||
+                std::is_same_v<T, unsigned char>) {
     os << static_cast<int>(v);
   } else if constexpr (std::is_same_v<T, bool>) {
     os << (v ? "true" : "false");
@@ -98,12 +99,42 @@ CheckOpResult CheckOp(const A& a, const B& b) {
   return r;
 }
 
-struct OpEq { template <typename A, typename B> constexpr bool operator()(const A& a, const B& b) const { return a == b; } };
-struct OpNe { template <typename A, typename B> constexpr bool operator()(const A& a, const B& b) const { return a != b; } };
-struct OpLt { template <typename A, typename B> constexpr bool operator()(const A& a, const B& b) const { return a < b; } };
-struct OpLe { template <typename A, typename B> constexpr bool operator()(const A& a, const B& b) const { return a <= b; } };
-struct OpGt { template <typename A, typename B> constexpr bool operator()(const A& a, const B& b) const { return a > b; } };
-struct OpGe { template <typename A, typename B> constexpr bool operator()(const A& a, const B& b) const { return a >= b; } };
+struct OpEq {
+  template <typename A, typename B>
+  constexpr bool operator()(const A& a, const B& b) const {
+    return a == b;
+  }
+};
+struct OpNe {
+  template <typename A, typename B>
+  constexpr bool operator()(const A& a, const B& b) const {
+    return a != b;
+  }
+};
+struct OpLt {
+  template <typename A, typename B>
+  constexpr bool operator()(const A& a, const B& b) const {
+    return a < b;
+  }
+};
+struct OpLe {
+  template <typename A, typename B>
+  constexpr bool operator()(const A& a, const B& b) const {
+    return a <= b;
+  }
+};
+struct OpGt {
+  template <typename A, typename B>
+  constexpr bool operator()(const A& a, const B& b) const {
+    return a > b;
+  }
+};
+struct OpGe {
+  template <typename A, typename B>
+  constexpr bool operator()(const A& a, const B& b) const {
+    return a >= b;
+  }
+};
 
 }  // namespace internal
 }  // namespace rim
@@ -117,11 +148,13 @@ struct OpGe { template <typename A, typename B> constexpr bool operator()(const 
 #define RIM_FAIL() ::rim::internal::CheckFailure(__FILE__, __LINE__, nullptr)
 
 // Comparison checks that print both values: RIM_CHECK_GT(o.lr, 0) << "learning rate";
-#define RIM_CHECK_OP_(op_type, op_text, a, b)                                                        \
-  if (const ::rim::internal::CheckOpResult rim_check_op_result_ = ::rim::internal::CheckOp<op_type>((a), (b)); \
-      rim_check_op_result_.ok) {                                                                     \
-  } else                                                                                             \
-    ::rim::internal::CheckFailure(__FILE__, __LINE__, #a " " op_text " " #b, rim_check_op_result_.values)
+#define RIM_CHECK_OP_(op_type, op_text, a, b)                                \
+  if (const ::rim::internal::CheckOpResult rim_check_op_result_ =            \
+          ::rim::internal::CheckOp<op_type>((a), (b));                       \
+      rim_check_op_result_.ok) {                                             \
+  } else                                                                     \
+    ::rim::internal::CheckFailure(__FILE__, __LINE__, #a " " op_text " " #b, \
+                                  rim_check_op_result_.values)
 
 #define RIM_CHECK_EQ(a, b) RIM_CHECK_OP_(::rim::internal::OpEq, "==", a, b)
 #define RIM_CHECK_NE(a, b) RIM_CHECK_OP_(::rim::internal::OpNe, "!=", a, b)

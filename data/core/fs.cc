@@ -24,7 +24,8 @@ std::string ReadFileToString(const std::string& path) {
 
 uint64_t FileSize(const std::string& path) {
   struct stat st;
-  RIM_CHECK(::stat(path.c_str(), &st) == 0) << "cannot stat '" << path << "': " << std::strerror(errno);
+  RIM_CHECK(::stat(path.c_str(), &st) == 0)
+      << "cannot stat '" << path << "': " << std::strerror(errno);
   RIM_CHECK(S_ISREG(st.st_mode)) << "'" << path << "' is not a regular file";
   return static_cast<uint64_t>(st.st_size);
 }

@@ -16,8 +16,9 @@ uint32_t Be32(const std::string& b, size_t at) { return (Be16(b, at) << 16) | Be
 void CheckSize(int64_t w, int64_t h, const std::string& name) {
   RIM_CHECK(w > 0 && h > 0) << "image '" << name << "' declares a size of " << w << "x" << h;
   RIM_CHECK(w <= kMaxImageSide && h <= kMaxImageSide && w * h <= kMaxImagePixels)
-      << "image '" << name << "' is " << w << "x" << h << ": larger than this program reads (at most " << kMaxImageSide
-      << " pixels a side and " << kMaxImagePixels << " pixels); downscale it first";
+      << "image '" << name << "' is " << w << "x" << h
+      << ": larger than this program reads (at most " << kMaxImageSide << " pixels a side and "
+      << kMaxImagePixels << " pixels); downscale it first";
 }
 
 // Walks the JPEG markers from SOI to EOI (entropy-coded data is skipped byte by byte: inside it
@@ -32,7 +33,8 @@ ImageFileInfo ProbeJpeg(const std::string& b, const std::string& name) {
                << " (no end-of-image marker; " << b.size() << " bytes)";
   };
   while (true) {
-    if (p >= b.size()) truncated(scan ? "inside the compressed image" : "before the compressed image");
+    if (p >= b.size())
+      truncated(scan ? "inside the compressed image" : "before the compressed image");
     if (uint8_t(b[p]) != 0xFF) {
       RIM_CHECK(scan) << "image '" << name << "' is corrupt: no JPEG marker at byte " << p;
       ++p;  // entropy-coded data
@@ -60,8 +62,10 @@ ImageFileInfo ProbeJpeg(const std::string& b, const std::string& name) {
     }
     if (p + 4 > b.size()) truncated(scan ? "inside the compressed image" : "in a header segment");
     const uint32_t len = Be16(b, p + 2);
-    RIM_CHECK(len >= 2) << "image '" << name << "' is corrupt: JPEG segment of length " << len << " at byte " << p;
-    if (p + 2 + len > b.size()) truncated(scan ? "inside the compressed image" : "in a header segment");
+    RIM_CHECK(len >= 2) << "image '" << name << "' is corrupt: JPEG segment of length " << len
+                        << " at byte " << p;
+    if (p + 2 + len > b.size())
+      truncated(scan ? "inside the compressed image" : "in a header segment");
     const bool sof = m >= 0xC0 && m <= 0xCF && m != 0xC4 && m != 0xC8 && m != 0xCC;
     if (sof) {
       RIM_CHECK(len >= 8) << "image '" << name << "' is corrupt: short JPEG frame header";
@@ -80,8 +84,9 @@ ImageFileInfo ProbePng(const std::string& b, const std::string& name) {
   ImageFileInfo info;
   info.format = "png";
   const auto truncated = [&] {
-    RIM_FAIL() << "image '" << name << "' is truncated or corrupt: the PNG data ends before its IEND chunk ("
-               << b.size() << " bytes)";
+    RIM_FAIL() << "image '" << name
+               << "' is truncated or corrupt: the PNG data ends before its IEND chunk (" << b.size()
+               << " bytes)";
   };
   size_t p = 8;
   bool header = false;
@@ -97,7 +102,8 @@ ImageFileInfo ProbePng(const std::string& b, const std::string& name) {
       CheckSize(info.width, info.height, name);
       header = true;
     } else {
-      RIM_CHECK(header) << "image '" << name << "' is corrupt: the PNG does not start with its IHDR chunk";
+      RIM_CHECK(header) << "image '" << name
+                        << "' is corrupt: the PNG does not start with its IHDR chunk";
     }
     if (type == "IEND") return info;
     p += 12 + len;
@@ -107,11 +113,14 @@ ImageFileInfo ProbePng(const std::string& b, const std::string& name) {
 }  // namespace
 
 ImageFileInfo ProbeImageBytes(const std::string& b, const std::string& name) {
-  if (b.size() >= 3 && uint8_t(b[0]) == 0xFF && uint8_t(b[1]) == 0xD8 && uint8_t(b[2]) == 0xFF) return ProbeJpeg(b, name);
+  if (b.size() >= 3 && uint8_t(b[0]) == 0xFF && uint8_t(b[1]) == 0xD8 && uint8_t(b[2]) == 0xFF)
+    return ProbeJpeg(b, name);
   if (b.size() >= 8 && std::memcmp(b.data(), "\x89PNG\r\n\x1a\n", 8) == 0) return ProbePng(b, name);
   return {};
 }
 
-ImageFileInfo ProbeImageFile(const std::string& path) { return ProbeImageBytes(ReadFileToString(path), path); }
+ImageFileInfo ProbeImageFile(const std::string& path) {
+  return ProbeImageBytes(ReadFileToString(path), path);
+}
 
 }  // namespace rim

@@ -31,7 +31,8 @@ class OutputLock {
   void Release();
 
  private:
-  static OutputLock Acquire(const std::string& lock_path, const std::string& what, const std::string& command);
+  static OutputLock Acquire(const std::string& lock_path, const std::string& what,
+                            const std::string& command);
   int fd_ = -1;
   std::string path_;
 };

@@ -78,9 +78,13 @@ std::vector<std::string> Split(const std::string& pointer) {
   return parts;
 }
 
-bool IsIndex(const std::string& s) { return !s.empty() && s.find_first_not_of("0123456789") == std::string::npos; }
+bool IsIndex(const std::string& s) {
+  return !s.empty() && s.find_first_not_of("0123456789") == std::string::npos;
+}
 
-std::string Show(const nlohmann::json& j) { return j.is_null() ? std::string("(not set)") : j.dump(); }
+std::string Show(const nlohmann::json& j) {
+  return j.is_null() ? std::string("(not set)") : j.dump();
+}
 
 // Every difference between two requests, in words.
 std::vector<std::string> Differences(const nlohmann::json& before, const nlohmann::json& now) {
@@ -96,7 +100,8 @@ std::vector<std::string> Differences(const nlohmann::json& before, const nlohman
   for (auto it = ob.begin(); it != ob.end(); ++it) keys.insert(it.key());
   for (auto it = on.begin(); it != on.end(); ++it) keys.insert(it.key());
   for (const std::string& k : keys) {
-    const nlohmann::json a = ob.contains(k) ? ob.at(k) : nlohmann::json(), b = on.contains(k) ? on.at(k) : nlohmann::json();
+    const nlohmann::json a = ob.contains(k) ? ob.at(k) : nlohmann::json(),
+                         b = on.contains(k) ? on.at(k) : nlohmann::json();
     if (a == b) continue;
     std::string name;
     for (const std::string& p : Split(k)) name += (name.empty() ? "" : ".") + p;
@@ -187,11 +192,14 @@ nlohmann::json FolderFingerprint(const std::string& dir, const std::vector<std::
 nlohmann::json InputFingerprint(const std::string& path) {
   if (path.empty()) return nullptr;
   RIM_CHECK(fs::exists(path)) << "'" << path << "' does not exist";
-  if (fs::is_directory(path)) return FolderFingerprint(path, {"views.csv", "area.json", "queries.csv"});
+  if (fs::is_directory(path))
+    return FolderFingerprint(path, {"views.csv", "area.json", "queries.csv"});
   return FileFingerprint(path);
 }
 
-std::string CodeVersion() { return std::string("rim ") + RIM_VERSION_STR + " (" + RIM_GIT_REVISION_STR + ")"; }
+std::string CodeVersion() {
+  return std::string("rim ") + RIM_VERSION_STR + " (" + RIM_GIT_REVISION_STR + ")";
+}
 
 RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool overwrite,
                     const std::vector<std::string>& outputs) {
@@ -203,10 +211,11 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
       if (!it->is_null()) inputs[it.key()] = *it;
     }
   }
-  nlohmann::json now = {{"command", request.command},
-                        {"options", request.options.is_null() ? nlohmann::json::object() : request.options},
-                        {"inputs", inputs},
-                        {"code_version", CodeVersion()}};
+  nlohmann::json now = {
+      {"command", request.command},
+      {"options", request.options.is_null() ? nlohmann::json::object() : request.options},
+      {"inputs", inputs},
+      {"code_version", CodeVersion()}};
   std::vector<std::string> present;
   for (const std::string& f : outputs) {
     if (fs::exists(fs::path(dir) / f)) present.push_back(f);
@@ -225,9 +234,11 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
       write();
       return RunStart::kOverwritten;
     }
-    spdlog::warn("'{}' holds an earlier run ({}) but no {} recording its request (made before run manifests): "
-                 "resuming it unchecked; --overwrite starts over",
-                 dir, present.front(), kRunManifestName);
+    spdlog::warn(
+        "'{}' holds an earlier run ({}) but no {} recording its request (made before run "
+        "manifests): "
+        "resuming it unchecked; --overwrite starts over",
+        dir, present.front(), kRunManifestName);
     write();
     return RunStart::kAdopted;
   }
@@ -235,9 +246,11 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
   try {
     before = nlohmann::json::parse(ReadFileToString(path));
   } catch (const nlohmann::json::exception& e) {
-    RIM_CHECK(overwrite) << "'" << path << "' is malformed (" << e.what() << "); pass --overwrite to start over";
+    RIM_CHECK(overwrite) << "'" << path << "' is malformed (" << e.what()
+                         << "); pass --overwrite to start over";
   }
-  const std::vector<std::string> diff = before.is_object() ? Differences(before, now) : std::vector<std::string>{"run.json"};
+  const std::vector<std::string> diff =
+      before.is_object() ? Differences(before, now) : std::vector<std::string>{"run.json"};
   if (diff.empty()) {
     const std::string old_version = before.value("code_version", std::string());
     if (old_version != now["code_version"]) {
@@ -253,8 +266,9 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
   }
   std::string list;
   for (const std::string& d : diff) list += "\n  " + d;
-  RIM_FAIL() << "cannot resume '" << dir << "': this request differs from the one that started the run there ("
-             << path << "):" << list << "\npass --overwrite to start over, or use another --out";
+  RIM_FAIL() << "cannot resume '" << dir
+             << "': this request differs from the one that started the run there (" << path
+             << "):" << list << "\npass --overwrite to start over, or use another --out";
   return RunStart::kFresh;
 }
 

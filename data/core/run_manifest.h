@@ -21,13 +21,15 @@ namespace rim {
 struct RunRequest {
   std::string command;     // "rim train stage1"
   nlohmann::json options;  // option name -> value, only those that change the result
-  nlohmann::json inputs;   // input name (its flag) -> fingerprint (FileFingerprint / DatabaseFingerprint), or a list
+  nlohmann::json inputs;   // input name (its flag) -> fingerprint (FileFingerprint /
+                           // DatabaseFingerprint), or a list
 };
 
 enum class RunStart {
   kFresh,        // nothing of an earlier run in the folder
   kResume,       // run.json records this very request
-  kAdopted,      // an earlier run's outputs but no run.json (made before manifests): resumed with a warning
+  kAdopted,      // an earlier run's outputs but no run.json (made before manifests): resumed with a
+                 // warning
   kOverwritten,  // --overwrite removed an earlier run's outputs
 };
 

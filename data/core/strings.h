@@ -12,7 +12,8 @@ inline bool StartsWith(std::string_view s, std::string_view prefix) {
 
 // Whether `s` ends with `suffix`.
 inline bool EndsWith(std::string_view s, std::string_view suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+  return s.size() >= suffix.size() &&
+         s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
 }  // namespace rim

@@ -30,12 +30,15 @@ namespace fs = std::filesystem;
 void BuildOptions::Check() const {
   camera.Check();
   render.Check();
-  RIM_CHECK(image_format == "jpg" || image_format == "png") << "image format must be jpg or png, got '" << image_format << "'";
+  RIM_CHECK(image_format == "jpg" || image_format == "png")
+      << "image format must be jpg or png, got '" << image_format << "'";
   RIM_CHECK(jpeg_quality >= 1 && jpeg_quality <= 100) << "JPEG quality must be in [1, 100]";
   RIM_CHECK(depth_step_m > 0 && depth_step_m <= 0.01) << "depth step must be in (0, 1 cm]";
-  RIM_CHECK(min_valid_fraction >= 0 && min_valid_fraction <= 1) << "min_valid_fraction must be in [0, 1]";
+  RIM_CHECK(min_valid_fraction >= 0 && min_valid_fraction <= 1)
+      << "min_valid_fraction must be in [0, 1]";
   RIM_CHECK(camera.width <= 16384 && camera.height <= 16384)
-      << "image size " << camera.width << "x" << camera.height << " is too large (at most 16384 per side)";
+      << "image size " << camera.width << "x" << camera.height
+      << " is too large (at most 16384 per side)";
 }
 
 namespace {
@@ -50,8 +53,8 @@ std::string EncodeImage(const RenderedView& v, const BuildOptions& o) {
   return std::string(buf.begin(), buf.end());
 }
 
-ViewRow RowFor(const ViewSpec& s, const std::string& image, const std::string& coords, const PinholeCamera& cam,
-               double valid_fraction) {
+ViewRow RowFor(const ViewSpec& s, const std::string& image, const std::string& coords,
+               const PinholeCamera& cam, double valid_fraction) {
   ViewRow r;
   r.index = s.index;
   r.id = s.id;
@@ -70,7 +73,9 @@ ViewRow RowFor(const ViewSpec& s, const std::string& image, const std::string& c
   return r;
 }
 
-RenderedAs AsRendered(const CoordinateMap& m) { return {m.camera(), m.ecef_from_cam(), m.origin_ecef()}; }
+RenderedAs AsRendered(const CoordinateMap& m) {
+  return {m.camera(), m.ecef_from_cam(), m.origin_ecef()};
+}
 
 // A .dropped marker records what was rendered: "valid_fraction f" then
 // "view tx ty tz qw qx qy qz width height fx fy cx cy ox oy oz".
@@ -79,8 +84,8 @@ std::string DroppedMarker(double valid_fraction, const ViewSpec& s, const Pinhol
   const auto& t = s.ecef_from_cam.translation;
   const auto& q = s.ecef_from_cam.rotation;
   std::string out = "valid_fraction " + FormatDouble(valid_fraction) + "\nview";
-  for (double v : {t.x(), t.y(), t.z(), q.w(), q.x(), q.y(), q.z(), double(c.width), double(c.height), c.fx, c.fy,
-                   c.cx, c.cy, origin.x(), origin.y(), origin.z()})
+  for (double v : {t.x(), t.y(), t.z(), q.w(), q.x(), q.y(), q.z(), double(c.width),
+                   double(c.height), c.fx, c.fy, c.cx, c.cy, origin.x(), origin.y(), origin.z()})
     out += " " + FormatDouble(v);
   return out + "\n";
 }
@@ -93,17 +98,18 @@ std::optional<RenderedAs> MarkerHeader(const std::string& path) {
     if (line.rfind("view ", 0) != 0) continue;
     std::istringstream ls(line.substr(5));
     double v[16];
-    for (double& x : v)
-      RIM_CHECK(ls >> x) << "'" << path << "': unreadable view line";
+    for (double& x : v) RIM_CHECK(ls >> x) << "'" << path << "': unreadable view line";
     RenderedAs r;
-    RIM_CHECK(v[7] >= 0 && v[7] <= 1e9 && v[8] >= 0 && v[8] <= 1e9) << "'" << path << "': bad size in the view line";
+    RIM_CHECK(v[7] >= 0 && v[7] <= 1e9 && v[8] >= 0 && v[8] <= 1e9)
+        << "'" << path << "': bad size in the view line";
     r.camera.width = static_cast<int>(v[7]);
     r.camera.height = static_cast<int>(v[8]);
     r.camera.fx = v[9];
     r.camera.fy = v[10];
     r.camera.cx = v[11];
     r.camera.cy = v[12];
-    r.ecef_from_cam = Rigid3d(Eigen::Quaterniond(v[3], v[4], v[5], v[6]), Eigen::Vector3d(v[0], v[1], v[2]));
+    r.ecef_from_cam =
+        Rigid3d(Eigen::Quaterniond(v[3], v[4], v[5], v[6]), Eigen::Vector3d(v[0], v[1], v[2]));
     r.origin_ecef = Eigen::Vector3d(v[13], v[14], v[15]);
     return r;
   }
@@ -128,12 +134,13 @@ int64_t RemoveStaleTempFiles(const fs::path& folder) {
   return removed;
 }
 
-BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
-                              const BuildOptions& o, BuildReport* report) {
+BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSpec>& views,
+                              const std::string& dir, const BuildOptions& o, BuildReport* report) {
   BuildReport& rep = *report;
   fs::create_directories(fs::path(dir) / "images");
   fs::create_directories(fs::path(dir) / "coords");
-  for (const char* sub : {"", "images", "coords"}) rep.stale_temp_removed += RemoveStaleTempFiles(fs::path(dir) / sub);
+  for (const char* sub : {"", "images", "coords"})
+    rep.stale_temp_removed += RemoveStaleTempFiles(fs::path(dir) / sub);
   const EnuFrame& area = renderer.mesh().area;
   const std::string area_path = dir + "/area.json";
   if (fs::exists(area_path) && !o.overwrite) {
@@ -152,7 +159,8 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
       return true;
     } catch (const Error& e) {
       if (o.overwrite) return false;
-      RIM_FAIL() << "cannot resume: view " << s.id << " in '" << dir << "' was rendered by another request (" << e.what()
+      RIM_FAIL() << "cannot resume: view " << s.id << " in '" << dir
+                 << "' was rendered by another request (" << e.what()
                  << "); pass --overwrite to render such views again, or use another --out";
     }
     return false;
@@ -162,11 +170,13 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
   ProgressBar bar(o.label, static_cast<int64_t>(views.size()), o.progress);
   const int64_t npix = static_cast<int64_t>(o.camera.width) * o.camera.height;
   for (const ViewSpec& s : views) {
-    const std::string image = "images/" + s.id + "." + o.image_format, coords = "coords/" + s.id + ".rcm";
+    const std::string image = "images/" + s.id + "." + o.image_format,
+                      coords = "coords/" + s.id + ".rcm";
     const std::string image_path = dir + "/" + image, coords_path = dir + "/" + coords;
     const std::string dropped_path = dir + "/coords/" + s.id + ".dropped";
     if (fs::exists(dropped_path)) {
-      const std::optional<RenderedAs> head = MarkerHeader(dropped_path);  // old markers: render again
+      const std::optional<RenderedAs> head =
+          MarkerHeader(dropped_path);  // old markers: render again
       if (head && same_view(*head, s, dropped_path)) {
         ++rep.dropped;
         bar.Update(1, "resumed");
@@ -182,13 +192,14 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
         head = CoordinateMap::Read(coords_path);
         ProbeImageFile(image_path);
       } catch (const Error& e) {  // a damaged view: rendered again only when asked to
-        RIM_CHECK(o.overwrite) << "cannot resume: view " << s.id << " in '" << dir << "': " << e.what()
-                               << "; pass --overwrite to render it again";
+        RIM_CHECK(o.overwrite) << "cannot resume: view " << s.id << " in '" << dir
+                               << "': " << e.what() << "; pass --overwrite to render it again";
         head.reset();
       }
     }
     if (head && same_view(AsRendered(*head), s, coords_path)) {
-      rows.push_back(RowFor(s, image, coords, o.camera, static_cast<double>(head->num_valid()) / npix));
+      rows.push_back(
+          RowFor(s, image, coords, o.camera, static_cast<double>(head->num_valid()) / npix));
       ++rep.resumed;
       rep.image_bytes += FileSize(image_path);
       rep.coord_bytes += FileSize(coords_path);
@@ -202,7 +213,8 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
       // A view of another request under this id (--overwrite) must not look complete later.
       fs::remove(coords_path);
       fs::remove(image_path);
-      WriteFileAtomic(dropped_path, DroppedMarker(v.valid_fraction(), s, o.camera, area.origin_ecef()));
+      WriteFileAtomic(dropped_path,
+                      DroppedMarker(v.valid_fraction(), s, o.camera, area.origin_ecef()));
       ++rep.dropped;
       bar.Update(1);
       continue;
@@ -210,8 +222,9 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
     const std::string jpg = EncodeImage(v, o);
     fs::remove(coords_path);  // an older view's map must not mark the new image complete
     WriteFileAtomic(image_path, jpg);
-    const std::string cmap =
-        CoordinateMap::FromDepth(o.camera, s.ecef_from_cam, area.origin_ecef(), v.depth, o.depth_step_m).Encode();
+    const std::string cmap = CoordinateMap::FromDepth(o.camera, s.ecef_from_cam, area.origin_ecef(),
+                                                      v.depth, o.depth_step_m)
+                                 .Encode();
     WriteFileAtomic(coords_path, cmap);  // last: its presence marks the view complete
     rep.image_bytes += jpg.size();
     rep.coord_bytes += cmap.size();
@@ -221,9 +234,11 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
   }
   bar.Finish();
   RIM_CHECK(!rows.empty() || o.allow_empty)
-      << "rim " << o.label << ": no view was kept in '" << dir << "' (" << views.size() << " requested, " << rep.dropped
-      << " dropped by the valid-pixel rule, min " << o.min_valid_fraction << "); nothing written to " << o.manifest
-      << ": check the grid (--extent, --altitudes, --pitches) against the mesh, or pass --allow-empty";
+      << "rim " << o.label << ": no view was kept in '" << dir << "' (" << views.size()
+      << " requested, " << rep.dropped << " dropped by the valid-pixel rule, min "
+      << o.min_valid_fraction << "); nothing written to " << o.manifest
+      << ": check the grid (--extent, --altitudes, --pitches) against the mesh, or pass "
+         "--allow-empty";
   WriteViewsCsv(dir + "/" + o.manifest, rows);
   rep.kept = static_cast<int64_t>(rows.size());
   rep.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -232,8 +247,8 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
 
 }  // namespace
 
-BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
-                          const BuildOptions& o) {
+BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views,
+                          const std::string& dir, const BuildOptions& o) {
   o.Check();
   const bool created = !fs::exists(dir);
   BuildReport rep;
@@ -245,7 +260,8 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
   } catch (...) {
     // Nothing half-made: a folder this call created and in which no view was completed goes again.
     std::error_code ec;
-    if (created && rep.rendered == 0 && rep.resumed == 0 && rep.dropped == 0) fs::remove_all(dir, ec);
+    if (created && rep.rendered == 0 && rep.resumed == 0 && rep.dropped == 0)
+      fs::remove_all(dir, ec);
     throw;
   }
 }
@@ -270,15 +286,19 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
       const std::string name = e.path().filename().string();
       if (!std::regex_match(name, m, pattern)) continue;
       const int i = std::stoi(m[1]), n = std::stoi(m[2]);
-      RIM_CHECK(count < 0 || n == count) << "'" << e.path().string() << "' is a shard of " << n << ", others of " << count;
+      RIM_CHECK(count < 0 || n == count)
+          << "'" << e.path().string() << "' is a shard of " << n << ", others of " << count;
       count = n;
-      RIM_CHECK(!shards.count(i)) << "shard " << i << " found twice: '" << shards[i].first << "' and '" << in << "'";
+      RIM_CHECK(!shards.count(i)) << "shard " << i << " found twice: '" << shards[i].first
+                                  << "' and '" << in << "'";
       shards[i] = {in, e.path().string()};
     }
   }
   RIM_CHECK_GT(count, 0) << "no views.shard-<i>-of-<n>.csv manifest in the input folders";
-  for (int i = 0; i < count; ++i) RIM_CHECK(shards.count(i)) << "shard " << i << " of " << count << " is missing";
-  const OutputLock lock = OutputLock::Folder(out, "rim render-merge");  // not while a shard renders there
+  for (int i = 0; i < count; ++i)
+    RIM_CHECK(shards.count(i)) << "shard " << i << " of " << count << " is missing";
+  const OutputLock lock =
+      OutputLock::Folder(out, "rim render-merge");  // not while a shard renders there
   fs::create_directories(fs::path(out) / "images");
   fs::create_directories(fs::path(out) / "coords");
   std::vector<ViewRow> all;
@@ -299,11 +319,13 @@ int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& o
       all.push_back(r);
     }
   }
-  std::sort(all.begin(), all.end(), [](const ViewRow& a, const ViewRow& b) { return a.index < b.index; });
+  std::sort(all.begin(), all.end(),
+            [](const ViewRow& a, const ViewRow& b) { return a.index < b.index; });
   for (size_t k = 1; k < all.size(); ++k) {
     RIM_CHECK(all[k].id != all[k - 1].id) << "view '" << all[k].id << "' appears in two shards";
   }
-  if (!fs::exists(out + "/area.json")) WriteAreaJson(out + "/area.json", *area, "merged from shards");
+  if (!fs::exists(out + "/area.json"))
+    WriteAreaJson(out + "/area.json", *area, "merged from shards");
   WriteViewsCsv(out + "/views.csv", all);
   return static_cast<int64_t>(all.size());
 }

@@ -18,8 +18,8 @@ struct BuildOptions {
   RenderOptions render;
   std::string image_format = "jpg";  // "jpg" or "png"
   int jpeg_quality = 95;
-  double depth_step_m = 1e-3;        // coordinate map quantisation
-  double min_valid_fraction = 0.5;   // drop rule
+  double depth_step_m = 1e-3;       // coordinate map quantisation
+  double min_valid_fraction = 0.5;  // drop rule
   std::string manifest = "views.csv";
   bool progress = true;
   std::string label = "render";
@@ -35,22 +35,23 @@ struct BuildOptions {
 };
 
 struct BuildReport {
-  int64_t rendered = 0;   // rendered in this run
-  int64_t resumed = 0;    // already on disk, skipped
-  int64_t dropped = 0;    // removed by the drop rule (this run or before)
-  int64_t kept = 0;       // rows in the manifest
+  int64_t rendered = 0;  // rendered in this run
+  int64_t resumed = 0;   // already on disk, skipped
+  int64_t dropped = 0;   // removed by the drop rule (this run or before)
+  int64_t kept = 0;      // rows in the manifest
   double seconds = 0;
   uint64_t image_bytes = 0;
   uint64_t coord_bytes = 0;
-  int64_t pixels = 0;     // pixels of kept views
-  int64_t stale_temp_removed = 0;  // leftover "*.tmp-<pid>" files of dead processes removed at start
+  int64_t pixels = 0;  // pixels of kept views
+  int64_t stale_temp_removed =
+      0;  // leftover "*.tmp-<pid>" files of dead processes removed at start
 };
 
-// Renders `views` (already sharded) into `dir` and writes the manifest `options.manifest`. Starts by
-// removing temporary files left by killed runs; an error before any view is complete removes a
+// Renders `views` (already sharded) into `dir` and writes the manifest `options.manifest`. Starts
+// by removing temporary files left by killed runs; an error before any view is complete removes a
 // `dir` that this call created.
-BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views, const std::string& dir,
-                          const BuildOptions& options);
+BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views,
+                          const std::string& dir, const BuildOptions& options);
 
 // Joins shard manifests found in `inputs` (folders; each may hold several) into `out`/views.csv,
 // copying images and coordinate maps when a folder differs from `out`. Requires every shard i of

@@ -9,8 +9,8 @@
 //
 // File ".rcm" (little-endian):
 //   "RIMCMAP1" | uint32 width, height | float64 fx, fy, cx, cy | float64 qw, qx, qy, qz, tx, ty, tz
-//   (ecef_from_cam) | float64 origin x, y, z (ECEF) | float64 depth_min, depth_step | int64 num_valid |
-//   uint64 payload bytes | zlib(payload)
+//   (ecef_from_cam) | float64 origin x, y, z (ECEF) | float64 depth_min, depth_step | int64
+//   num_valid | uint64 payload bytes | zlib(payload)
 // payload: q(i, j) = 0 for invalid pixels, else 1 + round((depth - depth_min) / depth_step) < 2^24;
 // each row is delta-coded (q - q_left mod 2^24) and split into three byte planes (high, mid, low)
 // before deflate, which takes smooth depth to well under 3 bytes per pixel.
@@ -34,8 +34,8 @@ class CoordinateMap {
   CoordinateMap() = default;
   // From a rendered depth buffer (NaN = invalid) of a camera with pose ecef_from_cam.
   static CoordinateMap FromDepth(const PinholeCamera& camera, const Rigid3d& ecef_from_cam,
-                                 const Eigen::Vector3d& origin_ecef, const std::vector<float>& depth,
-                                 double depth_step_m = 1e-3);
+                                 const Eigen::Vector3d& origin_ecef,
+                                 const std::vector<float>& depth, double depth_step_m = 1e-3);
   static CoordinateMap Read(const std::string& path);
   // Reads only the header (camera, pose, origin, counts): for resuming and manifests. Both readers
   // range-check every header value (size <= 16384 per side, finite positive intrinsics, unit
@@ -67,7 +67,8 @@ class CoordinateMap {
  private:
   size_t Index(int col, int row) const { return static_cast<size_t>(row) * camera_.width + col; }
   // bytes: the whole file, or (header_only) at least its header; file_size: the file's size.
-  static CoordinateMap Parse(const std::string& bytes, uint64_t file_size, const std::string& path, bool header_only);
+  static CoordinateMap Parse(const std::string& bytes, uint64_t file_size, const std::string& path,
+                             bool header_only);
 
   PinholeCamera camera_;
   Rigid3d ecef_from_cam_;

@@ -19,15 +19,18 @@ struct Warper {
     r_ = b_from_a_.RotationMatrix();
   }
   // True (and uv_b, z_b set) when the point is visible in B.
-  bool operator()(const Eigen::Vector2d& uv_a, double depth_a, const CorrespondenceOptions& o, Eigen::Vector2d* uv_b,
-                  double* z_b) const {
+  bool operator()(const Eigen::Vector2d& uv_a, double depth_a, const CorrespondenceOptions& o,
+                  Eigen::Vector2d* uv_b, double* z_b) const {
     const Eigen::Vector3d p = r_ * (depth_a * a_.camera.Unproject(uv_a)) + b_from_a_.translation;
     if (!(p.z() > 0)) return false;
     const Eigen::Vector2d uv = b_.camera.Project(p);
     const double m = o.border_px;
-    if (!(uv.x() >= m && uv.y() >= m && uv.x() <= b_.camera.width - m && uv.y() <= b_.camera.height - m)) return false;
+    if (!(uv.x() >= m && uv.y() >= m && uv.x() <= b_.camera.width - m &&
+          uv.y() <= b_.camera.height - m))
+      return false;
     const double d = b_.InterpolatedDepth(uv.x(), uv.y(), o.edge_ratio);
-    if (!std::isfinite(d) || std::abs(d - p.z()) > o.abs_tolerance_m + o.rel_tolerance * p.z()) return false;
+    if (!std::isfinite(d) || std::abs(d - p.z()) > o.abs_tolerance_m + o.rel_tolerance * p.z())
+      return false;
     *uv_b = uv;
     *z_b = p.z();
     return true;
@@ -39,7 +42,8 @@ struct Warper {
 };
 
 template <typename OnMatch>
-int64_t ForEachMatch(const ViewGeometry& a, const ViewGeometry& b, const CorrespondenceOptions& o, OnMatch&& on_match) {
+int64_t ForEachMatch(const ViewGeometry& a, const ViewGeometry& b, const CorrespondenceOptions& o,
+                     OnMatch&& on_match) {
   a.Check();
   b.Check();
   o.Check();
@@ -76,18 +80,21 @@ ViewGeometry ViewGeometry::FromCoordinateMap(const CoordinateMap& map) {
 }
 
 ViewGeometry ViewGeometry::FromCoordinateMap(const CoordinateMap& map, int width, int height) {
-  RIM_CHECK(width > 0 && height > 0) << "resampled view size must be positive, got " << width << "x" << height;
+  RIM_CHECK(width > 0 && height > 0)
+      << "resampled view size must be positive, got " << width << "x" << height;
   const ViewGeometry full = FromCoordinateMap(map);
   if (width == map.width() && height == map.height()) return full;
   ViewGeometry g;
   g.camera = map.camera().Scaled(width, height);
   g.ecef_from_cam = map.ecef_from_cam();
   g.depth.resize(static_cast<size_t>(width) * height);
-  const double sx = static_cast<double>(map.width()) / width, sy = static_cast<double>(map.height()) / height;
+  const double sx = static_cast<double>(map.width()) / width,
+               sy = static_cast<double>(map.height()) / height;
   for (int r = 0; r < height; ++r) {
     for (int c = 0; c < width; ++c) {
       // The new pixel centre's ray is the full-resolution ray through ((c + 0.5) sx, (r + 0.5) sy).
-      g.depth[static_cast<size_t>(r) * width + c] = static_cast<float>(full.InterpolatedDepth((c + 0.5) * sx, (r + 0.5) * sy));
+      g.depth[static_cast<size_t>(r) * width + c] =
+          static_cast<float>(full.InterpolatedDepth((c + 0.5) * sx, (r + 0.5) * sy));
     }
   }
   return g;
@@ -112,7 +119,8 @@ double ViewGeometry::InterpolatedDepth(double u, double v, double edge_ratio) co
     hi = std::max(hi, di);
   }
   if (finite && hi <= (1 + edge_ratio) * lo) {
-    const double inv = (1 - ay) * ((1 - ax) / d[0] + ax / d[1]) + ay * ((1 - ax) / d[2] + ax / d[3]);
+    const double inv =
+        (1 - ay) * ((1 - ax) / d[0] + ax / d[1]) + ay * ((1 - ax) / d[2] + ax / d[3]);
     return 1.0 / inv;
   }
   return Depth(pc, pr);
@@ -125,35 +133,44 @@ int64_t ViewGeometry::NumValid() const {
 void ViewGeometry::Check() const {
   camera.Check();
   RIM_CHECK(depth.size() == static_cast<size_t>(camera.width) * camera.height)
-      << "view geometry has " << depth.size() << " depths for a " << camera.width << "x" << camera.height << " camera";
+      << "view geometry has " << depth.size() << " depths for a " << camera.width << "x"
+      << camera.height << " camera";
 }
 
 void CorrespondenceOptions::Check() const {
   RIM_CHECK_GE(stride, 1) << "correspondence stride must be >= 1";
-  RIM_CHECK(abs_tolerance_m >= 0 && rel_tolerance >= 0 && (abs_tolerance_m > 0 || rel_tolerance > 0))
-      << "depth tolerances must be >= 0 and not both 0, got " << abs_tolerance_m << " m, " << rel_tolerance;
+  RIM_CHECK(abs_tolerance_m >= 0 && rel_tolerance >= 0 &&
+            (abs_tolerance_m > 0 || rel_tolerance > 0))
+      << "depth tolerances must be >= 0 and not both 0, got " << abs_tolerance_m << " m, "
+      << rel_tolerance;
   RIM_CHECK_GE(edge_ratio, 0) << "edge_ratio must be >= 0";
   RIM_CHECK_GE(border_px, 0) << "border_px must be >= 0";
 }
 
-Correspondences ComputeCorrespondences(const ViewGeometry& a, const ViewGeometry& b, const CorrespondenceOptions& o) {
+Correspondences ComputeCorrespondences(const ViewGeometry& a, const ViewGeometry& b,
+                                       const CorrespondenceOptions& o) {
   Correspondences out;
-  out.sampled_valid = ForEachMatch(a, b, o, [&](const Eigen::Vector2d& uv_a, const Eigen::Vector2d& uv_b, double z) {
-    out.uv_a.push_back(uv_a.cast<float>());
-    out.uv_b.push_back(uv_b.cast<float>());
-    out.depth_b.push_back(static_cast<float>(z));
-  });
+  out.sampled_valid = ForEachMatch(
+      a, b, o, [&](const Eigen::Vector2d& uv_a, const Eigen::Vector2d& uv_b, double z) {
+        out.uv_a.push_back(uv_a.cast<float>());
+        out.uv_b.push_back(uv_b.cast<float>());
+        out.depth_b.push_back(static_cast<float>(z));
+      });
   return out;
 }
 
-double OverlapFraction(const ViewGeometry& a, const ViewGeometry& b, const CorrespondenceOptions& o) {
+double OverlapFraction(const ViewGeometry& a, const ViewGeometry& b,
+                       const CorrespondenceOptions& o) {
   int64_t matched = 0;
-  const int64_t valid = ForEachMatch(a, b, o, [&](const Eigen::Vector2d&, const Eigen::Vector2d&, double) { ++matched; });
+  const int64_t valid = ForEachMatch(
+      a, b, o, [&](const Eigen::Vector2d&, const Eigen::Vector2d&, double) { ++matched; });
   return valid > 0 ? static_cast<double>(matched) / valid : 0.0;
 }
 
-std::vector<uint8_t> WarpPoints(const ViewGeometry& a, const ViewGeometry& b, const std::vector<Eigen::Vector2d>& uv_a,
-                                std::vector<Eigen::Vector2d>* uv_b, const CorrespondenceOptions& o) {
+std::vector<uint8_t> WarpPoints(const ViewGeometry& a, const ViewGeometry& b,
+                                const std::vector<Eigen::Vector2d>& uv_a,
+                                std::vector<Eigen::Vector2d>* uv_b,
+                                const CorrespondenceOptions& o) {
   a.Check();
   b.Check();
   o.Check();

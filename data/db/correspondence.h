@@ -43,7 +43,9 @@ struct ViewGeometry {
 
   int width() const { return camera.width; }
   int height() const { return camera.height; }
-  float Depth(int col, int row) const { return depth[static_cast<size_t>(row) * camera.width + col]; }
+  float Depth(int col, int row) const {
+    return depth[static_cast<size_t>(row) * camera.width + col];
+  }
   // Depth at continuous image coordinates (u, v) by the rule above; NaN when outside the image
   // or at an invalid pixel. `edge_ratio`: the four neighbours count as one surface when their
   // largest depth is at most (1 + edge_ratio) times their smallest.
@@ -54,11 +56,11 @@ struct ViewGeometry {
 };
 
 struct CorrespondenceOptions {
-  int stride = 1;                // sample A's pixel centres every `stride` pixels (both axes)
-  double abs_tolerance_m = 0.05; // depth agreement needed for visibility, absolute part (m)
-  double rel_tolerance = 0.005;  // ... and relative part (fraction of the depth in B)
-  double edge_ratio = 0.02;      // see ViewGeometry::InterpolatedDepth
-  int border_px = 0;             // x_B must be this far inside B's image (pixels)
+  int stride = 1;                 // sample A's pixel centres every `stride` pixels (both axes)
+  double abs_tolerance_m = 0.05;  // depth agreement needed for visibility, absolute part (m)
+  double rel_tolerance = 0.005;   // ... and relative part (fraction of the depth in B)
+  double edge_ratio = 0.02;       // see ViewGeometry::InterpolatedDepth
+  int border_px = 0;              // x_B must be this far inside B's image (pixels)
   void Check() const;
 };
 
@@ -69,7 +71,9 @@ struct Correspondences {
   std::vector<float> depth_b;         // z of the point in B's camera
   int64_t sampled_valid = 0;          // A's sampled pixels with a surface point
   // Fraction of A's sampled valid pixels that are visible in B (0 when A has none).
-  double overlap() const { return sampled_valid > 0 ? static_cast<double>(uv_a.size()) / sampled_valid : 0.0; }
+  double overlap() const {
+    return sampled_valid > 0 ? static_cast<double>(uv_a.size()) / sampled_valid : 0.0;
+  }
   size_t size() const { return uv_a.size(); }
 };
 
@@ -78,13 +82,15 @@ Correspondences ComputeCorrespondences(const ViewGeometry& a, const ViewGeometry
                                        const CorrespondenceOptions& options = {});
 
 // Only the overlap fraction (no match lists): what the pair sampler needs.
-double OverlapFraction(const ViewGeometry& a, const ViewGeometry& b, const CorrespondenceOptions& options = {});
+double OverlapFraction(const ViewGeometry& a, const ViewGeometry& b,
+                       const CorrespondenceOptions& options = {});
 
 // Where the points at A's continuous image coordinates (depth interpolated from A) are seen in B:
 // (*uv_b)[k] is set and visible[k] = 1 when point k is visible in B, else visible[k] = 0.
 // For sub-pixel keypoints.
 std::vector<uint8_t> WarpPoints(const ViewGeometry& a, const ViewGeometry& b,
-                                const std::vector<Eigen::Vector2d>& uv_a, std::vector<Eigen::Vector2d>* uv_b,
+                                const std::vector<Eigen::Vector2d>& uv_a,
+                                std::vector<Eigen::Vector2d>* uv_b,
                                 const CorrespondenceOptions& options = {});
 
 }  // namespace rim

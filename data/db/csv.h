@@ -31,9 +31,10 @@ std::string CsvLine(const std::vector<std::string>& fields);
 std::string FormatDouble(double v);  // round-trippable (%.17g)
 
 // A manifest path (image, coordinate map) must be relative and stay inside the manifest's folder
-// after lexical normalisation: refuses empty, absolute and escaping ("../x", "a/../../x") paths with
-// an error that starts with `where` (e.g. "'db/views.csv' row 3 (id v1)") and names the column.
-// Returns the normalised path.
-std::string CheckManifestPath(const std::string& path, const std::string& where, const std::string& column);
+// after lexical normalisation: refuses empty, absolute and escaping ("../x", "a/../../x") paths
+// with an error that starts with `where` (e.g. "'db/views.csv' row 3 (id v1)") and names the
+// column. Returns the normalised path.
+std::string CheckManifestPath(const std::string& path, const std::string& where,
+                              const std::string& column);
 
 }  // namespace rim

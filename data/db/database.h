@@ -23,13 +23,13 @@
 namespace rim {
 
 struct ViewRow {
-  int64_t index = 0;           // position in the full view list (sort key after merges)
+  int64_t index = 0;  // position in the full view list (sort key after merges)
   std::string id;
-  std::string image;           // relative to the database folder
-  std::string coords;          // relative to the database folder
-  Rigid3d ecef_from_cam;       // camera pose, world = ECEF
-  Geodetic position;           // camera centre (redundant with the pose; for people)
-  YawPitchRoll attitude;       // ENU yaw/pitch/roll at the camera (redundant; for people)
+  std::string image;      // relative to the database folder
+  std::string coords;     // relative to the database folder
+  Rigid3d ecef_from_cam;  // camera pose, world = ECEF
+  Geodetic position;      // camera centre (redundant with the pose; for people)
+  YawPitchRoll attitude;  // ENU yaw/pitch/roll at the camera (redundant; for people)
   PinholeCamera camera;
   int ix = -1, iy = -1, ialt = -1, ipitch = -1, iyaw = -1;  // grid indices, -1 when not a grid view
   double valid_fraction = 0;
@@ -44,7 +44,8 @@ std::vector<ViewRow> ReadViewsCsv(const std::string& path);
 void WriteAreaJson(const std::string& path, const EnuFrame& area, const std::string& note);
 EnuFrame ReadAreaJson(const std::string& path);
 
-// What a view on disk was rendered with (a coordinate map header, or the builder's .dropped marker).
+// What a view on disk was rendered with (a coordinate map header, or the builder's .dropped
+// marker).
 struct RenderedAs {
   PinholeCamera camera;
   Rigid3d ecef_from_cam;
@@ -52,12 +53,14 @@ struct RenderedAs {
 };
 
 // Tolerances of the cross-checks between a coordinate map's header and its manifest row / area.
-constexpr double kCrossCheckPositionM = 0.01;   // camera centre and area origin (1 cm)
+constexpr double kCrossCheckPositionM = 0.01;    // camera centre and area origin (1 cm)
 constexpr double kCrossCheckRotationRad = 1e-6;  // camera rotation
-// Refuses a coordinate map whose header (size, intrinsics, pose, origin) disagrees with its views.csv
-// row or the area origin; `where` names the manifest row, the error names the view and the file.
-void CheckCoordinateHeader(const CoordinateMap& head, const ViewRow& row, const Eigen::Vector3d& origin_ecef,
-                           const std::string& coords_path, const std::string& where);
+// Refuses a coordinate map whose header (size, intrinsics, pose, origin) disagrees with its
+// views.csv row or the area origin; `where` names the manifest row, the error names the view and
+// the file.
+void CheckCoordinateHeader(const CoordinateMap& head, const ViewRow& row,
+                           const Eigen::Vector3d& origin_ecef, const std::string& coords_path,
+                           const std::string& where);
 // The same check for any RenderedAs; `what` names the file in the error.
 void CheckRenderedAs(const RenderedAs& head, const ViewRow& row, const Eigen::Vector3d& origin_ecef,
                      const std::string& what);

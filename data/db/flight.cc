@@ -22,23 +22,27 @@ namespace fs = std::filesystem;
 void FlightOptions::Check() const {
   camera.Check();
   RIM_CHECK_GT(num_images, 0) << "num_images must be positive";
-  RIM_CHECK(altitude_max_m >= altitude_min_m && pitch_max_deg >= pitch_min_deg) << "empty altitude or pitch range";
+  RIM_CHECK(altitude_max_m >= altitude_min_m && pitch_max_deg >= pitch_min_deg)
+      << "empty altitude or pitch range";
   RIM_CHECK(pitch_min_deg >= -90 && pitch_max_deg <= 0) << "pitch range must be within [-90, 0]";
   RIM_CHECK_GT(step_m, 0) << "step must be positive";
   RIM_CHECK(exposure_min > 0 && exposure_max >= exposure_min) << "bad exposure range";
   RIM_CHECK(jpeg_min >= 1 && jpeg_max <= 100 && jpeg_max >= jpeg_min) << "bad JPEG quality range";
 }
 
-std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_m, const std::string& dir,
-                                     const FlightOptions& o) {
+std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_m,
+                                     const std::string& dir, const FlightOptions& o) {
   o.Check();
   const EnuFrame& area = renderer.mesh().area;
   const double lim = half_size_m - o.margin_m;
-  RIM_CHECK_GT(lim, 0) << "area half-size " << half_size_m << " m leaves no room for a " << o.margin_m << " m margin";
+  RIM_CHECK_GT(lim, 0) << "area half-size " << half_size_m << " m leaves no room for a "
+                       << o.margin_m << " m margin";
   const OutputLock lock = OutputLock::Folder(dir, "rim queries");
   fs::create_directories(fs::path(dir) / "images");
   std::mt19937_64 rng(o.seed);
-  auto uni = [&rng](double a, double b) { return a + (b - a) * ((rng() >> 11) * (1.0 / 9007199254740992.0)); };
+  auto uni = [&rng](double a, double b) {
+    return a + (b - a) * ((rng() >> 11) * (1.0 / 9007199254740992.0));
+  };
   // A random walk of straight legs between waypoints inside the area.
   Eigen::Vector2d p(uni(-lim, lim), uni(-lim, lim)), target(uni(-lim, lim), uni(-lim, lim));
   const double alt_phase = uni(0, 6.283), pitch_phase = uni(0, 6.283);
@@ -51,9 +55,11 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
     const double s = 0.5 + 0.5 * std::sin(0.21 * k + alt_phase);
     const double t = 0.5 + 0.5 * std::sin(0.37 * k + pitch_phase);
     const Geodetic ground = area.EnuToGeodetic({p.x(), p.y(), 0});
-    const Geodetic where{ground.lat_deg, ground.lon_deg, o.altitude_min_m + s * (o.altitude_max_m - o.altitude_min_m)};
+    const Geodetic where{ground.lat_deg, ground.lon_deg,
+                         o.altitude_min_m + s * (o.altitude_max_m - o.altitude_min_m)};
     YawPitchRoll ypr;
-    ypr.yaw_deg = std::atan2(dir2.x(), dir2.y()) * 180 / M_PI + uni(-o.yaw_jitter_deg, o.yaw_jitter_deg);
+    ypr.yaw_deg =
+        std::atan2(dir2.x(), dir2.y()) * 180 / M_PI + uni(-o.yaw_jitter_deg, o.yaw_jitter_deg);
     ypr.pitch_deg = o.pitch_min_deg + t * (o.pitch_max_deg - o.pitch_min_deg);
     ypr.roll_deg = uni(-o.roll_max_deg, o.roll_max_deg);
     // Degradations drawn for every image (also when resuming, so the random stream stays aligned).
@@ -72,13 +78,17 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
     q.ecef_from_cam = EcefFromCamPose(where, ypr);
     const std::string path = dir + "/" + q.image;
     const std::string coords_path = dir + "/coords/" + q.id + ".rcm";
-    const bool need_image = !fs::exists(path), need_coords = o.write_coords && !fs::exists(coords_path);
+    const bool need_image = !fs::exists(path),
+               need_coords = o.write_coords && !fs::exists(coords_path);
     if (need_image || need_coords) {
       const RenderedView v = renderer.Render(o.camera, *q.ecef_from_cam, ro);
       if (need_coords) fs::create_directories(fs::path(dir) / "coords");
-      // The coordinate map (the query's own geometry, for ground-truth correspondences) after the image.
+      // The coordinate map (the query's own geometry, for ground-truth correspondences) after the
+      // image.
       auto write_coords = [&] {
-        if (need_coords) CoordinateMap::FromDepth(o.camera, *q.ecef_from_cam, area.origin_ecef(), v.depth).Write(coords_path);
+        if (need_coords)
+          CoordinateMap::FromDepth(o.camera, *q.ecef_from_cam, area.origin_ecef(), v.depth)
+              .Write(coords_path);
       };
       if (!need_image) {
         write_coords();
@@ -96,7 +106,8 @@ std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_
       img += noise;
       img.convertTo(img, CV_8UC3);
       std::vector<uint8_t> buf;
-      RIM_CHECK(cv::imencode(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, quality})) << "JPEG encoding failed";
+      RIM_CHECK(cv::imencode(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, quality}))
+          << "JPEG encoding failed";
       WriteFileAtomic(path, std::string(buf.begin(), buf.end()));
       write_coords();
     }

@@ -16,19 +16,19 @@ namespace rim {
 
 struct FlightOptions {
   int num_images = 40;
-  double margin_m = 60;                     // keep the trajectory this far inside the area
+  double margin_m = 60;  // keep the trajectory this far inside the area
   double altitude_min_m = 480, altitude_max_m = 620;  // ellipsoidal heights
   double pitch_min_deg = -90, pitch_max_deg = -55;
-  double yaw_jitter_deg = 25;               // yaw = direction of travel + jitter
+  double yaw_jitter_deg = 25;  // yaw = direction of travel + jitter
   double roll_max_deg = 3;
-  double step_m = 25;                       // spacing of images along the trajectory
+  double step_m = 25;  // spacing of images along the trajectory
   PinholeCamera camera = PinholeCamera::FromHorizontalFov(640, 480, 70.0);
-  double noise_sigma = 3.0;                 // Gaussian sensor noise (8-bit levels)
-  double blur_max_px = 1.2;                 // Gaussian blur sigma drawn in [0, max]
+  double noise_sigma = 3.0;  // Gaussian sensor noise (8-bit levels)
+  double blur_max_px = 1.2;  // Gaussian blur sigma drawn in [0, max]
   double exposure_min = 0.75, exposure_max = 1.25;
   int jpeg_min = 60, jpeg_max = 92;
   uint64_t seed = 1;
-  bool write_coords = true;                 // also coords/<id>.rcm (ground-truth correspondences)
+  bool write_coords = true;  // also coords/<id>.rcm (ground-truth correspondences)
   bool progress = true;
 
   void Check() const;
@@ -36,9 +36,9 @@ struct FlightOptions {
 
 // Renders a flight over `half_size_m` x `half_size_m` around the area origin into <dir>/images and
 // writes <dir>/queries.csv with ground-truth poses, and (write_coords) each query's coordinate map
-// <dir>/coords/<id>.rcm of the flight's own world (coord_map.h). Resumable (existing files are kept;
-// a missing coordinate map is rendered again).
-std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_m, const std::string& dir,
-                                     const FlightOptions& options);
+// <dir>/coords/<id>.rcm of the flight's own world (coord_map.h). Resumable (existing files are
+// kept; a missing coordinate map is rendered again).
+std::vector<QueryRow> SimulateFlight(const Renderer& renderer, double half_size_m,
+                                     const std::string& dir, const FlightOptions& options);
 
 }  // namespace rim

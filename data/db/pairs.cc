@@ -23,7 +23,8 @@ namespace {
 ViewGeometry Coarse(const PairView& v, int width) {
   const CoordinateMap m = CoordinateMap::Read(v.coords);
   const int w = std::min(width, m.width());
-  const int h = std::max(1, static_cast<int>(std::lround(static_cast<double>(m.height()) * w / m.width())));
+  const int h =
+      std::max(1, static_cast<int>(std::lround(static_cast<double>(m.height()) * w / m.width())));
   return ViewGeometry::FromCoordinateMap(m, w, h);
 }
 
@@ -31,8 +32,9 @@ std::string Relative(const std::string& path, const fs::path& base) {
   return fs::path(path).lexically_proximate(base).generic_string();
 }
 
-const char* const kColumns[] = {"id_a", "image_a", "coords_a", "id_b", "image_b", "coords_b",
-                                "overlap", "overlap_ab", "overlap_ba", "angle_deg", "distance_m"};
+const char* const kColumns[] = {"id_a",       "image_a",   "coords_a",  "id_b",
+                                "image_b",    "coords_b",  "overlap",   "overlap_ab",
+                                "overlap_ba", "angle_deg", "distance_m"};
 
 }  // namespace
 
@@ -49,10 +51,11 @@ std::vector<PairView> QueryPairViews(const std::string& queries_csv) {
   const fs::path dir = fs::path(queries_csv).parent_path();
   std::vector<PairView> out;
   for (const QueryRow& q : ReadQueriesCsv(queries_csv)) {
-    RIM_CHECK(q.ecef_from_cam) << queries_csv << ": query " << q.id << " has no ground-truth pose (pairs need one)";
+    RIM_CHECK(q.ecef_from_cam) << queries_csv << ": query " << q.id
+                               << " has no ground-truth pose (pairs need one)";
     const std::string coords = (dir / "coords" / (q.id + ".rcm")).string();
-    RIM_CHECK(fs::exists(coords)) << queries_csv << ": query " << q.id << " has no coordinate map '" << coords
-                                  << "' (render the flight with a current `rim queries`)";
+    RIM_CHECK(fs::exists(coords)) << queries_csv << ": query " << q.id << " has no coordinate map '"
+                                  << coords << "' (render the flight with a current `rim queries`)";
     out.push_back({q.id, (dir / q.image).string(), coords, *q.ecef_from_cam, true});
   }
   return out;
@@ -60,18 +63,22 @@ std::vector<PairView> QueryPairViews(const std::string& queries_csv) {
 
 void PairOptions::Check() const {
   RIM_CHECK(min_overlap >= 0 && min_overlap <= max_overlap && max_overlap <= 1)
-      << "overlap bounds must satisfy 0 <= min <= max <= 1, got [" << min_overlap << ", " << max_overlap << "]";
+      << "overlap bounds must satisfy 0 <= min <= max <= 1, got [" << min_overlap << ", "
+      << max_overlap << "]";
   RIM_CHECK(min_angle_deg >= 0 && min_angle_deg <= max_angle_deg)
-      << "angle bounds must satisfy 0 <= min <= max, got [" << min_angle_deg << ", " << max_angle_deg << "]";
+      << "angle bounds must satisfy 0 <= min <= max, got [" << min_angle_deg << ", "
+      << max_angle_deg << "]";
   RIM_CHECK(min_distance_m >= 0 && min_distance_m <= max_distance_m)
-      << "distance bounds must satisfy 0 <= min <= max, got [" << min_distance_m << ", " << max_distance_m << "]";
+      << "distance bounds must satisfy 0 <= min <= max, got [" << min_distance_m << ", "
+      << max_distance_m << "]";
   RIM_CHECK_GE(overlap_width, 4) << "overlap_width must be >= 4";
   RIM_CHECK(max_pairs_per_view >= 0 && max_pairs >= 0) << "pair caps must be >= 0";
   geometry.Check();
 }
 
-std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std::vector<PairView>& second,
-                                  bool same_set, const PairOptions& o, PairReport* report) {
+std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first,
+                                  const std::vector<PairView>& second, bool same_set,
+                                  const PairOptions& o, PairReport* report) {
   o.Check();
   const auto t0 = std::chrono::steady_clock::now();
   PairReport rep;
@@ -80,9 +87,14 @@ std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std:
   for (size_t a = 0; a < first.size(); ++a) {
     for (size_t b = same_set ? a + 1 : 0; b < second.size(); ++b) {
       ++rep.candidates;
-      const double dist = (first[a].ecef_from_cam.translation - second[b].ecef_from_cam.translation).norm();
-      const double angle = RotationAngle(first[a].ecef_from_cam.rotation, second[b].ecef_from_cam.rotation) * 180 / M_PI;
-      if (dist < o.min_distance_m || dist > o.max_distance_m || angle < o.min_angle_deg || angle > o.max_angle_deg) continue;
+      const double dist =
+          (first[a].ecef_from_cam.translation - second[b].ecef_from_cam.translation).norm();
+      const double angle =
+          RotationAngle(first[a].ecef_from_cam.rotation, second[b].ecef_from_cam.rotation) * 180 /
+          M_PI;
+      if (dist < o.min_distance_m || dist > o.max_distance_m || angle < o.min_angle_deg ||
+          angle > o.max_angle_deg)
+        continue;
       ViewPair p;
       p.a = a;
       p.b = b;
@@ -93,7 +105,8 @@ std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std:
   }
   rep.within_gap = static_cast<int64_t>(gap.size());
   std::map<size_t, ViewGeometry> ga, gb;  // coarse maps of the views that take part
-  auto geometry = [&](std::map<size_t, ViewGeometry>& cache, const std::vector<PairView>& views, size_t i) -> const ViewGeometry& {
+  auto geometry = [&](std::map<size_t, ViewGeometry>& cache, const std::vector<PairView>& views,
+                      size_t i) -> const ViewGeometry& {
     auto it = cache.find(i);
     if (it == cache.end()) it = cache.emplace(i, Coarse(views[i], o.overlap_width)).first;
     return it->second;
@@ -105,7 +118,8 @@ std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std:
     const ViewGeometry& b = same_set ? geometry(ga, first, p.b) : geometry(gb, second, p.b);
     p.overlap_ab = OverlapFraction(a, b, o.geometry);
     p.overlap_ba = p.overlap_ab > 0 ? OverlapFraction(b, a, o.geometry) : 0.0;
-    if (p.overlap() >= o.min_overlap && p.overlap() <= o.max_overlap && p.overlap() > 0) kept.push_back(p);
+    if (p.overlap() >= o.min_overlap && p.overlap() <= o.max_overlap && p.overlap() > 0)
+      kept.push_back(p);
     bar.Update(1);
   }
   bar.Finish();
@@ -117,7 +131,8 @@ std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std:
     kept.clear();
     for (auto& [a, list] : by_first) {
       std::shuffle(list.begin(), list.end(), rng);
-      if (list.size() > static_cast<size_t>(o.max_pairs_per_view)) list.resize(o.max_pairs_per_view);
+      if (list.size() > static_cast<size_t>(o.max_pairs_per_view))
+        list.resize(o.max_pairs_per_view);
       kept.insert(kept.end(), list.begin(), list.end());
     }
   }
@@ -125,19 +140,22 @@ std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std:
     std::shuffle(kept.begin(), kept.end(), rng);
     kept.resize(static_cast<size_t>(o.max_pairs));
   }
-  std::sort(kept.begin(), kept.end(), [](const ViewPair& x, const ViewPair& y) { return x.a != y.a ? x.a < y.a : x.b < y.b; });
+  std::sort(kept.begin(), kept.end(), [](const ViewPair& x, const ViewPair& y) {
+    return x.a != y.a ? x.a < y.a : x.b < y.b;
+  });
   rep.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (report) *report = rep;
   return kept;
 }
 
-std::vector<PairRow> MakePairRows(const std::vector<PairView>& first, const std::vector<PairView>& second,
+std::vector<PairRow> MakePairRows(const std::vector<PairView>& first,
+                                  const std::vector<PairView>& second,
                                   const std::vector<ViewPair>& pairs) {
   std::vector<PairRow> rows;
   for (const ViewPair& p : pairs) {
     const PairView &a = first.at(p.a), &b = second.at(p.b);
-    rows.push_back({a.id, a.image, a.coords, b.id, b.image, b.coords, p.overlap(), p.overlap_ab, p.overlap_ba,
-                    p.angle_deg, p.distance_m});
+    rows.push_back({a.id, a.image, a.coords, b.id, b.image, b.coords, p.overlap(), p.overlap_ab,
+                    p.overlap_ba, p.angle_deg, p.distance_m});
   }
   return rows;
 }
@@ -146,7 +164,9 @@ void WritePairsCsv(const std::string& path, const std::vector<PairRow>& rows) {
   const fs::path base = fs::absolute(fs::path(path)).parent_path();
   std::ostringstream s;
   s << CsvLine(std::vector<std::string>(std::begin(kColumns), std::end(kColumns)));
-  auto rel = [&](const std::string& p) { return Relative(fs::absolute(p).lexically_normal().string(), base); };
+  auto rel = [&](const std::string& p) {
+    return Relative(fs::absolute(p).lexically_normal().string(), base);
+  };
   for (const PairRow& r : rows) {
     s << CsvLine({r.id_a, rel(r.image_a), rel(r.coords_a), r.id_b, rel(r.image_b), rel(r.coords_b),
                   FormatDouble(r.overlap), FormatDouble(r.overlap_ab), FormatDouble(r.overlap_ba),
@@ -159,9 +179,12 @@ void WritePairsCsv(const std::string& path, const std::vector<PairRow>& rows) {
 std::vector<PairRow> ReadPairsCsv(const std::string& path) {
   const CsvTable t = CsvTable::Read(path);
   const fs::path base = fs::path(path).parent_path();
-  for (const char* c : kColumns) RIM_CHECK(t.has(c)) << "'" << path << "': pairs file has no column '" << c << "'";
+  for (const char* c : kColumns)
+    RIM_CHECK(t.has(c)) << "'" << path << "': pairs file has no column '" << c << "'";
   std::vector<PairRow> rows;
-  auto resolve = [&](const std::string& p) { return fs::path(p).is_absolute() ? p : (base / p).lexically_normal().string(); };
+  auto resolve = [&](const std::string& p) {
+    return fs::path(p).is_absolute() ? p : (base / p).lexically_normal().string();
+  };
   for (size_t r = 0; r < t.rows(); ++r) {
     PairRow row;
     row.id_a = t.Get(r, "id_a");
@@ -175,7 +198,8 @@ std::vector<PairRow> ReadPairsCsv(const std::string& path) {
     row.overlap_ba = t.GetDouble(r, "overlap_ba");
     row.angle_deg = t.GetDouble(r, "angle_deg");
     row.distance_m = t.GetDouble(r, "distance_m");
-    RIM_CHECK(row.overlap >= 0 && row.overlap <= 1) << t.Where(r) << ": overlap " << row.overlap << " outside [0, 1]";
+    RIM_CHECK(row.overlap >= 0 && row.overlap <= 1)
+        << t.Where(r) << ": overlap " << row.overlap << " outside [0, 1]";
     rows.push_back(std::move(row));
   }
   return rows;

@@ -39,13 +39,13 @@ std::vector<PairView> DatabasePairViews(const std::string& db_dir);
 std::vector<PairView> QueryPairViews(const std::string& queries_csv);
 
 struct PairOptions {
-  double min_overlap = 0.3, max_overlap = 1.0;    // min of both directions' visible fractions
-  double min_angle_deg = 0, max_angle_deg = 45;   // relative rotation angle
+  double min_overlap = 0.3, max_overlap = 1.0;      // min of both directions' visible fractions
+  double min_angle_deg = 0, max_angle_deg = 45;     // relative rotation angle
   double min_distance_m = 0, max_distance_m = 300;  // camera-centre distance
-  int overlap_width = 64;        // width of the coarse depth maps the overlap is estimated on
-  int max_pairs_per_view = 0;    // keep at most this many pairs per first view (0: all)
-  int64_t max_pairs = 0;         // keep at most this many pairs in total (0: all)
-  uint64_t seed = 0;             // of the caps' random choice
+  int overlap_width = 64;          // width of the coarse depth maps the overlap is estimated on
+  int max_pairs_per_view = 0;      // keep at most this many pairs per first view (0: all)
+  int64_t max_pairs = 0;           // keep at most this many pairs in total (0: all)
+  uint64_t seed = 0;               // of the caps' random choice
   CorrespondenceOptions geometry;  // visibility test (its stride applies to the coarse maps)
   bool progress = true;
   void Check() const;
@@ -59,15 +59,16 @@ struct ViewPair {
 };
 
 struct PairReport {
-  int64_t candidates = 0;     // pairs considered
-  int64_t within_gap = 0;     // inside the viewpoint-gap bounds (overlap computed for these)
-  int64_t within_overlap = 0; // also inside the overlap bounds (before the caps)
+  int64_t candidates = 0;      // pairs considered
+  int64_t within_gap = 0;      // inside the viewpoint-gap bounds (overlap computed for these)
+  int64_t within_overlap = 0;  // also inside the overlap bounds (before the caps)
   double seconds = 0;
 };
 
 // Pairs between `first` and `second`. With `same_set` (second == first) only a < b is considered.
-std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first, const std::vector<PairView>& second,
-                                  bool same_set, const PairOptions& options, PairReport* report = nullptr);
+std::vector<ViewPair> SamplePairs(const std::vector<PairView>& first,
+                                  const std::vector<PairView>& second, bool same_set,
+                                  const PairOptions& options, PairReport* report = nullptr);
 
 // One row of a pairs file, paths resolved against the file's folder.
 struct PairRow {
@@ -76,7 +77,8 @@ struct PairRow {
 };
 
 // Rows from (first[a], second[b]) pairs; paths are kept as given (WritePairsCsv relativises).
-std::vector<PairRow> MakePairRows(const std::vector<PairView>& first, const std::vector<PairView>& second,
+std::vector<PairRow> MakePairRows(const std::vector<PairView>& first,
+                                  const std::vector<PairView>& second,
                                   const std::vector<ViewPair>& pairs);
 void WritePairsCsv(const std::string& path, const std::vector<PairRow>& rows);  // atomic
 std::vector<PairRow> ReadPairsCsv(const std::string& path);

@@ -23,7 +23,8 @@ namespace rim {
 namespace fs = std::filesystem;
 
 namespace {
-const std::vector<std::string> kPoseColumns = {"x_ecef", "y_ecef", "z_ecef", "qw", "qx", "qy", "qz"};
+const std::vector<std::string> kPoseColumns = {"x_ecef", "y_ecef", "z_ecef", "qw",
+                                               "qx",     "qy",     "qz"};
 }
 
 void WriteQueriesCsv(const std::string& path, const std::vector<QueryRow>& rows) {
@@ -32,13 +33,19 @@ void WriteQueriesCsv(const std::string& path, const std::vector<QueryRow>& rows)
     header.insert(header.end(), kPoseColumns.begin(), kPoseColumns.end());
     out << CsvLine(header);
     for (const QueryRow& q : rows) {
-      std::vector<std::string> f = {q.id, q.image, std::to_string(q.camera.width), std::to_string(q.camera.height),
-                                    FormatDouble(q.camera.fx), FormatDouble(q.camera.fy), FormatDouble(q.camera.cx),
+      std::vector<std::string> f = {q.id,
+                                    q.image,
+                                    std::to_string(q.camera.width),
+                                    std::to_string(q.camera.height),
+                                    FormatDouble(q.camera.fx),
+                                    FormatDouble(q.camera.fy),
+                                    FormatDouble(q.camera.cx),
                                     FormatDouble(q.camera.cy)};
       if (q.ecef_from_cam) {
         const auto& t = q.ecef_from_cam->translation;
         const auto& r = q.ecef_from_cam->rotation;
-        for (double v : {t.x(), t.y(), t.z(), r.w(), r.x(), r.y(), r.z()}) f.push_back(FormatDouble(v));
+        for (double v : {t.x(), t.y(), t.z(), r.w(), r.x(), r.y(), r.z()})
+          f.push_back(FormatDouble(v));
       } else {
         f.insert(f.end(), 7, "");
       }
@@ -57,7 +64,8 @@ std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
     q.image = t.Get(r, "image");
     RIM_CHECK(!q.id.empty() && !q.image.empty()) << t.Where(r) << ": empty id or image";
     const auto [first, fresh] = ids.emplace(q.id, r);
-    RIM_CHECK(fresh) << t.Where(r) << ": query id " << q.id << " already appears in row " << first->second + 2;
+    RIM_CHECK(fresh) << t.Where(r) << ": query id " << q.id << " already appears in row "
+                     << first->second + 2;
     q.image = CheckManifestPath(q.image, t.Where(r) + " (query " + q.id + ")", "image");
     q.camera.width = t.GetInt(r, "width");
     q.camera.height = t.GetInt(r, "height");
@@ -83,16 +91,18 @@ std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
       double v[7];
       for (int k = 0; k < 7; ++k) v[k] = t.GetDouble(r, kPoseColumns[k]);
       for (int k = 0; k < 7; ++k) {
-        RIM_CHECK(std::isfinite(v[k])) << t.Where(r) << " (query " << q.id << "): ground-truth " << kPoseColumns[k]
-                                       << " is " << v[k] << " (leave all seven pose fields empty when unknown)";
+        RIM_CHECK(std::isfinite(v[k]))
+            << t.Where(r) << " (query " << q.id << "): ground-truth " << kPoseColumns[k] << " is "
+            << v[k] << " (leave all seven pose fields empty when unknown)";
       }
       const Eigen::Quaterniond rot(v[3], v[4], v[5], v[6]);
-      RIM_CHECK(std::abs(rot.norm() - 1) < 1e-6) << t.Where(r) << " (query " << q.id << "): quaternion norm "
-                                                 << rot.norm() << " is not 1";
+      RIM_CHECK(std::abs(rot.norm() - 1) < 1e-6)
+          << t.Where(r) << " (query " << q.id << "): quaternion norm " << rot.norm() << " is not 1";
       q.ecef_from_cam = Rigid3d(rot, Eigen::Vector3d(v[0], v[1], v[2]));
     } else if (has_columns) {
-      RIM_CHECK_EQ(empty, 7) << t.Where(r) << " (query " << q.id << "): ground-truth pose is partial (" << 7 - empty
-                            << " of 7 fields set)";
+      RIM_CHECK_EQ(empty, 7) << t.Where(r) << " (query " << q.id
+                             << "): ground-truth pose is partial (" << 7 - empty
+                             << " of 7 fields set)";
     }
     rows.push_back(std::move(q));
   }
@@ -110,13 +120,16 @@ std::vector<double> ReadNumbers(const std::string& path) {
 }
 }  // namespace
 
-std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& split, const Eigen::Vector3d& origin) {
+std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& split,
+                                     const Eigen::Vector3d& origin) {
   const fs::path base = fs::path(dir) / split;
-  RIM_CHECK(fs::is_directory(base / "rgb")) << "CrossLoc layout: '" << (base / "rgb").string() << "' does not exist";
+  RIM_CHECK(fs::is_directory(base / "rgb"))
+      << "CrossLoc layout: '" << (base / "rgb").string() << "' does not exist";
   std::vector<fs::path> images;
   for (const auto& e : fs::directory_iterator(base / "rgb")) {
     const std::string ext = e.path().extension().string();
-    if (ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".JPG" || ext == ".PNG") images.push_back(e.path());
+    if (ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".JPG" || ext == ".PNG")
+      images.push_back(e.path());
   }
   std::sort(images.begin(), images.end());
   RIM_CHECK(!images.empty()) << "no images in '" << (base / "rgb").string() << "'";
@@ -130,17 +143,20 @@ std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& 
     RIM_CHECK(!probe.empty()) << "cannot read image '" << img.string() << "'";
     const fs::path calib = base / "calibration" / (stem + ".txt");
     const std::vector<double> f = ReadNumbers(calib.string());
-    RIM_CHECK(!f.empty() && f[0] > 0) << "'" << calib.string() << "': expected a positive focal length in pixels";
+    RIM_CHECK(!f.empty() && f[0] > 0)
+        << "'" << calib.string() << "': expected a positive focal length in pixels";
     q.camera = PinholeCamera::FromFocal(probe.cols, probe.rows, f[0]);
     const fs::path pose = base / "poses" / (stem + ".txt");
     if (fs::exists(pose)) {
       const std::vector<double> m = ReadNumbers(pose.string());
-      RIM_CHECK_GE(m.size(), 12) << "'" << pose.string() << "': expected a 4x4 camera-to-world matrix";
+      RIM_CHECK_GE(m.size(), 12) << "'" << pose.string()
+                                 << "': expected a 4x4 camera-to-world matrix";
       Eigen::Matrix4d mat = Eigen::Matrix4d::Identity();
       for (int i = 0; i < 12; ++i) mat(i / 4, i % 4) = m[i];
       RIM_CHECK(mat.allFinite()) << "'" << pose.string() << "': pose contains NaN or Inf";
       const Eigen::Matrix3d r = mat.topLeftCorner<3, 3>();
-      RIM_CHECK((r.transpose() * r - Eigen::Matrix3d::Identity()).norm() < 1e-4 && r.determinant() > 0)
+      RIM_CHECK((r.transpose() * r - Eigen::Matrix3d::Identity()).norm() < 1e-4 &&
+                r.determinant() > 0)
           << "'" << pose.string() << "': rotation part is not a rotation";
       q.ecef_from_cam = Rigid3d(r, Eigen::Vector3d(mat.topRightCorner<3, 1>() + origin));
     }
@@ -150,7 +166,8 @@ std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& 
   return rows;
 }
 
-std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path, const std::optional<PinholeCamera>& fallback,
+std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path,
+                                   const std::optional<PinholeCamera>& fallback,
                                    double altitude_offset_m) {
   const CsvTable t = CsvTable::Read(csv_path);
   for (const char* c : {"image", "lat", "lon", "alt", "yaw", "pitch", "roll"}) {
@@ -162,10 +179,12 @@ std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path, const std::optio
     QueryRow q;
     q.image = t.Get(r, "image");
     q.id = fs::path(q.image).stem().string();
-    const Geodetic g{t.GetDouble(r, "lat"), t.GetDouble(r, "lon"), t.GetDouble(r, "alt") + altitude_offset_m};
+    const Geodetic g{t.GetDouble(r, "lat"), t.GetDouble(r, "lon"),
+                     t.GetDouble(r, "alt") + altitude_offset_m};
     const YawPitchRoll ypr{t.GetDouble(r, "yaw"), t.GetDouble(r, "pitch"), t.GetDouble(r, "roll")};
     RIM_CHECK(std::isfinite(g.lat_deg) && std::isfinite(g.lon_deg) && std::isfinite(g.h_m) &&
-              std::isfinite(ypr.yaw_deg) && std::isfinite(ypr.pitch_deg) && std::isfinite(ypr.roll_deg))
+              std::isfinite(ypr.yaw_deg) && std::isfinite(ypr.pitch_deg) &&
+              std::isfinite(ypr.roll_deg))
         << t.Where(r) << " (image " << q.image << "): position or attitude is NaN";
     int w = fallback ? fallback->width : 0, h = fallback ? fallback->height : 0;
     if (t.has("width") && t.has("height")) {
@@ -173,7 +192,8 @@ std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path, const std::optio
       h = t.GetInt(r, "height");
     } else if (w == 0) {
       const cv::Mat probe = cv::imread((dir / q.image).string(), cv::IMREAD_UNCHANGED);
-      RIM_CHECK(!probe.empty()) << t.Where(r) << ": cannot read '" << (dir / q.image).string() << "' for its size";
+      RIM_CHECK(!probe.empty()) << t.Where(r) << ": cannot read '" << (dir / q.image).string()
+                                << "' for its size";
       w = probe.cols;
       h = probe.rows;
     }
@@ -182,7 +202,8 @@ std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path, const std::optio
     } else if (t.has("hfov_deg")) {
       q.camera = PinholeCamera::FromHorizontalFov(w, h, t.GetDouble(r, "hfov_deg"));
     } else {
-      RIM_CHECK(fallback) << "'" << csv_path << "' has neither fx nor hfov_deg columns: pass intrinsics";
+      RIM_CHECK(fallback) << "'" << csv_path
+                          << "' has neither fx nor hfov_deg columns: pass intrinsics";
       q.camera = fallback->Scaled(w, h);
     }
     q.ecef_from_cam = EcefFromCamPose(g, ypr);

@@ -4,7 +4,8 @@
 // A NaN or partial pose is an error naming the file and row, never a silent "no ground truth".
 //
 // Importers:
-//   - CrossLoc / EPFL layout: <dir>/<split>/{rgb,poses,calibration}/<stem>.{png|jpg,txt,txt}; a pose
+//   - CrossLoc / EPFL layout: <dir>/<split>/{rgb,poses,calibration}/<stem>.{png|jpg,txt,txt}; a
+//   pose
 //     file holds a 4x4 camera-to-world matrix (OpenCV camera axes) in a world frame whose origin is
 //     `origin_ecef` (ECEF axes; pass zeros for absolute ECEF); a calibration file holds the focal
 //     length in pixels; the principal point is the image centre.
@@ -39,7 +40,8 @@ std::vector<QueryRow> ReadQueriesCsv(const std::string& path);
 // Writes <dir>/queries.csv for images under <dir>/<split>/rgb (paths stay relative to <dir>).
 std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& split,
                                      const Eigen::Vector3d& origin_ecef);
-std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path, const std::optional<PinholeCamera>& fallback,
+std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path,
+                                   const std::optional<PinholeCamera>& fallback,
                                    double altitude_offset_m);
 
 }  // namespace rim

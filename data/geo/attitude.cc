@@ -10,8 +10,10 @@ constexpr double kDeg = M_PI / 180.0;
 }
 
 Eigen::Matrix3d EnuFromCamRotation(const YawPitchRoll& ypr) {
-  RIM_CHECK(std::isfinite(ypr.yaw_deg) && std::isfinite(ypr.pitch_deg) && std::isfinite(ypr.roll_deg))
-      << "yaw/pitch/roll must be finite, got " << ypr.yaw_deg << ", " << ypr.pitch_deg << ", " << ypr.roll_deg;
+  RIM_CHECK(std::isfinite(ypr.yaw_deg) && std::isfinite(ypr.pitch_deg) &&
+            std::isfinite(ypr.roll_deg))
+      << "yaw/pitch/roll must be finite, got " << ypr.yaw_deg << ", " << ypr.pitch_deg << ", "
+      << ypr.roll_deg;
   const double h = ypr.yaw_deg * kDeg, p = ypr.pitch_deg * kDeg, r = ypr.roll_deg * kDeg;
   const Eigen::Vector3d dir(std::sin(h) * std::cos(p), std::cos(h) * std::cos(p), std::sin(p));
   const Eigen::Vector3d r0(std::cos(h), -std::sin(h), 0.0);
@@ -28,7 +30,8 @@ Eigen::Matrix3d EnuFromCamRotation(const YawPitchRoll& ypr) {
 YawPitchRoll YawPitchRollFromEnu(const Eigen::Matrix3d& m) {
   RIM_CHECK(m.allFinite() && std::abs(m.determinant() - 1.0) < 1e-6 &&
             (m.transpose() * m - Eigen::Matrix3d::Identity()).norm() < 1e-6)
-      << "not a rotation matrix:\n" << m;
+      << "not a rotation matrix:\n"
+      << m;
   const Eigen::Vector3d right = m.col(0), dir = m.col(2);
   YawPitchRoll ypr;
   const double horiz = std::hypot(dir.x(), dir.y());
@@ -48,7 +51,8 @@ YawPitchRoll YawPitchRollFromEnu(const Eigen::Matrix3d& m) {
 }
 
 Rigid3d EcefFromCamPose(const Geodetic& position, const YawPitchRoll& ypr) {
-  const Eigen::Matrix3d r = EcefFromEnuRotation(position.lat_deg, position.lon_deg) * EnuFromCamRotation(ypr);
+  const Eigen::Matrix3d r =
+      EcefFromEnuRotation(position.lat_deg, position.lon_deg) * EnuFromCamRotation(ypr);
   return Rigid3d(r, GeodeticToEcef(position));
 }
 

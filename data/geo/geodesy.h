@@ -42,7 +42,9 @@ class EnuFrame {
   Eigen::Vector3d GeodeticToEnu(const Geodetic& g) const;
 
   // ECEF coordinates relative to the origin (Eq. (2) of the RIM paper: M - O_area) from ENU.
-  Eigen::Vector3d EnuToEcefOffset(const Eigen::Vector3d& x_in_enu) const { return r_ecef_from_enu_ * x_in_enu; }
+  Eigen::Vector3d EnuToEcefOffset(const Eigen::Vector3d& x_in_enu) const {
+    return r_ecef_from_enu_ * x_in_enu;
+  }
 
   Rigid3d ecef_from_enu() const { return Rigid3d(r_ecef_from_enu_, origin_ecef_); }
   Rigid3d enu_from_ecef() const { return ecef_from_enu().Inverse(); }

@@ -18,8 +18,10 @@ struct Rigid3d {
   Eigen::Vector3d translation = Eigen::Vector3d::Zero();
 
   Rigid3d() = default;
-  Rigid3d(const Eigen::Quaterniond& q, const Eigen::Vector3d& t) : rotation(q.normalized()), translation(t) {}
-  Rigid3d(const Eigen::Matrix3d& r, const Eigen::Vector3d& t) : rotation(Eigen::Quaterniond(r).normalized()), translation(t) {}
+  Rigid3d(const Eigen::Quaterniond& q, const Eigen::Vector3d& t)
+      : rotation(q.normalized()), translation(t) {}
+  Rigid3d(const Eigen::Matrix3d& r, const Eigen::Vector3d& t)
+      : rotation(Eigen::Quaterniond(r).normalized()), translation(t) {}
 
   Eigen::Matrix3d RotationMatrix() const { return rotation.toRotationMatrix(); }
   // [R | t] as a 3x4 matrix, and the homogeneous 4x4.
@@ -35,7 +37,8 @@ struct Rigid3d {
     return m;
   }
   static Rigid3d FromMatrix4(const Eigen::Matrix4d& m) {
-    return Rigid3d(Eigen::Matrix3d(m.topLeftCorner<3, 3>()), Eigen::Vector3d(m.topRightCorner<3, 1>()));
+    return Rigid3d(Eigen::Matrix3d(m.topLeftCorner<3, 3>()),
+                   Eigen::Vector3d(m.topRightCorner<3, 1>()));
   }
 
   Rigid3d Inverse() const {

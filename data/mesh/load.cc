@@ -41,11 +41,13 @@ Georeference Georeference::FromJsonFile(const std::string& path) {
   try {
     if (j.contains("origin")) {
       const auto& o = j.at("origin");
-      g.origin = Geodetic{o.at("lat").get<double>(), o.at("lon").get<double>(), o.at("h").get<double>()};
+      g.origin =
+          Geodetic{o.at("lat").get<double>(), o.at("lon").get<double>(), o.at("h").get<double>()};
     }
     if (j.contains("local_to_ecef")) {
       const auto& m = j.at("local_to_ecef");
-      RIM_CHECK(m.is_array() && m.size() == 16) << "georeference '" << path << "': local_to_ecef needs 16 numbers";
+      RIM_CHECK(m.is_array() && m.size() == 16)
+          << "georeference '" << path << "': local_to_ecef needs 16 numbers";
       Eigen::Matrix4d mat;
       for (int i = 0; i < 16; ++i) mat(i / 4, i % 4) = m.at(i).get<double>();
       RIM_CHECK(mat.allFinite()) << "georeference '" << path << "': local_to_ecef is not finite";
@@ -55,13 +57,15 @@ Georeference Georeference::FromJsonFile(const std::string& path) {
   } catch (const nlohmann::json::exception& e) {
     RIM_FAIL() << "georeference '" << path << "': " << e.what();
   }
-  RIM_CHECK(!g.empty()) << "georeference '" << path << "' has neither \"origin\" nor \"local_to_ecef\"";
+  RIM_CHECK(!g.empty()) << "georeference '" << path
+                        << "' has neither \"origin\" nor \"local_to_ecef\"";
   return g;
 }
 
 void Georeference::WriteJsonFile(const std::string& path) const {
   nlohmann::json j;
-  if (origin) j["origin"] = {{"lat", origin->lat_deg}, {"lon", origin->lon_deg}, {"h", origin->h_m}};
+  if (origin)
+    j["origin"] = {{"lat", origin->lat_deg}, {"lon", origin->lon_deg}, {"h", origin->h_m}};
   if (local_to_ecef) {
     std::vector<double> m;
     for (int i = 0; i < 16; ++i) m.push_back((*local_to_ecef)(i / 4, i % 4));
@@ -90,7 +94,8 @@ bool DecodeImage(const cv::Mat& encoded_or_bgr, bool encoded, Texture* out) {
 }
 
 // Loads a material's texture (embedded or a file beside the mesh); false when it cannot.
-bool LoadTexture(const aiScene* scene, const std::string& mesh_path, std::string tex_path, Texture* out) {
+bool LoadTexture(const aiScene* scene, const std::string& mesh_path, std::string tex_path,
+                 Texture* out) {
   if (const aiTexture* emb = scene->GetEmbeddedTexture(tex_path.c_str())) {
     if (emb->mHeight == 0) {
       cv::Mat buf(1, static_cast<int>(emb->mWidth), CV_8UC1, reinterpret_cast<void*>(emb->pcData));
@@ -121,33 +126,42 @@ void CheckMeshFile(const std::string& path, const std::string& ext) {
       unsigned char b[4] = {0, 0, 0, 0};
       in.seekg(static_cast<std::streamoff>(at));
       in.read(reinterpret_cast<char*>(b), 4);
-      RIM_CHECK(in.gcount() == 4) << "mesh '" << path << "' is truncated: a GLB header at byte " << at
-                                  << " ends the file (" << size << " bytes)";
+      RIM_CHECK(in.gcount() == 4) << "mesh '" << path << "' is truncated: a GLB header at byte "
+                                  << at << " ends the file (" << size << " bytes)";
       return uint32_t(b[0]) | uint32_t(b[1]) << 8 | uint32_t(b[2]) << 16 | uint32_t(b[3]) << 24;
     };
-    RIM_CHECK(size >= 12 && u32(0) == 0x46546C67u) << "mesh '" << path << "' is not a GLB file (no 'glTF' header)";
+    RIM_CHECK(size >= 12 && u32(0) == 0x46546C67u)
+        << "mesh '" << path << "' is not a GLB file (no 'glTF' header)";
     const uint64_t total = u32(8);
-    RIM_CHECK(total <= size) << "mesh '" << path << "' claims " << total << " bytes but the file has " << size
-                             << " (truncated or corrupt GLB)";
+    RIM_CHECK(total <= size) << "mesh '" << path << "' claims " << total
+                             << " bytes but the file has " << size << " (truncated or corrupt GLB)";
     for (uint64_t at = 12; at < total;) {
       const uint64_t length = u32(at);
-      RIM_CHECK(at + 8 + length <= total) << "mesh '" << path << "': GLB chunk at byte " << at << " claims " << length
-                                          << " bytes but only " << (total > at + 8 ? total - at - 8 : 0)
-                                          << " remain (truncated or corrupt GLB)";
+      RIM_CHECK(at + 8 + length <= total)
+          << "mesh '" << path << "': GLB chunk at byte " << at << " claims " << length
+          << " bytes but only " << (total > at + 8 ? total - at - 8 : 0)
+          << " remain (truncated or corrupt GLB)";
       at += 8 + length;
     }
   } else if (ext == ".obj") {
     std::ifstream in(path);
     std::string line;
     while (std::getline(in, line)) {
-      if (line.rfind("mtllib", 0) != 0 || line.size() < 7 || !std::isspace(static_cast<unsigned char>(line[6]))) continue;
+      if (line.rfind("mtllib", 0) != 0 || line.size() < 7 ||
+          !std::isspace(static_cast<unsigned char>(line[6])))
+        continue;
       std::string name = line.substr(7);
-      while (!name.empty() && std::isspace(static_cast<unsigned char>(name.back()))) name.pop_back();
-      while (!name.empty() && std::isspace(static_cast<unsigned char>(name.front()))) name.erase(0, 1);
+      while (!name.empty() && std::isspace(static_cast<unsigned char>(name.back())))
+        name.pop_back();
+      while (!name.empty() && std::isspace(static_cast<unsigned char>(name.front())))
+        name.erase(0, 1);
       const fs::path lib = fs::path(path).parent_path() / name;
       if (!name.empty() && !fs::exists(lib)) {
-        spdlog::warn("mesh '{}': material library '{}' not found; its materials and textures are missing (the "
-                     "mesh renders in a flat grey)", path, lib.string());
+        spdlog::warn(
+            "mesh '{}': material library '{}' not found; its materials and textures are missing "
+            "(the "
+            "mesh renders in a flat grey)",
+            path, lib.string());
       }
     }
   }
@@ -164,8 +178,10 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
 
   Georeference georef = georef_in;
   if (georef.empty()) {
-    const fs::path side = fs::path(path).parent_path() / (fs::path(path).stem().string() + ".georef.json");
-    RIM_CHECK(fs::exists(side)) << "mesh '" << path << "' has no georeference: pass an origin or a local-to-ECEF "
+    const fs::path side =
+        fs::path(path).parent_path() / (fs::path(path).stem().string() + ".georef.json");
+    RIM_CHECK(fs::exists(side)) << "mesh '" << path
+                                << "' has no georeference: pass an origin or a local-to-ECEF "
                                 << "transform, or put one in '" << side.string() << "'";
     georef = Georeference::FromJsonFile(side.string());
   }
@@ -173,10 +189,11 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
   if (up == UpAxis::kAuto) up = (ext == ".gltf" || ext == ".glb") ? UpAxis::kY : UpAxis::kZ;
 
   CheckMeshFile(path, ext);
-  const aiScene* scene = importer.ReadFile(
-      path, aiProcess_Triangulate | aiProcess_JoinIdenticalVertices | aiProcess_PreTransformVertices |
-                aiProcess_SortByPType);
-  RIM_CHECK(scene && scene->mRootNode) << "mesh '" << path << "' cannot be read: " << importer.GetErrorString();
+  const aiScene* scene =
+      importer.ReadFile(path, aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
+                                  aiProcess_PreTransformVertices | aiProcess_SortByPType);
+  RIM_CHECK(scene && scene->mRootNode)
+      << "mesh '" << path << "' cannot be read: " << importer.GetErrorString();
 
   // Model -> ECEF (double), then the area frame.
   Eigen::Matrix4d model_to_ecef = Eigen::Matrix4d::Identity();
@@ -222,7 +239,8 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
     aiString name;
     if (amat->Get(AI_MATKEY_NAME, name) == AI_SUCCESS) mat.name = name.C_Str();
     aiColor4D col;
-    if (amat->Get(AI_MATKEY_BASE_COLOR, col) == AI_SUCCESS || amat->Get(AI_MATKEY_COLOR_DIFFUSE, col) == AI_SUCCESS) {
+    if (amat->Get(AI_MATKEY_BASE_COLOR, col) == AI_SUCCESS ||
+        amat->Get(AI_MATKEY_COLOR_DIFFUSE, col) == AI_SUCCESS) {
       mat.color = Eigen::Vector3f(col.r, col.g, col.b);
     }
     aiString tex;
@@ -237,8 +255,10 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
           mesh.textures.push_back(std::move(t));
           it = texture_index.emplace(key, static_cast<int>(mesh.textures.size()) - 1).first;
         } else {
-          spdlog::warn("mesh '{}': texture '{}' of material '{}' not found or unreadable; using the material colour",
-                       path, key, mat.name);
+          spdlog::warn(
+              "mesh '{}': texture '{}' of material '{}' not found or unreadable; using the "
+              "material colour",
+              path, key, mat.name);
           it = texture_index.emplace(key, -1).first;
         }
       }
@@ -251,7 +271,8 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
     const int mat_index = mesh.AddMaterial(mat);
 
     for (unsigned i = 0; i < am->mNumVertices; ++i) {
-      const Eigen::Vector3d p = (area_from_model * model_points[next_point++].homogeneous()).head<3>();
+      const Eigen::Vector3d p =
+          (area_from_model * model_points[next_point++].homogeneous()).head<3>();
       mesh.vertices.push_back(p.cast<float>());
     }
     if (am->HasTextureCoords(0)) {
@@ -277,8 +298,9 @@ Mesh LoadMesh(const std::string& path, const Georeference& georef_in) {
   if (!mesh.uvs.empty()) mesh.uvs.resize(mesh.vertices.size(), Eigen::Vector2f::Zero());
   if (!mesh.colors.empty()) mesh.colors.resize(mesh.vertices.size(), Eigen::Vector3f::Ones());
   mesh.Check(path);
-  spdlog::debug("mesh '{}': {} vertices, {} triangles, {} materials, {} textures", path, mesh.vertices.size(),
-                mesh.faces.size(), mesh.materials.size(), mesh.textures.size());
+  spdlog::debug("mesh '{}': {} vertices, {} triangles, {} materials, {} textures", path,
+                mesh.vertices.size(), mesh.faces.size(), mesh.materials.size(),
+                mesh.textures.size());
   return mesh;
 }
 

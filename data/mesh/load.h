@@ -31,8 +31,8 @@ namespace rim {
 enum class UpAxis { kAuto, kY, kZ };
 
 struct Georeference {
-  std::optional<Geodetic> origin;               // area origin (and model frame when no matrix)
-  std::optional<Eigen::Matrix4d> local_to_ecef; // model -> ECEF
+  std::optional<Geodetic> origin;                // area origin (and model frame when no matrix)
+  std::optional<Eigen::Matrix4d> local_to_ecef;  // model -> ECEF
   UpAxis up_axis = UpAxis::kAuto;
 
   bool empty() const { return !origin && !local_to_ecef; }

@@ -42,34 +42,40 @@ void Mesh::Check(const std::string& what) const {
   RIM_CHECK(!faces.empty()) << "mesh '" << what << "' has no triangles";
   RIM_CHECK(!vertices.empty()) << "mesh '" << what << "' has no vertices";
   for (size_t i = 0; i < vertices.size(); ++i) {
-    RIM_CHECK(vertices[i].allFinite()) << "mesh '" << what << "': vertex " << i << " is not finite ("
-                                       << vertices[i].transpose() << ")";
+    RIM_CHECK(vertices[i].allFinite()) << "mesh '" << what << "': vertex " << i
+                                       << " is not finite (" << vertices[i].transpose() << ")";
   }
   const int n = static_cast<int>(vertices.size());
   for (size_t f = 0; f < faces.size(); ++f) {
     const Eigen::Vector3i& t = faces[f];
     RIM_CHECK(t.minCoeff() >= 0 && t.maxCoeff() < n)
-        << "mesh '" << what << "': face " << f << " indexes a vertex out of range (" << t.transpose() << ", "
-        << n << " vertices)";
+        << "mesh '" << what << "': face " << f << " indexes a vertex out of range ("
+        << t.transpose() << ", " << n << " vertices)";
   }
-  RIM_CHECK(uvs.empty() || uvs.size() == vertices.size()) << "mesh '" << what << "': uv count != vertex count";
+  RIM_CHECK(uvs.empty() || uvs.size() == vertices.size())
+      << "mesh '" << what << "': uv count != vertex count";
   RIM_CHECK(colors.empty() || colors.size() == vertices.size())
       << "mesh '" << what << "': colour count != vertex count";
-  RIM_CHECK_EQ(face_material.size(), faces.size()) << "mesh '" << what << "': one material index per face needed";
+  RIM_CHECK_EQ(face_material.size(), faces.size())
+      << "mesh '" << what << "': one material index per face needed";
   for (size_t f = 0; f < faces.size(); ++f) {
     RIM_CHECK(face_material[f] >= 0 && face_material[f] < static_cast<int>(materials.size()))
-        << "mesh '" << what << "': face " << f << " has material " << face_material[f] << " of " << materials.size();
+        << "mesh '" << what << "': face " << f << " has material " << face_material[f] << " of "
+        << materials.size();
   }
   for (const Material& m : materials) {
-    RIM_CHECK(m.texture < static_cast<int>(textures.size())) << "mesh '" << what << "': material '" << m.name
-                                                             << "' refers to missing texture " << m.texture;
-    RIM_CHECK(m.texture < 0 || !uvs.empty()) << "mesh '" << what << "': material '" << m.name
-                                             << "' is textured but the mesh has no texture coordinates";
-    RIM_CHECK(!m.vertex_colors || !colors.empty())
-        << "mesh '" << what << "': material '" << m.name << "' uses vertex colours but the mesh has none";
+    RIM_CHECK(m.texture < static_cast<int>(textures.size()))
+        << "mesh '" << what << "': material '" << m.name << "' refers to missing texture "
+        << m.texture;
+    RIM_CHECK(m.texture < 0 || !uvs.empty())
+        << "mesh '" << what << "': material '" << m.name
+        << "' is textured but the mesh has no texture coordinates";
+    RIM_CHECK(!m.vertex_colors || !colors.empty()) << "mesh '" << what << "': material '" << m.name
+                                                   << "' uses vertex colours but the mesh has none";
   }
   for (const Texture& t : textures) {
-    RIM_CHECK(t.width > 0 && t.height > 0 && t.rgb.size() == static_cast<size_t>(t.width) * t.height * 3)
+    RIM_CHECK(t.width > 0 && t.height > 0 &&
+              t.rgb.size() == static_cast<size_t>(t.width) * t.height * 3)
         << "mesh '" << what << "': malformed texture " << t.width << "x" << t.height;
   }
 }
@@ -131,7 +137,8 @@ void SaveMeshObj(const Mesh& mesh, const std::string& path) {
     cv::Mat rgb(tex.height, tex.width, CV_8UC3, const_cast<uint8_t*>(tex.rgb.data())), bgr;
     cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
     std::vector<uint8_t> png;
-    RIM_CHECK(cv::imencode(".png", bgr, png)) << "cannot encode texture " << t << " of '" << path << "'";
+    RIM_CHECK(cv::imencode(".png", bgr, png))
+        << "cannot encode texture " << t << " of '" << path << "'";
     tex_names.push_back(stem + "_tex" + std::to_string(t) + ".png");
     WriteFileAtomic((dir / tex_names.back()).string(), std::string(png.begin(), png.end()));
   }
@@ -152,7 +159,8 @@ void SaveMeshObj(const Mesh& mesh, const std::string& path) {
     for (size_t i = 0; i < mesh.vertices.size(); ++i) {
       const auto& v = mesh.vertices[i];
       out << "v " << v.x() << " " << v.y() << " " << v.z();
-      if (has_col) out << " " << mesh.colors[i].x() << " " << mesh.colors[i].y() << " " << mesh.colors[i].z();
+      if (has_col)
+        out << " " << mesh.colors[i].x() << " " << mesh.colors[i].y() << " " << mesh.colors[i].z();
       out << "\n";
     }
     const bool has_uv = !mesh.uvs.empty();

@@ -30,17 +30,17 @@ struct Texture {
 struct Material {
   std::string name;
   Eigen::Vector3f color{0.7f, 0.7f, 0.7f};  // RGB in [0, 1]; used when there is no texture
-  int texture = -1;                          // index into Mesh::textures, -1 for none
-  bool vertex_colors = false;                // multiply by the interpolated vertex colour
+  int texture = -1;                         // index into Mesh::textures, -1 for none
+  bool vertex_colors = false;               // multiply by the interpolated vertex colour
 };
 
 struct Mesh {
-  EnuFrame area;                              // the local frame's origin (double)
-  std::vector<Eigen::Vector3f> vertices;      // in the area frame (ENU metres), float32
-  std::vector<Eigen::Vector3i> faces;         // vertex indices, counter-clockwise
-  std::vector<Eigen::Vector2f> uvs;           // per vertex, empty or vertices.size()
-  std::vector<Eigen::Vector3f> colors;        // per vertex RGB in [0, 1], empty or vertices.size()
-  std::vector<int> face_material;             // per face, index into materials
+  EnuFrame area;                          // the local frame's origin (double)
+  std::vector<Eigen::Vector3f> vertices;  // in the area frame (ENU metres), float32
+  std::vector<Eigen::Vector3i> faces;     // vertex indices, counter-clockwise
+  std::vector<Eigen::Vector2f> uvs;       // per vertex, empty or vertices.size()
+  std::vector<Eigen::Vector3f> colors;    // per vertex RGB in [0, 1], empty or vertices.size()
+  std::vector<int> face_material;         // per face, index into materials
   std::vector<Material> materials;
   std::vector<Texture> textures;
 

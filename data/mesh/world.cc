@@ -25,7 +25,9 @@ class Rng {
   explicit Rng(uint64_t seed) : state_(Mix(seed)) {}
   double Uniform() { return (Next() >> 11) * (1.0 / 9007199254740992.0); }
   double Uniform(double a, double b) { return a + (b - a) * Uniform(); }
-  int Int(int lo, int hi) { return lo + static_cast<int>(Uniform() * (hi - lo + 1)) % (hi - lo + 1); }
+  int Int(int lo, int hi) {
+    return lo + static_cast<int>(Uniform() * (hi - lo + 1)) % (hi - lo + 1);
+  }
   bool Chance(double p) { return Uniform() < p; }
 
  private:
@@ -108,7 +110,8 @@ double RiverDistance(const Layout& l, double x, double y) {
   return std::abs(y - cy);
 }
 
-void Roads(Rng& rng, double half, double min_gap, double max_gap, std::vector<double>* c, std::vector<double>* w) {
+void Roads(Rng& rng, double half, double min_gap, double max_gap, std::vector<double>* c,
+           std::vector<double>* w) {
   double p = -half + rng.Uniform(0.3, 0.8) * min_gap;
   while (p < half - 0.3 * min_gap) {
     c->push_back(p);
@@ -149,9 +152,12 @@ Layout MakeLayout(const WorldOptions& o) {
       b.id = l.blocks.size();
       const double r = rng.Uniform();
       std::array<double, 6> p;  // buildings, parking, park, plaza, field, pond
-      if (urban) p = {0.72, 0.08, 0.1, 0.08, 0.0, 0.02};
-      else if (park) p = {0.12, 0.05, 0.38, 0.07, 0.3, 0.08};
-      else p = {0.42, 0.1, 0.18, 0.05, 0.2, 0.05};
+      if (urban)
+        p = {0.72, 0.08, 0.1, 0.08, 0.0, 0.02};
+      else if (park)
+        p = {0.12, 0.05, 0.38, 0.07, 0.3, 0.08};
+      else
+        p = {0.42, 0.1, 0.18, 0.05, 0.2, 0.05};
       double acc = 0;
       int k = 0;
       for (; k < 5; ++k) {
@@ -230,8 +236,10 @@ Layout MakeLayout(const WorldOptions& o) {
       } else {
         // Along the block edge.
         const bool along_x = rng.Chance(0.5);
-        tr.x = along_x ? rng.Uniform(b.x0 + 1, b.x1 - 1) : (rng.Chance(0.5) ? b.x0 + 1.5 : b.x1 - 1.5);
-        tr.y = along_x ? (rng.Chance(0.5) ? b.y0 + 1.5 : b.y1 - 1.5) : rng.Uniform(b.y0 + 1, b.y1 - 1);
+        tr.x =
+            along_x ? rng.Uniform(b.x0 + 1, b.x1 - 1) : (rng.Chance(0.5) ? b.x0 + 1.5 : b.x1 - 1.5);
+        tr.y =
+            along_x ? (rng.Chance(0.5) ? b.y0 + 1.5 : b.y1 - 1.5) : rng.Uniform(b.y0 + 1, b.y1 - 1);
       }
       if (l.river && RiverDistance(l, tr.x, tr.y) < l.river_width / 2 + 2) continue;
       tr.radius = rng.Uniform(2.0, 5.5);
@@ -248,8 +256,9 @@ Layout MakeLayout(const WorldOptions& o) {
 void PlaceCars(const WorldOptions& o, Layout* l) {
   Rng rng(Hash(o.seed, 0xca75u, o.variant));
   const double half = o.size_m / 2;
-  const std::array<Color, 7> paint{Rgb(230, 230, 230), Rgb(20, 20, 25), Rgb(160, 20, 25), Rgb(30, 60, 140),
-                                   Rgb(140, 140, 145), Rgb(200, 180, 40), Rgb(40, 110, 60)};
+  const std::array<Color, 7> paint{Rgb(230, 230, 230), Rgb(20, 20, 25),    Rgb(160, 20, 25),
+                                   Rgb(30, 60, 140),   Rgb(140, 140, 145), Rgb(200, 180, 40),
+                                   Rgb(40, 110, 60)};
   auto add_lane_cars = [&](double c, double w, bool vertical) {
     const int n = static_cast<int>(o.size_m / rng.Uniform(12, 40));
     for (int i = 0; i < n; ++i) {
@@ -344,7 +353,8 @@ Color GroundColor(const WorldOptions& o, const Layout& l, double x, double y, do
     case Use::kBuildings: {
       // Sidewalk band then courtyard paving / gardens.
       const double edge = std::min({bx, by, b.x1 - x, b.y1 - y});
-      if (edge < 3) return (Rgb(175, 170, 160) + tone) * static_cast<float>(0.85 + 0.15 * fine + 0.1 * mid);
+      if (edge < 3)
+        return (Rgb(175, 170, 160) + tone) * static_cast<float>(0.85 + 0.15 * fine + 0.1 * mid);
       const double g = Fbm(x / 12.0, y / 12.0, s + 9 + b.id, 3);
       if (g > 0.62) return (grass + tone) * static_cast<float>(0.75 + 0.35 * mid);
       return (Rgb(140, 132, 120) + tone) * static_cast<float>(0.8 + 0.2 * fine + 0.15 * coarse);
@@ -358,14 +368,17 @@ Color GroundColor(const WorldOptions& o, const Layout& l, double x, double y, do
     case Use::kPark: {
       Color c = (grass + tone) * static_cast<float>(0.7 + 0.3 * mid + 0.15 * coarse + 0.1 * fine);
       // Winding gravel paths.
-      const double path = std::sin(u / 17.0 + 3 * Fbm(u / 40, v / 40, s + 11 + b.id, 2)) * 12 - std::fmod(v + 1e4, 40.0) + 20;
+      const double path = std::sin(u / 17.0 + 3 * Fbm(u / 40, v / 40, s + 11 + b.id, 2)) * 12 -
+                          std::fmod(v + 1e4, 40.0) + 20;
       if (std::abs(path) < 1.2) c = Rgb(185, 170, 135) * static_cast<float>(0.85 + 0.2 * fine);
       // Flower beds.
-      if (Fbm(x / 5.0, y / 5.0, s + 12 + b.id, 2) > 0.78) c = Mixc(Rgb(190, 60, 80), Rgb(200, 150, 60), season);
+      if (Fbm(x / 5.0, y / 5.0, s + 12 + b.id, 2) > 0.78)
+        c = Mixc(Rgb(190, 60, 80), Rgb(200, 150, 60), season);
       return c;
     }
     case Use::kPlaza: {
-      const int64_t tx = static_cast<int64_t>(std::floor(x / 1.5)), ty = static_cast<int64_t>(std::floor(y / 1.5));
+      const int64_t tx = static_cast<int64_t>(std::floor(x / 1.5)),
+                    ty = static_cast<int64_t>(std::floor(y / 1.5));
       const double t = Hash01(s + 13, tx, ty);
       Color c = (Rgb(180, 160, 140) + tone) * static_cast<float>(0.8 + 0.25 * t + 0.1 * fine);
       if (std::fmod(x + 1e4, 1.5) < 0.08 || std::fmod(y + 1e4, 1.5) < 0.08) c *= 0.7f;
@@ -374,8 +387,10 @@ Color GroundColor(const WorldOptions& o, const Layout& l, double x, double y, do
     case Use::kField: {
       // Crop stripes; each field has its own pair of colours, harvested in the other season.
       const double h = Hash01(s + 14, b.id);
-      const std::array<Color, 4> summer{Rgb(120, 150, 55), Rgb(175, 160, 70), Rgb(90, 130, 60), Rgb(150, 120, 80)};
-      const std::array<Color, 4> autumn{Rgb(150, 115, 70), Rgb(200, 175, 110), Rgb(110, 95, 60), Rgb(125, 90, 60)};
+      const std::array<Color, 4> summer{Rgb(120, 150, 55), Rgb(175, 160, 70), Rgb(90, 130, 60),
+                                        Rgb(150, 120, 80)};
+      const std::array<Color, 4> autumn{Rgb(150, 115, 70), Rgb(200, 175, 110), Rgb(110, 95, 60),
+                                        Rgb(125, 90, 60)};
       const int k = static_cast<int>(h * 4) % 4;
       const Color base = Mixc(summer[k], autumn[k], season);
       const double stripe = 0.5 + 0.5 * std::sin(u * 2 * M_PI / (1.5 + 2.5 * h));
@@ -384,8 +399,10 @@ Color GroundColor(const WorldOptions& o, const Layout& l, double x, double y, do
     case Use::kPond: {
       const double cx = (b.x0 + b.x1) / 2, cy = (b.y0 + b.y1) / 2;
       const double ex = (x - cx) / (0.4 * (b.x1 - b.x0)), ey = (y - cy) / (0.35 * (b.y1 - b.y0));
-      const double r = std::sqrt(ex * ex + ey * ey) + 0.15 * (Fbm(x / 15, y / 15, s + 15 + b.id, 2) - 0.5);
-      if (r < 1) return Rgb(40, 80, 100) * static_cast<float>(0.85 + 0.2 * Fbm(x / 2.0, y, s + 16, 2));
+      const double r =
+          std::sqrt(ex * ex + ey * ey) + 0.15 * (Fbm(x / 15, y / 15, s + 15 + b.id, 2) - 0.5);
+      if (r < 1)
+        return Rgb(40, 80, 100) * static_cast<float>(0.85 + 0.2 * Fbm(x / 2.0, y, s + 16, 2));
       return (grass + tone) * static_cast<float>(0.7 + 0.3 * mid + 0.1 * fine);
     }
   }
@@ -404,28 +421,33 @@ Texture MakeGroundTexture(const WorldOptions& o, const Layout& l, double season)
       const double x = -half + (c + 0.5) * step;
       const Color col = GroundColor(o, l, x, y, season);
       uint8_t* p = &t.rgb[(static_cast<size_t>(r) * n + c) * 3];
-      for (int k = 0; k < 3; ++k) p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
+      for (int k = 0; k < 3; ++k)
+        p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
     }
   }
   // Stamps: car bodies (with a darker windscreen) and tree shadows.
   auto stamp = [&](double cx, double cy, double hl, double hw, double ang, auto&& shade) {
     const double ca = std::cos(ang), sa = std::sin(ang), rad = std::hypot(hl, hw);
-    const int c0 = std::max(0, static_cast<int>((cx - rad + half) / step)), c1 = std::min(n - 1, static_cast<int>((cx + rad + half) / step));
-    const int r0 = std::max(0, static_cast<int>((half - cy - rad) / step)), r1 = std::min(n - 1, static_cast<int>((half - cy + rad) / step));
+    const int c0 = std::max(0, static_cast<int>((cx - rad + half) / step)),
+              c1 = std::min(n - 1, static_cast<int>((cx + rad + half) / step));
+    const int r0 = std::max(0, static_cast<int>((half - cy - rad) / step)),
+              r1 = std::min(n - 1, static_cast<int>((half - cy + rad) / step));
     for (int r = r0; r <= r1; ++r) {
       for (int c = c0; c <= c1; ++c) {
         const double x = -half + (c + 0.5) * step - cx, y = half - (r + 0.5) * step - cy;
         const double a = x * ca + y * sa, b = -x * sa + y * ca;
-        if (std::abs(a) <= hl && std::abs(b) <= hw) shade(&t.rgb[(static_cast<size_t>(r) * n + c) * 3], a / hl, b / hw);
+        if (std::abs(a) <= hl && std::abs(b) <= hw)
+          shade(&t.rgb[(static_cast<size_t>(r) * n + c) * 3], a / hl, b / hw);
       }
     }
   };
   for (const Car& car : l.cars) {
     stamp(car.x, car.y, car.len / 2, car.wid / 2, car.angle, [&](uint8_t* p, double a, double b) {
       Color col = car.color;
-      if (a > 0.25 && a < 0.5) col *= 0.35f;   // windscreen
-      if (std::abs(b) > 0.85) col *= 0.7f;      // sides
-      for (int k = 0; k < 3; ++k) p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
+      if (a > 0.25 && a < 0.5) col *= 0.35f;  // windscreen
+      if (std::abs(b) > 0.85) col *= 0.7f;    // sides
+      for (int k = 0; k < 3; ++k)
+        p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
     });
   }
   for (const Tree& tr : l.trees) {
@@ -444,10 +466,10 @@ Texture MakeFacadeTexture(int style, uint64_t seed) {
   Texture t;
   t.width = t.height = 128;
   t.rgb.resize(128 * 128 * 3);
-  const std::array<Color, 6> wall{Rgb(200, 190, 170), Rgb(150, 90, 70), Rgb(185, 185, 190),
+  const std::array<Color, 6> wall{Rgb(200, 190, 170), Rgb(150, 90, 70),   Rgb(185, 185, 190),
                                   Rgb(110, 115, 125), Rgb(220, 210, 190), Rgb(160, 150, 120)};
   const std::array<Color, 6> glass{Rgb(60, 80, 100), Rgb(40, 45, 55), Rgb(90, 120, 140),
-                                   Rgb(30, 60, 80), Rgb(70, 70, 70), Rgb(50, 70, 60)};
+                                   Rgb(30, 60, 80),  Rgb(70, 70, 70), Rgb(50, 70, 60)};
   const double wfrac = 0.22 + 0.06 * (style % 3), hfrac = 0.45 + 0.08 * (style % 4);
   for (int r = 0; r < 128; ++r) {
     for (int c = 0; c < 128; ++c) {
@@ -456,10 +478,12 @@ Texture MakeFacadeTexture(int style, uint64_t seed) {
       const double n = 0.85 + 0.2 * Fbm(c / 6.0, r / 6.0, seed + style, 2);
       const int wi = c / 32, fi = r / 32;
       const double lit = Hash01(seed + 3, style, wi, fi);
-      Color col = window ? glass[style] * static_cast<float>(0.7 + 0.6 * lit) : wall[style] * static_cast<float>(n);
+      Color col = window ? glass[style] * static_cast<float>(0.7 + 0.6 * lit)
+                         : wall[style] * static_cast<float>(n);
       if (!window && std::abs(fv - 0.05) < 0.04) col *= 0.75f;  // floor band
       uint8_t* p = &t.rgb[(static_cast<size_t>(r) * 128 + c) * 3];
-      for (int k = 0; k < 3; ++k) p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
+      for (int k = 0; k < 3; ++k)
+        p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
     }
   }
   return t;
@@ -472,18 +496,22 @@ Texture MakeRoofTexture(int style, uint64_t seed) {
   const int n = 256;  // 0.25 m per texel
   t.width = t.height = n;
   t.rgb.resize(static_cast<size_t>(n) * n * 3);
-  const std::array<Color, 4> base{Rgb(135, 135, 130), Rgb(160, 80, 55), Rgb(60, 60, 65), Rgb(90, 120, 65)};
+  const std::array<Color, 4> base{Rgb(135, 135, 130), Rgb(160, 80, 55), Rgb(60, 60, 65),
+                                  Rgb(90, 120, 65)};
   for (int r = 0; r < n; ++r) {
     for (int c = 0; c < n; ++c) {
-      const double fine = Fbm(c / 1.5, r / 1.5, seed + 20 + style, 2), mid = Fbm(c / 12.0, r / 12.0, seed + 21 + style, 3);
+      const double fine = Fbm(c / 1.5, r / 1.5, seed + 20 + style, 2),
+                   mid = Fbm(c / 12.0, r / 12.0, seed + 21 + style, 3);
       Color col = base[style] * static_cast<float>(0.75 + 0.25 * mid + 0.15 * fine);
-      if (style == 1 && (r % 4 == 0)) col *= 0.7f;   // tile rows
+      if (style == 1 && (r % 4 == 0)) col *= 0.7f;                                // tile rows
       if (style == 2 && (r % 40 < 6) && (c % 48 < 10)) col = Rgb(170, 190, 200);  // skylights
       const int bx = c / 24, by = r / 24;
-      if (style == 0 && Hash01(seed + 22, bx, by) > 0.8 && (c % 24) > 4 && (c % 24) < 16 && (r % 24) > 6 && (r % 24) < 20)
+      if (style == 0 && Hash01(seed + 22, bx, by) > 0.8 && (c % 24) > 4 && (c % 24) < 16 &&
+          (r % 24) > 6 && (r % 24) < 20)
         col = Rgb(200, 200, 205) * static_cast<float>(0.8 + 0.2 * fine);  // HVAC units
       uint8_t* p = &t.rgb[(static_cast<size_t>(r) * n + c) * 3];
-      for (int k = 0; k < 3; ++k) p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
+      for (int k = 0; k < 3; ++k)
+        p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
     }
   }
   return t;
@@ -499,15 +527,16 @@ Texture MakeFoliageTexture(double season, uint64_t seed) {
       const double n = Fbm(c / 3.0, r / 3.0, seed + 30, 3);
       const Color col = leaf * static_cast<float>(0.55 + 0.7 * n);
       uint8_t* p = &t.rgb[(static_cast<size_t>(r) * 64 + c) * 3];
-      for (int k = 0; k < 3; ++k) p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
+      for (int k = 0; k < 3; ++k)
+        p[k] = static_cast<uint8_t>(std::clamp(col[k] * 255.0f, 0.0f, 255.0f));
     }
   }
   return t;
 }
 
 // Appends one quad (two triangles) with per-corner uvs and a tint.
-void Quad(Mesh* m, int mat, const std::array<Eigen::Vector3f, 4>& p, const std::array<Eigen::Vector2f, 4>& uv,
-          const Color& tint) {
+void Quad(Mesh* m, int mat, const std::array<Eigen::Vector3f, 4>& p,
+          const std::array<Eigen::Vector2f, 4>& uv, const Color& tint) {
   const int v0 = static_cast<int>(m->vertices.size());
   for (int k = 0; k < 4; ++k) {
     m->vertices.push_back(p[k]);
@@ -520,28 +549,32 @@ void Quad(Mesh* m, int mat, const std::array<Eigen::Vector3f, 4>& p, const std::
   m->face_material.push_back(mat);
 }
 
-void AddBox(Mesh* m, double x0, double y0, double x1, double y1, double z0, double z1, int facade_mat, int roof_mat,
-            const Color& tint, double ru, double rv) {
+void AddBox(Mesh* m, double x0, double y0, double x1, double y1, double z0, double z1,
+            int facade_mat, int roof_mat, const Color& tint, double ru, double rv) {
   auto P = [](double x, double y, double z) { return Eigen::Vector3f(x, y, z); };
   auto UV = [](double u, double v) { return Eigen::Vector2f(u, v); };
   const double tile_u = 12.0, tile_v = 12.8;  // metres per facade tile (4 windows x 4 floors)
   const double h = (z1 - z0) / tile_v;
-  const std::array<std::array<double, 4>, 4> walls{{{x0, y0, x1, y0}, {x1, y0, x1, y1}, {x1, y1, x0, y1}, {x0, y1, x0, y0}}};
+  const std::array<std::array<double, 4>, 4> walls{
+      {{x0, y0, x1, y0}, {x1, y0, x1, y1}, {x1, y1, x0, y1}, {x0, y1, x0, y0}}};
   for (const auto& w : walls) {
     const double len = std::hypot(w[2] - w[0], w[3] - w[1]) / tile_u;
-    Quad(m, facade_mat, {P(w[0], w[1], z0), P(w[2], w[3], z0), P(w[2], w[3], z1), P(w[0], w[1], z1)},
+    Quad(m, facade_mat,
+         {P(w[0], w[1], z0), P(w[2], w[3], z0), P(w[2], w[3], z1), P(w[0], w[1], z1)},
          {UV(0, 0), UV(len, 0), UV(len, h), UV(0, h)}, tint);
   }
   const double s = 1.0 / 64.0;
   Quad(m, roof_mat, {P(x0, y0, z1), P(x1, y0, z1), P(x1, y1, z1), P(x0, y1, z1)},
-       {UV(ru + x0 * s, rv + y0 * s), UV(ru + x1 * s, rv + y0 * s), UV(ru + x1 * s, rv + y1 * s), UV(ru + x0 * s, rv + y1 * s)},
+       {UV(ru + x0 * s, rv + y0 * s), UV(ru + x1 * s, rv + y0 * s), UV(ru + x1 * s, rv + y1 * s),
+        UV(ru + x0 * s, rv + y1 * s)},
        tint);
 }
 
 void AddTree(Mesh* m, int mat, const Tree& t) {
   // A six-sided bipyramid crown above a short trunk (hidden from above).
   const int v0 = static_cast<int>(m->vertices.size());
-  const double zc = t.base + 0.4 * t.height, top = t.base + t.height, bottom = t.base + 0.25 * t.height;
+  const double zc = t.base + 0.4 * t.height, top = t.base + t.height,
+               bottom = t.base + 0.25 * t.height;
   auto add = [&](double x, double y, double z) {
     m->vertices.emplace_back(x, y, z);
     m->uvs.emplace_back(x / 4.0, y / 4.0);
@@ -567,12 +600,16 @@ void AddTree(Mesh* m, int mat, const Tree& t) {
 void WorldOptions::Check() const {
   RIM_CHECK(style == "urban" || style == "park" || style == "mixed")
       << "world style must be urban, park or mixed, got '" << style << "'";
-  RIM_CHECK(size_m >= 50 && size_m <= 20000) << "world size must be in [50, 20000] m, got " << size_m;
-  RIM_CHECK(terrain_cell_m > 0 && terrain_cell_m <= size_m / 4) << "terrain cell must be in (0, size/4], got " << terrain_cell_m;
+  RIM_CHECK(size_m >= 50 && size_m <= 20000)
+      << "world size must be in [50, 20000] m, got " << size_m;
+  RIM_CHECK(terrain_cell_m > 0 && terrain_cell_m <= size_m / 4)
+      << "terrain cell must be in (0, size/4], got " << terrain_cell_m;
   RIM_CHECK(texel_m >= 0.02 && size_m / texel_m <= 16384)
-      << "ground texture would be " << size_m / texel_m << " texels wide (max 16384): raise texel_m";
+      << "ground texture would be " << size_m / texel_m
+      << " texels wide (max 16384): raise texel_m";
   RIM_CHECK_GE(variant, 0) << "variant must be >= 0";
-  RIM_CHECK(changed_buildings >= 0 && changed_buildings <= 1) << "changed_buildings must be in [0, 1]";
+  RIM_CHECK(changed_buildings >= 0 && changed_buildings <= 1)
+      << "changed_buildings must be in [0, 1]";
 }
 
 WorldOptions WorldPreset(const std::string& area) {
@@ -595,7 +632,9 @@ WorldOptions WorldPreset(const std::string& area) {
   return o;
 }
 
-double WorldTerrainHeight(const WorldOptions& o, double x, double y) { return TerrainHeight(o, x, y); }
+double WorldTerrainHeight(const WorldOptions& o, double x, double y) {
+  return TerrainHeight(o, x, y);
+}
 
 Mesh MakeSyntheticWorld(const WorldOptions& o) {
   o.Check();
@@ -633,11 +672,13 @@ Mesh MakeSyntheticWorld(const WorldOptions& o) {
   std::array<int, 4> roof;
   for (int s = 0; s < 6; ++s) {
     m.textures.push_back(MakeFacadeTexture(s, o.seed));
-    facade[s] = m.AddMaterial({"facade" + std::to_string(s), Color::Ones(), static_cast<int>(m.textures.size()) - 1, true});
+    facade[s] = m.AddMaterial({"facade" + std::to_string(s), Color::Ones(),
+                               static_cast<int>(m.textures.size()) - 1, true});
   }
   for (int s = 0; s < 4; ++s) {
     m.textures.push_back(MakeRoofTexture(s, o.seed));
-    roof[s] = m.AddMaterial({"roof" + std::to_string(s), Color::Ones(), static_cast<int>(m.textures.size()) - 1, true});
+    roof[s] = m.AddMaterial(
+        {"roof" + std::to_string(s), Color::Ones(), static_cast<int>(m.textures.size()) - 1, true});
   }
   for (size_t b = 0; b < l.buildings.size(); ++b) {
     Building bd = l.buildings[b];
@@ -649,19 +690,21 @@ Mesh MakeSyntheticWorld(const WorldOptions& o) {
     const double top = bd.base + bd.height;
     if (bd.tiered) {
       const double split = bd.base + 0.6 * bd.height;
-      AddBox(&m, bd.x0, bd.y0, bd.x1, bd.y1, bd.base, split, facade[bd.facade], roof[bd.roof], bd.tint, bd.roof_u, bd.roof_v);
+      AddBox(&m, bd.x0, bd.y0, bd.x1, bd.y1, bd.base, split, facade[bd.facade], roof[bd.roof],
+             bd.tint, bd.roof_u, bd.roof_v);
       const double ix = 0.25 * (bd.x1 - bd.x0), iy = 0.25 * (bd.y1 - bd.y0);
-      AddBox(&m, bd.x0 + ix, bd.y0 + iy, bd.x1 - ix, bd.y1 - iy, split, top, facade[(bd.facade + 1) % 6],
-             roof[bd.roof], bd.tint, bd.roof_v, bd.roof_u);
+      AddBox(&m, bd.x0 + ix, bd.y0 + iy, bd.x1 - ix, bd.y1 - iy, split, top,
+             facade[(bd.facade + 1) % 6], roof[bd.roof], bd.tint, bd.roof_v, bd.roof_u);
     } else {
-      AddBox(&m, bd.x0, bd.y0, bd.x1, bd.y1, bd.base, top, facade[bd.facade], roof[bd.roof], bd.tint, bd.roof_u,
-             bd.roof_v);
+      AddBox(&m, bd.x0, bd.y0, bd.x1, bd.y1, bd.base, top, facade[bd.facade], roof[bd.roof],
+             bd.tint, bd.roof_u, bd.roof_v);
     }
   }
 
   // Trees.
   m.textures.push_back(MakeFoliageTexture(season, o.seed));
-  const int foliage = m.AddMaterial({"foliage", Color::Ones(), static_cast<int>(m.textures.size()) - 1, true});
+  const int foliage =
+      m.AddMaterial({"foliage", Color::Ones(), static_cast<int>(m.textures.size()) - 1, true});
   for (const Tree& t : l.trees) AddTree(&m, foliage, t);
 
   m.Check("synthetic world (seed " + std::to_string(o.seed) + ")");

@@ -6,7 +6,8 @@
 // detail), so it does not repeat at the scale of a view and local features are meaningful.
 //
 // Determinism: every random choice flows from `seed` (layout) and `variant` (appearance). The same
-// options give a bit-identical mesh on every machine (own SplitMix64 hashing, no std:: distributions).
+// options give a bit-identical mesh on every machine (own SplitMix64 hashing, no std::
+// distributions).
 //
 // Variants model what differs between a mesh and a real flight: variant 0 is the reference
 // appearance; variant k > 0 keeps the layout but shifts the season (crop colours, grass, foliage),
@@ -25,7 +26,7 @@
 namespace rim {
 
 struct WorldOptions {
-  std::string style = "urban";              // "urban" (dense, tall), "park" (vegetation, water), "mixed"
+  std::string style = "urban";  // "urban" (dense, tall), "park" (vegetation, water), "mixed"
   Geodetic origin{46.5190, 6.5660, 400.0};  // area origin (centre of the square), WGS84
   double size_m = 480;                      // side of the square area centred on the origin
   double terrain_cell_m = 8;                // terrain grid step

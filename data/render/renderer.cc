@@ -14,7 +14,8 @@
 namespace rim {
 
 void RenderOptions::Check() const {
-  RIM_CHECK(sun_in_enu.allFinite() && sun_in_enu.norm() > 0) << "sun direction must be a non-zero vector";
+  RIM_CHECK(sun_in_enu.allFinite() && sun_in_enu.norm() > 0)
+      << "sun direction must be a non-zero vector";
   RIM_CHECK(ambient >= 0 && diffuse >= 0) << "ambient and diffuse must be >= 0";
   RIM_CHECK_GE(threads, 0) << "threads must be >= 0";
 }
@@ -28,7 +29,8 @@ namespace {
 
 void ThrowIfEmbreeError(RTCDevice device, const char* what) {
   const RTCError err = rtcGetDeviceError(device);
-  RIM_CHECK_EQ(err, RTC_ERROR_NONE) << "Embree error " << static_cast<int>(err) << " during " << what;
+  RIM_CHECK_EQ(err, RTC_ERROR_NONE)
+      << "Embree error " << static_cast<int>(err) << " during " << what;
 }
 
 int ResolveThreads(int threads) {
@@ -38,19 +40,20 @@ int ResolveThreads(int threads) {
 
 }  // namespace
 
-Renderer::Renderer(const Mesh& mesh, int build_threads) : mesh_(mesh), impl_(std::make_unique<Impl>()) {
+Renderer::Renderer(const Mesh& mesh, int build_threads)
+    : mesh_(mesh), impl_(std::make_unique<Impl>()) {
   mesh.Check("renderer input");
   const std::string config = "threads=" + std::to_string(ResolveThreads(build_threads));
   impl_->device = rtcNewDevice(config.c_str());
-  RIM_CHECK(impl_->device) << "cannot create the Embree device (error " << static_cast<int>(rtcGetDeviceError(nullptr))
-                           << ")";
+  RIM_CHECK(impl_->device) << "cannot create the Embree device (error "
+                           << static_cast<int>(rtcGetDeviceError(nullptr)) << ")";
   impl_->scene = rtcNewScene(impl_->device);
   rtcSetSceneBuildQuality(impl_->scene, RTC_BUILD_QUALITY_HIGH);
   RTCGeometry geom = rtcNewGeometry(impl_->device, RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
-                                                         3 * sizeof(float), mesh.vertices.size()));
-  auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
-                                                            3 * sizeof(unsigned), mesh.faces.size()));
+  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(
+      geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), mesh.vertices.size()));
+  auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
+      geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), mesh.faces.size()));
   ThrowIfEmbreeError(impl_->device, "buffer allocation");
   for (size_t i = 0; i < mesh.vertices.size(); ++i) {
     vb[3 * i] = mesh.vertices[i].x();
@@ -136,7 +139,8 @@ RenderedView Renderer::Render(const PinholeCamera& camera, const Rigid3d& ecef_f
           const Eigen::Vector3i& tri = mesh.faces[f];
           const float bu = rh.hit.u, bv = rh.hit.v, bw = 1.0f - bu - bv;
           // Surface point on the cast ray (double), then depth and the ECEF offset.
-          const Eigen::Vector3d org(rh.ray.org_x, rh.ray.org_y, rh.ray.org_z), dir(rh.ray.dir_x, rh.ray.dir_y, rh.ray.dir_z);
+          const Eigen::Vector3d org(rh.ray.org_x, rh.ray.org_y, rh.ray.org_z),
+              dir(rh.ray.dir_x, rh.ray.dir_y, rh.ray.dir_z);
           const Eigen::Vector3d x = org + static_cast<double>(rh.ray.tfar) * dir;
           out.depth[p] = static_cast<float>((x - c).dot(axis));
           const Eigen::Vector3d xe = r_ecef_from_enu * x;
@@ -148,13 +152,15 @@ RenderedView Renderer::Render(const PinholeCamera& camera, const Rigid3d& ecef_f
           const Material& m = mesh.materials[mesh.face_material[f]];
           Eigen::Vector3f color;
           if (m.texture >= 0) {
-            const Eigen::Vector2f uv = bw * mesh.uvs[tri[0]] + bu * mesh.uvs[tri[1]] + bv * mesh.uvs[tri[2]];
+            const Eigen::Vector2f uv =
+                bw * mesh.uvs[tri[0]] + bu * mesh.uvs[tri[1]] + bv * mesh.uvs[tri[2]];
             color = mesh.textures[m.texture].Sample(uv.x(), uv.y());
           } else {
             color = m.color;
           }
           if (m.vertex_colors) {
-            color = color.cwiseProduct(bw * mesh.colors[tri[0]] + bu * mesh.colors[tri[1]] + bv * mesh.colors[tri[2]]);
+            color = color.cwiseProduct(bw * mesh.colors[tri[0]] + bu * mesh.colors[tri[1]] +
+                                       bv * mesh.colors[tri[2]]);
           }
           if (options.shade) {
             Eigen::Vector3f ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);
@@ -162,7 +168,8 @@ RenderedView Renderer::Render(const PinholeCamera& camera, const Rigid3d& ecef_f
             if (ng.dot(d.cast<float>()) > 0) ng = -ng;
             color *= options.ambient + options.diffuse * std::max(0.0f, ng.dot(sun));
           }
-          for (int k = 0; k < 3; ++k) rgb[k] = static_cast<uint8_t>(std::clamp(color[k] * 255.0f + 0.5f, 0.0f, 255.0f));
+          for (int k = 0; k < 3; ++k)
+            rgb[k] = static_cast<uint8_t>(std::clamp(color[k] * 255.0f + 0.5f, 0.0f, 255.0f));
         }
       }
     }

@@ -26,12 +26,12 @@
 namespace rim {
 
 struct RenderOptions {
-  bool shade = false;                                   // Lambert shading (off: baked texture as in 3D Tiles)
-  Eigen::Vector3d sun_in_enu{-0.4, -0.5, 0.77};         // direction towards the sun (normalised on use)
-  float ambient = 0.55f;                                // shade = ambient + diffuse * max(0, n . sun)
+  bool shade = false;  // Lambert shading (off: baked texture as in 3D Tiles)
+  Eigen::Vector3d sun_in_enu{-0.4, -0.5, 0.77};  // direction towards the sun (normalised on use)
+  float ambient = 0.55f;                         // shade = ambient + diffuse * max(0, n . sun)
   float diffuse = 0.6f;
-  Eigen::Vector3f background{0.62f, 0.74f, 0.88f};      // RGB in [0, 1] for rays that hit nothing
-  int threads = 0;                                      // 0: all hardware threads
+  Eigen::Vector3f background{0.62f, 0.74f, 0.88f};  // RGB in [0, 1] for rays that hit nothing
+  int threads = 0;                                  // 0: all hardware threads
 
   void Check() const;
 };
@@ -39,13 +39,17 @@ struct RenderOptions {
 struct RenderedView {
   int width = 0;
   int height = 0;
-  std::vector<uint8_t> rgb;   // height * width * 3, row-major
-  std::vector<float> depth;   // height * width, metres, NaN where invalid
-  std::vector<float> xyz;     // height * width * 3, ECEF - area origin, NaN where invalid
+  std::vector<uint8_t> rgb;  // height * width * 3, row-major
+  std::vector<float> depth;  // height * width, metres, NaN where invalid
+  std::vector<float> xyz;    // height * width * 3, ECEF - area origin, NaN where invalid
   int64_t num_valid = 0;
 
-  bool valid(int col, int row) const { return std::isfinite(depth[static_cast<size_t>(row) * width + col]); }
-  double valid_fraction() const { return width * height > 0 ? static_cast<double>(num_valid) / (width * height) : 0.0; }
+  bool valid(int col, int row) const {
+    return std::isfinite(depth[static_cast<size_t>(row) * width + col]);
+  }
+  double valid_fraction() const {
+    return width * height > 0 ? static_cast<double>(num_valid) / (width * height) : 0.0;
+  }
 };
 
 class Renderer {
@@ -59,7 +63,8 @@ class Renderer {
   const Mesh& mesh() const { return mesh_; }
 
   // Renders the view of a camera whose pose is world_from_cam with world = ECEF.
-  RenderedView Render(const PinholeCamera& camera, const Rigid3d& ecef_from_cam, const RenderOptions& options = {}) const;
+  RenderedView Render(const PinholeCamera& camera, const Rigid3d& ecef_from_cam,
+                      const RenderOptions& options = {}) const;
 
  private:
   struct Impl;

@@ -33,15 +33,15 @@
 namespace rim {
 
 struct GridOptions {
-  double x_min = -100, x_max = 100;                  // rectangle in the area ENU frame (metres)
+  double x_min = -100, x_max = 100;  // rectangle in the area ENU frame (metres)
   double y_min = -100, y_max = 100;
-  std::vector<Eigen::Vector2d> polygon;              // optional clip polygon (ENU x, y); empty = rectangle
-  double spacing_m = 20;                             // nominal horizontal spacing
+  std::vector<Eigen::Vector2d> polygon;  // optional clip polygon (ENU x, y); empty = rectangle
+  double spacing_m = 20;                 // nominal horizontal spacing
   std::vector<double> altitudes_m{500, 575, 650, 725, 800};  // WGS84 ellipsoidal heights
   std::vector<double> pitches_deg{-75};
   std::vector<double> yaws_deg{0, 90, 180, 270};
-  double roll_deg = 0;                               // fixed roll
-  double min_valid_fraction = 0.5;                   // drop rule (see above)
+  double roll_deg = 0;              // fixed roll
+  double min_valid_fraction = 0.5;  // drop rule (see above)
 
   // The paper's presets (Section 4.1) over the given rectangle.
   static GridOptions Urbanscape();  // 20 m; altitudes {500, 575, 650, 725, 800}; pitch -75; 4 yaws
@@ -50,9 +50,10 @@ struct GridOptions {
 };
 
 struct ViewSpec {
-  int64_t index = 0;        // position in the full (unsharded) list
+  int64_t index = 0;  // position in the full (unsharded) list
   std::string id;
-  int ix = -1, iy = -1, ialt = -1, ipitch = -1, iyaw = -1;  // grid indices (-1 when not a grid view)
+  int ix = -1, iy = -1, ialt = -1, ipitch = -1,
+      iyaw = -1;  // grid indices (-1 when not a grid view)
   Geodetic position;
   YawPitchRoll attitude;
   Rigid3d ecef_from_cam;
@@ -61,8 +62,8 @@ struct ViewSpec {
 std::vector<ViewSpec> GridViews(const EnuFrame& area, const GridOptions& options);
 
 struct PositiveOptions {
-  int count = 4;                   // positives per query
-  double max_horizontal_m = 10;    // radius of the horizontal disk
+  int count = 4;                 // positives per query
+  double max_horizontal_m = 10;  // radius of the horizontal disk
   double max_vertical_m = 5;
   double max_yaw_deg = 10;
   double max_pitch_deg = 5;
@@ -82,7 +83,7 @@ struct Shard {
 
   static Shard Parse(const std::string& s);  // "i/n" with 0 <= i < n
   bool Contains(int64_t view_index) const { return view_index % count == index; }
-  std::string Suffix() const;                 // "shard-<i>-of-<n>"
+  std::string Suffix() const;  // "shard-<i>-of-<n>"
 };
 
 template <typename T>

@@ -21,7 +21,8 @@
 namespace rim::bench {
 
 void BenchOptions::Check() const {
-  RIM_CHECK(size > 0 && size % 14 == 0) << "bench size must be a positive multiple of 14, got " << size;
+  RIM_CHECK(size > 0 && size % 14 == 0)
+      << "bench size must be a positive multiple of 14, got " << size;
   RIM_CHECK(!batches.empty()) << "bench needs at least one batch size";
   for (int b : batches) RIM_CHECK_GT(b, 0) << "batch sizes must be positive";
   RIM_CHECK(warmup >= 0 && runs > 0) << "bench needs runs > 0 and warmup >= 0";
@@ -64,7 +65,8 @@ std::vector<double> TimeRuns(const c10::Device& device, int warmup, int runs, Fn
     const auto t0 = std::chrono::steady_clock::now();
     fn();
     Sync(device);
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
   }
   return ms;
 }
@@ -127,8 +129,8 @@ BenchReport RunBench(const BenchOptions& o) {
     report.aggregation_max_abs_diff = (a - r).abs().max().item<double>();
     report.aggregation_matmul_ms =
         Median(TimeRuns(device, o.warmup, o.runs, [&] { (void)nets::AggregateMatmul(f, p); }));
-    report.aggregation_materialised_ms =
-        Median(TimeRuns(device, o.warmup, o.runs, [&] { (void)nets::AggregateMaterialised(f, p); }));
+    report.aggregation_materialised_ms = Median(
+        TimeRuns(device, o.warmup, o.runs, [&] { (void)nets::AggregateMaterialised(f, p); }));
     report.peak_rss_after_comparison_bytes = PeakRssBytes();
   }
   return report;
@@ -141,7 +143,8 @@ std::string FormatReport(const BenchReport& r) {
   os << "model " << r.model << " (" << r.num_parameters << " parameters, random weights) on "
      << r.device << ", precision " << r.precision << "\n";
   if (r.precision != "fp32") {
-    std::snprintf(buf, sizeof(buf), "lowest descriptor cosine to float32: %.5f\n", r.min_cosine_to_fp32);
+    std::snprintf(buf, sizeof(buf), "lowest descriptor cosine to float32: %.5f\n",
+                  r.min_cosine_to_fp32);
     os << buf;
   }
   os << "batch  median_ms     min_ms     max_ms   images/s\n";

@@ -17,16 +17,22 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
   auto opts = std::make_shared<bench::BenchOptions>();
   auto* cmd = app.add_subcommand(
       "bench", "time the SALAD retriever (ViT-B/14 + SALAD, random weights) and report memory");
-  cmd->add_option("--model", opts->model, "preset: paper (ViT-B/14 + SALAD), tiny, vitl14, ...; --query: paper | tiny")
+  cmd->add_option("--model", opts->model,
+                  "preset: paper (ViT-B/14 + SALAD), tiny, vitl14, ...; --query: paper | tiny")
       ->capture_default_str();
-  cmd->add_option("--size", opts->size, "square input side (multiple of 14)")->capture_default_str();
+  cmd->add_option("--size", opts->size, "square input side (multiple of 14)")
+      ->capture_default_str();
   cmd->add_option("--batches", opts->batches, "batch sizes")->capture_default_str();
   cmd->add_option("--precision", opts->precision, "fp32 or bf16 (autocast)")->capture_default_str();
-  cmd->add_option("--warmup", opts->warmup, "untimed passes per batch size (--query: untimed queries, default 3 as the paper)")
+  cmd->add_option(
+         "--warmup", opts->warmup,
+         "untimed passes per batch size (--query: untimed queries, default 3 as the paper)")
       ->capture_default_str();
-  cmd->add_option("--runs", opts->runs, "timed passes per batch size (median)")->capture_default_str();
+  cmd->add_option("--runs", opts->runs, "timed passes per batch size (median)")
+      ->capture_default_str();
   cmd->add_option("--aggregation-batch", opts->aggregation_batch,
-                  "batch of the aggregation comparison")->capture_default_str();
+                  "batch of the aggregation comparison")
+      ->capture_default_str();
   cmd->add_flag("--aggregation,!--no-aggregation", opts->compare_aggregation,
                 "compare matmul vs materialising SALAD aggregation (default on)");
   // --rim: the RIM model and its parts (rim_bench.h) instead of the retriever alone.
@@ -51,21 +57,28 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_option("--k", query->ks, "--query: candidates re-ranked")->capture_default_str();
   cmd->add_option("--views", query->views, "--query: database views")->capture_default_str();
   cmd->add_option("--queries", query->queries,
-                  "--query: timed queries per path (stage medians; the paper protocol's mean; the paper: 100)")
+                  "--query: timed queries per path (stage medians; the paper protocol's mean; the "
+                  "paper: 100)")
       ->capture_default_str();
-  cmd->add_flag("--separate,!--no-separate", query->separate, "--query: also time the separate path")
+  cmd->add_flag("--separate,!--no-separate", query->separate,
+                "--query: also time the separate path")
       ->capture_default_str();
   cmd->callback([cmd, opts, rim, rim_on, query, query_on, &global] {
     opts->device = global.device;
     // Each mode reads its own flags; a flag of another mode is refused rather than ignored.
-    const std::string mode = *query_on ? "--query" : *rim_on ? "--rim" : "the SALAD bench (no --rim / --query)";
+    const std::string mode = *query_on ? "--query"
+                             : *rim_on ? "--rim"
+                                       : "the SALAD bench (no --rim / --query)";
     auto refuse = [&](std::initializer_list<const char*> flags, bool applies, const char* where) {
       for (const char* f : flags)
-        RIM_CHECK(applies || cmd->count(f) == 0) << "rim bench: " << f << " applies to " << where << ", not to " << mode;
+        RIM_CHECK(applies || cmd->count(f) == 0)
+            << "rim bench: " << f << " applies to " << where << ", not to " << mode;
     };
-    RIM_CHECK(!(*query_on && *rim_on)) << "rim bench: --rim and --query are separate benchmarks; run one at a time";
+    RIM_CHECK(!(*query_on && *rim_on))
+        << "rim bench: --rim and --query are separate benchmarks; run one at a time";
     const bool salad = !*query_on && !*rim_on;
-    refuse({"--batches", "--aggregation-batch", "--aggregation", "--no-aggregation"}, salad, "the SALAD bench");
+    refuse({"--batches", "--aggregation-batch", "--aggregation", "--no-aggregation"}, salad,
+           "the SALAD bench");
     refuse({"--model"}, !*rim_on, "the SALAD bench and --query");
     refuse({"--runs"}, !*query_on, "the SALAD bench and --rim");
     refuse({"--sizes", "--fold-bn", "--teacher", "--no-teacher"}, *rim_on, "--rim");

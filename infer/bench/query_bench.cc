@@ -46,8 +46,9 @@ struct PlaneCamera {
 PlaneCamera Camera(const Eigen::Vector3d& centre, double yaw_deg) {
   Eigen::Matrix3d down;
   down << 1, 0, 0, 0, -1, 0, 0, 0, -1;  // x right, y towards -Y, z down
-  const Eigen::Matrix3d r =
-      down * Eigen::AngleAxisd(yaw_deg * M_PI / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix().transpose();
+  const Eigen::Matrix3d r = down * Eigen::AngleAxisd(yaw_deg * M_PI / 180, Eigen::Vector3d::UnitZ())
+                                       .toRotationMatrix()
+                                       .transpose();
   return {r, -r * centre};
 }
 
@@ -57,8 +58,8 @@ struct Candidate {
   PlaneCamera camera;
 };
 
-Candidate MakeCandidate(const localize::ImageFeatures& q, const PinholeCamera& cam, const PlaneCamera& qcam,
-                        int i, std::mt19937_64& rng) {
+Candidate MakeCandidate(const localize::ImageFeatures& q, const PinholeCamera& cam,
+                        const PlaneCamera& qcam, int i, std::mt19937_64& rng) {
   const int64_t n = q.keypoints.size(0), c = q.descriptors.size(1);
   Candidate out;
   out.camera = Camera({25.0 + 10 * i, -15.0 + 5 * i, 510.0}, 5.0 * (i + 1));
@@ -66,8 +67,8 @@ Candidate MakeCandidate(const localize::ImageFeatures& q, const PinholeCamera& c
   std::uniform_real_distribution<double> u01(0, 1), uw(0, cam.width), uh(0, cam.height);
   std::normal_distribution<double> px(0, 0.5);
   at::Tensor kp = torch::empty({n, 2});
-  at::Tensor desc = torch::nn::functional::normalize(torch::randn({n, c}),
-                                                     torch::nn::functional::NormalizeFuncOptions().dim(-1));
+  at::Tensor desc = torch::nn::functional::normalize(
+      torch::randn({n, c}), torch::nn::functional::NormalizeFuncOptions().dim(-1));
   const at::Tensor qd = q.descriptors.to(torch::kFloat).contiguous();
   auto k = kp.accessor<float, 2>();
   auto qk = q.keypoints.accessor<float, 2>();
@@ -82,8 +83,10 @@ Candidate MakeCandidate(const localize::ImageFeatures& q, const PinholeCamera& c
     if (!seen) uv = {uw(rng), uh(rng)};
     k[j][0] = float(uv.x());
     k[j][1] = float(uv.y());
-    if (seen) desc[j] = torch::nn::functional::normalize(qd[j] + 0.3 / std::sqrt(double(c)) * torch::randn({c}),
-                                                         torch::nn::functional::NormalizeFuncOptions().dim(0));
+    if (seen)
+      desc[j] =
+          torch::nn::functional::normalize(qd[j] + 0.3 / std::sqrt(double(c)) * torch::randn({c}),
+                                           torch::nn::functional::NormalizeFuncOptions().dim(0));
   }
   // Shuffle the reference keypoints so matches are not on the diagonal.
   const at::Tensor perm = torch::randperm(n);
@@ -96,12 +99,15 @@ Candidate MakeCandidate(const localize::ImageFeatures& q, const PinholeCamera& c
 }  // namespace
 
 void QueryBenchOptions::Check() const {
-  RIM_CHECK(size > 0 && size % 14 == 0) << "query bench size must be a positive multiple of 14, got " << size;
+  RIM_CHECK(size > 0 && size % 14 == 0)
+      << "query bench size must be a positive multiple of 14, got " << size;
   RIM_CHECK(num_keypoints >= 8 && num_keypoints <= int64_t(size) * size)
       << "query bench keypoints must lie in 8.." << int64_t(size) * size;
-  RIM_CHECK(preset == "paper" || preset == "tiny") << "query bench preset must be paper or tiny, got " << preset;
+  RIM_CHECK(preset == "paper" || preset == "tiny")
+      << "query bench preset must be paper or tiny, got " << preset;
   RIM_CHECK(!ks.empty()) << "query bench needs at least one K";
-  for (int k : ks) RIM_CHECK(k > 0 && k <= views) << "K must lie in 1..views (" << views << "), got " << k;
+  for (int k : ks)
+    RIM_CHECK(k > 0 && k <= views) << "K must lie in 1..views (" << views << "), got " << k;
   RIM_CHECK(warmup >= 0 && queries > 0) << "query bench needs queries > 0 and warmup >= 0";
 }
 
@@ -133,11 +139,10 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
     auto picture = [&](int q) {
       torch::manual_seed(100 + q);
       at::Tensor low = torch::rand({1, 3, o.size / 14, o.size / 14});
-      return torch::nn::functional::interpolate(
-                 low, torch::nn::functional::InterpolateFuncOptions()
-                          .size(std::vector<int64_t>{o.size, o.size})
-                          .mode(torch::kBilinear)
-                          .align_corners(false))[0]
+      return torch::nn::functional::interpolate(low, torch::nn::functional::InterpolateFuncOptions()
+                                                         .size(std::vector<int64_t>{o.size, o.size})
+                                                         .mode(torch::kBilinear)
+                                                         .align_corners(false))[0]
           .clamp(0, 1)
           .contiguous();
     };
@@ -154,18 +159,22 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
       const double preprocess = std::min(f.preprocess_ms, encode);
       // Random weights give nearly parallel descriptors that no matcher can pair: the timed
       // matching works on random unit descriptors of the same shape (same cost, real matches).
-      f.descriptors = torch::nn::functional::normalize(torch::randn(f.descriptors.sizes()),
-                                                       torch::nn::functional::NormalizeFuncOptions().dim(-1))
-                          .to(f.descriptors.scalar_type());
+      f.descriptors =
+          torch::nn::functional::normalize(torch::randn(f.descriptors.sizes()),
+                                           torch::nn::functional::NormalizeFuncOptions().dim(-1))
+              .to(f.descriptors.scalar_type());
       if (!database.defined()) {
         torch::manual_seed(3);
-        database = torch::nn::functional::normalize(torch::randn({o.views, f.global.numel()}),
-                                                    torch::nn::functional::NormalizeFuncOptions().dim(-1));
+        database =
+            torch::nn::functional::normalize(torch::randn({o.views, f.global.numel()}),
+                                             torch::nn::functional::NormalizeFuncOptions().dim(-1));
       }
       const auto t1 = Clock::now();
-      const retrieval::TopK top = retrieval::TopKInnerProduct(f.global.reshape({1, -1}), database, kmax);
+      const retrieval::TopK top =
+          retrieval::TopKInnerProduct(f.global.reshape({1, -1}), database, kmax);
       const double retrieval = Ms(t1, Clock::now());
-      RIM_CHECK(top.indices.size(1) == kmax) << "retrieval returned " << top.indices.size(1) << " candidates";
+      RIM_CHECK(top.indices.size(1) == kmax)
+          << "retrieval returned " << top.indices.size(1) << " candidates";
       std::vector<Candidate> cands;
       for (int i = 0; i < kmax; ++i) cands.push_back(MakeCandidate(f, cam, qcam, i, rng));
       const auto qk = f.keypoints.accessor<float, 2>();
@@ -208,8 +217,8 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
         }
         const verify::PnpResult pnp = verify::SolvePnp(uv, xyz, cam, origin_ecef);
         const double pnp_ms = Ms(p0, Clock::now());
-        times[k].push_back({encode, retrieval, m, v, pnp_ms, encode + retrieval + m + v + pnp_ms, preprocess,
-                            encode - preprocess + retrieval + m + v});
+        times[k].push_back({encode, retrieval, m, v, pnp_ms, encode + retrieval + m + v + pnp_ms,
+                            preprocess, encode - preprocess + retrieval + m + v});
         top1_matches[k].push_back(double(matches[best].size()));
         top1_inliers[k].push_back(double(fund[best].inliers));
         pose_ok[k] = (q == 0 || pose_ok[k]) && pnp.ok;
@@ -247,31 +256,42 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
 
 std::string FormatQueryBenchReport(const QueryBenchReport& r) {
   std::string s = "runtime: " + r.runtime + "\n";
-  const int queries = r.rows.empty() ? 0 : r.rows.front().queries, warmup = r.rows.empty() ? 0 : r.rows.front().warmup;
-  s += fmt::format("per query, one at a time after {} warm-up queries, {} timed (synthetic database, random weights)\n",
-                   warmup, queries);
-  s += "  stages, total: medians, end to end (encode includes the input preparation, total the PnP)\n";
-  s += fmt::format("  paper: the paper's latency protocol, the mean of encode without the input preparation + "
-                   "retrieval + matching + verify, no PnP (the paper averages 100 queries after 3 warm-ups{})\n",
-                   queries == 100 && warmup == 3 ? "; as here" : "");
-  s += fmt::format("{:<9} {:>3} {:>9} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9}  {:>7} {:>7} {}\n", "path", "K", "encode",
-                   "retrieval", "matching", "verify", "PnP", "total", "paper", "matches", "inliers", "pose");
+  const int queries = r.rows.empty() ? 0 : r.rows.front().queries,
+            warmup = r.rows.empty() ? 0 : r.rows.front().warmup;
+  s += fmt::format(
+      "per query, one at a time after {} warm-up queries, {} timed (synthetic database, random "
+      "weights)\n",
+      warmup, queries);
+  s += "  stages, total: medians, end to end (encode includes the input preparation, total the "
+       "PnP)\n";
+  s += fmt::format(
+      "  paper: the paper's latency protocol, the mean of encode without the input preparation + "
+      "retrieval + matching + verify, no PnP (the paper averages 100 queries after 3 warm-ups{})\n",
+      queries == 100 && warmup == 3 ? "; as here" : "");
+  s += fmt::format("{:<9} {:>3} {:>9} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9}  {:>7} {:>7} {}\n",
+                   "path", "K", "encode", "retrieval", "matching", "verify", "PnP", "total",
+                   "paper", "matches", "inliers", "pose");
   std::map<int, std::pair<double, double>> by_k, paper_by_k;
   for (const auto& x : r.rows) {
-    s += fmt::format("{:<9} {:>3} {:>9.1f} {:>9.1f} {:>9.1f} {:>9.1f} {:>7.1f} {:>9.1f} {:>9.1f}  {:>7.0f} {:>7.0f} {}\n",
-                     x.path, x.k, x.encode_ms, x.retrieval_ms, x.matching_ms, x.verification_ms, x.pnp_ms,
-                     x.total_ms, x.paper_ms, x.matches, x.inliers, x.pose_ok ? "ok" : "FAILED");
+    s += fmt::format(
+        "{:<9} {:>3} {:>9.1f} {:>9.1f} {:>9.1f} {:>9.1f} {:>7.1f} {:>9.1f} {:>9.1f}  {:>7.0f} "
+        "{:>7.0f} {}\n",
+        x.path, x.k, x.encode_ms, x.retrieval_ms, x.matching_ms, x.verification_ms, x.pnp_ms,
+        x.total_ms, x.paper_ms, x.matches, x.inliers, x.pose_ok ? "ok" : "FAILED");
     (x.path == "rim" ? by_k[x.k].first : by_k[x.k].second) = x.total_ms;
     (x.path == "rim" ? paper_by_k[x.k].first : paper_by_k[x.k].second) = x.paper_ms;
   }
   for (const auto& [k, p] : by_k) {
     const auto& pp = paper_by_k[k];
     if (p.second > 0)
-      s += fmt::format("K={}: separate / rim = {:.2f}x end to end, {:.2f}x paper protocol\n", k, p.second / p.first,
-                       pp.second / pp.first);
+      s += fmt::format("K={}: separate / rim = {:.2f}x end to end, {:.2f}x paper protocol\n", k,
+                       p.second / p.first, pp.second / pp.first);
     if (k == 5 && p.first > 0 && pp.first > 0) {
-      s += fmt::format("K=5: official separate pipeline 2936 ms / rim = {:.2f}x end to end, {:.2f}x paper protocol "
-                       "(bar: >= 2x)\n", 2936.0 / p.first, 2936.0 / pp.first);
+      s += fmt::format(
+          "K=5: official separate pipeline 2936 ms / rim = {:.2f}x end to end, {:.2f}x paper "
+          "protocol "
+          "(bar: >= 2x)\n",
+          2936.0 / p.first, 2936.0 / pp.first);
     }
   }
   return s;

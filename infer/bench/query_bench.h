@@ -15,8 +15,9 @@
 // fraction 0.5 / (i + 1) of the query keypoints through a second camera over a ground plane
 // (0.5 px noise, descriptors = query descriptor + noise), the rest are random points with random
 // descriptors (the query's own descriptors are replaced by random unit vectors after the timed
-// encoding: random weights make them nearly parallel); the top-1's inliers are lifted to the plane for PnP. The timings thus include
-// realistic match counts and RANSAC work rather than an empty or perfect problem.
+// encoding: random weights make them nearly parallel); the top-1's inliers are lifted to the plane
+// for PnP. The timings thus include realistic match counts and RANSAC work rather than an empty or
+// perfect problem.
 #pragma once
 
 #include <cstdint>
@@ -44,9 +45,10 @@ struct QueryStageTimes {
   int k = 0;
   // Medians over the timed queries (ms).
   double encode_ms = 0, retrieval_ms = 0, matching_ms = 0, verification_ms = 0, pnp_ms = 0;
-  double total_ms = 0;  // median of the per-query totals (end to end)
+  double total_ms = 0;       // median of the per-query totals (end to end)
   double preprocess_ms = 0;  // median input preparation (inside encode_ms)
-  double paper_ms = 0;  // the paper protocol: mean of encode - preprocess + retrieval + matching + verification
+  double paper_ms =
+      0;  // the paper protocol: mean of encode - preprocess + retrieval + matching + verification
   int queries = 0, warmup = 0;
   double matches = 0, inliers = 0;  // median matches and fundamental inliers of the top-1
   bool pose_ok = false;             // PnP returned a pose on every timed query

@@ -122,17 +122,19 @@ RimBenchReport RunRimBench(const RimBenchOptions& o) {
     items.push_back(Measure(size, "SALAD retriever (DINOv2-B + SALAD)", o, device,
                             [&] { model->retriever()->forward(x); }));
     if (o.teacher) {
-      items.push_back(Measure(size, "DeDoDe-G teacher (dense)", o, device,
-                              [&] { teacher->forward(x); }));
+      items.push_back(
+          Measure(size, "DeDoDe-G teacher (dense)", o, device, [&] { teacher->forward(x); }));
     }
-    const at::Tensor desc = torch::nn::functional::normalize(
-        torch::randn({1, n, 256}).to(device), torch::nn::functional::NormalizeFuncOptions().dim(-1));
-    const at::Tensor desc_b = torch::nn::functional::normalize(
-        desc + 0.1 * torch::randn_like(desc), torch::nn::functional::NormalizeFuncOptions().dim(-1));
+    const at::Tensor desc =
+        torch::nn::functional::normalize(torch::randn({1, n, 256}).to(device),
+                                         torch::nn::functional::NormalizeFuncOptions().dim(-1));
+    const at::Tensor desc_b =
+        torch::nn::functional::normalize(desc + 0.1 * torch::randn_like(desc),
+                                         torch::nn::functional::NormalizeFuncOptions().dim(-1));
     items.push_back(Measure(size, fmt::format("dual-softmax matcher {} x {}", n, n), o, device,
                             [&] { match::DualSoftmaxMatch(desc, desc_b); }));
-    items.push_back(Measure(size, "RimModel (global + dense + keypoints + descriptors)", o,
-                            device, [&] { model->forward(x, n, true); }));
+    items.push_back(Measure(size, "RimModel (global + dense + keypoints + descriptors)", o, device,
+                            [&] { model->forward(x, n, true); }));
     if (o.teacher) {
       items.push_back(Measure(size, "separate: SALAD + detector L + descriptor G", o, device, [&] {
         model->retriever()->forward(x);

@@ -24,7 +24,7 @@ struct RimBenchOptions {
   bool fold_batch_norm = false;      // fold the VGG streams' BatchNorms into their convs
   bool teacher = true;               // include DeDoDe-G and the separate pipeline (ViT-L: slow)
   std::string device = "cpu";
-  std::string precision = "fp32";    // fp32 | bf16 (autocast)
+  std::string precision = "fp32";  // fp32 | bf16 (autocast)
   void Check() const;
 };
 

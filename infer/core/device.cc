@@ -23,7 +23,8 @@ c10::Device ParseDevice(const std::string& spec) {
       << "unsupported device '" << spec << "' (expected cpu, cuda or cuda:N)";
   if (device.is_cuda()) {
     RIM_CHECK(torch::cuda::is_available())
-        << "--device " << spec << " asked for CUDA but this LibTorch build has no usable CUDA device";
+        << "--device " << spec
+        << " asked for CUDA but this LibTorch build has no usable CUDA device";
     RIM_CHECK(!device.has_index() || device.index() < int(torch::cuda::device_count()))
         << "--device " << spec << ": only " << torch::cuda::device_count() << " CUDA device(s)";
   }
@@ -55,9 +56,7 @@ std::string LoadedBlasLibrary() {
   return name;
 }
 
-std::string LoadedAllocator() {
-  return dlsym(RTLD_DEFAULT, "tc_malloc") ? "tcmalloc" : "glibc";
-}
+std::string LoadedAllocator() { return dlsym(RTLD_DEFAULT, "tc_malloc") ? "tcmalloc" : "glibc"; }
 
 std::string RuntimeSummary() {
   std::string s = "LibTorch " TORCH_VERSION;

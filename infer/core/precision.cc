@@ -19,7 +19,8 @@ AutocastGuard::AutocastGuard(Precision precision, const c10::Device& device) {
   if (precision == Precision::kFloat32) return;
   active_ = true;
   cuda_ = device.is_cuda();
-  RIM_CHECK(cuda_ || device.is_cpu()) << "bf16 autocast supports cpu and cuda, got " << device.str();
+  RIM_CHECK(cuda_ || device.is_cpu())
+      << "bf16 autocast supports cpu and cuda, got " << device.str();
   if (cuda_) {
     was_enabled_ = at::autocast::is_enabled();
     was_dtype_ = at::autocast::get_autocast_gpu_dtype();

@@ -33,7 +33,9 @@ std::string Num(double v, const char* fmt = "%.2f") {
   return buf;
 }
 
-nlohmann::json Finite(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); }
+nlohmann::json Finite(double v) {
+  return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
+}
 
 }  // namespace
 
@@ -47,7 +49,8 @@ double Median(std::vector<double> v) {
 }
 
 RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
-                                const std::vector<Eigen::Vector3d>& truth_enu, const RecallOptions& options) {
+                                const std::vector<Eigen::Vector3d>& truth_enu,
+                                const RecallOptions& options) {
   RIM_CHECK_EQ(ranked_enu.size(), truth_enu.size())
       << "recall: " << ranked_enu.size() << " rankings for " << truth_enu.size() << " queries";
   RecallTable table;
@@ -74,7 +77,8 @@ RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>&
   return table;
 }
 
-LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& records, const RecallOptions& options) {
+LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& records,
+                                               const RecallOptions& options) {
   LocalizationMetrics m;
   m.queries = static_cast<int>(records.size());
   std::vector<std::vector<Eigen::Vector3d>> retrieved, reranked;
@@ -87,7 +91,8 @@ LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& re
     if (!r.ok) continue;
     ++m.finite;
     const Eigen::Vector3d d = r.estimate_enu - r.truth_enu;
-    const double e3 = d.norm(), exy = d.head<2>().norm(), er = RotationDeg(r.estimate_rotation, r.truth_rotation);
+    const double e3 = d.norm(), exy = d.head<2>().norm(),
+                 er = RotationDeg(r.estimate_rotation, r.truth_rotation);
     m.errors_3d_m.push_back(e3);
     m.errors_xy_m.push_back(exy);
     m.errors_rotation_deg.push_back(er);
@@ -151,10 +156,12 @@ nlohmann::json LocalizationMetrics::ToJson() const {
           {"median_error_rotation_deg", Finite(median_rotation_deg)},
           {"joint_recall", joint},
           {"pnp_recall", pnp_recall},
-          {"median_top1_error_xy_m", {{"retrieval", Finite(median_top1_xy_m_retrieval)},
-                                      {"reranked", Finite(median_top1_xy_m_reranked)}}},
-          {"median_top1_error_3d_m", {{"retrieval", Finite(median_top1_3d_m_retrieval)},
-                                      {"reranked", Finite(median_top1_3d_m_reranked)}}},
+          {"median_top1_error_xy_m",
+           {{"retrieval", Finite(median_top1_xy_m_retrieval)},
+            {"reranked", Finite(median_top1_xy_m_reranked)}}},
+          {"median_top1_error_3d_m",
+           {{"retrieval", Finite(median_top1_3d_m_retrieval)},
+            {"reranked", Finite(median_top1_3d_m_reranked)}}},
           {"mean_verified_inliers", Finite(mean_verified_inliers)},
           {"mean_pnp_inliers", Finite(mean_pnp_inliers)},
           {"pnp_ran", pnp_ran}};
@@ -188,11 +195,17 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
   for (const auto& r : reports) {
     nlohmann::json lat = nlohmann::json::array();
     for (const auto& l : r.latency)
-      lat.push_back({{"k", l.k}, {"queries", l.queries}, {"warmup", l.warmup},
-                     {"median_ms", {{"encode", l.median.encode}, {"retrieval", l.median.retrieval},
-                                    {"matching", l.median.matching}, {"verification", l.median.verification},
-                                    {"pnp", l.median.pnp}, {"preprocess", l.median.preprocess},
-                                    {"total", l.median_total}}},
+      lat.push_back({{"k", l.k},
+                     {"queries", l.queries},
+                     {"warmup", l.warmup},
+                     {"median_ms",
+                      {{"encode", l.median.encode},
+                       {"retrieval", l.median.retrieval},
+                       {"matching", l.median.matching},
+                       {"verification", l.median.verification},
+                       {"pnp", l.median.pnp},
+                       {"preprocess", l.median.preprocess},
+                       {"total", l.median_total}}},
                      {"paper_protocol_ms", Finite(l.paper_mean)}});
     nlohmann::json settings = {{"min_inliers", r.min_verified_inliers}};
     if (r.top_k > 0) settings["top_k"] = r.top_k;
@@ -200,14 +213,20 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
     if (r.pnp_px > 0) settings["pnp_px"] = r.pnp_px;
     if (r.threshold_side > 0) settings["threshold_side"] = r.threshold_side;
     if (r.match_threshold >= 0) settings["match_threshold"] = r.match_threshold;
-    all.push_back({{"pipeline", r.title}, {"settings", settings}, {"metrics", r.metrics.ToJson()}, {"latency", lat}});
+    all.push_back({{"pipeline", r.title},
+                   {"settings", settings},
+                   {"metrics", r.metrics.ToJson()},
+                   {"latency", lat}});
   }
   return {{"reports", all},
           {"latency_protocols",
-           {{"median_ms", "end to end per stage, median over the timed queries (resize inside encode, final PnP included)"},
-            {"paper_protocol_ms", "the paper's (Section 4.5): mean over the timed queries after the warm-ups of "
-                                  "encoding without the resize, gallery search, matching and USAC-MAGSAC; no I/O, "
-                                  "no final PnP"}}}};
+           {{"median_ms",
+             "end to end per stage, median over the timed queries (resize inside encode, final PnP "
+             "included)"},
+            {"paper_protocol_ms",
+             "the paper's (Section 4.5): mean over the timed queries after the warm-ups of "
+             "encoding without the resize, gallery search, matching and USAC-MAGSAC; no I/O, "
+             "no final PnP"}}}};
 }
 
 std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
@@ -236,49 +255,59 @@ std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
   md << "\n## Pose (PnP on the re-ranked Top-1)\n\n"
      << "| Pipeline | Solver return (%) |";
   for (double r : ro.radii_m) md << " PnP R@1 XY " << Num(r, "%g") << " m (%) |";
-  md << " Median 3D (m) | Median XY (m) | Median rotation (°) | Joint 5 m/5° (%) | Joint 3 m/3° (%) | Queries |\n|---|";
+  md << " Median 3D (m) | Median XY (m) | Median rotation (°) | Joint 5 m/5° (%) | Joint 3 m/3° "
+        "(%) | Queries |\n|---|";
   for (size_t i = 0; i < ro.radii_m.size() + 7; ++i) md << "---:|";
   md << "\n";
   for (const auto& rep : reports) {
     const auto& m = rep.metrics;
     md << "| " << rep.title << " | " << Pct(m.solver_return) << " |";
     for (double r : ro.radii_m) md << " " << Pct(m.pnp_recall.at(RecallKey(1, r, true))) << " |";
-    md << " " << Num(m.median_3d_m) << " | " << Num(m.median_xy_m) << " | " << Num(m.median_rotation_deg) << " | "
-       << Pct(m.joint.at("5m/5deg")) << " | " << Pct(m.joint.at("3m/3deg")) << " | " << m.queries << " |\n";
+    md << " " << Num(m.median_3d_m) << " | " << Num(m.median_xy_m) << " | "
+       << Num(m.median_rotation_deg) << " | " << Pct(m.joint.at("5m/5deg")) << " | "
+       << Pct(m.joint.at("3m/3deg")) << " | " << m.queries << " |\n";
   }
-  md << "\nSolver return, PnP R@1 and joint recall are over all queries (failures count as misses); median errors "
+  md << "\nSolver return, PnP R@1 and joint recall are over all queries (failures count as "
+        "misses); median errors "
         "are over finite solver returns.";
   {
     const EvalReport& f = reports.front();
     if (f.top_k > 0) md << " Top-K = " << f.top_k << ";";
     md << (f.min_verified_inliers > 0
-               ? " Top-1 gate: at least " + std::to_string(f.min_verified_inliers) + " fundamental inliers."
+               ? " Top-1 gate: at least " + std::to_string(f.min_verified_inliers) +
+                     " fundamental inliers."
                : std::string(" no Top-1 gate (always solve, as the paper)."));
     if (f.verify_px > 0)
-      md << " USAC-MAGSAC at " << Num(f.verify_px, "%g") << " px, RANSAC-PnP at " << Num(f.pnp_px, "%g") << " px"
-         << (f.threshold_side > 0 ? " of the query resized to a longer side of " + Num(f.threshold_side, "%g") +
-                                        " px (scaled to its size, as the paper's 8 px at 322 px)."
-                                  : std::string(" of the query image."));
+      md << " USAC-MAGSAC at " << Num(f.verify_px, "%g") << " px, RANSAC-PnP at "
+         << Num(f.pnp_px, "%g") << " px"
+         << (f.threshold_side > 0
+                 ? " of the query resized to a longer side of " + Num(f.threshold_side, "%g") +
+                       " px (scaled to its size, as the paper's 8 px at 322 px)."
+                 : std::string(" of the query image."));
   }
   md << "\n\n## Re-ranking diagnostics (Top-1)\n\n"
-     << "| Pipeline | Median Top-1 XY (m), retrieval → re-ranked | Median Top-1 3D (m), retrieval → re-ranked | "
+     << "| Pipeline | Median Top-1 XY (m), retrieval → re-ranked | Median Top-1 3D (m), retrieval "
+        "→ re-ranked | "
         "Mean fundamental inliers | Mean PnP inliers | PnP ran |\n|---|---:|---:|---:|---:|---:|\n";
   for (const auto& rep : reports) {
     const auto& m = rep.metrics;
-    md << "| " << rep.title << " | " << Num(m.median_top1_xy_m_retrieval) << " → " << Num(m.median_top1_xy_m_reranked)
-       << " | " << Num(m.median_top1_3d_m_retrieval) << " → " << Num(m.median_top1_3d_m_reranked) << " | "
-       << Num(m.mean_verified_inliers, "%.1f") << " | " << Num(m.mean_pnp_inliers, "%.1f") << " | " << m.pnp_ran
-       << " |\n";
+    md << "| " << rep.title << " | " << Num(m.median_top1_xy_m_retrieval) << " → "
+       << Num(m.median_top1_xy_m_reranked) << " | " << Num(m.median_top1_3d_m_retrieval) << " → "
+       << Num(m.median_top1_3d_m_reranked) << " | " << Num(m.mean_verified_inliers, "%.1f") << " | "
+       << Num(m.mean_pnp_inliers, "%.1f") << " | " << m.pnp_ran << " |\n";
   }
   // Latency (Table 7 / K-scaling layout).
   bool any_latency = false;
   for (const auto& rep : reports) any_latency = any_latency || !rep.latency.empty();
   if (!any_latency) return md.str();
   md << "\n## Per-query latency (ms, one query at a time after warm-up)\n\n"
-     << "Stages and Total: medians, end to end (encode includes the resize, Total the final PnP). Paper protocol: "
-        "the mean over the same queries of encoding without the resize, gallery search, matching and USAC-MAGSAC "
+     << "Stages and Total: medians, end to end (encode includes the resize, Total the final PnP). "
+        "Paper protocol: "
+        "the mean over the same queries of encoding without the resize, gallery search, matching "
+        "and USAC-MAGSAC "
         "(no I/O, no final PnP), as the paper's Section 4.5 times it.\n\n"
-     << "| Pipeline | K | Encode | Retrieval | Matching | Verification (USAC) | PnP | Total | Paper protocol (mean) | "
+     << "| Pipeline | K | Encode | Retrieval | Matching | Verification (USAC) | PnP | Total | "
+        "Paper protocol (mean) | "
         "Queries (+ warm-up) |\n"
      << "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
   for (const auto& rep : reports)
@@ -286,8 +315,8 @@ std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
       md << "| " << rep.title << " | " << l.k << " | " << Num(l.median.encode, "%.1f") << " | "
          << Num(l.median.retrieval, "%.1f") << " | " << Num(l.median.matching, "%.1f") << " | "
          << Num(l.median.verification, "%.1f") << " | " << Num(l.median.pnp, "%.1f") << " | "
-         << Num(l.median_total, "%.1f") << " | " << Num(l.paper_mean, "%.1f") << " | " << l.queries << " (+"
-         << l.warmup << ") |\n";
+         << Num(l.median_total, "%.1f") << " | " << Num(l.paper_mean, "%.1f") << " | " << l.queries
+         << " (+" << l.warmup << ") |\n";
   return md.str();
 }
 

@@ -39,26 +39,26 @@ struct PoseRecord {
   bool ok = false;                             // PnP returned a finite pose
   Eigen::Vector3d estimate_enu = Eigen::Vector3d::Zero();
   Eigen::Quaterniond estimate_rotation = Eigen::Quaterniond::Identity();
-  int verified_inliers = 0;                    // fundamental inliers of the re-ranked Top-1
-  bool pnp_ran = false;                        // PnP was called on it
-  int pnp_inliers = 0;                         // its RANSAC-PnP inliers
+  int verified_inliers = 0;  // fundamental inliers of the re-ranked Top-1
+  bool pnp_ran = false;      // PnP was called on it
+  int pnp_inliers = 0;       // its RANSAC-PnP inliers
 };
 
 struct LocalizationMetrics {
   int queries = 0;
-  int finite = 0;                 // PnP returns
-  RecallTable retrieval;          // R@K/r/{3d,xy} of the retrieval order
-  RecallTable reranked;           // ... after re-ranking
-  double solver_return = 0;       // finite / queries
+  int finite = 0;            // PnP returns
+  RecallTable retrieval;     // R@K/r/{3d,xy} of the retrieval order
+  RecallTable reranked;      // ... after re-ranking
+  double solver_return = 0;  // finite / queries
   double median_3d_m = NAN, median_xy_m = NAN, median_rotation_deg = NAN;  // over finite returns
   std::map<std::string, double> joint;  // "5m/5deg", "3m/3deg" over all queries
-  RecallTable pnp_recall;               // "R@1/<r>m/{3d,xy}": finite pose within r, over all queries
+  RecallTable pnp_recall;  // "R@1/<r>m/{3d,xy}": finite pose within r, over all queries
   // Median distance of the Top-1 candidate to the truth, retrieval order and re-ranked order.
   double median_top1_xy_m_retrieval = NAN, median_top1_xy_m_reranked = NAN;
   double median_top1_3d_m_retrieval = NAN, median_top1_3d_m_reranked = NAN;
-  double mean_verified_inliers = NAN;   // the re-ranked Top-1's fundamental inliers, all queries
-  double mean_pnp_inliers = NAN;        // PnP inliers over the queries where PnP ran
-  int pnp_ran = 0;                      // queries where PnP ran
+  double mean_verified_inliers = NAN;  // the re-ranked Top-1's fundamental inliers, all queries
+  double mean_pnp_inliers = NAN;       // PnP inliers over the queries where PnP ran
+  int pnp_ran = 0;                     // queries where PnP ran
   std::vector<double> errors_3d_m, errors_xy_m, errors_rotation_deg;  // finite returns (CDFs)
   nlohmann::json ToJson() const;
 };
@@ -69,7 +69,8 @@ LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& re
 
 // Recall@K of ranked candidate positions (any length) against the true positions.
 RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
-                                const std::vector<Eigen::Vector3d>& truth_enu, const RecallOptions& options);
+                                const std::vector<Eigen::Vector3d>& truth_enu,
+                                const RecallOptions& options);
 
 // Stage latencies of one query (milliseconds).
 struct StageLatency {
@@ -84,8 +85,8 @@ struct StageLatency {
 // protocol's figure, the mean of StageLatency::paper over the same timed queries.
 struct LatencySummary {
   int k = 0;
-  int queries = 0;        // timed queries
-  int warmup = 0;         // untimed queries before them
+  int queries = 0;  // timed queries
+  int warmup = 0;   // untimed queries before them
   StageLatency median;
   double median_total = 0;
   double paper_mean = 0;  // ms, the paper's latency protocol
@@ -95,13 +96,13 @@ LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& per_quer
 double Median(std::vector<double> v);  // NaN when empty
 
 struct EvalReport {
-  std::string title;                    // e.g. the backend name
-  int top_k = 0;                        // candidates re-ranked in the accuracy run (0: not given)
-  int min_verified_inliers = 0;         // the Top-1 gate of that run (0: none, always solve)
-  double verify_px = 0;                 // USAC-MAGSAC and RANSAC-PnP thresholds of that run (px; 0: not given)
+  std::string title;             // e.g. the backend name
+  int top_k = 0;                 // candidates re-ranked in the accuracy run (0: not given)
+  int min_verified_inliers = 0;  // the Top-1 gate of that run (0: none, always solve)
+  double verify_px = 0;  // USAC-MAGSAC and RANSAC-PnP thresholds of that run (px; 0: not given)
   double pnp_px = 0;
-  double threshold_side = 0;            // > 0: verify_px / pnp_px are pixels at this longer query side
-  double match_threshold = -1;          // dual-softmax threshold (< 0: not given / not dual-softmax)
+  double threshold_side = 0;    // > 0: verify_px / pnp_px are pixels at this longer query side
+  double match_threshold = -1;  // dual-softmax threshold (< 0: not given / not dual-softmax)
   LocalizationMetrics metrics;
   std::vector<LatencySummary> latency;  // one per K
   RecallOptions recall;

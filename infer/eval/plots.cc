@@ -23,7 +23,8 @@ std::string PipelineColour(const std::string& title, size_t index) {
   if (title == "sift") return "#1f77b4";
   if (title == "separate") return "#2ca02c";
   if (title == "rim") return "#d62728";
-  static const char* fallback[] = {"#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"};
+  static const char* fallback[] = {"#9467bd", "#8c564b", "#e377c2",
+                                   "#7f7f7f", "#bcbd22", "#17becf"};
   return fallback[index % (sizeof(fallback) / sizeof(fallback[0]))];
 }
 
@@ -66,7 +67,9 @@ std::string Fmt(double v, const char* fmt = "%.6g") {
 }
 
 // "#rrggbb" as the integer gnuplot's `lc rgb variable` reads from a data column.
-std::string RgbNumber(const std::string& hex) { return std::to_string(std::stoul(hex.substr(1), nullptr, 16)); }
+std::string RgbNumber(const std::string& hex) {
+  return std::to_string(std::stoul(hex.substr(1), nullptr, 16));
+}
 
 std::string Radius(double r) { return Fmt(r, "%g") + " m"; }
 
@@ -74,7 +77,8 @@ std::string Radius(double r) { return Fmt(r, "%g") + " m"; }
 std::string Header(const std::string& png, int width, int height) {
   std::ostringstream s;
   s << "# Written by rim eval (infer/eval/plots.cc); run: gnuplot <this file>\n"
-    << "set terminal pngcairo size " << width << "," << height << " noenhanced font \"DejaVu Sans,11\" notransparent\n"
+    << "set terminal pngcairo size " << width << "," << height
+    << " noenhanced font \"DejaVu Sans,11\" notransparent\n"
     << "set output " << Quote(png) << "\n"
     << "set encoding utf8\n"
     << "set style fill solid 1.0 border -1\n"
@@ -91,20 +95,23 @@ std::string GnuplotProgram() {
 }
 
 bool GnuplotAvailable() {
-  const std::string cmd = "printf 'set terminal pngcairo\\n' | " + ShellQuote(GnuplotProgram()) + " >/dev/null 2>&1";
+  const std::string cmd =
+      "printf 'set terminal pngcairo\\n' | " + ShellQuote(GnuplotProgram()) + " >/dev/null 2>&1";
   return std::system(cmd.c_str()) == 0;
 }
 
 void RunGnuplot(const std::string& script) {
   const std::string err = script + ".stderr";
-  const std::string cmd = ShellQuote(GnuplotProgram()) + " " + ShellQuote(script) + " 2>" + ShellQuote(err);
+  const std::string cmd =
+      ShellQuote(GnuplotProgram()) + " " + ShellQuote(script) + " 2>" + ShellQuote(err);
   const int rc = std::system(cmd.c_str());
   std::string message;
   if (fs::exists(err)) {
     message = ReadFileToString(err);
     fs::remove(err);
   }
-  RIM_CHECK_EQ(rc, 0) << "gnuplot failed on " << script << " (exit status " << rc << "): " << message;
+  RIM_CHECK_EQ(rc, 0) << "gnuplot failed on " << script << " (exit status " << rc
+                      << "): " << message;
 }
 
 std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std::string& png) {
@@ -124,13 +131,15 @@ std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std
       for (size_t c = 0; c < ro.ks.size(); ++c) {
         for (size_t p = 0; p < reports.size(); ++p) {
           for (int reranked = 0; reranked < 2; ++reranked) {
-            const RecallTable& t = reranked ? reports[p].metrics.reranked : reports[p].metrics.retrieval;
+            const RecallTable& t =
+                reranked ? reports[p].metrics.reranked : reports[p].metrics.retrieval;
             const auto it = t.find(RecallKey(ro.ks[c], r, xy));
             const double v = it == t.end() ? NAN : 100.0 * it->second;
             const size_t b = 2 * p + size_t(reranked);
             const std::string colour = PipelineColour(reports[p].title, p);
             s << Fmt(double(c) - 0.4 + width * (double(b) + 0.5)) << " " << Fmt(v) << " "
-              << RgbNumber(reranked ? colour : Lighter(colour, 0.55)) << " " << Quote(Fmt(v, "%.1f")) << "\n";
+              << RgbNumber(reranked ? colour : Lighter(colour, 0.55)) << " "
+              << Quote(Fmt(v, "%.1f")) << "\n";
           }
         }
       }
@@ -139,12 +148,15 @@ std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std
   }
   // The panels leave the top 14 % of the canvas to the title and the one legend.
   s << "set multiplot layout " << rows << "," << cols << " title "
-    << Quote("Recall@K (%): retrieval order (light) vs after re-ranking (dark)"
-             + (reports.front().top_k > 0 ? ", Top-K = " + std::to_string(reports.front().top_k) + " re-ranked" : ""))
+    << Quote("Recall@K (%): retrieval order (light) vs after re-ranking (dark)" +
+             (reports.front().top_k > 0
+                  ? ", Top-K = " + std::to_string(reports.front().top_k) + " re-ranked"
+                  : ""))
     << " font \",14\" margins 0.07,0.98,0.06,0.86 spacing 0.07,0.1\n";
   s << "set yrange [0:118]\nset ytics 0,20,100\nset ylabel \"recall (%)\"\n";
   s << "set xrange [-0.5:" << Fmt(ro.ks.size() - 0.5) << "]\nset xtics (";
-  for (size_t c = 0; c < ro.ks.size(); ++c) s << (c ? ", " : "") << Quote("R@" + std::to_string(ro.ks[c])) << " " << c;
+  for (size_t c = 0; c < ro.ks.size(); ++c)
+    s << (c ? ", " : "") << Quote("R@" + std::to_string(ro.ks[c])) << " " << c;
   s << ")\nset boxwidth " << Fmt(width * 0.92) << " absolute\n";
   s << "set key at screen 0.5,0.925 center center horizontal Left reverse samplen 1.5 width 2\n";
   // One label per bar, vertical above it, so that neighbours never overlap.
@@ -153,15 +165,16 @@ std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std
   for (bool xy : {true, false}) {
     for (double r : ro.radii_m) {
       if (panel == 1) s << "unset key\n";  // the legend once, at the top
-      s << "set title " << Quote(std::string(xy ? "XY" : "3D") + " distance, radius " + Radius(r)) << "\n";
+      s << "set title " << Quote(std::string(xy ? "XY" : "3D") + " distance, radius " + Radius(r))
+        << "\n";
       s << "plot $panel" << panel << " using 1:2:3 with boxes lc rgb variable notitle, \\\n"
         << "     $panel" << panel << " using 1:2:4 with labels font " << label_font << " notitle";
       // The legend entries (shown by the first panel only), in the bars' order.
       for (size_t p = 0; p < reports.size(); ++p) {
         const std::string colour = PipelineColour(reports[p].title, p);
         s << ", \\\n     NaN with boxes lc rgb " << Quote(Lighter(colour, 0.55)) << " title "
-          << Quote(reports[p].title + " retrieval") << ", \\\n     NaN with boxes lc rgb " << Quote(colour)
-          << " title " << Quote(reports[p].title + " re-ranked");
+          << Quote(reports[p].title + " retrieval") << ", \\\n     NaN with boxes lc rgb "
+          << Quote(colour) << " title " << Quote(reports[p].title + " re-ranked");
       }
       s << "\n";
       ++panel;
@@ -182,9 +195,12 @@ std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const st
     const char* name;
     const char* colour;
   };
-  const Stage stages[] = {{"input preparation (resize)", "#c7c7c7"}, {"encoding", "#4e79a7"},
-                          {"gallery search", "#f28e2b"},             {"matching", "#59a14f"},
-                          {"USAC-MAGSAC", "#b07aa1"},                {"PnP", "#e15759"}};
+  const Stage stages[] = {{"input preparation (resize)", "#c7c7c7"},
+                          {"encoding", "#4e79a7"},
+                          {"gallery search", "#f28e2b"},
+                          {"matching", "#59a14f"},
+                          {"USAC-MAGSAC", "#b07aa1"},
+                          {"PnP", "#e15759"}};
   const size_t n = reports.size();
   const double width = std::min(0.8 / n, 0.3);
   std::ostringstream s;
@@ -201,13 +217,15 @@ std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const st
         if (run.k == ks[c]) l = &run;
       if (!l) continue;
       const StageLatency& m = l->median;
-      const double v[] = {m.preprocess, std::max(0.0, m.encode - m.preprocess), m.retrieval, m.matching,
+      const double v[] = {m.preprocess,   std::max(0.0, m.encode - m.preprocess),
+                          m.retrieval,    m.matching,
                           m.verification, m.pnp};
       double y = 0;
       for (size_t st = 0; st < 6; ++st) {
         if (!std::isfinite(v[st]) || v[st] <= 0) continue;
-        seg << Fmt(x) << " " << Fmt(y + v[st] / 2) << " " << Fmt(x - width / 2) << " " << Fmt(x + width / 2) << " "
-            << Fmt(y) << " " << Fmt(y + v[st]) << " " << RgbNumber(stages[st].colour) << "\n";
+        seg << Fmt(x) << " " << Fmt(y + v[st] / 2) << " " << Fmt(x - width / 2) << " "
+            << Fmt(x + width / 2) << " " << Fmt(y) << " " << Fmt(y + v[st]) << " "
+            << RgbNumber(stages[st].colour) << "\n";
         y += v[st];
       }
       top = std::max(top, y);
@@ -217,27 +235,34 @@ std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const st
         top = std::max(top, l->paper_mean);
         label += "\npaper " + Fmt(l->paper_mean, l->paper_mean >= 100 ? "%.0f" : "%.1f");
       }
-      text << Fmt(x) << " " << Fmt(std::max(y, std::isfinite(l->paper_mean) ? l->paper_mean : 0.0)) << " "
-           << Quote(label) << "\n";
+      text << Fmt(x) << " " << Fmt(std::max(y, std::isfinite(l->paper_mean) ? l->paper_mean : 0.0))
+           << " " << Quote(label) << "\n";
     }
   }
-  s << "$segments << EOD\n" << seg.str() << "EOD\n$paper << EOD\n" << mark.str() << "EOD\n$totals << EOD\n"
+  s << "$segments << EOD\n"
+    << seg.str() << "EOD\n$paper << EOD\n"
+    << mark.str() << "EOD\n$totals << EOD\n"
     << text.str() << "EOD\n";
   s << "set label 100 " << Quote("Per-query latency (ms): stage medians stacked per pipeline and K")
     << " at screen 0.5,0.965 center font \",14\"\n"
-    << "set label 101 " << Quote("paper protocol: the mean of encoding without resize + search + matching + USAC-MAGSAC, no PnP; "
-                 "above each bar: stacked total and paper figure")
+    << "set label 101 "
+    << Quote(
+           "paper protocol: the mean of encoding without resize + search + matching + USAC-MAGSAC, "
+           "no PnP; "
+           "above each bar: stacked total and paper figure")
     << " at screen 0.5,0.925 center font \",10\"\n"
     << "set ylabel \"milliseconds\"\nset yrange [0:" << Fmt(top > 0 ? top * 1.22 : 1) << "]\n"
     << "set xrange [-0.5:" << Fmt(ks.size() - 0.5) << "]\nset xtics (" << tics.str() << ")\n"
     << "set bmargin 6\nset tmargin 8\n"
-    << "set key at screen 0.5,0.855 center center horizontal maxcols 4 Left reverse samplen 1.5 width 1\n";
+    << "set key at screen 0.5,0.855 center center horizontal maxcols 4 Left reverse samplen 1.5 "
+       "width 1\n";
   for (size_t c = 0; c < ks.size(); ++c)
     s << "set label " << c + 1 << " " << Quote("K = " + std::to_string(ks[c])) << " at first " << c
       << ", graph -0.11 center font \",12\"\n";
   s << "plot $segments using 1:2:3:4:5:6:7 with boxxyerror lc rgb variable notitle";
   for (int st = 0; st < 6; ++st)
-    s << ", \\\n     NaN with boxes lc rgb " << Quote(stages[st].colour) << " title " << Quote(stages[st].name);
+    s << ", \\\n     NaN with boxes lc rgb " << Quote(stages[st].colour) << " title "
+      << Quote(stages[st].name);
   s << ", \\\n     $paper using 1:2 with points pt 9 ps 1.6 lc rgb \"black\" title "
     << Quote("paper protocol (mean)")
     << ", \\\n     $totals using 1:2:3 with labels offset 0,1.6 font \",9\" notitle\n";
@@ -250,7 +275,8 @@ std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const s
   s << Header(png, 1300, 520);
   double lo = 1e9, hi = 0;
   for (const auto& r : reports)
-    for (const auto* e : {&r.metrics.errors_3d_m, &r.metrics.errors_xy_m, &r.metrics.errors_rotation_deg})
+    for (const auto* e :
+         {&r.metrics.errors_3d_m, &r.metrics.errors_xy_m, &r.metrics.errors_rotation_deg})
       for (double v : *e) {
         if (!std::isfinite(v)) continue;
         lo = std::min(lo, std::max(v, 1e-3));
@@ -277,26 +303,31 @@ std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const s
     has[p][1] = block("txy" + std::to_string(p), m.errors_xy_m, m.queries);
     has[p][2] = block("rot" + std::to_string(p), m.errors_rotation_deg, m.queries);
   }
-  s << "set multiplot layout 1,2 title " << Quote("Pose error CDF over all queries (failures never reach 100 %)")
-    << " font \",14\"\n"
+  s << "set multiplot layout 1,2 title "
+    << Quote("Pose error CDF over all queries (failures never reach 100 %)") << " font \",14\"\n"
     << "set logscale x\nset xrange [" << Fmt(x0) << ":" << Fmt(x1) << "]\nset format x \"%g\"\n"
-    << "set yrange [0:100]\nset ylabel \"queries within the error (%)\"\nset grid xtics ytics lc rgb \"#dddddd\"\n"
+    << "set yrange [0:100]\nset ylabel \"queries within the error (%)\"\nset grid xtics ytics lc "
+       "rgb \"#dddddd\"\n"
     << "set key left top Left reverse samplen 2.5\n";
   for (int panel = 0; panel < 2; ++panel) {
     s << "unset arrow\n";
     for (double t : panel == 0 ? std::vector<double>{3, 5, 25, 50} : std::vector<double>{3, 5})
-      s << "set arrow from " << Fmt(t) << ",0 to " << Fmt(t) << ",100 nohead dt 3 lc rgb \"#999999\"\n";
-    s << "set title " << Quote(panel == 0 ? "translation error (dotted: 3, 5, 25, 50 m)" : "rotation error (dotted: 3, 5°)")
+      s << "set arrow from " << Fmt(t) << ",0 to " << Fmt(t)
+        << ",100 nohead dt 3 lc rgb \"#999999\"\n";
+    s << "set title "
+      << Quote(panel == 0 ? "translation error (dotted: 3, 5, 25, 50 m)"
+                          : "rotation error (dotted: 3, 5°)")
       << "\nset xlabel " << Quote(panel == 0 ? "metres (log)" : "degrees (log)") << "\nplot ";
     bool first = true;
     for (size_t p = 0; p < reports.size(); ++p) {
       const std::string colour = PipelineColour(reports[p].title, p), id = std::to_string(p);
-      auto line = [&](const std::string& block_name, bool present, const std::string& title, int dash) {
+      auto line = [&](const std::string& block_name, bool present, const std::string& title,
+                      int dash) {
         s << (first ? "" : ", \\\n     ");
         first = false;
         if (present)
-          s << "$" << block_name << " using 1:2 with steps lw 2 dt " << dash << " lc rgb " << Quote(colour) << " title "
-            << Quote(title);
+          s << "$" << block_name << " using 1:2 with steps lw 2 dt " << dash << " lc rgb "
+            << Quote(colour) << " title " << Quote(title);
         else
           s << "NaN with lines lw 2 dt " << dash << " lc rgb " << Quote(colour) << " title "
             << Quote(title + " (no finite pose)");
@@ -332,9 +363,10 @@ FigureFiles WriteReportFigures(const std::vector<EvalReport>& reports, const std
   }
   out.gnuplot = GnuplotAvailable();
   if (!out.gnuplot) {
-    spdlog::warn("figures: '{}' (with the pngcairo terminal) is not available, so no PNG was drawn; install "
-                 "Debian's gnuplot-nox (scripts/setup) or set RIM_GNUPLOT, then run gnuplot on {}/*.gp",
-                 GnuplotProgram(), fig);
+    spdlog::warn(
+        "figures: '{}' (with the pngcairo terminal) is not available, so no PNG was drawn; install "
+        "Debian's gnuplot-nox (scripts/setup) or set RIM_GNUPLOT, then run gnuplot on {}/*.gp",
+        GnuplotProgram(), fig);
     return out;
   }
   for (size_t i = 0; i < jobs.size(); ++i) {

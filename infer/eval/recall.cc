@@ -29,7 +29,8 @@ at::Tensor RankByInnerProduct(const at::Tensor& query_descriptors, const at::Ten
   std::vector<at::Tensor> parts;
   for (int64_t q0 = 0; q0 < query_descriptors.size(0); q0 += chunk) {
     at::Tensor q = query_descriptors.narrow(0, q0, std::min(chunk, query_descriptors.size(0) - q0))
-                       .to(db.device()).to(torch::kFloat);
+                       .to(db.device())
+                       .to(torch::kFloat);
     q = q / q.norm(2, 1, true).clamp_min(1e-12);
     parts.push_back(std::get<1>(q.matmul(db.t()).topk(k, 1)).to(torch::kCPU));
   }
@@ -37,8 +38,10 @@ at::Tensor RankByInnerProduct(const at::Tensor& query_descriptors, const at::Ten
   return torch::cat(parts, 0);
 }
 
-RecallTable RecallFromRanking(const at::Tensor& ranked, const std::vector<Eigen::Vector3d>& query_enu,
-                              const std::vector<Eigen::Vector3d>& db_enu, const RecallOptions& options) {
+RecallTable RecallFromRanking(const at::Tensor& ranked,
+                              const std::vector<Eigen::Vector3d>& query_enu,
+                              const std::vector<Eigen::Vector3d>& db_enu,
+                              const RecallOptions& options) {
   RIM_CHECK(ranked.dim() == 2 && ranked.size(0) == int64_t(query_enu.size()))
       << "recall: ranking " << ranked.sizes() << " for " << query_enu.size() << " queries";
   at::Tensor r = ranked.to(torch::kCPU).to(torch::kLong).contiguous();
@@ -52,7 +55,8 @@ RecallTable RecallFromRanking(const at::Tensor& ranked, const std::vector<Eigen:
         for (int64_t q = 0; q < nq; ++q) {
           for (int64_t j = 0; j < std::min<int64_t>(k, r.size(1)); ++j) {
             const int64_t i = acc[q][j];
-            RIM_CHECK(i >= 0 && i < int64_t(db_enu.size())) << "recall: database index " << i << " out of range";
+            RIM_CHECK(i >= 0 && i < int64_t(db_enu.size()))
+                << "recall: database index " << i << " out of range";
             Eigen::Vector3d d = db_enu[size_t(i)] - query_enu[size_t(q)];
             if (xy) d.z() = 0;
             if (d.norm() <= radius) {

@@ -47,11 +47,14 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
   if (c.model.empty() && cmd.count("--preset") == 0) {
     // Without the one-file model, a missing part would silently be random: ask for it.
     const std::pair<const char*, const std::string*> parts[] = {
-        {"--retriever", &c.sources.retriever}, {"--student", &c.sources.student}, {"--detector", &c.sources.detector}};
+        {"--retriever", &c.sources.retriever},
+        {"--student", &c.sources.student},
+        {"--detector", &c.sources.detector}};
     for (const auto& [flag, path] : parts) {
-      RIM_CHECK(!path->empty()) << "rim export: give --model, or all of --retriever, --student and --detector (no "
-                               << flag << "); --preset paper|tiny builds the missing parts with random weights "
-                               << "on purpose";
+      RIM_CHECK(!path->empty())
+          << "rim export: give --model, or all of --retriever, --student and --detector (no "
+          << flag << "); --preset paper|tiny builds the missing parts with random weights "
+          << "on purpose";
     }
   }
   RIM_CHECK(c.format == "torchscript" || c.format == "onnx")
@@ -125,14 +128,16 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
     for (int i = 0; i < c.time_runs; ++i) {
       const auto t0 = std::chrono::steady_clock::now();
       exported.forward(x);
-      ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      ms.push_back(
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     }
     std::sort(ms.begin(), ms.end());
     const size_t n = ms.size();
     const double median = n % 2 ? ms[n / 2] : (ms[n / 2 - 1] + ms[n / 2]) / 2;
-    spdlog::info("LibTorch {} on the archive: median {:.2f} ms over {} runs ({} intra-op thread(s), "
-                 "2 warm-up)",
-                 TORCH_VERSION, median, n, at::get_num_threads());
+    spdlog::info(
+        "LibTorch {} on the archive: median {:.2f} ms over {} runs ({} intra-op thread(s), "
+        "2 warm-up)",
+        TORCH_VERSION, median, n, at::get_num_threads());
     if (!c.check) return;
   }
   nets::RimOutput a = model->forward(x, info.num_keypoints, c.options.describe);
@@ -191,10 +196,11 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_option("--time-runs", c->time_runs,
                   "after writing a TorchScript archive, time N forwards of it in LibTorch (median; "
                   "set --threads to compare with ONNX Runtime's intra-op threads)");
-  cmd->add_flag("--check,!--no-check", c->check,
-                "reload the TorchScript archive and compare it with the C++ modules on a random input "
-                "(an ONNX file always passes onnx::checker and shape inference before it is "
-                "written; tests/infer/export/onnx_test.cc compares it in ONNX Runtime)")
+  cmd->add_flag(
+         "--check,!--no-check", c->check,
+         "reload the TorchScript archive and compare it with the C++ modules on a random input "
+         "(an ONNX file always passes onnx::checker and shape inference before it is "
+         "written; tests/infer/export/onnx_test.cc compares it in ONNX Runtime)")
       ->capture_default_str();
   cmd->callback([c, cmd, &global] { RunExport(*c, global, *cmd); });
 }

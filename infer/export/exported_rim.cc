@@ -169,8 +169,8 @@ ExportInfo ExportRimModel(nets::RimModel& model, const ExportOptions& options,
       c10::QualifiedName(*module.type()->name(), "forward"), graph);
   module.type()->addMethod(fn);
 
-  torch::jit::Module frozen =
-      torch::jit::freeze(module, std::vector<std::string>{kMetadataAttr}, options.optimize_numerics);
+  torch::jit::Module frozen = torch::jit::freeze(module, std::vector<std::string>{kMetadataAttr},
+                                                 options.optimize_numerics);
   torch::jit::ExtraFilesMap extra{{kMetadataFile, metadata}};
   WriteFileAtomic(path, [&](std::ostream& out) { frozen.save(out, extra); });
   return info;
@@ -242,12 +242,18 @@ nets::RimOutput ExportedRimModel::forward(const at::Tensor& images) {
   for (size_t i = 0; i < values.size(); ++i) {
     const std::string& name = info_.outputs[i];
     const at::Tensor t = values[i].toTensor();
-    if (name == "global") out.global = t;
-    else if (name == "dense") out.dense = t;
-    else if (name == "keypoints") out.keypoints = t;
-    else if (name == "scores") out.scores = t;
-    else if (name == "descriptors") out.descriptors = t;
-    else RIM_FAIL() << "exported RIM graph: unknown output '" << name << "'";
+    if (name == "global")
+      out.global = t;
+    else if (name == "dense")
+      out.dense = t;
+    else if (name == "keypoints")
+      out.keypoints = t;
+    else if (name == "scores")
+      out.scores = t;
+    else if (name == "descriptors")
+      out.descriptors = t;
+    else
+      RIM_FAIL() << "exported RIM graph: unknown output '" << name << "'";
   }
   return out;
 }

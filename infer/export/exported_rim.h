@@ -1,6 +1,7 @@
-// The deployable RIM graph (Section 3.4, Eq. 4 of the RIM paper): one frozen TorchScript archive, traced from our
-// C++ RimModel at a fixed input size, that maps an image batch to the global descriptor, the dense
-// descriptor map (optional), the keypoints, their scores and the descriptors at the keypoints.
+// The deployable RIM graph (Section 3.4, Eq. 4 of the RIM paper): one frozen TorchScript archive,
+// traced from our C++ RimModel at a fixed input size, that maps an image batch to the global
+// descriptor, the dense descriptor map (optional), the keypoints, their scores and the descriptors
+// at the keypoints.
 //
 // How it is built: a torch::jit::Module gets every parameter and buffer of the RimModel as an
 // attribute; RimModel::forward is traced with that module as `self`, so weight reads become
@@ -18,8 +19,9 @@
 //   extra = {"rim.json": ""}
 //   m = torch.jit.load("rim.pt", _extra_files=extra)   # CPU archive
 //   info = json.loads(extra["rim.json"])              # or json.loads(m.rim_metadata)
-//   x = (rgb01 - torch.tensor(info["mean"]).view(1, 3, 1, 1)) / torch.tensor(info["std"]).view(1, 3, 1, 1)
-//   outputs = dict(zip(info["outputs"], m(x)))        # global, dense, keypoints, scores, descriptors
+//   x = (rgb01 - torch.tensor(info["mean"]).view(1, 3, 1, 1)) / torch.tensor(info["std"]).view(1,
+//   3, 1, 1) outputs = dict(zip(info["outputs"], m(x)))        # global, dense, keypoints, scores,
+//   descriptors
 #pragma once
 
 #include <array>
@@ -33,12 +35,12 @@
 namespace rim::deploy {
 
 struct ExportOptions {
-  int height = 322;             // input height (multiple of 14), fixed in the graph
-  int width = 322;              // input width (multiple of 14)
-  int batch = 1;                // images per call, fixed in the graph
-  int64_t num_keypoints = 2000;  // detector top-k; 0 exports global + dense only
-  bool dense = true;            // also output the dense descriptor map (B, C, H, W)
-  bool describe = true;         // output descriptors at the keypoints (needs num_keypoints > 0)
+  int height = 322;               // input height (multiple of 14), fixed in the graph
+  int width = 322;                // input width (multiple of 14)
+  int batch = 1;                  // images per call, fixed in the graph
+  int64_t num_keypoints = 2000;   // detector top-k; 0 exports global + dense only
+  bool dense = true;              // also output the dense descriptor map (B, C, H, W)
+  bool describe = true;           // output descriptors at the keypoints (needs num_keypoints > 0)
   bool optimize_numerics = true;  // torch::jit::freeze's folding (conv-BN, conv-add, ...)
   void Check() const;
 };
@@ -47,8 +49,8 @@ struct ExportOptions {
 struct ExportInfo {
   std::string format = "rim_export";
   int format_version = 1;
-  std::string rim_version;      // the project version that wrote it
-  std::string torch_version;    // LibTorch it was traced with
+  std::string rim_version;    // the project version that wrote it
+  std::string torch_version;  // LibTorch it was traced with
   int height = 0, width = 0, batch = 0;
   int64_t num_keypoints = 0;
   std::array<float, 3> mean{}, std{};  // ImageNet statistics to normalise RGB in [0, 1] with

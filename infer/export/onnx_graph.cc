@@ -19,9 +19,12 @@ namespace {
 
 int32_t ProtoType(OnnxType t) {
   switch (t) {
-    case OnnxType::kFloat: return onnx::TensorProto::FLOAT;
-    case OnnxType::kHalf: return onnx::TensorProto::FLOAT16;
-    case OnnxType::kInt64: return onnx::TensorProto::INT64;
+    case OnnxType::kFloat:
+      return onnx::TensorProto::FLOAT;
+    case OnnxType::kHalf:
+      return onnx::TensorProto::FLOAT16;
+    case OnnxType::kInt64:
+      return onnx::TensorProto::INT64;
   }
   return onnx::TensorProto::UNDEFINED;
 }
@@ -60,9 +63,12 @@ std::string FirstLine(const std::string& s) {
 
 std::string OnnxTypeName(OnnxType t) {
   switch (t) {
-    case OnnxType::kFloat: return "float32";
-    case OnnxType::kHalf: return "float16";
-    case OnnxType::kInt64: return "int64";
+    case OnnxType::kFloat:
+      return "float32";
+    case OnnxType::kHalf:
+      return "float16";
+    case OnnxType::kInt64:
+      return "int64";
   }
   return "?";
 }

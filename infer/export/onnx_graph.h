@@ -111,9 +111,9 @@ struct OnnxFileInfo {
   int64_t ir_version = 0;
   int64_t opset = 0;
   std::string producer;
-  std::map<std::string, std::string> metadata;  // metadata_props
-  std::vector<std::string> inputs, outputs;    // graph input / output names, in order
-  std::map<std::string, int> op_counts;        // nodes per op type
+  std::map<std::string, std::string> metadata;          // metadata_props
+  std::vector<std::string> inputs, outputs;             // graph input / output names, in order
+  std::map<std::string, int> op_counts;                 // nodes per op type
   std::map<std::string, int64_t> initializer_elements;  // per element type name
 };
 OnnxFileInfo ReadOnnxFile(const std::string& path);

@@ -32,14 +32,16 @@ class Params {
   }
   at::Tensor operator()(const std::string& name) const {
     auto it = map_.find(name);
-    RIM_CHECK(it != map_.end()) << "ONNX export: the " << what_ << " has no tensor '" << name << "'";
+    RIM_CHECK(it != map_.end()) << "ONNX export: the " << what_ << " has no tensor '" << name
+                                << "'";
     return it->second.detach().to(at::kFloat);
   }
   bool Has(const std::string& name) const { return map_.count(name) > 0; }
   // eps of the BatchNorm2d registered as `name`.
   double BatchNormEps(const std::string& name) const {
     auto it = modules_.find(name);
-    RIM_CHECK(it != modules_.end()) << "ONNX export: the " << what_ << " has no module '" << name << "'";
+    RIM_CHECK(it != modules_.end())
+        << "ONNX export: the " << what_ << " has no module '" << name << "'";
     const auto* bn = dynamic_cast<const torch::nn::BatchNorm2dImpl*>(it->second.get());
     RIM_CHECK(bn != nullptr) << "ONNX export: " << what_ << " module '" << name
                              << "' is not a BatchNorm2d (only conv + BatchNorm pairs are folded)";
@@ -82,19 +84,21 @@ std::string Conv(OnnxGraph& g, const at::Tensor& w, const at::Tensor& b, const s
   std::vector<std::string> inputs = {x, g.Weight(w, hint + ".weight")};
   if (b.defined()) inputs.push_back(g.Weight(b, hint + ".bias"));
   return g.Op("Conv", inputs,
-              {A::Ints("kernel_shape", {w.size(2), w.size(3)}), A::Ints("strides", {stride, stride}),
-               A::Ints("pads", {pad, pad, pad, pad}), A::Ints("dilations", {1, 1}),
-               A::Int("group", groups)},
+              {A::Ints("kernel_shape", {w.size(2), w.size(3)}),
+               A::Ints("strides", {stride, stride}), A::Ints("pads", {pad, pad, pad, pad}),
+               A::Ints("dilations", {1, 1}), A::Int("group", groups)},
               hint);
 }
 
 // Conv `conv` (weight, optional bias) followed by BatchNorm `bn` (eval statistics), folded as
 // VggFeaturesImpl::FoldBatchNorm does: scale = gamma / sqrt(var + eps).
-std::string FoldedConv(OnnxGraph& g, const Params& P, const std::string& conv, const std::string& bn,
-                       const std::string& x, int64_t stride, int64_t pad, int64_t groups) {
+std::string FoldedConv(OnnxGraph& g, const Params& P, const std::string& conv,
+                       const std::string& bn, const std::string& x, int64_t stride, int64_t pad,
+                       int64_t groups) {
   at::Tensor w = P(conv + ".weight");
   at::Tensor b = P.Has(conv + ".bias") ? P(conv + ".bias") : torch::zeros({w.size(0)});
-  const at::Tensor scale = P(bn + ".weight") / torch::sqrt(P(bn + ".running_var") + P.BatchNormEps(bn));
+  const at::Tensor scale =
+      P(bn + ".weight") / torch::sqrt(P(bn + ".running_var") + P.BatchNormEps(bn));
   w = w * scale.view({-1, 1, 1, 1});
   b = (b - P(bn + ".running_mean")) * scale + P(bn + ".bias");
   return Conv(g, w, b, x, stride, pad, groups, conv);
@@ -109,14 +113,16 @@ std::string PlainConv(OnnxGraph& g, const Params& P, const std::string& conv, co
 std::string LayerNorm(OnnxGraph& g, const Params& P, const std::string& name, const std::string& x,
                       double eps) {
   return g.Op("LayerNormalization",
-              {x, g.Weight(P(name + ".weight"), name + ".weight"), g.Weight(P(name + ".bias"), name + ".bias")},
+              {x, g.Weight(P(name + ".weight"), name + ".weight"),
+               g.Weight(P(name + ".bias"), name + ".bias")},
               {A::Int("axis", -1), A::Float("epsilon", static_cast<float>(eps))}, name);
 }
 
 // Exact GELU in its Erf form: x * 0.5 * (1 + erf(x / sqrt(2))) (opset 17 has no Gelu).
 std::string Gelu(OnnxGraph& g, const std::string& x) {
   std::string e = g.Op("Erf", {g.Op("Mul", {x, g.Scalar(M_SQRT1_2)})});
-  return g.Op("Mul", {g.Op("Mul", {x, g.Scalar(0.5)}), g.Op("Add", {e, g.Scalar(1.0)})}, {}, "gelu");
+  return g.Op("Mul", {g.Op("Mul", {x, g.Scalar(0.5)}), g.Op("Add", {e, g.Scalar(1.0)})}, {},
+              "gelu");
 }
 
 // F::normalize(x, p = 2, dim = axis): x / max(||x||, 1e-12).
@@ -125,21 +131,23 @@ std::string L2Normalize(OnnxGraph& g, const std::string& x, int64_t axis) {
   return g.Op("Div", {x, g.Op("Max", {n, g.Scalar(1e-12)})}, {}, "l2normalize");
 }
 
-std::string Resize(OnnxGraph& g, const std::string& x, const std::vector<int64_t>& sizes, bool cubic) {
+std::string Resize(OnnxGraph& g, const std::string& x, const std::vector<int64_t>& sizes,
+                   bool cubic) {
   std::vector<A> attrs = {A::String("mode", cubic ? "cubic" : "linear"),
                           A::String("coordinate_transformation_mode", "half_pixel")};
   if (cubic) {
     attrs.push_back(A::Float("cubic_coeff_a", -0.75f));  // PyTorch's bicubic
     attrs.push_back(A::Int("exclude_outside", 0));
   }
-  return g.Op("Resize", {x, "", "", g.Ints(sizes)}, attrs, cubic ? "resize_cubic" : "resize_linear");
+  return g.Op("Resize", {x, "", "", g.Ints(sizes)}, attrs,
+              cubic ? "resize_cubic" : "resize_linear");
 }
 
 // ---------------------------------------------------------------------------------------------
 // DINOv2
 
-std::string EmitAttention(OnnxGraph& g, const Params& P, const std::string& pre, const std::string& x,
-                          int64_t b, int64_t n, int64_t d, int64_t heads) {
+std::string EmitAttention(OnnxGraph& g, const Params& P, const std::string& pre,
+                          const std::string& x, int64_t b, int64_t n, int64_t d, int64_t heads) {
   const int64_t hd = d / heads;
   const double scale = std::pow(static_cast<double>(d / heads), -0.5);
   std::string qkv = LinearP(g, P, pre + "qkv", x);
@@ -147,7 +155,8 @@ std::string EmitAttention(OnnxGraph& g, const Params& P, const std::string& pre,
   const std::string q = g.Op("Gather", {qkv, g.IntScalar(0)}, {A::Int("axis", 0)}, "q");
   const std::string k = g.Op("Gather", {qkv, g.IntScalar(1)}, {A::Int("axis", 0)}, "k");
   const std::string v = g.Op("Gather", {qkv, g.IntScalar(2)}, {A::Int("axis", 0)}, "v");
-  std::string attn = g.Op("MatMul", {g.Op("Mul", {q, g.Scalar(scale)}), Transpose(g, k, {0, 1, 3, 2})});
+  std::string attn =
+      g.Op("MatMul", {g.Op("Mul", {q, g.Scalar(scale)}), Transpose(g, k, {0, 1, 3, 2})});
   attn = g.Op("Softmax", {attn}, {A::Int("axis", -1)}, "attn_softmax");
   std::string out = Transpose(g, g.Op("MatMul", {attn, v}), {0, 2, 1, 3});
   return LinearP(g, P, pre + "proj", Reshape(g, out, {b, n, d}));
@@ -155,9 +164,11 @@ std::string EmitAttention(OnnxGraph& g, const Params& P, const std::string& pre,
 
 std::string EmitBlock(OnnxGraph& g, const Params& P, const std::string& pre,
                       const nets::DinoV2Config& c, const std::string& x, int64_t b, int64_t n) {
-  std::string y = EmitAttention(g, P, pre + "attn.", LayerNorm(g, P, pre + "norm1", x, c.layer_norm_eps),
-                                b, n, c.embed_dim, c.num_heads);
-  if (P.Has(pre + "ls1.gamma")) y = g.Op("Mul", {y, g.Weight(P(pre + "ls1.gamma"), pre + "ls1.gamma")});
+  std::string y =
+      EmitAttention(g, P, pre + "attn.", LayerNorm(g, P, pre + "norm1", x, c.layer_norm_eps), b, n,
+                    c.embed_dim, c.num_heads);
+  if (P.Has(pre + "ls1.gamma"))
+    y = g.Op("Mul", {y, g.Weight(P(pre + "ls1.gamma"), pre + "ls1.gamma")});
   const std::string h = g.Op("Add", {x, y});
   const std::string n2 = LayerNorm(g, P, pre + "norm2", h, c.layer_norm_eps);
   if (c.ffn_layer == "mlp") {
@@ -169,7 +180,8 @@ std::string EmitBlock(OnnxGraph& g, const Params& P, const std::string& pre,
     const std::string silu = g.Op("Mul", {parts[0], g.Op("Sigmoid", {parts[0]})});
     y = LinearP(g, P, pre + "mlp.w3", g.Op("Mul", {silu, parts[1]}));
   }
-  if (P.Has(pre + "ls2.gamma")) y = g.Op("Mul", {y, g.Weight(P(pre + "ls2.gamma"), pre + "ls2.gamma")});
+  if (P.Has(pre + "ls2.gamma"))
+    y = g.Op("Mul", {y, g.Weight(P(pre + "ls2.gamma"), pre + "ls2.gamma")});
   return g.Op("Add", {h, y}, {}, pre + "out");
 }
 
@@ -194,9 +206,9 @@ std::string EmitRefiner(OnnxGraph& g, const Params& P, const std::string& pre,
 // The coarse-to-fine loop shared by the detector and the descriptor decoders: deltas accumulate
 // in float32 and are resized (bicubic for the detector's logits, bilinear for descriptors) with
 // the context (bilinear) to the next map's size.
-std::string EmitDecoder(OnnxGraph& g, const Params& P, const std::vector<nets::DecoderStage>& stages,
-                        int64_t num_prototypes, const std::vector<OnnxMap>& feats, int64_t b,
-                        bool cubic_deltas) {
+std::string EmitDecoder(OnnxGraph& g, const Params& P,
+                        const std::vector<nets::DecoderStage>& stages, int64_t num_prototypes,
+                        const std::vector<OnnxMap>& feats, int64_t b, bool cubic_deltas) {
   const size_t n = feats.size();
   RIM_CHECK(n == stages.size()) << "ONNX export: " << n << " feature maps for " << stages.size()
                                 << " decoder scales";
@@ -205,7 +217,8 @@ std::string EmitDecoder(OnnxGraph& g, const Params& P, const std::vector<nets::D
   for (size_t idx = 0; idx < n; ++idx) {
     const OnnxMap& f = feats[n - 1 - idx];
     const nets::DecoderStage& s = stages[idx];
-    const std::string x = ctx.empty() ? f.value : g.Op("Concat", {f.value, ctx}, {A::Int("axis", 1)});
+    const std::string x =
+        ctx.empty() ? f.value : g.Op("Concat", {f.value, ctx}, {A::Int("axis", 1)});
     const std::string out = EmitRefiner(g, P, "decoder.layers." + s.scale + ".", s.refiner, x);
     std::string delta = g.Cast(Slice(g, out, 1, 0, num_prototypes), ft, OnnxType::kFloat);
     acc = acc.empty() ? delta : g.Op("Add", {acc, delta}, {}, "decoder_sum");
@@ -234,8 +247,8 @@ std::string EmitDinoV2(OnnxGraph& g, nets::DinoVisionTransformer& vit, const std
   const nets::DinoV2Config& c = vit->config();
   const int64_t p = c.patch_size, d = c.embed_dim, r = c.num_register_tokens;
   RIM_CHECK(height % p == 0 && width % p == 0)
-      << "ONNX export: DINOv2 input " << height << "x" << width << " is not a multiple of the "
-      << p << "-pixel patch";
+      << "ONNX export: DINOv2 input " << height << "x" << width << " is not a multiple of the " << p
+      << "-pixel patch";
   const int64_t n = (height / p) * (width / p), t = 1 + r + n;
   Params P(*vit, "DINOv2 ViT");
   std::string x = PlainConv(g, P, "patch_embed.proj", image, p, 0, 1);
@@ -283,9 +296,11 @@ std::string EmitSalad(OnnxGraph& g, nets::Salad& salad, const std::string& patch
   Params P(*salad, "SALAD aggregator");
   const OnnxType ft = g.float_type();
   // The token-wise MLPs (1x1 convolutions as MatMuls) in the graph's float type.
-  std::string f = LinearP(g, P, "cluster_features.3",
-                          g.Op("Relu", {LinearP(g, P, "cluster_features.0", patches)}));  // (B, N, l)
-  std::string s = LinearP(g, P, "score.3", g.Op("Relu", {LinearP(g, P, "score.0", patches)}));  // (B, N, m)
+  std::string f =
+      LinearP(g, P, "cluster_features.3",
+              g.Op("Relu", {LinearP(g, P, "cluster_features.0", patches)}));  // (B, N, l)
+  std::string s =
+      LinearP(g, P, "score.3", g.Op("Relu", {LinearP(g, P, "score.0", patches)}));  // (B, N, m)
   std::string t = LinearP(g, P, "token_features.2",
                           g.Op("Relu", {LinearP(g, P, "token_features.0", token)}));  // (B, g)
   // Optimal transport, aggregation and normalisation in float32.
@@ -295,7 +310,8 @@ std::string EmitSalad(OnnxGraph& g, nets::Salad& salad, const std::string& patch
   t = g.Cast(t, ft, OnnxType::kFloat);
   const std::string dust =
       g.Weight(P("dust_bin").reshape({1, 1, 1}).expand({batch, 1, n}).contiguous(), "dust_bin");
-  const std::string S = g.Op("Concat", {Transpose(g, s, {0, 2, 1}), dust}, {A::Int("axis", 1)}, "sinkhorn_s");
+  const std::string S =
+      g.Op("Concat", {Transpose(g, s, {0, 2, 1}), dust}, {A::Int("axis", 1)}, "sinkhorn_s");
   // The marginals exactly as SinkhornLogMatchingProbs computes them (float32).
   const at::Tensor norm = -torch::tensor(std::log(static_cast<double>(n + m)), torch::kFloat);
   at::Tensor log_a = norm.expand({m + 1}).contiguous();
@@ -306,18 +322,20 @@ std::string EmitSalad(OnnxGraph& g, nets::Salad& salad, const std::string& patch
   std::string u, v;  // (B, m + 1, 1), (B, 1, n); zero before the first iteration
   for (int i = 0; i < c.sinkhorn_iters; ++i) {
     const std::string sv = v.empty() ? S : g.Op("Add", {S, v});
-    u = g.Op("Sub", {la, g.Op("ReduceLogSumExp", {sv}, {A::Ints("axes", {2}), A::Int("keepdims", 1)})},
-             {}, "sinkhorn_u");
-    v = g.Op("Sub", {lb, g.Op("ReduceLogSumExp", {g.Op("Add", {S, u})},
-                              {A::Ints("axes", {1}), A::Int("keepdims", 1)})},
+    u = g.Op("Sub",
+             {la, g.Op("ReduceLogSumExp", {sv}, {A::Ints("axes", {2}), A::Int("keepdims", 1)})}, {},
+             "sinkhorn_u");
+    v = g.Op("Sub",
+             {lb, g.Op("ReduceLogSumExp", {g.Op("Add", {S, u})},
+                       {A::Ints("axes", {1}), A::Int("keepdims", 1)})},
              {}, "sinkhorn_v");
   }
   std::string log_p = S;
   if (!u.empty()) log_p = g.Op("Add", {g.Op("Add", {S, u}), v});
   log_p = g.Op("Sub", {log_p, g.Weight(norm.reshape({}), "sinkhorn_norm")}, {}, "sinkhorn_log_p");
   const std::string p = g.Op("Exp", {Slice(g, log_p, 1, 0, m)});  // (B, m, N), dust bin dropped
-  std::string local = g.Op("MatMul", {Transpose(g, f, {0, 2, 1}), Transpose(g, p, {0, 2, 1})},
-                           {}, "salad_aggregate");  // (B, l, m)
+  std::string local = g.Op("MatMul", {Transpose(g, f, {0, 2, 1}), Transpose(g, p, {0, 2, 1})}, {},
+                           "salad_aggregate");  // (B, l, m)
   local = Reshape(g, L2Normalize(g, local, 1), {batch, c.cluster_dim * m});
   const std::string desc =
       g.Op("Concat", {L2Normalize(g, t, -1), local}, {A::Int("axis", -1)}, "salad_concat");
@@ -410,12 +428,14 @@ OnnxDetections EmitTopK(OnnxGraph& g, const std::string& logits, int64_t batch, 
                         int64_t width, int64_t num_keypoints, bool remove_borders) {
   torch::NoGradGuard no_grad;
   RIM_CHECK(num_keypoints > 0 && num_keypoints <= height * width)
-      << "ONNX export: num_keypoints must lie in 1.." << height * width << ", got " << num_keypoints;
+      << "ONNX export: num_keypoints must lie in 1.." << height * width << ", got "
+      << num_keypoints;
   FloatTypeScope fp32(g, OnnxType::kFloat);
   const int64_t hw = height * width;
   // Image-wide softmax (one logit channel), then the coverage re-weighting of
   // SampleKeypointsTopK: separable zero-padded 51-tap Gaussian of (p + 1e-6) * 1e4.
-  std::string p = g.Op("Softmax", {Reshape(g, logits, {batch, hw})}, {A::Int("axis", -1)}, "keypoint_p");
+  std::string p =
+      g.Op("Softmax", {Reshape(g, logits, {batch, hw})}, {A::Int("axis", -1)}, "keypoint_p");
   p = Reshape(g, p, {batch, 1, height, width});
   const at::Tensor taps = (-torch::linspace(-2, 2, 51, torch::kFloat).pow(2)).exp();
   std::string dens = g.Op("Mul", {g.Op("Add", {p, g.Scalar(1e-6)}), g.Scalar(10000)});
@@ -436,8 +456,10 @@ OnnxDetections EmitTopK(OnnxGraph& g, const std::string& logits, int64_t batch, 
                    {A::Int("axis", -1), A::Int("largest", 1), A::Int("sorted", 1)}, "topk");
   OnnxDetections d;
   d.scores = top[0];
-  d.keypoints = g.Op("Gather", {g.Weight(nets::NormalizedPixelGrid(height, width, torch::kFloat), "keypoint_grid"), top[1]},
-                     {A::Int("axis", 0)}, "keypoints");
+  d.keypoints = g.Op(
+      "Gather",
+      {g.Weight(nets::NormalizedPixelGrid(height, width, torch::kFloat), "keypoint_grid"), top[1]},
+      {A::Int("axis", 0)}, "keypoints");
   return d;
 }
 
@@ -500,7 +522,8 @@ ExportInfo ExportRimModelOnnx(nets::RimModel& model, const ExportOptions& option
   nets::Salad salad = model->retriever()->aggregator();
   const int64_t patch = backbone->config().model.patch_size;
   const OnnxBackboneValues tokens = EmitBackbone(g, backbone, x, b, h, w);
-  const std::string global = EmitSalad(g, salad, tokens.patches, tokens.token, b, (h / patch) * (w / patch));
+  const std::string global =
+      EmitSalad(g, salad, tokens.patches, tokens.token, b, (h / patch) * (w / patch));
   g.Output(global, "global", {b, salad->config().DescriptorDim()}, OnnxType::kFloat);
 
   nets::RimStudent student = model->student();

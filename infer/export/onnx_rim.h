@@ -78,8 +78,7 @@ std::vector<OnnxMap> EmitVgg(OnnxGraph& g, nets::VggFeatures& vgg, const std::st
 // The RIM student's dense map (B, descriptor_dim, H, W), float32, from the image and the token
 // map (B, D, H/14, W/14).
 std::string EmitStudent(OnnxGraph& g, nets::RimStudent& student, const std::string& image,
-                        const std::string& token_map, int64_t batch, int64_t height,
-                        int64_t width);
+                        const std::string& token_map, int64_t batch, int64_t height, int64_t width);
 // The detector's keypoint logits (B, 1, H, W), float32.
 std::string EmitDetectorLogits(OnnxGraph& g, nets::DedodeDetector& detector,
                                const std::string& image, int64_t batch, int64_t height,

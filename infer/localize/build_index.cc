@@ -33,8 +33,10 @@ struct FileStamp {
 
 FileStamp Stamp(const std::string& path) {
   struct stat st;
-  RIM_CHECK(::stat(path.c_str(), &st) == 0) << "cannot stat '" << path << "': " << std::strerror(errno);
-  return {static_cast<uint64_t>(st.st_size), static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
+  RIM_CHECK(::stat(path.c_str(), &st) == 0)
+      << "cannot stat '" << path << "': " << std::strerror(errno);
+  return {static_cast<uint64_t>(st.st_size),
+          static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
 }
 
 }  // namespace
@@ -45,7 +47,8 @@ std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
   for (const ViewRow& row : db.views()) {
     const std::string path = db.Path(row.image);
     const FileStamp st = Stamp(path);
-    out.push_back({row.id, row.image, st.bytes, st.mtime_ns, FileFingerprint(path).at("hash").get<std::string>()});
+    out.push_back({row.id, row.image, st.bytes, st.mtime_ns,
+                   FileFingerprint(path).at("hash").get<std::string>()});
   }
   return out;
 }
@@ -53,41 +56,48 @@ std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
 void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db) {
   const auto& views = db.views();
   RIM_CHECK(index.size() == static_cast<int64_t>(views.size()))
-      << "index " << index.dir() << " holds " << index.size() << " views but the database " << db.Path("views.csv")
-      << " has " << views.size() << "; rebuild it with `rim index --overwrite`";
+      << "index " << index.dir() << " holds " << index.size() << " views but the database "
+      << db.Path("views.csv") << " has " << views.size()
+      << "; rebuild it with `rim index --overwrite`";
   if (index.views().empty()) {
-    spdlog::warn("index {} was built before indexes recorded their views: it cannot be checked against {}; "
-                 "rebuild it with `rim index --overwrite`", index.dir(), db.Path("views.csv"));
+    spdlog::warn(
+        "index {} was built before indexes recorded their views: it cannot be checked against {}; "
+        "rebuild it with `rim index --overwrite`",
+        index.dir(), db.Path("views.csv"));
     return;
   }
   for (size_t i = 0; i < views.size(); ++i) {
     const retrieval::IndexedView& was = index.views()[i];
     const ViewRow& row = views[i];
-    RIM_CHECK(was.id == row.id) << "index " << index.dir() << " was built from other views: row " << i + 2 << " of "
-                                << db.Path("views.csv") << " is view " << row.id << " but the index has " << was.id
-                                << " there (views.csv reordered or edited?); rebuild it with `rim index --overwrite`";
-    RIM_CHECK(was.image == row.image) << "index " << index.dir() << ": view " << row.id << " now has the image '"
-                                      << row.image << "', the index was built from '" << was.image
-                                      << "'; rebuild it with `rim index --overwrite`";
+    RIM_CHECK(was.id == row.id)
+        << "index " << index.dir() << " was built from other views: row " << i + 2 << " of "
+        << db.Path("views.csv") << " is view " << row.id << " but the index has " << was.id
+        << " there (views.csv reordered or edited?); rebuild it with `rim index --overwrite`";
+    RIM_CHECK(was.image == row.image)
+        << "index " << index.dir() << ": view " << row.id << " now has the image '" << row.image
+        << "', the index was built from '" << was.image
+        << "'; rebuild it with `rim index --overwrite`";
     const std::string path = db.Path(row.image);
     const FileStamp st = Stamp(path);
     bool same = st.bytes == was.bytes;
-    if (same && st.mtime_ns != was.mtime_ns) same = FileFingerprint(path).at("hash").get<std::string>() == was.hash;
+    if (same && st.mtime_ns != was.mtime_ns)
+      same = FileFingerprint(path).at("hash").get<std::string>() == was.hash;
     RIM_CHECK(same) << "index " << index.dir() << ": the image '" << path << "' of view " << row.id
                     << " changed after the index was built (" << was.bytes << " -> " << st.bytes
                     << " bytes); rebuild it with `rim index --overwrite`";
   }
 }
 
-IndexReport BuildIndex(const ReferenceDb& db, FeatureBackend& backend, const IndexOptions& options) {
+IndexReport BuildIndex(const ReferenceDb& db, FeatureBackend& backend,
+                       const IndexOptions& options) {
   options.Check();
   const auto start = std::chrono::steady_clock::now();
   const retrieval::IndexIdentity identity = backend.Identity();
   IndexReport report;
   report.dir = options.out;
   report.views = static_cast<int64_t>(db.views().size());
-  retrieval::IndexWriter writer(options.out, identity, report.views, options.part_size, options.overwrite,
-                                IndexedViews(db));
+  retrieval::IndexWriter writer(options.out, identity, report.views, options.part_size,
+                                options.overwrite, IndexedViews(db));
   ProgressBar bar("index " + identity.backend, report.views, options.progress);
   for (int64_t p = 0; p < writer.num_parts(); ++p) {
     const int64_t b = writer.PartBegin(p), e = writer.PartEnd(p);
@@ -107,8 +117,9 @@ IndexReport BuildIndex(const ReferenceDb& db, FeatureBackend& backend, const Ind
       }
       // The manifest's intrinsics (and so the coordinate map) belong to the declared size.
       RIM_CHECK(rgb.size(2) == row.camera.width && rgb.size(1) == row.camera.height)
-          << "index: view " << row.id << ": image '" << db.Path(row.image) << "' is " << rgb.size(2) << "x"
-          << rgb.size(1) << " but views.csv declares " << row.camera.width << "x" << row.camera.height;
+          << "index: view " << row.id << ": image '" << db.Path(row.image) << "' is " << rgb.size(2)
+          << "x" << rgb.size(1) << " but views.csv declares " << row.camera.width << "x"
+          << row.camera.height;
       ImageFeatures f = backend.Extract(rgb);
       report.keypoints += f.keypoints.size(0);
       part.views.push_back({f.keypoints, f.scores, f.descriptors});

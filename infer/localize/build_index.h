@@ -14,10 +14,10 @@
 namespace rim::localize {
 
 struct IndexOptions {
-  std::string out;              // index folder; empty: <database>/index-<backend>
-  int64_t part_size = 256;      // views per part file (the unit of resumption)
+  std::string out;                // index folder; empty: <database>/index-<backend>
+  int64_t part_size = 256;        // views per part file (the unit of resumption)
   bool half_descriptors = false;  // store local descriptors as float16 (half the bytes)
-  bool overwrite = false;       // replace an index made by another model
+  bool overwrite = false;         // replace an index made by another model
   bool progress = true;
   void Check() const;
 };
@@ -26,7 +26,7 @@ struct IndexReport {
   int64_t views = 0;
   int64_t parts_written = 0;
   int64_t parts_resumed = 0;
-  int64_t keypoints = 0;        // over the views computed in this run
+  int64_t keypoints = 0;  // over the views computed in this run
   double seconds = 0;
   std::string dir;
 };

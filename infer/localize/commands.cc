@@ -28,28 +28,40 @@ struct Shared {
 
 void AddBackendOptions(CLI::App* c, Shared& s) {
   auto& b = s.backend;
-  c->add_option("--db", s.db, "reference database folder (views.csv, area.json, images, coords)")->required();
-  c->add_option("--backend", b.kind, "local features: sift | separate | rim")->capture_default_str();
+  c->add_option("--db", s.db, "reference database folder (views.csv, area.json, images, coords)")
+      ->required();
+  c->add_option("--backend", b.kind, "local features: sift | separate | rim")
+      ->capture_default_str();
   c->add_option("--index", s.index, "index folder (default <db>/index-<backend>)");
-  c->add_option("--retriever", b.retriever, "SALAD weights (dino_salad.ckpt or ours) for sift/separate");
-  c->add_option("--retriever-model", b.retriever_model, "retriever preset without weights (random init: smoke runs)");
-  c->add_option("--detector", b.detector, "separate: DeDoDe detector weights (dedode_detector_L.pth)");
-  c->add_option("--descriptor", b.descriptor, "separate: DeDoDe descriptor weights (dedode_descriptor_G.pth)");
+  c->add_option("--retriever", b.retriever,
+                "SALAD weights (dino_salad.ckpt or ours) for sift/separate");
+  c->add_option("--retriever-model", b.retriever_model,
+                "retriever preset without weights (random init: smoke runs)");
+  c->add_option("--detector", b.detector,
+                "separate: DeDoDe detector weights (dedode_detector_L.pth)");
+  c->add_option("--descriptor", b.descriptor,
+                "separate: DeDoDe descriptor weights (dedode_descriptor_G.pth)");
   c->add_option("--dinov2", b.dinov2, "separate: ViT-L/14 weights for descriptor G");
-  c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint (.safetensors) or the archive of rim export (.pt)");
-  c->add_option("--rim-preset", b.rim_preset,
-                 "rim without --rim-model: random-init model of this preset (tiny | paper; smoke runs only)");
+  c->add_option("--rim-model", b.rim_model,
+                "rim: RimModel checkpoint (.safetensors) or the archive of rim export (.pt)");
+  c->add_option(
+      "--rim-preset", b.rim_preset,
+      "rim without --rim-model: random-init model of this preset (tiny | paper; smoke runs only)");
   c->add_option("--separate-preset", b.separate_preset,
-                "separate without --detector/--descriptor: random-init DeDoDe of this preset (tiny | paper; smoke "
+                "separate without --detector/--descriptor: random-init DeDoDe of this preset (tiny "
+                "| paper; smoke "
                 "runs only)");
   c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
-  c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")->capture_default_str();
-  c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
-  c->add_option("--match-threshold", b.dual_softmax.threshold,
-                "separate/rim: dual-softmax match threshold (a match needs P above it; DeDoDe's 0.01)")
+  c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")
       ->capture_default_str();
-  c->add_option("--precision", b.precision, "network precision: fp32 | bf16 (autocast; same for index and queries)")
+  c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
+  c->add_option(
+       "--match-threshold", b.dual_softmax.threshold,
+       "separate/rim: dual-softmax match threshold (a match needs P above it; DeDoDe's 0.01)")
+      ->capture_default_str();
+  c->add_option("--precision", b.precision,
+                "network precision: fp32 | bf16 (autocast; same for index and queries)")
       ->capture_default_str();
 }
 
@@ -64,8 +76,11 @@ bool Given(const CLI::App* c, const char* flag) { return c->count(flag) > 0; }
 // Refuses backend options that none of `kinds` reads, and backends whose weights would silently be
 // random: rim needs --rim-model or an explicit --rim-preset; separate needs --detector and
 // --descriptor or an explicit --separate-preset.
-void CheckBackendFlags(const CLI::App* c, const std::vector<std::string>& kinds, const std::string& command) {
-  auto uses = [&](const char* kind) { return std::find(kinds.begin(), kinds.end(), kind) != kinds.end(); };
+void CheckBackendFlags(const CLI::App* c, const std::vector<std::string>& kinds,
+                       const std::string& command) {
+  auto uses = [&](const char* kind) {
+    return std::find(kinds.begin(), kinds.end(), kind) != kinds.end();
+  };
   const bool sift = uses("sift"), separate = uses("separate"), rim = uses("rim");
   const std::string which = "rim " + command + ": ";
   const bool rim_random = rim && !Given(c, "--rim-model");
@@ -80,17 +95,22 @@ void CheckBackendFlags(const CLI::App* c, const std::vector<std::string>& kinds,
   only("--rim-model", rim, "--backend rim");
   only("--rim-preset", rim, "--backend rim");
   only("--detector", separate || rim_random, "--backend separate (and rim with --rim-preset)");
-  only("--retriever", sift || separate || rim_random, "--backend sift|separate (and rim with --rim-preset)");
-  only("--retriever-model", sift || separate || rim_random, "--backend sift|separate (and rim with --rim-preset)");
+  only("--retriever", sift || separate || rim_random,
+       "--backend sift|separate (and rim with --rim-preset)");
+  only("--retriever-model", sift || separate || rim_random,
+       "--backend sift|separate (and rim with --rim-preset)");
   RIM_CHECK(!(Given(c, "--rim-model") && Given(c, "--rim-preset")))
-      << which << "--rim-model and --rim-preset exclude each other (--rim-preset builds a random model)";
+      << which
+      << "--rim-model and --rim-preset exclude each other (--rim-preset builds a random model)";
   RIM_CHECK(!rim || Given(c, "--rim-model") || Given(c, "--rim-preset"))
-      << which << "--backend rim needs --rim-model (the RimModel checkpoint or the archive of rim export); "
+      << which
+      << "--backend rim needs --rim-model (the RimModel checkpoint or the archive of rim export); "
       << "--rim-preset tiny|paper builds a random-init model for smoke runs";
   if (separate && !Given(c, "--separate-preset")) {
     RIM_CHECK(Given(c, "--detector") && Given(c, "--descriptor"))
         << which << "--backend separate needs --detector and --descriptor (dedode_detector_L.pth, "
-        << "dedode_descriptor_G.pth with --dinov2); --separate-preset tiny|paper builds random-init ones for "
+        << "dedode_descriptor_G.pth with --dinov2); --separate-preset tiny|paper builds "
+           "random-init ones for "
         << "smoke runs";
   }
 }
@@ -106,39 +126,55 @@ struct LocalizeCli {
 void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
   AddBackendOptions(c, o.shared);
   c->add_option("--queries", o.run.queries_dir, "query folder with queries.csv")->required();
-  c->add_option("--k", o.loc.top_k, "candidates retrieved and re-ranked (Top-K)")->capture_default_str();
+  c->add_option("--k", o.loc.top_k, "candidates retrieved and re-ranked (Top-K)")
+      ->capture_default_str();
   c->add_option("--limit", o.run.limit, "first N queries only");
   c->add_option("--min-inliers", o.loc.min_verified_inliers,
-                 "gate: a Top-1 with fewer fundamental inliers gets no pose (0: no gate, always solve, as the paper)")
+                "gate: a Top-1 with fewer fundamental inliers gets no pose (0: no gate, always "
+                "solve, as the paper)")
       ->capture_default_str();
   c->add_option("--verify-px", o.loc.fundamental.threshold_px,
-                 "USAC-MAGSAC fundamental inlier threshold, pixels at --threshold-side (the paper's 8 at 322 px)")
+                "USAC-MAGSAC fundamental inlier threshold, pixels at --threshold-side (the paper's "
+                "8 at 322 px)")
       ->capture_default_str();
-  c->add_option("--pnp-px", o.loc.pnp.reprojection_px, "RANSAC-PnP inlier threshold, pixels at --threshold-side")
+  c->add_option("--pnp-px", o.loc.pnp.reprojection_px,
+                "RANSAC-PnP inlier threshold, pixels at --threshold-side")
       ->capture_default_str();
-  c->add_option("--threshold-side", o.loc.threshold_side,
-                 "the thresholds are pixels of the query resized to this longer side and scale to each query "
-                 "(the paper's 322: 8 px is 5.57 px on a 224 x 168 query); 0: pixels of the query as given")
+  c->add_option(
+       "--threshold-side", o.loc.threshold_side,
+       "the thresholds are pixels of the query resized to this longer side and scale to each query "
+       "(the paper's 322: 8 px is 5.57 px on a 224 x 168 query); 0: pixels of the query as given")
       ->capture_default_str();
-  c->add_option("--occlusion", o.loc.occlusion_fraction, "central occlusion: fraction of the image area")->capture_default_str();
-  c->add_option("--rgb-noise", o.loc.rgb_noise_sigma, "Gaussian RGB noise sigma (8-bit units)")->capture_default_str();
-  c->add_option("--coord-noise", o.loc.coord_noise_px, "Gaussian noise of the query 2D coordinates at PnP (px)")->capture_default_str();
-  c->add_option("--wrong-pairs", o.loc.wrong_pair_fraction, "fraction of 2D-3D pairs deliberately permuted")->capture_default_str();
+  c->add_option("--occlusion", o.loc.occlusion_fraction,
+                "central occlusion: fraction of the image area")
+      ->capture_default_str();
+  c->add_option("--rgb-noise", o.loc.rgb_noise_sigma, "Gaussian RGB noise sigma (8-bit units)")
+      ->capture_default_str();
+  c->add_option("--coord-noise", o.loc.coord_noise_px,
+                "Gaussian noise of the query 2D coordinates at PnP (px)")
+      ->capture_default_str();
+  c->add_option("--wrong-pairs", o.loc.wrong_pair_fraction,
+                "fraction of 2D-3D pairs deliberately permuted")
+      ->capture_default_str();
   c->add_option("--perturb-seed", o.loc.seed, "seed of the perturbations")->capture_default_str();
   c->add_flag("--ann", o.ann, "approximate Top-K through the index's HNSW graph (rim index --ann)");
-  c->add_option("--ann-ef", o.loc.ann_ef_search, "HNSW search list (recall vs speed)")->capture_default_str();
+  c->add_option("--ann-ef", o.loc.ann_ef_search, "HNSW search list (recall vs speed)")
+      ->capture_default_str();
 }
 
 // Numbers a run would otherwise take silently (issue 17: --limit -1 ran every query).
 void CheckBackendNumbers(const localize::BackendOptions& b, const char* command) {
   RIM_CHECK(b.height >= 14 && b.height % 14 == 0)
       << "rim " << command << ": --size must be a positive multiple of 14, got " << b.height;
-  RIM_CHECK(b.num_keypoints >= 1) << "rim " << command << ": --keypoints must be at least 1, got " << b.num_keypoints;
+  RIM_CHECK(b.num_keypoints >= 1) << "rim " << command << ": --keypoints must be at least 1, got "
+                                  << b.num_keypoints;
 }
 
 void CheckRunOptions(const LocalizeCli& o, const char* command) {
-  RIM_CHECK(o.run.limit >= 0) << "rim " << command << ": --limit must be 0 (all queries) or more, got " << o.run.limit;
-  RIM_CHECK(o.loc.top_k >= 1) << "rim " << command << ": --k must be at least 1, got " << o.loc.top_k;
+  RIM_CHECK(o.run.limit >= 0) << "rim " << command
+                              << ": --limit must be 0 (all queries) or more, got " << o.run.limit;
+  RIM_CHECK(o.loc.top_k >= 1) << "rim " << command << ": --k must be at least 1, got "
+                              << o.loc.top_k;
   CheckBackendNumbers(o.shared.backend, command);
 }
 
@@ -152,7 +188,8 @@ Session Open(const Shared& s) {
   Session ses;
   ses.backend = localize::MakeBackend(s.backend);
   ses.db = ReferenceDb::Open(s.db, /*require_coordinates=*/false);
-  ses.index = std::make_unique<retrieval::DatabaseIndex>(retrieval::DatabaseIndex::Open(s.index, ses.backend->Identity()));
+  ses.index = std::make_unique<retrieval::DatabaseIndex>(
+      retrieval::DatabaseIndex::Open(s.index, ses.backend->Identity()));
   return ses;
 }
 
@@ -182,16 +219,20 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
   {
     auto s = std::make_shared<Shared>();
     auto io = std::make_shared<localize::IndexOptions>();
-    auto* c = app.add_subcommand("index", "cache every reference view's global descriptor, keypoints and local descriptors");
+    auto* c = app.add_subcommand(
+        "index", "cache every reference view's global descriptor, keypoints and local descriptors");
     AddBackendOptions(c, *s);
-    c->add_option("--part-size", io->part_size, "views per part file (unit of resumption)")->capture_default_str();
+    c->add_option("--part-size", io->part_size, "views per part file (unit of resumption)")
+        ->capture_default_str();
     c->add_flag("--half", io->half_descriptors, "store local descriptors as float16");
     c->add_flag("--overwrite", io->overwrite, "replace an index built by another model");
     auto ann = std::make_shared<bool>(false);
     auto ann_opts = std::make_shared<retrieval::AnnOptions>();
-    c->add_flag("--ann", *ann, "also build the approximate HNSW graph (FAISS) over the global descriptors");
+    c->add_flag("--ann", *ann,
+                "also build the approximate HNSW graph (FAISS) over the global descriptors");
     c->add_option("--ann-m", ann_opts->hnsw_m, "HNSW degree")->capture_default_str();
-    c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")->capture_default_str();
+    c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")
+        ->capture_default_str();
     c->callback([c, s, io, ann, ann_opts, &global] {
       CheckBackendFlags(c, {s->backend.kind}, "index");
       CheckBackendNumbers(s->backend, "index");
@@ -199,16 +240,19 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       io->out = s->index;
       io->progress = !global.quiet;
       const ReferenceDb db = ReferenceDb::Open(s->db);
-      const OutputLock lock = OutputLock::Folder(io->out, "rim index");  // the parts and the HNSW graph
+      const OutputLock lock =
+          OutputLock::Folder(io->out, "rim index");  // the parts and the HNSW graph
       auto backend = localize::MakeBackend(s->backend);
       const localize::IndexReport r = localize::BuildIndex(db, *backend, *io);
-      spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s", r.dir, r.views,
-                   r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
+      spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s",
+                   r.dir, r.views, r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
       if (*ann) {
         const auto t0 = std::chrono::steady_clock::now();
-        const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(r.dir, backend->Identity());
+        const retrieval::DatabaseIndex index =
+            retrieval::DatabaseIndex::Open(r.dir, backend->Identity());
         retrieval::AnnIndex::Build(index.global(), *ann_opts).Save(retrieval::AnnPath(r.dir));
-        spdlog::info("index {}: HNSW graph over {} descriptors in {:.1f} s -> {}", r.dir, index.size(),
+        spdlog::info("index {}: HNSW graph over {} descriptors in {:.1f} s -> {}", r.dir,
+                     index.size(),
                      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                      retrieval::AnnPath(r.dir));
       }
@@ -216,27 +260,31 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
   }
   {
     auto o = std::make_shared<LocalizeCli>();
-    auto* c = app.add_subcommand("localize", "6-DoF poses of a query set: retrieval, re-ranking, PnP (JSON lines)");
+    auto* c = app.add_subcommand(
+        "localize", "6-DoF poses of a query set: retrieval, re-ranking, PnP (JSON lines)");
     AddLocalizeOptions(c, *o);
     c->add_option("--out", o->run.out, "results, one JSON line per query")->required();
-    c->add_option("--report", o->report, "with ground truth: write the evaluation report into this folder");
+    c->add_option("--report", o->report,
+                  "with ground truth: write the evaluation report into this folder");
     c->callback([c, o, &global] {
       CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
       CheckRunOptions(*o, "localize");
-      RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim localize: --ann-ef applies with --ann only";
+      RIM_CHECK(o->ann || !Given(c, "--ann-ef"))
+          << "rim localize: --ann-ef applies with --ann only";
       Finalize(o->shared, global);
       if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
       o->run.progress = !global.quiet;
       const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
       if (!o->report.empty()) {
         for (const auto& q : queries)
-          RIM_CHECK(q.ecef_from_cam) << "rim localize: --report needs ground truth, but query " << q.id
-                                     << " has none";
+          RIM_CHECK(q.ecef_from_cam)
+              << "rim localize: --report needs ground truth, but query " << q.id << " has none";
       }
       Session ses = Open(o->shared);
       localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
       const OutputLock out_lock = OutputLock::File(o->run.out, "rim localize");
-      const OutputLock report_lock = o->report.empty() ? OutputLock() : OutputLock::Folder(o->report, "rim localize");
+      const OutputLock report_lock =
+          o->report.empty() ? OutputLock() : OutputLock::Folder(o->report, "rim localize");
       const auto results = localize::RunQueries(loc, queries, o->run);
       int ok = 0;
       std::vector<eval::PoseRecord> records;
@@ -253,10 +301,13 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         rep.verify_px = o->loc.fundamental.threshold_px;
         rep.pnp_px = o->loc.pnp.reprojection_px;
         rep.threshold_side = o->loc.threshold_side;
-        if (o->shared.backend.kind != "sift") rep.match_threshold = o->shared.backend.dual_softmax.threshold;
+        if (o->shared.backend.kind != "sift")
+          rep.match_threshold = o->shared.backend.dual_softmax.threshold;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
-        spdlog::info("PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
-                     100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"), rep.metrics.median_3d_m);
+        spdlog::info(
+            "PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
+            100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"),
+            rep.metrics.median_3d_m);
         if (!o->report.empty()) {
           eval::WriteReport({rep}, o->report);
           spdlog::info("report -> {}/report.md", o->report);
@@ -270,23 +321,33 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
     auto warmup = std::make_shared<int>(3);
     auto lat_queries = std::make_shared<int>(100);
     auto backends = std::make_shared<std::string>();
-    auto* c = app.add_subcommand("eval", "paper metrics (recall before/after re-ranking, PnP, joint t/R) and latency per K");
+    auto* c = app.add_subcommand(
+        "eval", "paper metrics (recall before/after re-ranking, PnP, joint t/R) and latency per K");
     AddLocalizeOptions(c, *o);
-    c->add_option("--report", o->report, "output folder: report.json, report.md, recall/latency/error_cdf PNGs")->required();
-    c->add_option("--out", o->run.out, "also write the per-query results (JSON lines; <report>/<backend>.jsonl by default)");
+    c->add_option("--report", o->report,
+                  "output folder: report.json, report.md, recall/latency/error_cdf PNGs")
+        ->required();
+    c->add_option(
+        "--out", o->run.out,
+        "also write the per-query results (JSON lines; <report>/<backend>.jsonl by default)");
     c->add_option("--latency-k", *ks, "K values of the latency runs")->capture_default_str();
-    c->add_option("--warmup", *warmup, "untimed queries before each latency run (the paper: 3)")->capture_default_str();
-    c->add_option("--latency-queries", *lat_queries,
-                  "timed queries per K, one at a time, spread evenly over the query set (the paper: 100)")
+    c->add_option("--warmup", *warmup, "untimed queries before each latency run (the paper: 3)")
         ->capture_default_str();
-    c->add_option("--compare", *backends, "several backends side by side, e.g. sift,separate (each with its default index)");
+    c->add_option(
+         "--latency-queries", *lat_queries,
+         "timed queries per K, one at a time, spread evenly over the query set (the paper: 100)")
+        ->capture_default_str();
+    c->add_option(
+        "--compare", *backends,
+        "several backends side by side, e.g. sift,separate (each with its default index)");
     c->callback([c, o, ks, warmup, lat_queries, backends, &global] {
       std::vector<std::string> kinds;
       if (backends->empty()) {
         kinds.push_back(o->shared.backend.kind);
       } else {
-        RIM_CHECK(!Given(c, "--backend")) << "rim eval: --backend and --compare exclude each other (--compare "
-                                          << "lists the backends)";
+        RIM_CHECK(!Given(c, "--backend"))
+            << "rim eval: --backend and --compare exclude each other (--compare "
+            << "lists the backends)";
         std::stringstream ss(*backends);
         for (std::string k; std::getline(ss, k, ',');) {
           RIM_CHECK(k == "sift" || k == "separate" || k == "rim")
@@ -300,7 +361,8 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       CheckBackendFlags(c, kinds, "eval");
       CheckRunOptions(*o, "eval");
       RIM_CHECK(kinds.size() == 1 || !Given(c, "--index"))
-          << "rim eval: --index names one index; with several --compare backends each uses <db>/index-<backend>";
+          << "rim eval: --index names one index; with several --compare backends each uses "
+             "<db>/index-<backend>";
       RIM_CHECK(kinds.size() == 1 || !Given(c, "--out"))
           << "rim eval: --out names one file; with several --compare backends the results go to "
           << "<report>/<backend>.jsonl";
@@ -310,9 +372,12 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
       Finalize(o->shared, global);
       o->run.progress = !global.quiet;
       const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
-      for (const auto& q : queries) RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
-      const OutputLock report_lock = OutputLock::Folder(o->report, "rim eval");  // its <backend>.jsonl too
-      const OutputLock out_lock = o->run.out.empty() ? OutputLock() : OutputLock::File(o->run.out, "rim eval");
+      for (const auto& q : queries)
+        RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
+      const OutputLock report_lock =
+          OutputLock::Folder(o->report, "rim eval");  // its <backend>.jsonl too
+      const OutputLock out_lock =
+          o->run.out.empty() ? OutputLock() : OutputLock::File(o->run.out, "rim eval");
       std::vector<eval::EvalReport> reports;
       for (const auto& kind : kinds) {
         Shared s = o->shared;
@@ -337,8 +402,8 @@ void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
         rep.threshold_side = lo.threshold_side;
         if (kind != "sift") rep.match_threshold = s.backend.dual_softmax.threshold;
         rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
-        rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,
-                                               *lat_queries, o->run.progress);
+        rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks,
+                                               *warmup, *lat_queries, o->run.progress);
         reports.push_back(rep);
       }
       eval::WriteReport(reports, o->report);

@@ -30,7 +30,8 @@ void BackendOptions::Check() const {
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "network input " << width << "x" << height << " must be positive multiples of 14";
   RIM_CHECK_GT(num_keypoints, 0) << "num_keypoints must be positive";
-  RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1) << "sift ratio must be in (0, 1], got " << sift_ratio;
+  RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1)
+      << "sift ratio must be in (0, 1], got " << sift_ratio;
   RIM_CHECK_GE(sift_max_side, 64) << "sift_max_side must be at least 64";
   ParsePrecision(precision);
   RIM_CHECK(separate_preset == "tiny" || separate_preset == "paper")
@@ -39,24 +40,28 @@ void BackendOptions::Check() const {
 }
 
 at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int height) {
-  RIM_CHECK(normalized.dim() == 2 && normalized.size(1) == 2) << "keypoints must be (N, 2), got " << normalized.sizes();
+  RIM_CHECK(normalized.dim() == 2 && normalized.size(1) == 2)
+      << "keypoints must be (N, 2), got " << normalized.sizes();
   return nets::NormalizedToPixel(normalized, width, height, nets::PixelConvention::kCamera);
 }
 
 at::Tensor ThumbnailDescriptor(const at::Tensor& rgb) {
-  RIM_CHECK(rgb.dim() == 3 && rgb.size(0) == 3) << "thumbnail: needs a (3, H, W) image, got " << rgb.sizes();
+  RIM_CHECK(rgb.dim() == 3 && rgb.size(0) == 3)
+      << "thumbnail: needs a (3, H, W) image, got " << rgb.sizes();
   at::Tensor grey = rgb.to(torch::kCPU, torch::kFloat).mean(0, true).unsqueeze(0);
   at::Tensor small = torch::adaptive_avg_pool2d(grey, {16, 16}).reshape({-1});
   small = small - small.mean();
   return small / small.norm().clamp_min(1e-12);
 }
 
-MatchPairs RatioMutualMatch(const at::Tensor& a_in, const at::Tensor& b_in, double ratio, bool mutual) {
+MatchPairs RatioMutualMatch(const at::Tensor& a_in, const at::Tensor& b_in, double ratio,
+                            bool mutual) {
   MatchPairs pairs;
   if (a_in.size(0) == 0 || b_in.size(0) == 0) return pairs;
   torch::NoGradGuard ng;
   const at::Tensor a = a_in.to(torch::kFloat), b = b_in.to(a.device(), torch::kFloat);
-  at::Tensor d2 = (a.pow(2).sum(1, true) + b.pow(2).sum(1).unsqueeze(0) - 2 * a.matmul(b.t())).clamp_min(0);
+  at::Tensor d2 =
+      (a.pow(2).sum(1, true) + b.pow(2).sum(1).unsqueeze(0) - 2 * a.matmul(b.t())).clamp_min(0);
   const int64_t k = std::min<int64_t>(2, b.size(0));
   auto [best, idx] = d2.topk(k, 1, /*largest=*/false);
   at::Tensor col_best = std::get<1>(d2.min(0));
@@ -79,12 +84,13 @@ MatchPairs DualSoftmaxPairs(const ImageFeatures& q, const retrieval::ViewFeature
                             const match::DualSoftmaxOptions& o) {
   MatchPairs pairs;
   if (q.descriptors.size(0) == 0 || r.descriptors.size(0) == 0) return pairs;
-  const match::Matches m = match::DualSoftmaxMatch(q.descriptors.to(torch::kFloat),
-                                                   r.descriptors.to(q.descriptors.device(), torch::kFloat), o);
+  const match::Matches m = match::DualSoftmaxMatch(
+      q.descriptors.to(torch::kFloat), r.descriptors.to(q.descriptors.device(), torch::kFloat), o);
   if (m.size() == 0) return pairs;
   const at::Tensor idx = m.indices.cpu();
   auto a = idx.accessor<int64_t, 2>();
-  for (int64_t k = 0; k < idx.size(0); ++k) pairs.emplace_back(static_cast<int>(a[k][1]), static_cast<int>(a[k][2]));
+  for (int64_t k = 0; k < idx.size(0); ++k)
+    pairs.emplace_back(static_cast<int>(a[k][1]), static_cast<int>(a[k][2]));
   return pairs;
 }
 
@@ -97,7 +103,8 @@ at::Tensor NetInput(const at::Tensor& rgb, int height, int width, const torch::D
                     double* preprocess_ms = nullptr) {
   const auto t0 = Clock::now();
   at::Tensor x = NormalizeImageNet(ResizeImage(rgb, height, width)).unsqueeze(0).to(device);
-  if (preprocess_ms) *preprocess_ms += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  if (preprocess_ms)
+    *preprocess_ms += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
   return x;
 }
 
@@ -138,8 +145,10 @@ class SiftBackend : public FeatureBackend {
     sift_ = cv::SIFT::create(o.num_keypoints);
   }
   retrieval::IndexIdentity Identity() const override {
-    nlohmann::json c = {{"kind", "sift"}, {"num_keypoints", options_.num_keypoints},
-                        {"max_side", options_.sift_max_side}, {"global", global_.Describe()},
+    nlohmann::json c = {{"kind", "sift"},
+                        {"num_keypoints", options_.num_keypoints},
+                        {"max_side", options_.sift_max_side},
+                        {"global", global_.Describe()},
                         {"input", {options_.width, options_.height}}};
     return {"sift", retrieval::Fingerprint(c.dump()), c.dump()};
   }
@@ -149,7 +158,11 @@ class SiftBackend : public FeatureBackend {
     f.width = static_cast<int>(rgb.size(2));
     f.global = global_.Encode(rgb, &f.preprocess_ms);
     const auto t0 = Clock::now();
-    at::Tensor grey = (rgb.to(torch::kCPU, torch::kFloat).mean(0) * 255.0).round().clamp(0, 255).to(torch::kByte).contiguous();
+    at::Tensor grey = (rgb.to(torch::kCPU, torch::kFloat).mean(0) * 255.0)
+                          .round()
+                          .clamp(0, 255)
+                          .to(torch::kByte)
+                          .contiguous();
     cv::Mat img(f.height, f.width, CV_8UC1, grey.data_ptr<uint8_t>());
     double scale = 1.0;
     cv::Mat work = img;
@@ -178,7 +191,8 @@ class SiftBackend : public FeatureBackend {
     return f;
   }
   MatchPairs Match(const ImageFeatures& q, const retrieval::ViewFeatures& r) override {
-    return RatioMutualMatch(q.descriptors, r.descriptors, options_.sift_ratio, options_.sift_mutual);
+    return RatioMutualMatch(q.descriptors, r.descriptors, options_.sift_ratio,
+                            options_.sift_mutual);
   }
 
  private:
@@ -189,8 +203,10 @@ class SiftBackend : public FeatureBackend {
 
 class SeparateBackend : public FeatureBackend {
  public:
-  explicit SeparateBackend(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)), global_(o) {
-    RIM_CHECK(global_.has_model()) << "backend 'separate' needs a SALAD retriever (--retriever or --retriever-model)";
+  explicit SeparateBackend(const BackendOptions& o)
+      : options_(o), device_(ParseDevice(o.device)), global_(o) {
+    RIM_CHECK(global_.has_model())
+        << "backend 'separate' needs a SALAD retriever (--retriever or --retriever-model)";
     torch::manual_seed(o.seed);
     const bool tiny = o.separate_preset == "tiny";
     if (!o.detector.empty()) {
@@ -227,8 +243,10 @@ class SeparateBackend : public FeatureBackend {
       descriptor_ = nets::DedodeDescriptor(desc);
       if (desc.with_dinov2) {
         nets::DinoVisionTransformer vit(nets::DinoV2Config::ViTL14());
-        if (!o.dinov2.empty()) Load(*vit, o.dinov2);
-        else nets::InitDinoV2Weights(vit);
+        if (!o.dinov2.empty())
+          Load(*vit, o.dinov2);
+        else
+          nets::InitDinoV2Weights(vit);
         vit->eval();
         vit->to(device_);
         nets::AttachDinov2(descriptor_, vit);
@@ -238,16 +256,21 @@ class SeparateBackend : public FeatureBackend {
     descriptor_->eval();
     detector_->to(device_);
     descriptor_->to(device_);
-    const weights::TensorMap ds = weights::StateDict(*detector_), es = weights::StateDict(*descriptor_);
+    const weights::TensorMap ds = weights::StateDict(*detector_),
+                             es = weights::StateDict(*descriptor_);
     auto items = ds.items();
     items.insert(items.end(), es.items().begin(), es.items().end());
     fingerprint_ = retrieval::FingerprintTensors(items, global_.Describe() + "|" + o.dinov2);
   }
   retrieval::IndexIdentity Identity() const override {
-    nlohmann::json c = {{"kind", "separate"}, {"num_keypoints", options_.num_keypoints},
-                        {"global", global_.Describe()}, {"input", {options_.width, options_.height}},
-                        {"detector", options_.detector}, {"descriptor", options_.descriptor},
-                        {"preset", options_.separate_preset}, {"precision", options_.precision}};
+    nlohmann::json c = {{"kind", "separate"},
+                        {"num_keypoints", options_.num_keypoints},
+                        {"global", global_.Describe()},
+                        {"input", {options_.width, options_.height}},
+                        {"detector", options_.detector},
+                        {"descriptor", options_.descriptor},
+                        {"preset", options_.separate_preset},
+                        {"precision", options_.precision}};
     return {"separate", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {
@@ -259,8 +282,11 @@ class SeparateBackend : public FeatureBackend {
     const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_, &f.preprocess_ms);
     AutocastGuard autocast(ParsePrecision(options_.precision), device_);
     const nets::Detections d = detector_->Detect(x, options_.num_keypoints);
-    f.descriptors = descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
-    f.keypoints = NormalizedToPixels(d.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height).contiguous();
+    f.descriptors =
+        descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
+    f.keypoints =
+        NormalizedToPixels(d.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height)
+            .contiguous();
     f.scores = d.confidence[0].to(torch::kCPU, torch::kFloat).contiguous();
     return f;
   }

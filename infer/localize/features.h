@@ -29,10 +29,10 @@
 namespace rim::localize {
 
 struct ImageFeatures {
-  at::Tensor global;       // (D,) float32, L2-normalised
-  at::Tensor keypoints;    // (N, 2) float32 image coordinates of the input image
-  at::Tensor scores;       // (N,) float32
-  at::Tensor descriptors;  // (N, C)
+  at::Tensor global;          // (D,) float32, L2-normalised
+  at::Tensor keypoints;       // (N, 2) float32 image coordinates of the input image
+  at::Tensor scores;          // (N,) float32
+  at::Tensor descriptors;     // (N, C)
   int width = 0, height = 0;  // the input image's size
   // Milliseconds of Extract spent preparing the network input(s): resize, ImageNet normalisation,
   // host-to-device copy (SIFT: the grey conversion and downscale). The paper's latency protocol
@@ -44,29 +44,29 @@ struct ImageFeatures {
 using MatchPairs = std::vector<std::pair<int, int>>;
 
 struct BackendOptions {
-  std::string kind = "sift";          // "sift", "separate" or "rim"
+  std::string kind = "sift";  // "sift", "separate" or "rim"
   // Global branch (sift, separate): dino_salad.ckpt / our safetensors; or a random-init preset.
-  std::string retriever;              // weights path
-  std::string retriever_model;        // preset ("tiny", "paper", ...) when no weights
-  // separate: DeDoDe detector and descriptor weights (dedode_detector_L.pth, dedode_descriptor_G.pth);
-  // empty paths give the tiny random-init presets (tests, smoke runs).
+  std::string retriever;        // weights path
+  std::string retriever_model;  // preset ("tiny", "paper", ...) when no weights
+  // separate: DeDoDe detector and descriptor weights (dedode_detector_L.pth,
+  // dedode_descriptor_G.pth); empty paths give the tiny random-init presets (tests, smoke runs).
   std::string detector;
   std::string descriptor;
-  std::string dinov2;                 // G's ViT weights (dinov2_vitl14_pretrain.pth); empty: random
+  std::string dinov2;  // G's ViT weights (dinov2_vitl14_pretrain.pth); empty: random
   // separate, without weight files: "tiny" (VGG11 detector, descriptor B on VGG11: tests, smoke
   // runs) or "paper" (detector L, descriptor G with a random DINOv2-L/14: benchmarks).
   std::string separate_preset = "tiny";
   // rim: our RimModel checkpoint (nets::SaveRimModel), or a preset for random init.
   std::string rim_model;
   std::string rim_preset = "tiny";
-  int height = 322, width = 322;      // network input size (multiple of 14)
-  int num_keypoints = 2000;           // keypoints per image (every backend)
+  int height = 322, width = 322;  // network input size (multiple of 14)
+  int num_keypoints = 2000;       // keypoints per image (every backend)
   // sift
-  double sift_ratio = 0.8;            // Lowe's ratio test (second/first distance); 1 disables
-  bool sift_mutual = true;            // keep only mutual nearest neighbours
-  int sift_max_side = 1024;           // images larger than this are downscaled before SIFT
+  double sift_ratio = 0.8;                 // Lowe's ratio test (second/first distance); 1 disables
+  bool sift_mutual = true;                 // keep only mutual nearest neighbours
+  int sift_max_side = 1024;                // images larger than this are downscaled before SIFT
   match::DualSoftmaxOptions dual_softmax;  // separate / rim
-  uint64_t seed = 0;                  // random-init seed
+  uint64_t seed = 0;                       // random-init seed
   std::string device = "cpu";
   // Network precision: "fp32" or "bf16" (autocast, infer/core/precision.h; outputs stay float32).
   // Part of the index identity: an index and its queries must use the same one.
@@ -82,7 +82,8 @@ class FeatureBackend {
   // rgb: (3, H, W) float32 in [0, 1] at the image's own size.
   virtual ImageFeatures Extract(const at::Tensor& rgb) = 0;
   // Matches of the query's features against one reference view's cached features.
-  virtual MatchPairs Match(const ImageFeatures& query, const retrieval::ViewFeatures& reference) = 0;
+  virtual MatchPairs Match(const ImageFeatures& query,
+                           const retrieval::ViewFeatures& reference) = 0;
 };
 
 std::unique_ptr<FeatureBackend> MakeBackend(const BackendOptions& options);

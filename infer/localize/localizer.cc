@@ -28,11 +28,14 @@ double Ms(Clock::time_point a, Clock::time_point b) {
 void LocalizeOptions::Check() const {
   RIM_CHECK(top_k > 0) << "top_k must be positive, got " << top_k;
   RIM_CHECK(retrieval_depth >= 0) << "retrieval_depth must be >= 0, got " << retrieval_depth;
-  RIM_CHECK(min_verified_inliers >= 0) << "min_verified_inliers must be >= 0, got " << min_verified_inliers;
-  RIM_CHECK(occlusion_fraction >= 0 && occlusion_fraction < 1) << "occlusion fraction must be in [0, 1), got " << occlusion_fraction;
+  RIM_CHECK(min_verified_inliers >= 0)
+      << "min_verified_inliers must be >= 0, got " << min_verified_inliers;
+  RIM_CHECK(occlusion_fraction >= 0 && occlusion_fraction < 1)
+      << "occlusion fraction must be in [0, 1), got " << occlusion_fraction;
   RIM_CHECK(rgb_noise_sigma >= 0) << "RGB noise sigma must be >= 0, got " << rgb_noise_sigma;
   RIM_CHECK(coord_noise_px >= 0) << "coordinate noise must be >= 0, got " << coord_noise_px;
-  RIM_CHECK(wrong_pair_fraction >= 0 && wrong_pair_fraction <= 1) << "wrong-pair fraction must be in [0, 1], got " << wrong_pair_fraction;
+  RIM_CHECK(wrong_pair_fraction >= 0 && wrong_pair_fraction <= 1)
+      << "wrong-pair fraction must be in [0, 1], got " << wrong_pair_fraction;
   RIM_CHECK(coord_cache > 0) << "coord_cache must be positive, got " << coord_cache;
   RIM_CHECK(ann_ef_search > 0) << "ann_ef_search must be positive, got " << ann_ef_search;
   RIM_CHECK(threshold_side >= 0 && std::isfinite(threshold_side))
@@ -60,15 +63,16 @@ at::Tensor AddRgbNoise(const at::Tensor& rgb, double sigma_8bit, uint64_t seed) 
   return (rgb + noise).clamp(0, 1);
 }
 
-Localizer::Localizer(FeatureBackend& backend, const ReferenceDb& db, const retrieval::DatabaseIndex& index,
-                     const LocalizeOptions& options)
+Localizer::Localizer(FeatureBackend& backend, const ReferenceDb& db,
+                     const retrieval::DatabaseIndex& index, const LocalizeOptions& options)
     : backend_(backend), db_(db), index_(index), options_(options) {
   options_.Check();
   CheckIndexViews(index, db);  // count, ids per row, image contents
   RIM_CHECK(index.has_global()) << "the index has no global descriptors";
   if (!options_.ann_path.empty()) {
     ann_ = retrieval::AnnIndex::Load(options_.ann_path, index.size(), index.global().size(1));
-    ann_->set_ef_search(std::max({options_.ann_ef_search, options_.top_k, options_.retrieval_depth}));
+    ann_->set_ef_search(
+        std::max({options_.ann_ef_search, options_.top_k, options_.retrieval_depth}));
   }
 }
 
@@ -85,8 +89,8 @@ const CoordinateMap& Localizer::Coordinates(int64_t view) {
   return cache_.front().second;
 }
 
-QueryResult Localizer::Localize(const std::string& id, const std::string& image_path, const PinholeCamera& camera,
-                                int64_t query_index) {
+QueryResult Localizer::Localize(const std::string& id, const std::string& image_path,
+                                const PinholeCamera& camera, int64_t query_index) {
   at::Tensor rgb;
   try {
     rgb = ReadImageRgb(image_path);
@@ -102,8 +106,8 @@ QueryResult Localizer::Localize(const std::string& id, const std::string& image_
   return r;
 }
 
-QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rgb_in, const PinholeCamera& camera_in,
-                                     int64_t query_index) {
+QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rgb_in,
+                                     const PinholeCamera& camera_in, int64_t query_index) {
   QueryResult r;
   r.id = id;
   const int width = static_cast<int>(rgb_in.size(2)), height = static_cast<int>(rgb_in.size(1));
@@ -114,8 +118,10 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   rgb = AddRgbNoise(rgb, options_.rgb_noise_sigma, seed);
   verify::FundamentalOptions fundamental = options_.fundamental;
   verify::PnpOptions pnp_options = options_.pnp;
-  fundamental.threshold_px = verify::ScaledThresholdPx(fundamental.threshold_px, width, height, options_.threshold_side);
-  pnp_options.reprojection_px = verify::ScaledThresholdPx(pnp_options.reprojection_px, width, height, options_.threshold_side);
+  fundamental.threshold_px =
+      verify::ScaledThresholdPx(fundamental.threshold_px, width, height, options_.threshold_side);
+  pnp_options.reprojection_px = verify::ScaledThresholdPx(pnp_options.reprojection_px, width,
+                                                          height, options_.threshold_side);
 
   // 1. Encode.
   auto t0 = Clock::now();
@@ -125,7 +131,8 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   r.times.preprocess_ms = std::min(q.preprocess_ms, r.times.encode_ms);
 
   // 2. Retrieve.
-  const int depth = std::min<int64_t>(std::max(options_.top_k, options_.retrieval_depth), index_.size());
+  const int depth =
+      std::min<int64_t>(std::max(options_.top_k, options_.retrieval_depth), index_.size());
   const retrieval::TopK top =
       ann_ ? ann_->Search(q.global.reshape({1, -1}), depth)
            : retrieval::TopKInnerProduct(q.global.reshape({1, -1}), index_.global(), depth);
@@ -133,7 +140,8 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   r.times.retrieval_ms = Ms(t1, t2);
   int64_t listed = top.indices.size(1);
   const at::Tensor found = top.indices[0];
-  while (listed > 0 && found[listed - 1].item<int64_t>() < 0) --listed;  // the graph reached fewer views
+  while (listed > 0 && found[listed - 1].item<int64_t>() < 0)
+    --listed;                                                   // the graph reached fewer views
   const int64_t k = std::min<int64_t>(listed, options_.top_k);  // matched and re-ranked
   for (int64_t i = 0; i < listed; ++i) {
     Candidate c;
@@ -170,9 +178,11 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   }
   std::vector<int> order(k);
   std::iota(order.begin(), order.end(), 0);
-  std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return r.retrieved[a].inliers > r.retrieved[b].inliers; });
+  std::stable_sort(order.begin(), order.end(),
+                   [&](int a, int b) { return r.retrieved[a].inliers > r.retrieved[b].inliers; });
   for (int i : order) r.reranked.push_back(r.retrieved[i]);
-  for (int64_t i = k; i < listed; ++i) r.reranked.push_back(r.retrieved[i]);  // beyond Top-K: retrieval order
+  for (int64_t i = k; i < listed; ++i)
+    r.reranked.push_back(r.retrieved[i]);  // beyond Top-K: retrieval order
   if (k == 0) {
     r.reason = "no candidates retrieved";
     return r;
@@ -200,7 +210,8 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
     return r;
   }
   const ViewRow& row = db_.views()[top1.view];
-  const double sx = double(cmap->width()) / row.camera.width, sy = double(cmap->height()) / row.camera.height;
+  const double sx = double(cmap->width()) / row.camera.width,
+               sy = double(cmap->height()) / row.camera.height;
   const retrieval::ViewFeatures ref = index_.View(top1.view);
   const at::Tensor rk_t = ref.keypoints.contiguous();
   const auto rk = rk_t.accessor<float, 2>();
@@ -232,7 +243,8 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
     }
   }
   r.correspondences = static_cast<int>(uv.size());
-  const verify::PnpResult pnp = verify::SolvePnp(uv, xyz, camera, db_.area().origin_ecef(), pnp_options);
+  const verify::PnpResult pnp =
+      verify::SolvePnp(uv, xyz, camera, db_.area().origin_ecef(), pnp_options);
   r.times.pnp_ms = Ms(t5, Clock::now());
   r.pnp_ran = true;
   r.pnp_inliers = pnp.inliers;
@@ -265,8 +277,13 @@ Rigid3d PoseFromJson(const nlohmann::json& j) {
 nlohmann::json CandidatesJson(const std::vector<Candidate>& cs) {
   nlohmann::json a = nlohmann::json::array();
   for (const auto& c : cs)
-    a.push_back({{"view", c.view}, {"id", c.id}, {"retrieval_rank", c.retrieval_rank}, {"score", c.score},
-                 {"verified", c.verified}, {"matches", c.matches}, {"inliers", c.inliers}});
+    a.push_back({{"view", c.view},
+                 {"id", c.id},
+                 {"retrieval_rank", c.retrieval_rank},
+                 {"score", c.score},
+                 {"verified", c.verified},
+                 {"matches", c.matches},
+                 {"inliers", c.inliers}});
   return a;
 }
 
@@ -301,14 +318,20 @@ std::string ToJsonLine(const QueryResult& r) {
     j["pose"]["roll_deg"] = r.attitude.roll_deg;
   }
   j["verified_inliers"] = r.verified_inliers;
-  j["pnp"] = {{"ran", r.pnp_ran}, {"correspondences", r.correspondences}, {"inliers", r.pnp_inliers},
-              {"inlier_ratio", r.pnp_inlier_ratio()}, {"reprojection_rmse_px", r.reprojection_rmse_px},
+  j["pnp"] = {{"ran", r.pnp_ran},
+              {"correspondences", r.correspondences},
+              {"inliers", r.pnp_inliers},
+              {"inlier_ratio", r.pnp_inlier_ratio()},
+              {"reprojection_rmse_px", r.reprojection_rmse_px},
               {"reprojection_median_px", r.reprojection_median_px}};
   j["retrieved"] = CandidatesJson(r.retrieved);
   j["reranked"] = CandidatesJson(r.reranked);
-  j["times_ms"] = {{"encode", r.times.encode_ms}, {"retrieval", r.times.retrieval_ms},
-                   {"matching", r.times.matching_ms}, {"verification", r.times.verification_ms},
-                   {"pnp", r.times.pnp_ms}, {"preprocess", r.times.preprocess_ms},
+  j["times_ms"] = {{"encode", r.times.encode_ms},
+                   {"retrieval", r.times.retrieval_ms},
+                   {"matching", r.times.matching_ms},
+                   {"verification", r.times.verification_ms},
+                   {"pnp", r.times.pnp_ms},
+                   {"preprocess", r.times.preprocess_ms},
                    {"paper_protocol", r.times.paper_ms()}};
   if (r.ground_truth) j["ground_truth"] = PoseJson(*r.ground_truth);
   return j.dump();
@@ -338,10 +361,12 @@ QueryResult FromJsonLine(const std::string& line) {
   r.reprojection_median_px = p.at("reprojection_median_px").get<double>();
   r.retrieved = CandidatesFromJson(j.at("retrieved"));
   r.reranked = CandidatesFromJson(j.at("reranked"));
-  r.verified_inliers = j.value("verified_inliers", r.reranked.empty() ? 0 : r.reranked.front().inliers);
+  r.verified_inliers =
+      j.value("verified_inliers", r.reranked.empty() ? 0 : r.reranked.front().inliers);
   const auto& t = j.at("times_ms");
-  r.times = {t.at("encode").get<double>(), t.at("retrieval").get<double>(), t.at("matching").get<double>(),
-             t.at("verification").get<double>(), t.at("pnp").get<double>(), t.value("preprocess", 0.0)};
+  r.times = {t.at("encode").get<double>(),   t.at("retrieval").get<double>(),
+             t.at("matching").get<double>(), t.at("verification").get<double>(),
+             t.at("pnp").get<double>(),      t.value("preprocess", 0.0)};
   if (j.contains("ground_truth")) r.ground_truth = PoseFromJson(j.at("ground_truth"));
   return r;
 }

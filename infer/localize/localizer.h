@@ -43,13 +43,13 @@
 namespace rim::localize {
 
 struct LocalizeOptions {
-  int top_k = 5;                        // candidates retrieved and re-ranked (the paper's Top-5)
+  int top_k = 5;  // candidates retrieved and re-ranked (the paper's Top-5)
   // Views kept in the retrieval list (>= top_k; the first top_k are matched and re-ranked, the
   // rest keep their retrieval order after them) so that retrieval Recall@10 is measured with
   // Top-5 re-ranking, as the paper's tables report it. 0: top_k.
   int retrieval_depth = 10;
   verify::FundamentalOptions fundamental;  // USAC-MAGSAC, 8 px, 0.999
-  verify::PnpOptions pnp;               // RANSAC-PnP (8 px) + LM refinement
+  verify::PnpOptions pnp;                  // RANSAC-PnP (8 px) + LM refinement
   // > 0: fundamental.threshold_px and pnp.reprojection_px are pixels of the query resized so that
   // its longer side is this many pixels, and scale to each query's size (the paper's 8 px at 322:
   // 5.57 px on a 224 x 168 query). 0: they are pixels of the query image as given.
@@ -57,26 +57,26 @@ struct LocalizeOptions {
   // Gate: a Top-1 with fewer fundamental inliers gets no pose. 0 (default): no gate, always solve.
   int min_verified_inliers = 0;
   // Robustness switches (see above); all off by default.
-  double occlusion_fraction = 0;        // in [0, 1)
-  double rgb_noise_sigma = 0;           // 8-bit units
-  double coord_noise_px = 0;            // query 2D coordinate noise at PnP, pixels
-  double wrong_pair_fraction = 0;       // in [0, 1]
-  uint64_t seed = 0;                    // seeds the perturbations (per query: seed + query index)
-  int coord_cache = 32;                 // coordinate maps kept in memory (LRU)
+  double occlusion_fraction = 0;   // in [0, 1)
+  double rgb_noise_sigma = 0;      // 8-bit units
+  double coord_noise_px = 0;       // query 2D coordinate noise at PnP, pixels
+  double wrong_pair_fraction = 0;  // in [0, 1]
+  uint64_t seed = 0;               // seeds the perturbations (per query: seed + query index)
+  int coord_cache = 32;            // coordinate maps kept in memory (LRU)
   // Approximate Top-K (retrieval/ann.h): the HNSW graph file of `rim index --ann`; empty: exact.
   std::string ann_path;
-  int ann_ef_search = 128;              // HNSW search list (>= top_k; larger: better recall)
+  int ann_ef_search = 128;  // HNSW search list (>= top_k; larger: better recall)
   void Check() const;
 };
 
 struct Candidate {
-  int64_t view = -1;         // row of the database manifest
+  int64_t view = -1;  // row of the database manifest
   std::string id;
-  int retrieval_rank = 0;    // 0-based rank by global descriptor
-  float score = 0;           // inner product of the global descriptors
-  bool verified = false;     // matched and verified (one of the first top_k)
-  int matches = 0;           // descriptor matches
-  int inliers = 0;           // USAC-MAGSAC inliers (0 when verification failed)
+  int retrieval_rank = 0;  // 0-based rank by global descriptor
+  float score = 0;         // inner product of the global descriptors
+  bool verified = false;   // matched and verified (one of the first top_k)
+  int matches = 0;         // descriptor matches
+  int inliers = 0;         // USAC-MAGSAC inliers (0 when verification failed)
 };
 
 // Milliseconds per stage of one query.
@@ -85,28 +85,34 @@ struct StageTimes {
   // The part of encode_ms spent resizing and normalising the image to the network input (and
   // moving it to the device): ImageFeatures::preprocess_ms.
   double preprocess_ms = 0;
-  double total_ms() const { return encode_ms + retrieval_ms + matching_ms + verification_ms + pnp_ms; }
+  double total_ms() const {
+    return encode_ms + retrieval_ms + matching_ms + verification_ms + pnp_ms;
+  }
   // What the paper's latency protocol times (Section 4.5): encoding, gallery search, matching and
   // USAC-MAGSAC, without input preparation (resize) and without the final PnP.
-  double paper_ms() const { return encode_ms - preprocess_ms + retrieval_ms + matching_ms + verification_ms; }
+  double paper_ms() const {
+    return encode_ms - preprocess_ms + retrieval_ms + matching_ms + verification_ms;
+  }
 };
 
 struct QueryResult {
   std::string id;
   std::string image;
-  bool ok = false;                  // a pose was found
-  std::string reason;               // why not, when !ok
+  bool ok = false;                   // a pose was found
+  std::string reason;                // why not, when !ok
   std::vector<Candidate> retrieved;  // by retrieval rank
   std::vector<Candidate> reranked;   // by inliers (the first is the one PnP used)
-  int verified_inliers = 0;         // fundamental inliers of the re-ranked Top-1
-  bool pnp_ran = false;             // PnP was called (not gated, coordinates available)
-  int correspondences = 0;          // 2D-3D pairs given to PnP
-  int pnp_inliers = 0;              // RANSAC-PnP inliers (also when PnP gave no pose)
+  int verified_inliers = 0;          // fundamental inliers of the re-ranked Top-1
+  bool pnp_ran = false;              // PnP was called (not gated, coordinates available)
+  int correspondences = 0;           // 2D-3D pairs given to PnP
+  int pnp_inliers = 0;               // RANSAC-PnP inliers (also when PnP gave no pose)
   // pnp_inliers / correspondences (0 without correspondences).
-  double pnp_inlier_ratio() const { return correspondences > 0 ? double(pnp_inliers) / correspondences : 0.0; }
+  double pnp_inlier_ratio() const {
+    return correspondences > 0 ? double(pnp_inliers) / correspondences : 0.0;
+  }
   double reprojection_rmse_px = 0;
   double reprojection_median_px = 0;
-  Rigid3d ecef_from_cam;            // the pose (when ok)
+  Rigid3d ecef_from_cam;  // the pose (when ok)
   Geodetic position;
   YawPitchRoll attitude;
   StageTimes times;
@@ -118,11 +124,11 @@ class Localizer {
   Localizer(FeatureBackend& backend, const ReferenceDb& db, const retrieval::DatabaseIndex& index,
             const LocalizeOptions& options);
   // Reads the image (a failure is reported, not thrown), scales `camera` to the image's size.
-  QueryResult Localize(const std::string& id, const std::string& image_path, const PinholeCamera& camera,
-                       int64_t query_index = 0);
+  QueryResult Localize(const std::string& id, const std::string& image_path,
+                       const PinholeCamera& camera, int64_t query_index = 0);
   // From a decoded RGB image (3, H, W) in [0, 1].
-  QueryResult LocalizeImage(const std::string& id, const at::Tensor& rgb, const PinholeCamera& camera,
-                            int64_t query_index = 0);
+  QueryResult LocalizeImage(const std::string& id, const at::Tensor& rgb,
+                            const PinholeCamera& camera, int64_t query_index = 0);
   const LocalizeOptions& options() const { return options_; }
   void set_top_k(int k) { options_.top_k = k; }
   void set_retrieval_depth(int depth) { options_.retrieval_depth = depth; }

@@ -26,31 +26,43 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
   auto o = std::make_shared<MatchingCli>();
   auto* c = app.add_subcommand(
       "eval-matching",
-      "matching benchmark on ground-truth pairs (rim pairs): repeatability, correct matches and precision at "
+      "matching benchmark on ground-truth pairs (rim pairs): repeatability, correct matches and "
+      "precision at "
       "1/3/5 px, USAC-MAGSAC inliers, relative-pose AUC at 5/10/20 deg, per local-feature backend");
   auto& b = o->backend;
-  c->add_option("--pairs", o->pairs, "pairs file of rim pairs (exact correspondences through the coordinate maps)")
+  c->add_option("--pairs", o->pairs,
+                "pairs file of rim pairs (exact correspondences through the coordinate maps)")
       ->required();
-  c->add_option("--report", o->report, "output folder: report.json, report.md, precision.png, matches_<backend>.png")
+  c->add_option("--report", o->report,
+                "output folder: report.json, report.md, precision.png, matches_<backend>.png")
       ->required();
-  c->add_option("--compare", o->compare, "backends side by side: sift, separate, rim")->capture_default_str();
+  c->add_option("--compare", o->compare, "backends side by side: sift, separate, rim")
+      ->capture_default_str();
   c->add_option("--limit", o->limit, "first N pairs only (0: all)")->check(CLI::NonNegativeNumber);
-  c->add_option("--retriever", b.retriever, "SALAD weights (the global branch of sift/separate; unused by the metrics)");
-  c->add_option("--detector", b.detector, "separate: detector weights (dedode_detector_L.pth or rim train teacher's)");
-  c->add_option("--descriptor", b.descriptor, "separate: descriptor weights (dedode_descriptor_G.pth or rim train teacher's)");
-  c->add_option("--dinov2", b.dinov2, "separate: the descriptor's ViT weights when its file has none");
-  c->add_option("--rim-model", b.rim_model, "rim: RimModel checkpoint (.safetensors) or rim export's archive (.pt)");
+  c->add_option("--retriever", b.retriever,
+                "SALAD weights (the global branch of sift/separate; unused by the metrics)");
+  c->add_option("--detector", b.detector,
+                "separate: detector weights (dedode_detector_L.pth or rim train teacher's)");
+  c->add_option("--descriptor", b.descriptor,
+                "separate: descriptor weights (dedode_descriptor_G.pth or rim train teacher's)");
+  c->add_option("--dinov2", b.dinov2,
+                "separate: the descriptor's ViT weights when its file has none");
+  c->add_option("--rim-model", b.rim_model,
+                "rim: RimModel checkpoint (.safetensors) or rim export's archive (.pt)");
   c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
   c->add_option("--match-threshold", b.dual_softmax.threshold,
                 "separate/rim: dual-softmax match threshold, as localization's --match-threshold")
       ->capture_default_str();
-  c->add_option("--ransac-px", o->eval.ransac_px, "USAC-MAGSAC threshold (px), as localization's re-ranking")
+  c->add_option("--ransac-px", o->eval.ransac_px,
+                "USAC-MAGSAC threshold (px), as localization's re-ranking")
       ->capture_default_str();
   c->add_option("--threshold-side", o->eval.threshold_side,
-                "--ransac-px is in pixels of the image resized to this longer side, as localization's (0: image pixels)")
+                "--ransac-px is in pixels of the image resized to this longer side, as "
+                "localization's (0: image pixels)")
       ->capture_default_str();
-  c->add_option("--pose-px", o->eval.pose_px, "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
+  c->add_option("--pose-px", o->eval.pose_px,
+                "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
       ->capture_default_str();
   c->callback([o, &global] {
     localize::BackendOptions& opts = o->backend;
@@ -66,7 +78,8 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
     }
     RIM_CHECK(!kinds.empty()) << "rim eval-matching: --compare names no backend";
     for (const auto& k : kinds) {
-      RIM_CHECK(k != "rim" || !opts.rim_model.empty()) << "rim eval-matching: backend rim needs --rim-model";
+      RIM_CHECK(k != "rim" || !opts.rim_model.empty())
+          << "rim eval-matching: backend rim needs --rim-model";
       RIM_CHECK(k != "separate" || (!opts.detector.empty() && !opts.descriptor.empty()))
           << "rim eval-matching: backend separate needs --detector and --descriptor";
     }
@@ -78,7 +91,8 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
     for (const auto& k : kinds) {
       localize::BackendOptions bo = opts;
       bo.kind = k;
-      if (k == "separate" && bo.retriever.empty()) bo.retriever_model = "tiny";  // global branch unused here
+      if (k == "separate" && bo.retriever.empty())
+        bo.retriever_model = "tiny";  // global branch unused here
       auto backend = localize::MakeBackend(bo);
       examples.emplace_back();
       metrics.push_back(localize::EvaluateMatching(*backend, k, pairs, o->eval, &examples.back()));

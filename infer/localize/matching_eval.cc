@@ -69,14 +69,19 @@ struct Accumulator {
 }  // namespace
 
 void MatchingEvalOptions::Check() const {
-  RIM_CHECK(!pixel_thresholds.empty() && !pose_thresholds_deg.empty()) << "matching benchmark: empty thresholds";
-  for (double t : pixel_thresholds) RIM_CHECK(t > 0 && std::isfinite(t)) << "pixel threshold must be positive, got " << t;
-  for (double t : pose_thresholds_deg) RIM_CHECK(t > 0 && t <= 180) << "pose threshold must be in (0, 180], got " << t;
+  RIM_CHECK(!pixel_thresholds.empty() && !pose_thresholds_deg.empty())
+      << "matching benchmark: empty thresholds";
+  for (double t : pixel_thresholds)
+    RIM_CHECK(t > 0 && std::isfinite(t)) << "pixel threshold must be positive, got " << t;
+  for (double t : pose_thresholds_deg)
+    RIM_CHECK(t > 0 && t <= 180) << "pose threshold must be in (0, 180], got " << t;
   RIM_CHECK(ransac_px > 0 && pose_px > 0) << "RANSAC thresholds must be positive";
-  RIM_CHECK(threshold_side >= 0) << "threshold side must be 0 (image pixels) or positive, got " << threshold_side;
+  RIM_CHECK(threshold_side >= 0) << "threshold side must be 0 (image pixels) or positive, got "
+                                 << threshold_side;
 }
 
-std::map<double, double> PoseAuc(std::vector<double> errors, const std::vector<double>& thresholds) {
+std::map<double, double> PoseAuc(std::vector<double> errors,
+                                 const std::vector<double>& thresholds) {
   std::map<double, double> out;
   std::sort(errors.begin(), errors.end());
   const size_t n = errors.size();
@@ -99,8 +104,10 @@ std::map<double, double> PoseAuc(std::vector<double> errors, const std::vector<d
   return out;
 }
 
-std::pair<double, double> RelativePoseError(const Eigen::Matrix3d& r_est, const Eigen::Vector3d& t_est,
-                                            const Eigen::Matrix3d& r_gt, const Eigen::Vector3d& t_gt) {
+std::pair<double, double> RelativePoseError(const Eigen::Matrix3d& r_est,
+                                            const Eigen::Vector3d& t_est,
+                                            const Eigen::Matrix3d& r_gt,
+                                            const Eigen::Vector3d& t_gt) {
   const double kDeg = 180.0 / M_PI;
   const Eigen::Matrix3d d = r_est.transpose() * r_gt;
   const double c = std::clamp((d.trace() - 1) / 2, -1.0, 1.0);
@@ -114,9 +121,10 @@ std::pair<double, double> RelativePoseError(const Eigen::Matrix3d& r_est, const 
   return {r_err, t_err};
 }
 
-bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a, const std::vector<Eigen::Vector2d>& b,
-                          const PinholeCamera& cam_a, const PinholeCamera& cam_b, double threshold_px,
-                          Eigen::Matrix3d* r, Eigen::Vector3d* t) {
+bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a,
+                          const std::vector<Eigen::Vector2d>& b, const PinholeCamera& cam_a,
+                          const PinholeCamera& cam_b, double threshold_px, Eigen::Matrix3d* r,
+                          Eigen::Vector3d* t) {
   if (a.size() < 5 || a.size() != b.size()) return false;
   // Normalised image coordinates (K^-1 x) with the pixel-centre convention of camera.h.
   std::vector<cv::Point2d> na, nb;
@@ -128,7 +136,8 @@ bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a, const std::vect
   cv::Mat mask;
   cv::Mat e;
   try {
-    e = cv::findEssentialMat(na, nb, cv::Mat::eye(3, 3, CV_64F), cv::RANSAC, 0.99999, threshold_px / focal, mask);
+    e = cv::findEssentialMat(na, nb, cv::Mat::eye(3, 3, CV_64F), cv::RANSAC, 0.99999,
+                             threshold_px / focal, mask);
   } catch (const cv::Exception&) {
     return false;
   }
@@ -137,7 +146,8 @@ bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a, const std::vect
   int best = -1;
   for (int k = 0; k + 3 <= e.rows; k += 3) {
     cv::Mat rk, tk, m = mask.clone();
-    const int good = cv::recoverPose(e.rowRange(k, k + 3), na, nb, cv::Mat::eye(3, 3, CV_64F), rk, tk, 1e9, m);
+    const int good =
+        cv::recoverPose(e.rowRange(k, k + 3), na, nb, cv::Mat::eye(3, 3, CV_64F), rk, tk, 1e9, m);
     if (good > best) {
       best = good;
       Eigen::Matrix3d re;
@@ -151,7 +161,8 @@ bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a, const std::vect
   return best > 0;
 }
 
-MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& name, const std::vector<PairRow>& pairs,
+MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& name,
+                                 const std::vector<PairRow>& pairs,
                                  const MatchingEvalOptions& options, PairMatches* example) {
   options.Check();
   RIM_CHECK(!pairs.empty()) << "matching benchmark: no pairs";
@@ -195,7 +206,8 @@ MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& nam
     for (const auto& [i, j] : mp) {
       pa.push_back(ka[size_t(i)]);
       pb.push_back(kb[size_t(j)]);
-      const double err = va[size_t(i)] ? (wa[size_t(i)] - kb[size_t(j)]).norm() : std::numeric_limits<double>::infinity();
+      const double err = va[size_t(i)] ? (wa[size_t(i)] - kb[size_t(j)]).norm()
+                                       : std::numeric_limits<double>::infinity();
       for (double t : options.pixel_thresholds) pair_correct[t] += err <= t;
       ok_mid.push_back(err <= mid);
     }
@@ -203,8 +215,8 @@ MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& nam
     for (double t : options.pixel_thresholds) acc.correct[t] += pair_correct[t];
     m.correct_per_pair.push_back(double(pair_correct[mid]));
     verify::FundamentalOptions fo;
-    fo.threshold_px = verify::ScaledThresholdPx(options.ransac_px, ga.camera.width, ga.camera.height,
-                                                options.threshold_side);
+    fo.threshold_px = verify::ScaledThresholdPx(options.ransac_px, ga.camera.width,
+                                                ga.camera.height, options.threshold_side);
     const verify::FundamentalResult f = verify::VerifyFundamental(pa, pb, fo);
     acc.inliers += f.ok ? f.inliers : 0;
     // Relative pose cam_b_from_cam_a.
@@ -232,7 +244,8 @@ MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& nam
   m.matches = double(acc.matches) / double(m.pairs);
   m.inliers = acc.inliers / double(m.pairs);
   for (double t : options.pixel_thresholds) {
-    m.repeatability[t] = acc.repeat_total ? double(acc.repeat_hits[t]) / double(acc.repeat_total) : 0;
+    m.repeatability[t] =
+        acc.repeat_total ? double(acc.repeat_hits[t]) / double(acc.repeat_total) : 0;
     m.correct[t] = double(acc.correct[t]) / double(m.pairs);
     m.precision[t] = acc.matches ? double(acc.correct[t]) / double(acc.matches) : 0;
   }
@@ -255,7 +268,8 @@ void DrawMatches(const PairMatches& e, const std::string& title, const std::stri
   cv::resize(a, a, {}, scale, scale, cv::INTER_NEAREST);
   cv::resize(b, b, {}, scale, scale, cv::INTER_NEAREST);
   const int header = 28;
-  cv::Mat canvas(std::max(a.rows, b.rows) + header, a.cols + b.cols, CV_8UC3, cv::Scalar(255, 255, 255));
+  cv::Mat canvas(std::max(a.rows, b.rows) + header, a.cols + b.cols, CV_8UC3,
+                 cv::Scalar(255, 255, 255));
   a.copyTo(canvas(cv::Rect(0, header, a.cols, a.rows)));
   b.copyTo(canvas(cv::Rect(a.cols, header, b.cols, b.rows)));
   int good = 0;
@@ -268,14 +282,17 @@ void DrawMatches(const PairMatches& e, const std::string& title, const std::stri
     cv::circle(canvas, pa, 2, c, -1, cv::LINE_AA);
     cv::circle(canvas, pb, 2, c, -1, cv::LINE_AA);
   }
-  const std::string text = title + ": " + std::to_string(good) + " correct (green) of " + std::to_string(e.kp_a.size());
-  cv::putText(canvas, text, {6, 19}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  const std::string text =
+      title + ": " + std::to_string(good) + " correct (green) of " + std::to_string(e.kp_a.size());
+  cv::putText(canvas, text, {6, 19}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1,
+              cv::LINE_AA);
   RIM_CHECK(cv::imwrite(path, canvas)) << "cannot write " << path;
 }
 
 }  // namespace
 
-std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics, const MatchingEvalOptions& o) {
+std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics,
+                             const MatchingEvalOptions& o) {
   std::ostringstream s;
   s << "| method | pairs | keypoints | matches |";
   for (double t : o.pixel_thresholds) s << " rep@" << t << "px |";
@@ -284,7 +301,8 @@ std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics, const 
   s << " MAGSAC inliers |";
   for (double t : o.pose_thresholds_deg) s << " AUC@" << t << "° |";
   s << "\n|---|---|---|---|";
-  for (size_t k = 0; k < 3 * o.pixel_thresholds.size() + 1 + o.pose_thresholds_deg.size(); ++k) s << "---|";
+  for (size_t k = 0; k < 3 * o.pixel_thresholds.size() + 1 + o.pose_thresholds_deg.size(); ++k)
+    s << "---|";
   s << "\n";
   char buf[64];
   auto f = [&](double v, const char* fmt) {
@@ -292,7 +310,8 @@ std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics, const 
     return std::string(buf);
   };
   for (const auto& m : metrics) {
-    s << "| " << m.backend << " | " << m.pairs << " | " << f(m.keypoints, "%.0f") << " | " << f(m.matches, "%.1f") << " |";
+    s << "| " << m.backend << " | " << m.pairs << " | " << f(m.keypoints, "%.0f") << " | "
+      << f(m.matches, "%.1f") << " |";
     for (double t : o.pixel_thresholds) s << " " << f(m.repeatability.at(t), "%.3f") << " |";
     for (double t : o.pixel_thresholds) s << " " << f(m.correct.at(t), "%.1f") << " |";
     for (double t : o.pixel_thresholds) s << " " << f(m.precision.at(t), "%.3f") << " |";
@@ -300,21 +319,32 @@ std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics, const 
     for (double t : o.pose_thresholds_deg) s << " " << f(100 * m.pose_auc.at(t), "%.1f") << " |";
     s << "\n";
   }
-  s << "\nPose AUC in %. Matches with each backend's own matcher (as in localization); USAC-MAGSAC at "
-    << o.ransac_px << " px" << (o.threshold_side > 0 ? " at " + f(o.threshold_side, "%g") + " px (scaled to the image)" : "")
+  s << "\nPose AUC in %. Matches with each backend's own matcher (as in localization); USAC-MAGSAC "
+       "at "
+    << o.ransac_px << " px"
+    << (o.threshold_side > 0 ? " at " + f(o.threshold_side, "%g") + " px (scaled to the image)"
+                             : "")
     << "; relative pose from the essential matrix (RANSAC " << o.pose_px << " px).\n";
   return s.str();
 }
 
-void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics, const std::vector<PairMatches>& examples,
-                         const MatchingEvalOptions& o, const std::string& dir) {
+void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics,
+                         const std::vector<PairMatches>& examples, const MatchingEvalOptions& o,
+                         const std::string& dir) {
   std::filesystem::create_directories(dir);
   nlohmann::json j = nlohmann::json::object();
-  j["options"] = {{"pixel_thresholds", o.pixel_thresholds}, {"pose_thresholds_deg", o.pose_thresholds_deg},
-                  {"ransac_px", o.ransac_px}, {"threshold_side", o.threshold_side}, {"pose_px", o.pose_px}};
+  j["options"] = {{"pixel_thresholds", o.pixel_thresholds},
+                  {"pose_thresholds_deg", o.pose_thresholds_deg},
+                  {"ransac_px", o.ransac_px},
+                  {"threshold_side", o.threshold_side},
+                  {"pose_px", o.pose_px}};
   for (const auto& m : metrics) {
-    nlohmann::json b = {{"pairs", m.pairs}, {"keypoints", m.keypoints}, {"matches", m.matches}, {"inliers", m.inliers},
-                        {"pose_errors_deg", m.pose_errors_deg}, {"correct_per_pair", m.correct_per_pair}};
+    nlohmann::json b = {{"pairs", m.pairs},
+                        {"keypoints", m.keypoints},
+                        {"matches", m.matches},
+                        {"inliers", m.inliers},
+                        {"pose_errors_deg", m.pose_errors_deg},
+                        {"correct_per_pair", m.correct_per_pair}};
     for (double t : o.pixel_thresholds) {
       b["repeatability"][Key(t)] = m.repeatability.at(t);
       b["correct"][Key(t)] = m.correct.at(t);
@@ -327,14 +357,17 @@ void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics, const std:
   WriteFileAtomic(dir + "/report.md", MatchingMarkdown(metrics, o));
   // Precision vs threshold, one line per backend (gnuplot; the script is kept beside the PNG).
   std::ostringstream gp;
-  gp << "set terminal pngcairo size 900,560 font 'sans,11'\nset output '" << dir << "/precision.png'\n"
+  gp << "set terminal pngcairo size 900,560 font 'sans,11'\nset output '" << dir
+     << "/precision.png'\n"
      << "set title 'Matching precision vs correctness threshold (ground-truth pairs)'\n"
      << "set xlabel 'threshold (px)'\nset ylabel 'precision (%)'\nset yrange [0:100]\nset grid\n"
      << "set key top left\nset xtics (";
-  for (size_t i = 0; i < o.pixel_thresholds.size(); ++i) gp << (i ? ", " : "") << o.pixel_thresholds[i];
+  for (size_t i = 0; i < o.pixel_thresholds.size(); ++i)
+    gp << (i ? ", " : "") << o.pixel_thresholds[i];
   gp << ")\nplot ";
   for (size_t k = 0; k < metrics.size(); ++k) {
-    gp << (k ? ", " : "") << "'-' using 1:2 with linespoints lw 2 pt 7 title '" << metrics[k].backend << "'";
+    gp << (k ? ", " : "") << "'-' using 1:2 with linespoints lw 2 pt 7 title '"
+       << metrics[k].backend << "'";
   }
   gp << "\n";
   for (const auto& m : metrics) {
@@ -346,10 +379,12 @@ void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics, const std:
   if (eval::GnuplotAvailable()) {
     eval::RunGnuplot(dir + "/figures/precision.gp");
   } else {
-    spdlog::warn("gnuplot is missing (Debian package gnuplot-nox): {}/precision.png not drawn", dir);
+    spdlog::warn("gnuplot is missing (Debian package gnuplot-nox): {}/precision.png not drawn",
+                 dir);
   }
   for (size_t k = 0; k < examples.size() && k < metrics.size(); ++k) {
-    if (!examples[k].image_a.empty()) DrawMatches(examples[k], metrics[k].backend, dir + "/matches_" + metrics[k].backend + ".png");
+    if (!examples[k].image_a.empty())
+      DrawMatches(examples[k], metrics[k].backend, dir + "/matches_" + metrics[k].backend + ".png");
   }
 }
 

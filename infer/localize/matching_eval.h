@@ -33,7 +33,7 @@ struct MatchingEvalOptions {
   // As the localizer's: ransac_px is in pixels of image A resized to this longer side (the paper's
   // 322) and scales to its size; 0: pixels of the image as given.
   double threshold_side = verify::kPaperQuerySidePx;
-  double pose_px = 0.5;    // essential-matrix RANSAC threshold (MegaDepth-1500: 0.5 px)
+  double pose_px = 0.5;  // essential-matrix RANSAC threshold (MegaDepth-1500: 0.5 px)
   bool progress = true;
   void Check() const;
 };
@@ -41,45 +41,52 @@ struct MatchingEvalOptions {
 struct MatchingMetrics {
   std::string backend;
   int64_t pairs = 0;
-  double keypoints = 0;                        // mean per image
-  double matches = 0;                          // mean per pair
-  std::map<double, double> repeatability;      // by threshold (px)
-  std::map<double, double> correct;            // mean correct matches per pair, by threshold
-  std::map<double, double> precision;          // pooled, by threshold
-  double inliers = 0;                          // mean USAC-MAGSAC inliers per pair
-  std::map<double, double> pose_auc;           // by threshold (degrees), in [0, 1]
-  std::vector<double> pose_errors_deg;         // per pair (90 when no pose)
-  std::vector<double> correct_per_pair;        // at the middle pixel threshold
+  double keypoints = 0;                    // mean per image
+  double matches = 0;                      // mean per pair
+  std::map<double, double> repeatability;  // by threshold (px)
+  std::map<double, double> correct;        // mean correct matches per pair, by threshold
+  std::map<double, double> precision;      // pooled, by threshold
+  double inliers = 0;                      // mean USAC-MAGSAC inliers per pair
+  std::map<double, double> pose_auc;       // by threshold (degrees), in [0, 1]
+  std::vector<double> pose_errors_deg;     // per pair (90 when no pose)
+  std::vector<double> correct_per_pair;    // at the middle pixel threshold
 };
 
 // One pair's features and ground truth, for the visualisation.
 struct PairMatches {
   std::string image_a, image_b;
   std::vector<Eigen::Vector2d> kp_a, kp_b;  // matched keypoints (image coordinates)
-  std::vector<uint8_t> correct;            // at the middle pixel threshold
+  std::vector<uint8_t> correct;             // at the middle pixel threshold
 };
 
 // Metrics of `backend` on the pairs. `example` (may be null) receives the first pair's matches.
-MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& name, const std::vector<PairRow>& pairs,
-                                 const MatchingEvalOptions& options, PairMatches* example = nullptr);
+MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& name,
+                                 const std::vector<PairRow>& pairs,
+                                 const MatchingEvalOptions& options,
+                                 PairMatches* example = nullptr);
 
 // AUC of the recall curve of `errors` up to each threshold (SuperGlue's pose_auc), in [0, 1].
 std::map<double, double> PoseAuc(std::vector<double> errors, const std::vector<double>& thresholds);
 
 // Rotation and translation-direction errors (degrees) of an estimated relative pose
 // (cam_b_from_cam_a: R, t up to scale) against the ground truth.
-std::pair<double, double> RelativePoseError(const Eigen::Matrix3d& r_est, const Eigen::Vector3d& t_est,
-                                            const Eigen::Matrix3d& r_gt, const Eigen::Vector3d& t_gt);
+std::pair<double, double> RelativePoseError(const Eigen::Matrix3d& r_est,
+                                            const Eigen::Vector3d& t_est,
+                                            const Eigen::Matrix3d& r_gt,
+                                            const Eigen::Vector3d& t_gt);
 
 // Relative pose cam_b_from_cam_a (R, unit t) from matches through the essential matrix; false
 // when there are fewer than 5 matches or no pose.
-bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a, const std::vector<Eigen::Vector2d>& b,
-                          const PinholeCamera& cam_a, const PinholeCamera& cam_b, double threshold_px,
-                          Eigen::Matrix3d* r, Eigen::Vector3d* t);
+bool EstimateRelativePose(const std::vector<Eigen::Vector2d>& a,
+                          const std::vector<Eigen::Vector2d>& b, const PinholeCamera& cam_a,
+                          const PinholeCamera& cam_b, double threshold_px, Eigen::Matrix3d* r,
+                          Eigen::Vector3d* t);
 
 // report.json, report.md and precision.png / matches_<backend>.png in `dir`.
-void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics, const std::vector<PairMatches>& examples,
+void WriteMatchingReport(const std::vector<MatchingMetrics>& metrics,
+                         const std::vector<PairMatches>& examples,
                          const MatchingEvalOptions& options, const std::string& dir);
-std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics, const MatchingEvalOptions& options);
+std::string MatchingMarkdown(const std::vector<MatchingMetrics>& metrics,
+                             const MatchingEvalOptions& options);
 
 }  // namespace rim::localize

@@ -31,7 +31,8 @@ class RimBackend : public FeatureBackend {
       exported_ = std::make_unique<deploy::ExportedRimModel>(o.rim_model, o.device);
       const deploy::ExportInfo& info = exported_->info();
       RIM_CHECK(info.num_keypoints > 0 && info.batch == 1)
-          << o.rim_model << ": the archive must be exported with keypoints and batch 1 to localize (has "
+          << o.rim_model
+          << ": the archive must be exported with keypoints and batch 1 to localize (has "
           << info.num_keypoints << " keypoints, batch " << info.batch << ")";
       if (options_.height != info.height || options_.width != info.width ||
           options_.num_keypoints != info.num_keypoints) {
@@ -60,8 +61,10 @@ class RimBackend : public FeatureBackend {
     fingerprint_ = retrieval::FingerprintTensors(state.items(), model_->config().ToJson().dump());
   }
   retrieval::IndexIdentity Identity() const override {
-    nlohmann::json c = {{"kind", "rim"}, {"num_keypoints", options_.num_keypoints},
-                        {"input", {options_.width, options_.height}}, {"model", options_.rim_model}};
+    nlohmann::json c = {{"kind", "rim"},
+                        {"num_keypoints", options_.num_keypoints},
+                        {"input", {options_.width, options_.height}},
+                        {"model", options_.rim_model}};
     if (options_.precision != "fp32") c["precision"] = options_.precision;
     return {"rim", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
@@ -71,16 +74,21 @@ class RimBackend : public FeatureBackend {
     f.height = static_cast<int>(rgb.size(1));
     f.width = static_cast<int>(rgb.size(2));
     const auto t0 = std::chrono::steady_clock::now();
-    const at::Tensor x =
-        NormalizeImageNet(ResizeImage(rgb, options_.height, options_.width)).unsqueeze(0).to(device_);
-    f.preprocess_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    const at::Tensor x = NormalizeImageNet(ResizeImage(rgb, options_.height, options_.width))
+                             .unsqueeze(0)
+                             .to(device_);
+    f.preprocess_ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     AutocastGuard autocast(ParsePrecision(options_.precision), device_);
-    const nets::RimOutput out =
-        exported_ ? exported_->forward(x) : model_->forward(x, options_.num_keypoints, /*describe=*/true);
+    const nets::RimOutput out = exported_
+                                    ? exported_->forward(x)
+                                    : model_->forward(x, options_.num_keypoints, /*describe=*/true);
     RIM_CHECK(out.descriptors.defined()) << "rim: the model gives no descriptors at its keypoints "
                                          << "(export it without --no-describe)";
     f.global = out.global[0].to(torch::kCPU, torch::kFloat).contiguous();
-    f.keypoints = NormalizedToPixels(out.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height).contiguous();
+    f.keypoints =
+        NormalizedToPixels(out.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height)
+            .contiguous();
     f.scores = out.scores[0].to(torch::kCPU, torch::kFloat).contiguous();
     f.descriptors = out.descriptors[0].to(torch::kCPU, torch::kFloat).contiguous();
     return f;

@@ -18,7 +18,8 @@ std::vector<QueryResult> RunQueries(Localizer& localizer, const std::vector<Quer
     out.open(options.out);
     RIM_CHECK(out) << "cannot write " << options.out;
   }
-  const size_t n = options.limit > 0 ? std::min<size_t>(options.limit, queries.size()) : queries.size();
+  const size_t n =
+      options.limit > 0 ? std::min<size_t>(options.limit, queries.size()) : queries.size();
   std::vector<QueryResult> results;
   ProgressBar bar("localize", static_cast<int64_t>(n), options.progress);
   int ok = 0;
@@ -28,7 +29,8 @@ std::vector<QueryResult> RunQueries(Localizer& localizer, const std::vector<Quer
     // query's result, not the end of the run (issue 17).
     QueryResult r;
     try {
-      r = localizer.Localize(q.id, options.queries_dir + "/" + q.image, q.camera, static_cast<int64_t>(i));
+      r = localizer.Localize(q.id, options.queries_dir + "/" + q.image, q.camera,
+                             static_cast<int64_t>(i));
     } catch (const c10::Error& e) {
       r = QueryResult();
       r.reason = std::string("failed: ") + e.what_without_backtrace();
@@ -58,8 +60,10 @@ eval::PoseRecord ToPoseRecord(const QueryResult& r, const ReferenceDb& db) {
   p.id = r.id;
   p.truth_enu = area.EcefToEnu(r.ground_truth->translation);
   p.truth_rotation = r.ground_truth->rotation;
-  for (const auto& c : r.retrieved) p.retrieved_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
-  for (const auto& c : r.reranked) p.reranked_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
+  for (const auto& c : r.retrieved)
+    p.retrieved_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
+  for (const auto& c : r.reranked)
+    p.reranked_enu.push_back(area.EcefToEnu(db.views()[c.view].ecef_from_cam.translation));
   p.ok = r.ok;
   p.verified_inliers = r.verified_inliers;
   p.pnp_ran = r.pnp_ran;
@@ -76,13 +80,16 @@ std::vector<size_t> LatencySample(size_t available, int count) {
   RIM_CHECK_GT(count, 0) << "latency: the number of timed queries must be positive";
   std::vector<size_t> idx;
   for (int i = 0; i < count; ++i)
-    idx.push_back(available >= size_t(count) ? size_t(i) * available / size_t(count) : size_t(i) % available);
+    idx.push_back(available >= size_t(count) ? size_t(i) * available / size_t(count)
+                                             : size_t(i) % available);
   return idx;
 }
 
-std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std::vector<QueryRow>& queries,
-                                                 const std::string& queries_dir, const std::vector<int>& ks,
-                                                 int warmup, int num_queries, bool progress) {
+std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer,
+                                                 const std::vector<QueryRow>& queries,
+                                                 const std::string& queries_dir,
+                                                 const std::vector<int>& ks, int warmup,
+                                                 int num_queries, bool progress) {
   RIM_CHECK(!queries.empty()) << "latency: no queries";
   RIM_CHECK_GE(warmup, 0) << "latency: --warmup must be >= 0";
   RIM_CHECK_GT(num_queries, 0) << "latency: --latency-queries must be positive";
@@ -100,11 +107,12 @@ std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std
       // Warm-ups run the first timed queries; then the deterministic sample, in order.
       const size_t qi = i < warmup ? timed[size_t(i) % timed.size()] : timed[size_t(i - warmup)];
       const QueryRow& q = queries[qi];
-      const QueryResult r = localizer.Localize(q.id, queries_dir + "/" + q.image, q.camera, int64_t(qi));
+      const QueryResult r =
+          localizer.Localize(q.id, queries_dir + "/" + q.image, q.camera, int64_t(qi));
       bar.Update(1, "K=" + std::to_string(k));
       if (i < warmup) continue;
-      times.push_back({r.times.encode_ms, r.times.retrieval_ms, r.times.matching_ms, r.times.verification_ms,
-                       r.times.pnp_ms, r.times.preprocess_ms});
+      times.push_back({r.times.encode_ms, r.times.retrieval_ms, r.times.matching_ms,
+                       r.times.verification_ms, r.times.pnp_ms, r.times.preprocess_ms});
     }
     out.push_back(eval::SummarizeLatency(k, times, warmup));
   }

@@ -12,9 +12,9 @@
 namespace rim::localize {
 
 struct RunOptions {
-  std::string queries_dir;   // folder with queries.csv (image paths relative to it)
-  std::string out;           // JSON lines, one per query (empty: none)
-  int limit = 0;             // first N queries only (0: all)
+  std::string queries_dir;  // folder with queries.csv (image paths relative to it)
+  std::string out;          // JSON lines, one per query (empty: none)
+  int limit = 0;            // first N queries only (0: all)
   bool progress = true;
 };
 
@@ -34,8 +34,10 @@ std::vector<size_t> LatencySample(size_t available, int count);
 // Latency per K, one query at a time: `warmup` untimed queries, then `num_queries` timed ones
 // (LatencySample). Each summary has the end-to-end stage medians and the paper protocol's mean
 // (eval::LatencySummary); the paper uses 3 warm-ups and 100 queries.
-std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer, const std::vector<QueryRow>& queries,
-                                                 const std::string& queries_dir, const std::vector<int>& ks,
-                                                 int warmup, int num_queries, bool progress);
+std::vector<eval::LatencySummary> MeasureLatency(Localizer& localizer,
+                                                 const std::vector<QueryRow>& queries,
+                                                 const std::string& queries_dir,
+                                                 const std::vector<int>& ks, int warmup,
+                                                 int num_queries, bool progress);
 
 }  // namespace rim::localize

@@ -28,8 +28,8 @@ struct DualSoftmaxKernels {
   // Also lists each row's elements with c_ij > lr_i + feasible_offset (j ascending, with c_ij):
   // cand_count[i] of them, the first `cap` stored at cand_j / cand_c + i * cap.
   void (*row_stats)(const float* s, int64_t m, int64_t i0, int64_t i1, float scale, float shift,
-                    float feasible_offset, int64_t cap, float* lr, float* col_sum,
-                    float* col_max, int32_t* cand_count, int32_t* cand_j, float* cand_c);
+                    float feasible_offset, int64_t cap, float* lr, float* col_sum, float* col_max,
+                    int32_t* cand_count, int32_t* cand_j, float* cand_c);
 
   // Row `s_row` (m values): the j maximising d_j = c_j - half_lc[j] (all of them on exact ties)
   // for which also c_j - half_lr == col_max[j]. Writes those j (ascending) and their c_j; returns

@@ -26,10 +26,10 @@ std::pair<at::Tensor, at::Tensor> AsBatched(const at::Tensor& a, const at::Tenso
       << b.sizes();
   at::Tensor a3 = a.dim() == 2 ? a.unsqueeze(0) : a;
   at::Tensor b3 = b.dim() == 2 ? b.unsqueeze(0) : b;
-  RIM_CHECK(a3.size(0) == b3.size(0)) << what << ": batch sizes differ: " << a3.sizes() << " vs "
-                                      << b3.sizes();
-  RIM_CHECK(a3.size(2) == b3.size(2)) << what << ": descriptor widths differ: " << a3.sizes()
-                                      << " vs " << b3.sizes();
+  RIM_CHECK(a3.size(0) == b3.size(0))
+      << what << ": batch sizes differ: " << a3.sizes() << " vs " << b3.sizes();
+  RIM_CHECK(a3.size(2) == b3.size(2))
+      << what << ": descriptor widths differ: " << a3.sizes() << " vs " << b3.sizes();
   RIM_CHECK_EQ(a3.device(), b3.device()) << what << ": descriptors on different devices";
   RIM_CHECK(at::isFloatingType(a3.scalar_type()) && a3.scalar_type() == b3.scalar_type())
       << what << ": descriptors must share one floating dtype";
@@ -137,8 +137,8 @@ bool DualSoftmaxMatchSimd(const detail::DualSoftmaxKernels& k, const at::Tensor&
   at::Tensor raw = raw_in.contiguous();
   const int64_t batch = raw.size(0), n = raw.size(1), m = raw.size(2);
   const float scale = static_cast<float>(options.inv_temperature);
-  constexpr float kMaxSpread = 80.0f;  // exp(-80) is still a normal float
-  constexpr int64_t kCap = 32;         // feasible elements kept per row
+  constexpr float kMaxSpread = 80.0f;                        // exp(-80) is still a normal float
+  constexpr int64_t kCap = 32;                               // feasible elements kept per row
   const double log_threshold = std::log(options.threshold);  // -inf for 0: no pruning
   const int64_t parts = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), n / 8));
   std::vector<float> lr(n), lc(m), half_lc(m), col_sum(parts * m), col_max(parts * m);
@@ -265,8 +265,8 @@ at::Tensor DualSoftmaxProbabilities(const at::Tensor& desc_a, const at::Tensor& 
 Matches SelectMutualMaxima(const at::Tensor& P, double threshold) {
   RIM_CHECK_EQ(P.dim(), 3) << "SelectMutualMaxima: P must be (B, N, M), got " << P.sizes();
   if (P.numel() == 0) return EmptyMatches(P.options());
-  at::Tensor mask = (P == std::get<0>(P.max(-1, true))) * (P == std::get<0>(P.max(-2, true))) *
-                    (P > threshold);
+  at::Tensor mask =
+      (P == std::get<0>(P.max(-1, true))) * (P == std::get<0>(P.max(-2, true))) * (P > threshold);
   Matches m;
   m.indices = torch::nonzero(mask);
   m.scores = P.index({m.indices.select(1, 0), m.indices.select(1, 1), m.indices.select(1, 2)});
@@ -295,8 +295,8 @@ Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
 
   // Other devices and dtypes: torch ops on row chunks. Column softmax statistics: max and sum of
   // exp over the rows, chunk by chunk.
-  int64_t rows = options.chunk_rows > 0 ? options.chunk_rows
-                                        : std::max<int64_t>(8, (int64_t(1) << 17) / m);
+  int64_t rows =
+      options.chunk_rows > 0 ? options.chunk_rows : std::max<int64_t>(8, (int64_t(1) << 17) / m);
   rows = std::min(rows, n);
   at::Tensor col_max = std::get<0>(corr.max(-2, true));  // (B, 1, M)
   at::Tensor col_sum = torch::zeros_like(col_max);
@@ -325,8 +325,7 @@ Matches DualSoftmaxMatch(const at::Tensor& desc_a, const at::Tensor& desc_b,
   if (cand_idx.empty()) return EmptyMatches(a.options());
   at::Tensor idx = torch::cat(cand_idx);
   at::Tensor val = torch::cat(cand_val);
-  at::Tensor is_col_max =
-      val == col_max_p.index({idx.select(1, 0), 0, idx.select(1, 2)});
+  at::Tensor is_col_max = val == col_max_p.index({idx.select(1, 0), 0, idx.select(1, 2)});
   idx = idx.index({is_col_max});
   val = val.index({is_col_max});
   if (batch > 1) {  // chunks run over all batches at once: restore (batch, i, j) order

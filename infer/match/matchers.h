@@ -19,9 +19,9 @@ namespace rim::match {
 //   (i, j) matches when P_ij is the maximum of its row AND of its column AND P_ij > threshold.
 // Defaults are those of DeDoDe's demo scripts (the class's own defaults are false, 1, 0).
 struct DualSoftmaxOptions {
-  bool normalize = true;         // divide each descriptor by its L2 norm (x / ||x||, no epsilon)
-  double inv_temperature = 20.0; // multiplies the correlation before both softmaxes; > 0
-  double threshold = 0.01;       // strict lower bound on P for a match; in [0, 1)
+  bool normalize = true;          // divide each descriptor by its L2 norm (x / ||x||, no epsilon)
+  double inv_temperature = 20.0;  // multiplies the correlation before both softmaxes; > 0
+  double threshold = 0.01;        // strict lower bound on P for a match; in [0, 1)
   // Rows of P processed at a time by the fused path (bounds the working set to
   // chunk_rows x M); <= 0 picks a size from M.
   int64_t chunk_rows = 0;

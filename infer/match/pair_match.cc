@@ -144,7 +144,8 @@ Extractor MakeExtractor(const PairMatchOptions& o) {
 }
 
 cv::Mat ToBgr8(const at::Tensor& rgb) {
-  at::Tensor hwc = (rgb.clamp(0, 1) * 255).round().to(torch::kUInt8).permute({1, 2, 0}).contiguous();
+  at::Tensor hwc =
+      (rgb.clamp(0, 1) * 255).round().to(torch::kUInt8).permute({1, 2, 0}).contiguous();
   cv::Mat mat(static_cast<int>(hwc.size(0)), static_cast<int>(hwc.size(1)), CV_8UC3,
               hwc.data_ptr<uint8_t>());
   cv::Mat bgr;
@@ -168,8 +169,7 @@ void PairMatchOptions::Check() const {
       << "network size must be a positive multiple of " << multiple << " for --local " << local
       << ", got " << height << "x" << width;
   RIM_CHECK(num_keypoints > 0 && num_keypoints <= int64_t(height) * width)
-      << "--num-keypoints must lie in 1.." << int64_t(height) * width << ", got "
-      << num_keypoints;
+      << "--num-keypoints must lie in 1.." << int64_t(height) * width << ", got " << num_keypoints;
   RIM_CHECK_GE(max_draw, 0) << "--max-draw must be >= 0";
   dual_softmax.Check();
 }
@@ -225,10 +225,16 @@ void WritePairMatches(const PairMatchOptions& o, const PairMatchResult& r) {
   }
   WriteFileAtomic(o.out + "/matches.csv", csv);
   nlohmann::json j = {
-      {"image_a", {{"path", o.image_a}, {"width", r.width_a}, {"height", r.height_a},
-                   {"keypoints", r.keypoints_a.size(0)}}},
-      {"image_b", {{"path", o.image_b}, {"width", r.width_b}, {"height", r.height_b},
-                   {"keypoints", r.keypoints_b.size(0)}}},
+      {"image_a",
+       {{"path", o.image_a},
+        {"width", r.width_a},
+        {"height", r.height_a},
+        {"keypoints", r.keypoints_a.size(0)}}},
+      {"image_b",
+       {{"path", o.image_b},
+        {"width", r.width_b},
+        {"height", r.height_b},
+        {"keypoints", r.keypoints_b.size(0)}}},
       {"local", o.local},
       {"weights", o.weights},
       {"network_size", {o.height, o.width}},
@@ -253,9 +259,7 @@ void WritePairMatches(const PairMatchOptions& o, const PairMatchResult& r) {
   const int64_t drawn = o.max_draw > 0 ? std::min<int64_t>(k, o.max_draw) : k;
   const float top = k > 0 ? r.match_scores.max().item<float>() : 1.f;
   const int thickness = std::max(1, std::max(canvas.rows, canvas.cols) / 1000);
-  auto to_point = [](float u, float v, int dx) {
-    return cv::Point2f(u + dx, v);
-  };
+  auto to_point = [](float u, float v, int dx) { return cv::Point2f(u + dx, v); };
   for (int64_t rank = drawn - 1; rank >= 0; --rank) {
     const int64_t i = order[rank].item<int64_t>();
     const int64_t ia = pairs[i][0], ib = pairs[i][1];

@@ -22,19 +22,19 @@
 namespace rim::match {
 
 struct PairMatchOptions {
-  std::string image_a, image_b;  // image files (any format OpenCV reads)
-  std::string out;               // output folder (created)
-  std::string local = "rim";     // dedode-b | dedode-g | rim
-  std::string weights;           // descriptor (dedode-b/g) or RimModel (rim) weights
-  std::string detector;          // DeDoDe detector weights for dedode-b/g (dedode_detector_L.pth)
-  std::string dinov2;            // DINOv2 weights of descriptor G (dinov2_vitl14_pretrain.pth)
-  std::string preset = "paper";  // shapes of parts without weights: paper | tiny
-  uint64_t seed = 0;             // seed of random weights
+  std::string image_a, image_b;   // image files (any format OpenCV reads)
+  std::string out;                // output folder (created)
+  std::string local = "rim";      // dedode-b | dedode-g | rim
+  std::string weights;            // descriptor (dedode-b/g) or RimModel (rim) weights
+  std::string detector;           // DeDoDe detector weights for dedode-b/g (dedode_detector_L.pth)
+  std::string dinov2;             // DINOv2 weights of descriptor G (dinov2_vitl14_pretrain.pth)
+  std::string preset = "paper";   // shapes of parts without weights: paper | tiny
+  uint64_t seed = 0;              // seed of random weights
   int height = 518, width = 518;  // network input size (multiple of 14; 8 suffices for dedode-b)
-  int64_t num_keypoints = 2000;  // keypoints per image
+  int64_t num_keypoints = 2000;   // keypoints per image
   std::string matcher = "dual-softmax";  // dual-softmax | mnn
   DualSoftmaxOptions dual_softmax;       // DeDoDe's demo defaults (normalise, 20, 0.01)
-  int max_draw = 1000;           // matches drawn in the picture (highest scores first); 0: all
+  int max_draw = 1000;  // matches drawn in the picture (highest scores first); 0: all
   std::string device = "cpu";
   void Check() const;
 };

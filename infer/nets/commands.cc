@@ -17,13 +17,18 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
     auto dir = std::make_shared<std::string>();
     auto record = std::make_shared<bool>(false);
     auto* fp = app.add_subcommand(
-        "fingerprint", "check (or --record) what the foundation weights of a folder compute on a fixed image");
-    fp->add_option("DIR", *dir, "folder with retriever, teacher_descriptor, teacher_detector .safetensors")->required();
+        "fingerprint",
+        "check (or --record) what the foundation weights of a folder compute on a fixed image");
+    fp->add_option("DIR", *dir,
+                   "folder with retriever, teacher_descriptor, teacher_detector .safetensors")
+        ->required();
     fp->add_flag("--record", *record, "write DIR/fingerprint.safetensors instead of checking it");
     fp->callback([dir, record] {
       if (*record) {
-        weights::WriteSafetensors(*dir + "/fingerprint.safetensors", nets::ComputeFingerprint(*dir),
-                                  {{"what", "rim fingerprint: outputs of the foundation weights on FingerprintImage(112)"}});
+        weights::WriteSafetensors(
+            *dir + "/fingerprint.safetensors", nets::ComputeFingerprint(*dir),
+            {{"what",
+              "rim fingerprint: outputs of the foundation weights on FingerprintImage(112)"}});
         spdlog::info("fingerprint -> {}/fingerprint.safetensors", *dir);
         return;
       }
@@ -45,10 +50,13 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
       ->required();
   auto size_opt = std::make_shared<int>(0);
   encode->add_option("--size", *size_opt, "square input side (multiple of 14; default 322)");
-  encode->add_option("--height", opts->height, "input height (multiple of 14)")->capture_default_str();
+  encode->add_option("--height", opts->height, "input height (multiple of 14)")
+      ->capture_default_str();
   encode->add_option("--width", opts->width, "input width (multiple of 14)")->capture_default_str();
   encode->add_option("--batch", opts->batch, "images per forward pass")->capture_default_str();
-  encode->add_option("--precision", opts->precision, "fp32 | bf16 (autocast; ~1.7x faster on AVX512-BF16 CPUs)")
+  encode
+      ->add_option("--precision", opts->precision,
+                   "fp32 | bf16 (autocast; ~1.7x faster on AVX512-BF16 CPUs)")
       ->capture_default_str();
   encode->add_flag("--recursive", opts->recursive, "include images in sub-folders");
   encode->add_option("--seed", opts->seed, "seed of the random weights (no --weights)");
@@ -60,8 +68,10 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
           << "rim encode: --size must be a positive multiple of 14, got " << *size_opt;
       opts->height = opts->width = *size_opt;
     }
-    for (const auto& [flag, v] : {std::pair<const char*, int>{"--height", opts->height}, {"--width", opts->width}})
-      RIM_CHECK(v >= 14 && v % 14 == 0) << "rim encode: " << flag << " must be a positive multiple of 14, got " << v;
+    for (const auto& [flag, v] :
+         {std::pair<const char*, int>{"--height", opts->height}, {"--width", opts->width}})
+      RIM_CHECK(v >= 14 && v % 14 == 0)
+          << "rim encode: " << flag << " must be a positive multiple of 14, got " << v;
     RIM_CHECK(opts->batch >= 1) << "rim encode: --batch must be at least 1, got " << opts->batch;
     opts->device = global.device;
     opts->progress = !global.quiet;

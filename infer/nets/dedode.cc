@@ -13,8 +13,8 @@ namespace F = torch::nn::functional;
 
 torch::nn::Sequential MakeBlock(int64_t in_dim, int64_t out_dim, bool dw, int64_t kernel_size) {
   if (dw) {
-    RIM_CHECK(out_dim % in_dim == 0) << "ConvRefiner: depthwise block needs out_dim ("
-                                     << out_dim << ") divisible by in_dim (" << in_dim << ")";
+    RIM_CHECK(out_dim % in_dim == 0) << "ConvRefiner: depthwise block needs out_dim (" << out_dim
+                                     << ") divisible by in_dim (" << in_dim << ")";
   }
   return torch::nn::Sequential(
       torch::nn::Conv2d(torch::nn::Conv2dOptions(in_dim, out_dim, kernel_size)
@@ -61,9 +61,8 @@ ConvRefinerImpl::ConvRefinerImpl(const ConvRefinerOptions& options) : options_(o
     hidden_blocks->push_back(blocks_.back());
   }
   register_module("hidden_blocks", hidden_blocks);
-  out_conv = register_module(
-      "out_conv", torch::nn::Conv2d(torch::nn::Conv2dOptions(options_.hidden_dim,
-                                                             options_.out_dim, 1)));
+  out_conv = register_module("out_conv", torch::nn::Conv2d(torch::nn::Conv2dOptions(
+                                             options_.hidden_dim, options_.out_dim, 1)));
 }
 
 at::Tensor ConvRefinerImpl::forward(const at::Tensor& feats) {
@@ -82,7 +81,8 @@ DecoderImpl::DecoderImpl(const std::vector<DecoderStage>& stages, int64_t num_pr
   RIM_CHECK_GT(num_prototypes, 0) << "num_prototypes must be positive";
   std::vector<std::pair<std::string, std::shared_ptr<torch::nn::Module>>> refiners;
   for (const auto& s : stages) {
-    RIM_CHECK(std::find(scales_.begin(), scales_.end(), s.scale) == scales_.end()) << "DeDoDe decoder: scale '" << s.scale << "' twice";
+    RIM_CHECK(std::find(scales_.begin(), scales_.end(), s.scale) == scales_.end())
+        << "DeDoDe decoder: scale '" << s.scale << "' twice";
     RIM_CHECK_GE(s.refiner.out_dim, num_prototypes)
         << "DeDoDe decoder scale " << s.scale << ": out_dim " << s.refiner.out_dim
         << " < num_prototypes " << num_prototypes;
@@ -107,23 +107,31 @@ std::pair<at::Tensor, at::Tensor> DecoderImpl::forward(const at::Tensor& feature
 // ---------------------------------------------------------------------------------------------
 
 std::vector<DecoderStage> DedodeDetectorLStages() {
-  return {MakeDecoderStage("8", 512, 512, 256 + 1, 8), MakeDecoderStage("4", 256 + 256, 256, 128 + 1, 8),
-          MakeDecoderStage("2", 128 + 128, 128, 64 + 1, 8), MakeDecoderStage("1", 64 + 64, 64, 1 + 1, 8)};
+  return {MakeDecoderStage("8", 512, 512, 256 + 1, 8),
+          MakeDecoderStage("4", 256 + 256, 256, 128 + 1, 8),
+          MakeDecoderStage("2", 128 + 128, 128, 64 + 1, 8),
+          MakeDecoderStage("1", 64 + 64, 64, 1 + 1, 8)};
 }
 
 std::vector<DecoderStage> DedodeDetectorBStages() {
-  return {MakeDecoderStage("8", 512, 512, 256 + 1, 5), MakeDecoderStage("4", 256 + 256, 256, 128 + 1, 5),
-          MakeDecoderStage("2", 128 + 128, 64, 32 + 1, 5), MakeDecoderStage("1", 64 + 32, 32, 1 + 1, 5)};
+  return {MakeDecoderStage("8", 512, 512, 256 + 1, 5),
+          MakeDecoderStage("4", 256 + 256, 256, 128 + 1, 5),
+          MakeDecoderStage("2", 128 + 128, 64, 32 + 1, 5),
+          MakeDecoderStage("1", 64 + 32, 32, 1 + 1, 5)};
 }
 
 std::vector<DecoderStage> DedodeDescriptorBStages() {
-  return {MakeDecoderStage("8", 512, 512, 256 + 256, 5), MakeDecoderStage("4", 256 + 256, 256, 128 + 256, 5),
-          MakeDecoderStage("2", 128 + 128, 64, 32 + 256, 5), MakeDecoderStage("1", 64 + 32, 32, 1 + 256, 5)};
+  return {MakeDecoderStage("8", 512, 512, 256 + 256, 5),
+          MakeDecoderStage("4", 256 + 256, 256, 128 + 256, 5),
+          MakeDecoderStage("2", 128 + 128, 64, 32 + 256, 5),
+          MakeDecoderStage("1", 64 + 32, 32, 1 + 256, 5)};
 }
 
 std::vector<DecoderStage> DedodeDescriptorGStages(int64_t dinov2_dim) {
-  return {MakeDecoderStage("14", dinov2_dim, 768, 512 + 256, 5), MakeDecoderStage("8", 512 + 512, 512, 256 + 256, 5),
-          MakeDecoderStage("4", 256 + 256, 256, 128 + 256, 5), MakeDecoderStage("2", 128 + 128, 64, 32 + 256, 5),
+  return {MakeDecoderStage("14", dinov2_dim, 768, 512 + 256, 5),
+          MakeDecoderStage("8", 512 + 512, 512, 256 + 256, 5),
+          MakeDecoderStage("4", 256 + 256, 256, 128 + 256, 5),
+          MakeDecoderStage("2", 128 + 128, 64, 32 + 256, 5),
           MakeDecoderStage("1", 64 + 32, 32, 1 + 256, 5)};
 }
 
@@ -179,9 +187,9 @@ Detections SampleKeypointsTopK(const at::Tensor& keypoint_p, int64_t num_keypoin
   const std::vector<int64_t> stride = {1, 1}, pad_x = {0, 51 / 2}, pad_y = {51 / 2, 0};
   at::Tensor density_x =
       torch::conv2d((keypoint_p.unsqueeze(1) + 1e-6) * 10000, weights, at::Tensor(), stride, pad_x);
-  at::Tensor density = torch::conv2d(density_x, weights.view({1, 1, 51, 1}), at::Tensor(), stride,
-                                     pad_y)
-                           .select(1, 0);
+  at::Tensor density =
+      torch::conv2d(density_x, weights.view({1, 1, 51, 1}), at::Tensor(), stride, pad_y)
+          .select(1, 0);
   at::Tensor scoremap = keypoint_p * (density + 1e-8).pow(-0.5);
   if (remove_borders) {
     at::Tensor frame = torch::zeros_like(scoremap);
@@ -198,8 +206,7 @@ Detections SampleKeypointsTopK(const at::Tensor& keypoint_p, int64_t num_keypoin
   return d;
 }
 
-DedodeDetectorImpl::DedodeDetectorImpl(const DedodeDetectorOptions& options)
-    : options_(options) {
+DedodeDetectorImpl::DedodeDetectorImpl(const DedodeDetectorOptions& options) : options_(options) {
   options_.Check();
   if (options_.stages.empty()) options_.stages = DedodeDetectorLStages();
   VggOptions vgg;
@@ -213,8 +220,8 @@ DedodeDetectorImpl::DedodeDetectorImpl(const DedodeDetectorOptions& options)
 at::Tensor DedodeDetectorImpl::forward(const at::Tensor& image) {
   std::vector<at::Tensor> feats = encoder_->forward(image);
   const auto& scales = decoder_->scales();
-  RIM_CHECK_EQ(feats.size(), scales.size()) << "encoder gives " << feats.size()
-                                           << " maps for " << scales.size() << " scales";
+  RIM_CHECK_EQ(feats.size(), scales.size())
+      << "encoder gives " << feats.size() << " maps for " << scales.size() << " scales";
   at::Tensor logits, context;
   const int64_t n = static_cast<int64_t>(scales.size());
   for (int64_t idx = 0; idx < n; ++idx) {
@@ -225,7 +232,8 @@ at::Tensor DedodeDetectorImpl::forward(const at::Tensor& image) {
     if (idx < n - 1) {
       auto size = SpatialSize(feats[n - 2 - idx]);
       logits = F::interpolate(
-          logits, F::InterpolateFuncOptions().size(size).mode(torch::kBicubic).align_corners(false));
+          logits,
+          F::InterpolateFuncOptions().size(size).mode(torch::kBicubic).align_corners(false));
       context = F::interpolate(
           context.to(torch::kFloat),
           F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false));
@@ -300,8 +308,8 @@ at::Tensor DedodeDescriptorImpl::Decode(const std::vector<at::Tensor>& vgg_featu
     feats.push_back(tokens);
   }
   const auto& scales = decoder_->scales();
-  RIM_CHECK_EQ(feats.size(), scales.size()) << "encoder gives " << feats.size() << " maps for "
-                                           << scales.size() << " scales";
+  RIM_CHECK_EQ(feats.size(), scales.size())
+      << "encoder gives " << feats.size() << " maps for " << scales.size() << " scales";
   at::Tensor descriptor, context;
   const int64_t n = static_cast<int64_t>(scales.size());
   for (int64_t idx = 0; idx < n; ++idx) {
@@ -343,8 +351,7 @@ void AttachDinov2(DedodeDescriptor& descriptor, DinoVisionTransformer vit) {
 at::Tensor SampleDescriptors(const at::Tensor& dense, const at::Tensor& keypoints) {
   RIM_CHECK_EQ(dense.dim(), 4) << "dense descriptors must be (B, C, H, W), got " << dense.sizes();
   RIM_CHECK(keypoints.dim() == 3 && keypoints.size(2) == 2 && keypoints.size(0) == dense.size(0))
-      << "keypoints must be (B, N, 2) with B = " << dense.size(0) << ", got "
-      << keypoints.sizes();
+      << "keypoints must be (B, N, 2) with B = " << dense.size(0) << ", got " << keypoints.sizes();
   at::Tensor sampled = F::grid_sample(dense.to(torch::kFloat), keypoints.unsqueeze(1),
                                       F::GridSampleFuncOptions()
                                           .mode(torch::kBilinear)

@@ -36,10 +36,10 @@ struct ConvRefinerOptions {
   int64_t in_dim = 6;
   int64_t hidden_dim = 16;
   int64_t out_dim = 2;
-  bool dw = true;            // depthwise hidden convs (groups = hidden_dim)
-  int64_t kernel_size = 5;   // odd
+  bool dw = true;           // depthwise hidden convs (groups = hidden_dim)
+  int64_t kernel_size = 5;  // odd
   int64_t hidden_blocks = 5;
-  bool residual = false;     // the model zoo sets true
+  bool residual = false;  // the model zoo sets true
   void Check() const;
 };
 
@@ -155,7 +155,7 @@ struct DedodeDescriptorOptions {
   int64_t descriptor_dim = 256;      // NUM_PROTOTYPES
   // G: the encoder is VGG_DINOv2 (keys encoder.vgg.*) and stages start with "14".
   bool with_dinov2 = false;
-  int64_t dinov2_dim = 1024;         // the ViT's width (ViT-L/14: 1024); used by the G stages
+  int64_t dinov2_dim = 1024;  // the ViT's width (ViT-L/14: 1024); used by the G stages
   void Check() const;
 };
 // model_zoo.dedode_descriptor_B's decoder.
@@ -175,7 +175,8 @@ TORCH_MODULE(VggDinov2Encoder);
 
 class DedodeDescriptorImpl : public torch::nn::Module {
  public:
-  explicit DedodeDescriptorImpl(const DedodeDescriptorOptions& options = DedodeDescriptorBOptions());
+  explicit DedodeDescriptorImpl(
+      const DedodeDescriptorOptions& options = DedodeDescriptorBOptions());
   // Dense descriptors (B, 256, H, W) float32 of ImageNet-normalised images. G needs H and W
   // divisible by 14 and an attached ViT.
   at::Tensor forward(const at::Tensor& image);
@@ -198,8 +199,8 @@ class DedodeDescriptorImpl : public torch::nn::Module {
 
  private:
   DedodeDescriptorOptions options_;
-  VggFeatures vgg_{nullptr};               // encoder (B) or encoder.vgg (G)
-  VggDinov2Encoder g_encoder_{nullptr};    // G only
+  VggFeatures vgg_{nullptr};             // encoder (B) or encoder.vgg (G)
+  VggDinov2Encoder g_encoder_{nullptr};  // G only
   Decoder decoder_{nullptr};
   std::shared_ptr<torch::nn::Module> dinov2_;
   PatchTokenFn patch_tokens_;

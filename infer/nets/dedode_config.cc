@@ -33,9 +33,14 @@ nlohmann::json DecoderStagesToJson(const std::vector<DecoderStage>& stages) {
   nlohmann::json a = nlohmann::json::array();
   for (const auto& s : stages) {
     const auto& r = s.refiner;
-    a.push_back({{"scale", s.scale}, {"in_dim", r.in_dim}, {"hidden_dim", r.hidden_dim},
-                 {"out_dim", r.out_dim}, {"dw", r.dw}, {"kernel_size", r.kernel_size},
-                 {"hidden_blocks", r.hidden_blocks}, {"residual", r.residual}});
+    a.push_back({{"scale", s.scale},
+                 {"in_dim", r.in_dim},
+                 {"hidden_dim", r.hidden_dim},
+                 {"out_dim", r.out_dim},
+                 {"dw", r.dw},
+                 {"kernel_size", r.kernel_size},
+                 {"hidden_blocks", r.hidden_blocks},
+                 {"residual", r.residual}});
   }
   return a;
 }
@@ -44,7 +49,9 @@ std::vector<DecoderStage> DecoderStagesFromJson(const nlohmann::json& j) {
   RIM_CHECK(j.is_array()) << "decoder stages must be a JSON array, got " << j.dump();
   std::vector<DecoderStage> stages;
   for (const auto& e : j) {
-    CheckKeys(e, {"scale", "in_dim", "hidden_dim", "out_dim", "dw", "kernel_size", "hidden_blocks", "residual"},
+    CheckKeys(e,
+              {"scale", "in_dim", "hidden_dim", "out_dim", "dw", "kernel_size", "hidden_blocks",
+               "residual"},
               "decoder stage");
     DecoderStage s;
     RIM_CHECK(e.contains("scale")) << "decoder stage without a scale: " << e.dump();
@@ -63,12 +70,16 @@ std::vector<DecoderStage> DecoderStagesFromJson(const nlohmann::json& j) {
 }
 
 nlohmann::json DedodeDescriptorOptionsToJson(const DedodeDescriptorOptions& o) {
-  return {{"vgg_depth", o.vgg_depth}, {"descriptor_dim", o.descriptor_dim}, {"with_dinov2", o.with_dinov2},
-          {"dinov2_dim", o.dinov2_dim}, {"stages", DecoderStagesToJson(o.stages)}};
+  return {{"vgg_depth", o.vgg_depth},
+          {"descriptor_dim", o.descriptor_dim},
+          {"with_dinov2", o.with_dinov2},
+          {"dinov2_dim", o.dinov2_dim},
+          {"stages", DecoderStagesToJson(o.stages)}};
 }
 
 DedodeDescriptorOptions DedodeDescriptorOptionsFromJson(const nlohmann::json& j) {
-  CheckKeys(j, {"vgg_depth", "descriptor_dim", "with_dinov2", "dinov2_dim", "stages"}, "DeDoDe descriptor");
+  CheckKeys(j, {"vgg_depth", "descriptor_dim", "with_dinov2", "dinov2_dim", "stages"},
+            "DeDoDe descriptor");
   DedodeDescriptorOptions o;
   try {
     Get(j, "vgg_depth", o.vgg_depth);
@@ -84,14 +95,19 @@ DedodeDescriptorOptions DedodeDescriptorOptionsFromJson(const nlohmann::json& j)
 }
 
 nlohmann::json RimStudentOptionsToJson(const RimStudentOptions& o) {
-  return {{"token_dim", o.token_dim},     {"bridge", StudentBridgeName(o.bridge)},
-          {"adapter_dim", o.adapter_dim}, {"adapter_hidden", o.adapter_hidden},
-          {"vgg_depth", o.vgg_depth},     {"descriptor_dim", o.descriptor_dim},
+  return {{"token_dim", o.token_dim},
+          {"bridge", StudentBridgeName(o.bridge)},
+          {"adapter_dim", o.adapter_dim},
+          {"adapter_hidden", o.adapter_hidden},
+          {"vgg_depth", o.vgg_depth},
+          {"descriptor_dim", o.descriptor_dim},
           {"stages", DecoderStagesToJson(o.stages)}};
 }
 
 RimStudentOptions RimStudentOptionsFromJson(const nlohmann::json& j) {
-  CheckKeys(j, {"token_dim", "bridge", "adapter_dim", "adapter_hidden", "vgg_depth", "descriptor_dim", "stages"},
+  CheckKeys(j,
+            {"token_dim", "bridge", "adapter_dim", "adapter_hidden", "vgg_depth", "descriptor_dim",
+             "stages"},
             "RIM student");
   RimStudentOptions o;
   try {
@@ -129,7 +145,8 @@ DedodeDescriptorOptions DedodeDescriptorOptionsFromStateDict(const weights::Tens
   return o;
 }
 
-std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& state, const std::string& what) {
+std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& state,
+                                                     const std::string& what) {
   const std::string p = "decoder.layers.";
   std::map<int, std::string> scales;  // numeric scale -> key (sorted ascending)
   for (const auto& name : state.Names()) {
@@ -147,9 +164,8 @@ std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& s
     const at::Tensor& in = state.At(q + "block1.0.weight");
     const at::Tensor& out = state.At(q + "out_conv.weight");
     DecoderStage s = MakeDecoderStage(it->second, in.size(1), in.size(0), out.size(0), 0);
-    while (const at::Tensor* w =
-               state.Find(q + "hidden_blocks." + std::to_string(s.refiner.hidden_blocks) +
-                          ".0.weight")) {
+    while (const at::Tensor* w = state.Find(
+               q + "hidden_blocks." + std::to_string(s.refiner.hidden_blocks) + ".0.weight")) {
       s.refiner.kernel_size = w->size(-1);
       s.refiner.dw = w->size(1) == 1 && s.refiner.hidden_dim > 1;
       ++s.refiner.hidden_blocks;
@@ -158,7 +174,6 @@ std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& s
   }
   return stages;
 }
-
 
 std::vector<DecoderStage> TinyDescriptorGStages(int64_t top_in, int64_t d) {
   auto stage = [](const char* scale, int64_t in, int64_t hidden, int64_t out) {
@@ -171,8 +186,9 @@ std::vector<DecoderStage> TinyDescriptorGStages(int64_t top_in, int64_t d) {
     s.refiner.residual = true;
     return s;
   };
-  return {stage("14", top_in, 64, 32 + d), stage("8", 512 + 32, 64, 32 + d), stage("4", 256 + 32, 32, 16 + d),
-          stage("2", 128 + 16, 16, 8 + d), stage("1", 64 + 8, 16, 1 + d)};
+  return {stage("14", top_in, 64, 32 + d), stage("8", 512 + 32, 64, 32 + d),
+          stage("4", 256 + 32, 32, 16 + d), stage("2", 128 + 16, 16, 8 + d),
+          stage("1", 64 + 8, 16, 1 + d)};
 }
 
 DedodeDescriptorOptions TinyDedodeDescriptorGOptions(int64_t dinov2_dim, int64_t descriptor_dim) {
@@ -205,7 +221,8 @@ void SaveRimStudent(const std::string& path, RimStudent& student,
 RimStudent LoadRimStudent(const std::string& path) {
   weights::TensorFile f = weights::ReadTensorFile(path);
   auto it = f.metadata.find("config");
-  RIM_CHECK(it != f.metadata.end()) << path << ": not a RIM student checkpoint (no config in the metadata)";
+  RIM_CHECK(it != f.metadata.end())
+      << path << ": not a RIM student checkpoint (no config in the metadata)";
   nlohmann::json j;
   try {
     j = nlohmann::json::parse(it->second);

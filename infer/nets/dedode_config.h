@@ -35,7 +35,8 @@ RimStudentOptions RimStudentOptionsFromJson(const nlohmann::json& j);
 // The decoder stages of a state dict (keys decoder.layers.<scale>.*), coarse to fine: widths from
 // block1 and out_conv, the hidden-block count, kernel and depthwise flag from the hidden blocks
 // (residual, as the model zoo builds them). `what` names the source in errors.
-std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& state, const std::string& what);
+std::vector<DecoderStage> DecoderStagesFromStateDict(const weights::TensorMap& state,
+                                                     const std::string& what);
 
 // Options of a DeDoDe descriptor state dict (official key names): G when encoder.vgg.* is there,
 // the VGG depth from the number of encoder convs (6/8/12 -> 11/13/19), every decoder stage's

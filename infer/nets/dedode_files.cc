@@ -41,7 +41,8 @@ weights::TensorMap WithoutPrefix(const weights::TensorMap& m, const std::string&
   return out;
 }
 
-void LoadOrFail(torch::nn::Module& m, const weights::TensorMap& state, const std::string& path, const char* what) {
+void LoadOrFail(torch::nn::Module& m, const weights::TensorMap& state, const std::string& path,
+                const char* what) {
   try {
     weights::LoadStateDict(m, state);
   } catch (const Error& e) {
@@ -51,7 +52,8 @@ void LoadOrFail(torch::nn::Module& m, const weights::TensorMap& state, const std
 
 }  // namespace
 
-DescriptorWithVit LoadDedodeDescriptorFile(const std::string& path, const std::string& dinov2_path) {
+DescriptorWithVit LoadDedodeDescriptorFile(const std::string& path,
+                                           const std::string& dinov2_path) {
   const weights::TensorFile f = ReadOrFail(path, "DeDoDe descriptor");
   const weights::TensorMap state = weights::ExtractStateDict(f.tensors);
   weights::TensorMap vit_state = state.WithPrefixStripped("dinov2.");
@@ -81,7 +83,8 @@ DescriptorWithVit LoadDedodeDescriptorFile(const std::string& path, const std::s
     const weights::TensorFile v = ReadOrFail(dinov2_path, "DINOv2");
     vit_state = weights::ExtractStateDict(v.tensors);
     const nlohmann::json vj = MetadataConfig(v, dinov2_path);
-    if (!vit_config && vj.is_object()) vit_config = DinoV2Config::FromJson(vj.contains("dinov2") ? vj.at("dinov2") : vj);
+    if (!vit_config && vj.is_object())
+      vit_config = DinoV2Config::FromJson(vj.contains("dinov2") ? vj.at("dinov2") : vj);
     vit_path = dinov2_path;
   }
   if (vit_state.empty()) return out;
@@ -96,7 +99,8 @@ DedodeDetector LoadDedodeDetectorFile(const std::string& path) {
   const weights::TensorFile f = ReadOrFail(path, "DeDoDe detector");
   weights::TensorMap state = weights::ExtractStateDict(f.tensors);
   const nlohmann::json j = MetadataConfig(f, path);
-  if (j.is_object() && j.contains("detector")) state = state.WithPrefixStripped("detector.");  // a RimModel file
+  if (j.is_object() && j.contains("detector"))
+    state = state.WithPrefixStripped("detector.");  // a RimModel file
   DedodeDetectorOptions o;
   try {
     if (j.is_object() && j.contains("detector")) {

@@ -26,7 +26,8 @@ struct DescriptorWithVit {
 };
 
 // The descriptor (strict by-name load) and, for G, its ViT (not attached). Eval mode, CPU.
-DescriptorWithVit LoadDedodeDescriptorFile(const std::string& path, const std::string& dinov2_path = "");
+DescriptorWithVit LoadDedodeDescriptorFile(const std::string& path,
+                                           const std::string& dinov2_path = "");
 
 // The detector (strict by-name load). Eval mode, CPU.
 DedodeDetector LoadDedodeDetectorFile(const std::string& path);

@@ -27,18 +27,17 @@ void DinoV2Config::Check() const {
   RIM_CHECK_GT(mlp_ratio, 0) << "DINOv2 mlp_ratio must be positive";
   // Upper bounds far above every official model (ViT-g/14: depth 40, width 1536): a config of
   // depth 100000 in a file's metadata used to build for 29 s until memory ran out.
-  RIM_CHECK(depth <= 256 && embed_dim <= 16384 && num_heads <= 256 && img_size <= 8192 && patch_size <= 256 &&
-            in_chans <= 64 && mlp_ratio <= 64)
-      << "DINOv2 config out of range (depth " << depth << " <= 256, embed_dim " << embed_dim << " <= 16384, num_heads "
-      << num_heads << " <= 256, img_size " << img_size << " <= 8192, patch_size " << patch_size << " <= 256, in_chans "
-      << in_chans << " <= 64, mlp_ratio " << mlp_ratio << " <= 64)";
+  RIM_CHECK(depth <= 256 && embed_dim <= 16384 && num_heads <= 256 && img_size <= 8192 &&
+            patch_size <= 256 && in_chans <= 64 && mlp_ratio <= 64)
+      << "DINOv2 config out of range (depth " << depth << " <= 256, embed_dim " << embed_dim
+      << " <= 16384, num_heads " << num_heads << " <= 256, img_size " << img_size
+      << " <= 8192, patch_size " << patch_size << " <= 256, in_chans " << in_chans
+      << " <= 64, mlp_ratio " << mlp_ratio << " <= 64)";
   RIM_CHECK(ffn_layer == "mlp" || ffn_layer == "swiglufused" || ffn_layer == "swiglu")
       << "DINOv2 ffn_layer '" << ffn_layer
       << "' is not supported (expected mlp, swiglufused or swiglu)";
-  RIM_CHECK_GE(num_register_tokens, 0)
-      << "DINOv2 num_register_tokens must be >= 0";
-  RIM_CHECK_GE(interpolate_offset, 0)
-      << "DINOv2 interpolate_offset must be >= 0";
+  RIM_CHECK_GE(num_register_tokens, 0) << "DINOv2 num_register_tokens must be >= 0";
+  RIM_CHECK_GE(interpolate_offset, 0) << "DINOv2 interpolate_offset must be >= 0";
   RIM_CHECK_GT(layer_norm_eps, 0) << "DINOv2 layer_norm_eps must be positive";
 }
 
@@ -88,7 +87,8 @@ DinoV2Config DinoV2Config::Preset(const std::string& name) {
   if (n == "vitl14") return ViTL14();
   if (n == "vitg14") return ViTG14();
   if (n == "tiny") return Tiny();
-  RIM_FAIL() << "unknown DINOv2 model '" << name << "' (expected vits14, vitb14, vitl14, vitg14 or tiny)";
+  RIM_FAIL() << "unknown DINOv2 model '" << name
+             << "' (expected vits14, vitb14, vitl14, vitg14 or tiny)";
   return {};
 }
 
@@ -101,22 +101,38 @@ DinoV2Config DinoV2Config::FromJson(const nlohmann::json& args) {
   for (auto it = args.begin(); it != args.end(); ++it) {
     const std::string& k = it.key();
     const auto& v = it.value();
-    if (k == "img_size") c.img_size = v.get<int>();
-    else if (k == "patch_size") c.patch_size = v.get<int>();
-    else if (k == "in_chans") c.in_chans = v.get<int>();
-    else if (k == "embed_dim") c.embed_dim = v.get<int>();
-    else if (k == "depth") c.depth = v.get<int>();
-    else if (k == "num_heads") c.num_heads = v.get<int>();
-    else if (k == "mlp_ratio") c.mlp_ratio = v.get<double>();
-    else if (k == "qkv_bias") c.qkv_bias = v.get<bool>();
-    else if (k == "proj_bias") c.proj_bias = v.get<bool>();
-    else if (k == "ffn_bias") c.ffn_bias = v.get<bool>();
-    else if (k == "init_values") c.init_values = v.is_null() ? 0.0 : v.get<double>();
-    else if (k == "ffn_layer") c.ffn_layer = v.get<std::string>();
-    else if (k == "num_register_tokens") c.num_register_tokens = v.get<int>();
-    else if (k == "interpolate_offset") c.interpolate_offset = v.get<double>();
-    else if (k == "interpolate_antialias") c.interpolate_antialias = v.get<bool>();
-    else if (k == "layer_norm_eps") c.layer_norm_eps = v.get<double>();
+    if (k == "img_size")
+      c.img_size = v.get<int>();
+    else if (k == "patch_size")
+      c.patch_size = v.get<int>();
+    else if (k == "in_chans")
+      c.in_chans = v.get<int>();
+    else if (k == "embed_dim")
+      c.embed_dim = v.get<int>();
+    else if (k == "depth")
+      c.depth = v.get<int>();
+    else if (k == "num_heads")
+      c.num_heads = v.get<int>();
+    else if (k == "mlp_ratio")
+      c.mlp_ratio = v.get<double>();
+    else if (k == "qkv_bias")
+      c.qkv_bias = v.get<bool>();
+    else if (k == "proj_bias")
+      c.proj_bias = v.get<bool>();
+    else if (k == "ffn_bias")
+      c.ffn_bias = v.get<bool>();
+    else if (k == "init_values")
+      c.init_values = v.is_null() ? 0.0 : v.get<double>();
+    else if (k == "ffn_layer")
+      c.ffn_layer = v.get<std::string>();
+    else if (k == "num_register_tokens")
+      c.num_register_tokens = v.get<int>();
+    else if (k == "interpolate_offset")
+      c.interpolate_offset = v.get<double>();
+    else if (k == "interpolate_antialias")
+      c.interpolate_antialias = v.get<bool>();
+    else if (k == "layer_norm_eps")
+      c.layer_norm_eps = v.get<double>();
     else if (kIgnored.count(k)) {
       // Stochastic depth is a training regulariser (identity at inference). block_chunks only
       // regroups blocks in the official code: chunked checkpoints (blocks.C.N) are refused.
@@ -157,8 +173,8 @@ nlohmann::json DinoV2Config::ToJson() const {
 PatchEmbedImpl::PatchEmbedImpl(int in_chans, int embed_dim, int patch_size)
     : patch_size_(patch_size) {
   proj_ = register_module(
-      "proj", torch::nn::Conv2d(torch::nn::Conv2dOptions(in_chans, embed_dim, patch_size)
-                                    .stride(patch_size)));
+      "proj", torch::nn::Conv2d(
+                  torch::nn::Conv2dOptions(in_chans, embed_dim, patch_size).stride(patch_size)));
 }
 
 at::Tensor PatchEmbedImpl::forward(const at::Tensor& x) {
@@ -174,13 +190,16 @@ at::Tensor PatchEmbedImpl::forward(const at::Tensor& x) {
 
 AttentionImpl::AttentionImpl(int dim, int num_heads, bool qkv_bias, bool proj_bias)
     : num_heads_(num_heads), scale_(std::pow(double(dim / num_heads), -0.5)) {
-  qkv_ = register_module("qkv", torch::nn::Linear(torch::nn::LinearOptions(dim, 3 * dim).bias(qkv_bias)));
-  proj_ = register_module("proj", torch::nn::Linear(torch::nn::LinearOptions(dim, dim).bias(proj_bias)));
+  qkv_ = register_module("qkv",
+                         torch::nn::Linear(torch::nn::LinearOptions(dim, 3 * dim).bias(qkv_bias)));
+  proj_ = register_module("proj",
+                          torch::nn::Linear(torch::nn::LinearOptions(dim, dim).bias(proj_bias)));
 }
 
 at::Tensor AttentionImpl::forward(const at::Tensor& x) {
   const int64_t b = x.size(0), n = x.size(1), c = x.size(2);
-  at::Tensor qkv = qkv_->forward(x).reshape({b, n, 3, num_heads_, c / num_heads_}).permute({2, 0, 3, 1, 4});
+  at::Tensor qkv =
+      qkv_->forward(x).reshape({b, n, 3, num_heads_, c / num_heads_}).permute({2, 0, 3, 1, 4});
   at::Tensor q = qkv[0] * scale_;
   at::Tensor attn = at::matmul(q, qkv[1].transpose(-2, -1));
   attn = attn.softmax(-1);
@@ -189,8 +208,10 @@ at::Tensor AttentionImpl::forward(const at::Tensor& x) {
 }
 
 MlpImpl::MlpImpl(int dim, int hidden, bool bias) {
-  fc1_ = register_module("fc1", torch::nn::Linear(torch::nn::LinearOptions(dim, hidden).bias(bias)));
-  fc2_ = register_module("fc2", torch::nn::Linear(torch::nn::LinearOptions(hidden, dim).bias(bias)));
+  fc1_ =
+      register_module("fc1", torch::nn::Linear(torch::nn::LinearOptions(dim, hidden).bias(bias)));
+  fc2_ =
+      register_module("fc2", torch::nn::Linear(torch::nn::LinearOptions(hidden, dim).bias(bias)));
 }
 
 at::Tensor MlpImpl::forward(const at::Tensor& x) {
@@ -201,7 +222,8 @@ at::Tensor MlpImpl::forward(const at::Tensor& x) {
 }
 
 SwiGluFfnImpl::SwiGluFfnImpl(int dim, int hidden, bool bias) {
-  w12_ = register_module("w12", torch::nn::Linear(torch::nn::LinearOptions(dim, 2 * hidden).bias(bias)));
+  w12_ = register_module("w12",
+                         torch::nn::Linear(torch::nn::LinearOptions(dim, 2 * hidden).bias(bias)));
   w3_ = register_module("w3", torch::nn::Linear(torch::nn::LinearOptions(hidden, dim).bias(bias)));
 }
 
@@ -256,7 +278,8 @@ DinoVisionTransformerImpl::DinoVisionTransformerImpl(const DinoV2Config& config)
         register_parameter("register_tokens", torch::zeros({1, config_.num_register_tokens, d}));
   }
   mask_token_ = register_parameter("mask_token", torch::zeros({1, d}));
-  patch_embed_ = register_module("patch_embed", PatchEmbed(config_.in_chans, d, config_.patch_size));
+  patch_embed_ =
+      register_module("patch_embed", PatchEmbed(config_.in_chans, d, config_.patch_size));
   blocks_ = register_module("blocks", torch::nn::ModuleList());
   for (int i = 0; i < config_.depth; ++i) blocks_->push_back(Block(config_));
   norm_ = register_module(
@@ -264,8 +287,8 @@ DinoVisionTransformerImpl::DinoVisionTransformerImpl(const DinoV2Config& config)
 }
 
 Block DinoVisionTransformerImpl::block(int i) const {
-  RIM_CHECK(i >= 0 && i < config_.depth) << "block index " << i << " out of range [0, "
-                                         << config_.depth << ")";
+  RIM_CHECK(i >= 0 && i < config_.depth)
+      << "block index " << i << " out of range [0, " << config_.depth << ")";
   return Block(blocks_->ptr<BlockImpl>(i));
 }
 
@@ -289,13 +312,16 @@ at::Tensor DinoVisionTransformerImpl::InterpolatePosEncoding(int64_t num_tokens,
                      .antialias(config_.interpolate_antialias);
   if (config_.interpolate_offset > 0) {
     // Official kludge: scale_factor (not size), so the kernel uses exactly this scale.
-    const double sx = (static_cast<double>(h0) + config_.interpolate_offset) / static_cast<double>(m);
-    const double sy = (static_cast<double>(w0) + config_.interpolate_offset) / static_cast<double>(m);
+    const double sx =
+        (static_cast<double>(h0) + config_.interpolate_offset) / static_cast<double>(m);
+    const double sy =
+        (static_cast<double>(w0) + config_.interpolate_offset) / static_cast<double>(m);
     options.scale_factor(std::vector<double>{sx, sy}).recompute_scale_factor(false);
   } else {
     options.size(std::vector<int64_t>{h0, w0});
   }
-  at::Tensor grid = F::interpolate(patch_pos.reshape({1, m, m, dim}).permute({0, 3, 1, 2}), options);
+  at::Tensor grid =
+      F::interpolate(patch_pos.reshape({1, m, m, dim}).permute({0, 3, 1, 2}), options);
   RIM_CHECK(grid.size(2) == h0 && grid.size(3) == w0)
       << "positional-embedding interpolation gave " << grid.sizes() << " for a " << h0 << "x" << w0
       << " patch grid";
@@ -309,9 +335,8 @@ at::Tensor DinoVisionTransformerImpl::PrepareTokens(const at::Tensor& x) {
   tokens = torch::cat({cls_token_.expand({b, -1, -1}).to(tokens.scalar_type()), tokens}, 1);
   tokens = tokens + InterpolatePosEncoding(tokens.size(1), x.size(2), x.size(3));
   if (register_tokens_.defined()) {
-    tokens = torch::cat({tokens.slice(1, 0, 1), register_tokens_.expand({b, -1, -1}),
-                         tokens.slice(1, 1)},
-                        1);
+    tokens = torch::cat(
+        {tokens.slice(1, 0, 1), register_tokens_.expand({b, -1, -1}), tokens.slice(1, 1)}, 1);
   }
   return tokens;
 }

@@ -28,20 +28,20 @@ namespace rim::nets {
 
 // Constructor arguments of the official DinoVisionTransformer (names as in its kwargs).
 struct DinoV2Config {
-  int img_size = 518;             // training resolution; pos_embed holds (img_size/patch)^2 + 1
-  int patch_size = 14;            // patch side in pixels
-  int in_chans = 3;               // input channels
-  int embed_dim = 768;            // token width D
-  int depth = 12;                 // number of transformer blocks
-  int num_heads = 12;             // attention heads (D must be divisible)
-  double mlp_ratio = 4.0;         // FFN hidden width = D * mlp_ratio (before SwiGLU's 2/3 rule)
-  bool qkv_bias = true;           // bias in attn.qkv
-  bool proj_bias = true;          // bias in attn.proj
-  bool ffn_bias = true;           // biases in the FFN
-  double init_values = 1.0;       // LayerScale init; <= 0 means no LayerScale (no ls1/ls2 keys)
-  std::string ffn_layer = "mlp";  // "mlp" (fc1-GELU-fc2) or "swiglufused" (ViT-g: w12, w3)
-  int num_register_tokens = 0;    // register tokens (the *_reg models); 0 for the paper models
-  double interpolate_offset = 0.1;     // the 0.1 kludge of the official interpolation
+  int img_size = 518;               // training resolution; pos_embed holds (img_size/patch)^2 + 1
+  int patch_size = 14;              // patch side in pixels
+  int in_chans = 3;                 // input channels
+  int embed_dim = 768;              // token width D
+  int depth = 12;                   // number of transformer blocks
+  int num_heads = 12;               // attention heads (D must be divisible)
+  double mlp_ratio = 4.0;           // FFN hidden width = D * mlp_ratio (before SwiGLU's 2/3 rule)
+  bool qkv_bias = true;             // bias in attn.qkv
+  bool proj_bias = true;            // bias in attn.proj
+  bool ffn_bias = true;             // biases in the FFN
+  double init_values = 1.0;         // LayerScale init; <= 0 means no LayerScale (no ls1/ls2 keys)
+  std::string ffn_layer = "mlp";    // "mlp" (fc1-GELU-fc2) or "swiglufused" (ViT-g: w12, w3)
+  int num_register_tokens = 0;      // register tokens (the *_reg models); 0 for the paper models
+  double interpolate_offset = 0.1;  // the 0.1 kludge of the official interpolation
   bool interpolate_antialias = false;  // antialias flag of the official interpolation
   double layer_norm_eps = 1e-6;        // every LayerNorm
 

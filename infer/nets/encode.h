@@ -9,15 +9,15 @@
 namespace rim::nets {
 
 struct EncodeOptions {
-  std::string weights;       // dino_salad.ckpt / our safetensors; empty: random init (--model)
-  std::string model;         // preset ("paper", "tiny", "vitb14", ...); empty: from the weights
-  std::string images;        // folder of images
-  std::string out;           // output .safetensors
-  int height = 322;          // network input size (multiple of 14)
+  std::string weights;  // dino_salad.ckpt / our safetensors; empty: random init (--model)
+  std::string model;    // preset ("paper", "tiny", "vitb14", ...); empty: from the weights
+  std::string images;   // folder of images
+  std::string out;      // output .safetensors
+  int height = 322;     // network input size (multiple of 14)
   int width = 322;
-  int batch = 8;             // images per forward pass
-  bool recursive = false;    // also images in sub-folders
-  uint64_t seed = 0;         // random init seed (no weights)
+  int batch = 8;           // images per forward pass
+  bool recursive = false;  // also images in sub-folders
+  uint64_t seed = 0;       // random init seed (no weights)
   std::string device = "cpu";
   std::string precision = "fp32";  // fp32 | bf16 (autocast; descriptors are stored as float32)
   bool progress = true;

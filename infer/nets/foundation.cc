@@ -18,7 +18,8 @@
 namespace rim::nets {
 
 at::Tensor FingerprintImage(int64_t size) {
-  RIM_CHECK(size > 0 && size % 14 == 0) << "fingerprint image size must be a positive multiple of 14, got " << size;
+  RIM_CHECK(size > 0 && size % 14 == 0)
+      << "fingerprint image size must be a positive multiple of 14, got " << size;
   const at::Tensor t = torch::arange(size, torch::kFloat) / float(size);
   const at::Tensor y = t.view({size, 1}).expand({size, size});
   const at::Tensor x = t.view({1, size}).expand({size, size});
@@ -54,9 +55,11 @@ weights::TensorMap Fingerprint(FoundationModels& m, int64_t size) {
   weights::TensorMap out;
   out.Set("global", m.retriever->forward(x)[0].contiguous());
   const at::Tensor dense = m.descriptor.descriptor->forward(x)[0];
-  out.Set("dense", dense.index({torch::indexing::Slice(), torch::indexing::Slice(0, torch::indexing::None, 4),
-                                torch::indexing::Slice(0, torch::indexing::None, 4)})
-                       .contiguous());
+  out.Set("dense",
+          dense
+              .index({torch::indexing::Slice(), torch::indexing::Slice(0, torch::indexing::None, 4),
+                      torch::indexing::Slice(0, torch::indexing::None, 4)})
+              .contiguous());
   const Detections k = m.detector->Detect(x, 64);
   out.Set("keypoints", k.keypoints[0].contiguous());
   out.Set("scores", k.confidence[0].contiguous());
@@ -88,7 +91,8 @@ void CompareConfig(const std::string& path, const nlohmann::json& built, Fingerp
   const nlohmann::json j = nlohmann::json::parse(it->second, nullptr, false);
   if (j != built) {
     c.ok = false;
-    c.message += path + ": recorded config " + j.dump() + " differs from the model's " + built.dump() + "; ";
+    c.message +=
+        path + ": recorded config " + j.dump() + " differs from the model's " + built.dump() + "; ";
   }
   for (const char* k : {"recipe", "git_revision"}) {
     if (!f.metadata.count(k)) {
@@ -109,8 +113,12 @@ FingerprintCheck CheckFingerprint(const std::string& dir) {
   const at::Tensor g0 = ref.tensors.At("global").to(torch::kFloat), g1 = now.At("global");
   const double cos = (g0 * g1).sum().item<double>() / (g0.norm() * g1.norm()).item<double>();
   const double dense = MaxRel(now.At("dense"), ref.tensors.At("dense").to(torch::kFloat));
-  const double kp = (now.At("keypoints") - ref.tensors.At("keypoints").to(torch::kFloat)).abs().max().item<double>();
-  s << "global cosine " << cos << ", dense max rel. diff " << dense << ", keypoints max diff " << kp;
+  const double kp = (now.At("keypoints") - ref.tensors.At("keypoints").to(torch::kFloat))
+                        .abs()
+                        .max()
+                        .item<double>();
+  s << "global cosine " << cos << ", dense max rel. diff " << dense << ", keypoints max diff "
+    << kp;
   if (!(cos > 0.9999) || !(dense < 1e-3) || !(kp < 1e-4)) {
     c.ok = false;
     c.message = "fingerprint differs: " + s.str() + "; ";
@@ -120,7 +128,8 @@ FingerprintCheck CheckFingerprint(const std::string& dir) {
                 {{"descriptor", DedodeDescriptorOptionsToJson(m.descriptor.descriptor->options())},
                  {"dinov2", m.descriptor.vit->config().ToJson()}},
                 c);
-  CompareConfig(dir + "/teacher_detector.safetensors", DedodeDetectorOptionsToJson(m.detector->options()), c);
+  CompareConfig(dir + "/teacher_detector.safetensors",
+                DedodeDetectorOptionsToJson(m.detector->options()), c);
   if (c.ok) c.message = s.str();
   return c;
 }

@@ -10,8 +10,8 @@ namespace {
 at::Tensor SizeOf(const at::Tensor& like, int64_t width, int64_t height) {
   RIM_CHECK(like.dim() >= 1 && like.size(-1) == 2)
       << "keypoints must be (..., 2), got " << like.sizes();
-  RIM_CHECK(width > 0 && height > 0) << "image size must be positive, got " << width << "x"
-                                     << height;
+  RIM_CHECK(width > 0 && height > 0)
+      << "image size must be positive, got " << width << "x" << height;
   return torch::tensor({double(width), double(height)}, like.options());
 }
 

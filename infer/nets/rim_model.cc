@@ -22,10 +22,14 @@ namespace {
 // 13 -> 8, 16 -> 10, 19 -> 12 (torchvision's configs A, B, D, E).
 int VggDepthFromConvCount(int convs, const std::string& what) {
   switch (convs) {
-    case 6: return 11;
-    case 8: return 13;
-    case 10: return 16;
-    case 12: return 19;
+    case 6:
+      return 11;
+    case 8:
+      return 13;
+    case 10:
+      return 16;
+    case 12:
+      return 19;
     default:
       RIM_FAIL() << what << ": " << convs
                  << " convolutions in the VGG stream match no VGG-BN depth (6, 8, 10 or 12 "
@@ -134,8 +138,9 @@ RimModelConfig RimModelConfig::Tiny() {
   const int64_t d = c.retriever.backbone.model.embed_dim;
   c.student = TinyRimStudentOptions(d, 256);
   c.detector.vgg_depth = 11;
-  c.detector.stages = {MakeDecoderStage("8", 512, 32, 16 + 1, 1), MakeDecoderStage("4", 256 + 16, 16, 8 + 1, 1),
-                       MakeDecoderStage("2", 128 + 8, 8, 4 + 1, 1), MakeDecoderStage("1", 64 + 4, 8, 1 + 1, 1)};
+  c.detector.stages = {
+      MakeDecoderStage("8", 512, 32, 16 + 1, 1), MakeDecoderStage("4", 256 + 16, 16, 8 + 1, 1),
+      MakeDecoderStage("2", 128 + 8, 8, 4 + 1, 1), MakeDecoderStage("1", 64 + 4, 8, 1 + 1, 1)};
   return c;
 }
 
@@ -231,8 +236,8 @@ Options PartOptions(const weights::TensorFile& file, const weights::TensorMap& s
   return infer(state);
 }
 
-void LoadPart(torch::nn::Module& module, const weights::TensorMap& state,
-              const std::string& path, const std::string& part) {
+void LoadPart(torch::nn::Module& module, const weights::TensorMap& state, const std::string& path,
+              const std::string& part) {
   try {
     weights::LoadStateDict(module, state);
   } catch (const Error& e) {
@@ -244,19 +249,19 @@ void LoadPart(torch::nn::Module& module, const weights::TensorMap& state,
 
 RimModel BuildRimModel(const RimModelSources& sources) {
   RimModelConfig config = RimModelConfig::Preset(sources.preset);
-  VprModel retriever =
-      BuildVprModel(sources.retriever, sources.retriever.empty() ? sources.preset : "",
-                    sources.seed);
+  VprModel retriever = BuildVprModel(sources.retriever,
+                                     sources.retriever.empty() ? sources.preset : "", sources.seed);
   config.retriever = retriever->config();
 
   weights::TensorFile student_file, detector_file;
   weights::TensorMap student_state, detector_state;
   if (!sources.student.empty()) {
     student_file = ReadPart(sources.student);
-    student_state = PartState(student_file.tensors, "student.", "decoder.layers.14.block1.0.weight");
-    config.student = PartOptions<RimStudentOptions>(student_file, student_state, "student",
-                                                    &RimStudentOptionsFromJson,
-                                                    &InferRimStudentOptions);
+    student_state =
+        PartState(student_file.tensors, "student.", "decoder.layers.14.block1.0.weight");
+    config.student =
+        PartOptions<RimStudentOptions>(student_file, student_state, "student",
+                                       &RimStudentOptionsFromJson, &InferRimStudentOptions);
   } else {
     config.student.token_dim = config.retriever.backbone.model.embed_dim;
     if (config.student.bridge == StudentBridge::kNative768) {
@@ -265,7 +270,8 @@ RimModel BuildRimModel(const RimModelSources& sources) {
   }
   if (!sources.detector.empty()) {
     detector_file = ReadPart(sources.detector);
-    detector_state = PartState(detector_file.tensors, "detector.", "decoder.layers.8.block1.0.weight");
+    detector_state =
+        PartState(detector_file.tensors, "detector.", "decoder.layers.8.block1.0.weight");
     config.detector = PartOptions<DedodeDetectorOptions>(detector_file, detector_state, "detector",
                                                          &DedodeDetectorOptionsFromJson,
                                                          &InferDedodeDetectorOptions);

@@ -1,8 +1,9 @@
 // The RIM inference model (Section 3.4 of the RIM paper, Eq. (4), the shared single-image
-// computation graph): one DINOv2-B backbone forward gives the token field F_B(I), which the SALAD head A_phi
-// aggregates into the global descriptor g(I) and the student decoder Psi_psi turns, together with
-// the VGG19 detail stream V_omega, into the dense local-descriptor map D(I); the frozen DeDoDe
-// L-upright detector H_eta gives the keypoints K(I), and d(I) = S(D(I), K(I)) samples D at K.
+// computation graph): one DINOv2-B backbone forward gives the token field F_B(I), which the SALAD
+// head A_phi aggregates into the global descriptor g(I) and the student decoder Psi_psi turns,
+// together with the VGG19 detail stream V_omega, into the dense local-descriptor map D(I); the
+// frozen DeDoDe L-upright detector H_eta gives the keypoints K(I), and d(I) = S(D(I), K(I)) samples
+// D at K.
 //
 //   RimModel model = nets::BuildRimModel({.retriever = "dino_salad.ckpt",
 //                                         .student = "student.safetensors",
@@ -52,7 +53,8 @@ struct RimModelConfig {
 };
 
 // What one forward returns. Keypoints are normalised (x, y) in [-1, 1] with pixel centres at
-// (i + 0.5), i.e. x = (2 col + 1) / W - 1 (DESIGN.md); infer/nets/keypoints.h converts them to pixels.
+// (i + 0.5), i.e. x = (2 col + 1) / W - 1 (DESIGN.md); infer/nets/keypoints.h converts them to
+// pixels.
 struct RimOutput {
   at::Tensor global;       // (B, D) L2-normalised SALAD descriptor, exactly VprModel's
   at::Tensor dense;        // (B, C, H, W) dense local descriptors (C = 256), not normalised
@@ -86,9 +88,9 @@ TORCH_MODULE(RimModel);
 // Where each part's weights come from. An empty path leaves that part randomly initialised (the
 // DINOv2 with InitDinoV2Weights, the rest with LibTorch's defaults, seeded), shaped by `preset`.
 struct RimModelSources {
-  std::string retriever;        // dino_salad.ckpt, or our VprModel safetensors (rim train)
-  std::string student;          // RimStudent weights: ours (config in metadata) or shape-inferred
-  std::string detector;         // dedode_detector_L.pth, or a safetensors of the same keys
+  std::string retriever;         // dino_salad.ckpt, or our VprModel safetensors (rim train)
+  std::string student;           // RimStudent weights: ours (config in metadata) or shape-inferred
+  std::string detector;          // dedode_detector_L.pth, or a safetensors of the same keys
   std::string preset = "paper";  // shapes of the parts without weights
   uint64_t seed = 0;
 };

@@ -15,9 +15,12 @@ StudentBridge ParseStudentBridge(const std::string& name) {
 
 std::string StudentBridgeName(StudentBridge bridge) {
   switch (bridge) {
-    case StudentBridge::kNative768: return "native768";
-    case StudentBridge::kMlpAdapter: return "mlp";
-    case StudentBridge::kConvAdapter: return "conv";
+    case StudentBridge::kNative768:
+      return "native768";
+    case StudentBridge::kMlpAdapter:
+      return "mlp";
+    case StudentBridge::kConvAdapter:
+      return "conv";
   }
   return "?";
 }
@@ -49,12 +52,12 @@ RimStudentImpl::RimStudentImpl(const RimStudentOptions& options) : options_(opti
       << (native ? options_.token_dim : options_.adapter_dim);
   encoder_ = register_module("encoder", VggDinov2Encoder(options_.vgg_depth));
   if (options_.bridge == StudentBridge::kMlpAdapter) {
-    adapter_ = torch::nn::Sequential(torch::nn::Linear(options_.token_dim, options_.adapter_hidden),
-                                     torch::nn::GELU(),
-                                     torch::nn::Linear(options_.adapter_hidden, options_.adapter_dim));
+    adapter_ = torch::nn::Sequential(
+        torch::nn::Linear(options_.token_dim, options_.adapter_hidden), torch::nn::GELU(),
+        torch::nn::Linear(options_.adapter_hidden, options_.adapter_dim));
   } else if (options_.bridge == StudentBridge::kConvAdapter) {
-    adapter_ = torch::nn::Sequential(torch::nn::Conv2d(
-        torch::nn::Conv2dOptions(options_.token_dim, options_.adapter_dim, 1)));
+    adapter_ = torch::nn::Sequential(
+        torch::nn::Conv2d(torch::nn::Conv2dOptions(options_.token_dim, options_.adapter_dim, 1)));
   }
   if (adapter_) register_module("adapter", adapter_);
   decoder_ = register_module("decoder", Decoder(options_.stages, options_.descriptor_dim));
@@ -63,11 +66,10 @@ RimStudentImpl::RimStudentImpl(const RimStudentOptions& options) : options_(opti
 at::Tensor RimStudentImpl::TokenMap(const at::Tensor& tokens, int64_t height, int64_t width) {
   if (tokens.dim() == 4) return tokens;
   RIM_CHECK_EQ(tokens.dim(), 3) << "tokens must be (B, N, C) or (B, C, h, w), got "
-                               << tokens.sizes();
+                                << tokens.sizes();
   const int64_t h = height / 14, w = width / 14;
-  RIM_CHECK(tokens.size(1) == h * w) << "tokens: " << tokens.size(1) << " patches for a "
-                                     << height << "x" << width << " image (expected " << h * w
-                                     << ")";
+  RIM_CHECK(tokens.size(1) == h * w) << "tokens: " << tokens.size(1) << " patches for a " << height
+                                     << "x" << width << " image (expected " << h * w << ")";
   return tokens.permute({0, 2, 1}).reshape({tokens.size(0), tokens.size(2), h, w});
 }
 
@@ -85,8 +87,8 @@ at::Tensor RimStudentImpl::Decode(const std::vector<at::Tensor>& vgg_features,
   std::vector<at::Tensor> feats = vgg_features;
   feats.push_back(top);
   const auto& scales = decoder_->scales();
-  RIM_CHECK_EQ(feats.size(), scales.size()) << "RIM student: " << feats.size() << " maps for "
-                                           << scales.size() << " scales";
+  RIM_CHECK_EQ(feats.size(), scales.size())
+      << "RIM student: " << feats.size() << " maps for " << scales.size() << " scales";
   namespace F = torch::nn::functional;
   at::Tensor descriptor, context;
   const int64_t n = static_cast<int64_t>(scales.size());
@@ -95,11 +97,11 @@ at::Tensor RimStudentImpl::Decode(const std::vector<at::Tensor>& vgg_features,
     descriptor = descriptor.defined() ? descriptor + delta : delta;
     context = ctx;
     if (idx < n - 1) {
-      auto opts = F::InterpolateFuncOptions()
-                      .size(std::vector<int64_t>{feats[n - 2 - idx].size(-2),
-                                                 feats[n - 2 - idx].size(-1)})
-                      .mode(torch::kBilinear)
-                      .align_corners(false);
+      auto opts =
+          F::InterpolateFuncOptions()
+              .size(std::vector<int64_t>{feats[n - 2 - idx].size(-2), feats[n - 2 - idx].size(-1)})
+              .mode(torch::kBilinear)
+              .align_corners(false);
       descriptor = F::interpolate(descriptor, opts);
       context = F::interpolate(context, opts);
     }

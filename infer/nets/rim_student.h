@@ -35,12 +35,12 @@ StudentBridge ParseStudentBridge(const std::string& name);
 std::string StudentBridgeName(StudentBridge bridge);
 
 struct RimStudentOptions {
-  int64_t token_dim = 768;            // ViT width of the shared tokens (DINOv2-B)
+  int64_t token_dim = 768;  // ViT width of the shared tokens (DINOv2-B)
   StudentBridge bridge = StudentBridge::kNative768;
-  int64_t adapter_dim = 1024;         // decoder top input behind an adapter (DeDoDe-G: 1024)
-  int64_t adapter_hidden = 1024;      // hidden width of the MLP adapter
-  int vgg_depth = 19;                 // the VGG-BN detail stream
-  int64_t descriptor_dim = 256;       // dense descriptor channels
+  int64_t adapter_dim = 1024;     // decoder top input behind an adapter (DeDoDe-G: 1024)
+  int64_t adapter_hidden = 1024;  // hidden width of the MLP adapter
+  int vgg_depth = 19;             // the VGG-BN detail stream
+  int64_t descriptor_dim = 256;   // dense descriptor channels
   // Decoder stages, coarse to fine, the first being "14" (the token grid); empty: the default of
   // the bridge (RimStudentNativeStages for kNative768, DedodeDescriptorGStages for adapters).
   std::vector<DecoderStage> stages;
@@ -71,7 +71,7 @@ class RimStudentImpl : public torch::nn::Module {
 
  private:
   RimStudentOptions options_;
-  VggDinov2Encoder encoder_{nullptr};    // encoder.vgg.*
+  VggDinov2Encoder encoder_{nullptr};  // encoder.vgg.*
   torch::nn::Sequential adapter_{nullptr};
   Decoder decoder_{nullptr};
 };

@@ -23,11 +23,12 @@ void SaladConfig::Check() const {
       << ", hidden_dim " << hidden_dim << ")";
   RIM_CHECK(dropout >= 0 && dropout < 1) << "SALAD dropout must be in [0, 1), got " << dropout;
   RIM_CHECK_GE(sinkhorn_iters, 0) << "SALAD sinkhorn_iters must be >= 0";
-  RIM_CHECK(num_channels <= 16384 && num_clusters <= 4096 && cluster_dim <= 4096 && token_dim <= 16384 &&
-            hidden_dim <= 16384 && sinkhorn_iters <= 10000)
-      << "SALAD config out of range (num_channels " << num_channels << " <= 16384, num_clusters " << num_clusters
-      << " <= 4096, cluster_dim " << cluster_dim << " <= 4096, token_dim " << token_dim << " <= 16384, hidden_dim "
-      << hidden_dim << " <= 16384, sinkhorn_iters " << sinkhorn_iters << " <= 10000)";
+  RIM_CHECK(num_channels <= 16384 && num_clusters <= 4096 && cluster_dim <= 4096 &&
+            token_dim <= 16384 && hidden_dim <= 16384 && sinkhorn_iters <= 10000)
+      << "SALAD config out of range (num_channels " << num_channels << " <= 16384, num_clusters "
+      << num_clusters << " <= 4096, cluster_dim " << cluster_dim << " <= 4096, token_dim "
+      << token_dim << " <= 16384, hidden_dim " << hidden_dim << " <= 16384, sinkhorn_iters "
+      << sinkhorn_iters << " <= 10000)";
 }
 
 SaladConfig SaladConfig::Paper(int num_channels) {
@@ -42,23 +43,34 @@ SaladConfig SaladConfig::FromJson(const nlohmann::json& args) {
   for (auto it = args.begin(); it != args.end(); ++it) {
     const std::string& k = it.key();
     const auto& v = it.value();
-    if (k == "num_channels") c.num_channels = v.get<int>();
-    else if (k == "num_clusters") c.num_clusters = v.get<int>();
-    else if (k == "cluster_dim") c.cluster_dim = v.get<int>();
-    else if (k == "token_dim") c.token_dim = v.get<int>();
-    else if (k == "dropout") c.dropout = v.get<double>();
-    else if (k == "hidden_dim") c.hidden_dim = v.get<int>();
-    else if (k == "sinkhorn_iters") c.sinkhorn_iters = v.get<int>();
-    else RIM_FAIL() << "unknown SALAD config key '" << k << "'";
+    if (k == "num_channels")
+      c.num_channels = v.get<int>();
+    else if (k == "num_clusters")
+      c.num_clusters = v.get<int>();
+    else if (k == "cluster_dim")
+      c.cluster_dim = v.get<int>();
+    else if (k == "token_dim")
+      c.token_dim = v.get<int>();
+    else if (k == "dropout")
+      c.dropout = v.get<double>();
+    else if (k == "hidden_dim")
+      c.hidden_dim = v.get<int>();
+    else if (k == "sinkhorn_iters")
+      c.sinkhorn_iters = v.get<int>();
+    else
+      RIM_FAIL() << "unknown SALAD config key '" << k << "'";
   }
   c.Check();
   return c;
 }
 
 nlohmann::json SaladConfig::ToJson() const {
-  return nlohmann::json{{"num_channels", num_channels}, {"num_clusters", num_clusters},
-                        {"cluster_dim", cluster_dim},   {"token_dim", token_dim},
-                        {"dropout", dropout},           {"hidden_dim", hidden_dim},
+  return nlohmann::json{{"num_channels", num_channels},
+                        {"num_clusters", num_clusters},
+                        {"cluster_dim", cluster_dim},
+                        {"token_dim", token_dim},
+                        {"dropout", dropout},
+                        {"hidden_dim", hidden_dim},
                         {"sinkhorn_iters", sinkhorn_iters}};
 }
 
@@ -67,7 +79,7 @@ at::Tensor SinkhornLogMatchingProbs(const at::Tensor& scores, const at::Tensor& 
   RIM_CHECK_EQ(scores.dim(), 3) << "Sinkhorn scores must be (B, m, n), got " << scores.sizes();
   const int64_t b = scores.size(0), m = scores.size(1), n = scores.size(2);
   RIM_CHECK_GT(n, m) << "SALAD needs more local features than clusters (n " << n << " <= m " << m
-                   << "): the dust bin's mass log(n - m) is undefined";
+                     << "): the dust bin's mass log(n - m) is undefined";
   const auto opts = scores.options();
   // Augmented score matrix: the dust-bin row holds the (learned) scalar.
   at::Tensor s = torch::cat({scores, dust_bin.to(opts).reshape({1, 1, 1}).expand({b, 1, n})}, 1);
@@ -223,10 +235,11 @@ SaladOutputs SaladImpl::Run(const at::Tensor& features, const at::Tensor& token,
   at::Tensor t = token_features_->forward(token);
 
   at::Tensor log_p = SinkhornLogMatchingProbs(scores, dust_bin_, c.sinkhorn_iters);
-  at::Tensor p = log_p.slice(1, 0, c.num_clusters).exp();  // dust bin dropped
+  at::Tensor p = log_p.slice(1, 0, c.num_clusters).exp();    // dust bin dropped
   at::Tensor local = AggregateMatmul(f.transpose(1, 2), p);  // (B, l, m)
   local = F::normalize(local, F::NormalizeFuncOptions().p(2).dim(1)).flatten(1);
-  at::Tensor desc = torch::cat({F::normalize(t, F::NormalizeFuncOptions().p(2).dim(-1)), local}, -1);
+  at::Tensor desc =
+      torch::cat({F::normalize(t, F::NormalizeFuncOptions().p(2).dim(-1)), local}, -1);
 
   SaladOutputs out;
   out.descriptor = F::normalize(desc, F::NormalizeFuncOptions().p(2).dim(-1));

@@ -48,7 +48,8 @@ struct SaladConfig {
 // norm + log(n - m) for the dust bin, log_b = norm; `iters` Sinkhorn iterations from u = v = 0
 // (u = log_a - logsumexp_j(S + v); v = log_b - logsumexp_i(S + u)); returns S + u + v - norm,
 // shape (B, m + 1, n) including the dust-bin row. Requires n > m.
-at::Tensor SinkhornLogMatchingProbs(const at::Tensor& scores, const at::Tensor& dust_bin, int iters);
+at::Tensor SinkhornLogMatchingProbs(const at::Tensor& scores, const at::Tensor& dust_bin,
+                                    int iters);
 
 // Per-cluster aggregation sum_n f[b, d, n] * p[b, k, n] -> (B, l, m).
 // f: (B, l, N) cluster features; p: (B, m, N) assignment (dust bin dropped).

@@ -9,21 +9,23 @@ namespace rim::nets {
 std::vector<int> VggConfig(int depth) {
   constexpr int M = -1;
   switch (depth) {
-    case 11: return {64, M, 128, M, 256, 256, M, 512, 512, M, 512, 512, M};
-    case 13: return {64, 64, M, 128, 128, M, 256, 256, M, 512, 512, M, 512, 512, M};
+    case 11:
+      return {64, M, 128, M, 256, 256, M, 512, 512, M, 512, 512, M};
+    case 13:
+      return {64, 64, M, 128, 128, M, 256, 256, M, 512, 512, M, 512, 512, M};
     case 16:
       return {64, 64, M, 128, 128, M, 256, 256, 256, M, 512, 512, 512, M, 512, 512, 512, M};
     case 19:
       return {64,  64,  M,   128, 128, M,   256, 256, 256, 256, M,
               512, 512, 512, 512, M,   512, 512, 512, 512, M};
-    default: RIM_FAIL() << "VGG depth must be 11, 13, 16 or 19, got " << depth;
+    default:
+      RIM_FAIL() << "VGG depth must be 11, 13, 16 or 19, got " << depth;
   }
 }
 
 void VggOptions::Check() const {
   VggConfig(depth);
-  RIM_CHECK(num_pools >= 1 && num_pools <= 5) << "VGG num_pools must be in 1..5, got "
-                                              << num_pools;
+  RIM_CHECK(num_pools >= 1 && num_pools <= 5) << "VGG num_pools must be in 1..5, got " << num_pools;
   RIM_CHECK(!classifier || num_pools == 5) << "the VGG classifier needs all 5 pools";
   RIM_CHECK_GT(num_classes, 0) << "VGG num_classes must be positive";
   RIM_CHECK(!container.empty()) << "VGG container name is empty";
@@ -116,8 +118,12 @@ std::vector<at::Tensor> VggFeaturesImpl::Run(const at::Tensor& image, at::Tensor
           x = convs_[i]->forward(x);
         }
         break;
-      case Kind::kBatchNorm: x = norms_[i]->forward(x); break;
-      case Kind::kRelu: x = torch::relu_(x); break;
+      case Kind::kBatchNorm:
+        x = norms_[i]->forward(x);
+        break;
+      case Kind::kRelu:
+        x = torch::relu_(x);
+        break;
       case Kind::kPool:
         feats.push_back(x);
         // The last pool's output is only needed by the classifier.

@@ -25,14 +25,14 @@
 namespace rim::nets {
 
 struct VggOptions {
-  int depth = 19;                          // 11, 13, 16 or 19 (torchvision configs A, B, D, E)
-  bool batch_norm = true;                  // the -BN variant (vgg19_bn)
+  int depth = 19;          // 11, 13, 16 or 19 (torchvision configs A, B, D, E)
+  bool batch_norm = true;  // the -BN variant (vgg19_bn)
   // MaxPool2d layers kept in the stream: 4 gives DeDoDe's features[:N] (strides 1..8 returned),
   // 5 torchvision's full `features` (the stride-16 map is returned too).
   int num_pools = 4;
-  bool classifier = false;                 // add torchvision's avgpool + classifier (num_pools 5)
-  int64_t num_classes = 1000;              // classifier output width
-  std::string container = "features";      // name of the layer list: "features" or "layers"
+  bool classifier = false;             // add torchvision's avgpool + classifier (num_pools 5)
+  int64_t num_classes = 1000;          // classifier output width
+  std::string container = "features";  // name of the layer list: "features" or "layers"
   void Check() const;
 };
 
@@ -44,8 +44,8 @@ class VggFeaturesImpl : public torch::nn::Module {
   explicit VggFeaturesImpl(const VggOptions& options = {});
 
   // image (B, 3, H, W) -> the input of each kept MaxPool2d, finest first:
-  // (B, 64, H, W), (B, 128, H/2, W/2), (B, 256, H/4, W/4), (B, 512, H/8, W/8)[, (B, 512, H/16, W/16)]
-  // (floor division at each pool).
+  // (B, 64, H, W), (B, 128, H/2, W/2), (B, 256, H/4, W/4), (B, 512, H/8, W/8)[, (B, 512, H/16,
+  // W/16)] (floor division at each pool).
   std::vector<at::Tensor> forward(const at::Tensor& image);
 
   // torchvision's VGG.forward (features, adaptive avg-pool to 7x7, classifier): needs classifier.
@@ -68,8 +68,8 @@ class VggFeaturesImpl : public torch::nn::Module {
   VggOptions options_;
   torch::nn::ModuleList layers_{nullptr};
   std::vector<Kind> kinds_;
-  std::vector<torch::nn::Conv2d> convs_;         // by layer index (null where not a conv)
-  std::vector<torch::nn::BatchNorm2d> norms_;    // by layer index (null where not a BN)
+  std::vector<torch::nn::Conv2d> convs_;                 // by layer index (null where not a conv)
+  std::vector<torch::nn::BatchNorm2d> norms_;            // by layer index (null where not a BN)
   std::vector<at::Tensor> folded_weight_, folded_bias_;  // by layer index, after FoldBatchNorm
   torch::nn::Sequential classifier_{nullptr};
   bool folded_ = false;

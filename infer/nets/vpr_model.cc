@@ -139,8 +139,8 @@ DinoV2Config InferDinoV2Config(const weights::TensorMap& state, const std::strin
   c.patch_size = static_cast<int>(proj.size(2));
   const int64_t positions = Need(state, prefix + "pos_embed").size(1) - 1;
   const int64_t grid = static_cast<int64_t>(std::llround(std::sqrt(double(positions))));
-  RIM_CHECK(grid * grid == positions) << prefix << "pos_embed holds " << positions
-                                      << " positions, not a square grid";
+  RIM_CHECK(grid * grid == positions)
+      << prefix << "pos_embed holds " << positions << " positions, not a square grid";
   c.img_size = static_cast<int>(grid) * c.patch_size;
   if (const at::Tensor* reg = state.Find(prefix + "register_tokens")) {
     c.num_register_tokens = static_cast<int>(reg->size(1));

@@ -19,7 +19,8 @@ namespace rim::retrieval {
 
 void AnnOptions::Check() const {
   RIM_CHECK(hnsw_m >= 4 && hnsw_m <= 256) << "HNSW degree must lie in 4..256, got " << hnsw_m;
-  RIM_CHECK_GE(ef_construction, hnsw_m) << "ef_construction (" << ef_construction << ") must be >= the degree";
+  RIM_CHECK_GE(ef_construction, hnsw_m)
+      << "ef_construction (" << ef_construction << ") must be >= the degree";
   RIM_CHECK_GE(ef_search, 1) << "ef_search must be positive";
 }
 
@@ -41,7 +42,8 @@ AnnIndex AnnIndex::Build(const at::Tensor& database, const AnnOptions& o) {
   RIM_CHECK(torch::isfinite(x).all().item<bool>()) << "ANN database holds non-finite descriptors";
   AnnIndex a;
   a.impl_ = std::make_shared<Impl>();
-  a.impl_->index = std::make_unique<faiss::IndexHNSWFlat>(int(x.size(1)), o.hnsw_m, faiss::METRIC_INNER_PRODUCT);
+  a.impl_->index =
+      std::make_unique<faiss::IndexHNSWFlat>(int(x.size(1)), o.hnsw_m, faiss::METRIC_INNER_PRODUCT);
   a.impl_->index->hnsw.efConstruction = o.ef_construction;
   a.impl_->index->hnsw.efSearch = o.ef_search;
   a.impl_->index->add(x.size(0), x.data_ptr<float>());
@@ -49,19 +51,23 @@ AnnIndex AnnIndex::Build(const at::Tensor& database, const AnnOptions& o) {
 }
 
 AnnIndex AnnIndex::Load(const std::string& path, int64_t expected_rows, int64_t expected_dim) {
-  RIM_CHECK(std::filesystem::is_regular_file(path)) << "ANN index " << path << " does not exist (build it with rim index --ann)";
+  RIM_CHECK(std::filesystem::is_regular_file(path))
+      << "ANN index " << path << " does not exist (build it with rim index --ann)";
   std::unique_ptr<faiss::Index> idx;
   try {
     idx.reset(faiss::read_index(path.c_str()));
   } catch (const faiss::FaissException& e) {
-    RIM_FAIL() << "cannot read ANN index " << path << ": not a FAISS index or corrupt (" << e.what() << ")";
+    RIM_FAIL() << "cannot read ANN index " << path << ": not a FAISS index or corrupt (" << e.what()
+               << ")";
   }
   auto* hnsw = dynamic_cast<faiss::IndexHNSWFlat*>(idx.get());
   RIM_CHECK(hnsw != nullptr) << "ANN index " << path << " is not an HNSW inner-product index";
-  RIM_CHECK_EQ(hnsw->metric_type, faiss::METRIC_INNER_PRODUCT) << "ANN index " << path << " does not use inner products";
+  RIM_CHECK_EQ(hnsw->metric_type, faiss::METRIC_INNER_PRODUCT)
+      << "ANN index " << path << " does not use inner products";
   RIM_CHECK(hnsw->ntotal == expected_rows && hnsw->d == expected_dim)
-      << "ANN index " << path << " holds " << hnsw->ntotal << " x " << hnsw->d << " descriptors, the database index "
-      << expected_rows << " x " << expected_dim << ": rebuild it with rim index --ann";
+      << "ANN index " << path << " holds " << hnsw->ntotal << " x " << hnsw->d
+      << " descriptors, the database index " << expected_rows << " x " << expected_dim
+      << ": rebuild it with rim index --ann";
   AnnIndex a;
   a.impl_ = std::make_shared<Impl>();
   idx.release();
@@ -109,7 +115,8 @@ struct AnnIndex::Impl {};
 bool AnnAvailable() { return false; }
 namespace {
 [[noreturn]] void NoFaiss() {
-  RIM_FAIL() << "this build has no FAISS: install libfaiss-dev (scripts/setup) and rebuild for the approximate index";
+  RIM_FAIL() << "this build has no FAISS: install libfaiss-dev (scripts/setup) and rebuild for the "
+                "approximate index";
   std::abort();  // not reached: RIM_FAIL throws
 }
 }  // namespace

@@ -19,9 +19,9 @@
 namespace rim::retrieval {
 
 struct AnnOptions {
-  int hnsw_m = 32;            // graph degree
-  int ef_construction = 80;   // candidate list while building
-  int ef_search = 128;        // candidate list while searching (>= k)
+  int hnsw_m = 32;           // graph degree
+  int ef_construction = 80;  // candidate list while building
+  int ef_search = 128;       // candidate list while searching (>= k)
   void Check() const;
 };
 
@@ -30,7 +30,8 @@ bool AnnAvailable();
 
 class AnnIndex {
  public:
-  // database: (N, D) float (any float dtype; converted to float32). Throws rim::Error without FAISS.
+  // database: (N, D) float (any float dtype; converted to float32). Throws rim::Error without
+  // FAISS.
   static AnnIndex Build(const at::Tensor& database, const AnnOptions& options = {});
   // Reads a saved graph; throws rim::Error naming the file when it is unreadable, not a FAISS
   // index, or not of `expected_rows` x `expected_dim` (an index of another database).

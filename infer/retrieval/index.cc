@@ -49,8 +49,8 @@ void CheckIdentity(const std::map<std::string, std::string>& meta, const IndexId
   };
   RIM_CHECK(get("backend") == expected.backend && get("fingerprint") == expected.fingerprint)
       << what << " was built by backend '" << get("backend") << "' (model " << get("fingerprint")
-      << ") but the model in use is backend '" << expected.backend << "' (model " << expected.fingerprint
-      << "); rebuild the index with `rim index` for this model";
+      << ") but the model in use is backend '" << expected.backend << "' (model "
+      << expected.fingerprint << "); rebuild the index with `rim index` for this model";
 }
 
 }  // namespace
@@ -98,13 +98,15 @@ MappedTensors MappedTensors::Open(const std::string& path) {
   const uint64_t data_size = bytes.size() - 8 - n;
   for (auto it = header.begin(); it != header.end(); ++it) {
     if (it.key() == "__metadata__") {
-      for (auto mt = it->begin(); mt != it->end(); ++mt) m.metadata_[mt.key()] = mt->get<std::string>();
+      for (auto mt = it->begin(); mt != it->end(); ++mt)
+        m.metadata_[mt.key()] = mt->get<std::string>();
       continue;
     }
     const auto& v = *it;
     const at::ScalarType type = DtypeOf(v.at("dtype").get<std::string>(), path);
     std::vector<int64_t> shape = v.at("shape").get<std::vector<int64_t>>();
-    const uint64_t b = v.at("data_offsets")[0].get<uint64_t>(), e = v.at("data_offsets")[1].get<uint64_t>();
+    const uint64_t b = v.at("data_offsets")[0].get<uint64_t>(),
+                   e = v.at("data_offsets")[1].get<uint64_t>();
     int64_t numel = 1;
     for (int64_t s : shape) numel *= s;
     RIM_CHECK(b <= e && e <= data_size && e - b == uint64_t(numel) * c10::elementSize(type))
@@ -113,7 +115,8 @@ MappedTensors MappedTensors::Open(const std::string& path) {
     at::Tensor t;
     if (reinterpret_cast<uintptr_t>(p) % c10::elementSize(type) == 0) {
       auto keep = m.file_;
-      t = torch::from_blob(const_cast<char*>(p), shape, [keep](void*) {}, torch::TensorOptions().dtype(type));
+      t = torch::from_blob(
+          const_cast<char*>(p), shape, [keep](void*) {}, torch::TensorOptions().dtype(type));
     } else {  // misaligned (not written by us): copy
       t = torch::empty(shape, torch::TensorOptions().dtype(type));
       std::memcpy(t.data_ptr(), p, e - b);
@@ -133,7 +136,11 @@ namespace {
 nlohmann::json ViewsJson(const std::vector<IndexedView>& views) {
   nlohmann::json j = nlohmann::json::array();
   for (const IndexedView& v : views) {
-    j.push_back({{"id", v.id}, {"image", v.image}, {"bytes", v.bytes}, {"mtime_ns", v.mtime_ns}, {"hash", v.hash}});
+    j.push_back({{"id", v.id},
+                 {"image", v.image},
+                 {"bytes", v.bytes},
+                 {"mtime_ns", v.mtime_ns},
+                 {"hash", v.hash}});
   }
   return j;
 }
@@ -141,7 +148,11 @@ nlohmann::json ViewsJson(const std::vector<IndexedView>& views) {
 
 IndexWriter::IndexWriter(const std::string& dir, const IndexIdentity& identity, int64_t num_views,
                          int64_t part_size, bool overwrite, std::vector<IndexedView> views)
-    : dir_(dir), identity_(identity), num_views_(num_views), part_size_(part_size), views_(std::move(views)) {
+    : dir_(dir),
+      identity_(identity),
+      num_views_(num_views),
+      part_size_(part_size),
+      views_(std::move(views)) {
   RIM_CHECK(num_views > 0) << "index " << dir << ": no views to index";
   RIM_CHECK(part_size > 0) << "index " << dir << ": part size must be positive, got " << part_size;
   RIM_CHECK(views_.empty() || static_cast<int64_t>(views_.size()) == num_views)
@@ -163,14 +174,17 @@ IndexWriter::IndexWriter(const std::string& dir, const IndexIdentity& identity, 
     try {
       CheckIdentity(m.metadata(), identity_, entry.path().string());
       const auto views_it = m.metadata().find("views");
-      same = m.metadata().count("part_size") && m.metadata().at("part_size") == std::to_string(part_size) &&
-             m.metadata().count("num_views") && m.metadata().at("num_views") == std::to_string(num_views) &&
+      same = m.metadata().count("part_size") &&
+             m.metadata().at("part_size") == std::to_string(part_size) &&
+             m.metadata().count("num_views") &&
+             m.metadata().at("num_views") == std::to_string(num_views) &&
              (views_it == m.metadata().end() ? std::string() : views_it->second) == views_hash_;
     } catch (const Error&) {
       if (!overwrite) throw;
     }
     if (!same) {
-      RIM_CHECK(overwrite) << entry.path().string() << " belongs to another index build (model, views, view "
+      RIM_CHECK(overwrite) << entry.path().string()
+                           << " belongs to another index build (model, views, view "
                            << "count or part size differ); pass --overwrite to rebuild";
       fs::remove(entry.path());
     }
@@ -178,11 +192,14 @@ IndexWriter::IndexWriter(const std::string& dir, const IndexIdentity& identity, 
   fs::remove(dir + "/index.json");
 }
 
-bool IndexWriter::HasPart(int64_t p) const { return fs::exists(dir_ + "/" + PartName(PartBegin(p))); }
+bool IndexWriter::HasPart(int64_t p) const {
+  return fs::exists(dir_ + "/" + PartName(PartBegin(p)));
+}
 
 void IndexWriter::WritePart(int64_t p, const PartData& data, bool half_descriptors) const {
   const int64_t n = PartEnd(p) - PartBegin(p);
-  RIM_CHECK(static_cast<int64_t>(data.views.size()) == n && static_cast<int64_t>(data.globals.size()) == n)
+  RIM_CHECK(static_cast<int64_t>(data.views.size()) == n &&
+            static_cast<int64_t>(data.globals.size()) == n)
       << "index part " << p << ": expected " << n << " views, got " << data.views.size();
   std::vector<at::Tensor> kp, sc, de, gl;
   at::Tensor counts = torch::empty({n}, torch::kLong);
@@ -190,16 +207,20 @@ void IndexWriter::WritePart(int64_t p, const PartData& data, bool half_descripto
   for (int64_t i = 0; i < n; ++i) {
     const ViewFeatures& v = data.views[i];
     RIM_CHECK(v.keypoints.dim() == 2 && v.keypoints.size(1) == 2 && v.descriptors.dim() == 2 &&
-              v.descriptors.size(0) == v.keypoints.size(0) && v.scores.numel() == v.keypoints.size(0))
-        << "index part " << p << " view " << i << ": keypoints " << v.keypoints.sizes() << ", descriptors "
-        << v.descriptors.sizes() << ", scores " << v.scores.sizes() << " disagree";
+              v.descriptors.size(0) == v.keypoints.size(0) &&
+              v.scores.numel() == v.keypoints.size(0))
+        << "index part " << p << " view " << i << ": keypoints " << v.keypoints.sizes()
+        << ", descriptors " << v.descriptors.sizes() << ", scores " << v.scores.sizes()
+        << " disagree";
     if (channels < 0) channels = v.descriptors.size(1);
-    RIM_CHECK(v.descriptors.size(1) == channels) << "index part " << p << ": descriptor widths differ";
+    RIM_CHECK(v.descriptors.size(1) == channels)
+        << "index part " << p << ": descriptor widths differ";
     counts[i] = v.keypoints.size(0);
     kp.push_back(v.keypoints.to(torch::kCPU, torch::kFloat));
     sc.push_back(v.scores.reshape({-1}).to(torch::kCPU, torch::kFloat));
     de.push_back(v.descriptors.to(torch::kCPU, half_descriptors ? torch::kHalf : torch::kFloat));
-    RIM_CHECK(data.globals[i].defined()) << "index part " << p << " view " << i << ": no global descriptor";
+    RIM_CHECK(data.globals[i].defined())
+        << "index part " << p << " view " << i << ": no global descriptor";
     gl.push_back(data.globals[i].reshape({-1}).to(torch::kCPU, torch::kFloat));
   }
   weights::TensorMap t;
@@ -233,9 +254,13 @@ void IndexWriter::Finish() const {
   meta["num_views"] = std::to_string(num_views_);
   if (!views_hash_.empty()) meta["views"] = views_hash_;
   weights::WriteSafetensors(dir_ + "/global.safetensors", t, meta);
-  nlohmann::json j = {{"version", kFormatVersion}, {"backend", identity_.backend},
-                      {"fingerprint", identity_.fingerprint}, {"config", identity_.config},
-                      {"num_views", num_views_}, {"part_size", part_size_}, {"parts", parts}};
+  nlohmann::json j = {{"version", kFormatVersion},
+                      {"backend", identity_.backend},
+                      {"fingerprint", identity_.fingerprint},
+                      {"config", identity_.config},
+                      {"num_views", num_views_},
+                      {"part_size", part_size_},
+                      {"parts", parts}};
   if (!views_.empty()) j["views"] = ViewsJson(views_);
   WriteFileAtomic(dir_ + "/index.json", j.dump(2) + "\n");
 }
@@ -244,14 +269,16 @@ bool DatabaseIndex::Exists(const std::string& dir) { return fs::exists(dir + "/i
 
 DatabaseIndex DatabaseIndex::Open(const std::string& dir, const IndexIdentity& expected) {
   const std::string json_path = dir + "/index.json";
-  RIM_CHECK(fs::exists(json_path)) << "index " << dir << " is missing or incomplete (no index.json); run `rim index`";
+  RIM_CHECK(fs::exists(json_path))
+      << "index " << dir << " is missing or incomplete (no index.json); run `rim index`";
   nlohmann::json j;
   try {
     j = nlohmann::json::parse(ReadFileToString(json_path));
   } catch (const nlohmann::json::exception& e) {
     RIM_FAIL() << json_path << ": malformed: " << e.what();
   }
-  RIM_CHECK(j.value("version", 0) == kFormatVersion) << json_path << ": unsupported index version " << j.value("version", 0);
+  RIM_CHECK(j.value("version", 0) == kFormatVersion)
+      << json_path << ": unsupported index version " << j.value("version", 0);
   DatabaseIndex index;
   index.identity_ = {j.at("backend").get<std::string>(), j.at("fingerprint").get<std::string>(),
                      j.value("config", std::string())};
@@ -271,13 +298,15 @@ DatabaseIndex DatabaseIndex::Open(const std::string& dir, const IndexIdentity& e
       RIM_FAIL() << json_path << ": malformed \"views\": " << e.what();
     }
     RIM_CHECK(static_cast<int64_t>(index.views_.size()) == index.num_views_)
-        << json_path << ": " << index.views_.size() << " view records for " << index.num_views_ << " views";
+        << json_path << ": " << index.views_.size() << " view records for " << index.num_views_
+        << " views";
   }
   const MappedTensors global = MappedTensors::Open(dir + "/global.safetensors");
   CheckIdentity(global.metadata(), index.identity_, dir + "/global.safetensors");
   index.global_ = global.At("global");
   RIM_CHECK(index.global_.dim() == 2 && index.global_.size(0) == index.num_views_)
-      << dir << "/global.safetensors: " << index.global_.sizes() << " for " << index.num_views_ << " views";
+      << dir << "/global.safetensors: " << index.global_.sizes() << " for " << index.num_views_
+      << " views";
   int64_t first = 0;
   for (const auto& name : j.at("parts")) {
     const std::string path = dir + "/" + name.get<std::string>();
@@ -287,7 +316,8 @@ DatabaseIndex DatabaseIndex::Open(const std::string& dir, const IndexIdentity& e
     std::vector<int64_t> offsets{0};
     const int64_t* c = counts.data_ptr<int64_t>();
     for (int64_t i = 0; i < counts.numel(); ++i) offsets.push_back(offsets.back() + c[i]);
-    RIM_CHECK(m.At("keypoints").size(0) == offsets.back() && m.At("descriptors").size(0) == offsets.back() &&
+    RIM_CHECK(m.At("keypoints").size(0) == offsets.back() &&
+              m.At("descriptors").size(0) == offsets.back() &&
               m.At("scores").size(0) == offsets.back())
         << path << ": keypoint counts disagree with the stored arrays";
     index.part_first_.push_back(first);
@@ -295,14 +325,16 @@ DatabaseIndex DatabaseIndex::Open(const std::string& dir, const IndexIdentity& e
     index.offsets_.push_back(std::move(offsets));
     index.parts_.push_back(std::move(m));
   }
-  RIM_CHECK(first == index.num_views_) << "index " << dir << ": parts hold " << first << " views, expected "
-                                       << index.num_views_;
+  RIM_CHECK(first == index.num_views_)
+      << "index " << dir << ": parts hold " << first << " views, expected " << index.num_views_;
   return index;
 }
 
 ViewFeatures DatabaseIndex::View(int64_t i) const {
-  RIM_CHECK(i >= 0 && i < num_views_) << "index: view " << i << " out of range [0, " << num_views_ << ")";
-  const size_t p = std::upper_bound(part_first_.begin(), part_first_.end(), i) - part_first_.begin() - 1;
+  RIM_CHECK(i >= 0 && i < num_views_)
+      << "index: view " << i << " out of range [0, " << num_views_ << ")";
+  const size_t p =
+      std::upper_bound(part_first_.begin(), part_first_.end(), i) - part_first_.begin() - 1;
   const int64_t local = i - part_first_[p];
   const int64_t b = offsets_[p][local], e = offsets_[p][local + 1];
   const MappedTensors& m = parts_[p];

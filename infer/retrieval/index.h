@@ -41,10 +41,11 @@ struct IndexIdentity {
 // or edited, or an image changed after `rim index` (localize/build_index.h CheckIndexViews).
 struct IndexedView {
   std::string id;
-  std::string image;    // relative to the database folder
-  uint64_t bytes = 0;   // image file size
-  int64_t mtime_ns = 0;  // image modification time (a copied database has new ones: the hash decides)
-  std::string hash;     // FileFingerprint hash of the image
+  std::string image;   // relative to the database folder
+  uint64_t bytes = 0;  // image file size
+  int64_t mtime_ns =
+      0;             // image modification time (a copied database has new ones: the hash decides)
+  std::string hash;  // FileFingerprint hash of the image
 };
 
 // One view's cached local features; views of the mapped file (read-only, zero-copy).
@@ -82,8 +83,8 @@ class IndexWriter {
   // folder already holds an index of another identity, throws unless `overwrite`.
   // `views` (when given, one per view) are recorded in index.json and, as one hash, in every part:
   // parts of a build over other views (rows reordered, an image changed) are not resumed.
-  IndexWriter(const std::string& dir, const IndexIdentity& identity, int64_t num_views, int64_t part_size,
-              bool overwrite = false, std::vector<IndexedView> views = {});
+  IndexWriter(const std::string& dir, const IndexIdentity& identity, int64_t num_views,
+              int64_t part_size, bool overwrite = false, std::vector<IndexedView> views = {});
   int64_t num_parts() const { return (num_views_ + part_size_ - 1) / part_size_; }
   int64_t part_size() const { return part_size_; }
   // Views [first, end) of part p.
@@ -118,7 +119,7 @@ class DatabaseIndex {
   const std::vector<IndexedView>& views() const { return views_; }
   bool has_global() const { return global_.defined(); }
   const at::Tensor& global() const { return global_; }  // (N, D) float32, mapped
-  ViewFeatures View(int64_t i) const;                    // zero-copy slices
+  ViewFeatures View(int64_t i) const;                   // zero-copy slices
 
  private:
   IndexIdentity identity_;
@@ -127,7 +128,7 @@ class DatabaseIndex {
   int64_t num_views_ = 0;
   at::Tensor global_;
   std::vector<MappedTensors> parts_;
-  std::vector<int64_t> part_first_;           // first view of each part
+  std::vector<int64_t> part_first_;            // first view of each part
   std::vector<std::vector<int64_t>> offsets_;  // per part: cumulative keypoint counts (n + 1)
 };
 

@@ -15,8 +15,8 @@
 namespace rim::retrieval {
 
 struct TopKOptions {
-  int64_t query_chunk = 256;    // queries per block
-  int64_t db_chunk = 16384;     // database rows per block
+  int64_t query_chunk = 256;  // queries per block
+  int64_t db_chunk = 16384;   // database rows per block
   void Check() const;
 };
 

@@ -26,19 +26,24 @@ std::vector<cv::Point2d> ToCv(const std::vector<Eigen::Vector2d>& p) {
 
 double ScaledThresholdPx(double threshold_px, int width, int height, double reference_side) {
   if (reference_side <= 0) return threshold_px;
-  RIM_CHECK(width > 0 && height > 0) << "threshold scaling: image size " << width << " x " << height;
+  RIM_CHECK(width > 0 && height > 0)
+      << "threshold scaling: image size " << width << " x " << height;
   return threshold_px * double(std::max(width, height)) / reference_side;
 }
 
 void FundamentalOptions::Check() const {
-  RIM_CHECK(threshold_px > 0 && std::isfinite(threshold_px)) << "fundamental: threshold must be positive, got " << threshold_px;
-  RIM_CHECK(confidence > 0 && confidence < 1) << "fundamental: confidence must be in (0, 1), got " << confidence;
+  RIM_CHECK(threshold_px > 0 && std::isfinite(threshold_px))
+      << "fundamental: threshold must be positive, got " << threshold_px;
+  RIM_CHECK(confidence > 0 && confidence < 1)
+      << "fundamental: confidence must be in (0, 1), got " << confidence;
   RIM_CHECK_GT(max_iters, 0) << "fundamental: max_iters must be positive";
 }
 
 void PnpOptions::Check() const {
-  RIM_CHECK(reprojection_px > 0 && std::isfinite(reprojection_px)) << "pnp: reprojection threshold must be positive, got " << reprojection_px;
-  RIM_CHECK(confidence > 0 && confidence < 1) << "pnp: confidence must be in (0, 1), got " << confidence;
+  RIM_CHECK(reprojection_px > 0 && std::isfinite(reprojection_px))
+      << "pnp: reprojection threshold must be positive, got " << reprojection_px;
+  RIM_CHECK(confidence > 0 && confidence < 1)
+      << "pnp: confidence must be in (0, 1), got " << confidence;
   RIM_CHECK_GT(max_iters, 0) << "pnp: max_iters must be positive";
   RIM_CHECK_GE(min_points, 4) << "pnp: min_points must be at least 4";
   RIM_CHECK_GE(min_inliers, 4) << "pnp: min_inliers must be at least 4";
@@ -63,8 +68,8 @@ FundamentalResult VerifyFundamental(const std::vector<Eigen::Vector2d>& points_a
   cv::Mat mask;
   cv::Mat F;
   try {
-    F = cv::findFundamentalMat(ToCv(points_a), ToCv(points_b), cv::USAC_MAGSAC, options.threshold_px,
-                               options.confidence, options.max_iters, mask);
+    F = cv::findFundamentalMat(ToCv(points_a), ToCv(points_b), cv::USAC_MAGSAC,
+                               options.threshold_px, options.confidence, options.max_iters, mask);
   } catch (const cv::Exception& e) {
     r.reason = std::string("USAC-MAGSAC failed: ") + e.what();
     return r;
@@ -90,9 +95,9 @@ double ReprojectionError(const Rigid3d& cam_from_area, const PinholeCamera& came
   return (camera.Project(p) - uv).norm();
 }
 
-PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv, const std::vector<Eigen::Vector3d>& points_in_area,
-                   const PinholeCamera& camera, const Eigen::Vector3d& origin_ecef,
-                   const PnpOptions& options) {
+PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv,
+                   const std::vector<Eigen::Vector3d>& points_in_area, const PinholeCamera& camera,
+                   const Eigen::Vector3d& origin_ecef, const PnpOptions& options) {
   options.Check();
   camera.Check();
   RIM_CHECK_EQ(uv.size(), points_in_area.size())
@@ -124,14 +129,15 @@ PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv, const std::vector<Eig
   }
   const std::vector<cv::Point2d> image = ToCv(uv);
   const Eigen::Matrix3d k = camera.K();
-  cv::Mat K = (cv::Mat_<double>(3, 3) << k(0, 0), k(0, 1), k(0, 2), k(1, 0), k(1, 1), k(1, 2), k(2, 0), k(2, 1), k(2, 2));
+  cv::Mat K = (cv::Mat_<double>(3, 3) << k(0, 0), k(0, 1), k(0, 2), k(1, 0), k(1, 1), k(1, 2),
+               k(2, 0), k(2, 1), k(2, 2));
   cv::Mat rvec, tvec;
   std::vector<int> inliers;
   bool found = false;
   try {
-    found = cv::solvePnPRansac(object, image, K, cv::noArray(), rvec, tvec, false, options.max_iters,
-                               static_cast<float>(options.reprojection_px), options.confidence, inliers,
-                               cv::SOLVEPNP_EPNP);
+    found = cv::solvePnPRansac(object, image, K, cv::noArray(), rvec, tvec, false,
+                               options.max_iters, static_cast<float>(options.reprojection_px),
+                               options.confidence, inliers, cv::SOLVEPNP_EPNP);
   } catch (const cv::Exception& e) {
     r.reason = std::string("RANSAC-PnP failed: ") + e.what();
     return r;

@@ -33,17 +33,17 @@ inline constexpr double kPaperQuerySidePx = 322.0;
 double ScaledThresholdPx(double threshold_px, int width, int height, double reference_side);
 
 struct FundamentalOptions {
-  double threshold_px = 8.0;   // USAC-MAGSAC inlier threshold (the paper's 8 px)
-  double confidence = 0.999;   // RANSAC confidence in (0, 1)
-  int max_iters = 10000;       // upper bound on USAC iterations
+  double threshold_px = 8.0;  // USAC-MAGSAC inlier threshold (the paper's 8 px)
+  double confidence = 0.999;  // RANSAC confidence in (0, 1)
+  int max_iters = 10000;      // upper bound on USAC iterations
   void Check() const;
 };
 
 struct FundamentalResult {
-  bool ok = false;             // a fundamental matrix was found
-  std::string reason;          // why not, when !ok
-  int inliers = 0;             // 0 when !ok
-  std::vector<uint8_t> inlier_mask;  // one entry per match (1 = inlier); all 0 when !ok
+  bool ok = false;                              // a fundamental matrix was found
+  std::string reason;                           // why not, when !ok
+  int inliers = 0;                              // 0 when !ok
+  std::vector<uint8_t> inlier_mask;             // one entry per match (1 = inlier); all 0 when !ok
   Eigen::Matrix3d F = Eigen::Matrix3d::Zero();  // x_b^T F x_a = 0
 };
 
@@ -65,21 +65,21 @@ struct PnpOptions {
 
 struct PnpResult {
   bool ok = false;
-  std::string reason;            // why there is no pose, when !ok
-  Rigid3d cam_from_world;        // world = ECEF (absolute, double)
-  Rigid3d cam_from_area;         // the same pose against area-relative points (X_ecef - origin)
+  std::string reason;      // why there is no pose, when !ok
+  Rigid3d cam_from_world;  // world = ECEF (absolute, double)
+  Rigid3d cam_from_area;   // the same pose against area-relative points (X_ecef - origin)
   int inliers = 0;
   std::vector<int> inlier_indices;  // indices into the input correspondences
-  double rmse_px = 0;            // reprojection RMSE over the inliers after refinement
-  double median_error_px = 0;    // median reprojection error over the inliers
+  double rmse_px = 0;               // reprojection RMSE over the inliers after refinement
+  double median_error_px = 0;       // median reprojection error over the inliers
 };
 
 // RANSAC-PnP + refinement. points_in_area[i] = X_ecef - origin_ecef (ECEF axes, metres, double)
 // seen at image coordinates uv[i] of `camera`. The returned cam_from_world maps absolute ECEF
 // points to the camera: cam_from_world = cam_from_area * (X -> X - origin).
-PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv, const std::vector<Eigen::Vector3d>& points_in_area,
-                   const PinholeCamera& camera, const Eigen::Vector3d& origin_ecef,
-                   const PnpOptions& options = {});
+PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv,
+                   const std::vector<Eigen::Vector3d>& points_in_area, const PinholeCamera& camera,
+                   const Eigen::Vector3d& origin_ecef, const PnpOptions& options = {});
 
 // Reprojection error (pixels) of one correspondence under cam_from_area; +inf behind the camera.
 double ReprojectionError(const Rigid3d& cam_from_area, const PinholeCamera& camera,

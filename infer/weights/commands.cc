@@ -34,17 +34,28 @@ std::string Human(double n) {
 // PyTorch's names (torch.float16), not c10's (Half).
 std::string DtypeName(at::ScalarType t) {
   switch (t) {
-    case at::kFloat: return "float32";
-    case at::kHalf: return "float16";
-    case at::kBFloat16: return "bfloat16";
-    case at::kDouble: return "float64";
-    case at::kLong: return "int64";
-    case at::kInt: return "int32";
-    case at::kShort: return "int16";
-    case at::kChar: return "int8";
-    case at::kByte: return "uint8";
-    case at::kBool: return "bool";
-    default: return c10::toString(t);
+    case at::kFloat:
+      return "float32";
+    case at::kHalf:
+      return "float16";
+    case at::kBFloat16:
+      return "bfloat16";
+    case at::kDouble:
+      return "float64";
+    case at::kLong:
+      return "int64";
+    case at::kInt:
+      return "int32";
+    case at::kShort:
+      return "int16";
+    case at::kChar:
+      return "int8";
+    case at::kByte:
+      return "uint8";
+    case at::kBool:
+      return "bool";
+    default:
+      return c10::toString(t);
   }
 }
 
@@ -72,7 +83,8 @@ void PrintInfo(const std::string& path, bool summary, std::ostream& out) {
   std::map<std::string, int64_t> dtypes;
   for (const auto& [name, t] : all.items()) dtypes[DtypeName(t.scalar_type())] += 1;
   std::string dtype_list;
-  for (const auto& [d, n] : dtypes) dtype_list += fmt::format("{}{} x{}", dtype_list.empty() ? "" : ", ", d, n);
+  for (const auto& [d, n] : dtypes)
+    dtype_list += fmt::format("{}{} x{}", dtype_list.empty() ? "" : ", ", d, n);
   out << "tensors:  " << all.size() << " (" << (dtype_list.empty() ? "none" : dtype_list) << ")\n";
 
   const weights::TensorMap model = weights::ExtractStateDict(all);
@@ -122,7 +134,8 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
 
   // rim pack: a safetensors checkpoint rewritten for shipping (float16 floating tensors, extra
   // metadata such as the recipe and the git revision), every other tensor and key kept.
-  auto* pack = app.add_subcommand("pack", "rewrite a safetensors checkpoint: float16 weights, extra metadata");
+  auto* pack = app.add_subcommand(
+      "pack", "rewrite a safetensors checkpoint: float16 weights, extra metadata");
   auto in = std::make_shared<std::string>(), out = std::make_shared<std::string>();
   auto half = std::make_shared<bool>(false);
   auto meta = std::make_shared<std::vector<std::string>>();
@@ -137,7 +150,8 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
       const bool convert = *half && v.scalar_type() == at::kFloat;
       if (convert) {
         const at::Tensor h = v.to(at::kHalf);
-        RIM_CHECK(at::isfinite(h).all().item<bool>()) << *in << ": tensor " << k << " overflows float16";
+        RIM_CHECK(at::isfinite(h).all().item<bool>())
+            << *in << ": tensor " << k << " overflows float16";
         t.Set(k, h);
       } else {
         t.Set(k, v.clone());
@@ -149,8 +163,8 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
       f.metadata[kv.substr(0, eq)] = kv.substr(eq + 1);
     }
     weights::WriteSafetensors(*out, t, f.metadata);
-    std::cout << *in << " -> " << *out << " (" << t.size() << " tensors" << (*half ? ", float16" : "") << ", "
-              << FileSize(*out) << " bytes)\n";
+    std::cout << *in << " -> " << *out << " (" << t.size() << " tensors"
+              << (*half ? ", float16" : "") << ", " << FileSize(*out) << " bytes)\n";
   });
 }
 

@@ -18,8 +18,7 @@ TensorFile ReadTensorFile(const std::string& path) {
   TensorFile out;
   // Zip archives (torch.save since 1.6) start with "PK\x03\x04"; a bare pickle (0x80) is the
   // legacy torch.save format, which the PyTorch reader names in its error.
-  if (StartsWith(bytes, "PK\x03\x04") ||
-      (!bytes.empty() && uint8_t(bytes[0]) == 0x80)) {
+  if (StartsWith(bytes, "PK\x03\x04") || (!bytes.empty() && uint8_t(bytes[0]) == 0x80)) {
     out.tensors = ParseTorchCheckpointView(bytes, path, release);
     out.format = "pytorch";
     return out;

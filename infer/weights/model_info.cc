@@ -12,7 +12,6 @@
 namespace rim::weights {
 namespace {
 
-
 // Every prefix P such that P + suffix is a key.
 std::vector<std::string> PrefixesOf(const TensorMap& m, const std::string& suffix) {
   std::vector<std::string> out;
@@ -113,19 +112,24 @@ Salad MatchSaladAggregator(const TensorMap& m, const std::string& p) {
   s.token_dim = tf->size(0);
   std::ostringstream o;
   o << "SALAD aggregator (" << s.channels << " input channels, " << s.clusters << " clusters x "
-    << s.cluster_dim << " dims + " << s.token_dim << "-d token = "
-    << s.clusters * s.cluster_dim + s.token_dim << "-d descriptor)";
+    << s.cluster_dim << " dims + " << s.token_dim
+    << "-d token = " << s.clusters * s.cluster_dim + s.token_dim << "-d descriptor)";
   s.name = o.str();
   return s;
 }
 
 std::string VggName(int64_t convs) {
   switch (convs) {
-    case 8: return "VGG11";
-    case 10: return "VGG13";
-    case 13: return "VGG16";
-    case 16: return "VGG19";
-    default: return "VGG (" + std::to_string(convs) + " convolutions)";
+    case 8:
+      return "VGG11";
+    case 10:
+      return "VGG13";
+    case 13:
+      return "VGG16";
+    case 16:
+      return "VGG19";
+    default:
+      return "VGG (" + std::to_string(convs) + " convolutions)";
   }
 }
 
@@ -168,9 +172,8 @@ std::vector<std::string> IdentifyModels(const TensorMap& m) {
     Salad agg = MatchSaladAggregator(m, q + "aggregator.");
     if (vit.name.empty() || agg.name.empty()) continue;
     std::ostringstream o;
-    const bool paper = vit.standard && vit.width == 768 && vit.depth == 12 &&
-                       agg.clusters == 64 && agg.cluster_dim == 128 && agg.token_dim == 256 &&
-                       agg.channels == 768;
+    const bool paper = vit.standard && vit.width == 768 && vit.depth == 12 && agg.clusters == 64 &&
+                       agg.cluster_dim == 128 && agg.token_dim == 256 && agg.channels == 768;
     o << (paper ? "SALAD dino_salad (DINOv2 ViT-B/14 + SALAD, 8448-d descriptor)"
                 : "SALAD VPR model")
       << At(q) << ": backbone " << vit.name << "; " << agg.name;
@@ -200,7 +203,7 @@ std::vector<std::string> IdentifyModels(const TensorMap& m) {
     std::ostringstream o;
     const int64_t channels = out_conv->size(0);
     if (student) {
-      const std::string bridge = !adapter            ? "native top stage"
+      const std::string bridge = !adapter              ? "native top stage"
                                  : adapter->dim() == 4 ? "1x1-conv adapter"
                                                        : "MLP adapter";
       o << "RIM student decoder (" << channels - 1 << "-d descriptions, " << bridge << ", "

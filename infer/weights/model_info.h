@@ -31,8 +31,9 @@ struct ModuleCount {
 // Element counts grouped by the first key component, in order of first appearance.
 std::vector<ModuleCount> CountByTopLevelModule(const TensorMap& tensors);
 
-// One line per recognised model, e.g. "DINOv2 ViT-B/14 (12 blocks, width 768) at 'backbone.model.'".
-// Empty when nothing matches. A composite model is reported once (SALAD, not also its ViT).
+// One line per recognised model, e.g. "DINOv2 ViT-B/14 (12 blocks, width 768) at
+// 'backbone.model.'". Empty when nothing matches. A composite model is reported once (SALAD, not
+// also its ViT).
 std::vector<std::string> IdentifyModels(const TensorMap& tensors);
 
 }  // namespace rim::weights

@@ -38,9 +38,10 @@ class Flattener {
   Flattener(const std::string& what, size_t budget) : what_(what), budget_(budget) {}
 
   void Walk(const Value& v, const std::string& path, int depth) {
-    RIM_CHECK_LE(depth, kMaxDepth) << what_ << ": objects nested deeper than " << kMaxDepth
-                                  << " levels at '" << path << "'";
-    RIM_CHECK(visits_++ < budget_) << what_ << ": object graph too large to walk (shared "
+    RIM_CHECK_LE(depth, kMaxDepth)
+        << what_ << ": objects nested deeper than " << kMaxDepth << " levels at '" << path << "'";
+    RIM_CHECK(visits_++ < budget_) << what_
+                                   << ": object graph too large to walk (shared "
                                       "containers referenced many times)";
     switch (v.kind) {
       case Kind::kTensor:
@@ -87,8 +88,9 @@ class Flattener {
 TensorMap ParseTorchCheckpointView(std::string_view bytes, const std::string& what,
                                    const std::function<void(std::string_view)>& copied) {
   if (!bytes.empty() && uint8_t(bytes[0]) == 0x80) {
-    RIM_FAIL() << what << ": legacy (pre-1.6, non-zip) torch.save format is not supported; "
-                          "re-save it with a current PyTorch";
+    RIM_FAIL() << what
+               << ": legacy (pre-1.6, non-zip) torch.save format is not supported; "
+                  "re-save it with a current PyTorch";
   }
   StoredZip zip(bytes, what);
   const std::string prefix = FindArchivePrefix(zip);

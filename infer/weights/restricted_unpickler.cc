@@ -70,18 +70,30 @@ std::string Printable(std::string_view s) {
 
 const char* KindName(Kind kind) {
   switch (kind) {
-    case Kind::kNone: return "None";
-    case Kind::kBool: return "bool";
-    case Kind::kInt: return "int";
-    case Kind::kFloat: return "float";
-    case Kind::kString: return "str";
-    case Kind::kTuple: return "tuple";
-    case Kind::kList: return "list";
-    case Kind::kDict: return "dict";
-    case Kind::kGlobal: return "global";
-    case Kind::kStorage: return "storage";
-    case Kind::kTensor: return "tensor";
-    case Kind::kOpaque: return "opaque object";
+    case Kind::kNone:
+      return "None";
+    case Kind::kBool:
+      return "bool";
+    case Kind::kInt:
+      return "int";
+    case Kind::kFloat:
+      return "float";
+    case Kind::kString:
+      return "str";
+    case Kind::kTuple:
+      return "tuple";
+    case Kind::kList:
+      return "list";
+    case Kind::kDict:
+      return "dict";
+    case Kind::kGlobal:
+      return "global";
+    case Kind::kStorage:
+      return "storage";
+    case Kind::kTensor:
+      return "tensor";
+    case Kind::kOpaque:
+      return "opaque object";
   }
   return "?";
 }
@@ -166,8 +178,8 @@ Value* Unpickler::GlobalValue(std::string_view module, std::string_view name) {
     }
   }
   const bool torchscript = module.substr(0, 9) == "__torch__";
-  RIM_FAIL() << what_ << ": refused pickle global '" << Printable(module) << "."
-             << Printable(name) << "': only the classes and functions of a state dict are accepted"
+  RIM_FAIL() << what_ << ": refused pickle global '" << Printable(module) << "." << Printable(name)
+             << "': only the classes and functions of a state dict are accepted"
              << (torchscript ? " (this is a TorchScript archive, not a state dict)" : "")
              << "; loading a checkpoint never runs code";
 }
@@ -232,8 +244,7 @@ Value* Unpickler::RebuildTensor(const Value& args) {
       RIM_PICKLE_CHECK(reach == 0 || n - 1 <= (uint64_t(storage_numel) - 1 - last) / reach)
           << "tensor of shape " << c10::IntArrayRef(sizes) << ", strides "
           << c10::IntArrayRef(strides) << " and offset " << offset.i
-          << " reaches past its storage '" << storage.s << "' of " << storage_numel
-          << " elements";
+          << " reaches past its storage '" << storage.s << "' of " << storage_numel << " elements";
       last += (n - 1) * reach;
     }
   } else {
@@ -295,8 +306,7 @@ Value* Unpickler::Call(Value* callable, Value* args) {
       return s;
     }
     case Global::kCodecsEncode: {
-      RIM_PICKLE_CHECK(a.size() == 2 && a[0]->kind == Kind::kString &&
-                       a[1]->kind == Kind::kString)
+      RIM_PICKLE_CHECK(a.size() == 2 && a[0]->kind == Kind::kString && a[1]->kind == Kind::kString)
           << "_codecs.encode needs (str, encoding)";
       Value* s = New(Kind::kString);
       s->s = a[0]->s;
@@ -338,10 +348,10 @@ Value* Unpickler::Run() {
         Uint(8);
         break;
       case '.':  // STOP
-        {
-          Value* v = Pop();
-          return v;
-        }
+      {
+        Value* v = Pop();
+        return v;
+      }
       case '(':  // MARK
         marks_.push_back(stack_.size());
         break;
@@ -357,7 +367,7 @@ Value* Unpickler::Run() {
       case 'N':
         stack_.push_back(New(Kind::kNone));
         break;
-      case 0x88:  // NEWTRUE
+      case 0x88:    // NEWTRUE
       case 0x89: {  // NEWFALSE
         Value* v = New(Kind::kBool);
         v->i = op == 0x88;
@@ -370,14 +380,14 @@ Value* Unpickler::Run() {
         stack_.push_back(v);
         break;
       }
-      case 'K':  // BININT1
+      case 'K':    // BININT1
       case 'M': {  // BININT2
         Value* v = New(Kind::kInt);
         v->i = int64_t(Uint(op == 'K' ? 1 : 2));
         stack_.push_back(v);
         break;
       }
-      case 0x8a:  // LONG1
+      case 0x8a:    // LONG1
       case 0x8b: {  // LONG4
         const uint64_t n = op == 0x8a ? Byte() : Uint(4);
         RIM_PICKLE_CHECK(n <= 8) << "integer of " << n << " bytes does not fit 64 bits";
@@ -438,8 +448,8 @@ Value* Unpickler::Run() {
         stack_.push_back(v);
         break;
       }
-      case 0x85:  // TUPLE1
-      case 0x86:  // TUPLE2
+      case 0x85:    // TUPLE1
+      case 0x86:    // TUPLE2
       case 0x87: {  // TUPLE3
         const size_t n = size_t(op - 0x84);
         Value* v = New(Kind::kTuple);

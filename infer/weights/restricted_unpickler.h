@@ -70,10 +70,10 @@ struct Value {
   explicit Value(Kind k) : kind(k) {}
 
   Kind kind;
-  int64_t i = 0;  // kInt, kBool
-  double f = 0;   // kFloat
-  std::string s;  // kString; kGlobal: "module.name"; kStorage: its key
-  std::vector<Value*> items;                       // kTuple, kList
+  int64_t i = 0;              // kInt, kBool
+  double f = 0;               // kFloat
+  std::string s;              // kString; kGlobal: "module.name"; kStorage: its key
+  std::vector<Value*> items;  // kTuple, kList
   std::vector<std::pair<Value*, Value*>> entries;  // kDict, in insertion order
   Global global = Global::kNone;  // kGlobal: which; kDict: the class that made it (or kNone)
   at::ScalarType dtype = at::ScalarType::Undefined;  // kGlobal storage types, kStorage

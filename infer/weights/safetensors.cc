@@ -44,7 +44,7 @@ const char* DtypeName(at::ScalarType type) {
 SafetensorsFile ParseSafetensorsView(std::string_view bytes, const std::string& what,
                                      const std::function<void(std::string_view)>& copied) {
   RIM_CHECK_GE(bytes.size(), 8) << what << ": too short for a safetensors file (" << bytes.size()
-                               << " bytes)";
+                                << " bytes)";
   uint64_t header_len = 0;
   for (int i = 7; i >= 0; --i) header_len = (header_len << 8) | uint8_t(bytes[i]);
   RIM_CHECK(header_len <= bytes.size() - 8)
@@ -92,8 +92,8 @@ SafetensorsFile ParseSafetensorsView(std::string_view bytes, const std::string& 
     RIM_CHECK(v["shape"].size() <= 16) << what << ": tensor '" << e.name << "' has too many dims";
     uint64_t numel = 1;
     for (const auto& d : v["shape"]) {
-      RIM_CHECK(d.is_number_unsigned()) << what << ": tensor '" << e.name
-                                        << "' has a negative or non-integer dimension";
+      RIM_CHECK(d.is_number_unsigned())
+          << what << ": tensor '" << e.name << "' has a negative or non-integer dimension";
       uint64_t dim = d.get<uint64_t>();
       RIM_CHECK(dim <= data_size && (dim == 0 || numel <= data_size / dim + 1))
           << what << ": tensor '" << e.name << "' shape is larger than the file";
@@ -115,8 +115,9 @@ SafetensorsFile ParseSafetensorsView(std::string_view bytes, const std::string& 
         << " bytes but its dtype and shape need " << expected;
     entries.push_back(std::move(e));
   }
-  std::sort(entries.begin(), entries.end(),
-            [](const Entry& a, const Entry& b) { return a.begin < b.begin || (a.begin == b.begin && a.end < b.end); });
+  std::sort(entries.begin(), entries.end(), [](const Entry& a, const Entry& b) {
+    return a.begin < b.begin || (a.begin == b.begin && a.end < b.end);
+  });
   for (size_t i = 1; i < entries.size(); ++i) {
     RIM_CHECK(entries[i].begin >= entries[i - 1].end)
         << what << ": tensors '" << entries[i - 1].name << "' and '" << entries[i].name

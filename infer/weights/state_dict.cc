@@ -21,7 +21,6 @@ void Collect(const torch::nn::Module& module, const std::string& prefix, TensorM
   for (const auto& c : module.named_children()) Collect(*c.value(), prefix + c.key() + ".", out);
 }
 
-
 std::string Shape(const at::Tensor& t) {
   std::ostringstream s;
   s << t.sizes() << " " << c10::toString(t.scalar_type());
@@ -50,8 +49,7 @@ LoadReport LoadStateDict(torch::nn::Module& module, const TensorMap& checkpoint,
   if (!options.strip_prefix.empty()) source = source.WithPrefixStripped(options.strip_prefix);
   if (!options.add_prefix.empty()) source = source.WithPrefixAdded(options.add_prefix);
   const TensorMap target = StateDict(module);
-  RIM_CHECK(options.strip_prefix.empty() || !source.empty() || checkpoint.empty() ||
-            target.empty())
+  RIM_CHECK(options.strip_prefix.empty() || !source.empty() || checkpoint.empty() || target.empty())
       << "no checkpoint key starts with '" << options.strip_prefix << "' (the first key is '"
       << checkpoint.items().front().first << "')";
 
@@ -76,10 +74,12 @@ LoadReport LoadStateDict(torch::nn::Module& module, const TensorMap& checkpoint,
   std::vector<std::string> non_finite;
   for (const auto& [name, dst] : target.items()) {
     const at::Tensor* src = source.Find(name);
-    if (!src || !src->defined() || !at::isFloatingType(src->scalar_type()) || src->numel() == 0) continue;
+    if (!src || !src->defined() || !at::isFloatingType(src->scalar_type()) || src->numel() == 0)
+      continue;
     if (at::isfinite(*src).all().item<bool>()) continue;
     const int64_t bad = (~at::isfinite(*src)).sum().item<int64_t>();
-    non_finite.push_back(name + " (" + std::to_string(bad) + " of " + std::to_string(src->numel()) + " values)");
+    non_finite.push_back(name + " (" + std::to_string(bad) + " of " + std::to_string(src->numel()) +
+                         " values)");
   }
   for (const auto& [name, src] : source.items()) {
     if (!target.Contains(name)) {

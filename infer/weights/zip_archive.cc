@@ -43,11 +43,12 @@ class Reader {
 
 StoredZip::StoredZip(std::string_view b, std::string what) : what_(std::move(what)) {
   Reader r(b, what_);
-  RIM_CHECK_GE(b.size(), kEocdSize) << what_ << ": too short for a zip archive (" << b.size()
-                                   << " bytes)";
+  RIM_CHECK_GE(b.size(), kEocdSize)
+      << what_ << ": too short for a zip archive (" << b.size() << " bytes)";
   // The end-of-central-directory record: the last signature whose comment reaches the file end.
   uint64_t eocd = UINT64_MAX;
-  const uint64_t lowest = b.size() > kEocdSize + kMaxComment ? b.size() - kEocdSize - kMaxComment : 0;
+  const uint64_t lowest =
+      b.size() > kEocdSize + kMaxComment ? b.size() - kEocdSize - kMaxComment : 0;
   for (uint64_t at = b.size() - kEocdSize + 1; at-- > lowest;) {
     if (r.U32(at) == kEndOfCentralDir && at + kEocdSize + r.U16(at + 20) == b.size()) {
       eocd = at;
@@ -55,7 +56,7 @@ StoredZip::StoredZip(std::string_view b, std::string what) : what_(std::move(wha
     }
   }
   RIM_CHECK_NE(eocd, UINT64_MAX) << what_
-                                << ": not a zip archive (no end-of-central-directory record)";
+                                 << ": not a zip archive (no end-of-central-directory record)";
   uint64_t count = r.U16(eocd + 10);
   uint64_t cd_size = r.U32(eocd + 12);
   uint64_t cd_offset = r.U32(eocd + 16);
@@ -72,9 +73,9 @@ StoredZip::StoredZip(std::string_view b, std::string what) : what_(std::move(wha
   }
   r.Need(cd_offset, cd_size, "central directory");
   // Each central header takes at least 46 bytes: the count cannot exceed what the directory holds.
-  RIM_CHECK(count <= cd_size / 46) << what_ << ": corrupt zip archive: " << count
-                                   << " entries cannot fit a central directory of " << cd_size
-                                   << " bytes";
+  RIM_CHECK(count <= cd_size / 46)
+      << what_ << ": corrupt zip archive: " << count
+      << " entries cannot fit a central directory of " << cd_size << " bytes";
   entries_.reserve(size_t(count));
   uint64_t at = cd_offset;
   const uint64_t cd_end = cd_offset + cd_size;
@@ -97,15 +98,15 @@ StoredZip::StoredZip(std::string_view b, std::string what) : what_(std::move(wha
     // ZIP64 extended information: 8-byte values for each field saturated at 0xffffffff, in order.
     for (uint64_t x = at + 46 + name_len, xend = x + extra_len; xend - x >= 4;) {
       const uint64_t id = r.U16(x), len = r.U16(x + 2);
-      RIM_CHECK(len <= xend - x - 4) << what_ << ": corrupt zip archive: extra field of '"
-                                     << e.name << "' overruns its entry";
+      RIM_CHECK(len <= xend - x - 4)
+          << what_ << ": corrupt zip archive: extra field of '" << e.name << "' overruns its entry";
       if (id == 0x0001) {
         uint64_t p = x + 4;
         const uint64_t pend = p + len;
         auto take = [&](uint64_t& field) {
           if (field != 0xffffffff) return;
-          RIM_CHECK(pend - p >= 8) << what_ << ": corrupt zip archive: short ZIP64 field in '"
-                                   << e.name << "'";
+          RIM_CHECK(pend - p >= 8)
+              << what_ << ": corrupt zip archive: short ZIP64 field in '" << e.name << "'";
           field = r.U64(p);
           p += 8;
         };

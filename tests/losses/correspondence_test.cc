@@ -23,7 +23,8 @@ TEST(DualSoftmaxCorrespondenceLoss, MatchesHandComputation) {
   const double log_p11 = (1.6 - lse2(1.2, 1.6)) + (1.6 - lse2(0, 1.6));
   const double log_p01 = (1.2 - lse2(1.2, 1.6)) + (1.2 - lse2(2, 1.2));
   const at::Tensor both = torch::tensor({0, 0, 1, 1}, torch::kLong).reshape({2, 2});
-  EXPECT_NEAR(DualSoftmaxCorrespondenceLoss(a, b, both, o).item<double>(), -(log_p00 + log_p11) / 2, 1e-6);
+  EXPECT_NEAR(DualSoftmaxCorrespondenceLoss(a, b, both, o).item<double>(), -(log_p00 + log_p11) / 2,
+              1e-6);
   const at::Tensor one = torch::tensor({0, 1}, torch::kLong).reshape({1, 2});
   EXPECT_NEAR(DualSoftmaxCorrespondenceLoss(a, b, one, o).item<double>(), -log_p01, 1e-6);
   const at::Tensor log_p = DualLogSoftmax(a, b, o);
@@ -32,8 +33,10 @@ TEST(DualSoftmaxCorrespondenceLoss, MatchesHandComputation) {
   // Without normalisation B0 = (2, 0) counts twice: corr = [[4, 1.2], [0, 1.6]].
   o.normalize = false;
   const double u00 = (4 - lse2(4, 0)) + (4 - lse2(4, 1.2));
-  EXPECT_NEAR(DualSoftmaxCorrespondenceLoss(a, b, torch::tensor({0, 0}, torch::kLong).reshape({1, 2}), o).item<double>(),
-              -u00, 1e-6);
+  EXPECT_NEAR(
+      DualSoftmaxCorrespondenceLoss(a, b, torch::tensor({0, 0}, torch::kLong).reshape({1, 2}), o)
+          .item<double>(),
+      -u00, 1e-6);
 }
 
 TEST(DualSoftmaxCorrespondenceLoss, GradientPullsMatchesTogether) {
@@ -51,9 +54,13 @@ TEST(DualSoftmaxCorrespondenceLoss, GradientPullsMatchesTogether) {
 
 TEST(DualSoftmaxCorrespondenceLoss, RejectsBadInput) {
   const at::Tensor a = torch::randn({3, 4}), b = torch::randn({2, 4});
-  EXPECT_THROW(DualSoftmaxCorrespondenceLoss(a, b, torch::tensor({0, 2}, torch::kLong).reshape({1, 2})), Error);
+  EXPECT_THROW(
+      DualSoftmaxCorrespondenceLoss(a, b, torch::tensor({0, 2}, torch::kLong).reshape({1, 2})),
+      Error);
   EXPECT_THROW(DualSoftmaxCorrespondenceLoss(a, b, torch::zeros({0, 2}, torch::kLong)), Error);
-  EXPECT_THROW(DualSoftmaxCorrespondenceLoss(a, torch::randn({2, 5}), torch::zeros({1, 2}, torch::kLong)), Error);
+  EXPECT_THROW(
+      DualSoftmaxCorrespondenceLoss(a, torch::randn({2, 5}), torch::zeros({1, 2}, torch::kLong)),
+      Error);
   DualSoftmaxLossOptions o;
   o.inv_temperature = 0;
   EXPECT_THROW(DualLogSoftmax(a, b, o), Error);
@@ -63,9 +70,11 @@ TEST(KeypointLikelihoodLoss, MatchesHandComputation) {
   // logits [[0, 1], [2, 3]]; targets pixels 3 and 0: loss = lse - (3 + 0) / 2.
   const at::Tensor logits = torch::tensor({0.0f, 1.0f, 2.0f, 3.0f}).reshape({1, 1, 2, 2});
   const double lse = std::log(1 + std::exp(1.0) + std::exp(2.0) + std::exp(3.0));
-  EXPECT_NEAR(KeypointLikelihoodLoss(logits, torch::tensor({3, 0}, torch::kLong)).item<double>(), lse - 1.5, 1e-6);
+  EXPECT_NEAR(KeypointLikelihoodLoss(logits, torch::tensor({3, 0}, torch::kLong)).item<double>(),
+              lse - 1.5, 1e-6);
   EXPECT_THROW(KeypointLikelihoodLoss(logits, torch::tensor({4}, torch::kLong)), Error);
-  EXPECT_THROW(KeypointLikelihoodLoss(torch::zeros({2, 1, 2, 2}), torch::tensor({0}, torch::kLong)), Error);
+  EXPECT_THROW(KeypointLikelihoodLoss(torch::zeros({2, 1, 2, 2}), torch::tensor({0}, torch::kLong)),
+               Error);
 }
 
 }  // namespace

@@ -109,7 +109,8 @@ TEST(LocalDistill, GradientReachesOnlyTheStudentAndNotThroughTheWeights) {
 }
 
 TEST(LocalDistill, RejectsBadShapesAndOptions) {
-  EXPECT_THROW(LocalDistillationLoss(torch::zeros({1, 2, 3, 3}), torch::zeros({1, 2, 3, 4})), rim::Error);
+  EXPECT_THROW(LocalDistillationLoss(torch::zeros({1, 2, 3, 3}), torch::zeros({1, 2, 3, 4})),
+               rim::Error);
   LocalDistillOptions o;
   o.lambda_cos = -1;
   EXPECT_THROW(o.Check(), rim::Error);

@@ -18,7 +18,9 @@ at::Tensor Unit(std::vector<float> v) {
 
 TEST(MultiSimilarity, MinerKeepsOnlyHardPairsByHand) {
   // Four unit vectors at angles 0, 10, 90, 20 degrees; labels {0, 0, 1, 1}.
-  auto deg = [](double d) { return std::vector<float>{float(std::cos(d * M_PI / 180)), float(std::sin(d * M_PI / 180))}; };
+  auto deg = [](double d) {
+    return std::vector<float>{float(std::cos(d * M_PI / 180)), float(std::sin(d * M_PI / 180))};
+  };
   std::vector<float> v;
   for (double d : {0.0, 10.0, 90.0, 20.0}) {
     auto e = deg(d);
@@ -46,8 +48,8 @@ TEST(MultiSimilarity, MinerKeepsOnlyHardPairsByHand) {
   double l0 = std::log1p(std::exp(-c(10))) + std::log1p(std::exp(50 * c(20))) / 50;
   double l1 = std::log1p(std::exp(-c(10))) + std::log1p(std::exp(50 * c(10))) / 50;
   double l2 = 0.0;  // no mined pair, but it still counts in the mean
-  double l3 = std::log1p(std::exp(-c(70))) +
-              std::log1p(std::exp(50 * c(20)) + std::exp(50 * c(10))) / 50;
+  double l3 =
+      std::log1p(std::exp(-c(70))) + std::log1p(std::exp(50 * c(20)) + std::exp(50 * c(10))) / 50;
   EXPECT_NEAR(loss.item<double>(), (l0 + l1 + l2 + l3) / 4, 1e-5);
 }
 
@@ -74,7 +76,9 @@ TEST(MultiSimilarity, GradientMatchesFiniteDifferences) {
       at::Tensor xp = x.clone(), xm = x.clone();
       xp[i][j] += h;
       xm[i][j] -= h;
-      double num = (MultiSimilarityLoss(xp, m, opt) - MultiSimilarityLoss(xm, m, opt)).item<double>() / (2 * h);
+      double num =
+          (MultiSimilarityLoss(xp, m, opt) - MultiSimilarityLoss(xm, m, opt)).item<double>() /
+          (2 * h);
       EXPECT_NEAR(xv.grad()[i][j].item<double>(), num, 1e-6);
     }
   }
@@ -104,14 +108,15 @@ TEST(SelfDistillation, MeanSquaredDistanceTimesLambda) {
 TEST(MetricLosses, CudaEqualsCpu) {
   if (!torch::cuda::is_available()) GTEST_SKIP() << "no CUDA device: CUDA variant skipped";
   torch::manual_seed(5);
-  const at::Tensor v = torch::nn::functional::normalize(torch::randn({16, 32}),
-                                                        torch::nn::functional::NormalizeFuncOptions().dim(1));
-  const at::Tensor v0 = torch::nn::functional::normalize(v + 0.1 * torch::randn({16, 32}),
-                                                         torch::nn::functional::NormalizeFuncOptions().dim(1));
+  const at::Tensor v = torch::nn::functional::normalize(
+      torch::randn({16, 32}), torch::nn::functional::NormalizeFuncOptions().dim(1));
+  const at::Tensor v0 = torch::nn::functional::normalize(
+      v + 0.1 * torch::randn({16, 32}), torch::nn::functional::NormalizeFuncOptions().dim(1));
   const at::Tensor labels = torch::arange(4).repeat_interleave(4);
   auto run = [&](const torch::Device& d) {
     at::Tensor x = v.to(d).detach().requires_grad_(true);
-    at::Tensor loss = MultiSimilarityLossWithMiner(x, labels.to(d)) + DescriptorSelfDistillation(x, v0.to(d), 0.5) +
+    at::Tensor loss = MultiSimilarityLossWithMiner(x, labels.to(d)) +
+                      DescriptorSelfDistillation(x, v0.to(d), 0.5) +
                       TripletMarginLoss(x.slice(0, 0, 4), x.slice(0, 4, 8), x.slice(0, 8, 12));
     loss.backward();
     return std::make_pair(loss.detach().cpu(), x.grad().cpu());

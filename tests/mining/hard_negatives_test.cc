@@ -25,7 +25,8 @@ std::vector<Triplet> Reference(const at::Tensor& va, const std::vector<Eigen::Ve
       if (o.anchors_in_gallery && j == i) continue;
       order.emplace_back(sim[i][j].item<float>(), j);
     }
-    std::stable_sort(order.begin(), order.end(), [](auto& x, auto& y) { return x.first > y.first; });
+    std::stable_sort(order.begin(), order.end(),
+                     [](auto& x, auto& y) { return x.first > y.first; });
     order.resize(std::min<size_t>(order.size(), size_t(o.top_m)));
     int64_t best_p = -1;
     float best_s = -2;
@@ -66,7 +67,8 @@ Scene MakeScene(int64_t n_gallery, int64_t dim) {
     s.ta.emplace_back(10.0 * i + 2.0, 1.0, 100.0);
   }
   s.va = torch::empty({int64_t(s.ta.size()), dim});
-  for (int64_t k = 0; k < s.va.size(0); ++k) s.va[k] = basis[(3 * k) % 30] + 0.3 * torch::randn({dim});
+  for (int64_t k = 0; k < s.va.size(0); ++k)
+    s.va[k] = basis[(3 * k) % 30] + 0.3 * torch::randn({dim});
   return s;
 }
 
@@ -76,7 +78,7 @@ TEST(Mining, EveryTripletSatisfiesTheRulesAndMatchesBruteForce) {
   o.top_m = 8;
   o.tau_d = 50;
   o.tau_s = 0.3;
-  o.anchor_chunk = 7;     // small chunks: exercises the running Top-M merge
+  o.anchor_chunk = 7;  // small chunks: exercises the running Top-M merge
   o.gallery_chunk = 13;
   MiningReport r = MineHardNegatives(s.va, s.ta, s.vg, s.tg, o);
   ASSERT_FALSE(r.triplets.empty());

@@ -61,8 +61,8 @@ weights::TensorMap DetectorParity(const Case& c) {
   nets::DedodeDetectorOptions o;
   o.vgg_depth = DedodeVggDepth(cfg.at("encoder"));
   o.stages = DedodeStages(cfg.at("decoder"));
-  o.remove_borders = cfg.at("model").value("args", nlohmann::json::object())
-                         .value("remove_borders", false);
+  o.remove_borders =
+      cfg.at("model").value("args", nlohmann::json::object()).value("remove_borders", false);
   RIM_CHECK(cfg.at("decoder").at("args").value("num_prototypes", 1) == 1)
       << "detector with several prototypes";
   nets::DedodeDetector detector(o);

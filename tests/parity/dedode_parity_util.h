@@ -43,9 +43,8 @@ inline std::vector<nets::DecoderStage> DedodeStages(const nlohmann::json& decode
     stages.push_back(s);
   }
   // nlohmann::json sorts keys; the official ModuleDict runs coarse to fine.
-  std::sort(stages.begin(), stages.end(), [](const auto& x, const auto& y) {
-    return std::stoi(x.scale) > std::stoi(y.scale);
-  });
+  std::sort(stages.begin(), stages.end(),
+            [](const auto& x, const auto& y) { return std::stoi(x.scale) > std::stoi(y.scale); });
   return stages;
 }
 

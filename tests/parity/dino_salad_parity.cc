@@ -24,7 +24,8 @@ rim::nets::VprModelConfig ConfigFromCase(const nlohmann::json& config) {
   m.backbone.norm_layer = b.value("norm_layer", false);
   const std::string agg = args.value("agg_arch", "SALAD");
   RIM_CHECK(agg == "SALAD" || agg == "salad") << "aggregator " << agg << " is not implemented";
-  m.aggregator = rim::nets::SaladConfig::FromJson(args.value("agg_config", nlohmann::json::object()));
+  m.aggregator =
+      rim::nets::SaladConfig::FromJson(args.value("agg_config", nlohmann::json::object()));
   return m;
 }
 

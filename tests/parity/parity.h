@@ -23,10 +23,10 @@
 namespace rim::parity {
 
 struct Case {
-  std::string name;       // directory name
-  std::string dir;        // absolute path of the case directory
-  nlohmann::json spec;    // case.json
-  weights::TensorMap io;  // io.safetensors (inputs and reference outputs)
+  std::string name;                                 // directory name
+  std::string dir;                                  // absolute path of the case directory
+  nlohmann::json spec;                              // case.json
+  weights::TensorMap io;                            // io.safetensors (inputs and reference outputs)
   weights::TensorMap weights;                       // the weights file under test
   std::string weights_file;                         // its file name
   std::map<std::string, weights::TensorMap> extra;  // extra_weights: name -> tensors

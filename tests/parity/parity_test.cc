@@ -51,9 +51,10 @@ void RunCase(const std::string& name) {
   }
   const std::string component = c.spec.at("component");
   auto it = Registry().find(component);
-  // A component without an implementation (a *_parity.cc dropped from the build) fails, never skips.
-  ASSERT_TRUE(it != Registry().end()) << "case " << name << ": no implementation registered for component "
-                                       << component;
+  // A component without an implementation (a *_parity.cc dropped from the build) fails, never
+  // skips.
+  ASSERT_TRUE(it != Registry().end())
+      << "case " << name << ": no implementation registered for component " << component;
   c.io = weights::ReadSafetensors((dir / "io.safetensors").string()).tensors;
   if (c.spec.contains("extra_weights")) {
     for (auto e = c.spec["extra_weights"].begin(); e != c.spec["extra_weights"].end(); ++e) {
@@ -74,7 +75,8 @@ void RunCase(const std::string& name) {
   const auto per_output = c.spec.value("per_output_atol", nlohmann::json::object());
   for (const std::string& wf : weight_files) {
     c.weights_file = wf;
-    c.weights = wf.empty() ? weights::TensorMap() : weights::ReadTensorFile((dir / wf).string()).tensors;
+    c.weights =
+        wf.empty() ? weights::TensorMap() : weights::ReadTensorFile((dir / wf).string()).tensors;
     weights::TensorMap got = it->second(c);
     double max_err = 0.0;
     bool ok = true;

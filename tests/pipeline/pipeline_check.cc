@@ -1,19 +1,20 @@
 // pipeline_check RUN_DIR — checks a finished `scripts/demo` run folder (the ctest pipeline_demo_ci
-// runs it after `RIM_DEMO_PROFILE=ci scripts/demo`). Every check prints its numbers; the exit status
-// is 1 when any fails, 2 on usage errors.
+// runs it after `RIM_DEMO_PROFILE=ci scripts/demo`). Every check prints its numbers; the exit
+// status is 1 when any fails, 2 on usage errors.
 //
-// 1. Every step produced its outputs: the .done marks, the databases and flights, pretrain / stage1 /
+// 1. Every step produced its outputs: the .done marks, the databases and flights, pretrain / stage1
+// /
 //    stage2 checkpoints and validation logs, a non-empty mined triplet file (rows = summary count),
 //    ground-truth pairs, teacher, student, the export (model/rim.pt), both database indexes and
 //    report/report.json with the rim and sift pipelines over every test query.
 // 2. Stage 1 beats the pretrained start on the zero-shot test area. Both numbers come from
-//    stage1/stage1_log.jsonl: its step-0 validation is the loaded pretrained model, its last one the
-//    Stage-1 model (same process, same validation code). Compared: XY R@5 + R@10 at 25 m, the
-//    radius of Stage 1's pose-near positives. Measured on the ci profile (160 test queries): it rose
-//    by 9-14 points in every run (training seeds 0 and 1, self-distillation 0.1 and 0), while R@1,
-//    above all at 50 m, moved by several points in either direction between seeds (a tiny model,
-//    a few minutes of training), so a sum with it passed by a single query in one run. With the
-//    paper's self-distillation 0.5 (the full demo) this sum did not rise: the check can fail.
+//    stage1/stage1_log.jsonl: its step-0 validation is the loaded pretrained model, its last one
+//    the Stage-1 model (same process, same validation code). Compared: XY R@5 + R@10 at 25 m, the
+//    radius of Stage 1's pose-near positives. Measured on the ci profile (160 test queries): it
+//    rose by 9-14 points in every run (training seeds 0 and 1, self-distillation 0.1 and 0), while
+//    R@1, above all at 50 m, moved by several points in either direction between seeds (a tiny
+//    model, a few minutes of training), so a sum with it passed by a single query in one run. With
+//    the paper's self-distillation 0.5 (the full demo) this sum did not rise: the check can fail.
 //    All six XY recalls are printed.
 // 3. The R@1 ordering of the paper (CheckStage2): Stage 2 above the start at 50 m, Stage 2 at least
 //    Stage 1 at 25 m + 50 m (the ci profile adapts the retriever as the full one does).
@@ -107,7 +108,8 @@ const json& Sub(const json& object, const std::string& key) {
   return it != object.end() && it->is_object() ? *it : empty;
 }
 
-const char* kXyKeys[] = {"R@1/25m/xy", "R@5/25m/xy", "R@10/25m/xy", "R@1/50m/xy", "R@5/50m/xy", "R@10/50m/xy"};
+const char* kXyKeys[] = {"R@1/25m/xy", "R@5/25m/xy", "R@10/25m/xy",
+                         "R@1/50m/xy", "R@5/50m/xy", "R@10/50m/xy"};
 
 double XySum(const json& recall) {
   double s = 0;
@@ -117,7 +119,8 @@ double XySum(const json& recall) {
 
 std::string XyList(const json& recall) {
   std::string s;
-  for (const char* k : kXyKeys) s += std::string(s.empty() ? "" : " ") + k + "=" + Fmt(Get(recall, k));
+  for (const char* k : kXyKeys)
+    s += std::string(s.empty() ? "" : " ") + k + "=" + Fmt(Get(recall, k));
   return s;
 }
 
@@ -125,7 +128,8 @@ std::string XyList(const json& recall) {
 std::vector<std::pair<long, json>> Recalls(const std::vector<json>& log) {
   std::vector<std::pair<long, json>> out;
   for (const json& e : log) {
-    if (e.contains("recall") && e["recall"].is_object() && e.contains("step") && e["step"].is_number()) {
+    if (e.contains("recall") && e["recall"].is_object() && e.contains("step") &&
+        e["step"].is_number()) {
       out.emplace_back(e["step"].get<long>(), e["recall"]);
     }
   }
@@ -143,26 +147,38 @@ const json* Pipeline(const json& report, const std::string& name) {
   return nullptr;
 }
 
-// `scratch`: the run pretrained its own retriever (RIM_DEMO_START=scratch); otherwise it started from
-// the foundation weights and has no pretrain step.
+// `scratch`: the run pretrained its own retriever (RIM_DEMO_START=scratch); otherwise it started
+// from the foundation weights and has no pretrain step.
 void CheckOutputs(const fs::path& run, bool scratch) {
-  std::vector<std::string> steps = {"render", "test_db", "flight", "test_flight", "positives", "stage1",
-                                    "mine", "stage2", "pairs", "test_pairs", "teacher", "distill", "export", "index",
-                                    "index_separate", "index_sift", "matching", "eval"};
+  std::vector<std::string> steps = {
+      "render", "test_db", "flight",         "test_flight", "positives", "stage1",
+      "mine",   "stage2",  "pairs",          "test_pairs",  "teacher",   "distill",
+      "export", "index",   "index_separate", "index_sift",  "matching",  "eval"};
   if (scratch) steps.push_back("pretrain");
   std::string missing;
   for (const auto& s : steps) {
     if (!fs::exists(run / (".done." + s))) missing += " " + s;
   }
-  Report(missing.empty(), "every step finished (.done marks)" + (missing.empty() ? "" : ": missing" + missing));
+  Report(missing.empty(),
+         "every step finished (.done marks)" + (missing.empty() ? "" : ": missing" + missing));
 
-  std::vector<std::string> files = {"db/views.csv", "test_db/views.csv", "train_queries/queries.csv",
-                                    "test_queries/queries.csv", "positives/views.csv",
-                                    "stage1/stage1.safetensors", "stage2/stage2.safetensors",
-                                    "teacher/descriptor.safetensors", "teacher/detector.safetensors",
-                                    "teacher/teacher_log.jsonl", "distill/student.safetensors",
-                                    "distill/distill_log.jsonl", "model/rim.pt", "model/rim_model.safetensors",
-                                    "matching/report.json", "matching/report.md", "report/report.json",
+  std::vector<std::string> files = {"db/views.csv",
+                                    "test_db/views.csv",
+                                    "train_queries/queries.csv",
+                                    "test_queries/queries.csv",
+                                    "positives/views.csv",
+                                    "stage1/stage1.safetensors",
+                                    "stage2/stage2.safetensors",
+                                    "teacher/descriptor.safetensors",
+                                    "teacher/detector.safetensors",
+                                    "teacher/teacher_log.jsonl",
+                                    "distill/student.safetensors",
+                                    "distill/distill_log.jsonl",
+                                    "model/rim.pt",
+                                    "model/rim_model.safetensors",
+                                    "matching/report.json",
+                                    "matching/report.md",
+                                    "report/report.json",
                                     "report/report.md"};
   if (scratch) files.push_back("pretrain/pretrain.safetensors");
   for (const auto& f : files) Report(NonEmptyFile(run / f), "output " + f);
@@ -175,9 +191,9 @@ void CheckOutputs(const fs::path& run, bool scratch) {
   const bool have_summary = ReadJson(run / "mined/triplets.json", summary);
   const double count = have_summary ? Get(summary, "triplets") : std::nan("");
   const long counted = std::isfinite(count) ? long(count) : -1;
-  Report(triplets > 0 && counted == triplets,
-         "mined triplets: " + std::to_string(triplets) + " rows in mined/triplets.csv, summary says " +
-             std::to_string(counted));
+  Report(triplets > 0 && counted == triplets, "mined triplets: " + std::to_string(triplets) +
+                                                  " rows in mined/triplets.csv, summary says " +
+                                                  std::to_string(counted));
   // The mining summary's distributions obey the mining rule: every negative farther than tau_d,
   // every positive within tau_d / 3 (Algorithm 1 of the paper), quantiles in order.
   if (have_summary) {
@@ -190,23 +206,28 @@ void CheckOutputs(const fs::path& run, bool scratch) {
       return Get(d, "min") <= Get(d, "p10") && Get(d, "p10") <= Get(d, "median") &&
              Get(d, "median") <= Get(d, "p90") && Get(d, "p90") <= Get(d, "max");
     };
-    Report(Get(nd, "min") > tau_d && Get(pd, "max") < tau_d / 3 && ordered(nd) && ordered(pd) && ordered(nc),
-           "mining summary: negatives " + Fmt(Get(nd, "min")) + " / " + Fmt(Get(nd, "median")) + " / " +
-               Fmt(Get(nd, "max")) + " m (min / median / max; tau_d " + Fmt(tau_d) + "), cosine median " +
-               Fmt(Get(nc, "median")) + ", positives within " + Fmt(Get(pd, "max")) + " m");
+    Report(Get(nd, "min") > tau_d && Get(pd, "max") < tau_d / 3 && ordered(nd) && ordered(pd) &&
+               ordered(nc),
+           "mining summary: negatives " + Fmt(Get(nd, "min")) + " / " + Fmt(Get(nd, "median")) +
+               " / " + Fmt(Get(nd, "max")) + " m (min / median / max; tau_d " + Fmt(tau_d) +
+               "), cosine median " + Fmt(Get(nc, "median")) + ", positives within " +
+               Fmt(Get(pd, "max")) + " m");
   }
   for (const char* f : {"pairs/train.csv", "pairs/test.csv"}) {
     const long rows = CsvRows(run / f);
-    Report(rows > 0, std::string("ground-truth pairs ") + f + ": " + std::to_string(rows) + " rows");
+    Report(rows > 0,
+           std::string("ground-truth pairs ") + f + ": " + std::to_string(rows) + " rows");
   }
   for (const char* s : {"pretrain", "stage2"}) {
     if (!scratch && std::string(s) == "pretrain") continue;
     const auto rec = Recalls(ReadJsonl(run / s / (std::string(s) + "_log.jsonl")));
-    Report(rec.size() >= 2, std::string(s) + " log: " + std::to_string(rec.size()) + " validation recall entries" +
+    Report(rec.size() >= 2, std::string(s) + " log: " + std::to_string(rec.size()) +
+                                " validation recall entries" +
                                 (rec.empty() ? "" : ", last " + XyList(rec.back().second)));
   }
   long validations = 0;
-  for (const json& e : ReadJsonl(run / "distill/distill_log.jsonl")) validations += e.contains("validation");
+  for (const json& e : ReadJsonl(run / "distill/distill_log.jsonl"))
+    validations += e.contains("validation");
   Report(validations >= 2, "distill log: " + std::to_string(validations) + " validations");
 }
 
@@ -214,29 +235,33 @@ void CheckStage1(const fs::path& run) {
   const auto pre = Recalls(ReadJsonl(run / "pretrain/pretrain_log.jsonl"));
   const auto rec = Recalls(ReadJsonl(run / "stage1/stage1_log.jsonl"));
   if (rec.size() < 2 || rec.front().first != 0) {
-    Report(false, "Stage 1 beats the pretrained start: stage1/stage1_log.jsonl needs a step-0 and a final "
-                  "validation (found " + std::to_string(rec.size()) + ")");
+    Report(false,
+           "Stage 1 beats the pretrained start: stage1/stage1_log.jsonl needs a step-0 and a final "
+           "validation (found " +
+               std::to_string(rec.size()) + ")");
     return;
   }
   const json& start = rec.front().second;
   const json& end = rec.back().second;
-  if (!pre.empty()) std::cout << "      pretrain final (its own log): " << XyList(pre.back().second) << "\n";
+  if (!pre.empty())
+    std::cout << "      pretrain final (its own log): " << XyList(pre.back().second) << "\n";
   std::cout << "      stage1 start (pretrained):    " << XyList(start) << "\n"
-            << "      stage1 final (step " << rec.back().first << "):       " << XyList(end) << "\n";
+            << "      stage1 final (step " << rec.back().first << "):       " << XyList(end)
+            << "\n";
   const double a = Get(start, "R@5/25m/xy") + Get(start, "R@10/25m/xy");
   const double b = Get(end, "R@5/25m/xy") + Get(end, "R@10/25m/xy");
   Report(std::isfinite(a) && std::isfinite(b) && b > a + 1e-9,
-         "Stage 1 beats the pretrained start (test area, XY R@5 + R@10 at 25 m): " + Fmt(a) + " -> " + Fmt(b) +
-             " (margin " + Fmt(b - a) + "; sum of all six XY recalls " + Fmt(XySum(start)) + " -> " +
-             Fmt(XySum(end)) + ")");
+         "Stage 1 beats the pretrained start (test area, XY R@5 + R@10 at 25 m): " + Fmt(a) +
+             " -> " + Fmt(b) + " (margin " + Fmt(b - a) + "; sum of all six XY recalls " +
+             Fmt(XySum(start)) + " -> " + Fmt(XySum(end)) + ")");
 }
 
 // The paper's ordering on R@1 (issue 16): start -> Stage 1 -> Stage 2 on XY R@1 at 50 m, the
 // start and Stage 1 from stage1/stage1_log.jsonl (step 0 and last), Stage 2 from the last entry of
 // stage2/stage2_log.jsonl (the same validation code). Checked: Stage 2 above the start at 50 m, and
 // Stage 2 at least Stage 1 at 25 m + 50 m. Measured margins (adaptation study, 3 seeds, the demo's
-// settings): Stage 2 - start +2.9 +- 1.3 points at 50 m, Stage 2 - Stage 1 +3.3 (sum of both radii);
-// Stage 1 - start at R@1 is +0.4 +- 1.0 (below the seed spread: not checked, README).
+// settings): Stage 2 - start +2.9 +- 1.3 points at 50 m, Stage 2 - Stage 1 +3.3 (sum of both
+// radii); Stage 1 - start at R@1 is +0.4 +- 1.0 (below the seed spread: not checked, README).
 void CheckStage2(const fs::path& run) {
   const auto s1 = Recalls(ReadJsonl(run / "stage1/stage1_log.jsonl"));
   const auto s2 = Recalls(ReadJsonl(run / "stage2/stage2_log.jsonl"));
@@ -250,13 +275,13 @@ void CheckStage2(const fs::path& run) {
   std::cout << "      stage2 final (step " << s2.back().first << "):       " << XyList(two) << "\n";
   const double a = Get(start, "R@1/50m/xy"), c = Get(two, "R@1/50m/xy");
   Report(std::isfinite(a) && std::isfinite(c) && c > a + 1e-9,
-         "Stage 2 beats the pretrained start (test area, XY R@1 at 50 m): " + Fmt(a) + " -> " + Fmt(c) +
-             " (margin " + Fmt(c - a) + ")");
+         "Stage 2 beats the pretrained start (test area, XY R@1 at 50 m): " + Fmt(a) + " -> " +
+             Fmt(c) + " (margin " + Fmt(c - a) + ")");
   const double b1 = Get(one, "R@1/25m/xy") + Get(one, "R@1/50m/xy");
   const double b2 = Get(two, "R@1/25m/xy") + Get(two, "R@1/50m/xy");
   Report(std::isfinite(b1) && std::isfinite(b2) && b2 >= b1 - 1e-9,
-         "Stage 2 at least Stage 1 (test area, XY R@1 at 25 m + at 50 m): " + Fmt(b1) + " -> " + Fmt(b2) +
-             " (margin " + Fmt(b2 - b1) + ")");
+         "Stage 2 at least Stage 1 (test area, XY R@1 at 25 m + at 50 m): " + Fmt(b1) + " -> " +
+             Fmt(b2) + " (margin " + Fmt(b2 - b1) + ")");
 }
 
 void CheckReport(const fs::path& run) {
@@ -278,20 +303,23 @@ void CheckReport(const fs::path& run) {
     const json& ret = Sub(m, "retrieval_recall");
     const json& rr = Sub(m, "reranked_recall");
     const double joint = Get(Sub(m, "joint_recall"), "5m/5deg");
-    std::cout << "      " << name << " retrieval: " << XyList(ret) << "\n      " << name << " re-ranked: " << XyList(rr)
-              << "\n      " << name << " PnP solver return " << Fmt(Get(m, "pnp_solver_return")) << ", joint 5m/5deg "
-              << Fmt(joint) << ", median XY error " << Fmt(Get(m, "median_error_xy_m")) << " m\n";
+    std::cout << "      " << name << " retrieval: " << XyList(ret) << "\n      " << name
+              << " re-ranked: " << XyList(rr) << "\n      " << name << " PnP solver return "
+              << Fmt(Get(m, "pnp_solver_return")) << ", joint 5m/5deg " << Fmt(joint)
+              << ", median XY error " << Fmt(Get(m, "median_error_xy_m")) << " m\n";
     // sift: XY R@1 at 25 m + at 50 m. rim: XY R@1 at 50 m, where its matches verify candidates (the
     // full demo: +5 points); at 25 m the tiny learned descriptors re-rank no better than retrieval.
     const bool sift = std::string(name) == "sift";
     const double a = (sift ? Get(ret, "R@1/25m/xy") : 0.0) + Get(ret, "R@1/50m/xy");
     const double b = (sift ? Get(rr, "R@1/25m/xy") : 0.0) + Get(rr, "R@1/50m/xy");
     Report(std::isfinite(a) && std::isfinite(b) && b > a + 1e-9,
-           std::string("re-ranking beats retrieval (") + name + (sift ? ", XY R@1 at 25 m + at 50 m): " : ", XY R@1 at 50 m): ") +
-               Fmt(a) + " -> " + Fmt(b) + " (margin " + Fmt(b - a) + ")");
+           std::string("re-ranking beats retrieval (") + name +
+               (sift ? ", XY R@1 at 25 m + at 50 m): " : ", XY R@1 at 50 m): ") + Fmt(a) + " -> " +
+               Fmt(b) + " (margin " + Fmt(b - a) + ")");
     Report(std::isfinite(joint) && joint > 0,
-           std::string("PnP localizes queries within 5 m / 5 deg (") + name + "): " + Fmt(joint) + " of " +
-               std::to_string(n) + " = " + std::to_string(long(std::lround(joint * double(n)))) + " queries");
+           std::string("PnP localizes queries within 5 m / 5 deg (") + name + "): " + Fmt(joint) +
+               " of " + std::to_string(n) + " = " +
+               std::to_string(long(std::lround(joint * double(n)))) + " queries");
   }
 }
 
@@ -310,7 +338,8 @@ int main(int argc, char** argv) {
   std::ifstream profile(run / ".profile");
   std::string name;
   std::getline(profile, name);
-  std::cout << "pipeline_check " << run.string() << " (profile " << (name.empty() ? "?" : name) << ")\n";
+  std::cout << "pipeline_check " << run.string() << " (profile " << (name.empty() ? "?" : name)
+            << ")\n";
   const bool scratch = name.find("scratch") != std::string::npos;
   CheckOutputs(run, scratch);
   CheckStage1(run);

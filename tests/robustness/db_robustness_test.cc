@@ -36,12 +36,14 @@ namespace fs = std::filesystem;
 
 using test::ErrorOf;
 
-#define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
+#define EXPECT_HAS(text, words) \
+  EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
 
 // ---- coordinate-map headers (item 4) ----
 
-// Header offsets (coord_map.h): width 8, height 12, fx 16, fy 24, cx 32, cy 40, qw 48, qx 56, qy 64,
-// qz 72, t 80/88/96, origin 104/112/120, depth_min 128, depth_step 136, num_valid 144, packed 152.
+// Header offsets (coord_map.h): width 8, height 12, fx 16, fy 24, cx 32, cy 40, qw 48, qx 56, qy
+// 64, qz 72, t 80/88/96, origin 104/112/120, depth_min 128, depth_step 136, num_valid 144, packed
+// 152.
 template <typename T>
 void Patch(std::string* s, size_t offset, T v) {
   std::memcpy(&(*s)[offset], &v, sizeof(T));
@@ -61,7 +63,8 @@ void ExpectRefused(const std::string& bytes, const std::string& words) {
   const std::string path = dir + "/hostile.rcm";
   WriteFileAtomic(path, bytes);
   for (bool header : {false, true}) {
-    const std::string e = ErrorOf([&] { header ? CoordinateMap::ReadHeader(path) : CoordinateMap::Read(path); });
+    const std::string e =
+        ErrorOf([&] { header ? CoordinateMap::ReadHeader(path) : CoordinateMap::Read(path); });
     EXPECT_HAS(e, "hostile.rcm");
     EXPECT_HAS(e, words);
     EXPECT_EQ(e.find("NOT A rim::Error"), std::string::npos) << e;
@@ -136,7 +139,8 @@ TEST(CoordMapHeader, SizeIsBoundedAndMustFitThePayload) {
   Patch<uint32_t>(&wide, 12, 1);
   const std::string dir = test::MakeTempDir("rob-cmap-wide");
   WriteFileAtomic(dir + "/wide.rcm", wide);
-  EXPECT_HAS(ErrorOf([&] { CoordinateMap::Read(dir + "/wide.rcm"); }), "corrupt coordinate payload");
+  EXPECT_HAS(ErrorOf([&] { CoordinateMap::Read(dir + "/wide.rcm"); }),
+             "corrupt coordinate payload");
   fs::remove_all(dir);
 }
 
@@ -172,8 +176,8 @@ ViewRow MakeRow(int k, const EnuFrame& area) {
   return r;
 }
 
-void WriteView(const std::string& dir, const ViewRow& r, const PinholeCamera& cam, const Rigid3d& pose,
-               const Eigen::Vector3d& origin) {
+void WriteView(const std::string& dir, const ViewRow& r, const PinholeCamera& cam,
+               const Rigid3d& pose, const Eigen::Vector3d& origin) {
   cv::imwrite(dir + "/" + r.image, cv::Mat(cam.height, cam.width, CV_8UC3, cv::Scalar(10, 20, 30)));
   std::vector<float> depth(static_cast<size_t>(cam.width) * cam.height, 150.0f);
   CoordinateMap::FromDepth(cam, pose, origin, depth).Write(dir + "/" + r.coords);
@@ -247,14 +251,16 @@ TEST(ManifestPaths, QueryImagesMustBeRelativeAndInside) {
            {"../../etc/passwd", "leaves the manifest's folder"},
            {"/etc/passwd", "is absolute"},
            {"images/../../q.jpg", "leaves the manifest's folder"}}) {
-    std::ofstream(dir + "/queries.csv") << header << "q0,images/q0.jpg,640,480,500,500,320,240,,,,,,,\n"
-                                        << "q1," << path << ",640,480,500,500,320,240,,,,,,,\n";
+    std::ofstream(dir + "/queries.csv")
+        << header << "q0,images/q0.jpg,640,480,500,500,320,240,,,,,,,\n"
+        << "q1," << path << ",640,480,500,500,320,240,,,,,,,\n";
     const std::string e = ErrorOf([&] { ReadQueriesCsv(dir + "/queries.csv"); });
     EXPECT_HAS(e, "queries.csv' row 3 (query q1)");
     EXPECT_HAS(e, words);
     EXPECT_HAS(e, path);
   }
-  std::ofstream(dir + "/queries.csv") << header << "q0,./images/q0.jpg,640,480,500,500,320,240,,,,,,,\n";
+  std::ofstream(dir + "/queries.csv")
+      << header << "q0,./images/q0.jpg,640,480,500,500,320,240,,,,,,,\n";
   EXPECT_EQ(ReadQueriesCsv(dir + "/queries.csv").at(0).image, "images/q0.jpg");
   fs::remove_all(dir);
 }
@@ -263,8 +269,8 @@ TEST(ManifestPaths, QueryImagesMustBeRelativeAndInside) {
 
 // Rewrites view 1's coordinate map with another camera / pose / origin; Open and LoadCoordinates
 // (the localizer's lazy path) both refuse it naming the view and what differs.
-void ExpectMismatch(const std::function<void(const ViewRow&, const EnuFrame&, PinholeCamera*, Rigid3d*,
-                                             Eigen::Vector3d*)>& change,
+void ExpectMismatch(const std::function<void(const ViewRow&, const EnuFrame&, PinholeCamera*,
+                                             Rigid3d*, Eigen::Vector3d*)>& change,
                     const std::string& words) {
   std::vector<ViewRow> rows;
   const std::string dir = MakeDb(&rows);
@@ -285,18 +291,22 @@ void ExpectMismatch(const std::function<void(const ViewRow&, const EnuFrame&, Pi
 }
 
 TEST(CrossChecks, CoordinateMapSizeMustMatchTheRow) {
-  ExpectMismatch([](auto&, auto&, PinholeCamera* c, Rigid3d*, Eigen::Vector3d*) { *c = PinholeCamera::FromFocal(64, 1, 10); },
+  ExpectMismatch([](auto&, auto&, PinholeCamera* c, Rigid3d*,
+                    Eigen::Vector3d*) { *c = PinholeCamera::FromFocal(64, 1, 10); },
                  "is 64x1 but the row declares 8x6");
 }
 
 TEST(CrossChecks, CoordinateMapIntrinsicsMustMatchTheRow) {
-  ExpectMismatch([](auto&, auto&, PinholeCamera* c, Rigid3d*, Eigen::Vector3d*) { c->fx *= 1.01; }, "intrinsics");
+  ExpectMismatch([](auto&, auto&, PinholeCamera* c, Rigid3d*, Eigen::Vector3d*) { c->fx *= 1.01; },
+                 "intrinsics");
 }
 
 TEST(CrossChecks, CoordinateMapPoseMustMatchTheRow) {
-  ExpectMismatch([](auto&, auto&, PinholeCamera*, Rigid3d* p, Eigen::Vector3d*) { p->translation.x() += 1000; },
+  ExpectMismatch([](auto&, auto&, PinholeCamera*, Rigid3d* p,
+                    Eigen::Vector3d*) { p->translation.x() += 1000; },
                  "camera position 1000 m away");
-  ExpectMismatch([](auto&, auto&, PinholeCamera*, Rigid3d* p, Eigen::Vector3d*) { p->translation.z() += 0.02; },
+  ExpectMismatch([](auto&, auto&, PinholeCamera*, Rigid3d* p,
+                    Eigen::Vector3d*) { p->translation.z() += 0.02; },
                  "camera position");
   ExpectMismatch(
       [](const ViewRow& r, auto&, PinholeCamera*, Rigid3d* p, Eigen::Vector3d*) {
@@ -313,7 +323,8 @@ TEST(CrossChecks, CoordinateMapOriginMustMatchAreaJson) {
       "area origin");
   // area.json moved by 0.01 degrees instead: every view disagrees; the first is named.
   const std::string dir = MakeDb();
-  WriteAreaJson(dir + "/area.json", EnuFrame({kOrigin.lat_deg + 0.01, kOrigin.lon_deg, kOrigin.h_m}), "moved");
+  WriteAreaJson(dir + "/area.json",
+                EnuFrame({kOrigin.lat_deg + 0.01, kOrigin.lon_deg, kOrigin.h_m}), "moved");
   const std::string e = ErrorOf([&] { ReferenceDb::Open(dir); });
   EXPECT_HAS(e, "(id v0)");
   EXPECT_HAS(e, "area origin");
@@ -364,12 +375,15 @@ BuildOptions TinyOptions() {
 TEST(RenderResume, AnotherRequestIsRefusedAndNothingIsWritten) {
   const Renderer renderer(TinyWorld(), 2);
   const std::string dir = test::MakeTempDir("rob-resume");
-  const BuildReport first = BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 90})), dir, TinyOptions());
+  const BuildReport first =
+      BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 90})), dir, TinyOptions());
   ASSERT_EQ(first.rendered, 18);
   const std::string manifest = ReadFileToString(dir + "/views.csv");
 
   // The reproduction: yaws 0,90 then 0,180 used to print "rendered 0, resumed 18".
-  std::string e = ErrorOf([&] { BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 180})), dir, TinyOptions()); });
+  std::string e = ErrorOf([&] {
+    BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 180})), dir, TinyOptions());
+  });
   EXPECT_HAS(e, "cannot resume");
   EXPECT_HAS(e, "_y1");  // the view id of the second yaw
   EXPECT_HAS(e, "camera rotation");
@@ -377,25 +391,30 @@ TEST(RenderResume, AnotherRequestIsRefusedAndNothingIsWritten) {
   // Another altitude, another field of view.
   GridOptions higher = TinyGrid({0, 90});
   higher.altitudes_m = {600};
-  e = ErrorOf([&] { BuildDatabase(renderer, GridViews(TinyWorld().area, higher), dir, TinyOptions()); });
+  e = ErrorOf(
+      [&] { BuildDatabase(renderer, GridViews(TinyWorld().area, higher), dir, TinyOptions()); });
   EXPECT_HAS(e, "camera position 40");
   BuildOptions wide = TinyOptions();
   wide.camera = PinholeCamera::FromHorizontalFov(64, 48, 70.0);
-  e = ErrorOf([&] { BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 90})), dir, wide); });
+  e = ErrorOf([&] {
+    BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 90})), dir, wide);
+  });
   EXPECT_HAS(e, "intrinsics");
   // Nothing written: the manifest is the first run's and still agrees with every coordinate map.
   EXPECT_EQ(ReadFileToString(dir + "/views.csv"), manifest);
   EXPECT_EQ(ReferenceDb::Open(dir).views().size(), 18u);
 
   // The same request still resumes everything.
-  const BuildReport again = BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 90})), dir, TinyOptions());
+  const BuildReport again =
+      BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 90})), dir, TinyOptions());
   EXPECT_EQ(again.rendered, 0);
   EXPECT_EQ(again.resumed, 18);
 
   // --overwrite: only the views that differ (yaw 90 -> 180) are rendered again.
   BuildOptions over = TinyOptions();
   over.overwrite = true;
-  const BuildReport r = BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 180})), dir, over);
+  const BuildReport r =
+      BuildDatabase(renderer, GridViews(TinyWorld().area, TinyGrid({0, 180})), dir, over);
   EXPECT_EQ(r.rendered, 9);
   EXPECT_EQ(r.resumed, 9);
   const ReferenceDb db = ReferenceDb::Open(dir);  // every header agrees with views.csv
@@ -419,9 +438,11 @@ TEST(RenderResume, DroppedMarkersRememberTheirRequest) {
   g.yaws_deg = {0};
   const BuildReport r = BuildDatabase(renderer, GridViews(TinyWorld().area, g), dir, TinyOptions());
   ASSERT_EQ(r.dropped, 1);
-  EXPECT_EQ(BuildDatabase(renderer, GridViews(TinyWorld().area, g), dir, TinyOptions()).rendered, 0);
+  EXPECT_EQ(BuildDatabase(renderer, GridViews(TinyWorld().area, g), dir, TinyOptions()).rendered,
+            0);
   g.pitches_deg = {-90};  // same id, another view: the old drop must not be trusted
-  const std::string e = ErrorOf([&] { BuildDatabase(renderer, GridViews(TinyWorld().area, g), dir, TinyOptions()); });
+  const std::string e =
+      ErrorOf([&] { BuildDatabase(renderer, GridViews(TinyWorld().area, g), dir, TinyOptions()); });
   EXPECT_HAS(e, "cannot resume");
   EXPECT_HAS(e, ".dropped");
   BuildOptions over = TinyOptions();
@@ -504,8 +525,9 @@ TEST(RenderLeftovers, StaleTemporariesAreRemovedOnStart) {
   fs::create_directories(dir + "/images");
   fs::create_directories(dir + "/coords");
   const std::string dead = std::to_string(DeadPid()), alive = std::to_string(::getpid());
-  for (const std::string& f : std::vector<std::string>{"images/g0000_0000_a0_p0_y0.jpg.tmp-" + dead, "coords/x.rcm.tmp-" + dead,
-                               "views.csv.tmp-" + dead, "images/busy.jpg.tmp-" + alive, "images/keep.tmp-notapid"})
+  for (const std::string& f : std::vector<std::string>{
+           "images/g0000_0000_a0_p0_y0.jpg.tmp-" + dead, "coords/x.rcm.tmp-" + dead,
+           "views.csv.tmp-" + dead, "images/busy.jpg.tmp-" + alive, "images/keep.tmp-notapid"})
     WriteFileAtomic(dir + "/" + f, "half");
   GridOptions g = TinyGrid({0});
   g.x_max = g.y_max = -40;  // one view
@@ -514,7 +536,8 @@ TEST(RenderLeftovers, StaleTemporariesAreRemovedOnStart) {
   EXPECT_FALSE(fs::exists(dir + "/images/g0000_0000_a0_p0_y0.jpg.tmp-" + dead));
   EXPECT_FALSE(fs::exists(dir + "/coords/x.rcm.tmp-" + dead));
   EXPECT_FALSE(fs::exists(dir + "/views.csv.tmp-" + dead));
-  EXPECT_TRUE(fs::exists(dir + "/images/busy.jpg.tmp-" + alive));  // a running process may still rename it
+  EXPECT_TRUE(
+      fs::exists(dir + "/images/busy.jpg.tmp-" + alive));  // a running process may still rename it
   EXPECT_TRUE(fs::exists(dir + "/images/keep.tmp-notapid"));
   fs::remove_all(dir);
 }

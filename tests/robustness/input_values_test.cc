@@ -41,7 +41,8 @@ namespace fs = std::filesystem;
 
 using test::ErrorOf;
 
-#define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
+#define EXPECT_HAS(text, words) \
+  EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
 
 // ---- options and integers ----
 
@@ -57,9 +58,12 @@ TEST(SilentValues, ShardIsParsedWithRangeChecks) {
   EXPECT_HAS(ErrorOf([] { Shard::Parse("0"); }), "shard must look like i/n");
 }
 
-const std::vector<std::string> kRender = {"render", "--mesh", "synthetic:train", "--world-size", "180",
-                                          "--world-texel", "0.5", "--width", "64", "--height", "48",
-                                          "--altitudes", "560", "--pitches", "-90", "--yaws", "0"};
+const std::vector<std::string> kRender = {"render",       "--mesh",    "synthetic:train",
+                                          "--world-size", "180",       "--world-texel",
+                                          "0.5",          "--width",   "64",
+                                          "--height",     "48",        "--altitudes",
+                                          "560",          "--pitches", "-90",
+                                          "--yaws",       "0"};
 
 // kRender with `more` (flag value pairs, or a lone flag) replacing or added to its options.
 std::string Render(const std::string& out, const std::vector<std::string>& more) {
@@ -86,14 +90,15 @@ TEST(SilentValues, RenderOptionsAreUsedOrRefusedNeverReplaced) {
     std::vector<std::string> args;
     std::string words;
   };
-  for (const Case& c : std::vector<Case>{{{"--spacing", "0"}, "--spacing must be a positive distance (m), got 0"},
-                                         {{"--spacing", "-40"}, "--spacing must be a positive distance (m), got -40"},
-                                         {{"--extent", "-100"}, "--extent must be a positive half-size (m), got -100"},
-                                         {{"--focal", "-5"}, "--focal must be a positive number of pixels, got -5"},
-                                         {{"--hfov", "0"}, "--hfov must be between 0 and 180"},
-                                         {{"--width", "0"}, "--width and --height must be positive"},
-                                         {{"--min-valid", "1.5"}, "--min-valid must be a fraction"},
-                                         {{"--shard", "0/99999999999"}, "out of range"}}) {
+  for (const Case& c : std::vector<Case>{
+           {{"--spacing", "0"}, "--spacing must be a positive distance (m), got 0"},
+           {{"--spacing", "-40"}, "--spacing must be a positive distance (m), got -40"},
+           {{"--extent", "-100"}, "--extent must be a positive half-size (m), got -100"},
+           {{"--focal", "-5"}, "--focal must be a positive number of pixels, got -5"},
+           {{"--hfov", "0"}, "--hfov must be between 0 and 180"},
+           {{"--width", "0"}, "--width and --height must be positive"},
+           {{"--min-valid", "1.5"}, "--min-valid must be a fraction"},
+           {{"--shard", "0/99999999999"}, "out of range"}}) {
     EXPECT_HAS(Render(out, c.args), c.words);
     EXPECT_FALSE(fs::exists(out)) << c.words;
   }
@@ -102,9 +107,12 @@ TEST(SilentValues, RenderOptionsAreUsedOrRefusedNeverReplaced) {
 
 TEST(SilentValues, CsvIntegersAreRangeChecked) {
   const std::string dir = test::MakeTempDir("rob-csv");
-  std::ofstream(dir + "/q.csv") << "id,image,width,height,fx,fy,cx,cy\nq0,images/q0.jpg,1e12,480,500,500,320,240\n";
-  EXPECT_HAS(ErrorOf([&] { ReadQueriesCsv(dir + "/q.csv"); }), "column 'width' value 1e12 is out of range");
-  std::ofstream(dir + "/q.csv") << "id,image,width,height,fx,fy,cx,cy\nq0,images/q0.jpg,640.5,480,500,500,320,240\n";
+  std::ofstream(dir + "/q.csv")
+      << "id,image,width,height,fx,fy,cx,cy\nq0,images/q0.jpg,1e12,480,500,500,320,240\n";
+  EXPECT_HAS(ErrorOf([&] { ReadQueriesCsv(dir + "/q.csv"); }),
+             "column 'width' value 1e12 is out of range");
+  std::ofstream(dir + "/q.csv")
+      << "id,image,width,height,fx,fy,cx,cy\nq0,images/q0.jpg,640.5,480,500,500,320,240\n";
   EXPECT_HAS(ErrorOf([&] { ReadQueriesCsv(dir + "/q.csv"); }), "column 'width' is not an integer");
   fs::remove_all(dir);
 }
@@ -119,7 +127,9 @@ TEST(EmptyResults, RenderKeepingNoViewIsAnErrorUnlessAllowed) {
   EXPECT_HAS(e, "9 requested, 9 dropped");
   EXPECT_HAS(e, "--allow-empty");
   EXPECT_FALSE(fs::exists(parent + "/db/views.csv"));
-  EXPECT_EQ(Render(parent + "/db", {"--spacing", "40", "--extent", "40", "--pitches", "0", "--allow-empty"}), "");
+  EXPECT_EQ(Render(parent + "/db",
+                   {"--spacing", "40", "--extent", "40", "--pitches", "0", "--allow-empty"}),
+            "");
   EXPECT_TRUE(fs::exists(parent + "/db/views.csv"));
   fs::remove_all(parent);
 }
@@ -127,8 +137,9 @@ TEST(EmptyResults, RenderKeepingNoViewIsAnErrorUnlessAllowed) {
 TEST(EmptyResults, NoPairIsAnErrorUnlessAllowed) {
   const std::string parent = test::MakeTempDir("rob-nopairs");
   ASSERT_EQ(Render(parent + "/db", {"--spacing", "40", "--extent", "40"}), "");
-  const std::vector<std::string> pairs = {"pairs", "--db", parent + "/db", "--out", parent + "/pairs.csv",
-                                          "--min-distance", "5000", "--max-distance", "6000"};  // farther than any two views
+  const std::vector<std::string> pairs = {
+      "pairs",          "--db", parent + "/db",   "--out", parent + "/pairs.csv",
+      "--min-distance", "5000", "--max-distance", "6000"};  // farther than any two views
   std::string e = test::CommandError(&AddDataCommands, pairs);
   EXPECT_HAS(e, "no pair satisfies the bounds");
   EXPECT_HAS(e, "nothing written to '" + parent + "/pairs.csv'");
@@ -176,7 +187,8 @@ TEST(Duplicates, ViewIdsAndFilesAreUnique) {
   same_id[1].image = "images/other.png";
   same_id[1].coords = "coords/other.rcm";
   WriteViewsCsv(dir + "/views.csv", same_id);
-  EXPECT_HAS(ErrorOf([&] { ReadViewsCsv(dir + "/views.csv"); }), "views.csv' row 3: view id v0 already appears in row 2");
+  EXPECT_HAS(ErrorOf([&] { ReadViewsCsv(dir + "/views.csv"); }),
+             "views.csv' row 3: view id v0 already appears in row 2");
   std::vector<ViewRow> same_file = rows;
   same_file[1].coords = rows[0].coords;
   WriteViewsCsv(dir + "/views.csv", same_file);
@@ -187,10 +199,13 @@ TEST(Duplicates, ViewIdsAndFilesAreUnique) {
 
 TEST(CsvHeader, ByteOrderMarkIsIgnoredAndRepeatedColumnsRefused) {
   const std::string dir = test::MakeTempDir("rob-bom");
-  std::ofstream(dir + "/queries.csv") << "\xEF\xBB\xBF" << kQueryHeader << "q0,images/a.jpg,640,480,500,500,320,240\n";
+  std::ofstream(dir + "/queries.csv")
+      << "\xEF\xBB\xBF" << kQueryHeader << "q0,images/a.jpg,640,480,500,500,320,240\n";
   EXPECT_EQ(ReadQueriesCsv(dir + "/queries.csv").at(0).id, "q0");  // was: "no column 'id'"
-  std::ofstream(dir + "/queries.csv") << "id,image,id,width,height,fx,fy,cx,cy\nq0,a.jpg,q1,640,480,500,500,320,240\n";
-  EXPECT_HAS(ErrorOf([&] { ReadQueriesCsv(dir + "/queries.csv"); }), "column 'id' appears twice in the header");
+  std::ofstream(dir + "/queries.csv")
+      << "id,image,id,width,height,fx,fy,cx,cy\nq0,a.jpg,q1,640,480,500,500,320,240\n";
+  EXPECT_HAS(ErrorOf([&] { ReadQueriesCsv(dir + "/queries.csv"); }),
+             "column 'id' appears twice in the header");
   fs::remove_all(dir);
 }
 
@@ -235,7 +250,8 @@ TEST(ImageFiles, TruncatedFilesAreRefusedNamingThem) {
   }
   const std::string png = Png(30, 20);
   WriteFileAtomic(dir + "/cut.png", png.substr(0, png.size() - 12));  // without IEND
-  EXPECT_HAS(ErrorOf([&] { ProbeImageFile(dir + "/cut.png"); }), "cut.png' is truncated or corrupt: the PNG data ends");
+  EXPECT_HAS(ErrorOf([&] { ProbeImageFile(dir + "/cut.png"); }),
+             "cut.png' is truncated or corrupt: the PNG data ends");
   fs::remove_all(dir);
 }
 
@@ -254,7 +270,8 @@ TEST(ImageFiles, AbsurdSizesAreRefusedBeforeDecoding) {
     j[at] = char(20000 >> 8);
     j[at + 1] = char(20000 & 0xFF);
   }
-  EXPECT_HAS(ErrorOf([&] { ProbeImageBytes(j, "huge.jpg"); }), "image 'huge.jpg' is 20000x20000: larger than");
+  EXPECT_HAS(ErrorOf([&] { ProbeImageBytes(j, "huge.jpg"); }),
+             "image 'huge.jpg' is 20000x20000: larger than");
   std::string p = Png(30, 20);
   for (size_t at : {size_t(16), size_t(20)}) {  // IHDR width, height
     p[at] = 0;
@@ -270,7 +287,8 @@ TEST(ImageFiles, AbsurdSizesAreRefusedBeforeDecoding) {
 // ---- meshes ----
 
 std::string Georef(const std::string& mesh) {
-  const std::string side = (fs::path(mesh).parent_path() / (fs::path(mesh).stem().string() + ".georef.json")).string();
+  const std::string side =
+      (fs::path(mesh).parent_path() / (fs::path(mesh).stem().string() + ".georef.json")).string();
   WriteFileAtomic(side, R"({"origin": {"lat": 46.5, "lon": 6.6, "h": 400}})");
   return side;
 }
@@ -291,13 +309,15 @@ TEST(Meshes, GlbClaimingHugeChunksIsRefusedBeforeReading) {
   EXPECT_HAS(e, "bad.glb': GLB chunk at byte 12 claims 4026531840 bytes but only 27 remain");
   put(8, 0xFFFFFFF0u);  // the header's total length too
   WriteFileAtomic(dir + "/bad.glb", glb);
-  EXPECT_HAS(ErrorOf([&] { LoadMesh(dir + "/bad.glb", {}); }), "claims 4294967280 bytes but the file has 47");
+  EXPECT_HAS(ErrorOf([&] { LoadMesh(dir + "/bad.glb", {}); }),
+             "claims 4294967280 bytes but the file has 47");
   fs::remove_all(dir);
 }
 
 TEST(Meshes, MissingMaterialLibraryWarns) {
   const std::string dir = test::MakeTempDir("rob-mtl");
-  WriteFileAtomic(dir + "/m.obj", "mtllib missing.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n");
+  WriteFileAtomic(dir + "/m.obj",
+                  "mtllib missing.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n");
   Georef(dir + "/m.obj");
   std::ostringstream log;
   auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(log);

@@ -33,14 +33,16 @@ using namespace std::string_literals;
 
 using test::ErrorOf;
 
-#define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
+#define EXPECT_HAS(text, words) \
+  EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
 
 std::string Pid(pid_t p) { return "PID " + std::to_string(p); }
 
 // Every entry under `dir` (relative paths), to check that nothing was written.
 std::vector<std::string> Listing(const std::string& dir) {
   std::vector<std::string> out;
-  for (const auto& e : fs::recursive_directory_iterator(dir)) out.push_back(fs::relative(e.path(), dir).string());
+  for (const auto& e : fs::recursive_directory_iterator(dir))
+    out.push_back(fs::relative(e.path(), dir).string());
   std::sort(out.begin(), out.end());
   return out;
 }
@@ -133,9 +135,25 @@ BuildOptions TinyOptions() {
   return o;
 }
 
-const std::vector<std::string> kRender = {"render", "--mesh", "synthetic:train", "--world-size", "180",
-                                          "--world-texel", "0.5", "--width", "64", "--height", "48", "--spacing",
-                                          "40", "--altitudes", "560", "--pitches", "-90", "--yaws", "0"};
+const std::vector<std::string> kRender = {"render",
+                                          "--mesh",
+                                          "synthetic:train",
+                                          "--world-size",
+                                          "180",
+                                          "--world-texel",
+                                          "0.5",
+                                          "--width",
+                                          "64",
+                                          "--height",
+                                          "48",
+                                          "--spacing",
+                                          "40",
+                                          "--altitudes",
+                                          "560",
+                                          "--pitches",
+                                          "-90",
+                                          "--yaws",
+                                          "0"};
 
 std::string CommandError(std::vector<std::string> args, const std::vector<std::string>& more) {
   args.insert(args.end(), more.begin(), more.end());
@@ -155,7 +173,8 @@ TEST(LockedOutputs, RenderIntoAFolderInUseIsRefusedAndWritesNothing) {
   // rim positives shares the database writer: refused the same way.
   BuildOptions positives = TinyOptions();
   positives.label = "positives";
-  EXPECT_HAS(ErrorOf([&] { BuildDatabase(renderer, TinyViews(), dir, positives); }), "is in use by");
+  EXPECT_HAS(ErrorOf([&] { BuildDatabase(renderer, TinyViews(), dir, positives); }),
+             "is in use by");
   fs::remove_all(dir);
 }
 
@@ -167,17 +186,19 @@ TEST(LockedOutputs, MergeWaitsForTheShardsWriterAndQueriesForTheirs) {
   BuildDatabase(renderer, TinyViews(), dir, shard);
   {
     const OutputLock rendering = OutputLock::Folder(dir, "rim render");
-    EXPECT_HAS(ErrorOf([&] { MergeShards({dir}, dir); }), "is in use by " + Pid(::getpid()) + " (rim render)");
+    EXPECT_HAS(ErrorOf([&] { MergeShards({dir}, dir); }),
+               "is in use by " + Pid(::getpid()) + " (rim render)");
     EXPECT_FALSE(fs::exists(dir + "/views.csv"));
   }
   EXPECT_EQ(MergeShards({dir}, dir), 9);
 
   const std::string flight = test::MakeTempDir("lock-flight");
   const OutputLock flying = OutputLock::Folder(flight, "rim queries");
-  EXPECT_HAS(test::CommandError(&AddDataCommands,
-                                {"queries", "--mesh", "synthetic:train", "--world-size", "180", "--world-texel", "0.5",
-                                 "--width", "64", "--height", "48", "--num", "2", "--out", flight}),
-             "'" + flight + "' is in use by " + Pid(::getpid()) + " (rim queries)");
+  EXPECT_HAS(
+      test::CommandError(&AddDataCommands, {"queries", "--mesh", "synthetic:train", "--world-size",
+                                            "180", "--world-texel", "0.5", "--width", "64",
+                                            "--height", "48", "--num", "2", "--out", flight}),
+      "'" + flight + "' is in use by " + Pid(::getpid()) + " (rim queries)");
   EXPECT_FALSE(fs::exists(flight + "/queries.csv"));
   EXPECT_FALSE(fs::exists(flight + "/images"));
   fs::remove_all(dir);
@@ -202,9 +223,12 @@ TEST(LockedOutputs, PairsIntoAFileInUseIsRefused) {
 struct FakeRun {
   std::string dir, db;
   nlohmann::json options = {{"lr", 1e-4}, {"seed", 0}, {"size", 112}};
-  nlohmann::json Inputs() const { return {{"--db", nlohmann::json::array({InputFingerprint(db)})}}; }
+  nlohmann::json Inputs() const {
+    return {{"--db", nlohmann::json::array({InputFingerprint(db)})}};
+  }
   RunStart Start(bool overwrite = false) const {
-    return PrepareRun(dir, {"rim train pretrain", options, Inputs()}, overwrite, {"last.safetensors", "pretrain_log.jsonl"});
+    return PrepareRun(dir, {"rim train pretrain", options, Inputs()}, overwrite,
+                      {"last.safetensors", "pretrain_log.jsonl"});
   }
 };
 
@@ -252,7 +276,8 @@ TEST(RunManifest, SameRequestResumesAnotherIsRefusedNamingWhatDiffers) {
   EXPECT_EQ(other_db.Start(), RunStart::kResume);
   // The same path with changed contents.
   WriteFileAtomic(r.db + "/area.json", "{\"moved\": 1}\n");
-  EXPECT_HAS(ErrorOf([&] { r.Start(); }), "input --db[0] area.json: '" + r.db + "' changed since the run started");
+  EXPECT_HAS(ErrorOf([&] { r.Start(); }),
+             "input --db[0] area.json: '" + r.db + "' changed since the run started");
 
   // Nothing was written by the refusals.
   EXPECT_EQ(ReadFileToString(r.dir + "/run.json"), manifest);
@@ -262,7 +287,8 @@ TEST(RunManifest, SameRequestResumesAnotherIsRefusedNamingWhatDiffers) {
   EXPECT_EQ(lr.Start(/*overwrite=*/true), RunStart::kOverwritten);
   EXPECT_FALSE(fs::exists(r.dir + "/last.safetensors"));
   EXPECT_EQ(nlohmann::json::parse(ReadFileToString(r.dir + "/run.json"))["options"]["lr"], 1e-3);
-  EXPECT_EQ(nlohmann::json::parse(ReadFileToString(r.dir + "/run.json"))["command"], "rim train pretrain");
+  EXPECT_EQ(nlohmann::json::parse(ReadFileToString(r.dir + "/run.json"))["command"],
+            "rim train pretrain");
   for (const std::string& d : {r.dir, r.db, other_db.db}) fs::remove_all(d);
 }
 

@@ -44,12 +44,14 @@ namespace rim {
 namespace {
 namespace fs = std::filesystem;
 
-#define EXPECT_HAS(text, words) EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
+#define EXPECT_HAS(text, words) \
+  EXPECT_NE((text).find(words), std::string::npos) << "message: " << (text)
 
 std::string Pid() { return "PID " + std::to_string(::getpid()); }
 
-const std::vector<std::string> kWorld = {"--mesh", "synthetic:train", "--world-size", "180", "--world-texel", "0.5",
-                                         "--width", "64", "--height", "48"};
+const std::vector<std::string> kWorld = {
+    "--mesh", "synthetic:train", "--world-size", "180",      "--world-texel",
+    "0.5",    "--width",         "64",           "--height", "48"};
 
 std::vector<std::string> Cat(std::vector<std::string> a, const std::vector<std::string>& b) {
   a.insert(a.end(), b.begin(), b.end());
@@ -62,9 +64,10 @@ const std::string& TinyDb(int variant = 0) {
   if (dbs[variant].empty()) {
     dbs[variant] = test::MakeTempDir("rob-train-db");
     const std::string e = test::CommandError(
-        &AddDataCommands, Cat(Cat({"render"}, kWorld),
-                              {"--spacing", "40", "--extent", "40", "--altitudes", variant ? "600" : "560", "--pitches",
-                               "-90", "--yaws", "0,90,180,270", "--out", dbs[variant]}));
+        &AddDataCommands,
+        Cat(Cat({"render"}, kWorld),
+            {"--spacing", "40", "--extent", "40", "--altitudes", variant ? "600" : "560",
+             "--pitches", "-90", "--yaws", "0,90,180,270", "--out", dbs[variant]}));
     EXPECT_EQ(e, "");
   }
   return dbs[variant];
@@ -73,9 +76,20 @@ const std::string& TinyDb(int variant = 0) {
 // `rim train pretrain` on the tiny database; `more` (flag value pairs or lone flags) replaces or
 // adds options.
 std::string Train(const std::vector<std::string>& more) {
-  std::vector<std::string> a = {"train", "pretrain", "--model", "tiny", "--places-per-batch", "2",
-                                "--images-per-place", "2", "--max-steps", "2", "--checkpoint-every", "1",
-                                "--size", "56"};
+  std::vector<std::string> a = {"train",
+                                "pretrain",
+                                "--model",
+                                "tiny",
+                                "--places-per-batch",
+                                "2",
+                                "--images-per-place",
+                                "2",
+                                "--max-steps",
+                                "2",
+                                "--checkpoint-every",
+                                "1",
+                                "--size",
+                                "56"};
   for (size_t i = 0; i < more.size(); ++i) {
     const bool has_value = i + 1 < more.size() && more[i + 1].rfind("--", 0) != 0;
     auto at = std::find(a.begin(), a.end(), more[i]);
@@ -102,8 +116,10 @@ TEST(TrainResume, AnotherRequestIsRefusedNamingItAndNothingIsWritten) {
   EXPECT_HAS(e, "cannot resume '" + out + "'");
   EXPECT_HAS(e, "option lr: 0.0001 before, 0.001 now");
   EXPECT_HAS(e, "--overwrite");
-  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out, "--seed", "3"}), "option seed: 0 before, 3 now");
-  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out, "--size", "84"}), "option size: 56 before, 84 now");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out, "--seed", "3"}),
+             "option seed: 0 before, 3 now");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out, "--size", "84"}),
+             "option size: 56 before, 84 now");
   e = Train({"--db", TinyDb(1), "--out", out});
   EXPECT_HAS(e, "input --db[0] views.csv: '" + TinyDb(1) + "' differs from '" + TinyDb() + "'");
   EXPECT_HAS(Train({"--db", TinyDb(), "--db", TinyDb(1), "--out", out}), "input --db[1]");
@@ -123,7 +139,8 @@ TEST(TrainResume, AnotherRequestIsRefusedNamingItAndNothingIsWritten) {
 TEST(TrainResume, AnOutputFolderInUseIsRefused) {
   const std::string out = test::MakeTempDir("rob-train-busy");
   const OutputLock other = OutputLock::Folder(out, "rim train pretrain");
-  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out}), "'" + out + "' is in use by " + Pid() + " (rim train pretrain)");
+  EXPECT_HAS(Train({"--db", TinyDb(), "--out", out}),
+             "'" + out + "' is in use by " + Pid() + " (rim train pretrain)");
   EXPECT_FALSE(fs::exists(out + "/run.json"));
   EXPECT_FALSE(fs::exists(out + "/last.safetensors"));
   fs::remove_all(out);
@@ -140,18 +157,22 @@ Indexed MakeIndexed() {
   Indexed x;
   x.db = test::MakeTempDir("rob-index-db");
   fs::copy(TinyDb(), x.db, fs::copy_options::recursive | fs::copy_options::overwrite_existing);
-  EXPECT_EQ(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
-                                                      "tiny", "--size", "56", "--keypoints", "64"}),
+  EXPECT_EQ(test::CommandError(&AddLocalizeCommands,
+                               {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
+                                "tiny", "--size", "56", "--keypoints", "64"}),
             "");
   x.queries = test::MakeTempDir("rob-index-q");
-  EXPECT_EQ(test::CommandError(&AddDataCommands, Cat(Cat({"queries"}, kWorld), {"--num", "2", "--out", x.queries})), "");
+  EXPECT_EQ(test::CommandError(&AddDataCommands,
+                               Cat(Cat({"queries"}, kWorld), {"--num", "2", "--out", x.queries})),
+            "");
   return x;
 }
 
 std::string Localize(const Indexed& x, const std::string& out) {
-  return test::CommandError(&AddLocalizeCommands, {"localize", "--db", x.db, "--queries", x.queries, "--backend", "sift",
-                                                   "--retriever-model", "tiny", "--size", "56", "--keypoints", "64",
-                                                   "--out", out});
+  return test::CommandError(
+      &AddLocalizeCommands,
+      {"localize", "--db", x.db, "--queries", x.queries, "--backend", "sift", "--retriever-model",
+       "tiny", "--size", "56", "--keypoints", "64", "--out", out});
 }
 
 TEST(IndexViews, ReorderedViewsCsvIsRefused) {
@@ -201,14 +222,17 @@ TEST(IndexViews, ChangedImageIsRefusedACopiedDatabaseIsNot) {
   } catch (const Error& err) {
     e = err.what();
   }
-  EXPECT_HAS(e, "the image '" + image + "' of view " + db.views()[4].id + " changed after the index was built");
+  EXPECT_HAS(e, "the image '" + image + "' of view " + db.views()[4].id +
+                    " changed after the index was built");
   EXPECT_HAS(Localize(x, x.queries + "/poses.jsonl"), "changed after the index was built");
   // Resuming the index over the changed view is refused too (its part holds the old one).
-  EXPECT_HAS(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
-                                                       "tiny", "--size", "56", "--keypoints", "64"}),
+  EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
+                                {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
+                                 "tiny", "--size", "56", "--keypoints", "64"}),
              "belongs to another index build");
-  EXPECT_EQ(test::CommandError(&AddLocalizeCommands, {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
-                                                      "tiny", "--size", "56", "--keypoints", "64", "--overwrite"}),
+  EXPECT_EQ(test::CommandError(&AddLocalizeCommands,
+                               {"index", "--db", x.db, "--backend", "sift", "--retriever-model",
+                                "tiny", "--size", "56", "--keypoints", "64", "--overwrite"}),
             "");
   EXPECT_EQ(Localize(x, x.queries + "/poses2.jsonl"), "");
   fs::remove_all(x.db);
@@ -219,9 +243,10 @@ TEST(IndexViews, IndexFolderInUseIsRefused) {
   const std::string db = test::MakeTempDir("rob-index-busy");
   fs::copy(TinyDb(), db, fs::copy_options::recursive);
   const OutputLock other = OutputLock::Folder(db + "/index-sift", "rim index");
-  EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
-                                {"index", "--db", db, "--backend", "sift", "--retriever-model", "tiny", "--size", "56"}),
-             "'" + db + "/index-sift' is in use by " + Pid() + " (rim index)");
+  EXPECT_HAS(
+      test::CommandError(&AddLocalizeCommands, {"index", "--db", db, "--backend", "sift",
+                                                "--retriever-model", "tiny", "--size", "56"}),
+      "'" + db + "/index-sift' is in use by " + Pid() + " (rim index)");
   EXPECT_FALSE(fs::exists(db + "/index-sift/index.json"));
   fs::remove_all(db);
 }
@@ -256,8 +281,8 @@ TEST(SilentValues, NonFiniteWeightsAreRefusedAtLoadNamingTheTensors) {
   EXPECT_HAS(e, poisoned + " (2 of ");
   // The encode command reads weights through the other loader: refused the same way.
   cv::imwrite(dir + "/a.png", cv::Mat(56, 56, CV_8UC3, cv::Scalar(10, 20, 30)));
-  e = test::CommandError(&AddNetsCommands, {"encode", "--weights", dir + "/nan.safetensors", "--images", dir, "--out",
-                                            dir + "/d.safetensors"});
+  e = test::CommandError(&AddNetsCommands, {"encode", "--weights", dir + "/nan.safetensors",
+                                            "--images", dir, "--out", dir + "/d.safetensors"});
   EXPECT_HAS(e, "non-finite weights");
   EXPECT_FALSE(fs::exists(dir + "/d.safetensors"));
   fs::remove_all(dir);
@@ -268,7 +293,8 @@ TEST(SilentValues, AbsurdModelConfigIsRefusedNamingTheFile) {
   nets::VprModel model(nets::VprModelConfig::Preset("tiny"));
   nlohmann::json config = model->config().ToJson();
   config["backbone"]["model"]["depth"] = 100000;  // built for 29 s until memory ran out
-  weights::WriteSafetensors(dir + "/deep.safetensors", weights::StateDict(*model), {{"config", config.dump()}});
+  weights::WriteSafetensors(dir + "/deep.safetensors", weights::StateDict(*model),
+                            {{"config", config.dump()}});
   std::string e;
   try {
     train::LoadModel(dir + "/deep.safetensors");
@@ -282,12 +308,20 @@ TEST(SilentValues, AbsurdModelConfigIsRefusedNamingTheFile) {
 
 TEST(SilentValues, SizesAndCountsAreRangeChecked) {
   for (const char* size : {"0", "-14", "100"}) {
-    EXPECT_HAS(test::CommandError(&AddNetsCommands, {"encode", "--images", "/nonexistent", "--out", "/nonexistent/d",
-                                                     "--model", "tiny", "--size", size}),
-               std::string("--size must be a positive multiple of 14, got ") + size);
+    EXPECT_HAS(
+        test::CommandError(&AddNetsCommands, {"encode", "--images", "/nonexistent", "--out",
+                                              "/nonexistent/d", "--model", "tiny", "--size", size}),
+        std::string("--size must be a positive multiple of 14, got ") + size);
   }
-  const std::vector<std::string> loc = {"localize", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
-                                        "--out", "/nonexistent/o.jsonl", "--retriever-model", "tiny"};
+  const std::vector<std::string> loc = {"localize",
+                                        "--db",
+                                        "/nonexistent/db",
+                                        "--queries",
+                                        "/nonexistent/q",
+                                        "--out",
+                                        "/nonexistent/o.jsonl",
+                                        "--retriever-model",
+                                        "tiny"};
   auto with = [&](std::vector<std::string> a, const std::vector<std::string>& more) {
     a.insert(a.end(), more.begin(), more.end());
     return test::CommandError(&AddLocalizeCommands, a);
@@ -305,18 +339,24 @@ std::string Config(const std::string& json) {
 }
 
 TEST(SilentValues, ConfigIntegersDoNotWrapOrTruncate) {
-  const std::vector<std::string> stage2 = {"train", "stage2", "--weights", "/nonexistent/w.safetensors", "--triplets",
-                                           "/nonexistent/t.csv", "--queries", "/nonexistent/q.csv", "--gallery",
-                                           "/nonexistent/g", "--out", "/nonexistent/out", "--config"};
+  const std::vector<std::string> stage2 = {"train",      "stage2",
+                                           "--weights",  "/nonexistent/w.safetensors",
+                                           "--triplets", "/nonexistent/t.csv",
+                                           "--queries",  "/nonexistent/q.csv",
+                                           "--gallery",  "/nonexistent/g",
+                                           "--out",      "/nonexistent/out",
+                                           "--config"};
   auto run = [&](const std::string& json) {
     std::vector<std::string> a = stage2;
     a.push_back(Config(json));
     return test::CommandError(&AddTrainCommands, a);
   };
-  EXPECT_HAS(run(R"({"batch": 4294967304})"), "\"batch\" is out of range (-2147483648 to 2147483647), got 4294967304");
+  EXPECT_HAS(run(R"({"batch": 4294967304})"),
+             "\"batch\" is out of range (-2147483648 to 2147483647), got 4294967304");
   EXPECT_HAS(run(R"({"batch": 8.7})"), "\"batch\" must be a whole number, got 8.7");
   EXPECT_HAS(run(R"({"batch": -3})"), "batch > 0 (-3 vs 0): batch must be positive");
-  EXPECT_HAS(run(R"({"seed": -1})"), "\"seed\" is out of range (0 to 18446744073709551615), got -1");
+  EXPECT_HAS(run(R"({"seed": -1})"),
+             "\"seed\" is out of range (0 to 18446744073709551615), got -1");
   EXPECT_HAS(run(R"({"lr": "fast"})"), "\"lr\" must be a number");
   EXPECT_HAS(run(R"({"linear_schedule": 1})"), "\"linear_schedule\" must be true or false");
   EXPECT_HAS(run(R"([1, 2])"), "a JSON config is an object");

@@ -74,7 +74,8 @@ DistillOptions TinyOptions(const std::string& out) {
 
 std::vector<DistillPair> Pairs(const std::vector<std::string>& images) {
   std::vector<DistillPair> p;
-  for (size_t i = 0; i + 1 < images.size(); i += 2) p.push_back({images[i], images[i + 1], "ref-ref"});
+  for (size_t i = 0; i + 1 < images.size(); i += 2)
+    p.push_back({images[i], images[i + 1], "ref-ref"});
   return p;
 }
 
@@ -102,7 +103,8 @@ TEST(Distill, OnlyTheDecoderChangesAndGlobalDescriptorsStayBitIdentical) {
        {std::tuple{"retriever", &retriever0, weights::StateDict(*s.retriever)},
         std::tuple{"teacher", &teacher0, weights::StateDict(*s.teacher.descriptor)},
         std::tuple{"teacher vit", &vit0, weights::StateDict(*s.teacher.vit)}}) {
-    for (const auto& [k, t] : now.items()) EXPECT_TRUE(at::equal(t, ref->At(k))) << name << " " << k << " changed";
+    for (const auto& [k, t] : now.items())
+      EXPECT_TRUE(at::equal(t, ref->At(k))) << name << " " << k << " changed";
   }
   // In the student, only the decoder changed (VGG weights and BN statistics untouched).
   int changed = 0, decoder_params = 0;
@@ -110,7 +112,8 @@ TEST(Distill, OnlyTheDecoderChangesAndGlobalDescriptorsStayBitIdentical) {
   for (const auto& [k, t] : st.items()) {
     if (StartsWith(k, "encoder.")) {
       EXPECT_TRUE(at::equal(t, student0.At(k))) << k << " is frozen but changed";
-    } else if (k.find("running") == std::string::npos && k.find("num_batches") == std::string::npos) {
+    } else if (k.find("running") == std::string::npos &&
+               k.find("num_batches") == std::string::npos) {
       ++decoder_params;
       changed += !at::equal(t, student0.At(k));
     }
@@ -129,7 +132,8 @@ TEST(Distill, ValidationCosineAndAgreementRiseAboveInitialisation) {
   DistillReport r = TrainDistill(s.retriever, s.student, s.teacher, images, Pairs(images), o);
   EXPECT_EQ(r.initial.pairs, 3);
   EXPECT_GT(r.initial.teacher_matches, 10.0);
-  EXPECT_GT(r.final_metrics.cosine, r.initial.cosine + 0.2) << r.initial.cosine << " -> " << r.final_metrics.cosine;
+  EXPECT_GT(r.final_metrics.cosine, r.initial.cosine + 0.2)
+      << r.initial.cosine << " -> " << r.final_metrics.cosine;
   // A random tiny teacher's field is smooth (its pixels share most of their direction), so 45
   // steps reproduce its geometry (inliers) before its exact MNN choices: agreement must not fall.
   EXPECT_GE(r.final_metrics.agreement, r.initial.agreement);
@@ -172,9 +176,11 @@ TEST(Distill, KilledRunResumesToTheSameWeights) {
   DistillReport r = TrainDistill(s.retriever, s.student, s.teacher, images, Pairs(images), o);
   EXPECT_EQ(r.resumed_from, 3);
   for (const char* file : {"student_last.safetensors", "student.safetensors"}) {
-    const auto a = weights::ReadSafetensors(dir + "/full/" + file), b = weights::ReadSafetensors(dir + "/killed/" + file);
+    const auto a = weights::ReadSafetensors(dir + "/full/" + file),
+               b = weights::ReadSafetensors(dir + "/killed/" + file);
     ASSERT_EQ(a.tensors.size(), b.tensors.size());
-    for (const auto& [k, t] : a.tensors.items()) EXPECT_TRUE(at::equal(t, b.tensors.At(k))) << file << " " << k;
+    for (const auto& [k, t] : a.tensors.items())
+      EXPECT_TRUE(at::equal(t, b.tensors.At(k))) << file << " " << k;
     EXPECT_EQ(a.metadata.at("step"), b.metadata.at("step")) << file;
   }
 }
@@ -217,19 +223,21 @@ TEST(Distill, GradientReducerSeesTheDecoderParametersBeforeTheStep) {
   size_t seen = 0;
   // A reducer that zeroes every gradient (as if the other ranks cancelled it): AdamW without
   // weight decay then leaves the weights where they were.
-  TrainDistill(s.retriever, s.student, s.teacher, images, {}, o, [&](const std::vector<at::Tensor>& params) {
-    ++calls;
-    seen = params.size();
-    for (const auto& p : params) {
-      ASSERT_TRUE(p.grad().defined());
-      p.grad().zero_();
-    }
-  });
+  TrainDistill(s.retriever, s.student, s.teacher, images, {}, o,
+               [&](const std::vector<at::Tensor>& params) {
+                 ++calls;
+                 seen = params.size();
+                 for (const auto& p : params) {
+                   ASSERT_TRUE(p.grad().defined());
+                   p.grad().zero_();
+                 }
+               });
   EXPECT_EQ(calls, 2);
   EXPECT_EQ(seen, StudentTrainableParameters(s.student).size());
   const weights::TensorMap after = weights::StateDict(*s.student);
   for (const auto& [k, t] : after.items()) {
-    if (k.find("running") != std::string::npos || k.find("num_batches") != std::string::npos) continue;
+    if (k.find("running") != std::string::npos || k.find("num_batches") != std::string::npos)
+      continue;
     EXPECT_TRUE(at::equal(t, before.At(k))) << k;
   }
 }
@@ -241,14 +249,17 @@ TEST(Distill, TeacherAndStudentCheckpointsRoundTrip) {
   weights::TensorMap t = weights::StateDict(*s.teacher.descriptor);
   const weights::TensorMap vit = weights::StateDict(*s.teacher.vit);
   for (const auto& [k, v] : vit.items()) t.Set("dinov2." + k, v);
-  nlohmann::json cfg = {{"descriptor", nets::DedodeDescriptorOptionsToJson(s.teacher.descriptor->options())},
-                        {"dinov2", s.teacher.vit->config().ToJson()}};
+  nlohmann::json cfg = {
+      {"descriptor", nets::DedodeDescriptorOptionsToJson(s.teacher.descriptor->options())},
+      {"dinov2", s.teacher.vit->config().ToJson()}};
   weights::WriteSafetensors(dir + "/teacher.safetensors", t, {{"config", cfg.dump()}});
   DistillTeacher back = LoadDistillTeacher(dir + "/teacher.safetensors", "");
   // Official layout: no config, the ViT in its own file; options read from the shapes.
-  weights::WriteSafetensors(dir + "/descriptor.safetensors", weights::StateDict(*s.teacher.descriptor));
+  weights::WriteSafetensors(dir + "/descriptor.safetensors",
+                            weights::StateDict(*s.teacher.descriptor));
   weights::WriteSafetensors(dir + "/vit.safetensors", vit);
-  DistillTeacher official = LoadDistillTeacher(dir + "/descriptor.safetensors", dir + "/vit.safetensors");
+  DistillTeacher official =
+      LoadDistillTeacher(dir + "/descriptor.safetensors", dir + "/vit.safetensors");
   EXPECT_EQ(nets::DedodeDescriptorOptionsToJson(official.descriptor->options()),
             nets::DedodeDescriptorOptionsToJson(s.teacher.descriptor->options()));
   torch::NoGradGuard ng;
@@ -260,7 +271,8 @@ TEST(Distill, TeacherAndStudentCheckpointsRoundTrip) {
   EXPECT_EQ(official.vit->config().embed_dim, s.teacher.vit->config().embed_dim);
   EXPECT_EQ(official.vit->config().depth, s.teacher.vit->config().depth);
   const at::Tensor tokens_t = s.teacher.descriptor->PatchTokens(x);
-  EXPECT_TRUE(at::equal(official.descriptor->Decode(official.descriptor->vgg()->forward(x), tokens_t), ref));
+  EXPECT_TRUE(at::equal(
+      official.descriptor->Decode(official.descriptor->vgg()->forward(x), tokens_t), ref));
   EXPECT_THROW(LoadDistillTeacher(dir + "/descriptor.safetensors", ""), rim::Error);
   // Student: state dict + options; same dense map after the round trip.
   nets::SaveRimStudent(dir + "/student.safetensors", s.student);
@@ -268,11 +280,14 @@ TEST(Distill, TeacherAndStudentCheckpointsRoundTrip) {
   at::Tensor tokens = torch::randn({1, 64, kSize / 14, kSize / 14});
   EXPECT_TRUE(at::equal(sb->forward(x, tokens), s.student->forward(x, tokens)));
   // The fresh student's VGG stream is the teacher's (one shared VGG pass in training).
-  const weights::TensorMap sv = weights::StateDict(*s.student->vgg()), tv = weights::StateDict(*s.teacher.descriptor->vgg());
+  const weights::TensorMap sv = weights::StateDict(*s.student->vgg()),
+                           tv = weights::StateDict(*s.teacher.descriptor->vgg());
   for (const auto& [k, v] : sv.items()) EXPECT_TRUE(at::equal(v, tv.At(k))) << k;
   // The paper student keeps RimStudent's ~5.6 M decoder.
-  nets::RimStudentOptions paper = nets::RimStudentOptionsFromJson(nets::RimStudentOptionsToJson(nets::RimStudentOptions{}));
-  EXPECT_EQ(nets::RimStudentOptionsToJson(paper), nets::RimStudentOptionsToJson(nets::RimStudentOptions{}));
+  nets::RimStudentOptions paper =
+      nets::RimStudentOptionsFromJson(nets::RimStudentOptionsToJson(nets::RimStudentOptions{}));
+  EXPECT_EQ(nets::RimStudentOptionsToJson(paper),
+            nets::RimStudentOptionsToJson(nets::RimStudentOptions{}));
 }
 
 // --linear-schedule: the learning rate decays linearly from lr to lr * end_factor over the
@@ -296,7 +311,8 @@ TEST(Distill, LinearScheduleDecaysTheLearningRate) {
     ASSERT_EQ(lr.size(), 4u);
     for (int i = 0; i < 4; ++i) {
       const double expected = linear ? o.lr * (1.0 - 0.75 * i / 3.0) : o.lr;
-      EXPECT_NEAR(lr[size_t(i)], expected, 1e-12) << (linear ? "linear" : "constant") << " step " << i;
+      EXPECT_NEAR(lr[size_t(i)], expected, 1e-12)
+          << (linear ? "linear" : "constant") << " step " << i;
     }
   }
 }

@@ -100,7 +100,8 @@ TEST(DataParallel, GatheredLossGradientsSumToTheCombinedBatchGradient) {
   });
   for (int r = 0; r < 2; ++r) {
     EXPECT_TRUE(torch::allclose(gathered[size_t(r)], torch::matmul(x, w0), 1e-12, 1e-12));
-    EXPECT_TRUE(torch::allclose(grads[size_t(r)], w_full.grad(), 1e-12, 1e-12)) << grads[size_t(r)] << w_full.grad();
+    EXPECT_TRUE(torch::allclose(grads[size_t(r)], w_full.grad(), 1e-12, 1e-12))
+        << grads[size_t(r)] << w_full.grad();
   }
 }
 
@@ -182,7 +183,8 @@ void ExpectSameFirstGradients(const GradientLog& a, const GradientLog& b) {
   for (const auto& g : a.steps[0]) scale = std::max(scale, g.abs().max().item<double>());
   ASSERT_GT(scale, 0);
   for (size_t i = 0; i < a.steps[0].size(); ++i) {
-    EXPECT_LT((a.steps[0][i] - b.steps[0][i]).abs().max().item<double>(), 1e-5 * scale) << "parameter " << i;
+    EXPECT_LT((a.steps[0][i] - b.steps[0][i]).abs().max().item<double>(), 1e-5 * scale)
+        << "parameter " << i;
   }
 }
 

@@ -34,7 +34,8 @@ TEST(Stage1, PaperPolicyTrainsOnlyClusterScoreAndDustBin) {
   int64_t expected = 0;
   for (const auto& p : model->named_parameters()) {
     const std::string& k = p.key();
-    if (StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.")) expected += p.value().numel();
+    if (StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features."))
+      expected += p.value().numel();
   }
   EXPECT_EQ(ApplyFreezePolicy(model, paper), expected);
   FreezePolicy all{"all", 0};
@@ -83,9 +84,9 @@ TEST(Defaults, StagesUseThePapersSettings) {
 }
 
 // Eq. (3)'s self-distillation reference is the frozen starting model theta_0: at the first step
-// the model is theta_0 (no dropout here), so the term's gradient is zero and lambda_d changes nothing; afterwards
-// the model has moved away from theta_0, the term pulls it back and the trained weights differ.
-// (Were the reference the current model, the term would vanish at every step.)
+// the model is theta_0 (no dropout here), so the term's gradient is zero and lambda_d changes
+// nothing; afterwards the model has moved away from theta_0, the term pulls it back and the trained
+// weights differ. (Were the reference the current model, the term would vanish at every step.)
 TEST(Stage1, SelfDistillationReferenceIsTheStartingModel) {
   std::string dir = test::MakeTempDir("stage1-theta0");
   auto places = test::MakeSyntheticPlaces(dir, 8, 3, 7);
@@ -101,7 +102,8 @@ TEST(Stage1, SelfDistillationReferenceIsTheStartingModel) {
     o.lambda_d = lambda_d;
     o.on_gradients = [grads](int64_t, const std::vector<at::Tensor>& params) {
       std::vector<at::Tensor> g;
-      for (const auto& p : params) g.push_back(p.grad().defined() ? p.grad().clone() : torch::zeros_like(p));
+      for (const auto& p : params)
+        g.push_back(p.grad().defined() ? p.grad().clone() : torch::zeros_like(p));
       grads->push_back(g);
     };
     TokenCache cache(model->backbone(), o.height, o.width, torch::kCPU, /*half=*/false);
@@ -121,7 +123,8 @@ TEST(Stage1, SelfDistillationReferenceIsTheStartingModel) {
   EXPECT_LT(first, 1e-6);  // model == theta_0: no pull
   EXPECT_GT(later, 1e-5);  // model != theta_0: pulled back
   double diff = 0;
-  for (const auto& [k, t] : w0.items()) diff = std::max(diff, (t - w1.At(k)).abs().max().item<double>());
+  for (const auto& [k, t] : w0.items())
+    diff = std::max(diff, (t - w1.At(k)).abs().max().item<double>());
   EXPECT_GT(diff, 1e-5);  // lambda_d > 0 changes the trained weights
 }
 
@@ -139,7 +142,8 @@ TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
   int changed = 0;
   const weights::TensorMap after = weights::StateDict(*model);
   for (const auto& [k, t] : after.items()) {
-    const bool trainable = StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.");
+    const bool trainable =
+        StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.");
     if (trainable) {
       changed += !at::equal(t, before.At(k));
     } else {
@@ -200,9 +204,12 @@ TEST(Stage1, Bfloat16TrainingMatchesFloat32Loss) {
   const weights::TensorMap after = weights::StateDict(*b);
   for (const auto& [k, t] : after.items()) {
     EXPECT_EQ(t.scalar_type(), before.At(k).scalar_type()) << k;  // parameters stay float32
-    const bool trainable = StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.");
-    if (trainable) changed += !at::equal(t, before.At(k));
-    else EXPECT_TRUE(at::equal(t, before.At(k))) << k;
+    const bool trainable =
+        StartsWith(k, "aggregator.") && !StartsWith(k, "aggregator.token_features.");
+    if (trainable)
+      changed += !at::equal(t, before.At(k));
+    else
+      EXPECT_TRUE(at::equal(t, before.At(k))) << k;
   }
   EXPECT_GT(changed, 0);
   o.precision = "fp16";
@@ -263,8 +270,8 @@ TEST(Stage1, SameSeedGivesTheSameWeightsWhateverTheGeneratorState) {
 struct TripletStats {
   double loss = 0, gap = 0;
 };
-TripletStats MeasureTriplets(nets::VprModel& model, const std::vector<TripletImages>& triplets, double margin,
-                             TokenCache* cache) {
+TripletStats MeasureTriplets(nets::VprModel& model, const std::vector<TripletImages>& triplets,
+                             double margin, TokenCache* cache) {
   std::vector<std::string> a, p, n;
   for (const auto& t : triplets) {
     a.push_back(t.anchor);
@@ -275,7 +282,8 @@ TripletStats MeasureTriplets(nets::VprModel& model, const std::vector<TripletIma
   const at::Tensor dp = EncodeImages(model, p, 56, 56, 8, cache, false);
   const at::Tensor dn = EncodeImages(model, n, 56, 56, 8, cache, false);
   const at::Tensor ap = (da - dp).pow(2).sum(1).sqrt(), an = (da - dn).pow(2).sum(1).sqrt();
-  return {torch::clamp_min(ap - an + margin, 0).mean().item<double>(), (an - ap).mean().item<double>()};
+  return {torch::clamp_min(ap - an + margin, 0).mean().item<double>(),
+          (an - ap).mean().item<double>()};
 }
 
 // On a fixed tiny batch (4 triplets: two noisy images of a place, a neighbouring place's image),
@@ -313,7 +321,8 @@ TEST(Stage2, TripletTrainingSeparatesNegativesOnAFixedBatch) {
 TEST(Stage2, RefusesNoTripletsAndANegativeMargin) {
   std::string dir = test::MakeTempDir("stage2check");
   auto places = test::MakeSyntheticPlaces(dir, 2, 2, 7);
-  const std::vector<TripletImages> triplets = {{places[0].images[0], places[0].images[1], places[1].images[0]}};
+  const std::vector<TripletImages> triplets = {
+      {places[0].images[0], places[0].images[1], places[1].images[0]}};
   nets::VprModel model = TinyModel();
   Stage2Options o;
   o.height = o.width = 56;

@@ -1,7 +1,7 @@
 // Teacher training on rendered correspondences, on a tiny synthetic pair set: nadir views of a
-// procedurally textured ground plane (exact coordinate maps). A few steps lower the losses and raise
-// the held-out match precision; a killed run resumes to the same weights; the checkpoints load back
-// by name.
+// procedurally textured ground plane (exact coordinate maps). A few steps lower the losses and
+// raise the held-out match precision; a killed run resumes to the same weights; the checkpoints
+// load back by name.
 #include "train/teacher.h"
 
 #include <gtest/gtest.h>
@@ -32,10 +32,12 @@ double Noise(double x, double y, int channel) {
   for (int octave = 0; octave < 3; ++octave) {
     const double cell = 3.0 / (1 << octave);
     const double gx = x / cell, gy = y / cell;
-    const int64_t ix = static_cast<int64_t>(std::floor(gx)), iy = static_cast<int64_t>(std::floor(gy));
+    const int64_t ix = static_cast<int64_t>(std::floor(gx)),
+                  iy = static_cast<int64_t>(std::floor(gy));
     const double fx = gx - ix, fy = gy - iy;
     auto h = [&](int64_t i, int64_t j) {
-      return (SplitMix64((static_cast<uint64_t>(i) * 73856093u) ^ (static_cast<uint64_t>(j) * 19349663u) ^
+      return (SplitMix64((static_cast<uint64_t>(i) * 73856093u) ^
+                         (static_cast<uint64_t>(j) * 19349663u) ^
                          (static_cast<uint64_t>(channel * 7 + octave) << 40)) >>
               11) *
              (1.0 / 9007199254740992.0);
@@ -49,8 +51,8 @@ double Noise(double x, double y, int channel) {
 
 // A nadir view over the plane z = 0 from (x, y, 40) with yaw `yaw_deg`: writes the image and the
 // coordinate map, returns their paths.
-std::pair<std::string, std::string> View(const std::string& dir, const std::string& id, double x, double y,
-                                         double yaw_deg) {
+std::pair<std::string, std::string> View(const std::string& dir, const std::string& id, double x,
+                                         double y, double yaw_deg) {
   const PinholeCamera cam = PinholeCamera::FromFocal(kW, kH, 60.0);
   const double c = std::cos(yaw_deg * M_PI / 180), s = std::sin(yaw_deg * M_PI / 180);
   Eigen::Matrix3d r;  // columns: camera x, y, z in the world (z up); nadir, image x rotated by yaw
@@ -65,7 +67,8 @@ std::pair<std::string, std::string> View(const std::string& dir, const std::stri
       const double t = -40 / d.z();
       const Eigen::Vector3d p = pose.translation + t * d;
       depth.push_back(static_cast<float>(t));
-      for (int ch = 0; ch < 3; ++ch) img.at<cv::Vec3b>(row, col)[ch] = static_cast<uint8_t>(255 * Noise(p.x(), p.y(), ch));
+      for (int ch = 0; ch < 3; ++ch)
+        img.at<cv::Vec3b>(row, col)[ch] = static_cast<uint8_t>(255 * Noise(p.x(), p.y(), ch));
     }
   }
   const std::string image = dir + "/" + id + ".png", coords = dir + "/" + id + ".rcm";
@@ -82,13 +85,15 @@ const PairSet& Pairs() {
   static const PairSet set = [] {
     const std::string dir = test::MakeTempDir("teacher_pairs");
     PairSet s;
-    auto pair = [&](std::vector<TeacherPair>& out, const std::string& id, double x, double y, double dx, double dy,
-                    double yaw) {
+    auto pair = [&](std::vector<TeacherPair>& out, const std::string& id, double x, double y,
+                    double dx, double dy, double yaw) {
       const auto a = View(dir, id + "a", x, y, 0), b = View(dir, id + "b", x + dx, y + dy, yaw);
       out.push_back({a.first, a.second, b.first, b.second});
     };
-    for (int i = 0; i < 6; ++i) pair(s.train, "t" + std::to_string(i), 37.0 * i, 11.0 * i, 6 + i, 3 - i, 4.0 * (i - 3));
-    for (int i = 0; i < 3; ++i) pair(s.val, "v" + std::to_string(i), -300 - 41.0 * i, 150, 5, -4 + i, 5.0 * (1 - i));
+    for (int i = 0; i < 6; ++i)
+      pair(s.train, "t" + std::to_string(i), 37.0 * i, 11.0 * i, 6 + i, 3 - i, 4.0 * (i - 3));
+    for (int i = 0; i < 3; ++i)
+      pair(s.val, "v" + std::to_string(i), -300 - 41.0 * i, 150, 5, -4 + i, 5.0 * (1 - i));
     return s;
   }();
   return set;
@@ -137,21 +142,25 @@ TEST(Teacher, TrainingLowersLossesAndRaisesPrecision) {
   };
   EXPECT_LT(mean("descriptor_loss", 18, 24), 0.8 * mean("descriptor_loss", 0, 3));
   EXPECT_LT(mean("detector_loss", 18, 24), mean("detector_loss", 0, 3));
-  std::cout << "precision " << r.before.precision << " -> " << r.after.precision << ", correct/pair " << r.before.correct
-            << " -> " << r.after.correct << ", repeatability " << r.before.repeatability << " -> " << r.after.repeatability
-            << " (corners " << r.after.corner_repeatability << "), descriptor loss " << mean("descriptor_loss", 0, 3)
-            << " -> " << mean("descriptor_loss", 18, 24) << ", detector loss " << mean("detector_loss", 0, 3) << " -> "
+  std::cout << "precision " << r.before.precision << " -> " << r.after.precision
+            << ", correct/pair " << r.before.correct << " -> " << r.after.correct
+            << ", repeatability " << r.before.repeatability << " -> " << r.after.repeatability
+            << " (corners " << r.after.corner_repeatability << "), descriptor loss "
+            << mean("descriptor_loss", 0, 3) << " -> " << mean("descriptor_loss", 18, 24)
+            << ", detector loss " << mean("detector_loss", 0, 3) << " -> "
             << mean("detector_loss", 18, 24) << "\n";
   EXPECT_EQ(r.before.pairs, 3);
   EXPECT_GT(r.after.precision, r.before.precision + 0.1)
       << "precision " << r.before.precision << " -> " << r.after.precision;
   EXPECT_GT(r.after.correct, r.before.correct);
-  EXPECT_GT(r.after.corner_repeatability, 0.3);  // the planar scene keeps Shi-Tomasi corners repeatable
+  EXPECT_GT(r.after.corner_repeatability,
+            0.3);  // the planar scene keeps Shi-Tomasi corners repeatable
   EXPECT_TRUE(std::filesystem::exists(r.descriptor_checkpoint));
   EXPECT_TRUE(std::filesystem::exists(r.detector_checkpoint));
 
   // The checkpoints load back by name (descriptor with its ViT) and give the same outputs.
-  TeacherModels back = LoadTeacherModels("tiny", 99, r.descriptor_checkpoint, "", r.detector_checkpoint);
+  TeacherModels back =
+      LoadTeacherModels("tiny", 99, r.descriptor_checkpoint, "", r.detector_checkpoint);
   back.descriptor->eval();
   back.detector->eval();
   torch::NoGradGuard ng;
@@ -174,14 +183,19 @@ TEST(Teacher, KilledRunResumesToTheSameWeights) {
   TeacherModels first = MakeTeacherModels("tiny", 5);
   TrainTeacher(first, Pairs().train, {}, o);
   o.max_steps = 0;
-  TeacherModels resumed = MakeTeacherModels("tiny", 77);  // a fresh process: the checkpoint restores
+  TeacherModels resumed =
+      MakeTeacherModels("tiny", 77);  // a fresh process: the checkpoint restores
   const TeacherReport r = TrainTeacher(resumed, Pairs().train, {}, o);
   EXPECT_EQ(r.resumed_from, 2);
   EXPECT_EQ(r.steps, 6);
-  const weights::TensorMap fd = weights::StateDict(*full.descriptor), rd = weights::StateDict(*resumed.descriptor);
-  for (const auto& [k, t] : fd.items()) EXPECT_TRUE(at::equal(t, rd.At(k))) << "descriptor " << k << " differs";
-  const weights::TensorMap ft = weights::StateDict(*full.detector), rt = weights::StateDict(*resumed.detector);
-  for (const auto& [k, t] : ft.items()) EXPECT_TRUE(at::equal(t, rt.At(k))) << "detector " << k << " differs";
+  const weights::TensorMap fd = weights::StateDict(*full.descriptor),
+                           rd = weights::StateDict(*resumed.descriptor);
+  for (const auto& [k, t] : fd.items())
+    EXPECT_TRUE(at::equal(t, rd.At(k))) << "descriptor " << k << " differs";
+  const weights::TensorMap ft = weights::StateDict(*full.detector),
+                           rt = weights::StateDict(*resumed.detector);
+  for (const auto& [k, t] : ft.items())
+    EXPECT_TRUE(at::equal(t, rt.At(k))) << "detector " << k << " differs";
 }
 
 // The official checkpoint formats (the parity fixtures: DeDoDe-G with a VGG11 stream and a small
@@ -189,13 +203,16 @@ TEST(Teacher, KilledRunResumesToTheSameWeights) {
 // back under the same names.
 TEST(Teacher, FineTunesOfficialFormatWeights) {
   const std::string cases = test::ReferenceDir() + "/cases";
-  const std::string desc = cases + "/dedode_descriptor_G/weights.pth", vit = cases + "/dedode_descriptor_G/dinov2_weights.pth",
+  const std::string desc = cases + "/dedode_descriptor_G/weights.pth",
+                    vit = cases + "/dedode_descriptor_G/dinov2_weights.pth",
                     det = cases + "/dedode_detector/weights.pth";
-  if (!std::filesystem::exists(desc) || !std::filesystem::exists(det)) GTEST_SKIP() << "no DeDoDe fixtures under " << cases;
+  if (!std::filesystem::exists(desc) || !std::filesystem::exists(det))
+    GTEST_SKIP() << "no DeDoDe fixtures under " << cases;
   TeacherModels m = LoadTeacherModels("paper", 0, desc, vit, det);
   EXPECT_EQ(m.vit->config().embed_dim, 192);
   EXPECT_EQ(m.detector->options().vgg_depth, 11);
-  const weights::TensorMap official = weights::ExtractStateDict(weights::ReadTensorFile(desc).tensors);
+  const weights::TensorMap official =
+      weights::ExtractStateDict(weights::ReadTensorFile(desc).tensors);
   const std::string dir = test::MakeTempDir("teacher_official");
   TeacherOptions o = Tiny(dir);
   o.max_steps = 1;
@@ -218,7 +235,8 @@ TEST(Teacher, FineTunesOfficialFormatWeights) {
   EXPECT_GT(changed, 0);
   EXPECT_TRUE(saved.tensors.Contains("dinov2.cls_token"));
   // What train/distill.h and the localiser read back.
-  TeacherModels back = LoadTeacherModels("paper", 0, r.descriptor_checkpoint, "", r.detector_checkpoint);
+  TeacherModels back =
+      LoadTeacherModels("paper", 0, r.descriptor_checkpoint, "", r.detector_checkpoint);
   EXPECT_EQ(back.vit->config().embed_dim, 192);
 }
 

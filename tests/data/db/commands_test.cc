@@ -1,4 +1,5 @@
-// The data commands through the real CLI: flags of the other kind of input are refused, not ignored.
+// The data commands through the real CLI: flags of the other kind of input are refused, not
+// ignored.
 #include "data/commands.h"
 
 #include <gtest/gtest.h>
@@ -14,7 +15,9 @@
 namespace rim {
 namespace {
 
-std::string ErrorOf(const std::vector<std::string>& args) { return test::CommandError(&AddDataCommands, args); }
+std::string ErrorOf(const std::vector<std::string>& args) {
+  return test::CommandError(&AddDataCommands, args);
+}
 
 TEST(DataCommands, ImportQueriesRefusesTheOtherFormatsFlags) {
   std::string e = ErrorOf({"import-queries", "--crossloc", "/nonexistent/c", "--out", "q.csv"});
@@ -30,9 +33,11 @@ TEST(DataCommands, ImportQueriesRefusesTheOtherFormatsFlags) {
 }
 
 TEST(DataCommands, MeshFlagsOfTheOtherKindAreRefused) {
-  std::string e = ErrorOf({"render", "--mesh", "synthetic:urban", "--georef", "g.json", "--out", "/nonexistent/db"});
+  std::string e = ErrorOf(
+      {"render", "--mesh", "synthetic:urban", "--georef", "g.json", "--out", "/nonexistent/db"});
   EXPECT_NE(e.find("--georef applies to a mesh file"), std::string::npos) << e;
-  e = ErrorOf({"render", "--mesh", "/nonexistent/area.glb", "--world-size", "300", "--out", "/nonexistent/db"});
+  e = ErrorOf({"render", "--mesh", "/nonexistent/area.glb", "--world-size", "300", "--out",
+               "/nonexistent/db"});
   EXPECT_NE(e.find("--world-size applies to --mesh synthetic"), std::string::npos) << e;
 }
 

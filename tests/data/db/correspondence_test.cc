@@ -46,7 +46,9 @@ struct Scene {
     if (occluder_half > 0 && dir.z() != 0) {
       const double t = (occluder_height - c.z()) / dir.z();
       const Eigen::Vector3d p = c + t * dir;
-      if (t > 0 && std::abs(p.x()) <= occluder_half && std::abs(p.y()) <= occluder_half && !(t >= best)) best = t;
+      if (t > 0 && std::abs(p.x()) <= occluder_half && std::abs(p.y()) <= occluder_half &&
+          !(t >= best))
+        best = t;
     }
     return best;
   }
@@ -55,7 +57,8 @@ struct Scene {
     g.camera = cam;
     g.ecef_from_cam = pose;
     for (int r = 0; r < cam.height; ++r)
-      for (int c = 0; c < cam.width; ++c) g.depth.push_back(static_cast<float>(Depth(cam, pose, c + 0.5, r + 0.5)));
+      for (int c = 0; c < cam.width; ++c)
+        g.depth.push_back(static_cast<float>(Depth(cam, pose, c + 0.5, r + 0.5)));
     return g;
   }
 };
@@ -121,28 +124,34 @@ TEST(Correspondences, ThroughQuantisedCoordinateMapsAndResampling) {
   const CoordinateMap mb = CoordinateMap::FromDepth(kCam, kPoseB, origin, b.depth);
   // Full resolution through the 1 mm quantisation.
   {
-    const ViewGeometry qa = ViewGeometry::FromCoordinateMap(ma), qb = ViewGeometry::FromCoordinateMap(mb);
-    const Eigen::Matrix3d h = PlaneHomography(kCam, kPoseB) * PlaneHomography(kCam, kPoseA).inverse();
+    const ViewGeometry qa = ViewGeometry::FromCoordinateMap(ma),
+                       qb = ViewGeometry::FromCoordinateMap(mb);
+    const Eigen::Matrix3d h =
+        PlaneHomography(kCam, kPoseB) * PlaneHomography(kCam, kPoseA).inverse();
     const Correspondences c = ComputeCorrespondences(qa, qb);
     ASSERT_GT(c.size(), 5000u);
     double worst = 0;
     for (size_t k = 0; k < c.size(); ++k)
-      worst = std::max(worst, (Apply(h, c.uv_a[k].cast<double>()) - c.uv_b[k].cast<double>()).norm());
+      worst =
+          std::max(worst, (Apply(h, c.uv_a[k].cast<double>()) - c.uv_b[k].cast<double>()).norm());
     EXPECT_LT(worst, 0.01);
   }
   // Resampled to a network size (other aspect): the homography of the scaled cameras.
   {
     const int w = 112, h = 84;
-    const ViewGeometry ra = ViewGeometry::FromCoordinateMap(ma, w, h), rb = ViewGeometry::FromCoordinateMap(mb, w, h);
+    const ViewGeometry ra = ViewGeometry::FromCoordinateMap(ma, w, h),
+                       rb = ViewGeometry::FromCoordinateMap(mb, w, h);
     EXPECT_EQ(ra.width(), w);
     EXPECT_EQ(ra.height(), h);
     const PinholeCamera small = kCam.Scaled(w, h);
-    const Eigen::Matrix3d hom = PlaneHomography(small, kPoseB) * PlaneHomography(small, kPoseA).inverse();
+    const Eigen::Matrix3d hom =
+        PlaneHomography(small, kPoseB) * PlaneHomography(small, kPoseA).inverse();
     const Correspondences c = ComputeCorrespondences(ra, rb);
     ASSERT_GT(c.size(), 2000u);
     double worst = 0;
     for (size_t k = 0; k < c.size(); ++k)
-      worst = std::max(worst, (Apply(hom, c.uv_a[k].cast<double>()) - c.uv_b[k].cast<double>()).norm());
+      worst =
+          std::max(worst, (Apply(hom, c.uv_a[k].cast<double>()) - c.uv_b[k].cast<double>()).norm());
     EXPECT_LT(worst, 0.01);
     // Resampled depth equals the analytic depth of the scaled camera (inverse depth is affine).
     for (int r = 0; r < h; r += 7)
@@ -158,7 +167,8 @@ TEST(Correspondences, OccludedPointsAreRejected) {
   const ViewGeometry a = scene.Render(kCam, kPoseA), b = scene.Render(kCam, kPoseB);
   const Correspondences c = ComputeCorrespondences(a, b);
   std::set<std::pair<int, int>> matched;
-  for (size_t k = 0; k < c.size(); ++k) matched.insert({static_cast<int>(c.uv_a[k].x()), static_cast<int>(c.uv_a[k].y())});
+  for (size_t k = 0; k < c.size(); ++k)
+    matched.insert({static_cast<int>(c.uv_a[k].x()), static_cast<int>(c.uv_a[k].y())});
   const Rigid3d b_from_world = kPoseB.Inverse();
   int64_t occluded = 0, visible = 0, occluded_checked = 0, visible_checked = 0;
   for (int r = 0; r < 120; ++r) {
@@ -175,8 +185,9 @@ TEST(Correspondences, OccludedPointsAreRejected) {
       if (!(uv.x() > 2 && uv.y() > 2 && uv.x() < 158 && uv.y() < 118)) continue;
       // The truth, decided away from depth edges: B's own surface at and around uv.
       int same = 0, nearer = 0;
-      for (const Eigen::Vector2d& off : {Eigen::Vector2d(0, 0), Eigen::Vector2d(1.5, 1.5), Eigen::Vector2d(-1.5, 1.5),
-                                        Eigen::Vector2d(1.5, -1.5), Eigen::Vector2d(-1.5, -1.5)}) {
+      for (const Eigen::Vector2d& off :
+           {Eigen::Vector2d(0, 0), Eigen::Vector2d(1.5, 1.5), Eigen::Vector2d(-1.5, 1.5),
+            Eigen::Vector2d(1.5, -1.5), Eigen::Vector2d(-1.5, -1.5)}) {
         const Eigen::Vector2d q = uv + off;
         const double db = scene.Depth(kCam, kPoseB, q.x(), q.y());
         // Depth of the A-surface point seen at q would be p.z() + O(offset); compare loosely.
@@ -186,7 +197,8 @@ TEST(Correspondences, OccludedPointsAreRejected) {
       const bool is_matched = matched.count({col, r}) > 0;
       if (nearer == 5) {  // hidden behind the occluder, well inside its silhouette in B
         ++occluded_checked;
-        EXPECT_FALSE(is_matched) << "occluded point of A pixel (" << col << ", " << r << ") accepted";
+        EXPECT_FALSE(is_matched) << "occluded point of A pixel (" << col << ", " << r
+                                 << ") accepted";
       }
       if (same == 5 && !hidden) {
         ++visible_checked;
@@ -240,9 +252,11 @@ std::string WriteAnalyticDb(const std::vector<Rigid3d>& poses) {
 
 TEST(PairSampler, KeepsPairsInsideTheBoundsAndRoundTrips) {
   // v0, v1 overlap strongly; v2 looks elsewhere (no overlap with v0); v3 is v0 rotated 90 deg.
-  const Rigid3d v0 = kPoseA, v1 = LookAt({10, 0, 100}, {10, 0, 0}), v2 = LookAt({400, 0, 100}, {400, 0, 0});
-  const Rigid3d v3(kPoseA.rotation * Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ())),
-                   kPoseA.translation);
+  const Rigid3d v0 = kPoseA, v1 = LookAt({10, 0, 100}, {10, 0, 0}),
+                v2 = LookAt({400, 0, 100}, {400, 0, 0});
+  const Rigid3d v3(
+      kPoseA.rotation * Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ())),
+      kPoseA.translation);
   const std::string dir = WriteAnalyticDb({v0, v1, v2, v3});
   const auto views = DatabasePairViews(dir);
   ASSERT_EQ(views.size(), 4u);
@@ -288,7 +302,8 @@ TEST(PairSampler, KeepsPairsInsideTheBoundsAndRoundTrips) {
   ASSERT_EQ(back.size(), rows.size());
   for (size_t i = 0; i < rows.size(); ++i) {
     EXPECT_EQ(back[i].id_a, rows[i].id_a);
-    EXPECT_EQ(std::filesystem::weakly_canonical(back[i].coords_b), std::filesystem::weakly_canonical(rows[i].coords_b));
+    EXPECT_EQ(std::filesystem::weakly_canonical(back[i].coords_b),
+              std::filesystem::weakly_canonical(rows[i].coords_b));
     EXPECT_DOUBLE_EQ(back[i].overlap, rows[i].overlap);
   }
   o.min_overlap = 0.9;

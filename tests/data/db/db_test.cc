@@ -41,14 +41,17 @@ TEST(CoordinateMap, ReconstructsWithin1cmInUnder3BytesPerPixel) {
   const PinholeCamera cam = PinholeCamera::FromHorizontalFov(180, 120, 60.0);
   double worst = 0, bytes = 0, pixels = 0;
   int64_t checked = 0;
-  for (const YawPitchRoll ypr : {YawPitchRoll{0, -75, 0}, YawPitchRoll{135, -60, 0}, YawPitchRoll{0, -90, 0}}) {
+  for (const YawPitchRoll ypr :
+       {YawPitchRoll{0, -75, 0}, YawPitchRoll{135, -60, 0}, YawPitchRoll{0, -90, 0}}) {
     const Rigid3d pose = EcefFromCamPose(World().area.EnuToGeodetic({10, -30, 0}), ypr);
     Rigid3d at_height = pose;
-    at_height.translation = GeodeticToEcef({EcefToGeodetic(pose.translation).lat_deg,
-                                            EcefToGeodetic(pose.translation).lon_deg, 400.0 + 180.0});
+    at_height.translation =
+        GeodeticToEcef({EcefToGeodetic(pose.translation).lat_deg,
+                        EcefToGeodetic(pose.translation).lon_deg, 400.0 + 180.0});
     const RenderedView v = renderer.Render(cam, at_height);
     ASSERT_GT(v.num_valid, 0);
-    const CoordinateMap map = CoordinateMap::FromDepth(cam, at_height, World().area.origin_ecef(), v.depth);
+    const CoordinateMap map =
+        CoordinateMap::FromDepth(cam, at_height, World().area.origin_ecef(), v.depth);
     const std::string encoded = map.Encode();
     const std::string dir = test::MakeTempDir("cmap");
     map.Write(dir + "/v.rcm");
@@ -72,8 +75,10 @@ TEST(CoordinateMap, ReconstructsWithin1cmInUnder3BytesPerPixel) {
   EXPECT_LT(worst, 0.01) << "reconstruction error";
   const double bpp = bytes / pixels;
   EXPECT_LT(bpp, 3.0);
-  std::printf("[ measured ] coordinate maps: worst 3D error %.3f mm over %lld points, %.3f bytes/pixel (paper: 12)\n",
-              worst * 1e3, static_cast<long long>(checked), bpp);
+  std::printf(
+      "[ measured ] coordinate maps: worst 3D error %.3f mm over %lld points, %.3f bytes/pixel "
+      "(paper: 12)\n",
+      worst * 1e3, static_cast<long long>(checked), bpp);
 }
 
 TEST(CoordinateMap, BilinearWithNearestFallback) {
@@ -132,28 +137,33 @@ TEST(Database, BuildResumeShardMerge) {
   const ReferenceDb db = ReferenceDb::Open(dir);
   ASSERT_EQ(db.views().size(), 18u);
   EXPECT_EQ(db.views()[4].id, views[4].id);
-  EXPECT_LT((db.views()[4].ecef_from_cam.translation - views[4].ecef_from_cam.translation).norm(), 1e-6);
+  EXPECT_LT((db.views()[4].ecef_from_cam.translation - views[4].ecef_from_cam.translation).norm(),
+            1e-6);
   const CoordinateMap m = db.LoadCoordinates(4);
   const auto p = m.PointAtPixel(36, 24);
   ASSERT_TRUE(p);
   // A nadir camera at 560 m over terrain near 400 m (+-10 m) and buildings up to ~65 m.
-  const double below = (*p + World().area.origin_ecef() - views[4].ecef_from_cam.translation).norm();
+  const double below =
+      (*p + World().area.origin_ecef() - views[4].ecef_from_cam.translation).norm();
   EXPECT_GT(below, 90);
   EXPECT_LT(below, 175);
 
   // Shards in two folders, merged into a third: same rows as the unsharded build.
-  const std::string s0 = test::MakeTempDir("db-s0"), s1 = test::MakeTempDir("db-s1"), merged = test::MakeTempDir("db-m");
+  const std::string s0 = test::MakeTempDir("db-s0"), s1 = test::MakeTempDir("db-s1"),
+                    merged = test::MakeTempDir("db-m");
   for (int i = 0; i < 2; ++i) {
     BuildOptions so = o;
     const Shard sh = Shard::Parse(std::to_string(i) + "/2");
     so.manifest = "views." + sh.Suffix() + ".csv";
     BuildDatabase(renderer, SelectShard(views, sh), i == 0 ? s0 : s1, so);
   }
-  EXPECT_NE(ErrorOf([&] { MergeShards({s0}, merged); }).find("shard 1 of 2 is missing"), std::string::npos);
+  EXPECT_NE(ErrorOf([&] { MergeShards({s0}, merged); }).find("shard 1 of 2 is missing"),
+            std::string::npos);
   EXPECT_EQ(MergeShards({s0, s1}, merged), 18);
   const ReferenceDb mdb = ReferenceDb::Open(merged);
   for (size_t i = 0; i < 18; ++i) EXPECT_EQ(mdb.views()[i].id, db.views()[i].id);
-  EXPECT_EQ(ReadFileToString(mdb.Path(mdb.views()[7].coords)), ReadFileToString(db.Path(db.views()[7].coords)));
+  EXPECT_EQ(ReadFileToString(mdb.Path(mdb.views()[7].coords)),
+            ReadFileToString(db.Path(db.views()[7].coords)));
 }
 
 TEST(Database, DropRuleAndBadRows) {
@@ -171,11 +181,20 @@ TEST(Database, DropRuleAndBadRows) {
   const BuildReport r = BuildDatabase(renderer, GridViews(World().area, g), dir, o);
   EXPECT_EQ(r.kept, 1);
   EXPECT_EQ(r.dropped, 1);
-  EXPECT_EQ(BuildDatabase(renderer, GridViews(World().area, g), dir, o).rendered, 0);  // the drop is remembered
+  EXPECT_EQ(BuildDatabase(renderer, GridViews(World().area, g), dir, o).rendered,
+            0);  // the drop is remembered
   // A corrupted manifest row: the error names the file, row and id.
   std::string csv = ReadFileToString(dir + "/views.csv");
   const size_t line2 = csv.find('\n') + 1;
-  const size_t qw = csv.find(",", csv.find(",", csv.find(",", csv.find(",", csv.find(",", csv.find(",", csv.find(",", line2) + 1) + 1) + 1) + 1) + 1) + 1);
+  const size_t qw = csv.find(
+      ",",
+      csv.find(
+          ",",
+          csv.find(
+              ",",
+              csv.find(",", csv.find(",", csv.find(",", csv.find(",", line2) + 1) + 1) + 1) + 1) +
+              1) +
+          1);
   csv.replace(qw + 1, csv.find(',', qw + 1) - qw - 1, "nan");
   WriteFileAtomic(dir + "/views.csv", csv);
   const std::string e = ErrorOf([&] { ReferenceDb::Open(dir); });
@@ -184,7 +203,8 @@ TEST(Database, DropRuleAndBadRows) {
 
 TEST(Queries, RoundTripAndNaNPoseIsAnError) {
   const std::string dir = test::MakeTempDir("queries");
-  QueryRow a{"q0", "images/q0.jpg", PinholeCamera::FromFocal(640, 480, 500), EcefFromCamPose({46.5, 6.5, 600}, {10, -80, 0})};
+  QueryRow a{"q0", "images/q0.jpg", PinholeCamera::FromFocal(640, 480, 500),
+             EcefFromCamPose({46.5, 6.5, 600}, {10, -80, 0})};
   QueryRow b{"q1", "images/q1.jpg", PinholeCamera::FromFocal(640, 480, 500), std::nullopt};
   WriteQueriesCsv(dir + "/queries.csv", {a, b});
   const auto rows = ReadQueriesCsv(dir + "/queries.csv");
@@ -192,9 +212,10 @@ TEST(Queries, RoundTripAndNaNPoseIsAnError) {
   ASSERT_TRUE(rows[0].ecef_from_cam);
   EXPECT_LT((rows[0].ecef_from_cam->translation - a.ecef_from_cam->translation).norm(), 1e-9);
   EXPECT_FALSE(rows[1].ecef_from_cam);
-  std::ofstream(dir + "/bad.csv") << "id,image,width,height,fx,fy,cx,cy,x_ecef,y_ecef,z_ecef,qw,qx,qy,qz\n"
-                                  << "q0,a.jpg,640,480,500,500,320,240,1,2,3,1,0,0,0\n"
-                                  << "q1,b.jpg,640,480,500,500,320,240,nan,2,3,1,0,0,0\n";
+  std::ofstream(dir + "/bad.csv")
+      << "id,image,width,height,fx,fy,cx,cy,x_ecef,y_ecef,z_ecef,qw,qx,qy,qz\n"
+      << "q0,a.jpg,640,480,500,500,320,240,1,2,3,1,0,0,0\n"
+      << "q1,b.jpg,640,480,500,500,320,240,nan,2,3,1,0,0,0\n";
   const std::string e = ErrorOf([&] { ReadQueriesCsv(dir + "/bad.csv"); });
   EXPECT_NE(e.find("bad.csv' row 3"), std::string::npos) << e;
   EXPECT_NE(e.find("q1"), std::string::npos) << e;
@@ -208,14 +229,16 @@ TEST(Queries, DjiCsvImport) {
   const auto rows = ImportDjiCsv(dir + "/flight.csv", std::nullopt, 0.0);
   ASSERT_EQ(rows.size(), 1u);
   EXPECT_EQ(rows[0].id, "DJI_0001");
-  const Eigen::Matrix3d r = EcefFromEnuRotation(46.52, 6.57).transpose() * rows[0].ecef_from_cam->RotationMatrix();
+  const Eigen::Matrix3d r =
+      EcefFromEnuRotation(46.52, 6.57).transpose() * rows[0].ecef_from_cam->RotationMatrix();
   EXPECT_NEAR(r(2, 2), -1.0, 1e-12);  // nadir: camera z = down
   EXPECT_NEAR(rows[0].camera.fx, 2000 / std::tan(42 * M_PI / 180), 1e-6);
 }
 
 TEST(Queries, CrossLocImport) {
   const std::string dir = test::MakeTempDir("crossloc");
-  for (const char* sub : {"rgb", "poses", "calibration"}) fs::create_directories(dir + "/test/" + sub);
+  for (const char* sub : {"rgb", "poses", "calibration"})
+    fs::create_directories(dir + "/test/" + sub);
   cv::Mat img(48, 64, CV_8UC3, cv::Scalar(1, 2, 3));
   cv::imwrite(dir + "/test/rgb/f0001.png", img);
   std::ofstream(dir + "/test/calibration/f0001.txt") << "480.5\n";
@@ -253,7 +276,8 @@ TEST(Queries, SimulatedFlightHasGroundTruth) {
   const std::string dir2 = test::MakeTempDir("flight2");
   const auto again = SimulateFlight(renderer, 120, dir2, fo);
   EXPECT_EQ(again[2].ecef_from_cam->translation, rows[2].ecef_from_cam->translation);
-  EXPECT_EQ(ReadFileToString(dir + "/" + rows[2].image), ReadFileToString(dir2 + "/" + again[2].image));
+  EXPECT_EQ(ReadFileToString(dir + "/" + rows[2].image),
+            ReadFileToString(dir2 + "/" + again[2].image));
 }
 
 }  // namespace

@@ -13,8 +13,8 @@
 namespace rim {
 namespace {
 
-constexpr double kA = 6378137.0;               // WGS84 semi-major axis
-constexpr double kF = 1.0 / 298.257223563;     // WGS84 flattening
+constexpr double kA = 6378137.0;            // WGS84 semi-major axis
+constexpr double kF = 1.0 / 298.257223563;  // WGS84 flattening
 constexpr double kE2 = kF * (2.0 - kF);
 constexpr double kDeg = M_PI / 180.0;
 
@@ -22,7 +22,8 @@ constexpr double kDeg = M_PI / 180.0;
 Eigen::Vector3d HandEcef(double lat, double lon, double h) {
   const double sp = std::sin(lat * kDeg), cp = std::cos(lat * kDeg);
   const double n = kA / std::sqrt(1.0 - kE2 * sp * sp);
-  return {(n + h) * cp * std::cos(lon * kDeg), (n + h) * cp * std::sin(lon * kDeg), (n * (1.0 - kE2) + h) * sp};
+  return {(n + h) * cp * std::cos(lon * kDeg), (n + h) * cp * std::sin(lon * kDeg),
+          (n * (1.0 - kE2) + h) * sp};
 }
 
 void ExpectVecNear(const Eigen::Vector3d& a, const Eigen::Vector3d& b, double tol) {
@@ -86,13 +87,17 @@ TEST(Geodesy, EnuFrame) {
 }
 
 TEST(Rigid3d, ComposeAndInverse) {
-  const Rigid3d b_from_a(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized())), {1, -2, 3});
-  const Rigid3d c_from_b(Eigen::Quaterniond(Eigen::AngleAxisd(-1.1, Eigen::Vector3d(0, 1, 0))), {10, 0, -5});
+  const Rigid3d b_from_a(
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized())),
+      {1, -2, 3});
+  const Rigid3d c_from_b(Eigen::Quaterniond(Eigen::AngleAxisd(-1.1, Eigen::Vector3d(0, 1, 0))),
+                         {10, 0, -5});
   const Eigen::Vector3d p(0.5, 7, -2);
   ExpectVecNear((c_from_b * b_from_a) * p, c_from_b * (b_from_a * p), 1e-12);
   ExpectVecNear(b_from_a.Inverse() * (b_from_a * p), p, 1e-12);
   ExpectVecNear((b_from_a * b_from_a.Inverse()).translation, Eigen::Vector3d::Zero(), 1e-12);
-  EXPECT_LT(RotationAngle((b_from_a * b_from_a.Inverse()).rotation, Eigen::Quaterniond::Identity()), 1e-12);
+  EXPECT_LT(RotationAngle((b_from_a * b_from_a.Inverse()).rotation, Eigen::Quaterniond::Identity()),
+            1e-12);
   const Rigid3d m = Rigid3d::FromMatrix4(b_from_a.Matrix4());
   ExpectVecNear(m * p, b_from_a * p, 1e-12);
   EXPECT_NEAR(RotationAngle(b_from_a.rotation, c_from_b.rotation * b_from_a.rotation), 1.1, 1e-12);
@@ -178,7 +183,8 @@ TEST(Attitude, EcefPoseRoundTrip) {
   ExpectVecNear(ecef_from_cam.translation, GeodeticToEcef(where), 1e-9);
   // Nadir camera at the point: its z axis is the downward ellipsoid normal.
   const Rigid3d nadir = EcefFromCamPose(where, {0, -90, 0});
-  ExpectVecNear(nadir.RotationMatrix().col(2), -EcefFromEnuRotation(where.lat_deg, where.lon_deg).col(2), 1e-15);
+  ExpectVecNear(nadir.RotationMatrix().col(2),
+                -EcefFromEnuRotation(where.lat_deg, where.lon_deg).col(2), 1e-15);
   Geodetic g;
   YawPitchRoll back;
   GeodeticAttitudeFromPose(ecef_from_cam, &g, &back);

@@ -105,7 +105,8 @@ TEST(LoadMesh, MissingTextureFallsBackToMaterialColour) {
 TEST(LoadMesh, PlyWithVertexColours) {
   const std::string dir = test::MakeTempDir("mesh-ply");
   Write(dir + "/tri.ply",
-        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty "
+        "float z\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nelement face 1\n"
         "property list uchar int vertex_indices\nend_header\n"
         "0 0 0 255 0 0\n4 0 0 0 255 0\n0 4 1 0 0 255\n3 0 1 2\n");
@@ -153,7 +154,8 @@ void WriteGltf(const std::string& path) {
   bin += std::string(reinterpret_cast<const char*>(idx), sizeof(idx));
   Write(path, R"({"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0}],
 "meshes":[{"primitives":[{"attributes":{"POSITION":0},"indices":1}]}],
-"buffers":[{"byteLength":44,"uri":"data:application/octet-stream;base64,)" + Base64(bin) + R"("}],
+"buffers":[{"byteLength":44,"uri":"data:application/octet-stream;base64,)" +
+                  Base64(bin) + R"("}],
 "bufferViews":[{"buffer":0,"byteOffset":0,"byteLength":36},{"buffer":0,"byteOffset":36,"byteLength":6}],
 "accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,-3],"max":[2,5,0]},
 {"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}]})");

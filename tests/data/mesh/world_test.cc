@@ -71,7 +71,8 @@ TEST(World, GroundTextureDoesNotRepeat) {
   for (size_t i = 0; i < patches.size(); ++i) {
     for (size_t j = i + 1; j < patches.size(); ++j) {
       double diff = 0;
-      for (size_t k = 0; k < patches[i].size(); ++k) diff += std::abs(patches[i][k] - patches[j][k]);
+      for (size_t k = 0; k < patches[i].size(); ++k)
+        diff += std::abs(patches[i][k] - patches[j][k]);
       EXPECT_GT(diff / patches[i].size(), 2.0) << "patches " << i << " and " << j;
     }
   }
@@ -89,7 +90,8 @@ TEST(World, VariantKeepsTerrainChangesAppearance) {
   const int n_terrain = 21 * 21;  // 160 m / 8 m cells
   for (int i = 0; i < n_terrain; ++i) ASSERT_EQ(ref.vertices[i], q.vertices[i]);
   EXPECT_NE(ref.textures[0].rgb, q.textures[0].rgb);  // season
-  EXPECT_FALSE(ref.faces.size() == q.faces.size() && ref.vertices == q.vertices);  // changed buildings
+  EXPECT_FALSE(ref.faces.size() == q.faces.size() &&
+               ref.vertices == q.vertices);  // changed buildings
 }
 
 TEST(World, ObjRoundTrip) {
@@ -102,7 +104,8 @@ TEST(World, ObjRoundTrip) {
   EXPECT_EQ(back.faces.size(), m.faces.size());
   // Unused materials are dropped on load; the ground texture comes back bit-exact (PNG).
   bool ground_found = false;
-  for (const Texture& t : back.textures) ground_found |= t.width == m.textures[0].width && t.rgb == m.textures[0].rgb;
+  for (const Texture& t : back.textures)
+    ground_found |= t.width == m.textures[0].width && t.rgb == m.textures[0].rgb;
   EXPECT_TRUE(ground_found);
   EXPECT_NEAR(back.area.origin().lon_deg, m.area.origin().lon_deg, 1e-12);
   const Eigen::AlignedBox3f a = m.Bounds(), b = back.Bounds();

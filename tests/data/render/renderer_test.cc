@@ -19,8 +19,10 @@ const Geodetic kOrigin{46.52, 6.57, 400.0};
 Mesh Plane(double half, double z, bool textured) {
   Mesh m;
   m.area = EnuFrame(kOrigin);
-  m.vertices = {{float(-half), float(-half), float(z)}, {float(half), float(-half), float(z)},
-                {float(half), float(half), float(z)}, {float(-half), float(half), float(z)}};
+  m.vertices = {{float(-half), float(-half), float(z)},
+                {float(half), float(-half), float(z)},
+                {float(half), float(half), float(z)},
+                {float(-half), float(half), float(z)}};
   m.faces = {{0, 1, 2}, {0, 2, 3}};
   m.face_material = {0, 0};
   Material mat;
@@ -66,7 +68,8 @@ TEST(Renderer, PlaneDepthAndCoordinatesWithin1mm) {
   const Mesh m = Plane(3000, 12.0, false);
   const Renderer renderer(m, 2);
   const PinholeCamera cam = PinholeCamera::FromHorizontalFov(96, 64, 60.0);
-  for (const YawPitchRoll ypr : {YawPitchRoll{0, -90, 0}, YawPitchRoll{35, -60, 4}, YawPitchRoll{-120, -75, 0}}) {
+  for (const YawPitchRoll ypr :
+       {YawPitchRoll{0, -90, 0}, YawPitchRoll{35, -60, 4}, YawPitchRoll{-120, -75, 0}}) {
     const Rigid3d ecef_from_cam = CameraAt(m.area, {40, -25, 450}, ypr);
     const RenderedView v = renderer.Render(cam, ecef_from_cam);
     ASSERT_EQ(v.num_valid, 96 * 64);
@@ -116,9 +119,12 @@ TEST(Renderer, BoxReprojectsWithinHalfAPixel) {
       const Eigen::Vector2d uv = cam.Project(x_cam);
       max_err_px = std::max(max_err_px, (uv - Eigen::Vector2d(col + 0.5, row + 0.5)).norm());
       const Eigen::Vector3d x = m.area.EcefToEnu(x_ecef);
-      if (std::abs(x.z() - 30) < 1e-3) ++roof;
-      else if (std::abs(x.z()) < 1e-3) ++ground;
-      else if (std::abs(x.y() + 20) < 1e-3) ++wall;  // the south wall faces the camera
+      if (std::abs(x.z() - 30) < 1e-3)
+        ++roof;
+      else if (std::abs(x.z()) < 1e-3)
+        ++ground;
+      else if (std::abs(x.y() + 20) < 1e-3)
+        ++wall;  // the south wall faces the camera
     }
   }
   EXPECT_LT(max_err_px, 0.5);
@@ -129,7 +135,8 @@ TEST(Renderer, BoxReprojectsWithinHalfAPixel) {
   EXPECT_EQ(roof + wall + ground, cam.width * cam.height);
   // The centre ray hits the box: depth from the analytic intersection with the south wall or roof.
   const Rigid3d area_from_cam = m.area.enu_from_ecef() * ecef_from_cam;
-  const Eigen::Vector3d c = area_from_cam.translation, d = area_from_cam.rotation * cam.PixelRay(60, 40);
+  const Eigen::Vector3d c = area_from_cam.translation,
+                        d = area_from_cam.rotation * cam.PixelRay(60, 40);
   const double t_wall = (-20 - c.y()) / d.y(), t_roof = (30 - c.z()) / d.z();
   const Eigen::Vector3d at_wall = c + t_wall * d;
   const double t = (at_wall.z() >= 0 && at_wall.z() <= 30) ? t_wall : t_roof;
@@ -168,7 +175,8 @@ TEST(Renderer, BilinearTexture) {
   for (int row = 0; row < 64; ++row) {
     for (int col = 0; col < 64; ++col) {
       const size_t p = static_cast<size_t>(row) * 64 + col;
-      const Eigen::Vector3d x = m.area.enu_from_ecef().rotation * Eigen::Vector3d(v.xyz[3 * p], v.xyz[3 * p + 1], v.xyz[3 * p + 2]);
+      const Eigen::Vector3d x = m.area.enu_from_ecef().rotation *
+                                Eigen::Vector3d(v.xyz[3 * p], v.xyz[3 * p + 1], v.xyz[3 * p + 2]);
       const double u = (x.x() + half) / (2 * half);
       if (u < 0.26 || u > 0.74) continue;
       // Between the texel centres (u = 0.25 and 0.75) the value ramps linearly from 0 to 255.

@@ -34,7 +34,8 @@ TEST(Grid, CartesianProductOfThePaperPresets) {
   EXPECT_NEAR(enu.x(), -40, 1e-3);
   EXPECT_NEAR(enu.y(), 0, 1e-3);
   EXPECT_NEAR(enu.z(), 100, 0.01);
-  EXPECT_NEAR(kArea.EcefToEnu(views[4].ecef_from_cam.translation).z(), 175, 0.01);  // altitude 575 m
+  EXPECT_NEAR(kArea.EcefToEnu(views[4].ecef_from_cam.translation).z(), 175,
+              0.01);  // altitude 575 m
   // Neighbouring grid points are 20 m apart.
   const Eigen::Vector3d e1 = kArea.EcefToEnu(views[20].ecef_from_cam.translation);
   EXPECT_NEAR(e1.x() - enu.x(), 20, 1e-3);
@@ -102,7 +103,8 @@ TEST(Positives, BoundedSeededPerturbations) {
   EXPECT_GT(max_h, 0.5 * o.max_horizontal_m);  // the bounds are used, not just respected
   EXPECT_EQ(a[3].id, "q7_pos3");
   o.seed = 6;
-  EXPECT_NE(PoseNearViews(query, "q7", 7, o)[0].ecef_from_cam.translation, a[0].ecef_from_cam.translation);
+  EXPECT_NE(PoseNearViews(query, "q7", 7, o)[0].ecef_from_cam.translation,
+            a[0].ecef_from_cam.translation);
 }
 
 }  // namespace

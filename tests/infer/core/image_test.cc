@@ -16,8 +16,8 @@ namespace {
 TEST(Image, ReadsRgbInUnitRange) {
   const std::string dir = test::MakeTempDir("image");
   cv::Mat bgr(2, 3, CV_8UC3, cv::Scalar(0, 0, 0));
-  bgr.at<cv::Vec3b>(0, 0) = cv::Vec3b(255, 0, 0);    // blue
-  bgr.at<cv::Vec3b>(1, 2) = cv::Vec3b(0, 0, 255);    // red
+  bgr.at<cv::Vec3b>(0, 0) = cv::Vec3b(255, 0, 0);  // blue
+  bgr.at<cv::Vec3b>(1, 2) = cv::Vec3b(0, 0, 255);  // red
   bgr.at<cv::Vec3b>(0, 1) = cv::Vec3b(51, 102, 204);
   const std::string path = dir + "/a.png";
   ASSERT_TRUE(cv::imwrite(path, bgr));
@@ -62,9 +62,7 @@ TEST(Image, NormalisationAndResize) {
 
 TEST(Image, ErrorsNameTheFile) {
   const std::string dir = test::MakeTempDir("image-bad");
-  {
-    std::ofstream(dir + "/broken.jpg") << "not a jpeg";
-  }
+  { std::ofstream(dir + "/broken.jpg") << "not a jpeg"; }
   for (const std::string& p : {dir + "/broken.jpg", dir + "/missing.png"}) {
     try {
       ReadImageRgb(p);
@@ -79,7 +77,8 @@ TEST(Image, ErrorsNameTheFile) {
 TEST(Image, ListImagesSortedAndFiltered) {
   const std::string dir = test::MakeTempDir("image-list");
   std::filesystem::create_directories(dir + "/sub");
-  for (const char* n : {"b.PNG", "a.jpg", "notes.txt", "sub/c.png"}) std::ofstream(dir + "/" + n) << "x";
+  for (const char* n : {"b.PNG", "a.jpg", "notes.txt", "sub/c.png"})
+    std::ofstream(dir + "/" + n) << "x";
   EXPECT_EQ(ListImages(dir), (std::vector<std::string>{"a.jpg", "b.PNG"}));
   EXPECT_EQ(ListImages(dir, true), (std::vector<std::string>{"a.jpg", "b.PNG", "sub/c.png"}));
   EXPECT_THROW(ListImages(dir + "/nope"), rim::Error);

@@ -17,7 +17,9 @@ namespace {
 
 namespace fs = std::filesystem;
 
-Eigen::Quaterniond Yaw(double deg) { return Eigen::Quaterniond(Eigen::AngleAxisd(deg * M_PI / 180, Eigen::Vector3d::UnitZ())); }
+Eigen::Quaterniond Yaw(double deg) {
+  return Eigen::Quaterniond(Eigen::AngleAxisd(deg * M_PI / 180, Eigen::Vector3d::UnitZ()));
+}
 
 // Four queries at the origin:
 //   q0: retrieval top-1 30 m away (XY 30), re-ranked top-1 10 m away; pose 2 m / 1 deg off
@@ -41,7 +43,8 @@ std::vector<PoseRecord> Records() {
   r[3].ok = true;
   r[3].estimate_enu = {20, 0, 0};
   r[3].estimate_rotation = Yaw(30);
-  r[0].verified_inliers = 40, r[1].verified_inliers = 20, r[2].verified_inliers = 0, r[3].verified_inliers = 12;
+  r[0].verified_inliers = 40, r[1].verified_inliers = 20, r[2].verified_inliers = 0,
+  r[3].verified_inliers = 12;
   r[0].pnp_ran = r[1].pnp_ran = r[3].pnp_ran = true;
   r[0].pnp_inliers = 30, r[1].pnp_inliers = 10, r[3].pnp_inliers = 5;
   return r;
@@ -58,8 +61,8 @@ TEST(LocalizationMetrics, HandCounted) {
   // Retrieval R@1/25m: none in 3D (q2's 10 m is 40.3 m in 3D), q2 in XY.
   EXPECT_DOUBLE_EQ(m.retrieval.at("R@1/25m/3d"), 0.0);
   EXPECT_DOUBLE_EQ(m.retrieval.at("R@1/25m/xy"), 0.25);
-  EXPECT_DOUBLE_EQ(m.retrieval.at("R@2/25m/3d"), 0.5);   // q0 (10 m), q1 (20 m)
-  EXPECT_DOUBLE_EQ(m.retrieval.at("R@1/50m/3d"), 0.5);   // q0 (30 m), q2 (40.3 m)
+  EXPECT_DOUBLE_EQ(m.retrieval.at("R@2/25m/3d"), 0.5);  // q0 (10 m), q1 (20 m)
+  EXPECT_DOUBLE_EQ(m.retrieval.at("R@1/50m/3d"), 0.5);  // q0 (30 m), q2 (40.3 m)
   // Re-ranking moves q0's 10 m view first.
   EXPECT_DOUBLE_EQ(m.reranked.at("R@1/25m/3d"), 0.25);
   EXPECT_DOUBLE_EQ(m.reranked.at("R@1/25m/xy"), 0.5);
@@ -96,7 +99,8 @@ TEST(LocalizationMetrics, PnpRecallSeparatesTheRadii) {
 }
 
 TEST(Latency, MediansPerStage) {
-  const LatencySummary s = SummarizeLatency(5, {{1, 2, 3, 4, 5}, {3, 2, 1, 4, 5}, {2, 2, 2, 10, 0}});
+  const LatencySummary s =
+      SummarizeLatency(5, {{1, 2, 3, 4, 5}, {3, 2, 1, 4, 5}, {2, 2, 2, 10, 0}});
   EXPECT_EQ(s.k, 5);
   EXPECT_DOUBLE_EQ(s.median.encode, 2);
   EXPECT_DOUBLE_EQ(s.median.matching, 2);
@@ -109,7 +113,8 @@ TEST(Latency, MediansPerStage) {
 // The paper's latency protocol: the mean of encode - preprocess + retrieval + matching +
 // verification (no PnP), next to the end-to-end medians.
 TEST(Latency, PaperProtocolIsTheMeanWithoutResizeAndPnp) {
-  const LatencySummary s = SummarizeLatency(5, {{10, 2, 3, 4, 100, 1}, {20, 2, 3, 4, 100, 3}, {12, 2, 3, 4, 100, 2}}, 3);
+  const LatencySummary s =
+      SummarizeLatency(5, {{10, 2, 3, 4, 100, 1}, {20, 2, 3, 4, 100, 3}, {12, 2, 3, 4, 100, 2}}, 3);
   EXPECT_EQ(s.warmup, 3);
   EXPECT_EQ(s.queries, 3);
   // (9 + 17 + 10) / 3 + 2 + 3 + 4
@@ -124,7 +129,8 @@ EvalReport Report(const std::string& title) {
   a.title = title;
   a.top_k = 5;
   a.metrics = ComputeLocalizationMetrics(Records(), a.recall);
-  for (int k : {5, 10, 20}) a.latency.push_back(SummarizeLatency(k, {{10, 1, 2.0 * k, 0.5 * k, 3, 0.5}}, 3));
+  for (int k : {5, 10, 20})
+    a.latency.push_back(SummarizeLatency(k, {{10, 1, 2.0 * k, 0.5 * k, 3, 0.5}}, 3));
   return a;
 }
 
@@ -135,8 +141,8 @@ std::pair<int, int> PngSize(const std::string& path) {
   if (b.size() < 24) return {0, 0};
   EXPECT_EQ(b.substr(0, 8), std::string("\x89PNG\r\n\x1a\n", 8)) << path;
   auto be32 = [&](size_t at) {
-    return (int(uint8_t(b[at])) << 24) | (int(uint8_t(b[at + 1])) << 16) | (int(uint8_t(b[at + 2])) << 8) |
-           int(uint8_t(b[at + 3]));
+    return (int(uint8_t(b[at])) << 24) | (int(uint8_t(b[at + 1])) << 16) |
+           (int(uint8_t(b[at + 2])) << 8) | int(uint8_t(b[at + 3]));
   };
   return {be32(16), be32(20)};
 }
@@ -168,15 +174,19 @@ TEST(Report, WritesJsonMarkdownAndFigures) {
   EXPECT_TRUE(j.contains("latency_protocols"));
   const std::string md = ReadFileToString(dir + "/report.md");
   EXPECT_NE(md.find("| sift | re-ranked |"), std::string::npos) << md;
-  EXPECT_NE(md.find("| rim | 75.00 | 75.00 | 75.00 |"), std::string::npos) << md;  // solver return, PnP R@1
-  EXPECT_NE(md.find("| sift | 20 | 10.0 | 1.0 | 40.0 | 10.0 | 3.0 | 64.0 | 60.5 | 1 (+3) |"), std::string::npos) << md;
+  EXPECT_NE(md.find("| rim | 75.00 | 75.00 | 75.00 |"), std::string::npos)
+      << md;  // solver return, PnP R@1
+  EXPECT_NE(md.find("| sift | 20 | 10.0 | 1.0 | 40.0 | 10.0 | 3.0 | 64.0 | 60.5 | 1 (+3) |"),
+            std::string::npos)
+      << md;
   EXPECT_NE(md.find("Paper protocol (mean)"), std::string::npos) << md;
   EXPECT_NE(md.find("no Top-1 gate"), std::string::npos) << md;
   EXPECT_NE(md.find("| sift | 45.00 → 35.00 |"), std::string::npos) << md;
   // The gnuplot scripts are always written; with gnuplot, the PNGs too.
   for (const char* gp : {"recall.gp", "latency.gp", "error_cdf.gp"})
     EXPECT_TRUE(fs::exists(dir + "/figures/" + gp)) << gp;
-  if (!GnuplotAvailable()) GTEST_SKIP() << "gnuplot (gnuplot-nox) is not installed: no PNG to check";
+  if (!GnuplotAvailable())
+    GTEST_SKIP() << "gnuplot (gnuplot-nox) is not installed: no PNG to check";
   for (const char* png : {"recall.png", "latency.png", "error_cdf.png"}) {
     const auto [w, h] = PngSize(dir + "/" + png);
     EXPECT_GE(w, 900) << png;
@@ -195,20 +205,25 @@ TEST(Report, FigureScriptsLabelEveryBarOnce) {
   EXPECT_NE(recall.find("\"rim re-ranked\""), std::string::npos);
   // 4 panels x 3 K x (2 pipelines x 2 orders) data rows, each with its own label.
   size_t rows = 0;
-  for (size_t at = recall.find("\"50.0\""); at != std::string::npos; at = recall.find("\"50.0\"", at + 1)) ++rows;
+  for (size_t at = recall.find("\"50.0\""); at != std::string::npos;
+       at = recall.find("\"50.0\"", at + 1))
+    ++rows;
   EXPECT_GE(rows, 1u);
   const std::string latency = LatencyFigureScript(reports, "/tmp/l.png");
   EXPECT_NE(latency.find("boxxyerror"), std::string::npos);
   EXPECT_NE(latency.find("\"paper protocol (mean)\""), std::string::npos);
   EXPECT_NE(latency.find("\"K = 20\" at first 2"), std::string::npos) << latency;
-  EXPECT_NE(latency.find("\"64.0\\npaper 60.5\""), std::string::npos) << latency;  // total and paper, K = 20
+  EXPECT_NE(latency.find("\"64.0\\npaper 60.5\""), std::string::npos)
+      << latency;  // total and paper, K = 20
   const std::string cdf = ErrorCdfFigureScript(reports, "/tmp/c.png");
   EXPECT_NE(cdf.find("set logscale x"), std::string::npos);
   EXPECT_NE(cdf.find("\"sift XY\""), std::string::npos);
   // A pipeline without a finite pose still gets its legend entry, and the script still runs.
   EvalReport none = Report("separate");
-  none.metrics.errors_3d_m.clear(), none.metrics.errors_xy_m.clear(), none.metrics.errors_rotation_deg.clear();
-  EXPECT_NE(ErrorCdfFigureScript({none}, "/tmp/c.png").find("separate 3D (no finite pose)"), std::string::npos);
+  none.metrics.errors_3d_m.clear(), none.metrics.errors_xy_m.clear(),
+      none.metrics.errors_rotation_deg.clear();
+  EXPECT_NE(ErrorCdfFigureScript({none}, "/tmp/c.png").find("separate 3D (no finite pose)"),
+            std::string::npos);
   if (GnuplotAvailable()) {
     const std::string dir = test::MakeTempDir("report-none");
     WriteReportFigures({none}, dir);

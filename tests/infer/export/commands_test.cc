@@ -17,12 +17,15 @@
 namespace rim {
 namespace {
 
-std::string ErrorOf(const std::vector<std::string>& args) { return test::CommandError(&AddExportCommands, args); }
+std::string ErrorOf(const std::vector<std::string>& args) {
+  return test::CommandError(&AddExportCommands, args);
+}
 
 TEST(ExportCommand, MissingPartsAreRefusedUnlessRandomIsAskedFor) {
   std::string e = ErrorOf({"export", "--out", "/nonexistent/rim.pt"});
   EXPECT_NE(e.find("(no --retriever)"), std::string::npos) << e;
-  e = ErrorOf({"export", "--out", "/nonexistent/rim.pt", "--retriever", "r.safetensors", "--detector", "d.pth"});
+  e = ErrorOf({"export", "--out", "/nonexistent/rim.pt", "--retriever", "r.safetensors",
+               "--detector", "d.pth"});
   EXPECT_NE(e.find("(no --student)"), std::string::npos) << e;
   EXPECT_NE(e.find("--preset paper|tiny"), std::string::npos) << e;
   e = ErrorOf({"export", "--out", "/nonexistent/rim.pt", "--size", "112", "--height", "224"});
@@ -31,7 +34,8 @@ TEST(ExportCommand, MissingPartsAreRefusedUnlessRandomIsAskedFor) {
 
 // --format, --half and --time-runs are refused by name where they do not apply.
 TEST(ExportCommand, FormatHalfAndTimingAreChecked) {
-  std::string e = ErrorOf({"export", "--out", "/nonexistent/rim.x", "--preset", "tiny", "--format", "tflite"});
+  std::string e =
+      ErrorOf({"export", "--out", "/nonexistent/rim.x", "--preset", "tiny", "--format", "tflite"});
   EXPECT_NE(e.find("unknown --format 'tflite'"), std::string::npos) << e;
   e = ErrorOf({"export", "--out", "/nonexistent/rim.pt", "--preset", "tiny", "--half"});
   EXPECT_NE(e.find("--half is supported for --format onnx only"), std::string::npos) << e;
@@ -46,8 +50,8 @@ TEST(ExportCommand, WritesOnnx) {
   const std::string dir = test::MakeTempDir("rim_export_onnx_cli");
   for (const bool half : {false, true}) {
     const std::string out = dir + (half ? "/half/rim.onnx" : "/rim.onnx");
-    std::vector<std::string> args = {"export", "--out", out, "--preset", "tiny", "--size", "56",
-                                     "--num-keypoints", "8", "--format", "onnx"};
+    std::vector<std::string> args = {"export", "--out",           out, "--preset", "tiny", "--size",
+                                     "56",     "--num-keypoints", "8", "--format", "onnx"};
     if (half) args.push_back("--half");
     EXPECT_EQ(ErrorOf(args), "");
     EXPECT_TRUE(std::filesystem::exists(out)) << out;

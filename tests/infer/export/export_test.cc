@@ -96,8 +96,7 @@ TEST_F(ExportTest, LoaderReturnsRimOutputAndMetadata) {
   EXPECT_EQ(info.num_keypoints, 40);
   EXPECT_FLOAT_EQ(info.mean[0], 0.485f);
   EXPECT_FLOAT_EQ(info.std[2], 0.225f);
-  EXPECT_EQ(nets::RimModelConfig::FromJson(info.model_config).ToJson(),
-            model_->config().ToJson());
+  EXPECT_EQ(nets::RimModelConfig::FromJson(info.model_config).ToJson(), model_->config().ToJson());
   const at::Tensor x = Input(o, 9);
   nets::RimOutput a = exported.forward(x);
   c10::InferenceMode guard;

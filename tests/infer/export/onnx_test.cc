@@ -42,8 +42,8 @@ at::Tensor PixelIndex(const at::Tensor& kps, int64_t h, int64_t w) {
 // The same keypoints as the reference, allowing float32 score ties: a pixel selected by only one
 // side must score (in the reference scoremap) within `tie` of the reference's N-th score.
 // Returns the number of such tie swaps.
-int ExpectSameKeypoints(const at::Tensor& ours, const at::Tensor& ref, const at::Tensor& ref_scoremap,
-                        int64_t h, int64_t w, double tie) {
+int ExpectSameKeypoints(const at::Tensor& ours, const at::Tensor& ref,
+                        const at::Tensor& ref_scoremap, int64_t h, int64_t w, double tie) {
   int swaps = 0;
   const at::Tensor a = PixelIndex(ours, h, w), r = PixelIndex(ref, h, w);
   for (int64_t b = 0; b < ours.size(0); ++b) {
@@ -130,7 +130,8 @@ TEST(OnnxGraph, CheckerShapeInferenceAndMetadata) {
   {
     OnnxGraph g("t");
     g.set_float_type(OnnxType::kHalf);
-    const std::string x = g.Cast(g.Input("x", {4}, OnnxType::kFloat), OnnxType::kFloat, OnnxType::kHalf);
+    const std::string x =
+        g.Cast(g.Input("x", {4}, OnnxType::kFloat), OnnxType::kFloat, OnnxType::kHalf);
     const std::string y = g.Op("Mul", {x, g.Weight(torch::full({4}, 2.0), "w")});
     g.Output(g.Cast(y, OnnxType::kHalf, OnnxType::kFloat), "y", {4}, OnnxType::kFloat);
     g.Save(dir + "/h.onnx", {}, "0", "");
@@ -155,7 +156,8 @@ TEST_F(OnnxExportTest, DinoV2BackboneInOnnxRuntime) {
   nets::DinoV2Backbone backbone = model_->retriever()->backbone();
   const int64_t b = 2, h = 56, w = 70;
   OnnxGraph g("backbone");
-  const OnnxBackboneValues v = EmitBackbone(g, backbone, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w);
+  const OnnxBackboneValues v =
+      EmitBackbone(g, backbone, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w);
   const int64_t d = backbone->config().model.embed_dim;
   g.Output(v.token, "token", {b, d}, OnnxType::kFloat);
   g.Output(v.features, "features", {b, d, h / 14, w / 14}, OnnxType::kFloat);
@@ -164,7 +166,8 @@ TEST_F(OnnxExportTest, DinoV2BackboneInOnnxRuntime) {
   auto ort = RunOrt(dir_ + "/backbone.onnx", {{"images", x}}, dir_);
   torch::NoGradGuard no_grad;
   const nets::BackboneOutput ref = backbone->forward(x);
-  const double dt = MaxAbs(ort.at("token"), ref.token), df = MaxAbs(ort.at("features"), ref.features);
+  const double dt = MaxAbs(ort.at("token"), ref.token),
+               df = MaxAbs(ort.at("features"), ref.features);
   std::printf("[onnx] DINOv2 backbone: max |ORT - C++| token %.3g, features %.3g\n", dt, df);
   EXPECT_LT(dt, 1e-4);
   EXPECT_LT(df, 1e-4);
@@ -183,7 +186,8 @@ TEST_F(OnnxExportTest, DinoV2RegistersSwiGluInOnnxRuntime) {
   vit->eval();
   const int64_t b = 1, h = 42, w = 56;
   OnnxGraph g("vit");
-  const std::string t = EmitDinoV2(g, vit, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w, true);
+  const std::string t =
+      EmitDinoV2(g, vit, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w, true);
   g.Output(t, "tokens", {b, 1 + 4 + 12, c.embed_dim}, OnnxType::kFloat);
   g.Save(dir_ + "/vit.onnx", {}, "test", "");
   const at::Tensor x = FixedImages(b, h, w);
@@ -204,7 +208,8 @@ TEST_F(OnnxExportTest, SaladGlobalInOnnxRuntime) {
   nets::Salad salad = retriever->aggregator();
   const int64_t b = 2, h = 56, w = 70;
   OnnxGraph g("salad");
-  const OnnxBackboneValues v = EmitBackbone(g, backbone, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w);
+  const OnnxBackboneValues v =
+      EmitBackbone(g, backbone, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w);
   g.Output(EmitSalad(g, salad, v.patches, v.token, b, (h / 14) * (w / 14)), "global",
            {b, salad->config().DescriptorDim()}, OnnxType::kFloat);
   g.Save(dir_ + "/salad.onnx", {}, "test", "");
@@ -229,7 +234,8 @@ TEST_F(OnnxExportTest, StudentVggDecoderInOnnxRuntime) {
   const std::string images = g.Input("images", {b, 3, h, w}, OnnxType::kFloat);
   const std::string tokens = g.Input("tokens", {b, d, h / 14, w / 14}, OnnxType::kFloat);
   const int64_t c = student->options().descriptor_dim;
-  g.Output(EmitStudent(g, student, images, tokens, b, h, w), "dense", {b, c, h, w}, OnnxType::kFloat);
+  g.Output(EmitStudent(g, student, images, tokens, b, h, w), "dense", {b, c, h, w},
+           OnnxType::kFloat);
   g.Save(dir_ + "/student.onnx", {}, "test", "");
   const OnnxFileInfo info = ReadOnnxFile(dir_ + "/student.onnx");
   EXPECT_EQ(info.op_counts.count("BatchNormalization"), 0u) << "BatchNorms must be folded";
@@ -251,7 +257,8 @@ TEST_F(OnnxExportTest, DetectorTopKInOnnxRuntime) {
   nets::DedodeDetector detector = model_->detector();
   const int64_t b = 2, h = 56, w = 70, n = 60;
   OnnxGraph g("detector");
-  const std::string logits = EmitDetectorLogits(g, detector, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w);
+  const std::string logits =
+      EmitDetectorLogits(g, detector, g.Input("images", {b, 3, h, w}, OnnxType::kFloat), b, h, w);
   g.Output(logits, "logits", {b, 1, h, w}, OnnxType::kFloat);
   const OnnxDetections d = EmitTopK(g, logits, b, h, w, n, false);
   g.Output(d.keypoints, "keypoints", {b, n, 2}, OnnxType::kFloat);
@@ -264,10 +271,13 @@ TEST_F(OnnxExportTest, DetectorTopKInOnnxRuntime) {
   const nets::Detections ref = detector->DetectFromLogits(ref_logits, n);
   const double dl = MaxAbs(ort.at("logits"), ref_logits);
   const double max_score = ref.confidence.max().item<double>();
-  const int swaps = ExpectSameKeypoints(ort.at("keypoints"), ref.keypoints, ref.scoremap, h, w, 1e-5 * max_score);
-  const double ds = MaxAbs(std::get<0>(ort.at("scores").sort(-1, true)), std::get<0>(ref.confidence.sort(-1, true)));
-  std::printf("[onnx] detector: max |ORT - C++| logits %.3g, scores %.3g (max %.3g), %d tie swaps\n",
-              dl, ds, max_score, swaps);
+  const int swaps =
+      ExpectSameKeypoints(ort.at("keypoints"), ref.keypoints, ref.scoremap, h, w, 1e-5 * max_score);
+  const double ds = MaxAbs(std::get<0>(ort.at("scores").sort(-1, true)),
+                           std::get<0>(ref.confidence.sort(-1, true)));
+  std::printf(
+      "[onnx] detector: max |ORT - C++| logits %.3g, scores %.3g (max %.3g), %d tie swaps\n", dl,
+      ds, max_score, swaps);
   EXPECT_LT(dl, 1e-4);
   EXPECT_LT(ds, 1e-5 * max_score);
 }
@@ -286,19 +296,23 @@ FullComparison CompareFull(nets::RimModel& model, const std::map<std::string, at
   torch::NoGradGuard no_grad;
   const int64_t h = x.size(2), w = x.size(3);
   const nets::RimOutput ref = model->forward(x, n);
-  const nets::Detections det = model->detector()->DetectFromLogits(model->detector()->forward(x), n);
+  const nets::Detections det =
+      model->detector()->DetectFromLogits(model->detector()->forward(x), n);
   FullComparison c;
   c.global_cos = MinCosine(ort.at("global"), ref.global);
   c.global_diff = MaxAbs(ort.at("global"), ref.global);
   c.dense_diff = MaxAbs(ort.at("dense"), ref.dense);
   c.swaps = ExpectSameKeypoints(ort.at("keypoints"), ref.keypoints, det.scoremap, h, w, tie);
-  c.score_diff = MaxAbs(std::get<0>(ort.at("scores").sort(-1, true)), std::get<0>(ref.scores.sort(-1, true)));
+  c.score_diff =
+      MaxAbs(std::get<0>(ort.at("scores").sort(-1, true)), std::get<0>(ref.scores.sort(-1, true)));
   // The descriptors at the runtime's own keypoints, sampled from the C++ dense map.
-  c.desc_at_ort_diff = MaxAbs(ort.at("descriptors"), nets::SampleDescriptors(ref.dense, ort.at("keypoints")));
+  c.desc_at_ort_diff =
+      MaxAbs(ort.at("descriptors"), nets::SampleDescriptors(ref.dense, ort.at("keypoints")));
   // Row by row where both list the same keypoint at the same rank (near-ties may reorder).
   const at::Tensor same = (ort.at("keypoints") == ref.keypoints).all(-1);  // (B, N)
   c.reordered = static_cast<int>(same.numel() - same.sum().item<int64_t>());
-  const at::Tensor rows = (ort.at("descriptors") - ref.descriptors).abs().amax(-1).masked_select(same);
+  const at::Tensor rows =
+      (ort.at("descriptors") - ref.descriptors).abs().amax(-1).masked_select(same);
   c.desc_diff = rows.numel() > 0 ? rows.max().item<double>() : 0.0;
   return c;
 }
@@ -342,8 +356,8 @@ TEST_F(OnnxExportTest, FullModelMatchesRimModelInOnnxRuntime) {
   std::printf(
       "[onnx] full model float32: global min cosine %.9f (max diff %.3g), dense %.3g, scores %.3g, "
       "descriptors %.3g (at ORT keypoints %.3g), %d tie swaps, %d reordered\n",
-      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, c.desc_diff, c.desc_at_ort_diff, c.swaps,
-      c.reordered);
+      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, c.desc_diff, c.desc_at_ort_diff,
+      c.swaps, c.reordered);
   EXPECT_GT(c.global_cos, 0.9999);
   EXPECT_LT(c.dense_diff, 1e-4);
   EXPECT_LT(c.desc_diff, 1e-4);
@@ -379,10 +393,13 @@ TEST_F(OnnxExportTest, HalfModelInOnnxRuntime) {
   // Keypoints: the share of the float32 set that float16 finds too.
   const at::Tensor a = PixelIndex(ort.at("keypoints"), o.height, o.width);
   const at::Tensor r = PixelIndex(ref.keypoints, o.height, o.width);
-  const double shared = (a.unsqueeze(2) == r.unsqueeze(1)).any(2).to(torch::kFloat).mean().item<double>();
-  const double desc = MaxAbs(ort.at("descriptors"), nets::SampleDescriptors(ort.at("dense"), ort.at("keypoints")));
+  const double shared =
+      (a.unsqueeze(2) == r.unsqueeze(1)).any(2).to(torch::kFloat).mean().item<double>();
+  const double desc =
+      MaxAbs(ort.at("descriptors"), nets::SampleDescriptors(ort.at("dense"), ort.at("keypoints")));
   std::printf(
-      "[onnx] full model float16: global min cosine %.6f, dense max |diff| / max |dense| %.3g (cosine "
+      "[onnx] full model float16: global min cosine %.6f, dense max |diff| / max |dense| %.3g "
+      "(cosine "
       "%.6f), keypoints shared with float32 %.1f %%, descriptors vs the graph's own dense %.3g\n",
       cos, dense, dense_cos, 100 * shared, desc);
   EXPECT_GT(cos, 0.999);
@@ -394,7 +411,8 @@ TEST_F(OnnxExportTest, HalfModelInOnnxRuntime) {
 // The paper shapes (ViT-B/14 + SALAD 8448, VGG19-BN student, detector L) at 322 x 322 with 2,000
 // keypoints, random weights: minutes on a 2-core CPU, so only with RIM_ONNX_PAPER=1.
 TEST(OnnxExportPaper, PaperShapesInOnnxRuntime) {
-  if (!std::getenv("RIM_ONNX_PAPER")) GTEST_SKIP() << "set RIM_ONNX_PAPER=1 to compare the paper shapes (slow)";
+  if (!std::getenv("RIM_ONNX_PAPER"))
+    GTEST_SKIP() << "set RIM_ONNX_PAPER=1 to compare the paper shapes (slow)";
   SKIP_WITHOUT_ORT();
   const std::string dir = test::MakeTempDir("rim_onnx_paper");
   nets::RimModelSources sources;
@@ -409,11 +427,13 @@ TEST(OnnxExportPaper, PaperShapesInOnnxRuntime) {
   const double max_score = model->forward(x, o.num_keypoints).scores.max().item<double>();
   const FullComparison c = CompareFull(model, ort, x, o.num_keypoints, 1e-5 * max_score);
   std::printf(
-      "[onnx] paper shapes float32: global min cosine %.9f (max diff %.3g), dense %.3g, scores %.3g "
-      "(max %.3g), descriptors %.3g (at ORT keypoints %.3g), %d tie swaps, %d of %ld reordered within "
+      "[onnx] paper shapes float32: global min cosine %.9f (max diff %.3g), dense %.3g, scores "
+      "%.3g "
+      "(max %.3g), descriptors %.3g (at ORT keypoints %.3g), %d tie swaps, %d of %ld reordered "
+      "within "
       "ties\n",
-      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, max_score, c.desc_diff, c.desc_at_ort_diff,
-      c.swaps, c.reordered, static_cast<long>(o.num_keypoints));
+      c.global_cos, c.global_diff, c.dense_diff, c.score_diff, max_score, c.desc_diff,
+      c.desc_at_ort_diff, c.swaps, c.reordered, static_cast<long>(o.num_keypoints));
   EXPECT_GT(c.global_cos, 0.9999);
   EXPECT_LT(c.dense_diff, 1e-4);
   EXPECT_LT(c.desc_diff, 1e-4);
@@ -459,15 +479,17 @@ TEST_F(OnnxExportTest, ReadmeSnippetRuns) {
   o.num_keypoints = 8;
   ExportRimModelOnnx(model_, o, {}, dir_ + "/rim.onnx");
   int status = 0;
-  const std::string out = test::Shell(
-      "NODE_PATH=" + test::Quote(test::SourceDir() + "/.ort/node_modules") + " node " +
-          test::Quote(test::SourceDir() + "/scripts/onnx_example.js") + " " + test::Quote(dir_ + "/rim.onnx"),
-      &status);
+  const std::string out =
+      test::Shell("NODE_PATH=" + test::Quote(test::SourceDir() + "/.ort/node_modules") + " node " +
+                      test::Quote(test::SourceDir() + "/scripts/onnx_example.js") + " " +
+                      test::Quote(dir_ + "/rim.onnx"),
+                  &status);
   ASSERT_EQ(status, 0) << out;
   const int64_t d = model_->config().retriever.aggregator.DescriptorDim();
-  for (const std::string& line : {"global 1x" + std::to_string(d), std::string("dense 1x256x56x56"),
-                                 std::string("keypoints 1x8x2"), std::string("scores 1x8"),
-                                 std::string("descriptors 1x8x256"), std::string("best keypoint")}) {
+  for (const std::string& line :
+       {"global 1x" + std::to_string(d), std::string("dense 1x256x56x56"),
+        std::string("keypoints 1x8x2"), std::string("scores 1x8"),
+        std::string("descriptors 1x8x256"), std::string("best keypoint")}) {
     EXPECT_NE(out.find(line), std::string::npos) << line << " not in:\n" << out;
   }
 }
@@ -482,7 +504,8 @@ TEST_F(OnnxExportTest, TooSmallForSaladIsRefused) {
     ExportRimModelOnnx(model_, o, {}, dir_ + "/small.onnx");
     ADD_FAILURE() << "expected rim::Error";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("SALAD needs more local features than clusters"), std::string::npos)
+    EXPECT_NE(std::string(e.what()).find("SALAD needs more local features than clusters"),
+              std::string::npos)
         << e.what();
   }
   EXPECT_FALSE(fs::exists(dir_ + "/small.onnx"));

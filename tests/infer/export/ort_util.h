@@ -19,12 +19,13 @@
 
 namespace rim::test {
 
-
 inline std::string Quote(const std::string& s) {
   std::string out = "'";
   for (char c : s) {
-    if (c == '\'') out += "'\\''";
-    else out += c;
+    if (c == '\'')
+      out += "'\\''";
+    else
+      out += c;
   }
   return out + "'";
 }
@@ -62,7 +63,6 @@ inline const std::string& OrtUnavailable() {
   return why;
 }
 
-
 inline void WriteTensor(const std::string& path, const at::Tensor& t) {
   const at::Tensor c = t.contiguous();
   std::ofstream out(path, std::ios::binary);
@@ -71,8 +71,8 @@ inline void WriteTensor(const std::string& path, const at::Tensor& t) {
 
 // Runs `model` in ONNX Runtime (1 thread) on float32 inputs; returns the outputs by name.
 inline std::map<std::string, at::Tensor> RunOrt(const std::string& model,
-                                         const std::map<std::string, at::Tensor>& inputs,
-                                         const std::string& dir) {
+                                                const std::map<std::string, at::Tensor>& inputs,
+                                                const std::string& dir) {
   const std::string in = dir + "/ort_in", out = dir + "/ort_out";
   std::filesystem::remove_all(in);
   std::filesystem::remove_all(out);
@@ -80,12 +80,13 @@ inline std::map<std::string, at::Tensor> RunOrt(const std::string& model,
   nlohmann::json specs = nlohmann::json::array();
   for (const auto& [name, t] : inputs) {
     WriteTensor(in + "/" + name + ".bin", t.to(torch::kFloat));
-    specs.push_back({{"name", name}, {"file", name + ".bin"}, {"dims", t.sizes().vec()}, {"type", "float32"}});
+    specs.push_back(
+        {{"name", name}, {"file", name + ".bin"}, {"dims", t.sizes().vec()}, {"type", "float32"}});
   }
   std::ofstream(in + "/inputs.json") << specs.dump();
   int status = 0;
-  const std::string log =
-      Shell("node " + Quote(Runner()) + " " + Quote(model) + " " + Quote(in) + " " + Quote(out), &status);
+  const std::string log = Shell(
+      "node " + Quote(Runner()) + " " + Quote(model) + " " + Quote(in) + " " + Quote(out), &status);
   RIM_CHECK(status == 0) << "ONNX Runtime failed on " << model << ": " << log;
   std::ifstream f(out + "/outputs.json");
   const nlohmann::json report = nlohmann::json::parse(f);
@@ -136,7 +137,7 @@ inline at::Tensor FixedImages(int64_t b, int64_t h, int64_t w) {
 
 }  // namespace rim::test
 
-#define SKIP_WITHOUT_ORT()                                                         \
-  if (!::rim::test::OrtUnavailable().empty()) {                                    \
+#define SKIP_WITHOUT_ORT()                                                                \
+  if (!::rim::test::OrtUnavailable().empty()) {                                           \
     GTEST_SKIP() << "ONNX Runtime comparison skipped: " << ::rim::test::OrtUnavailable(); \
   }

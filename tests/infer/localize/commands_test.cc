@@ -20,10 +20,12 @@ void ExpectRefused(const std::vector<std::string>& args, const std::string& need
   test::ExpectCommandRefused(&AddLocalizeCommands, args, needle);
 }
 
-const std::vector<std::string> kLocalize = {"localize", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
-                                            "--out", "/nonexistent/out.jsonl"};
-const std::vector<std::string> kEval = {"eval", "--db", "/nonexistent/db", "--queries", "/nonexistent/q",
-                                        "--report", "/nonexistent/report"};
+const std::vector<std::string> kLocalize = {
+    "localize",       "--db",  "/nonexistent/db",       "--queries",
+    "/nonexistent/q", "--out", "/nonexistent/out.jsonl"};
+const std::vector<std::string> kEval = {
+    "eval",           "--db",     "/nonexistent/db",    "--queries",
+    "/nonexistent/q", "--report", "/nonexistent/report"};
 
 std::vector<std::string> With(std::vector<std::string> base, const std::vector<std::string>& more) {
   base.insert(base.end(), more.begin(), more.end());
@@ -32,10 +34,12 @@ std::vector<std::string> With(std::vector<std::string> base, const std::vector<s
 
 TEST(LocalizeCommands, RimWithoutAModelIsRefused) {
   ExpectRefused(With(kLocalize, {"--backend", "rim"}), "--backend rim needs --rim-model");
-  ExpectRefused({"index", "--db", "/nonexistent/db", "--backend", "rim"}, "--backend rim needs --rim-model");
+  ExpectRefused({"index", "--db", "/nonexistent/db", "--backend", "rim"},
+                "--backend rim needs --rim-model");
   ExpectRefused(With(kEval, {"--compare", "sift,rim"}), "--backend rim needs --rim-model");
-  ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--rim-preset", "tiny"}),
-                "--rim-model and --rim-preset exclude each other");
+  ExpectRefused(
+      With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--rim-preset", "tiny"}),
+      "--rim-model and --rim-preset exclude each other");
 }
 
 TEST(LocalizeCommands, SeparateWithoutWeightsIsRefused) {
@@ -48,10 +52,13 @@ TEST(LocalizeCommands, SeparateWithoutWeightsIsRefused) {
 TEST(LocalizeCommands, OptionsOfAnotherBackendAreRefused) {
   ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--sift-ratio", "0.7"}),
                 "--sift-ratio applies to --backend sift only");
-  ExpectRefused(With(kLocalize, {"--rim-model", "m.pt"}), "--rim-model applies to --backend rim only");
-  ExpectRefused(With(kLocalize, {"--descriptor", "g.pth"}), "--descriptor applies to --backend separate only");
-  ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--retriever", "r.ckpt"}),
-                "--retriever applies to");
+  ExpectRefused(With(kLocalize, {"--rim-model", "m.pt"}),
+                "--rim-model applies to --backend rim only");
+  ExpectRefused(With(kLocalize, {"--descriptor", "g.pth"}),
+                "--descriptor applies to --backend separate only");
+  ExpectRefused(
+      With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--retriever", "r.ckpt"}),
+      "--retriever applies to");
   ExpectRefused(With(kLocalize, {"--ann-ef", "64"}), "--ann-ef applies with --ann only");
 }
 

@@ -1,7 +1,9 @@
 // The coordinate conventions between the stages of the RIM path, pinned by scenes with a known
 // answer (issue: detector output -> descriptor sampling -> matching -> PnP):
-//   - descriptor sampling reads the cell whose centre a keypoint names (normalised x = (2 i + 1) / W - 1);
-//   - keypoints leave the backend in the camera convention of the ORIGINAL image (centre at i + 0.5),
+//   - descriptor sampling reads the cell whose centre a keypoint names (normalised x = (2 i + 1) /
+//   W - 1);
+//   - keypoints leave the backend in the camera convention of the ORIGINAL image (centre at i +
+//   0.5),
 //     whatever size the network ran at;
 //   - PnP lifts them through the reference coordinate map at the same convention.
 // The planted two-view scene: the query is the reference view itself, rendered at another
@@ -72,7 +74,8 @@ TEST(Conventions, DescriptorSamplingReadsTheCellAKeypointNames) {
   EXPECT_NEAR(m[0][0][0].item<float>(), 2.5f, 1e-5f);
   EXPECT_NEAR(m[0][0][1].item<float>(), 1.5f, 1e-5f);
   // The backend's conversion to image pixels is the inverse at any image size (a resize keeps the
-  // normalised frame): the same keypoint is at twice the pixel coordinates in a twice-as-large image.
+  // normalised frame): the same keypoint is at twice the pixel coordinates in a twice-as-large
+  // image.
   at::Tensor u1 = NormalizedToPixels(kp[0], int(w), int(h));
   at::Tensor u2 = NormalizedToPixels(kp[0], int(2 * w), int(2 * h));
   EXPECT_LT((u1 - px[0]).abs().max().item<float>(), 1e-5f);
@@ -147,13 +150,15 @@ TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
   o.rim_model = model;
   o.height = o.width = 112;
   o.num_keypoints = 512;
-  o.dual_softmax.threshold = 0;  // mutual nearest neighbours: random descriptors give flat softmaxes
+  o.dual_softmax.threshold =
+      0;  // mutual nearest neighbours: random descriptors give flat softmaxes
   auto backend = MakeBackend(o);
   IndexOptions io;
   io.out = test::MakeTempDir("conventions-index") + "/index";
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   LocalizeOptions lo;
   lo.top_k = 4;
   // Tight thresholds: a correct match is the same network cell in both views (reprojection well

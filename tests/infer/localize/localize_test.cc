@@ -107,7 +107,8 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
   const IndexReport ir = BuildIndex(db, *backend, io);
   EXPECT_EQ(ir.parts_written, 3);
   EXPECT_EQ(BuildIndex(db, *backend, io).parts_resumed, 3);  // resumable: nothing recomputed
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   LocalizeOptions lo;
   lo.top_k = 5;
   Localizer loc(*backend, db, index, lo);
@@ -120,8 +121,10 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
   for (int i = 0; i < 3; ++i) {
     const QueryResult& r = results[i];
     ASSERT_TRUE(r.ok) << r.id << ": " << r.reason;
-    const double err = (r.ecef_from_cam.translation - w.queries[i].ecef_from_cam->translation).norm();
-    const double rot = RotationAngle(r.ecef_from_cam.rotation, w.queries[i].ecef_from_cam->rotation) * 180 / M_PI;
+    const double err =
+        (r.ecef_from_cam.translation - w.queries[i].ecef_from_cam->translation).norm();
+    const double rot =
+        RotationAngle(r.ecef_from_cam.rotation, w.queries[i].ecef_from_cam->rotation) * 180 / M_PI;
     EXPECT_LT(err, 3.0) << r.id;
     EXPECT_LT(rot, 1.0) << r.id;
     EXPECT_GE(r.pnp_inliers, 30) << r.id;
@@ -146,7 +149,8 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
     EXPECT_LT(r.times.paper_ms(), r.times.total_ms());
     // Re-ranked Top-1 is the nearest grid view (the query sits within 20 m of it).
     const Eigen::Vector3d q_enu = db.area().EcefToEnu(w.queries[i].ecef_from_cam->translation);
-    const Eigen::Vector3d v_enu = db.area().EcefToEnu(db.views()[r.reranked[0].view].ecef_from_cam.translation);
+    const Eigen::Vector3d v_enu =
+        db.area().EcefToEnu(db.views()[r.reranked[0].view].ecef_from_cam.translation);
     EXPECT_LT((q_enu - v_enu).head<2>().norm(), 25.0) << r.id;
     EXPECT_GE(r.reranked[0].inliers, r.reranked[1].inliers);
     EXPECT_NEAR(r.attitude.pitch_deg, -84, 1.0);
@@ -164,10 +168,12 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
     EXPECT_EQ(back.verified_inliers, results[lines].verified_inliers);
     const auto j = nlohmann::json::parse(line);
     EXPECT_EQ(j.at("verified_inliers").get<int>(), results[lines].verified_inliers);
-    EXPECT_DOUBLE_EQ(j.at("pnp").at("inlier_ratio").get<double>(), results[lines].pnp_inlier_ratio());
+    EXPECT_DOUBLE_EQ(j.at("pnp").at("inlier_ratio").get<double>(),
+                     results[lines].pnp_inlier_ratio());
     EXPECT_TRUE(j.at("times_ms").contains("paper_protocol"));
     if (back.ok) {
-      EXPECT_LT((back.ecef_from_cam.translation - results[lines].ecef_from_cam.translation).norm(), 1e-6);
+      EXPECT_LT((back.ecef_from_cam.translation - results[lines].ecef_from_cam.translation).norm(),
+                1e-6);
     }
     ++lines;
   }
@@ -190,7 +196,8 @@ TEST(LocalizeE2E, PnpStressSwitchesDegradeGracefully) {
   io.part_size = 4;
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   LocalizeOptions clean;
   clean.top_k = 3;
   Localizer base(*backend, db, index, clean);
@@ -250,7 +257,8 @@ TEST(LocalizeE2E, ApproximateIndexGivesTheExactCandidates) {
   io.out = test::MakeTempDir("localize-ann") + "/index-sift";
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   retrieval::AnnIndex::Build(index.global()).Save(retrieval::AnnPath(io.out));
   LocalizeOptions exact;
   exact.top_k = 5;
@@ -262,12 +270,14 @@ TEST(LocalizeE2E, ApproximateIndexGivesTheExactCandidates) {
     const QueryResult re = le.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
     const QueryResult ra = la.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
     ASSERT_EQ(re.retrieved.size(), ra.retrieved.size()) << q.id;
-    for (size_t j = 0; j < re.retrieved.size(); ++j) EXPECT_EQ(re.retrieved[j].view, ra.retrieved[j].view) << q.id;
+    for (size_t j = 0; j < re.retrieved.size(); ++j)
+      EXPECT_EQ(re.retrieved[j].view, ra.retrieved[j].view) << q.id;
     EXPECT_EQ(re.ok, ra.ok);
     EXPECT_LT((re.ecef_from_cam.translation - ra.ecef_from_cam.translation).norm(), 1e-6);
   }
   // A graph of another database is refused when the localizer starts.
-  retrieval::AnnIndex::Build(torch::randn({4, index.global().size(1)})).Save(retrieval::AnnPath(io.out));
+  retrieval::AnnIndex::Build(torch::randn({4, index.global().size(1)}))
+      .Save(retrieval::AnnPath(io.out));
   EXPECT_THROW(Localizer(*backend, db, index, approx), rim::Error);
 }
 
@@ -317,7 +327,8 @@ TEST(LocalizeE2E, MissingCoordinateMapsFailPerQuery) {
   io.out = copy + "/index-sift";
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   Localizer loc(*backend, db, index, LocalizeOptions{});
   RunOptions ro;
   ro.queries_dir = w.query_dir;
@@ -326,7 +337,8 @@ TEST(LocalizeE2E, MissingCoordinateMapsFailPerQuery) {
   ASSERT_EQ(results.size(), 4u);
   for (int i = 0; i < 3; ++i) {
     EXPECT_FALSE(results[i].ok);
-    EXPECT_NE(results[i].reason.find("missing coordinate map"), std::string::npos) << results[i].reason;
+    EXPECT_NE(results[i].reason.find("missing coordinate map"), std::string::npos)
+        << results[i].reason;
     EXPECT_FALSE(results[i].reranked.empty());  // retrieval and re-ranking still reported
   }
   // An index built by another backend configuration is refused.
@@ -501,9 +513,9 @@ TEST(Keypoints, NormalisedToPixelsUsesPixelCentres) {
   // Column 0 and W-1 of a 4-wide net input map to pixel centres 0.5 and 3.5, scaled to 8 wide.
   const at::Tensor kp = torch::tensor({{-0.75f, -0.5f}, {0.75f, 0.5f}});
   const at::Tensor px = NormalizedToPixels(kp, 8, 4);
-  EXPECT_FLOAT_EQ(px[0][0].item<float>(), 1.0f);   // (0.5 of 4) * 2
+  EXPECT_FLOAT_EQ(px[0][0].item<float>(), 1.0f);  // (0.5 of 4) * 2
   EXPECT_FLOAT_EQ(px[1][0].item<float>(), 7.0f);
-  EXPECT_FLOAT_EQ(px[0][1].item<float>(), 1.0f);   // y: rows of a 2-high input, 4 high image
+  EXPECT_FLOAT_EQ(px[0][1].item<float>(), 1.0f);  // y: rows of a 2-high input, 4 high image
 }
 
 // The paper's defaults: Top-5, no gate. A gate (--min-inliers) above every candidate's inlier
@@ -520,7 +532,8 @@ TEST(LocalizeE2E, AlwaysSolvesByDefaultAndGatesOnlyWhenAsked) {
   io.part_size = 4;
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   const QueryRow& q = w.queries[1];
   Localizer solve(*backend, db, index, defaults);
   const QueryResult r = solve.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
@@ -558,7 +571,8 @@ TEST(LocalizeE2E, ThresholdsArePixelsAtTheReferenceSideAndScaleToTheQuery) {
   io.part_size = 4;
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   const QueryRow& q = w.queries[1];
   const cv::Mat image = cv::imread(w.query_dir + "/" + q.image);
   ASSERT_FALSE(image.empty());
@@ -577,7 +591,8 @@ TEST(LocalizeE2E, ThresholdsArePixelsAtTheReferenceSideAndScaleToTheQuery) {
   ASSERT_TRUE(scaled.ok) << scaled.reason;
   ASSERT_TRUE(same.ok) << same.reason;
   ASSERT_EQ(same.reranked.size(), scaled.reranked.size());
-  for (size_t i = 0; i < scaled.reranked.size(); ++i) EXPECT_EQ(same.reranked[i].inliers, scaled.reranked[i].inliers) << i;
+  for (size_t i = 0; i < scaled.reranked.size(); ++i)
+    EXPECT_EQ(same.reranked[i].inliers, scaled.reranked[i].inliers) << i;
   EXPECT_EQ(same.pnp_inliers, scaled.pnp_inliers);
   EXPECT_LT((same.ecef_from_cam.translation - scaled.ecef_from_cam.translation).norm(), 1e-9);
   // A threshold far below the scaled one keeps fewer fundamental inliers: the option takes effect.
@@ -609,7 +624,8 @@ TEST(Latency, MeasuresBothProtocolsPerK) {
   io.part_size = 4;
   io.progress = false;
   BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index = retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
   Localizer loc(*backend, db, index, LocalizeOptions{});
   const std::vector<QueryRow> three(w.queries.begin(), w.queries.begin() + 3);
   const auto lat = MeasureLatency(loc, three, w.query_dir, {1, 3}, 1, 4, false);

@@ -36,7 +36,8 @@ TEST(PoseAuc, MatchesAHandComputation) {
 
 TEST(RelativePose, RecoveredFromExactMatches) {
   const PinholeCamera cam = PinholeCamera::FromHorizontalFov(320, 240, 60);
-  const Eigen::Matrix3d r = Eigen::AngleAxisd(0.2, Eigen::Vector3d(0.3, 1, 0.1).normalized()).toRotationMatrix();
+  const Eigen::Matrix3d r =
+      Eigen::AngleAxisd(0.2, Eigen::Vector3d(0.3, 1, 0.1).normalized()).toRotationMatrix();
   const Eigen::Vector3d t(0.8, -0.1, 0.3);  // cam_b_from_cam_a
   std::mt19937 rng(3);
   std::uniform_real_distribution<double> u(-1, 1);
@@ -55,9 +56,11 @@ TEST(RelativePose, RecoveredFromExactMatches) {
   EXPECT_LT(er, 0.05);
   EXPECT_LT(et, 0.1);
   // A wrong ground truth is seen: the same estimate against a rotated answer.
-  const Eigen::Matrix3d off = Eigen::AngleAxisd(0.1, Eigen::Vector3d::UnitZ()).toRotationMatrix() * r;
+  const Eigen::Matrix3d off =
+      Eigen::AngleAxisd(0.1, Eigen::Vector3d::UnitZ()).toRotationMatrix() * r;
   EXPECT_NEAR(RelativePoseError(re, te, off, t).first, 0.1 * 180 / M_PI, 0.1);
-  EXPECT_FALSE(EstimateRelativePose({a.begin(), a.begin() + 4}, {b.begin(), b.begin() + 4}, cam, cam, 0.5, &re, &te));
+  EXPECT_FALSE(EstimateRelativePose({a.begin(), a.begin() + 4}, {b.begin(), b.begin() + 4}, cam,
+                                    cam, 0.5, &re, &te));
 }
 
 // A backend whose matches are those of another one with the reference side rotated by half.

@@ -187,9 +187,9 @@ TEST(DualSoftmaxKernels, PaperSizeEqualsTheOfficialSelection) {
   ad = ad / ad.norm(2, {-1}, true);
   bd = bd / bd.norm(2, {-1}, true);
   at::Tensor corr = torch::bmm(ad, bd.transpose(1, 2)) * 20;
-  at::Tensor truth = (corr.softmax(1) * corr.softmax(2))
-                         .index({ref.indices.select(1, 0), ref.indices.select(1, 1),
-                                 ref.indices.select(1, 2)});
+  at::Tensor truth =
+      (corr.softmax(1) * corr.softmax(2))
+          .index({ref.indices.select(1, 0), ref.indices.select(1, 1), ref.indices.select(1, 2)});
   const double ours = ((got.scores - truth).abs() / truth).max().item<double>();
   const double official = ((ref.scores - truth).abs() / truth).max().item<double>();
   EXPECT_LT(ours, 5e-5) << "official " << official;

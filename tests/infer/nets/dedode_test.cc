@@ -76,14 +76,13 @@ TEST(Vgg, TorchvisionLayerIndices) {
   struct Expect {
     int depth;
     bool bn;
-    int64_t layers;       // DeDoDe's features[:N]
+    int64_t layers;         // DeDoDe's features[:N]
     std::string last_conv;  // key of the last conv kept
   };
-  for (const Expect& e : {Expect{19, true, 40, "layers.36.weight"},
-                          Expect{11, true, 22, "layers.18.weight"},
-                          Expect{13, true, 28, "layers.24.weight"},
-                          Expect{19, false, 28, "layers.25.weight"},
-                          Expect{16, true, 34, "layers.30.weight"}}) {
+  for (const Expect& e :
+       {Expect{19, true, 40, "layers.36.weight"}, Expect{11, true, 22, "layers.18.weight"},
+        Expect{13, true, 28, "layers.24.weight"}, Expect{19, false, 28, "layers.25.weight"},
+        Expect{16, true, 34, "layers.30.weight"}}) {
     VggOptions o;
     o.depth = e.depth;
     o.batch_norm = e.bn;
@@ -198,9 +197,14 @@ TEST(ConvRefiner, ResidualIsAveragedBy1Point4) {
 
 TEST(Dedode, NormalizedPixelGrid) {
   at::Tensor g = NormalizedPixelGrid(2, 4, torch::kFloat);
-  at::Tensor expect = torch::tensor({{-0.75f, -0.5f}, {-0.25f, -0.5f}, {0.25f, -0.5f},
-                                     {0.75f, -0.5f}, {-0.75f, 0.5f}, {-0.25f, 0.5f},
-                                     {0.25f, 0.5f}, {0.75f, 0.5f}});
+  at::Tensor expect = torch::tensor({{-0.75f, -0.5f},
+                                     {-0.25f, -0.5f},
+                                     {0.25f, -0.5f},
+                                     {0.75f, -0.5f},
+                                     {-0.75f, 0.5f},
+                                     {-0.25f, 0.5f},
+                                     {0.25f, 0.5f},
+                                     {0.75f, 0.5f}});
   EXPECT_TRUE(torch::allclose(g, expect, 0, 1e-7));
 }
 
@@ -248,8 +252,8 @@ TEST(Dedode, DescribeSamplesPixelCentresExactly) {
   ASSERT_EQ(desc.sizes().vec(), (std::vector<int64_t>{2, 4, 8}));
   at::Tensor flat = dense.flatten(2);  // (B, C, H*W)
   for (int k = 0; k < 4; ++k) {
-    EXPECT_TRUE(torch::allclose(desc.select(1, k), flat.select(2, idx[k].item<int64_t>()),
-                                1e-5, 1e-6));
+    EXPECT_TRUE(
+        torch::allclose(desc.select(1, k), flat.select(2, idx[k].item<int64_t>()), 1e-5, 1e-6));
   }
   // Half-way between two horizontal neighbours: their mean.
   at::Tensor mid = (grid[0] + grid[1]).div(2).view({1, 1, 2}).expand({2, 1, 2}).contiguous();
@@ -274,8 +278,7 @@ TEST(Dedode, DetectorAndDescriptorShapes) {
   desc->eval();
   at::Tensor grid = desc->forward(image);
   EXPECT_EQ(grid.sizes().vec(), (std::vector<int64_t>{1, 256, 40, 56}));
-  EXPECT_EQ(desc->Describe(image, d.keypoints).sizes().vec(),
-            (std::vector<int64_t>{1, 100, 256}));
+  EXPECT_EQ(desc->Describe(image, d.keypoints).sizes().vec(), (std::vector<int64_t>{1, 100, 256}));
 }
 
 TEST(Dedode, DescriptorGUsesTheAttachedViT) {
@@ -297,10 +300,9 @@ TEST(Dedode, DescriptorGUsesTheAttachedViT) {
   EXPECT_TRUE(torch::allclose(tokens.flatten(2).transpose(1, 2), patch));
   EXPECT_EQ(g->forward(image).sizes().vec(), (std::vector<int64_t>{1, 256, 42, 56}));
   // The ViT's parameters are not part of G's state_dict.
-  for (const auto& p : g->named_parameters()) EXPECT_EQ(StartsWith(p.key(), "encoder.vgg.") ||
-                                                            StartsWith(p.key(), "decoder."),
-                                                        true)
-      << p.key();
+  for (const auto& p : g->named_parameters())
+    EXPECT_EQ(StartsWith(p.key(), "encoder.vgg.") || StartsWith(p.key(), "decoder."), true)
+        << p.key();
   EXPECT_THROW(g->forward(torch::randn({1, 3, 40, 56})), rim::Error);  // not a multiple of 14
 }
 

@@ -37,7 +37,8 @@ double BicubicAt(const at::Tensor& grid, int64_t i, int64_t j, double sy, double
   const int64_t m = grid.size(0);
   auto acc = grid.accessor<double, 2>();
   const double ry = (i + 0.5) / sy - 0.5, rx = (j + 0.5) / sx - 0.5;
-  const int64_t y0 = static_cast<int64_t>(std::floor(ry)), x0 = static_cast<int64_t>(std::floor(rx));
+  const int64_t y0 = static_cast<int64_t>(std::floor(ry)),
+                x0 = static_cast<int64_t>(std::floor(rx));
   const auto wy = CubicWeights(ry - y0), wx = CubicWeights(rx - x0);
   double v = 0;
   for (int dy = 0; dy < 4; ++dy) {
@@ -64,14 +65,15 @@ TEST(DinoV2, PositionalInterpolationUsesScaleFactorWithOffset) {
   const double sy = (7 + 0.1) / 5, sx = (9 + 0.1) / 5;
   double max_err = 0, max_size_based_diff = 0;
   for (int64_t c = 0; c < 8; ++c) {
-    at::Tensor grid = vit->pos_embed()[0].slice(0, 1).select(1, c).reshape({5, 5}).to(torch::kDouble);
+    at::Tensor grid =
+        vit->pos_embed()[0].slice(0, 1).select(1, c).reshape({5, 5}).to(torch::kDouble);
     for (int64_t i = 0; i < 7; ++i) {
       for (int64_t j = 0; j < 9; ++j) {
         const double got = pos[0][1 + i * 9 + j][c].item<double>();
         max_err = std::max(max_err, std::abs(got - BicubicAt(grid, i, j, sy, sx)));
         // What size=(7, 9) would give (scale 7/5, 9/5): must be visibly different.
-        max_size_based_diff = std::max(max_size_based_diff,
-                                       std::abs(got - BicubicAt(grid, i, j, 7.0 / 5, 9.0 / 5)));
+        max_size_based_diff =
+            std::max(max_size_based_diff, std::abs(got - BicubicAt(grid, i, j, 7.0 / 5, 9.0 / 5)));
       }
     }
   }

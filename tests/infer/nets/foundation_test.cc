@@ -28,7 +28,8 @@ TEST(Foundation, FingerprintImageIsFixed) {
 
 TEST(Foundation, ShippedWeightsReproduceTheirFingerprint) {
   for (const char* f : {"retriever", "teacher_descriptor", "teacher_detector", "fingerprint"}) {
-    ASSERT_TRUE(fs::exists(Shipped() + "/" + f + ".safetensors")) << "missing " << f << ".safetensors in " << Shipped();
+    ASSERT_TRUE(fs::exists(Shipped() + "/" + f + ".safetensors"))
+        << "missing " << f << ".safetensors in " << Shipped();
   }
   const FingerprintCheck c = CheckFingerprint(Shipped());
   EXPECT_TRUE(c.ok) << c.message;
@@ -44,7 +45,8 @@ TEST(Foundation, ShippedWeightsReproduceTheirFingerprint) {
 
 TEST(Foundation, AChangedWeightFailsTheCheck) {
   const std::string dir = test::MakeTempDir("foundation-changed");
-  for (const auto& e : fs::directory_iterator(Shipped())) fs::copy_file(e.path(), dir + "/" + e.path().filename().string());
+  for (const auto& e : fs::directory_iterator(Shipped()))
+    fs::copy_file(e.path(), dir + "/" + e.path().filename().string());
   weights::SafetensorsFile f = weights::ReadSafetensors(dir + "/retriever.safetensors");
   weights::TensorMap t;
   bool changed = false;

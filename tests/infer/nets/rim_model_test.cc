@@ -108,8 +108,7 @@ TEST(RimModel, KeypointsScoresAndDescriptors) {
   const at::Tensor cols = px.select(2, 0).round().to(torch::kLong);
   const at::Tensor rows = px.select(2, 1).round().to(torch::kLong);
   for (int64_t b = 0; b < 2; ++b) {
-    const at::Tensor picked =
-        out.dense[b].index({torch::indexing::Slice(), rows[b], cols[b]}).t();
+    const at::Tensor picked = out.dense[b].index({torch::indexing::Slice(), rows[b], cols[b]}).t();
     EXPECT_LT(MaxAbs(out.descriptors[b], picked), 1e-5);
   }
   // Without keypoints: global and dense only.
@@ -278,14 +277,16 @@ TEST(Keypoints, NormalizedPixelRoundTrip) {
   // Pixel centres of a 4 x 2 image: x_n = (2 i + 1) / W - 1.
   at::Tensor grid = NormalizedPixelGrid(2, 4, torch::kFloat);
   at::Tensor px = NormalizedToPixel(grid, 4, 2);
-  at::Tensor expected = torch::tensor({0.f, 0.f, 1.f, 0.f, 2.f, 0.f, 3.f, 0.f,
-                                       0.f, 1.f, 1.f, 1.f, 2.f, 1.f, 3.f, 1.f})
+  at::Tensor expected = torch::tensor({0.f, 0.f, 1.f, 0.f, 2.f, 0.f, 3.f, 0.f, 0.f, 1.f, 1.f, 1.f,
+                                       2.f, 1.f, 3.f, 1.f})
                             .view({8, 2});
   EXPECT_LT(MaxAbs(px, expected), 1e-6);
   EXPECT_LT(MaxAbs(PixelToNormalized(px, 4, 2), grid), 1e-6);
   // The image corners (-0.5, -0.5) and (W - 0.5, H - 0.5) are -1 and 1.
   at::Tensor corners = torch::tensor({-0.5f, -0.5f, 3.5f, 1.5f}).view({2, 2});
-  EXPECT_LT(MaxAbs(PixelToNormalized(corners, 4, 2), torch::tensor({-1.f, -1.f, 1.f, 1.f}).view({2, 2})), 1e-6);
+  EXPECT_LT(
+      MaxAbs(PixelToNormalized(corners, 4, 2), torch::tensor({-1.f, -1.f, 1.f, 1.f}).view({2, 2})),
+      1e-6);
   // The camera convention (data/geo/camera.h) puts pixel centres at i + 0.5.
   at::Tensor cam = NormalizedToPixel(grid, 4, 2, PixelConvention::kCamera);
   EXPECT_LT(MaxAbs(cam, expected + 0.5), 1e-6);

@@ -63,7 +63,8 @@ TEST(Salad, SinkhornMatchesLoopReferenceAndMarginals) {
 }
 
 TEST(Salad, SinkhornNeedsMoreFeaturesThanClusters) {
-  EXPECT_THROW(SinkhornLogMatchingProbs(torch::randn({1, 8, 8}), torch::tensor(1.f), 3), rim::Error);
+  EXPECT_THROW(SinkhornLogMatchingProbs(torch::randn({1, 8, 8}), torch::tensor(1.f), 3),
+               rim::Error);
 }
 
 TEST(Salad, MatmulAggregationEqualsMaterialised) {
@@ -91,11 +92,19 @@ TEST(Salad, KeysAndDescriptor) {
   Salad salad(SmallSalad());
   std::vector<std::string> keys;
   for (const auto& p : salad->named_parameters()) keys.push_back(p.key());
-  const std::vector<std::string> want = {
-      "dust_bin", "token_features.0.weight", "token_features.0.bias", "token_features.2.weight",
-      "token_features.2.bias", "cluster_features.0.weight", "cluster_features.0.bias",
-      "cluster_features.3.weight", "cluster_features.3.bias", "score.0.weight", "score.0.bias",
-      "score.3.weight", "score.3.bias"};
+  const std::vector<std::string> want = {"dust_bin",
+                                         "token_features.0.weight",
+                                         "token_features.0.bias",
+                                         "token_features.2.weight",
+                                         "token_features.2.bias",
+                                         "cluster_features.0.weight",
+                                         "cluster_features.0.bias",
+                                         "cluster_features.3.weight",
+                                         "cluster_features.3.bias",
+                                         "score.0.weight",
+                                         "score.0.bias",
+                                         "score.3.weight",
+                                         "score.3.bias"};
   EXPECT_EQ(keys, want);
   salad->eval();
   torch::NoGradGuard g;

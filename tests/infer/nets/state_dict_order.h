@@ -26,7 +26,8 @@ inline void CollectStateDict(const torch::nn::Module& m, const std::string& pref
   for (const auto& b : m.named_buffers(/*recurse=*/false)) {
     out->push_back({prefix + b.key(), b.value().sizes().vec(), false});
   }
-  for (const auto& c : m.named_children()) CollectStateDict(*c.value(), prefix + c.key() + ".", out);
+  for (const auto& c : m.named_children())
+    CollectStateDict(*c.value(), prefix + c.key() + ".", out);
 }
 
 inline std::vector<StateEntry> StateDictOrder(const torch::nn::Module& m) {

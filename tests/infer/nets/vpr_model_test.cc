@@ -65,7 +65,9 @@ TEST(VprModel, BackboneShapesAndTrainableBlocks) {
     EXPECT_EQ(out.backbone.token.sizes(), (std::vector<int64_t>{2, 128}));
     EXPECT_EQ(out.descriptor.sizes(), (std::vector<int64_t>{2, 16 + 4 * 8}));
     // features[b, :, i, j] is patch token i * w + j after the final norm.
-    at::Tensor tokens = model->backbone()->model()->ForwardFeatures(torch::randn({1, 3, 28, 28}))
+    at::Tensor tokens = model->backbone()
+                            ->model()
+                            ->ForwardFeatures(torch::randn({1, 3, 28, 28}))
                             .x_norm_patchtokens;
     EXPECT_EQ(tokens.size(1), 4);
   }

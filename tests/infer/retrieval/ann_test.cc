@@ -24,8 +24,10 @@ TEST(Ann, HnswFindsTheExactNeighboursAndRoundTrips) {
   torch::manual_seed(0);
   // 3000 descriptors around 60 centres (places seen from several views), 128-d.
   const at::Tensor centres = Unit(torch::randn({60, 128}));
-  const at::Tensor db = Unit(centres.repeat({50, 1}) + 0.4 * torch::randn({3000, 128}) / std::sqrt(128.0));
-  const at::Tensor queries = Unit(db.slice(0, 0, 200) + 0.2 * torch::randn({200, 128}) / std::sqrt(128.0));
+  const at::Tensor db =
+      Unit(centres.repeat({50, 1}) + 0.4 * torch::randn({3000, 128}) / std::sqrt(128.0));
+  const at::Tensor queries =
+      Unit(db.slice(0, 0, 200) + 0.2 * torch::randn({200, 128}) / std::sqrt(128.0));
   const int64_t k = 10;
   const TopK exact = TopKInnerProduct(queries, db, k);
   const AnnIndex ann = AnnIndex::Build(db);
@@ -44,7 +46,8 @@ TEST(Ann, HnswFindsTheExactNeighboursAndRoundTrips) {
   const at::Tensor s = approx.scores;
   EXPECT_TRUE((s.slice(1, 0, k - 1) >= s.slice(1, 1)).all().item<bool>());
   const int64_t first = approx.indices[0][0].item<int64_t>();
-  EXPECT_NEAR(approx.scores[0][0].item<float>(), (queries[0] * db[first]).sum().item<float>(), 1e-4);
+  EXPECT_NEAR(approx.scores[0][0].item<float>(), (queries[0] * db[first]).sum().item<float>(),
+              1e-4);
 
   const std::string dir = test::MakeTempDir("ann");
   ann.Save(AnnPath(dir));
@@ -54,9 +57,7 @@ TEST(Ann, HnswFindsTheExactNeighboursAndRoundTrips) {
   // Another database's graph, a broken file, a missing file, wrong query width: clear errors.
   EXPECT_THROW(AnnIndex::Load(AnnPath(dir), 2999, 128), rim::Error);
   EXPECT_THROW(AnnIndex::Load(dir + "/missing.faiss", 3000, 128), rim::Error);
-  {
-    std::ofstream(dir + "/broken.faiss") << "not a faiss index";
-  }
+  { std::ofstream(dir + "/broken.faiss") << "not a faiss index"; }
   EXPECT_THROW(AnnIndex::Load(dir + "/broken.faiss", 3000, 128), rim::Error);
   EXPECT_THROW(ann.Search(torch::randn({1, 64}), k), rim::Error);
   EXPECT_THROW(AnnIndex::Build(torch::full({4, 8}, NAN)), rim::Error);

@@ -53,7 +53,8 @@ PartData MakePart(int64_t first, int64_t n) {
   for (int64_t v = first; v < first + n; ++v) {
     const int64_t k = v % 3 + 1;  // 1..3 keypoints per view, view 5 gets none below
     const int64_t m = v == 5 ? 0 : k;
-    p.views.push_back({torch::full({m, 2}, float(v)), torch::full({m}, float(v) / 10), torch::full({m, 4}, float(-v))});
+    p.views.push_back({torch::full({m, 2}, float(v)), torch::full({m}, float(v) / 10),
+                       torch::full({m, 4}, float(-v))});
     p.globals.push_back(torch::full({8}, float(v)));
   }
   return p;

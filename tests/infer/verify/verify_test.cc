@@ -104,7 +104,8 @@ TEST(Pnp, FailuresAreExplicit) {
 TEST(Fundamental, SeparatesInliersFromOutliers) {
   // Two cameras 60 m apart see the same points; 30 % of the matches are random.
   Scene a = MakeScene(200, 7);
-  const Rigid3d ecef_from_b = EcefFromCamPose(a.area.EnuToGeodetic({80, -10, 560}), YawPitchRoll{20, -65, 0});
+  const Rigid3d ecef_from_b =
+      EcefFromCamPose(a.area.EnuToGeodetic({80, -10, 560}), YawPitchRoll{20, -65, 0});
   const Rigid3d b_from_ecef = ecef_from_b.Inverse();
   std::vector<Eigen::Vector2d> pa, pb;
   std::vector<int> truth;
@@ -116,8 +117,9 @@ TEST(Fundamental, SeparatesInliersFromOutliers) {
     if (p_b.z() <= 0) continue;
     const bool out = u(rng) < 0.3;
     pa.push_back(a.uv[i]);
-    pb.push_back(out ? Eigen::Vector2d(u(rng) * 640, u(rng) * 480)
-                     : Eigen::Vector2d(a.camera.Project(p_b) + Eigen::Vector2d(noise(rng), noise(rng))));
+    pb.push_back(
+        out ? Eigen::Vector2d(u(rng) * 640, u(rng) * 480)
+            : Eigen::Vector2d(a.camera.Project(p_b) + Eigen::Vector2d(noise(rng), noise(rng))));
     truth.push_back(!out);
   }
   const FundamentalResult r = VerifyFundamental(pa, pb);
@@ -150,7 +152,7 @@ TEST(Fundamental, FewOrBadMatchesAreGraceful) {
   EXPECT_EQ(r.inlier_mask.size(), 7u);
   EXPECT_NE(r.reason.find("too few"), std::string::npos);
   a.resize(20, Eigen::Vector2d(5, 5));
-  b.resize(20, Eigen::Vector2d(5, 5));  // all coincident: degenerate
+  b.resize(20, Eigen::Vector2d(5, 5));           // all coincident: degenerate
   EXPECT_NO_THROW(r = VerifyFundamental(a, b));  // reported in the result, never thrown
   if (!r.ok) {
     EXPECT_FALSE(r.reason.empty());

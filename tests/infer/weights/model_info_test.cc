@@ -72,8 +72,8 @@ TEST(IdentifyModels, FullSizeManifests) {
     ASSERT_EQ(counts.size(), by_top.size()) << name;
     for (const auto& c : counts) {
       const auto& ref = by_top.at(c.name);
-      EXPECT_EQ(c.elements, ref.at("parameters").get<int64_t>() +
-                                ref.at("buffer_elements").get<int64_t>())
+      EXPECT_EQ(c.elements,
+                ref.at("parameters").get<int64_t>() + ref.at("buffer_elements").get<int64_t>())
           << name << " " << c.name;
       EXPECT_EQ(c.tensors, ref.at("parameter_tensors").get<int64_t>() +
                                ref.at("buffer_tensors").get<int64_t>())
@@ -96,9 +96,10 @@ TEST(IdentifyModels, RimStudentIsNotDescriptorG) {
     if (k == "decoder.layers.14.block1.0.weight") v = torch::empty({512, 768, 1, 1}, torch::kMeta);
     native.Set("student." + k, v);
   }
-  EXPECT_EQ(Joined(IdentifyModels(native)),
-            "RIM student decoder (256-d descriptions, native top stage, 768-d shared ViT tokens) at "
-            "'student.': VGG19-BN encoder, 5 decoder scales, 5 hidden blocks | ");
+  EXPECT_EQ(
+      Joined(IdentifyModels(native)),
+      "RIM student decoder (256-d descriptions, native top stage, 768-d shared ViT tokens) at "
+      "'student.': VGG19-BN encoder, 5 decoder scales, 5 hidden blocks | ");
   TensorMap conv = g.tensors;
   conv.Set("adapter.0.weight", torch::empty({1024, 768, 1, 1}, torch::kMeta));
   conv.Set("adapter.0.bias", torch::empty({1024}, torch::kMeta));

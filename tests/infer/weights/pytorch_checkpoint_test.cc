@@ -108,15 +108,14 @@ TEST(PytorchCheckpoint, DecodesEveryStorageType) {
       {"u", TensorOp("ByteStorage", "5", 2, 0, {2}, {1})},
       {"b", TensorOp("BoolStorage", "6", 2, 0, {2}, {1})},
   });
-  TensorMap m = ParseTorchCheckpoint(
-      MakeTorchFile(pkl, {{"0", RawBytes(half)},
-                          {"1", RawBytes(bf16)},
-                          {"2", RawBytes(f64)},
-                          {"3", RawBytes(i32)},
-                          {"4", RawBytes(i8)},
-                          {"5", RawBytes(u8)},
-                          {"6", RawBytes(b)}}),
-      "mem");
+  TensorMap m = ParseTorchCheckpoint(MakeTorchFile(pkl, {{"0", RawBytes(half)},
+                                                         {"1", RawBytes(bf16)},
+                                                         {"2", RawBytes(f64)},
+                                                         {"3", RawBytes(i32)},
+                                                         {"4", RawBytes(i8)},
+                                                         {"5", RawBytes(u8)},
+                                                         {"6", RawBytes(b)}}),
+                                     "mem");
   EXPECT_EQ(m.At("h").scalar_type(), torch::kHalf);
   EXPECT_TRUE(torch::equal(m.At("h").to(torch::kFloat), torch::tensor({1.5f, -2.f})));
   EXPECT_EQ(m.At("bf").scalar_type(), torch::kBFloat16);
@@ -171,11 +170,12 @@ std::string LightningPickle() {
 TEST(PytorchCheckpoint, NestedTrainingCheckpointKeysAreJoinedWithDots) {
   const std::vector<float> a = {1, 2}, b = {0.5f}, c = {3, 4};
   TensorMap m = ParseTorchCheckpoint(
-      MakeTorchFile(LightningPickle(), {{"0", RawBytes(a)}, {"1", RawBytes(b)}, {"2", RawBytes(c)}}),
+      MakeTorchFile(LightningPickle(),
+                    {{"0", RawBytes(a)}, {"1", RawBytes(b)}, {"2", RawBytes(c)}}),
       "mem");
-  EXPECT_EQ(m.Names(), (std::vector<std::string>{"state_dict.backbone.w",
-                                                 "state_dict.aggregator.dust_bin",
-                                                 "optimizer_states.0.state.0.exp_avg"}));
+  EXPECT_EQ(m.Names(),
+            (std::vector<std::string>{"state_dict.backbone.w", "state_dict.aggregator.dust_bin",
+                                      "optimizer_states.0.state.0.exp_avg"}));
   EXPECT_EQ(m.At("state_dict.aggregator.dust_bin").item<float>(), 0.5f);
 }
 
@@ -238,8 +238,7 @@ TEST(PytorchCheckpoint, RefusesGlobalsThatCouldRunCode) {
 
   PickleWriter r;  // a global we accept, called in a way it must not be
   r.Proto().Global("torch", "FloatStorage").EmptyTuple().Reduce().Stop();
-  ExpectError([&] { ParseTorchCheckpoint(MakeTorchFile(r.bytes(), {}), "x"); },
-              "cannot be called");
+  ExpectError([&] { ParseTorchCheckpoint(MakeTorchFile(r.bytes(), {}), "x"); }, "cannot be called");
 
   PickleWriter s;  // protocol-0 INST would call a class: unsupported opcode
   s.Proto().Raw("ios\nsystem\n").Stop();
@@ -260,13 +259,19 @@ TEST(PytorchCheckpoint, ChecksTensorsAgainstTheirStorage) {
                       {{"0", std::string(reinterpret_cast<const char*>(w.data()), size_t(bytes))}}),
         "bad.pth");
   };
-  ExpectError([&] { parse(TensorOp("FloatStorage", "0", 6, 0, {2, 4}, {4, 1})); },
-              "reaches past its storage");
+  ExpectError(
+      [&] {
+        parse(TensorOp("FloatStorage", "0", 6, 0, {2, 4}, {4, 1}));
+      },
+      "reaches past its storage");
   ExpectError([&] { parse(TensorOp("FloatStorage", "0", 6, 6, {1}, {1})); }, "lies past");
   ExpectError([&] { parse(TensorOp("FloatStorage", "0", 6, 1, {6}, {1})); }, "reaches past");
   ExpectError([&] { parse(TensorOp("FloatStorage", "0", 6, 0, {2}, {-1})); }, "non-negative");
-  ExpectError([&] { parse(TensorOp("FloatStorage", "0", 6, 0, {1LL << 40, 1LL << 40}, {0, 0})); },
-              "larger than the file");
+  ExpectError(
+      [&] {
+        parse(TensorOp("FloatStorage", "0", 6, 0, {1LL << 40, 1LL << 40}, {0, 0}));
+      },
+      "larger than the file");
   ExpectError([&] { parse(TensorOp("FloatStorage", "0", 7, 0, {6}, {1})); }, "holds 24 bytes");
   ExpectError([&] { parse(TensorOp("FloatStorage", "0", 6, 0, {6}, {1}), 20); }, "holds 20 bytes");
   ExpectError([&] { parse(TensorOp("FloatStorage", "1", 6, 0, {6}, {1})); },
@@ -314,18 +319,22 @@ TEST(PytorchCheckpoint, HostileObjectGraphsFailCleanly) {
 TEST(PytorchCheckpoint, RejectsArchivesThatAreNotCheckpoints) {
   ExpectError([] { ParseTorchCheckpoint("", "e.pth"); }, "too short");
   ExpectError([] { ParseTorchCheckpoint(std::string(100, 'x'), "e.pth"); }, "not a zip");
-  ExpectError([] { ParseTorchCheckpoint(std::string("\x80\x02}q\x00.", 6), "old.pth"); },
-              "legacy");
-  ExpectError([] { ParseTorchCheckpoint(test::MakeZip({{"a/b.txt", "hi"}}), "z.zip"); },
-              "data.pkl");
+  ExpectError([] { ParseTorchCheckpoint(std::string("\x80\x02}q\x00.", 6), "old.pth"); }, "legacy");
+  ExpectError(
+      [] {
+        ParseTorchCheckpoint(test::MakeZip({{"a/b.txt", "hi"}}), "z.zip");
+      },
+      "data.pkl");
   test::ZipOptions deflate;
   deflate.method = 8;
-  ExpectError([&] { ParseTorchCheckpoint(test::MakeZip({{"a/data.pkl", "x"}}, deflate), "z"); },
-              "compressed");
+  ExpectError(
+      [&] {
+        ParseTorchCheckpoint(test::MakeZip({{"a/data.pkl", "x"}}, deflate), "z");
+      },
+      "compressed");
   PickleWriter p;
   p.Proto().EmptyDict().Stop();
-  std::string big = test::MakeZip(
-      {{"a/data.pkl", p.bytes()}, {"a/byteorder", "big"}});
+  std::string big = test::MakeZip({{"a/data.pkl", p.bytes()}, {"a/byteorder", "big"}});
   ExpectError([&] { ParseTorchCheckpoint(big, "z"); }, "byte order");
 }
 
@@ -434,7 +443,8 @@ TEST(PytorchCheckpointFixtures, EveryCaseLoadsWithItsDeclaredCountsAndDtype) {
   for (const auto& f : files) {
     SCOPED_TRACE(f.string());
     TensorMap m = ReadTorchCheckpoint(f.string());
-    const auto meta = nlohmann::json::parse(ReadFileToString((f.parent_path() / "case.json").string()));
+    const auto meta =
+        nlohmann::json::parse(ReadFileToString((f.parent_path() / "case.json").string()));
     const std::string want_dtype = meta.value("weights_dtype", "float32");
     int64_t elements = 0;  // case.json counts exclude the num_batches_tracked counters
     for (const auto& [name, t] : m.items()) {

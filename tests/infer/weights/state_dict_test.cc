@@ -107,7 +107,8 @@ TEST(LoadStateDict, PrefixesSelectAndRename) {
   LoadOptions o;
   o.strip_prefix = "backbone.model.";
   LoadStateDict(*net, w, o);
-  EXPECT_TRUE(torch::equal(net->norm->weight, w.At("backbone.model.norm.weight").to(torch::kFloat)));
+  EXPECT_TRUE(
+      torch::equal(net->norm->weight, w.At("backbone.model.norm.weight").to(torch::kFloat)));
 
   // add_prefix: a checkpoint of one Block loaded into blocks.1.
   Net net2;
@@ -137,8 +138,9 @@ TEST(LoadStateDict, MismatchesFailWithNamesAndShapesAndLoadNothing) {
   EXPECT_NE(msg.find("norm.bias [4] Float"), std::string::npos) << msg;
   EXPECT_NE(msg.find("unexpected in the checkpoint (1)"), std::string::npos) << msg;
   EXPECT_NE(msg.find("head.weight [3, 2] Float"), std::string::npos) << msg;
-  EXPECT_NE(msg.find("blocks.0.conv.weight: checkpoint [4, 2, 5, 5] Float, module [4, 2, 3, 3] Float"),
-            std::string::npos)
+  EXPECT_NE(
+      msg.find("blocks.0.conv.weight: checkpoint [4, 2, 5, 5] Float, module [4, 2, 3, 3] Float"),
+      std::string::npos)
       << msg;
   EXPECT_TRUE(torch::equal(net->blocks[0]->as<Block>()->conv->weight, before));  // untouched
 
@@ -154,12 +156,14 @@ TEST(LoadStateDict, MismatchesFailWithNamesAndShapesAndLoadNothing) {
   // Floats never go into the int64 counter.
   TensorMap f = RandomHalfWeights(net);
   f.Set("blocks.1.bn.num_batches_tracked", torch::zeros({}));
-  EXPECT_NE(ErrorOf([&] { LoadStateDict(*net, f); }).find("cannot go into Long"), std::string::npos);
+  EXPECT_NE(ErrorOf([&] { LoadStateDict(*net, f); }).find("cannot go into Long"),
+            std::string::npos);
 
   LoadOptions bad_prefix;
   bad_prefix.strip_prefix = "encoder.";
-  EXPECT_NE(ErrorOf([&] { LoadStateDict(*net, f, bad_prefix); })
-                .find("no checkpoint key starts with 'encoder.'"),
+  EXPECT_NE(ErrorOf([&] {
+              LoadStateDict(*net, f, bad_prefix);
+            }).find("no checkpoint key starts with 'encoder.'"),
             std::string::npos);
 }
 

@@ -72,8 +72,7 @@ PickleWriter& PickleWriter::OrderedDict() {
 }
 
 PickleWriter& PickleWriter::Tensor(const std::string& storage_type, const std::string& key,
-                                   int64_t numel, int64_t offset,
-                                   const std::vector<int64_t>& sizes,
+                                   int64_t numel, int64_t offset, const std::vector<int64_t>& sizes,
                                    const std::vector<int64_t>& strides) {
   Global("torch._utils", "_rebuild_tensor_v2");
   Mark();

@@ -30,8 +30,14 @@ class PickleWriter {
   PickleWriter& Append() { return Op('a'); }
   PickleWriter& False() { return Op(0x89); }
   PickleWriter& None() { return Op('N'); }
-  PickleWriter& Put(uint8_t i) { Op('q'); return Op(i); }
-  PickleWriter& Get(uint8_t i) { Op('h'); return Op(i); }
+  PickleWriter& Put(uint8_t i) {
+    Op('q');
+    return Op(i);
+  }
+  PickleWriter& Get(uint8_t i) {
+    Op('h');
+    return Op(i);
+  }
   PickleWriter& Stop() { return Op('.'); }
 
   // collections.OrderedDict() on the stack.
@@ -49,9 +55,9 @@ class PickleWriter {
 };
 
 struct ZipOptions {
-  bool zip64 = false;          // write ZIP64 records even though nothing needs them
-  bool align = true;           // pad local headers so data starts on 64-byte boundaries
-  uint16_t method = 0;         // compression method written in the headers (0 = stored)
+  bool zip64 = false;   // write ZIP64 records even though nothing needs them
+  bool align = true;    // pad local headers so data starts on 64-byte boundaries
+  uint16_t method = 0;  // compression method written in the headers (0 = stored)
 };
 
 // A stored zip with the given entries, in order.
