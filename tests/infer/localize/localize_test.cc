@@ -95,6 +95,16 @@ BackendOptions Sift() {
   return o;
 }
 
+// The world's sift index in its default folder (built by the first caller, resumed after).
+retrieval::DatabaseIndex SiftIndex(const World& w, const ReferenceDb& db, FeatureBackend& backend) {
+  IndexOptions io;
+  io.out = DefaultIndexDir(w.db_dir, "sift");
+  io.part_size = 4;
+  io.progress = false;
+  BuildIndex(db, backend, io);
+  return retrieval::DatabaseIndex::Open(io.out, backend.Identity());
+}
+
 TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
   World& w = TheWorld();
   const ReferenceDb db = ReferenceDb::Open(w.db_dir);
@@ -191,13 +201,7 @@ TEST(LocalizeE2E, PnpStressSwitchesDegradeGracefully) {
   World& w = TheWorld();
   const ReferenceDb db = ReferenceDb::Open(w.db_dir);
   auto backend = MakeBackend(Sift());
-  IndexOptions io;
-  io.out = DefaultIndexDir(w.db_dir, "sift");
-  io.part_size = 4;
-  io.progress = false;
-  BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index =
-      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index = SiftIndex(w, db, *backend);
   LocalizeOptions clean;
   clean.top_k = 3;
   Localizer base(*backend, db, index, clean);
@@ -527,13 +531,7 @@ TEST(LocalizeE2E, AlwaysSolvesByDefaultAndGatesOnlyWhenAsked) {
   World& w = TheWorld();
   const ReferenceDb db = ReferenceDb::Open(w.db_dir);
   auto backend = MakeBackend(Sift());
-  IndexOptions io;
-  io.out = DefaultIndexDir(w.db_dir, "sift");
-  io.part_size = 4;
-  io.progress = false;
-  BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index =
-      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index = SiftIndex(w, db, *backend);
   const QueryRow& q = w.queries[1];
   Localizer solve(*backend, db, index, defaults);
   const QueryResult r = solve.Localize(q.id, w.query_dir + "/" + q.image, q.camera);
@@ -566,13 +564,7 @@ TEST(LocalizeE2E, ThresholdsArePixelsAtTheReferenceSideAndScaleToTheQuery) {
   World& w = TheWorld();
   const ReferenceDb db = ReferenceDb::Open(w.db_dir);
   auto backend = MakeBackend(Sift());
-  IndexOptions io;
-  io.out = DefaultIndexDir(w.db_dir, "sift");
-  io.part_size = 4;
-  io.progress = false;
-  BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index =
-      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index = SiftIndex(w, db, *backend);
   const QueryRow& q = w.queries[1];
   const cv::Mat image = cv::imread(w.query_dir + "/" + q.image);
   ASSERT_FALSE(image.empty());
@@ -619,13 +611,7 @@ TEST(Latency, MeasuresBothProtocolsPerK) {
   World& w = TheWorld();
   const ReferenceDb db = ReferenceDb::Open(w.db_dir);
   auto backend = MakeBackend(Sift());
-  IndexOptions io;
-  io.out = DefaultIndexDir(w.db_dir, "sift");
-  io.part_size = 4;
-  io.progress = false;
-  BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index =
-      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  const retrieval::DatabaseIndex index = SiftIndex(w, db, *backend);
   Localizer loc(*backend, db, index, LocalizeOptions{});
   const std::vector<QueryRow> three(w.queries.begin(), w.queries.begin() + 3);
   const auto lat = MeasureLatency(loc, three, w.query_dir, {1, 3}, 1, 4, false);
