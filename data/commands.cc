@@ -147,377 +147,384 @@ void PrintReport(const BuildReport& r, const std::string& dir) {
   std::cout << "database: " << dir << "\n";
 }
 
+// ---- rim scene ----
+void AddSceneCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand("scene", "make a synthetic world (textured, georeferenced mesh)");
+  c->alias("world");
+  auto area = std::make_shared<std::string>("urban");
+  auto out = std::make_shared<std::string>();
+  auto args = std::make_shared<MeshArgs>();
+  c->add_option("--area", *area, "train | urban | park")->capture_default_str();
+  c->add_option("--out", *out, "output folder (mesh.obj, mesh.mtl, textures, mesh.georef.json)")
+      ->required();
+  args->Add(c);
+  c->callback([area, out, args] {
+    args->mesh = "synthetic:" + *area;
+    const Mesh m = args->Load();
+    fs::create_directories(*out);
+    SaveMeshObj(m, *out + "/mesh.obj");
+    std::cout << "world '" << *area << "': " << m.vertices.size() << " vertices, " << m.faces.size()
+              << " triangles, " << m.textures.size() << " textures -> " << *out << "/mesh.obj\n";
+  });
+}
+
+// ---- rim render ----
+void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand("render", "render a grid reference database from a mesh");
+  auto mesh = std::make_shared<MeshArgs>();
+  auto cam = std::make_shared<CameraArgs>();
+  auto out = std::make_shared<std::string>();
+  auto preset = std::make_shared<std::string>("urbanscape");
+  auto spacing = std::make_shared<double>(0), extent = std::make_shared<double>(0),
+       roll = std::make_shared<double>(0);
+  auto altitudes = std::make_shared<std::string>(), pitches = std::make_shared<std::string>(),
+       yaws = std::make_shared<std::string>(), shard = std::make_shared<std::string>("0/1"),
+       format = std::make_shared<std::string>("jpg");
+  auto min_valid = std::make_shared<double>(0.5);
+  auto overwrite = std::make_shared<bool>(false);
+  mesh->Add(c);
+  cam->Add(c);
+  c->add_option("--out", *out, "database folder")->required();
+  c->add_option("--preset", *preset, "grid preset: urbanscape | park")->capture_default_str();
+  c->add_option("--spacing", *spacing, "grid spacing (m), overrides the preset");
+  c->add_option("--extent", *extent,
+                "half-size of the square grid around the origin (m); default: mesh bounds - 40 m");
+  c->add_option("--altitudes", *altitudes, "comma-separated ellipsoidal heights (m)");
+  c->add_option("--pitches", *pitches, "comma-separated pitches (deg)");
+  c->add_option("--yaws", *yaws, "comma-separated yaws (deg)");
+  c->add_option("--roll", *roll, "fixed roll (deg)");
+  c->add_option("--min-valid", *min_valid, "drop views with a smaller fraction of valid pixels")
+      ->capture_default_str();
+  c->add_option("--format", *format, "jpg | png")->capture_default_str();
+  c->add_option("--shard", *shard, "render slice i of n (i/n)")->capture_default_str();
+  c->add_flag("--overwrite", *overwrite,
+              "render again the views in --out that another request (pose, camera, area) "
+              "rendered; without it "
+              "such a resume is refused");
+  auto allow_empty = std::make_shared<bool>(false);
+  c->add_flag("--allow-empty", *allow_empty,
+              "a database without views (all dropped, or an empty shard) is not an error");
+  c->callback([=, &global] {
+    const Mesh m = mesh->Load();
+    GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
+    RIM_CHECK(*preset == "park" || *preset == "urbanscape")
+        << "unknown grid preset '" << *preset << "'";
+    if (c->count("--spacing")) {  // 0 or -40 used to fall back to the preset's spacing
+      RIM_CHECK(std::isfinite(*spacing) && *spacing > 0)
+          << "--spacing must be a positive distance (m), got " << *spacing;
+      g.spacing_m = *spacing;
+    }
+    RIM_CHECK(c->count("--extent") == 0 || (std::isfinite(*extent) && *extent > 0))
+        << "--extent must be a positive half-size (m), got " << *extent;
+    RIM_CHECK(std::isfinite(*min_valid) && *min_valid >= 0 && *min_valid <= 1)
+        << "--min-valid must be a fraction in [0, 1], got " << *min_valid;
+    if (!altitudes->empty()) g.altitudes_m = ParseList(*altitudes, "--altitudes");
+    if (!pitches->empty()) g.pitches_deg = ParseList(*pitches, "--pitches");
+    if (!yaws->empty()) g.yaws_deg = ParseList(*yaws, "--yaws");
+    g.roll_deg = *roll;
+    const double half = *extent > 0 ? *extent : MeshArgs::HalfExtent(m) - 40;
+    RIM_CHECK(half > 0) << "grid extent must be positive";
+    g.x_min = g.y_min = -half;
+    g.x_max = g.y_max = half;
+    const Shard sh = Shard::Parse(*shard);
+    const auto views = SelectShard(GridViews(m.area, g), sh);
+    BuildOptions o;
+    o.camera = cam->Camera();
+    o.render.threads = global.threads;
+    o.image_format = *format;
+    o.min_valid_fraction = *min_valid;
+    o.progress = !global.quiet;
+    o.manifest = sh.count == 1 ? "views.csv" : "views." + sh.Suffix() + ".csv";
+    o.overwrite = *overwrite;
+    spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count,
+                 *out);
+    const Renderer renderer(m, global.threads);
+    o.allow_empty = *allow_empty;
+    PrintReport(BuildDatabase(renderer, views, *out, o), *out);
+  });
+}
+
+// ---- rim render-merge ----
+void AddRenderMergeCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c =
+      app.add_subcommand("render-merge", "join shard manifests (and files) into one database");
+  auto out = std::make_shared<std::string>();
+  auto in = std::make_shared<std::vector<std::string>>();
+  c->add_option("--out", *out, "database folder")->required();
+  c->add_option("--in", *in, "shard folders (default: --out)");
+  c->callback([out, in] {
+    std::vector<std::string> inputs = *in;
+    if (inputs.empty()) inputs.push_back(*out);
+    std::cout << "merged " << MergeShards(inputs, *out) << " views into " << *out << "/views.csv\n";
+  });
+}
+
+// ---- rim positives ----
+void AddPositivesCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c =
+      app.add_subcommand("positives", "render pose-near positives around the poses of a query set");
+  auto mesh = std::make_shared<MeshArgs>();
+  auto cam = std::make_shared<CameraArgs>();
+  auto out = std::make_shared<std::string>(), queries = std::make_shared<std::string>();
+  auto po = std::make_shared<PositiveOptions>();
+  mesh->Add(c);
+  cam->Add(c);
+  c->add_option("--queries", *queries, "queries.csv with ground-truth poses")->required();
+  c->add_option("--out", *out, "output folder (a database of positives)")->required();
+  c->add_option("--count", po->count, "positives per query")->capture_default_str();
+  c->add_option("--max-horizontal", po->max_horizontal_m, "m")->capture_default_str();
+  c->add_option("--max-vertical", po->max_vertical_m, "m")->capture_default_str();
+  c->add_option("--max-yaw", po->max_yaw_deg, "deg")->capture_default_str();
+  c->add_option("--max-pitch", po->max_pitch_deg, "deg")->capture_default_str();
+  c->add_option("--max-roll", po->max_roll_deg, "deg")->capture_default_str();
+  c->add_option("--seed", po->seed, "seed")->capture_default_str();
+  c->callback([=, &global] {
+    const Mesh m = mesh->Load();
+    const auto rows = ReadQueriesCsv(*queries);
+    std::vector<ViewSpec> views;
+    for (size_t i = 0; i < rows.size(); ++i) {
+      RIM_CHECK(rows[i].ecef_from_cam)
+          << "'" << *queries << "': query " << rows[i].id << " has no ground-truth pose";
+      const auto pos =
+          PoseNearViews(*rows[i].ecef_from_cam, rows[i].id, static_cast<int64_t>(i), *po);
+      views.insert(views.end(), pos.begin(), pos.end());
+    }
+    BuildOptions o;
+    o.camera = cam->Camera();
+    o.render.threads = global.threads;
+    o.progress = !global.quiet;
+    o.min_valid_fraction = 0;
+    o.label = "positives";
+    const Renderer renderer(m, global.threads);
+    PrintReport(BuildDatabase(renderer, views, *out, o), *out);
+  });
+}
+
+// ---- rim queries ----
+void AddQueriesCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand(
+      "queries", "simulate a UAV flight over a (variant) world: query images + GT poses");
+  c->alias("simulate-flight");
+  auto mesh = std::make_shared<MeshArgs>();
+  auto fo = std::make_shared<FlightOptions>();
+  auto cam = std::make_shared<CameraArgs>();
+  auto out = std::make_shared<std::string>();
+  mesh->Add(c, 1);
+  cam->width = 640;
+  cam->height = 480;
+  cam->hfov = 70;
+  cam->Add(c);
+  c->add_option("--out", *out, "query set folder")->required();
+  c->add_option("--num", fo->num_images, "number of images")->capture_default_str();
+  c->add_option("--seed", fo->seed, "trajectory and degradation seed")->capture_default_str();
+  c->add_option("--alt-min", fo->altitude_min_m, "m (ellipsoidal)")->capture_default_str();
+  c->add_option("--alt-max", fo->altitude_max_m, "m (ellipsoidal)")->capture_default_str();
+  c->add_option("--pitch-min", fo->pitch_min_deg, "deg")->capture_default_str();
+  c->add_option("--pitch-max", fo->pitch_max_deg, "deg")->capture_default_str();
+  c->callback([=, &global] {
+    const Mesh m = mesh->Load();
+    fo->camera = cam->Camera();
+    fo->progress = !global.quiet;
+    const Renderer renderer(m, global.threads);
+    const auto rows = SimulateFlight(renderer, MeshArgs::HalfExtent(m), *out, *fo);
+    std::cout << rows.size() << " query images with ground truth -> " << *out << "/queries.csv\n";
+  });
+}
+
+// ---- rim pairs ----
+void AddPairsCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand(
+      "pairs", "overlapping view pairs with ground-truth correspondences (teacher training)");
+  auto dbs = std::make_shared<std::vector<std::string>>(),
+       queries = std::make_shared<std::vector<std::string>>();
+  auto out = std::make_shared<std::string>();
+  auto po = std::make_shared<PairOptions>();
+  auto no_ref_pairs = std::make_shared<bool>(false);
+  c->add_option("--db", *dbs,
+                "reference database folder(s): reference-reference pairs, partners of the queries")
+      ->required();
+  c->add_option("--queries", *queries,
+                "query set(s) (queries.csv with coords/ from rim queries): query-reference pairs");
+  c->add_flag("--no-ref-pairs", *no_ref_pairs, "only query-reference pairs");
+  auto allow_empty = std::make_shared<bool>(false);
+  c->add_flag("--allow-empty", *allow_empty,
+              "no pair is not an error (an empty pairs file is written)");
+  c->add_option("--out", *out, "pairs file (.csv)")->required();
+  c->add_option("--min-overlap", po->min_overlap, "smaller of both visible fractions, lower bound")
+      ->capture_default_str();
+  c->add_option("--max-overlap", po->max_overlap, "upper bound")->capture_default_str();
+  c->add_option("--min-angle", po->min_angle_deg, "relative rotation, lower bound (deg)")
+      ->capture_default_str();
+  c->add_option("--max-angle", po->max_angle_deg, "relative rotation, upper bound (deg)")
+      ->capture_default_str();
+  c->add_option("--min-distance", po->min_distance_m, "camera-centre distance, lower bound (m)")
+      ->capture_default_str();
+  c->add_option("--max-distance", po->max_distance_m, "camera-centre distance, upper bound (m)")
+      ->capture_default_str();
+  c->add_option("--per-view", po->max_pairs_per_view,
+                "at most this many pairs per first view (0: all)")
+      ->capture_default_str();
+  c->add_option("--max-pairs", po->max_pairs, "at most this many pairs in total (0: all)")
+      ->capture_default_str();
+  c->add_option("--overlap-width", po->overlap_width,
+                "width of the coarse depth maps for the overlap")
+      ->capture_default_str();
+  c->add_option("--seed", po->seed, "seed of the caps' random choice")->capture_default_str();
+  c->callback([=, &global] {
+    po->progress = !global.quiet;
+    std::vector<PairView> refs, qs;
+    for (const auto& d : *dbs) {
+      auto v = DatabasePairViews(d);
+      refs.insert(refs.end(), v.begin(), v.end());
+    }
+    for (const auto& q : *queries) {
+      auto v = QueryPairViews(q);
+      qs.insert(qs.end(), v.begin(), v.end());
+    }
+    RIM_CHECK(!*no_ref_pairs || !qs.empty()) << "--no-ref-pairs needs --queries";
+    const OutputLock lock = OutputLock::File(*out, "rim pairs");
+    std::vector<PairRow> rows;
+    auto run = [&](const std::vector<PairView>& first, const std::vector<PairView>& second,
+                   bool same, const char* what) {
+      PairReport rep;
+      const auto pairs = SamplePairs(first, second, same, *po, &rep);
+      const auto r = MakePairRows(first, second, pairs);
+      rows.insert(rows.end(), r.begin(), r.end());
+      std::cout << what << ": " << rep.candidates << " candidates, " << rep.within_gap
+                << " within the viewpoint gap, " << rep.within_overlap
+                << " within the overlap bounds, " << pairs.size() << " kept (" << rep.seconds
+                << " s)\n";
+    };
+    if (!*no_ref_pairs) run(refs, refs, true, "reference-reference");
+    if (!qs.empty()) run(qs, refs, false, "query-reference");
+    RIM_CHECK(!rows.empty() || *allow_empty)
+        << "rim pairs: no pair satisfies the bounds (overlap " << po->min_overlap << "-"
+        << po->max_overlap << ", angle " << po->min_angle_deg << "-" << po->max_angle_deg
+        << " deg, distance " << po->min_distance_m << "-" << po->max_distance_m
+        << " m); nothing written to '" << *out << "' (--allow-empty writes an empty file)";
+    WritePairsCsv(*out, rows);
+    double mean = 0;
+    for (const auto& r : rows) mean += r.overlap / std::max<size_t>(1, rows.size());
+    std::cout << rows.size() << " pairs (mean overlap " << mean << ") -> " << *out << "\n";
+  });
+}
+
+// ---- rim import-queries ----
+void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand("import-queries",
+                               "make queries.csv from a CrossLoc/EPFL folder or a DJI-style CSV");
+  auto crossloc = std::make_shared<std::string>(), split = std::make_shared<std::string>("test"),
+       origin = std::make_shared<std::string>("0,0,0"), dji = std::make_shared<std::string>(),
+       out = std::make_shared<std::string>();
+  auto cam = std::make_shared<CameraArgs>();
+  auto alt_offset = std::make_shared<double>(0);
+  c->add_option("--crossloc", *crossloc, "CrossLoc dataset folder");
+  c->add_option("--split", *split, "CrossLoc split folder")->capture_default_str();
+  c->add_option("--origin", *origin, "ECEF origin of the CrossLoc poses (x,y,z)")
+      ->capture_default_str();
+  c->add_option("--dji", *dji, "DJI-style CSV (image,lat,lon,alt,yaw,pitch,roll[,fx|hfov_deg])");
+  c->add_option("--out", *out, "queries.csv to write (DJI; CrossLoc writes <dir>/queries.csv)");
+  c->add_option("--alt-offset", *alt_offset, "added to DJI altitudes (m)");
+  cam->Add(c);
+  c->callback([=] {
+    RIM_CHECK(crossloc->empty() || dji->empty())
+        << "rim import-queries: --crossloc and --dji exclude each other";
+    if (!crossloc->empty()) {
+      for (const char* f : {"--out", "--alt-offset", "--width", "--height", "--hfov", "--focal"})
+        RIM_CHECK(c->count(f) == 0)
+            << "rim import-queries: " << f << " applies to --dji only (CrossLoc brings "
+            << "its intrinsics and writes <dir>/queries.csv)";
+    } else {
+      for (const char* f : {"--split", "--origin"})
+        RIM_CHECK(c->count(f) == 0) << "rim import-queries: " << f << " applies to --crossloc only";
+    }
+    if (!crossloc->empty()) {
+      const auto o = ParseList(*origin, "--origin");
+      RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";
+      const auto rows = ImportCrossLoc(*crossloc, *split, {o[0], o[1], o[2]});
+      std::cout << rows.size() << " queries -> " << *crossloc << "/queries.csv\n";
+    } else {
+      RIM_CHECK(!dji->empty()) << "pass --crossloc or --dji";
+      const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);
+      const std::string path =
+          out->empty() ? (fs::path(*dji).parent_path() / "queries.csv").string() : *out;
+      WriteQueriesCsv(path, rows);
+      std::cout << rows.size() << " queries -> " << path << "\n";
+    }
+  });
+}
+
+// ---- rim bench-render ----
+void AddBenchRenderCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand(
+      "bench-render", "views/s of the renderer (RGB + depth + coordinates) and bytes/view");
+  auto mesh = std::make_shared<MeshArgs>();
+  auto cam = std::make_shared<CameraArgs>();
+  auto n = std::make_shared<int>(40);
+  auto out = std::make_shared<std::string>();
+  mesh->Add(c);
+  cam->Add(c);
+  c->add_option("--views", *n, "number of views")->capture_default_str();
+  c->add_option("--out", *out, "database folder for the write benchmark (default: a temp folder)");
+  c->callback([=, &global] {
+    const Mesh m = mesh->Load();
+    const Renderer renderer(m, global.threads);
+    GridOptions g = GridOptions::Urbanscape();
+    const double half = MeshArgs::HalfExtent(m) - 60;
+    g.x_min = g.y_min = -half;
+    g.x_max = g.y_max = half;
+    g.spacing_m = std::max(20.0, 2 * half / 6);
+    auto views = GridViews(m.area, g);
+    if (static_cast<int>(views.size()) > *n) views.resize(*n);
+    const PinholeCamera camera = cam->Camera();
+    RenderOptions ro;
+    ro.threads = global.threads;
+    const auto t0 = std::chrono::steady_clock::now();
+    const std::clock_t c0 = std::clock();
+    int64_t valid = 0;
+    for (const auto& v : views) valid += renderer.Render(camera, v.ecef_from_cam, ro).num_valid;
+    const double render_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double render_cpu_s = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
+    const std::string dir =
+        out->empty() ? (fs::temp_directory_path() / "rim-bench-render").string() : *out;
+    fs::remove_all(dir);
+    BuildOptions o;
+    o.camera = camera;
+    o.render = ro;
+    o.progress = false;
+    o.min_valid_fraction = 0;
+    const BuildReport rep = BuildDatabase(renderer, views, dir, o);
+    std::cout << "mesh: " << m.faces.size() << " triangles; " << views.size() << " views at "
+              << camera.width << "x" << camera.height << ", threads "
+              << (global.threads > 0 ? global.threads : (int)std::thread::hardware_concurrency())
+              << "\n";
+    std::cout
+        << "render only (RGB + depth + ECEF map): " << views.size() / render_s << " views/s, valid "
+        << 100.0 * valid / (static_cast<double>(views.size()) * camera.width * camera.height)
+        << "%; CPU " << render_cpu_s / views.size() * 1e3 << " ms/view ("
+        << views.size() / render_cpu_s
+        << " views per CPU-second; wall rate is lower when other processes share the cores)\n";
+    std::cout << "render + JPEG + coordinate map + atomic writes: " << rep.kept / rep.seconds
+              << " views/s\n";
+    std::cout << "bytes/view: image " << rep.image_bytes / std::max<int64_t>(1, rep.kept)
+              << ", coordinate map " << rep.coord_bytes / std::max<int64_t>(1, rep.kept) << " ("
+              << static_cast<double>(rep.coord_bytes) / rep.pixels
+              << " B/px; paper 12 B/px = " << 12 * camera.width * camera.height << " B/view)\n";
+  });
+}
+
 }  // namespace
 
 void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
-  // ---- rim scene ----
-  {
-    auto* c = app.add_subcommand("scene", "make a synthetic world (textured, georeferenced mesh)");
-    c->alias("world");
-    auto area = std::make_shared<std::string>("urban");
-    auto out = std::make_shared<std::string>();
-    auto args = std::make_shared<MeshArgs>();
-    c->add_option("--area", *area, "train | urban | park")->capture_default_str();
-    c->add_option("--out", *out, "output folder (mesh.obj, mesh.mtl, textures, mesh.georef.json)")
-        ->required();
-    args->Add(c);
-    c->callback([area, out, args] {
-      args->mesh = "synthetic:" + *area;
-      const Mesh m = args->Load();
-      fs::create_directories(*out);
-      SaveMeshObj(m, *out + "/mesh.obj");
-      std::cout << "world '" << *area << "': " << m.vertices.size() << " vertices, "
-                << m.faces.size() << " triangles, " << m.textures.size() << " textures -> " << *out
-                << "/mesh.obj\n";
-    });
-  }
-  // ---- rim render ----
-  {
-    auto* c = app.add_subcommand("render", "render a grid reference database from a mesh");
-    auto mesh = std::make_shared<MeshArgs>();
-    auto cam = std::make_shared<CameraArgs>();
-    auto out = std::make_shared<std::string>();
-    auto preset = std::make_shared<std::string>("urbanscape");
-    auto spacing = std::make_shared<double>(0), extent = std::make_shared<double>(0),
-         roll = std::make_shared<double>(0);
-    auto altitudes = std::make_shared<std::string>(), pitches = std::make_shared<std::string>(),
-         yaws = std::make_shared<std::string>(), shard = std::make_shared<std::string>("0/1"),
-         format = std::make_shared<std::string>("jpg");
-    auto min_valid = std::make_shared<double>(0.5);
-    auto overwrite = std::make_shared<bool>(false);
-    mesh->Add(c);
-    cam->Add(c);
-    c->add_option("--out", *out, "database folder")->required();
-    c->add_option("--preset", *preset, "grid preset: urbanscape | park")->capture_default_str();
-    c->add_option("--spacing", *spacing, "grid spacing (m), overrides the preset");
-    c->add_option(
-        "--extent", *extent,
-        "half-size of the square grid around the origin (m); default: mesh bounds - 40 m");
-    c->add_option("--altitudes", *altitudes, "comma-separated ellipsoidal heights (m)");
-    c->add_option("--pitches", *pitches, "comma-separated pitches (deg)");
-    c->add_option("--yaws", *yaws, "comma-separated yaws (deg)");
-    c->add_option("--roll", *roll, "fixed roll (deg)");
-    c->add_option("--min-valid", *min_valid, "drop views with a smaller fraction of valid pixels")
-        ->capture_default_str();
-    c->add_option("--format", *format, "jpg | png")->capture_default_str();
-    c->add_option("--shard", *shard, "render slice i of n (i/n)")->capture_default_str();
-    c->add_flag("--overwrite", *overwrite,
-                "render again the views in --out that another request (pose, camera, area) "
-                "rendered; without it "
-                "such a resume is refused");
-    auto allow_empty = std::make_shared<bool>(false);
-    c->add_flag("--allow-empty", *allow_empty,
-                "a database without views (all dropped, or an empty shard) is not an error");
-    c->callback([=, &global] {
-      const Mesh m = mesh->Load();
-      GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
-      RIM_CHECK(*preset == "park" || *preset == "urbanscape")
-          << "unknown grid preset '" << *preset << "'";
-      if (c->count("--spacing")) {  // 0 or -40 used to fall back to the preset's spacing
-        RIM_CHECK(std::isfinite(*spacing) && *spacing > 0)
-            << "--spacing must be a positive distance (m), got " << *spacing;
-        g.spacing_m = *spacing;
-      }
-      RIM_CHECK(c->count("--extent") == 0 || (std::isfinite(*extent) && *extent > 0))
-          << "--extent must be a positive half-size (m), got " << *extent;
-      RIM_CHECK(std::isfinite(*min_valid) && *min_valid >= 0 && *min_valid <= 1)
-          << "--min-valid must be a fraction in [0, 1], got " << *min_valid;
-      if (!altitudes->empty()) g.altitudes_m = ParseList(*altitudes, "--altitudes");
-      if (!pitches->empty()) g.pitches_deg = ParseList(*pitches, "--pitches");
-      if (!yaws->empty()) g.yaws_deg = ParseList(*yaws, "--yaws");
-      g.roll_deg = *roll;
-      const double half = *extent > 0 ? *extent : MeshArgs::HalfExtent(m) - 40;
-      RIM_CHECK(half > 0) << "grid extent must be positive";
-      g.x_min = g.y_min = -half;
-      g.x_max = g.y_max = half;
-      const Shard sh = Shard::Parse(*shard);
-      const auto views = SelectShard(GridViews(m.area, g), sh);
-      BuildOptions o;
-      o.camera = cam->Camera();
-      o.render.threads = global.threads;
-      o.image_format = *format;
-      o.min_valid_fraction = *min_valid;
-      o.progress = !global.quiet;
-      o.manifest = sh.count == 1 ? "views.csv" : "views." + sh.Suffix() + ".csv";
-      o.overwrite = *overwrite;
-      spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count,
-                   *out);
-      const Renderer renderer(m, global.threads);
-      o.allow_empty = *allow_empty;
-      PrintReport(BuildDatabase(renderer, views, *out, o), *out);
-    });
-  }
-  // ---- rim render-merge ----
-  {
-    auto* c =
-        app.add_subcommand("render-merge", "join shard manifests (and files) into one database");
-    auto out = std::make_shared<std::string>();
-    auto in = std::make_shared<std::vector<std::string>>();
-    c->add_option("--out", *out, "database folder")->required();
-    c->add_option("--in", *in, "shard folders (default: --out)");
-    c->callback([out, in] {
-      std::vector<std::string> inputs = *in;
-      if (inputs.empty()) inputs.push_back(*out);
-      std::cout << "merged " << MergeShards(inputs, *out) << " views into " << *out
-                << "/views.csv\n";
-    });
-  }
-  // ---- rim positives ----
-  {
-    auto* c = app.add_subcommand("positives",
-                                 "render pose-near positives around the poses of a query set");
-    auto mesh = std::make_shared<MeshArgs>();
-    auto cam = std::make_shared<CameraArgs>();
-    auto out = std::make_shared<std::string>(), queries = std::make_shared<std::string>();
-    auto po = std::make_shared<PositiveOptions>();
-    mesh->Add(c);
-    cam->Add(c);
-    c->add_option("--queries", *queries, "queries.csv with ground-truth poses")->required();
-    c->add_option("--out", *out, "output folder (a database of positives)")->required();
-    c->add_option("--count", po->count, "positives per query")->capture_default_str();
-    c->add_option("--max-horizontal", po->max_horizontal_m, "m")->capture_default_str();
-    c->add_option("--max-vertical", po->max_vertical_m, "m")->capture_default_str();
-    c->add_option("--max-yaw", po->max_yaw_deg, "deg")->capture_default_str();
-    c->add_option("--max-pitch", po->max_pitch_deg, "deg")->capture_default_str();
-    c->add_option("--max-roll", po->max_roll_deg, "deg")->capture_default_str();
-    c->add_option("--seed", po->seed, "seed")->capture_default_str();
-    c->callback([=, &global] {
-      const Mesh m = mesh->Load();
-      const auto rows = ReadQueriesCsv(*queries);
-      std::vector<ViewSpec> views;
-      for (size_t i = 0; i < rows.size(); ++i) {
-        RIM_CHECK(rows[i].ecef_from_cam)
-            << "'" << *queries << "': query " << rows[i].id << " has no ground-truth pose";
-        const auto pos =
-            PoseNearViews(*rows[i].ecef_from_cam, rows[i].id, static_cast<int64_t>(i), *po);
-        views.insert(views.end(), pos.begin(), pos.end());
-      }
-      BuildOptions o;
-      o.camera = cam->Camera();
-      o.render.threads = global.threads;
-      o.progress = !global.quiet;
-      o.min_valid_fraction = 0;
-      o.label = "positives";
-      const Renderer renderer(m, global.threads);
-      PrintReport(BuildDatabase(renderer, views, *out, o), *out);
-    });
-  }
-  // ---- rim queries ----
-  {
-    auto* c = app.add_subcommand(
-        "queries", "simulate a UAV flight over a (variant) world: query images + GT poses");
-    c->alias("simulate-flight");
-    auto mesh = std::make_shared<MeshArgs>();
-    auto fo = std::make_shared<FlightOptions>();
-    auto cam = std::make_shared<CameraArgs>();
-    auto out = std::make_shared<std::string>();
-    mesh->Add(c, 1);
-    cam->width = 640;
-    cam->height = 480;
-    cam->hfov = 70;
-    cam->Add(c);
-    c->add_option("--out", *out, "query set folder")->required();
-    c->add_option("--num", fo->num_images, "number of images")->capture_default_str();
-    c->add_option("--seed", fo->seed, "trajectory and degradation seed")->capture_default_str();
-    c->add_option("--alt-min", fo->altitude_min_m, "m (ellipsoidal)")->capture_default_str();
-    c->add_option("--alt-max", fo->altitude_max_m, "m (ellipsoidal)")->capture_default_str();
-    c->add_option("--pitch-min", fo->pitch_min_deg, "deg")->capture_default_str();
-    c->add_option("--pitch-max", fo->pitch_max_deg, "deg")->capture_default_str();
-    c->callback([=, &global] {
-      const Mesh m = mesh->Load();
-      fo->camera = cam->Camera();
-      fo->progress = !global.quiet;
-      const Renderer renderer(m, global.threads);
-      const auto rows = SimulateFlight(renderer, MeshArgs::HalfExtent(m), *out, *fo);
-      std::cout << rows.size() << " query images with ground truth -> " << *out << "/queries.csv\n";
-    });
-  }
-  // ---- rim pairs ----
-  {
-    auto* c = app.add_subcommand(
-        "pairs", "overlapping view pairs with ground-truth correspondences (teacher training)");
-    auto dbs = std::make_shared<std::vector<std::string>>(),
-         queries = std::make_shared<std::vector<std::string>>();
-    auto out = std::make_shared<std::string>();
-    auto po = std::make_shared<PairOptions>();
-    auto no_ref_pairs = std::make_shared<bool>(false);
-    c->add_option(
-         "--db", *dbs,
-         "reference database folder(s): reference-reference pairs, partners of the queries")
-        ->required();
-    c->add_option(
-        "--queries", *queries,
-        "query set(s) (queries.csv with coords/ from rim queries): query-reference pairs");
-    c->add_flag("--no-ref-pairs", *no_ref_pairs, "only query-reference pairs");
-    auto allow_empty = std::make_shared<bool>(false);
-    c->add_flag("--allow-empty", *allow_empty,
-                "no pair is not an error (an empty pairs file is written)");
-    c->add_option("--out", *out, "pairs file (.csv)")->required();
-    c->add_option("--min-overlap", po->min_overlap,
-                  "smaller of both visible fractions, lower bound")
-        ->capture_default_str();
-    c->add_option("--max-overlap", po->max_overlap, "upper bound")->capture_default_str();
-    c->add_option("--min-angle", po->min_angle_deg, "relative rotation, lower bound (deg)")
-        ->capture_default_str();
-    c->add_option("--max-angle", po->max_angle_deg, "relative rotation, upper bound (deg)")
-        ->capture_default_str();
-    c->add_option("--min-distance", po->min_distance_m, "camera-centre distance, lower bound (m)")
-        ->capture_default_str();
-    c->add_option("--max-distance", po->max_distance_m, "camera-centre distance, upper bound (m)")
-        ->capture_default_str();
-    c->add_option("--per-view", po->max_pairs_per_view,
-                  "at most this many pairs per first view (0: all)")
-        ->capture_default_str();
-    c->add_option("--max-pairs", po->max_pairs, "at most this many pairs in total (0: all)")
-        ->capture_default_str();
-    c->add_option("--overlap-width", po->overlap_width,
-                  "width of the coarse depth maps for the overlap")
-        ->capture_default_str();
-    c->add_option("--seed", po->seed, "seed of the caps' random choice")->capture_default_str();
-    c->callback([=, &global] {
-      po->progress = !global.quiet;
-      std::vector<PairView> refs, qs;
-      for (const auto& d : *dbs) {
-        auto v = DatabasePairViews(d);
-        refs.insert(refs.end(), v.begin(), v.end());
-      }
-      for (const auto& q : *queries) {
-        auto v = QueryPairViews(q);
-        qs.insert(qs.end(), v.begin(), v.end());
-      }
-      RIM_CHECK(!*no_ref_pairs || !qs.empty()) << "--no-ref-pairs needs --queries";
-      const OutputLock lock = OutputLock::File(*out, "rim pairs");
-      std::vector<PairRow> rows;
-      auto run = [&](const std::vector<PairView>& first, const std::vector<PairView>& second,
-                     bool same, const char* what) {
-        PairReport rep;
-        const auto pairs = SamplePairs(first, second, same, *po, &rep);
-        const auto r = MakePairRows(first, second, pairs);
-        rows.insert(rows.end(), r.begin(), r.end());
-        std::cout << what << ": " << rep.candidates << " candidates, " << rep.within_gap
-                  << " within the viewpoint gap, " << rep.within_overlap
-                  << " within the overlap bounds, " << pairs.size() << " kept (" << rep.seconds
-                  << " s)\n";
-      };
-      if (!*no_ref_pairs) run(refs, refs, true, "reference-reference");
-      if (!qs.empty()) run(qs, refs, false, "query-reference");
-      RIM_CHECK(!rows.empty() || *allow_empty)
-          << "rim pairs: no pair satisfies the bounds (overlap " << po->min_overlap << "-"
-          << po->max_overlap << ", angle " << po->min_angle_deg << "-" << po->max_angle_deg
-          << " deg, distance " << po->min_distance_m << "-" << po->max_distance_m
-          << " m); nothing written to '" << *out << "' (--allow-empty writes an empty file)";
-      WritePairsCsv(*out, rows);
-      double mean = 0;
-      for (const auto& r : rows) mean += r.overlap / std::max<size_t>(1, rows.size());
-      std::cout << rows.size() << " pairs (mean overlap " << mean << ") -> " << *out << "\n";
-    });
-  }
-  // ---- rim import-queries ----
-  {
-    auto* c = app.add_subcommand("import-queries",
-                                 "make queries.csv from a CrossLoc/EPFL folder or a DJI-style CSV");
-    auto crossloc = std::make_shared<std::string>(), split = std::make_shared<std::string>("test"),
-         origin = std::make_shared<std::string>("0,0,0"), dji = std::make_shared<std::string>(),
-         out = std::make_shared<std::string>();
-    auto cam = std::make_shared<CameraArgs>();
-    auto alt_offset = std::make_shared<double>(0);
-    c->add_option("--crossloc", *crossloc, "CrossLoc dataset folder");
-    c->add_option("--split", *split, "CrossLoc split folder")->capture_default_str();
-    c->add_option("--origin", *origin, "ECEF origin of the CrossLoc poses (x,y,z)")
-        ->capture_default_str();
-    c->add_option("--dji", *dji, "DJI-style CSV (image,lat,lon,alt,yaw,pitch,roll[,fx|hfov_deg])");
-    c->add_option("--out", *out, "queries.csv to write (DJI; CrossLoc writes <dir>/queries.csv)");
-    c->add_option("--alt-offset", *alt_offset, "added to DJI altitudes (m)");
-    cam->Add(c);
-    c->callback([=] {
-      RIM_CHECK(crossloc->empty() || dji->empty())
-          << "rim import-queries: --crossloc and --dji exclude each other";
-      if (!crossloc->empty()) {
-        for (const char* f : {"--out", "--alt-offset", "--width", "--height", "--hfov", "--focal"})
-          RIM_CHECK(c->count(f) == 0)
-              << "rim import-queries: " << f << " applies to --dji only (CrossLoc brings "
-              << "its intrinsics and writes <dir>/queries.csv)";
-      } else {
-        for (const char* f : {"--split", "--origin"})
-          RIM_CHECK(c->count(f) == 0)
-              << "rim import-queries: " << f << " applies to --crossloc only";
-      }
-      if (!crossloc->empty()) {
-        const auto o = ParseList(*origin, "--origin");
-        RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";
-        const auto rows = ImportCrossLoc(*crossloc, *split, {o[0], o[1], o[2]});
-        std::cout << rows.size() << " queries -> " << *crossloc << "/queries.csv\n";
-      } else {
-        RIM_CHECK(!dji->empty()) << "pass --crossloc or --dji";
-        const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);
-        const std::string path =
-            out->empty() ? (fs::path(*dji).parent_path() / "queries.csv").string() : *out;
-        WriteQueriesCsv(path, rows);
-        std::cout << rows.size() << " queries -> " << path << "\n";
-      }
-    });
-  }
-  // ---- rim bench-render ----
-  {
-    auto* c = app.add_subcommand(
-        "bench-render", "views/s of the renderer (RGB + depth + coordinates) and bytes/view");
-    auto mesh = std::make_shared<MeshArgs>();
-    auto cam = std::make_shared<CameraArgs>();
-    auto n = std::make_shared<int>(40);
-    auto out = std::make_shared<std::string>();
-    mesh->Add(c);
-    cam->Add(c);
-    c->add_option("--views", *n, "number of views")->capture_default_str();
-    c->add_option("--out", *out,
-                  "database folder for the write benchmark (default: a temp folder)");
-    c->callback([=, &global] {
-      const Mesh m = mesh->Load();
-      const Renderer renderer(m, global.threads);
-      GridOptions g = GridOptions::Urbanscape();
-      const double half = MeshArgs::HalfExtent(m) - 60;
-      g.x_min = g.y_min = -half;
-      g.x_max = g.y_max = half;
-      g.spacing_m = std::max(20.0, 2 * half / 6);
-      auto views = GridViews(m.area, g);
-      if (static_cast<int>(views.size()) > *n) views.resize(*n);
-      const PinholeCamera camera = cam->Camera();
-      RenderOptions ro;
-      ro.threads = global.threads;
-      const auto t0 = std::chrono::steady_clock::now();
-      const std::clock_t c0 = std::clock();
-      int64_t valid = 0;
-      for (const auto& v : views) valid += renderer.Render(camera, v.ecef_from_cam, ro).num_valid;
-      const double render_s =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      const double render_cpu_s = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
-      const std::string dir =
-          out->empty() ? (fs::temp_directory_path() / "rim-bench-render").string() : *out;
-      fs::remove_all(dir);
-      BuildOptions o;
-      o.camera = camera;
-      o.render = ro;
-      o.progress = false;
-      o.min_valid_fraction = 0;
-      const BuildReport rep = BuildDatabase(renderer, views, dir, o);
-      std::cout << "mesh: " << m.faces.size() << " triangles; " << views.size() << " views at "
-                << camera.width << "x" << camera.height << ", threads "
-                << (global.threads > 0 ? global.threads : (int)std::thread::hardware_concurrency())
-                << "\n";
-      std::cout
-          << "render only (RGB + depth + ECEF map): " << views.size() / render_s
-          << " views/s, valid "
-          << 100.0 * valid / (static_cast<double>(views.size()) * camera.width * camera.height)
-          << "%; CPU " << render_cpu_s / views.size() * 1e3 << " ms/view ("
-          << views.size() / render_cpu_s
-          << " views per CPU-second; wall rate is lower when other processes share the cores)\n";
-      std::cout << "render + JPEG + coordinate map + atomic writes: " << rep.kept / rep.seconds
-                << " views/s\n";
-      std::cout << "bytes/view: image " << rep.image_bytes / std::max<int64_t>(1, rep.kept)
-                << ", coordinate map " << rep.coord_bytes / std::max<int64_t>(1, rep.kept) << " ("
-                << static_cast<double>(rep.coord_bytes) / rep.pixels
-                << " B/px; paper 12 B/px = " << 12 * camera.width * camera.height << " B/view)\n";
-    });
-  }
+  AddSceneCommand(app, global);
+  AddRenderCommand(app, global);
+  AddRenderMergeCommand(app, global);
+  AddPositivesCommand(app, global);
+  AddQueriesCommand(app, global);
+  AddPairsCommand(app, global);
+  AddImportQueriesCommand(app, global);
+  AddBenchRenderCommand(app, global);
 }
 
 }  // namespace rim

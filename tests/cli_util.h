@@ -12,7 +12,8 @@
 
 namespace rim::test {
 
-// The rim::Error message of parsing (and running) `args` with the commands `add` registers
+// The rim::Error message of parsing (and running) `args` ("usage: " and CLI11's message when
+// the command line itself is refused) with the commands `add` registers
 // (e.g. AddTrainCommands), quiet; "" when it ran without one.
 template <typename AddCommands>
 std::string CommandError(AddCommands add, const std::vector<std::string>& args) {
@@ -25,6 +26,8 @@ std::string CommandError(AddCommands add, const std::vector<std::string>& args) 
     app.parse(rev);
   } catch (const rim::Error& e) {
     return e.what();
+  } catch (const CLI::ParseError& e) {  // a value the flag refuses (a choice, a range)
+    return std::string("usage: ") + e.what();
   }
   return "";
 }

@@ -23,6 +23,7 @@
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "infer/bench/bench.h"
+#include "infer/core/cli.h"
 #include "infer/core/device.h"
 #include "infer/core/precision.h"
 #include "losses/metric_losses.h"
@@ -38,12 +39,9 @@ namespace rim {
 namespace fs = std::filesystem;
 namespace {
 
-// Options common to the training subcommands: a JSON config file whose keys are the option names
-// below, overridden by flags given on the command line.
+// What a training command reads besides the trainer's options (those live in an OptionSet).
 struct TrainArgs {
-  std::string config, weights, model = "", out, queries, positives, val_queries, val_db;
-  std::string device;
-  bool no_cache = false;
+  std::string config, weights, model, out, queries, positives, val_queries, val_db;
   bool overwrite = false;  // --overwrite: start over instead of resuming (run.json)
 };
 
@@ -52,142 +50,101 @@ struct DistillArgs {
   std::vector<std::string> dbs, queries;
   int neighbours = 2, ref_pairs = 16;
   uint64_t init_seed = 0;
-  bool fp32_cache = false;
 };
 
-using train::Flag;
-using train::FromJson;
+template <typename O>
+using OptionSet = train::OptionSet<O>;
 
-// The JSON keys a command reads: those of every trainer's options, then the stage's own. A key
-// another stage reads (e.g. "margin" in a Stage-1 config) is refused as unknown, and so are
-// "freeze" / "freeze_blocks" for distillation, which trains only the student decoder.
-std::set<std::string> KnownConfigKeys(const train::TrainOptions& o) {
-  std::set<std::string> known = {"lr",
-                                 "weight_decay",
-                                 "batch",
-                                 "epochs",
-                                 "accumulate",
-                                 "linear_schedule",
-                                 "end_factor",
-                                 "seed",
-                                 "height",
-                                 "width",
-                                 "freeze",
-                                 "freeze_blocks",
-                                 "cache_tokens",
-                                 "checkpoint_every",
-                                 "validate_every",
-                                 "max_steps",
-                                 "precision"};
-  if (dynamic_cast<const train::Stage1Options*>(&o))
-    known.insert({"places_per_batch", "images_per_place", "lambda_d"});
-  if (dynamic_cast<const train::Stage2Options*>(&o)) known.insert({"margin", "oversample"});
-  if (dynamic_cast<const train::DistillOptions*>(&o)) {
-    known.erase("freeze");
-    known.erase("freeze_blocks");
-    known.insert({"lambda_mse", "lambda_cos", "lambda_sgn", "hard_fraction", "hard_weight",
-                  "cache_half", "val_batch", "val_stride", "val_agree_px", "val_ransac_px",
-                  "select_metric"});
-  }
-  return known;
-}
+// ---- option groups (each option registered once: flag, config key, manifest) ----
 
-void ApplyConfig(const std::string& path, train::TrainOptions& o) {
-  train::ApplyJsonConfig(path, KnownConfigKeys(o), [&](const nlohmann::json& j) {
-    // The networks here take square inputs (width = height, set by "height" or --size).
+// The options every trainer here shares (TrainOptions). The networks take square inputs: --size
+// (key "height") sets both sides, and a config's "width" must equal its "height".
+template <typename O>
+void AddTrainOptions(OptionSet<O>& s) {
+  using T = train::TrainOptions;
+  auto linear = [](const O& o) { return o.linear_schedule; };
+  s.template Add<double>("lr", [](T& o) -> double& { return o.lr; },
+                         {"--lr", "AdamW learning rate"});
+  s.template Add<double>("weight_decay", [](T& o) -> double& { return o.weight_decay; },
+                         {"--weight-decay", "AdamW weight decay"});
+  s.template Add<int>(
+      "batch", [](T& o) -> int& { return o.batch; },
+      {"--batch",
+       "triplets per step (stage 2); Stage 1 and pretraining count places (--places-per-batch)"});
+  s.template Add<int>("epochs", [](T& o) -> int& { return o.epochs; }, {"--epochs", "epochs"});
+  s.template Add<int>("accumulate", [](T& o) -> int& { return o.accumulate; },
+                      {"--accumulate", "gradient accumulation steps"});
+  s.template Add<bool>("linear_schedule", [](T& o) -> bool& { return o.linear_schedule; },
+                       {"--linear-schedule", "linear learning-rate decay (true/false)"});
+  s.template Add<double>(
+      "end_factor", [](T& o) -> double& { return o.end_factor; },
+      {"--end-factor", "--linear-schedule: the last step's learning rate is lr * end_factor", true,
+       "", linear});
+  s.template Add<uint64_t>("seed", [](T& o) -> uint64_t& { return o.seed; },
+                           {"--seed", "seed of the batch order and of dropout"});
+  s.template Add<int>("height", [](T& o) -> int& { return o.height; },
+                      {"--size", "input side (multiple of 14)", true, "size"});
+  s.template Add<int>("width", [](T& o) -> int& { return o.width; }, {nullptr, "", false});
+  s.template Add<std::string>("freeze", [](T& o) -> std::string& { return o.freeze.kind; },
+                              {"--freeze", "paper | last_blocks | all"});
+  s.template Add<int>("freeze_blocks", [](T& o) -> int& { return o.freeze.blocks; },
+                      {"--freeze-blocks", "trainable last ViT blocks (last_blocks)"});
+  s.AddSwitchOff("cache_tokens", [](T& o) -> bool& { return o.cache_tokens; },
+                 {"--no-cache", "recompute the frozen backbone every step", false});
+  s.template Add<int>("checkpoint_every", [](T& o) -> int& { return o.checkpoint_every; },
+                      {"--checkpoint-every", "steps between checkpoints", false});
+  s.template Add<int>("validate_every", [](T& o) -> int& { return o.validate_every; },
+                      {"--validate-every", "steps between validations (0: end)", false});
+  // The step count matters only under a linear schedule (every step's learning rate depends on
+  // the total); otherwise a resume may change it.
+  s.template Add<int>("max_steps", [](T& o) -> int& { return o.max_steps; },
+                      {"--max-steps", "stop after this many steps (0: all)", true, "", linear});
+  s.AddEnum("precision", [](T& o) -> Precision& { return o.precision; }, PrecisionChoices(),
+            {"--precision", "training forwards: fp32 | bf16 (autocast; losses stay float32)"});
+  s.CheckFile([](const std::string& path, const nlohmann::json& j) {
     RIM_CHECK(!j.contains("width") || (j.contains("height") && j.at("width") == j.at("height")))
         << path << ": \"width\" " << j.at("width").dump()
         << " differs from \"height\"; inputs are square here: set \"height\" (or --size) alone";
-    train::TrainOptionsFromJson(j, o);
-    if (auto* s1 = dynamic_cast<train::Stage1Options*>(&o)) {
-      FromJson(j, "places_per_batch", s1->places_per_batch);
-      FromJson(j, "images_per_place", s1->images_per_place);
-      FromJson(j, "lambda_d", s1->lambda_d);
-    }
-    if (auto* s2 = dynamic_cast<train::Stage2Options*>(&o)) {
-      FromJson(j, "margin", s2->margin);
-      FromJson(j, "oversample", s2->oversample);
-    }
-    if (auto* d = dynamic_cast<train::DistillOptions*>(&o)) {
-      FromJson(j, "lambda_mse", d->loss.lambda_mse);
-      FromJson(j, "lambda_cos", d->loss.lambda_cos);
-      FromJson(j, "lambda_sgn", d->loss.lambda_sgn);
-      FromJson(j, "hard_fraction", d->loss.hard_fraction);
-      FromJson(j, "hard_weight", d->loss.hard_weight);
-      FromJson(j, "cache_half", d->cache_half);
-      FromJson(j, "val_batch", d->val_batch);
-      FromJson(j, "val_stride", d->val_stride);
-      FromJson(j, "val_agree_px", d->val_agree_px);
-      FromJson(j, "val_ransac_px", d->val_ransac_px);
-      FromJson(j, "select_metric", d->select_metric);
-    }
   });
 }
 
-// Flags for the options, applied after the config file: a flag given explicitly wins.
-using Override = train::OptionOverride<train::TrainOptions>;
+// Stage 1 and pretraining batches count places (SALAD's data module).
+void AddPlaceOptions(OptionSet<train::Stage1Options>& s, const char* per_place_help) {
+  using S = train::Stage1Options;
+  s.Add<int>("places_per_batch", [](S& o) -> int& { return o.places_per_batch; },
+             {"--places-per-batch", "places per step (paper: 32; SALAD's batch counts places)"});
+  s.Add<int>("images_per_place", [](S& o) -> int& { return o.images_per_place; },
+             {"--images-per-place", per_place_help});
+}
 
-// `distill`: --freeze / --freeze-blocks are refused (distillation trains only the student decoder;
-// the retriever, VGG stream and detector stay frozen, Eq. 7 of the paper).
-void AddOptionFlags(CLI::App* c, std::vector<Override>& ov, bool distill = false) {
-  using O = train::TrainOptions;
-  Flag<double>(
-      c, ov, "--lr", [](O& o) -> double& { return o.lr; }, "AdamW learning rate");
-  Flag<double>(
-      c, ov, "--weight-decay", [](O& o) -> double& { return o.weight_decay; },
-      "AdamW weight decay");
-  Flag<int>(
-      c, ov, "--batch", [](O& o) -> int& { return o.batch; },
-      "triplets per step (stage 2); Stage 1 and pretraining count places (--places-per-batch)");
-  Flag<int>(
-      c, ov, "--epochs", [](O& o) -> int& { return o.epochs; }, "epochs");
-  Flag<int>(
-      c, ov, "--accumulate", [](O& o) -> int& { return o.accumulate; },
-      "gradient accumulation steps");
-  Flag<uint64_t>(
-      c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; },
-      "seed of the batch order and of dropout");
-  Flag<int>(
-      c, ov, "--size", [](O& o) -> int& { return o.height; }, "input side (multiple of 14)");
-  if (distill) {
-    for (const char* flag : {"--freeze", "--freeze-blocks"}) {
-      auto value = std::make_shared<std::string>();
-      auto* opt =
-          c->add_option(flag, *value, "refused: distillation trains only the student decoder");
-      // The lambda owns `value`: CLI11 writes the parsed text into it (freed otherwise).
-      ov.push_back([opt, flag, value](O&) {
-        RIM_CHECK(opt->count() == 0)
-            << "rim train distill: " << flag << " does not apply: distillation trains "
-            << "only the student decoder (the retriever, VGG stream and detector stay "
-            << "frozen, Eq. 7)";
-      });
-    }
-  } else {
-    Flag<std::string>(
-        c, ov, "--freeze", [](O& o) -> std::string& { return o.freeze.kind; },
-        "paper | last_blocks | all");
-    Flag<int>(
-        c, ov, "--freeze-blocks", [](O& o) -> int& { return o.freeze.blocks; },
-        "trainable last ViT blocks (last_blocks)");
-  }
-  Flag<double>(
-      c, ov, "--end-factor", [](O& o) -> double& { return o.end_factor; },
-      "--linear-schedule: the last step's learning rate is lr * end_factor");
-  Flag<int>(
-      c, ov, "--checkpoint-every", [](O& o) -> int& { return o.checkpoint_every; },
-      "steps between checkpoints");
-  Flag<int>(
-      c, ov, "--validate-every", [](O& o) -> int& { return o.validate_every; },
-      "steps between validations (0: end)");
-  Flag<int>(
-      c, ov, "--max-steps", [](O& o) -> int& { return o.max_steps; },
-      "stop after this many steps (0: all)");
-  Flag<bool>(
-      c, ov, "--linear-schedule", [](O& o) -> bool& { return o.linear_schedule; },
-      "linear learning-rate decay (true/false)");
-  Flag<std::string>(
-      c, ov, "--precision", [](O& o) -> std::string& { return o.precision; },
-      "training forwards: fp32 | bf16 (autocast; losses stay float32)");
+void AddStage2Options(OptionSet<train::Stage2Options>& s) {
+  using S = train::Stage2Options;
+  s.Add<double>("margin", [](S& o) -> double& { return o.margin; }, {"--margin", "triplet margin"});
+  s.Add<int>("oversample", [](S& o) -> int& { return o.oversample; },
+             {"--oversample", "passes over the triplet pool per epoch"});
+}
+
+// Distillation trains only the student decoder (the retriever, VGG stream and detector stay
+// frozen, Eq. 7): no freeze policy. The loss weights and the validation are config keys.
+void AddDistillOptions(OptionSet<train::DistillOptions>& s) {
+  using D = train::DistillOptions;
+  const char* why =
+      "rim train distill trains only the student decoder (the retriever, VGG stream and "
+      "detector stay frozen, Eq. 7)";
+  s.Refuse("freeze", why).Refuse("freeze_blocks", why);
+  s.Add<double>("lambda_mse", [](D& o) -> double& { return o.loss.lambda_mse; }, {});
+  s.Add<double>("lambda_cos", [](D& o) -> double& { return o.loss.lambda_cos; }, {});
+  s.Add<double>("lambda_sgn", [](D& o) -> double& { return o.loss.lambda_sgn; }, {});
+  s.Add<double>("hard_fraction", [](D& o) -> double& { return o.loss.hard_fraction; }, {});
+  s.Add<double>("hard_weight", [](D& o) -> double& { return o.loss.hard_weight; }, {});
+  s.AddSwitchOff("cache_half", [](D& o) -> bool& { return o.cache_half; },
+                 {"--fp32-cache", "float32 token caches (default float16)"});
+  s.Add<int>("val_batch", [](D& o) -> int& { return o.val_batch; }, {nullptr, "", false});
+  // The validation picks student.safetensors, so what it measures is part of the request.
+  s.Add<int>("val_stride", [](D& o) -> int& { return o.val_stride; }, {});
+  s.Add<double>("val_agree_px", [](D& o) -> double& { return o.val_agree_px; }, {});
+  s.Add<double>("val_ransac_px", [](D& o) -> double& { return o.val_ransac_px; }, {});
+  s.Add<std::string>("select_metric", [](D& o) -> std::string& { return o.select_metric; }, {});
 }
 
 // The process's data-parallel group, joined on first use from RANK / WORLD_SIZE / MASTER_ADDR /
@@ -205,16 +162,16 @@ train::DataParallel& ProcessGroup() {
   return *group;
 }
 
-// Config file, then explicit flags, then what every run takes from the command line.
-void ResolveOptions(train::TrainOptions& opt, const TrainArgs& a, const GlobalOptions& global,
-                    const std::vector<Override>& overrides) {
-  ApplyConfig(a.config, opt);
-  for (auto& f : overrides) f(opt);
+// The config file, then the flags given explicitly, then what every run takes from the command
+// line.
+template <typename O>
+void ResolveOptions(O& opt, const OptionSet<O>& s, const TrainArgs& a,
+                    const GlobalOptions& global) {
+  s.Resolve(a.config, opt);
   opt.width = opt.height;
   opt.out_dir = a.out;
-  opt.device = global.device;
+  opt.device = ParseDevice(global.device);
   opt.progress = !global.quiet;
-  opt.cache_tokens = opt.cache_tokens && !a.no_cache;
   opt.parallel = &ProcessGroup();
 }
 
@@ -240,32 +197,12 @@ nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
   return m;
 }
 
-// What a training run's manifest records of its options: the shared ones, the stage's own and the
-// random-init preset.
-nlohmann::json RequestOptions(const train::TrainOptions& o, const TrainArgs& a) {
-  nlohmann::json j = train::TrainOptionsRequest(o);
+// What a training run's manifest records of its options: the recorded ones of its OptionSet and
+// the random-init preset.
+template <typename O>
+nlohmann::json RequestOptions(const O& o, const OptionSet<O>& s, const TrainArgs& a) {
+  nlohmann::json j = s.Request(o);
   if (!a.model.empty()) j["model"] = a.model;
-  if (auto* s1 = dynamic_cast<const train::Stage1Options*>(&o)) {
-    j["places_per_batch"] = s1->places_per_batch;
-    j["images_per_place"] = s1->images_per_place;
-    j["lambda_d"] = s1->lambda_d;
-  }
-  if (auto* s2 = dynamic_cast<const train::Stage2Options*>(&o)) {
-    j["margin"] = s2->margin;
-    j["oversample"] = s2->oversample;
-  }
-  if (auto* d = dynamic_cast<const train::DistillOptions*>(&o)) {
-    j["lambda_mse"] = d->loss.lambda_mse;
-    j["lambda_cos"] = d->loss.lambda_cos;
-    j["lambda_sgn"] = d->loss.lambda_sgn;
-    j["hard_fraction"] = d->loss.hard_fraction;
-    j["hard_weight"] = d->loss.hard_weight;
-    j["cache_half"] = d->cache_half;
-    j["val_stride"] = d->val_stride;  // validation picks student.safetensors
-    j["val_agree_px"] = d->val_agree_px;
-    j["val_ransac_px"] = d->val_ransac_px;
-    j["select_metric"] = d->select_metric;
-  }
   return j;
 }
 
@@ -274,11 +211,29 @@ std::vector<std::string> StageOutputs(const std::string& stage) {
   return {"last.safetensors", stage + "_log.jsonl", stage + ".safetensors"};
 }
 
-void AddOverwriteFlag(CLI::App* c, TrainArgs& a) {
+// ---- argument groups ----
+
+// --config, --out (required) and --overwrite.
+void AddRunArgs(CLI::App* c, TrainArgs& a, const char* out_help) {
+  c->add_option("--config", a.config, "JSON config (option names as keys)");
+  c->add_option("--out", a.out, out_help)->required();
   c->add_flag("--overwrite", a.overwrite,
               "start over in --out (its earlier run's checkpoint, log and model are removed); "
-              "without it a run "
-              "resumes only with the request it was started with (run.json)");
+              "without it a run resumes only with the request it was started with (run.json)");
+}
+
+// The start model: trained weights or a random-init preset.
+void AddStartModelArgs(CLI::App* c, TrainArgs& a) {
+  c->add_option("--weights", a.weights, "start model: dino_salad.ckpt or our .safetensors");
+  c->add_option("--model", a.model, "preset when no weights are given (tiny, paper)");
+}
+
+// The held-out area whose Recall@K (or matching) is reported before and after.
+void AddValidationArgs(CLI::App* c, TrainArgs& a,
+                       const char* queries_help = "held-out queries.csv for Recall@K",
+                       const char* db_help = "reference database of the held-out area") {
+  c->add_option("--val-queries", a.val_queries, queries_help);
+  c->add_option("--val-db", a.val_db, db_help);
 }
 
 void PrintReport(const char* stage, const train::TrainReport& r) {
@@ -424,422 +379,399 @@ void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::
             << " MiB\n";
 }
 
+namespace {
+
+// ---- one function per command ----
+
+void AddBenchCommand(CLI::App* train_cmd, const GlobalOptions& global) {
+  auto* c = train_cmd->add_subcommand(
+      "bench", "time a Stage-1 step with cached vs recomputed backbone tokens");
+  struct Args {
+    std::string preset = "paper", trace;
+    int batch = 32, size = 322, runs = 5;
+    Precision precision = Precision::kFloat32;
+  };
+  auto a = std::make_shared<Args>();
+  c->add_option("--model", a->preset, "model preset")->capture_default_str();
+  c->add_option("--batch", a->batch, "images per step")->capture_default_str();
+  c->add_option("--size", a->size, "input side")->capture_default_str();
+  c->add_option("--runs", a->runs, "timed cached steps (recomputed: runs / 5)")
+      ->capture_default_str();
+  c->add_option("--trace", a->trace, "write a Chrome trace of one cached step to this file");
+  AddPrecisionFlag(c, a->precision, "fp32 or bf16 (autocast)");
+  c->callback([a, &global] {
+    BenchStage1(a->preset, a->batch, a->size, a->runs, ParseDevice(global.device), a->trace,
+                a->precision);
+  });
+}
+
+void AddStage1Command(CLI::App* train_cmd, const GlobalOptions& global) {
+  auto* c = train_cmd->add_subcommand(
+      "stage1", "Stage 1: multi-similarity + self-distillation (paper Eq. 3)");
+  auto a = std::make_shared<TrainArgs>();
+  auto s = std::make_shared<OptionSet<train::Stage1Options>>();
+  AddTrainOptions(*s);
+  AddPlaceOptions(*s, "anchor + positives per place");
+  s->Add<double>("lambda_d", [](train::Stage1Options& o) -> double& { return o.lambda_d; },
+                 {"--lambda-d", "self-distillation weight"});
+  AddRunArgs(c, *a, "output folder (checkpoints, logs, stage1.safetensors)");
+  AddStartModelArgs(c, *a);
+  c->add_option("--queries", a->queries, "training queries.csv (real UAV anchors with poses)")
+      ->required();
+  c->add_option("--positives", a->positives, "database of pose-near positives (rim positives)")
+      ->required();
+  AddValidationArgs(c, *a);
+  s->AddFlags(c);
+  c->callback([a, s, &global] {
+    train::Stage1Options opt;
+    ResolveOptions(opt, *s, *a, global);
+    CheckModelSource(*a);
+    opt.Check();  // before anything is written into --out
+    const OutputLock lock =
+        train::StartRun(a->out, "rim train stage1", RequestOptions(opt, *s, *a),
+                        {{"--weights", InputFingerprint(a->weights)},
+                         {"--queries", InputFingerprint(a->queries)},
+                         {"--positives", InputFingerprint(a->positives)}},
+                        a->overwrite, StageOutputs(opt.stage), ProcessGroup().is_main());
+    ProcessGroup().Barrier();  // every rank resumes what rank 0 kept
+    nets::VprModel model = ModelFrom(*a, opt.device);
+    auto places = train::LoadPlaces(a->queries, a->positives);
+    train::TokenCache cache(model->backbone(), opt.height, opt.width, opt.device);
+    auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
+    PrintReport("stage1", r);
+  });
+}
+
+void AddPretrainCommand(CLI::App* train_cmd, const GlobalOptions& global) {
+  auto* c = train_cmd->add_subcommand(
+      "pretrain",
+      "place pretraining on rendered references (backbone trainable, no self-distillation)");
+  auto a = std::make_shared<TrainArgs>();
+  auto dbs = std::make_shared<std::vector<std::string>>();
+  auto cell = std::make_shared<double>(0.0);
+  auto s = std::make_shared<OptionSet<train::Stage1Options>>();
+  AddTrainOptions(*s);
+  AddPlaceOptions(*s, "views per place in a batch");
+  s->Add<double>("lambda_d", [](train::Stage1Options& o) -> double& { return o.lambda_d; }, {});
+  AddRunArgs(c, *a, "output folder (checkpoints, logs, pretrain.safetensors)");
+  AddStartModelArgs(c, *a);
+  c->add_option("--db", *dbs, "reference database(s): views at one grid position form a place")
+      ->required();
+  c->add_option("--cell", *cell,
+                "group views by ENU cells of this size in metres instead of grid indices");
+  AddValidationArgs(c, *a);
+  s->AddFlags(c);
+  c->callback([a, s, dbs, cell, &global] {
+    train::Stage1Options opt;
+    opt.stage = "pretrain";
+    opt.freeze.kind = "all";
+    opt.lambda_d = 0;
+    opt.lr = 1e-4;
+    opt.epochs = 4;
+    ResolveOptions(opt, *s, *a, global);
+    CheckModelSource(*a);
+    opt.Check();  // before anything is written into --out
+    nlohmann::json request = RequestOptions(opt, *s, *a);
+    request["cell"] = *cell;
+    const OutputLock lock = train::StartRun(
+        a->out, "rim train pretrain", request,
+        {{"--weights", InputFingerprint(a->weights)}, {"--db", train::InputFingerprints(*dbs)}},
+        a->overwrite, StageOutputs(opt.stage), ProcessGroup().is_main());
+    ProcessGroup().Barrier();
+    nets::VprModel model = ModelFrom(*a, opt.device);
+    std::vector<train::Place> places;
+    for (const auto& db : *dbs) {
+      auto p = train::PlacesFromDatabase(db, *cell);
+      places.insert(places.end(), p.begin(), p.end());
+    }
+    spdlog::info("pretrain: {} places from {} database(s)", places.size(), dbs->size());
+    train::TokenCache cache(model->backbone(), opt.height, opt.width, opt.device);
+    auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
+    PrintReport("pretrain", r);
+  });
+}
+
+void AddMineCommand(CLI::App& app, const GlobalOptions& global) {
+  auto* c = app.add_subcommand(
+      "mine", "one-shot hard-negative mining with the Stage-1 model (Algorithm A.1)");
+  auto weights = std::make_shared<std::string>(), queries = std::make_shared<std::string>();
+  auto gallery = std::make_shared<std::vector<std::string>>();
+  auto out = std::make_shared<std::string>();
+  auto o = std::make_shared<mining::MiningOptions>();
+  auto size = std::make_shared<int>(322);
+  c->add_option("--weights", *weights, "Stage-1 model (.safetensors)")->required();
+  c->add_option("--queries", *queries, "anchors: training queries.csv with poses")->required();
+  c->add_option("--gallery", *gallery,
+                "training database folder(s): the reference grid, then pose-near positives")
+      ->required();
+  c->add_option("--out", *out, "triplet file (.csv); a summary .json is written beside it")
+      ->required();
+  c->add_option("--top-m", o->top_m, "Top-M neighbours per anchor")->capture_default_str();
+  c->add_option("--tau-d", o->tau_d, "negatives are farther than this (m)")->capture_default_str();
+  c->add_option("--tau-s", o->tau_s, "negatives are more similar than this (cosine)")
+      ->capture_default_str();
+  c->add_option("--size", *size, "input side (multiple of 14)")->capture_default_str();
+  auto allow_empty = std::make_shared<bool>(false);
+  c->add_flag("--allow-empty", *allow_empty,
+              "no triplet is not an error (an empty triplet file is written)");
+  c->callback([=, &global] {
+    RIM_CHECK(*size >= 14 && *size % 14 == 0)
+        << "rim mine: --size must be a positive multiple of 14, got " << *size;
+    const c10::Device device = ParseDevice(global.device);
+    nets::VprModel model = train::LoadModel(*weights);
+    model->to(device);
+    Gallery a = QueryImages(*queries), g = DbImages(*gallery);
+    const OutputLock lock = OutputLock::File(*out, "rim mine");  // the triplets and their summary
+    train::TokenCache cache(model->backbone(), *size, *size, device);
+    at::Tensor va = train::EncodeImages(model, a.images, *size, *size, 8, &cache, !global.quiet);
+    at::Tensor vg = train::EncodeImages(model, g.images, *size, *size, 8, &cache, !global.quiet);
+    ProgressBar bar("mining", int64_t(a.images.size()), !global.quiet);
+    auto report =
+        mining::MineHardNegatives(va, a.positions, vg, g.positions, *o,
+                                  [&](int64_t done, int64_t) { bar.Update(done - bar.count()); });
+    bar.Finish();
+    RIM_CHECK(!report.triplets.empty() || *allow_empty)
+        << "rim mine: no triplet: none of the " << report.anchors
+        << " anchors has a view more similar than --tau-s " << o->tau_s << " farther than --tau-d "
+        << o->tau_d << " m (" << report.anchors_without_positive
+        << " without a co-located positive); nothing written to '" << *out
+        << "' (--allow-empty writes the empty file; Stage 2 needs triplets)";
+    if (fs::path(*out).has_parent_path()) fs::create_directories(fs::path(*out).parent_path());
+    mining::WriteTripletsCsv(*out, report, a.images, g.images);
+    nlohmann::json summary = {{"anchors", report.anchors},
+                              {"anchors_with_negatives", report.anchors_with_negatives},
+                              {"anchors_without_positive", report.anchors_without_positive},
+                              {"triplets", report.triplets.size()},
+                              {"top_m", o->top_m},
+                              {"tau_d", o->tau_d},
+                              {"tau_s", o->tau_s},
+                              {"seconds", report.seconds}};
+    // The distributions that choose tau_d, tau_s and M (issue 16): how far and how similar the
+    // mined negatives are, against the positives they are paired with, and triplets per anchor.
+    std::map<std::string, std::vector<double>> dists;
+    std::map<int64_t, double> per_anchor;
+    for (const mining::Triplet& t : report.triplets) {
+      dists["negative_distance_m"].push_back(t.dist_negative);
+      dists["negative_cosine"].push_back(t.cos_negative);
+      dists["positive_distance_m"].push_back(t.dist_positive);
+      dists["positive_cosine"].push_back(t.cos_positive);
+      per_anchor[t.anchor] += 1;
+    }
+    for (const auto& [anchor_index, n] : per_anchor) dists["triplets_per_anchor"].push_back(n);
+    nlohmann::json quantiles = nlohmann::json::object();
+    for (auto& [name, v] : dists) {
+      std::sort(v.begin(), v.end());
+      auto q = [&v](double f) { return v[size_t(std::lround(f * double(v.size() - 1)))]; };
+      quantiles[name] = {{"min", v.front()},
+                         {"p10", q(0.1)},
+                         {"median", q(0.5)},
+                         {"p90", q(0.9)},
+                         {"max", v.back()}};
+    }
+    summary["quantiles"] = quantiles;
+    WriteFileAtomic(fs::path(*out).replace_extension(".json").string(), summary.dump(2) + "\n");
+    std::cout << "mined " << report.triplets.size()
+              << " triplets: " << report.anchors_with_negatives << " of " << report.anchors
+              << " anchors have a visually similar view farther than " << o->tau_d << " m ("
+              << report.anchors_without_positive << " without a co-located positive) -> " << *out
+              << "\n";
+    for (const auto& [name, q] : quantiles.items()) {
+      std::cout << "  " << name << ": min " << q["min"].get<double>() << ", p10 "
+                << q["p10"].get<double>() << ", median " << q["median"].get<double>() << ", p90 "
+                << q["p90"].get<double>() << ", max " << q["max"].get<double>() << "\n";
+    }
+  });
+}
+
+void AddStage2Command(CLI::App* train_cmd, const GlobalOptions& global) {
+  auto* c =
+      train_cmd->add_subcommand("stage2", "Stage 2: triplet refinement on mined hard negatives");
+  auto a = std::make_shared<TrainArgs>();
+  auto s = std::make_shared<OptionSet<train::Stage2Options>>();
+  AddTrainOptions(*s);
+  AddStage2Options(*s);
+  auto triplets = std::make_shared<std::string>();
+  auto gallery = std::make_shared<std::vector<std::string>>();
+  AddRunArgs(c, *a, "output folder");
+  c->add_option("--weights", a->weights, "Stage-1 model (.safetensors)")->required();
+  c->add_option("--triplets", *triplets, "triplet file from rim mine")->required();
+  c->add_option("--queries", a->queries, "the queries.csv given to rim mine")->required();
+  c->add_option("--gallery", *gallery, "the database folder(s) given to rim mine, same order")
+      ->required();
+  AddValidationArgs(c, *a);
+  s->AddFlags(c);
+  c->callback([a, s, triplets, gallery, &global] {
+    train::Stage2Options opt;
+    ResolveOptions(opt, *s, *a, global);
+    CheckModelSource(*a);
+    opt.Check();  // before anything is written into --out
+    const OutputLock lock =
+        train::StartRun(a->out, "rim train stage2", RequestOptions(opt, *s, *a),
+                        {{"--weights", InputFingerprint(a->weights)},
+                         {"--triplets", InputFingerprint(*triplets)},
+                         {"--queries", InputFingerprint(a->queries)},
+                         {"--gallery", train::InputFingerprints(*gallery)}},
+                        a->overwrite, StageOutputs("stage2"), ProcessGroup().is_main());
+    ProcessGroup().Barrier();
+    const c10::Device device = opt.device;
+    nets::VprModel model = ModelFrom(*a, device);
+    Gallery q = QueryImages(a->queries), g = DbImages(*gallery);
+    std::vector<train::TripletImages> t;
+    for (const auto& row : mining::ReadTripletsCsv(*triplets)) {
+      RIM_CHECK(size_t(row.anchor) < q.images.size() && size_t(row.positive) < g.images.size() &&
+                size_t(row.negative) < g.images.size())
+          << *triplets
+          << ": triplet indices do not fit --queries/--gallery (was it mined on them?)";
+      t.push_back({q.images[size_t(row.anchor)], g.images[size_t(row.positive)],
+                   g.images[size_t(row.negative)]});
+    }
+    train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
+    auto r = train::TrainStage2(model, t, MaybeValidation(*a), opt, &cache);
+    PrintReport("stage2", r);
+  });
+}
+
+void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
+  auto* c = train_cmd->add_subcommand("distill",
+                                      "local-decoder distillation from DeDoDe-G (paper Eq. 7-9)");
+  auto a = std::make_shared<TrainArgs>();
+  auto d = std::make_shared<DistillArgs>();
+  auto s = std::make_shared<OptionSet<train::DistillOptions>>();
+  AddTrainOptions(*s);
+  AddDistillOptions(*s);
+  AddRunArgs(c, *a, "output folder (last.safetensors, student.safetensors, distill_log.jsonl)");
+  c->add_option("--retriever", a->weights,
+                "adapted retriever: Stage-2 .safetensors or dino_salad.ckpt");
+  c->add_option("--model", a->model,
+                "retriever preset when no --retriever is given (tiny, paper; random init)");
+  c->add_option("--teacher", d->teacher,
+                "DeDoDe-G descriptor: dedode_descriptor_G.pth or our .safetensors");
+  c->add_option("--teacher-dinov2", d->teacher_dinov2,
+                "the teacher's DINOv2: dinov2_vitl14_pretrain.pth");
+  c->add_option("--teacher-config", d->teacher_preset,
+                "random-init teacher instead of files: tiny | paper");
+  c->add_option("--student", d->student, "start from this student checkpoint (.safetensors)");
+  c->add_option("--student-config", d->student_preset,
+                "fresh student layout: paper | tiny (default: as the teacher)");
+  c->add_option("--db", d->dbs, "training reference database folder(s)")->required();
+  c->add_option("--queries", d->queries, "training query set(s) (queries.csv)");
+  AddValidationArgs(c, *a, "validation queries.csv (UAV-reference pairs)",
+                    "validation reference database (default: the first --db)");
+  c->add_option("--val-neighbours", d->neighbours, "nearest reference views per validation query")
+      ->capture_default_str();
+  c->add_option("--val-ref-pairs", d->ref_pairs, "reference-reference validation pairs")
+      ->capture_default_str();
+  c->add_option("--seed-init", d->init_seed, "seed of random initialisations")
+      ->capture_default_str();
+  s->AddFlags(c);
+  c->callback([a, d, s, &global] {
+    train::DistillOptions opt;
+    ResolveOptions(opt, *s, *a, global);
+    const c10::Device device = opt.device;
+    RIM_CHECK(!d->teacher.empty() || !d->teacher_preset.empty())
+        << "rim train distill: give --teacher (and --teacher-dinov2) or --teacher-config "
+           "tiny|paper";
+    RIM_CHECK(d->teacher.empty() || d->teacher_preset.empty())
+        << "--teacher and --teacher-config exclude each other";
+    RIM_CHECK(d->teacher_dinov2.empty() || !d->teacher.empty())
+        << "rim train distill: --teacher-dinov2 is the DINOv2 of --teacher; it does not apply "
+           "with --teacher-config";
+    RIM_CHECK(d->student.empty() || d->student_preset.empty())
+        << "rim train distill: --student starts from a checkpoint; --student-config (a fresh "
+           "layout) does not apply";
+    CheckModelSource(*a);
+    opt.Check();  // before anything is written into --out
+    nlohmann::json request = RequestOptions(opt, *s, *a);
+    for (const auto& [k, v] : std::map<std::string, std::string>{
+             {"teacher_config", d->teacher_preset}, {"student_config", d->student_preset}})
+      if (!v.empty()) request[k] = v;
+    request["seed_init"] = d->init_seed;
+    request["val_neighbours"] = d->neighbours;
+    request["val_ref_pairs"] = d->ref_pairs;
+    const OutputLock lock =
+        train::StartRun(a->out, "rim train distill", request,
+                        {{"--retriever", InputFingerprint(a->weights)},
+                         {"--teacher", InputFingerprint(d->teacher)},
+                         {"--teacher-dinov2", InputFingerprint(d->teacher_dinov2)},
+                         {"--student", InputFingerprint(d->student)},
+                         {"--db", train::InputFingerprints(d->dbs)},
+                         {"--queries", train::InputFingerprints(d->queries)},
+                         {"--val-queries", InputFingerprint(a->val_queries)},
+                         {"--val-db", InputFingerprint(a->val_db)}},
+                        a->overwrite,
+                        {"last.safetensors", "distill_log.jsonl", "student.safetensors",
+                         "student_last.safetensors"},
+                        ProcessGroup().is_main());
+    ProcessGroup().Barrier();
+    train::DistillTeacher teacher = d->teacher.empty()
+                                        ? train::MakeDistillTeacher(d->teacher_preset, d->init_seed)
+                                        : train::LoadDistillTeacher(d->teacher, d->teacher_dinov2);
+    nets::VprModel retriever = ModelFrom(*a, device);
+    nets::RimStudent student{nullptr};
+    if (!d->student.empty()) {
+      student = nets::LoadRimStudent(d->student);
+    } else {
+      std::string preset = d->student_preset;
+      if (preset.empty()) preset = teacher.vit->config().embed_dim >= 768 ? "paper" : "tiny";
+      student = train::MakeDistillStudent(preset, retriever, teacher, d->init_seed);
+    }
+    auto images = train::DistillTrainingImages(d->dbs, d->queries);
+    std::vector<train::DistillPair> pairs;
+    if (!a->val_queries.empty() || !a->val_db.empty() || d->ref_pairs > 0) {
+      pairs =
+          train::MakeValidationPairs(a->val_queries, a->val_db.empty() ? d->dbs.front() : a->val_db,
+                                     d->neighbours, d->ref_pairs);
+    }
+    auto r = train::TrainDistill(retriever, student, teacher, images, pairs, opt);
+    std::cout << "distill: " << r.steps << " steps"
+              << (r.resumed_from ? " (resumed at " + std::to_string(r.resumed_from) + ")" : "")
+              << ", final loss " << r.final_loss << ", " << r.images_per_second
+              << " images/s (token caches "
+              << (opt.cache_tokens ? std::to_string(r.cache_seconds) + " s" : std::string("off"))
+              << "), peak RSS " << bench::PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
+    if (r.half_error.images > 0) {
+      std::cout << "  float16 caches (" << r.half_error.images
+                << " images): token rel. error teacher " << r.half_error.teacher_token_rel
+                << ", student " << r.half_error.student_token_rel
+                << "; map cosine fp16 vs fp32 teacher mean " << r.half_error.teacher_map_cos_mean
+                << " min " << r.half_error.teacher_map_cos_min << ", student mean "
+                << r.half_error.student_map_cos_mean << " min " << r.half_error.student_map_cos_min
+                << "\n";
+    }
+    if (!pairs.empty()) {
+      auto line = [](const char* what, const train::DistillMetrics& m) {
+        char buf[256];
+        std::snprintf(buf, sizeof(buf),
+                      "  %-8s cosine %.4f  agreement %.4f (exact %.4f)  inliers student %.1f / "
+                      "teacher %.1f  (MNN %.1f / %.1f, %lld pairs)\n",
+                      what, m.cosine, m.agreement, m.exact_agreement, m.student_inliers,
+                      m.teacher_inliers, m.student_matches, m.teacher_matches,
+                      static_cast<long long>(m.pairs));
+        std::cout << buf;
+      };
+      line("initial", r.initial);
+      line("final", r.final_metrics);
+      std::cout << "  best (step " << r.best_step << "): cosine " << r.best.cosine << ", agreement "
+                << r.best.agreement << "\n";
+    }
+    if (!r.best_checkpoint.empty())
+      std::cout << "  student: " << r.best_checkpoint << " (last: " << r.last_checkpoint << ")\n";
+  });
+}
+
+}  // namespace
+
 void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
   auto* train_cmd = app.add_subcommand(
       "train",
       "retriever adaptation (stage1, stage2, bench), local-decoder distillation (distill)");
   train_cmd->require_subcommand(1);
-  {
-    auto* c = train_cmd->add_subcommand(
-        "bench", "time a Stage-1 step with cached vs recomputed backbone tokens");
-    auto preset = std::make_shared<std::string>("paper");
-    auto batch = std::make_shared<int>(32), size = std::make_shared<int>(322),
-         runs = std::make_shared<int>(5);
-    c->add_option("--model", *preset, "model preset")->capture_default_str();
-    c->add_option("--batch", *batch, "images per step")->capture_default_str();
-    c->add_option("--size", *size, "input side")->capture_default_str();
-    c->add_option("--runs", *runs, "timed cached steps (recomputed: runs / 5)")
-        ->capture_default_str();
-    auto trace = std::make_shared<std::string>();
-    c->add_option("--trace", *trace, "write a Chrome trace of one cached step to this file");
-    auto precision = std::make_shared<std::string>("fp32");
-    c->add_option("--precision", *precision, "fp32 or bf16 (autocast)")->capture_default_str();
-    c->callback([=, &global] {
-      BenchStage1(*preset, *batch, *size, *runs, ParseDevice(global.device), *trace,
-                  ParsePrecision(*precision));
-    });
-  }
-
-  // ---- rim train stage1 ----
-  {
-    auto* c = train_cmd->add_subcommand(
-        "stage1", "Stage 1: multi-similarity + self-distillation (paper Eq. 3)");
-    auto a = std::make_shared<TrainArgs>();
-    auto o = std::make_shared<train::Stage1Options>();
-    auto overrides = std::make_shared<std::vector<Override>>();
-    c->add_option("--config", a->config, "JSON config (option names as keys)");
-    c->add_option("--weights", a->weights, "start model: dino_salad.ckpt or our .safetensors");
-    c->add_option("--model", a->model, "preset when no weights are given (tiny, paper)");
-    c->add_option("--queries", a->queries, "training queries.csv (real UAV anchors with poses)")
-        ->required();
-    c->add_option("--positives", a->positives, "database of pose-near positives (rim positives)")
-        ->required();
-    c->add_option("--val-queries", a->val_queries, "held-out queries.csv for Recall@K");
-    c->add_option("--val-db", a->val_db, "reference database of the held-out area");
-    c->add_option("--out", a->out, "output folder (checkpoints, logs, stage1.safetensors)")
-        ->required();
-    AddOptionFlags(c, *overrides);
-    c->add_option("--places-per-batch", o->places_per_batch,
-                  "places per step (paper: 32; SALAD's batch counts places)");
-    c->add_option("--images-per-place", o->images_per_place, "anchor + positives per place");
-    c->add_option("--lambda-d", o->lambda_d, "self-distillation weight");
-    c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
-    AddOverwriteFlag(c, *a);
-    c->callback([=, &global] {
-      train::Stage1Options opt;
-      ResolveOptions(opt, *a, global, *overrides);
-      if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
-      if (c->count("--places-per-batch")) opt.places_per_batch = o->places_per_batch;
-      if (c->count("--lambda-d")) opt.lambda_d = o->lambda_d;
-      CheckModelSource(*a);
-      opt.Check();  // before anything is written into --out
-      const OutputLock lock =
-          train::StartRun(a->out, "rim train stage1", RequestOptions(opt, *a),
-                          {{"--weights", InputFingerprint(a->weights)},
-                           {"--queries", InputFingerprint(a->queries)},
-                           {"--positives", InputFingerprint(a->positives)}},
-                          a->overwrite, StageOutputs(opt.stage), ProcessGroup().is_main());
-      ProcessGroup().Barrier();  // every rank resumes what rank 0 kept
-      const c10::Device device = ParseDevice(global.device);
-      nets::VprModel model = ModelFrom(*a, device);
-      auto places = train::LoadPlaces(a->queries, a->positives);
-      train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
-      auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
-      PrintReport("stage1", r);
-    });
-  }
-
-  // ---- rim train pretrain ----
-  {
-    auto* c = train_cmd->add_subcommand(
-        "pretrain",
-        "place pretraining on rendered references (backbone trainable, no self-distillation)");
-    auto a = std::make_shared<TrainArgs>();
-    auto dbs = std::make_shared<std::vector<std::string>>();
-    auto cell = std::make_shared<double>(0.0);
-    auto o = std::make_shared<train::Stage1Options>();
-    auto overrides = std::make_shared<std::vector<Override>>();
-    c->add_option("--config", a->config, "JSON config (option names as keys)");
-    c->add_option("--weights", a->weights, "start model: dino_salad.ckpt or our .safetensors");
-    c->add_option("--model", a->model, "preset when no weights are given (tiny, paper)");
-    c->add_option("--db", *dbs, "reference database(s): views at one grid position form a place")
-        ->required();
-    c->add_option("--cell", *cell,
-                  "group views by ENU cells of this size in metres instead of grid indices");
-    c->add_option("--val-queries", a->val_queries, "held-out queries.csv for Recall@K");
-    c->add_option("--val-db", a->val_db, "reference database of the held-out area");
-    c->add_option("--out", a->out, "output folder (checkpoints, logs, pretrain.safetensors)")
-        ->required();
-    AddOptionFlags(c, *overrides);
-    c->add_option("--places-per-batch", o->places_per_batch, "places per step");
-    c->add_option("--images-per-place", o->images_per_place, "views per place in a batch");
-    AddOverwriteFlag(c, *a);
-    c->callback([=, &global] {
-      train::Stage1Options opt;
-      opt.stage = "pretrain";
-      opt.freeze.kind = "all";
-      opt.lambda_d = 0;
-      opt.lr = 1e-4;
-      opt.epochs = 4;
-      ResolveOptions(opt, *a, global, *overrides);
-      if (c->count("--images-per-place")) opt.images_per_place = o->images_per_place;
-      if (c->count("--places-per-batch")) opt.places_per_batch = o->places_per_batch;
-      CheckModelSource(*a);
-      opt.Check();  // before anything is written into --out
-      nlohmann::json request = RequestOptions(opt, *a);
-      request["cell"] = *cell;
-      const OutputLock lock = train::StartRun(
-          a->out, "rim train pretrain", request,
-          {{"--weights", InputFingerprint(a->weights)}, {"--db", train::InputFingerprints(*dbs)}},
-          a->overwrite, StageOutputs(opt.stage), ProcessGroup().is_main());
-      ProcessGroup().Barrier();
-      const c10::Device device = ParseDevice(global.device);
-      nets::VprModel model = ModelFrom(*a, device);
-      std::vector<train::Place> places;
-      for (const auto& db : *dbs) {
-        auto p = train::PlacesFromDatabase(db, *cell);
-        places.insert(places.end(), p.begin(), p.end());
-      }
-      spdlog::info("pretrain: {} places from {} database(s)", places.size(), dbs->size());
-      train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
-      auto r = train::TrainStage1(model, places, MaybeValidation(*a), opt, &cache);
-      PrintReport("pretrain", r);
-    });
-  }
-
-  // ---- rim mine ----
-  {
-    auto* c = app.add_subcommand(
-        "mine", "one-shot hard-negative mining with the Stage-1 model (Algorithm A.1)");
-    auto weights = std::make_shared<std::string>(), queries = std::make_shared<std::string>();
-    auto gallery = std::make_shared<std::vector<std::string>>();
-    auto out = std::make_shared<std::string>();
-    auto o = std::make_shared<mining::MiningOptions>();
-    auto size = std::make_shared<int>(322);
-    c->add_option("--weights", *weights, "Stage-1 model (.safetensors)")->required();
-    c->add_option("--queries", *queries, "anchors: training queries.csv with poses")->required();
-    c->add_option("--gallery", *gallery,
-                  "training database folder(s): the reference grid, then pose-near positives")
-        ->required();
-    c->add_option("--out", *out, "triplet file (.csv); a summary .json is written beside it")
-        ->required();
-    c->add_option("--top-m", o->top_m, "Top-M neighbours per anchor")->capture_default_str();
-    c->add_option("--tau-d", o->tau_d, "negatives are farther than this (m)")
-        ->capture_default_str();
-    c->add_option("--tau-s", o->tau_s, "negatives are more similar than this (cosine)")
-        ->capture_default_str();
-    c->add_option("--size", *size, "input side (multiple of 14)")->capture_default_str();
-    auto allow_empty = std::make_shared<bool>(false);
-    c->add_flag("--allow-empty", *allow_empty,
-                "no triplet is not an error (an empty triplet file is written)");
-    c->callback([=, &global] {
-      RIM_CHECK(*size >= 14 && *size % 14 == 0)
-          << "rim mine: --size must be a positive multiple of 14, got " << *size;
-      const c10::Device device = ParseDevice(global.device);
-      nets::VprModel model = train::LoadModel(*weights);
-      model->to(device);
-      Gallery a = QueryImages(*queries), g = DbImages(*gallery);
-      const OutputLock lock = OutputLock::File(*out, "rim mine");  // the triplets and their summary
-      train::TokenCache cache(model->backbone(), *size, *size, device);
-      at::Tensor va = train::EncodeImages(model, a.images, *size, *size, 8, &cache, !global.quiet);
-      at::Tensor vg = train::EncodeImages(model, g.images, *size, *size, 8, &cache, !global.quiet);
-      ProgressBar bar("mining", int64_t(a.images.size()), !global.quiet);
-      auto report =
-          mining::MineHardNegatives(va, a.positions, vg, g.positions, *o,
-                                    [&](int64_t done, int64_t) { bar.Update(done - bar.count()); });
-      bar.Finish();
-      RIM_CHECK(!report.triplets.empty() || *allow_empty)
-          << "rim mine: no triplet: none of the " << report.anchors
-          << " anchors has a view more similar than --tau-s " << o->tau_s
-          << " farther than --tau-d " << o->tau_d << " m (" << report.anchors_without_positive
-          << " without a co-located positive); nothing written to '" << *out
-          << "' (--allow-empty writes the empty file; Stage 2 needs triplets)";
-      if (fs::path(*out).has_parent_path()) fs::create_directories(fs::path(*out).parent_path());
-      mining::WriteTripletsCsv(*out, report, a.images, g.images);
-      nlohmann::json summary = {{"anchors", report.anchors},
-                                {"anchors_with_negatives", report.anchors_with_negatives},
-                                {"anchors_without_positive", report.anchors_without_positive},
-                                {"triplets", report.triplets.size()},
-                                {"top_m", o->top_m},
-                                {"tau_d", o->tau_d},
-                                {"tau_s", o->tau_s},
-                                {"seconds", report.seconds}};
-      // The distributions that choose tau_d, tau_s and M (issue 16): how far and how similar the
-      // mined negatives are, against the positives they are paired with, and triplets per anchor.
-      std::map<std::string, std::vector<double>> dists;
-      std::map<int64_t, double> per_anchor;
-      for (const mining::Triplet& t : report.triplets) {
-        dists["negative_distance_m"].push_back(t.dist_negative);
-        dists["negative_cosine"].push_back(t.cos_negative);
-        dists["positive_distance_m"].push_back(t.dist_positive);
-        dists["positive_cosine"].push_back(t.cos_positive);
-        per_anchor[t.anchor] += 1;
-      }
-      for (const auto& [anchor_index, n] : per_anchor) dists["triplets_per_anchor"].push_back(n);
-      nlohmann::json quantiles = nlohmann::json::object();
-      for (auto& [name, v] : dists) {
-        std::sort(v.begin(), v.end());
-        auto q = [&v](double f) { return v[size_t(std::lround(f * double(v.size() - 1)))]; };
-        quantiles[name] = {{"min", v.front()},
-                           {"p10", q(0.1)},
-                           {"median", q(0.5)},
-                           {"p90", q(0.9)},
-                           {"max", v.back()}};
-      }
-      summary["quantiles"] = quantiles;
-      WriteFileAtomic(fs::path(*out).replace_extension(".json").string(), summary.dump(2) + "\n");
-      std::cout << "mined " << report.triplets.size()
-                << " triplets: " << report.anchors_with_negatives << " of " << report.anchors
-                << " anchors have a visually similar view farther than " << o->tau_d << " m ("
-                << report.anchors_without_positive << " without a co-located positive) -> " << *out
-                << "\n";
-      for (const auto& [name, q] : quantiles.items()) {
-        std::cout << "  " << name << ": min " << q["min"].get<double>() << ", p10 "
-                  << q["p10"].get<double>() << ", median " << q["median"].get<double>() << ", p90 "
-                  << q["p90"].get<double>() << ", max " << q["max"].get<double>() << "\n";
-      }
-    });
-  }
-
-  // ---- rim train stage2 ----
-  {
-    auto* c =
-        train_cmd->add_subcommand("stage2", "Stage 2: triplet refinement on mined hard negatives");
-    auto a = std::make_shared<TrainArgs>();
-    auto o = std::make_shared<train::Stage2Options>();
-    auto overrides = std::make_shared<std::vector<Override>>();
-    auto triplets = std::make_shared<std::string>();
-    auto gallery = std::make_shared<std::vector<std::string>>();
-    c->add_option("--config", a->config, "JSON config (option names as keys)");
-    c->add_option("--weights", a->weights, "Stage-1 model (.safetensors)")->required();
-    c->add_option("--triplets", *triplets, "triplet file from rim mine")->required();
-    c->add_option("--queries", a->queries, "the queries.csv given to rim mine")->required();
-    c->add_option("--gallery", *gallery, "the database folder(s) given to rim mine, same order")
-        ->required();
-    c->add_option("--val-queries", a->val_queries, "held-out queries.csv for Recall@K");
-    c->add_option("--val-db", a->val_db, "reference database of the held-out area");
-    c->add_option("--out", a->out, "output folder")->required();
-    AddOptionFlags(c, *overrides);
-    c->add_option("--margin", o->margin, "triplet margin");
-    c->add_option("--oversample", o->oversample, "passes over the triplet pool per epoch");
-    c->add_flag("--no-cache", a->no_cache, "recompute the frozen backbone every step");
-    AddOverwriteFlag(c, *a);
-    c->callback([=, &global] {
-      train::Stage2Options opt;
-      ResolveOptions(opt, *a, global, *overrides);
-      if (c->count("--margin")) opt.margin = o->margin;
-      if (c->count("--oversample")) opt.oversample = o->oversample;
-      CheckModelSource(*a);
-      opt.Check();  // before anything is written into --out
-      const OutputLock lock =
-          train::StartRun(a->out, "rim train stage2", RequestOptions(opt, *a),
-                          {{"--weights", InputFingerprint(a->weights)},
-                           {"--triplets", InputFingerprint(*triplets)},
-                           {"--queries", InputFingerprint(a->queries)},
-                           {"--gallery", train::InputFingerprints(*gallery)}},
-                          a->overwrite, StageOutputs("stage2"), ProcessGroup().is_main());
-      ProcessGroup().Barrier();
-      const c10::Device device = ParseDevice(global.device);
-      nets::VprModel model = ModelFrom(*a, device);
-      Gallery q = QueryImages(a->queries), g = DbImages(*gallery);
-      std::vector<train::TripletImages> t;
-      for (const auto& row : mining::ReadTripletsCsv(*triplets)) {
-        RIM_CHECK(size_t(row.anchor) < q.images.size() && size_t(row.positive) < g.images.size() &&
-                  size_t(row.negative) < g.images.size())
-            << *triplets
-            << ": triplet indices do not fit --queries/--gallery (was it mined on them?)";
-        t.push_back({q.images[size_t(row.anchor)], g.images[size_t(row.positive)],
-                     g.images[size_t(row.negative)]});
-      }
-      train::TokenCache cache(model->backbone(), opt.height, opt.width, device);
-      auto r = train::TrainStage2(model, t, MaybeValidation(*a), opt, &cache);
-      PrintReport("stage2", r);
-    });
-  }
-
-  // ---- rim train distill ----
-  {
-    auto* c = train_cmd->add_subcommand("distill",
-                                        "local-decoder distillation from DeDoDe-G (paper Eq. 7-9)");
-    auto a = std::make_shared<TrainArgs>();
-    auto overrides = std::make_shared<std::vector<Override>>();
-    auto d = std::make_shared<DistillArgs>();
-    c->add_option("--config", a->config, "JSON config (option names as keys)");
-    c->add_option("--retriever", a->weights,
-                  "adapted retriever: Stage-2 .safetensors or dino_salad.ckpt");
-    c->add_option("--model", a->model,
-                  "retriever preset when no --retriever is given (tiny, paper; random init)");
-    c->add_option("--teacher", d->teacher,
-                  "DeDoDe-G descriptor: dedode_descriptor_G.pth or our .safetensors");
-    c->add_option("--teacher-dinov2", d->teacher_dinov2,
-                  "the teacher's DINOv2: dinov2_vitl14_pretrain.pth");
-    c->add_option("--teacher-config", d->teacher_preset,
-                  "random-init teacher instead of files: tiny | paper");
-    c->add_option("--student", d->student, "start from this student checkpoint (.safetensors)");
-    c->add_option("--student-config", d->student_preset,
-                  "fresh student layout: paper | tiny (default: as the teacher)");
-    c->add_option("--db", d->dbs, "training reference database folder(s)")->required();
-    c->add_option("--queries", d->queries, "training query set(s) (queries.csv)");
-    c->add_option("--val-queries", a->val_queries, "validation queries.csv (UAV-reference pairs)");
-    c->add_option("--val-db", a->val_db, "validation reference database (default: the first --db)");
-    c->add_option("--val-neighbours", d->neighbours, "nearest reference views per validation query")
-        ->capture_default_str();
-    c->add_option("--val-ref-pairs", d->ref_pairs, "reference-reference validation pairs")
-        ->capture_default_str();
-    c->add_option("--out", a->out,
-                  "output folder (last.safetensors, student.safetensors, distill_log.jsonl)")
-        ->required();
-    c->add_option("--seed-init", d->init_seed, "seed of random initialisations")
-        ->capture_default_str();
-    AddOptionFlags(c, *overrides, /*distill=*/true);
-    c->add_flag("--no-cache", a->no_cache, "recompute both ViTs every step (no token caches)");
-    c->add_flag("--fp32-cache", d->fp32_cache, "float32 token caches (default float16)");
-    AddOverwriteFlag(c, *a);
-    c->callback([=, &global] {
-      train::DistillOptions opt;
-      ResolveOptions(opt, *a, global, *overrides);
-      if (d->fp32_cache) opt.cache_half = false;
-      const c10::Device device = ParseDevice(global.device);
-      RIM_CHECK(!d->teacher.empty() || !d->teacher_preset.empty())
-          << "rim train distill: give --teacher (and --teacher-dinov2) or --teacher-config "
-             "tiny|paper";
-      RIM_CHECK(d->teacher.empty() || d->teacher_preset.empty())
-          << "--teacher and --teacher-config exclude each other";
-      RIM_CHECK(d->teacher_dinov2.empty() || !d->teacher.empty())
-          << "rim train distill: --teacher-dinov2 is the DINOv2 of --teacher; it does not apply "
-             "with --teacher-config";
-      RIM_CHECK(d->student.empty() || d->student_preset.empty())
-          << "rim train distill: --student starts from a checkpoint; --student-config (a fresh "
-             "layout) does not apply";
-      CheckModelSource(*a);
-      opt.Check();  // before anything is written into --out
-      nlohmann::json request = RequestOptions(opt, *a);
-      for (const auto& [k, v] : std::map<std::string, std::string>{
-               {"teacher_config", d->teacher_preset}, {"student_config", d->student_preset}})
-        if (!v.empty()) request[k] = v;
-      request["seed_init"] = d->init_seed;
-      request["val_neighbours"] = d->neighbours;
-      request["val_ref_pairs"] = d->ref_pairs;
-      const OutputLock lock =
-          train::StartRun(a->out, "rim train distill", request,
-                          {{"--retriever", InputFingerprint(a->weights)},
-                           {"--teacher", InputFingerprint(d->teacher)},
-                           {"--teacher-dinov2", InputFingerprint(d->teacher_dinov2)},
-                           {"--student", InputFingerprint(d->student)},
-                           {"--db", train::InputFingerprints(d->dbs)},
-                           {"--queries", train::InputFingerprints(d->queries)},
-                           {"--val-queries", InputFingerprint(a->val_queries)},
-                           {"--val-db", InputFingerprint(a->val_db)}},
-                          a->overwrite,
-                          {"last.safetensors", "distill_log.jsonl", "student.safetensors",
-                           "student_last.safetensors"},
-                          ProcessGroup().is_main());
-      ProcessGroup().Barrier();
-      train::DistillTeacher teacher =
-          d->teacher.empty() ? train::MakeDistillTeacher(d->teacher_preset, d->init_seed)
-                             : train::LoadDistillTeacher(d->teacher, d->teacher_dinov2);
-      nets::VprModel retriever = ModelFrom(*a, device);
-      nets::RimStudent student{nullptr};
-      if (!d->student.empty()) {
-        student = nets::LoadRimStudent(d->student);
-      } else {
-        std::string preset = d->student_preset;
-        if (preset.empty()) preset = teacher.vit->config().embed_dim >= 768 ? "paper" : "tiny";
-        student = train::MakeDistillStudent(preset, retriever, teacher, d->init_seed);
-      }
-      auto images = train::DistillTrainingImages(d->dbs, d->queries);
-      std::vector<train::DistillPair> pairs;
-      if (!a->val_queries.empty() || !a->val_db.empty() || d->ref_pairs > 0) {
-        pairs = train::MakeValidationPairs(a->val_queries,
-                                           a->val_db.empty() ? d->dbs.front() : a->val_db,
-                                           d->neighbours, d->ref_pairs);
-      }
-      auto r = train::TrainDistill(retriever, student, teacher, images, pairs, opt);
-      std::cout << "distill: " << r.steps << " steps"
-                << (r.resumed_from ? " (resumed at " + std::to_string(r.resumed_from) + ")" : "")
-                << ", final loss " << r.final_loss << ", " << r.images_per_second
-                << " images/s (token caches "
-                << (opt.cache_tokens ? std::to_string(r.cache_seconds) + " s" : std::string("off"))
-                << "), peak RSS " << bench::PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
-      if (r.half_error.images > 0) {
-        std::cout << "  float16 caches (" << r.half_error.images
-                  << " images): token rel. error teacher " << r.half_error.teacher_token_rel
-                  << ", student " << r.half_error.student_token_rel
-                  << "; map cosine fp16 vs fp32 teacher mean " << r.half_error.teacher_map_cos_mean
-                  << " min " << r.half_error.teacher_map_cos_min << ", student mean "
-                  << r.half_error.student_map_cos_mean << " min "
-                  << r.half_error.student_map_cos_min << "\n";
-      }
-      if (!pairs.empty()) {
-        auto line = [](const char* what, const train::DistillMetrics& m) {
-          char buf[256];
-          std::snprintf(buf, sizeof(buf),
-                        "  %-8s cosine %.4f  agreement %.4f (exact %.4f)  inliers student %.1f / "
-                        "teacher %.1f  (MNN %.1f / %.1f, %lld pairs)\n",
-                        what, m.cosine, m.agreement, m.exact_agreement, m.student_inliers,
-                        m.teacher_inliers, m.student_matches, m.teacher_matches,
-                        static_cast<long long>(m.pairs));
-          std::cout << buf;
-        };
-        line("initial", r.initial);
-        line("final", r.final_metrics);
-        std::cout << "  best (step " << r.best_step << "): cosine " << r.best.cosine
-                  << ", agreement " << r.best.agreement << "\n";
-      }
-      if (!r.best_checkpoint.empty())
-        std::cout << "  student: " << r.best_checkpoint << " (last: " << r.last_checkpoint << ")\n";
-    });
-  }
+  AddBenchCommand(train_cmd, global);
+  AddStage1Command(train_cmd, global);
+  AddPretrainCommand(train_cmd, global);
+  AddMineCommand(app, global);
+  AddStage2Command(train_cmd, global);
+  AddDistillCommand(train_cmd, global);
 }
 
 }  // namespace rim

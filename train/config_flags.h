@@ -1,6 +1,8 @@
-// Options plumbing of the training subcommands (train/commands.cc, train/teacher_commands.cc):
-// a JSON config file whose keys are option names, applied first, then the flags given explicitly
-// on the command line, which win over the file.
+// Options plumbing of the training subcommands (train/commands.cc, train/teacher_commands.cc).
+// Each option is registered once in an OptionSet (as COLMAP's option manager does): its JSON
+// config key, its command-line flag (if any), its help and how the run manifest records it. From
+// that one registration come the flag, the config key, the unknown-key error, "a flag given
+// explicitly beats the file" and the manifest's request.
 #pragma once
 
 #include <CLI/CLI.hpp>
@@ -9,6 +11,7 @@
 #include <cstdint>
 #include <functional>
 #include <limits>
+#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <set>
@@ -67,52 +70,6 @@ void FromJson(const nlohmann::json& j, const char* key, T& value) {
   }
 }
 
-// The fields every trainer's options share (TrainOptions), keys = field names ("freeze" and
-// "freeze_blocks" set freeze.kind and freeze.blocks). A command whose `known` keys (below) leave
-// some of them out never meets them here.
-inline void TrainOptionsFromJson(const nlohmann::json& j, TrainOptions& o) {
-  FromJson(j, "lr", o.lr);
-  FromJson(j, "weight_decay", o.weight_decay);
-  FromJson(j, "batch", o.batch);
-  FromJson(j, "epochs", o.epochs);
-  FromJson(j, "accumulate", o.accumulate);
-  FromJson(j, "linear_schedule", o.linear_schedule);
-  FromJson(j, "end_factor", o.end_factor);
-  FromJson(j, "seed", o.seed);
-  FromJson(j, "height", o.height);
-  FromJson(j, "width", o.width);
-  FromJson(j, "freeze", o.freeze.kind);
-  FromJson(j, "freeze_blocks", o.freeze.blocks);
-  FromJson(j, "cache_tokens", o.cache_tokens);
-  FromJson(j, "checkpoint_every", o.checkpoint_every);
-  FromJson(j, "validate_every", o.validate_every);
-  FromJson(j, "max_steps", o.max_steps);
-  FromJson(j, "precision", o.precision);
-}
-
-// The options every trainer shares that change its result, for the run manifest (run.json):
-// config key names; "size" for the square input side. Checkpoint and validation cadence, the
-// device and progress are left out (a resume may change them); max_steps only counts under a
-// linear schedule (the learning rate of every step depends on the total).
-inline nlohmann::json TrainOptionsRequest(const TrainOptions& o) {
-  nlohmann::json j = {{"lr", o.lr},
-                      {"weight_decay", o.weight_decay},
-                      {"batch", o.batch},
-                      {"epochs", o.epochs},
-                      {"accumulate", o.accumulate},
-                      {"linear_schedule", o.linear_schedule},
-                      {"seed", o.seed},
-                      {"size", o.height},
-                      {"freeze", o.freeze.kind},
-                      {"freeze_blocks", o.freeze.blocks},
-                      {"precision", o.precision}};
-  if (o.linear_schedule) {
-    j["end_factor"] = o.end_factor;
-    j["max_steps"] = o.max_steps;
-  }
-  return j;
-}
-
 // Before a training run writes into `out`: locks the folder for the run's lifetime (the returned
 // lock) and checks its run manifest — a resume must ask for what started the run (another option
 // or input is refused naming it; `overwrite` removes the earlier run's `outputs` and starts
@@ -137,54 +94,241 @@ inline nlohmann::json InputFingerprints(const std::vector<std::string>& paths) {
   return j;
 }
 
-// Reads the JSON config at `path` (nothing when the path is empty) and hands it to
-// `apply(const nlohmann::json&)`, which sets the options with FromJson. A malformed file, a key
-// not in `known` and a value of the wrong type fail, naming the path.
-template <typename Apply>
-void ApplyJsonConfig(const std::string& path, const std::set<std::string>& known, Apply&& apply) {
-  if (path.empty()) return;
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(ReadFileToString(path));
-  } catch (const nlohmann::json::exception& e) {
-    RIM_FAIL() << path << ": malformed JSON config: " << e.what();
-  }
-  RIM_CHECK(j.is_object())
-      << path
-      << ": a JSON config is an object of option names and values ({\"lr\": 1e-4, ...}), got "
-      << j.type_name();
-  for (auto it = j.begin(); it != j.end(); ++it) {
-    if (known.count(it.key())) continue;
-    std::string keys;
-    for (const auto& k : known) keys += (keys.empty() ? "" : ", ") + k;
-    RIM_FAIL() << path << ": unknown option '" << it.key()
-               << "': this command does not read it (it reads: " << keys << ")";
-  }
-  try {
-    apply(j);
-  } catch (const ConfigValueError& e) {
-    RIM_FAIL() << path << ": " << e.what();
-  } catch (const nlohmann::json::exception& e) {
-    RIM_FAIL() << path << ": wrong value type: " << e.what();
-  }
-}
-
-// Sets one field of the options when its flag was given; run after the config file.
+// The options of one command, each registered once. `Options` is the command's options struct;
+// an accessor `[](Base& o) -> T& { return o.field; }` may take a base of it, so one function can
+// register the fields every trainer shares (AddTrainOptions in train/commands.cc).
 template <typename Options>
-using OptionOverride = std::function<void(Options&)>;
+class OptionSet {
+ public:
+  // How an option reaches the command line and the run manifest (run.json: what a resumed run
+  // must ask for again).
+  struct Spec {
+    Spec() = default;
+    Spec(const char* flag_, const char* help_ = "", bool recorded_ = true,
+         const char* record_as_ = "", std::function<bool(const Options&)> record_if_ = {})
+        : flag(flag_),
+          help(help_),
+          recorded(recorded_),
+          record_as(record_as_),
+          record_if(std::move(record_if_)) {}
+    const char* flag = nullptr;  // e.g. "--lr"; null: a config key only
+    const char* help = "";
+    bool recorded = true;        // in the manifest's request (false: cadence, device, progress)
+    const char* record_as = "";  // the request's name when it differs from the key ("size")
+    // Recorded only when this holds (e.g. max_steps counts only under a linear schedule).
+    std::function<bool(const Options&)> record_if;
+  };
 
-// Adds the flag `name` of type T to `c` and, to `overrides`, what sets `field(options)` to the
-// flag's value when the flag is given explicitly.
-template <typename T, typename Options, typename Field>
-void Flag(CLI::App* c, std::vector<OptionOverride<Options>>& overrides, const char* name,
-          Field field, const char* help) {
-  static_assert(std::is_same_v<std::invoke_result_t<Field, Options&>, T&>,
-                "the flag's type is the field's");
-  auto value = std::make_shared<T>();
-  auto* opt = c->add_option(name, *value, help);
-  overrides.push_back([opt, value, field](Options& o) {
-    if (opt->count() > 0) field(o) = *value;
-  });
-}
+  // A value option: the JSON key `key` and, with spec.flag, the flag `spec.flag` set the field.
+  template <typename T, typename Get>
+  OptionSet& Add(const std::string& key, Get get, Spec spec) {
+    static_assert(std::is_same_v<std::invoke_result_t<Get, Options&>, T&>,
+                  "the option's type is the field's");
+    std::function<T&(Options&)> field = get;
+    Entry e = NewEntry(key, std::move(spec));
+    e.from_json = [key, field](const nlohmann::json& j, Options& o) {
+      FromJson(j, key.c_str(), field(o));
+    };
+    e.to_json = [field](const Options& o) {
+      return nlohmann::json(field(const_cast<Options&>(o)));
+    };
+    e.add_flag = [field](CLI::App* c, const Spec& s) -> Override {
+      auto value = std::make_shared<T>();
+      CLI::Option* opt = c->add_option(s.flag, *value, s.help);
+      return [opt, value, field](Options& o) {
+        if (opt->count() > 0) field(o) = *value;
+      };
+    };
+    return Insert(std::move(e));
+  }
+
+  // A choice: the key and the flag take one of `names` (refused otherwise, naming the choices);
+  // the manifest records the name.
+  template <typename E, typename Get>
+  OptionSet& AddEnum(const std::string& key, Get get, std::vector<std::pair<std::string, E>> names,
+                     Spec spec) {
+    std::function<E&(Options&)> field = get;
+    auto choices = std::make_shared<const std::vector<std::pair<std::string, E>>>(std::move(names));
+    auto list = [choices] {
+      std::string s;
+      for (const auto& [name, value] : *choices) s += (s.empty() ? "" : ", ") + name;
+      return s;
+    };
+    Entry e = NewEntry(key, std::move(spec));
+    e.from_json = [key, field, choices, list](const nlohmann::json& j, Options& o) {
+      if (!j.contains(key)) return;
+      std::string name;
+      FromJson(j, key.c_str(), name);
+      for (const auto& [n, value] : *choices) {
+        if (n == name) {
+          field(o) = value;
+          return;
+        }
+      }
+      throw ConfigValueError("\"" + key + "\" must be one of " + list() + ", got \"" + name + "\"");
+    };
+    e.to_json = [field, choices](const Options& o) {
+      const E value = field(const_cast<Options&>(o));
+      for (const auto& [n, v] : *choices) {
+        if (v == value) return nlohmann::json(n);
+      }
+      return nlohmann::json();
+    };
+    e.add_flag = [field, choices](CLI::App* c, const Spec& s) -> Override {
+      auto value = std::make_shared<std::string>();
+      std::vector<std::string> allowed;
+      for (const auto& [n, v] : *choices) allowed.push_back(n);
+      CLI::Option* opt = c->add_option(s.flag, *value, s.help)->check(CLI::IsMember(allowed));
+      return [opt, value, field, choices](Options& o) {
+        if (opt->count() == 0) return;
+        for (const auto& [n, v] : *choices) {
+          if (n == *value) field(o) = v;
+        }
+      };
+    };
+    return Insert(std::move(e));
+  }
+
+  // A boolean option whose flag turns it off ("cache_tokens" and --no-cache): the key sets it
+  // either way, the flag given sets it false.
+  template <typename Get>
+  OptionSet& AddSwitchOff(const std::string& key, Get get, Spec spec) {
+    std::function<bool&(Options&)> field = get;
+    Entry e = NewEntry(key, std::move(spec));
+    e.from_json = [key, field](const nlohmann::json& j, Options& o) {
+      FromJson(j, key.c_str(), field(o));
+    };
+    e.to_json = [field](const Options& o) {
+      return nlohmann::json(field(const_cast<Options&>(o)));
+    };
+    e.add_flag = [field](CLI::App* c, const Spec& s) -> Override {
+      CLI::Option* opt = c->add_flag(s.flag, s.help);
+      return [opt, field](Options& o) {
+        if (opt->count() > 0) field(o) = false;
+      };
+    };
+    return Insert(std::move(e));
+  }
+
+  // Refuses the option `key` in this command: its config key becomes unknown and its flag fails
+  // with `why` when given (distillation's --freeze, which the shared group registers). The run
+  // manifest still records its fixed value, so runs started earlier resume.
+  OptionSet& Refuse(const std::string& key, std::string why) {
+    RIM_CHECK(index_.count(key)) << "OptionSet::Refuse: no option '" << key << "'";
+    entries_[index_.at(key)].refused = std::move(why);
+    return *this;
+  }
+
+  // Checks a config file's object before it is applied (e.g. "width" must equal "height").
+  OptionSet& CheckFile(std::function<void(const std::string& path, const nlohmann::json&)> check) {
+    file_checks_.push_back(std::move(check));
+    return *this;
+  }
+
+  // The config keys this command reads, sorted.
+  std::set<std::string> Keys() const {
+    std::set<std::string> keys;
+    for (const Entry& e : entries_) {
+      if (e.refused.empty()) keys.insert(e.key);
+    }
+    return keys;
+  }
+
+  // Adds every option's flag to `c` (once per command).
+  void AddFlags(CLI::App* c) {
+    RIM_CHECK(overrides_.empty()) << "OptionSet::AddFlags: the flags are already added";
+    for (const Entry& e : entries_) {
+      if (!e.spec.flag) continue;
+      if (e.refused.empty()) {
+        overrides_.push_back(e.add_flag(c, e.spec));
+        continue;
+      }
+      auto value = std::make_shared<std::string>();
+      CLI::Option* opt = c->add_option(e.spec.flag, *value, "refused: " + e.refused);
+      overrides_.push_back(
+          [opt, flag = std::string(e.spec.flag), why = e.refused, value](Options&) {
+            RIM_CHECK(opt->count() == 0) << flag << " does not apply: " << why;
+          });
+    }
+  }
+
+  // The config file at `path` (none when empty), then the flags given explicitly. A malformed
+  // file, a key this command does not read and a value of the wrong type fail, naming the path.
+  void Resolve(const std::string& path, Options& o) const {
+    if (!path.empty()) ApplyFile(path, o);
+    for (const Override& f : overrides_) f(o);
+  }
+
+  // What the run manifest records: every recorded option under its request name.
+  nlohmann::json Request(const Options& o) const {
+    nlohmann::json j = nlohmann::json::object();
+    for (const Entry& e : entries_) {
+      if (!e.spec.recorded || (e.spec.record_if && !e.spec.record_if(o))) continue;
+      j[*e.spec.record_as ? std::string(e.spec.record_as) : e.key] = e.to_json(o);
+    }
+    return j;
+  }
+
+ private:
+  using Override = std::function<void(Options&)>;
+  struct Entry {
+    std::string key;
+    Spec spec;
+    std::function<void(const nlohmann::json&, Options&)> from_json;
+    std::function<nlohmann::json(const Options&)> to_json;
+    std::function<Override(CLI::App*, const Spec&)> add_flag;
+    std::string refused;  // why this command refuses the option (empty: it reads it)
+  };
+
+  static Entry NewEntry(const std::string& key, Spec spec) {
+    Entry e;
+    e.key = key;
+    e.spec = std::move(spec);
+    return e;
+  }
+
+  OptionSet& Insert(Entry e) {
+    RIM_CHECK(!index_.count(e.key)) << "OptionSet: option '" << e.key << "' registered twice";
+    index_[e.key] = entries_.size();
+    entries_.push_back(std::move(e));
+    return *this;
+  }
+
+  void ApplyFile(const std::string& path, Options& o) const {
+    nlohmann::json j;
+    try {
+      j = nlohmann::json::parse(ReadFileToString(path));
+    } catch (const nlohmann::json::exception& e) {
+      RIM_FAIL() << path << ": malformed JSON config: " << e.what();
+    }
+    RIM_CHECK(j.is_object())
+        << path
+        << ": a JSON config is an object of option names and values ({\"lr\": 1e-4, ...}), got "
+        << j.type_name();
+    const std::set<std::string> known = Keys();
+    for (auto it = j.begin(); it != j.end(); ++it) {
+      if (known.count(it.key())) continue;
+      std::string keys;
+      for (const auto& k : known) keys += (keys.empty() ? "" : ", ") + k;
+      RIM_FAIL() << path << ": unknown option '" << it.key()
+                 << "': this command does not read it (it reads: " << keys << ")";
+    }
+    for (const auto& check : file_checks_) check(path, j);
+    try {
+      for (const Entry& e : entries_) {
+        if (e.refused.empty()) e.from_json(j, o);
+      }
+    } catch (const ConfigValueError& e) {
+      RIM_FAIL() << path << ": " << e.what();
+    } catch (const nlohmann::json::exception& e) {
+      RIM_FAIL() << path << ": wrong value type: " << e.what();
+    }
+  }
+
+  std::vector<Entry> entries_;
+  std::map<std::string, size_t> index_;
+  std::vector<std::function<void(const std::string&, const nlohmann::json&)>> file_checks_;
+  std::vector<Override> overrides_;
+};
 
 }  // namespace rim::train

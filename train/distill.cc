@@ -352,8 +352,8 @@ nlohmann::json OptionsJson(const DistillOptions& o) {
 // ---------------------------------------------------------------------------------------------
 void DistillOptions::Check() const {
   TrainOptions::Check();
-  RIM_CHECK(precision == "fp32") << "distillation trains in fp32 only (got precision " << precision
-                                 << ")";
+  RIM_CHECK(precision == Precision::kFloat32)
+      << "distillation trains in fp32 only (got precision " << PrecisionName(precision) << ")";
   loss.Check();
   RIM_CHECK_GT(val_batch, 0) << "val_batch must be positive";
   RIM_CHECK(val_stride > 0 && val_stride <= std::min(height, width))
@@ -508,7 +508,7 @@ DistillMetrics ValidateDistill(nets::VprModel& retriever, nets::RimStudent& stud
                                DistillTeacher& teacher, const std::vector<DistillPair>& pairs,
                                const DistillOptions& o) {
   o.Check();
-  Models m{retriever, student, teacher, ParseDevice(o.device), o.height, o.width};
+  Models m{retriever, student, teacher, o.device, o.height, o.width};
   Validator v(m, pairs, o);
   return v.Run();
 }
@@ -527,7 +527,7 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   RIM_CHECK_EQ(student->options().token_dim, retriever->config().backbone.model.embed_dim)
       << "student expects " << student->options().token_dim << "-d tokens, the retriever gives "
       << retriever->config().backbone.model.embed_dim;
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   retriever->to(device);
   student->to(device);
   teacher.descriptor->to(device);

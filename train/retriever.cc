@@ -42,7 +42,6 @@ at::Tensor LoadBatch(const std::vector<std::string>& images, int height, int wid
 
 void CheckCommon(const TrainOptions& o) {
   RIM_CHECK_GT(o.lr, 0) << "learning rate must be positive";
-  ParsePrecision(o.precision);
   RIM_CHECK_GE(o.weight_decay, 0) << "weight decay must be non-negative";
   RIM_CHECK_GT(o.epochs, 0) << "epochs must be positive";
   RIM_CHECK_GT(o.accumulate, 0) << "accumulate must be positive";
@@ -518,7 +517,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
                         TokenCache* cache) {
   o.Check();
   RIM_CHECK_GE(places.size(), 2) << "Stage 1 needs at least 2 places";
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   model->to(device);
   BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
@@ -598,7 +597,7 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
     at::Tensor lab = torch::tensor(labels[size_t(m)], torch::kLong);
     at::Tensor v;
     nets::BackboneOutput shared;
-    const Precision precision = ParsePrecision(o.precision);
+    const Precision precision = o.precision;
     if (!c && o.freeze.BackboneFrozen()) {
       AutocastGuard autocast(precision, device);
       {
@@ -676,7 +675,7 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
                         TokenCache* cache) {
   o.Check();
   RIM_CHECK(!triplets.empty()) << "Stage 2 needs mined triplets, got none";
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   model->to(device);
   BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
@@ -728,8 +727,7 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
     // A rank whose share of a short last batch is empty contributes no rows (and no gradient).
     at::Tensor v = all.empty() ? torch::zeros({0, model->config().aggregator.DescriptorDim()},
                                               torch::TensorOptions().device(device))
-                               : Describe(model, all, o.height, o.width, c, device,
-                                          ParsePrecision(o.precision));
+                               : Describe(model, all, o.height, o.width, c, device, o.precision);
     const int64_t b = int64_t(a.size());
     // Gathered per role, so every rank evaluates the mean over the whole batch's triplets.
     return losses::TripletMarginLoss(dp.AllGather(v.narrow(0, 0, b)),

@@ -14,12 +14,12 @@
 
 #include <Eigen/Core>
 #include <functional>
-#include <functional>
 #include <map>
 #include <memory>
 #include <string>
 #include <vector>
 
+#include "infer/core/precision.h"
 #include "infer/nets/vpr_model.h"
 
 namespace rim::train {
@@ -113,11 +113,11 @@ struct TrainOptions {
   int validate_every = 0;     // optimiser steps between validations (0: at the end only)
   int max_steps = 0;          // stop after this many optimiser steps (0: all epochs)
   bool progress = true;
-  std::string device = "cpu";
-  // Training forwards in "fp32" or "bf16" (autocast: matrix products in bfloat16, descriptors,
+  c10::Device device = c10::kCPU;
+  // Training forwards in float32 or bfloat16 (autocast: matrix products in bfloat16, descriptors,
   // losses and the optimiser in float32; ~1.4x faster cached Stage-1 steps on AVX512-BF16 CPUs).
   // Validation encodes in float32 either way.
-  std::string precision = "fp32";
+  Precision precision = Precision::kFloat32;
   // Data parallel group (train/distributed.h; not owned). Null or world 1: one process. Every rank
   // runs the same batch order; each encodes its share of a batch, the descriptors are gathered and
   // gradients summed, so the result equals one process on the combined batch.

@@ -173,8 +173,7 @@ std::pair<std::vector<int64_t>, std::vector<int64_t>> DetectorTargets(const View
 
 class TeacherData {
  public:
-  TeacherData(TeacherModels& m, const TeacherOptions& o)
-      : m_(m), o_(o), device_(ParseDevice(o.device)) {}
+  TeacherData(TeacherModels& m, const TeacherOptions& o) : m_(m), o_(o), device_(o.device) {}
 
   // Loads every image of the pairs once (image, geometry, corners, cached ViT tokens).
   void Add(const std::vector<TeacherPair>& pairs) {
@@ -541,7 +540,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   RIM_CHECK(!pairs.empty()) << "teacher training needs pairs, got none";
   RIM_CHECK(m.descriptor && m.vit && m.detector && m.descriptor->has_dinov2())
       << "teacher models incomplete";
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   m.descriptor->to(device);
   m.vit->to(device);
   m.detector->to(device);

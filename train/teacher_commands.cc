@@ -7,65 +7,69 @@
 #include <cstdio>
 #include <iostream>
 #include <nlohmann/json.hpp>
-#include <set>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
 #include "data/db/pairs.h"
+#include "infer/core/device.h"
 #include "train/config_flags.h"
 #include "train/teacher.h"
 
 namespace rim {
 namespace {
 
-using train::FromJson;
-
-// The JSON config (keys = option names), applied before the flags.
-void ApplyTeacherConfig(const std::string& path, train::TeacherOptions& o) {
-  static const std::set<std::string> known = {"lr",
-                                              "weight_decay",
-                                              "batch",
-                                              "epochs",
-                                              "linear_schedule",
-                                              "end_factor",
-                                              "seed",
-                                              "height",
-                                              "width",
-                                              "cache_tokens",
-                                              "checkpoint_every",
-                                              "validate_every",
-                                              "max_steps",
-                                              "num_keypoints",
-                                              "match_fraction",
-                                              "exclusion_px",
-                                              "inv_temperature",
-                                              "detector_targets",
-                                              "target_radius_px",
-                                              "detector_weight",
-                                              "train_descriptor",
-                                              "train_detector",
-                                              "train_vgg",
-                                              "vgg_lr_factor",
-                                              "swap_pairs",
-                                              "val_keypoints",
-                                              "val_threshold_px"};
-  train::ApplyJsonConfig(path, known, [&](const nlohmann::json& j) {
-    train::TrainOptionsFromJson(j, o);  // "accumulate" and "freeze*" are not teacher keys
-    FromJson(j, "num_keypoints", o.num_keypoints);
-    FromJson(j, "match_fraction", o.match_fraction);
-    FromJson(j, "exclusion_px", o.exclusion_px);
-    FromJson(j, "inv_temperature", o.dual_softmax.inv_temperature);
-    FromJson(j, "detector_targets", o.detector_targets);
-    FromJson(j, "target_radius_px", o.target_radius_px);
-    FromJson(j, "detector_weight", o.detector_weight);
-    FromJson(j, "train_descriptor", o.train_descriptor);
-    FromJson(j, "train_detector", o.train_detector);
-    FromJson(j, "train_vgg", o.train_vgg);
-    FromJson(j, "vgg_lr_factor", o.vgg_lr_factor);
-    FromJson(j, "swap_pairs", o.swap_pairs);
-    FromJson(j, "val_keypoints", o.val_keypoints);
-    FromJson(j, "val_threshold_px", o.val_threshold_px);
-  });
+// The teacher's options, each registered once (flag, config key, manifest). The teacher trains
+// in float32 with its own freeze switches (--freeze-vgg, --no-detector, --no-descriptor).
+void AddTeacherOptions(train::OptionSet<train::TeacherOptions>& s) {
+  using O = train::TeacherOptions;
+  auto linear = [](const O& o) { return o.linear_schedule; };
+  s.Add<double>("lr", [](O& o) -> double& { return o.lr; }, {"--lr", "AdamW learning rate"});
+  s.Add<double>("weight_decay", [](O& o) -> double& { return o.weight_decay; },
+                {"--weight-decay", "AdamW weight decay"});
+  s.Add<int>("batch", [](O& o) -> int& { return o.batch; }, {"--batch", "pairs per step"});
+  s.Add<int>("epochs", [](O& o) -> int& { return o.epochs; },
+             {"--epochs", "passes over the pairs"});
+  s.Add<bool>("linear_schedule", [](O& o) -> bool& { return o.linear_schedule; }, {});
+  s.Add<double>("end_factor", [](O& o) -> double& { return o.end_factor; },
+                {nullptr, "", true, "", linear});
+  s.Add<int>("max_steps", [](O& o) -> int& { return o.max_steps; },
+             {"--max-steps", "stop after this many steps (0: all epochs)", true, "", linear});
+  s.Add<uint64_t>("seed", [](O& o) -> uint64_t& { return o.seed; },
+                  {"--seed", "seed of the order, sampling and fresh weights"});
+  s.Add<int>("height", [](O& o) -> int& { return o.height; },
+             {"--height", "network input height (multiple of 14)", true, "size"});
+  s.Add<int>("width", [](O& o) -> int& { return o.width; },
+             {"--width", "network input width (multiple of 14)"});
+  s.AddSwitchOff("cache_tokens", [](O& o) -> bool& { return o.cache_tokens; },
+                 {"--no-cache", "recompute the frozen DINOv2 every step", false});
+  s.Add<int>("checkpoint_every", [](O& o) -> int& { return o.checkpoint_every; },
+             {"--checkpoint-every", "steps between checkpoints", false});
+  s.Add<int>("validate_every", [](O& o) -> int& { return o.validate_every; },
+             {"--validate-every", "steps between validations (0: end)", false});
+  s.Add<int>("num_keypoints", [](O& o) -> int& { return o.num_keypoints; },
+             {"--keypoints", "sampled keypoints per image (descriptor loss)"});
+  s.Add<double>("match_fraction", [](O& o) -> double& { return o.match_fraction; }, {});
+  s.Add<double>("exclusion_px", [](O& o) -> double& { return o.exclusion_px; }, {});
+  s.Add<double>("inv_temperature", [](O& o) -> double& { return o.dual_softmax.inv_temperature; },
+                {"--inv-temp", "dual-softmax inverse temperature"});
+  s.Add<int>("detector_targets", [](O& o) -> int& { return o.detector_targets; },
+             {"--detector-targets", "Shi-Tomasi corners per image for the detector targets"});
+  s.Add<double>("target_radius_px", [](O& o) -> double& { return o.target_radius_px; }, {});
+  s.Add<double>("detector_weight", [](O& o) -> double& { return o.detector_weight; },
+                {"--detector-weight", "weight of the detector loss"});
+  s.AddSwitchOff("train_descriptor", [](O& o) -> bool& { return o.train_descriptor; },
+                 {"--no-descriptor", "train the detector only"});
+  s.AddSwitchOff("train_detector", [](O& o) -> bool& { return o.train_detector; },
+                 {"--no-detector", "train the descriptor only"});
+  s.AddSwitchOff("train_vgg", [](O& o) -> bool& { return o.train_vgg; },
+                 {"--freeze-vgg", "keep the VGG streams fixed (decoders only)"});
+  s.Add<double>("vgg_lr_factor", [](O& o) -> double& { return o.vgg_lr_factor; },
+                {"--vgg-lr-factor", "VGG learning rate / decoder learning rate"});
+  s.Add<bool>("swap_pairs", [](O& o) -> bool& { return o.swap_pairs; }, {});
+  s.Add<int>("val_keypoints", [](O& o) -> int& { return o.val_keypoints; },
+             {"--val-keypoints", "detections per image in validation", false});
+  s.Add<double>("val_threshold_px", [](O& o) -> double& { return o.val_threshold_px; },
+                {nullptr, "", false});
 }
 
 void PrintMetricsRow(const char* name, double before, double after, bool have_before) {
@@ -90,12 +94,11 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
       "teacher", "DeDoDe-G descriptor + detector on rendered correspondences (rim pairs)");
   struct Args {
     std::string config, pairs, val_pairs, out, preset = "tiny", descriptor, dinov2, detector;
-    bool no_cache = false, no_detector = false, no_descriptor = false, freeze_vgg = false,
-         overwrite = false;
+    bool overwrite = false;
   };
   auto a = std::make_shared<Args>();
-  auto overrides = std::make_shared<std::vector<train::OptionOverride<train::TeacherOptions>>>();
-  auto& ov = *overrides;
+  auto s = std::make_shared<train::OptionSet<train::TeacherOptions>>();
+  AddTeacherOptions(*s);
   c->add_option("--config", a->config, "JSON config (option names as keys)");
   c->add_option("--pairs", a->pairs, "training pairs file (rim pairs)")->required();
   c->add_option("--val-pairs", a->val_pairs,
@@ -111,90 +114,20 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--dinov2", a->dinov2, "the descriptor's DINOv2: dinov2_vitl14_pretrain.pth");
   c->add_option("--detector", a->detector,
                 "start detector: dedode_detector_L.pth or our detector.safetensors");
-  using O = train::TeacherOptions;
-  train::Flag<double>(
-      c, ov, "--lr", [](O& o) -> double& { return o.lr; }, "AdamW learning rate");
-  train::Flag<double>(
-      c, ov, "--weight-decay", [](O& o) -> double& { return o.weight_decay; },
-      "AdamW weight decay");
-  train::Flag<int>(
-      c, ov, "--batch", [](O& o) -> int& { return o.batch; }, "pairs per step");
-  train::Flag<int>(
-      c, ov, "--epochs", [](O& o) -> int& { return o.epochs; }, "passes over the pairs");
-  train::Flag<int>(
-      c, ov, "--max-steps", [](O& o) -> int& { return o.max_steps; },
-      "stop after this many steps (0: all epochs)");
-  train::Flag<uint64_t>(
-      c, ov, "--seed", [](O& o) -> uint64_t& { return o.seed; },
-      "seed of the order, sampling and fresh weights");
-  train::Flag<int>(
-      c, ov, "--height", [](O& o) -> int& { return o.height; },
-      "network input height (multiple of 14)");
-  train::Flag<int>(
-      c, ov, "--width", [](O& o) -> int& { return o.width; },
-      "network input width (multiple of 14)");
-  train::Flag<int>(
-      c, ov, "--keypoints", [](O& o) -> int& { return o.num_keypoints; },
-      "sampled keypoints per image (descriptor loss)");
-  train::Flag<double>(
-      c, ov, "--inv-temp", [](O& o) -> double& { return o.dual_softmax.inv_temperature; },
-      "dual-softmax inverse temperature");
-  train::Flag<int>(
-      c, ov, "--detector-targets", [](O& o) -> int& { return o.detector_targets; },
-      "Shi-Tomasi corners per image for the detector targets");
-  train::Flag<double>(
-      c, ov, "--detector-weight", [](O& o) -> double& { return o.detector_weight; },
-      "weight of the detector loss");
-  train::Flag<int>(
-      c, ov, "--val-keypoints", [](O& o) -> int& { return o.val_keypoints; },
-      "detections per image in validation");
-  train::Flag<int>(
-      c, ov, "--checkpoint-every", [](O& o) -> int& { return o.checkpoint_every; },
-      "steps between checkpoints");
-  train::Flag<int>(
-      c, ov, "--validate-every", [](O& o) -> int& { return o.validate_every; },
-      "steps between validations (0: end)");
-  train::Flag<double>(
-      c, ov, "--vgg-lr-factor", [](O& o) -> double& { return o.vgg_lr_factor; },
-      "VGG learning rate / decoder learning rate");
-  c->add_flag("--freeze-vgg", a->freeze_vgg, "keep the VGG streams fixed (decoders only)");
-  c->add_flag("--no-detector", a->no_detector, "train the descriptor only");
-  c->add_flag("--no-descriptor", a->no_descriptor, "train the detector only");
-  c->add_flag("--no-cache", a->no_cache, "recompute the frozen DINOv2 every step");
+  s->AddFlags(c);
   c->add_flag("--overwrite", a->overwrite,
               "start over in --out (its earlier run's checkpoint, log and models are removed); "
-              "without it a run "
-              "resumes only with the request it was started with (run.json)");
-  c->callback([=, &global] {
+              "without it a run resumes only with the request it was started with (run.json)");
+  c->callback([a, s, &global] {
     train::TeacherOptions opt;
-    ApplyTeacherConfig(a->config, opt);
-    for (const auto& f : *overrides) f(opt);  // flags given explicitly override the config file
-    if (a->freeze_vgg) opt.train_vgg = false;
-    if (a->no_detector) opt.train_detector = false;
-    if (a->no_descriptor) opt.train_descriptor = false;
-    if (a->no_cache) opt.cache_tokens = false;
+    s->Resolve(a->config, opt);  // the config file, then the flags given explicitly
     opt.out_dir = a->out;
-    opt.device = global.device;
+    opt.device = ParseDevice(global.device);
     opt.progress = !global.quiet;
     opt.Check();  // before anything is written into --out
-    nlohmann::json request = train::TrainOptionsRequest(opt);
-    request.erase("accumulate");  // not teacher options
-    request.erase("freeze");
-    request.erase("freeze_blocks");
-    request["width"] = opt.width;
+    nlohmann::json request = s->Request(opt);
+    request["precision"] = PrecisionName(opt.precision);  // float32: not an option of the teacher
     request["model"] = a->preset;
-    request["num_keypoints"] = opt.num_keypoints;
-    request["match_fraction"] = opt.match_fraction;
-    request["exclusion_px"] = opt.exclusion_px;
-    request["inv_temperature"] = opt.dual_softmax.inv_temperature;
-    request["detector_targets"] = opt.detector_targets;
-    request["target_radius_px"] = opt.target_radius_px;
-    request["detector_weight"] = opt.detector_weight;
-    request["train_descriptor"] = opt.train_descriptor;
-    request["train_detector"] = opt.train_detector;
-    request["train_vgg"] = opt.train_vgg;
-    request["vgg_lr_factor"] = opt.vgg_lr_factor;
-    request["swap_pairs"] = opt.swap_pairs;
     const OutputLock lock = train::StartRun(a->out, "rim train teacher", request,
                                             {{"--pairs", InputFingerprint(a->pairs)},
                                              {"--descriptor", InputFingerprint(a->descriptor)},

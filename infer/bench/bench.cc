@@ -27,7 +27,6 @@ void BenchOptions::Check() const {
   for (int b : batches) RIM_CHECK_GT(b, 0) << "batch sizes must be positive";
   RIM_CHECK(warmup >= 0 && runs > 0) << "bench needs runs > 0 and warmup >= 0";
   RIM_CHECK_GT(aggregation_batch, 0) << "aggregation batch must be positive";
-  ParsePrecision(precision);
 }
 
 int64_t PeakRssBytes() {
@@ -81,7 +80,7 @@ double Median(std::vector<double> v) {
 
 BenchReport RunBench(const BenchOptions& o) {
   o.Check();
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   BenchReport report;
   report.device = device.str();
   report.model = o.model;
@@ -95,7 +94,7 @@ BenchReport RunBench(const BenchOptions& o) {
   report.runtime = RuntimeSummary();
 
   c10::InferenceMode inference;
-  const Precision precision = ParsePrecision(o.precision);
+  const Precision precision = o.precision;
   report.precision = PrecisionName(precision);
   auto forward = [&](const at::Tensor& x) {
     AutocastGuard autocast(precision, device);

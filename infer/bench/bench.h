@@ -4,22 +4,26 @@
 // in the same run, SALAD's matrix-product aggregation against the official materialising one.
 #pragma once
 
+#include <c10/core/Device.h>
+
 #include <cstdint>
 #include <string>
 #include <vector>
 
+#include "infer/core/precision.h"
+
 namespace rim::bench {
 
 struct BenchOptions {
-  std::string model = "paper";      // VprModelConfig preset ("paper" = dino_salad, "tiny", ...)
-  int size = 322;                   // square input side (multiple of 14)
-  std::vector<int> batches{1, 8};   // batch sizes, timed in this order
-  int warmup = 1;                   // untimed passes per batch size
-  int runs = 5;                     // timed passes per batch size (median reported)
-  std::string device = "cpu";       // cpu | cuda[:N]
-  std::string precision = "fp32";   // fp32 | bf16 (autocast, infer/core/precision.h)
-  bool compare_aggregation = true;  // time AggregateMatmul vs AggregateMaterialised
-  int aggregation_batch = 8;        // batch of that comparison
+  std::string model = "paper";     // VprModelConfig preset ("paper" = dino_salad, "tiny", ...)
+  int size = 322;                  // square input side (multiple of 14)
+  std::vector<int> batches{1, 8};  // batch sizes, timed in this order
+  int warmup = 1;                  // untimed passes per batch size
+  int runs = 5;                    // timed passes per batch size (median reported)
+  c10::Device device = c10::kCPU;
+  Precision precision = Precision::kFloat32;  // autocast, infer/core/precision.h
+  bool compare_aggregation = true;            // time AggregateMatmul vs AggregateMaterialised
+  int aggregation_batch = 8;                  // batch of that comparison
   void Check() const;
 };
 

@@ -10,6 +10,8 @@
 #include "infer/bench/bench.h"
 #include "infer/bench/query_bench.h"
 #include "infer/bench/rim_bench.h"
+#include "infer/core/cli.h"
+#include "infer/core/device.h"
 
 namespace rim {
 
@@ -23,7 +25,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_option("--size", opts->size, "square input side (multiple of 14)")
       ->capture_default_str();
   cmd->add_option("--batches", opts->batches, "batch sizes")->capture_default_str();
-  cmd->add_option("--precision", opts->precision, "fp32 or bf16 (autocast)")->capture_default_str();
+  AddPrecisionFlag(cmd, opts->precision, "fp32 or bf16 (autocast)");
   cmd->add_option(
          "--warmup", opts->warmup,
          "untimed passes per batch size (--query: untimed queries, default 3 as the paper)")
@@ -64,7 +66,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
                 "--query: also time the separate path")
       ->capture_default_str();
   cmd->callback([cmd, opts, rim, rim_on, query, query_on, &global] {
-    opts->device = global.device;
+    opts->device = ParseDevice(global.device);
     // Each mode reads its own flags; a flag of another mode is refused rather than ignored.
     const std::string mode = *query_on ? "--query"
                              : *rim_on ? "--rim"
@@ -85,7 +87,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
     refuse({"--keypoints"}, *rim_on || *query_on, "--rim and --query");
     refuse({"--k", "--views", "--queries", "--separate", "--no-separate"}, *query_on, "--query");
     if (*query_on) {
-      query->device = global.device;
+      query->device = opts->device;
       query->precision = opts->precision;
       query->size = opts->size;
       query->num_keypoints = rim->num_keypoints;
@@ -95,7 +97,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
       return;
     }
     if (*rim_on) {
-      rim->device = global.device;
+      rim->device = opts->device;
       rim->precision = opts->precision;
       rim->warmup = opts->warmup;
       rim->runs = opts->runs;

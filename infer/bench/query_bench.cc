@@ -114,7 +114,7 @@ void QueryBenchOptions::Check() const {
 QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
   o.Check();
   QueryBenchReport report;
-  report.runtime = RuntimeSummary() + ", precision " + o.precision;
+  report.runtime = RuntimeSummary() + ", precision " + PrecisionName(o.precision);
   const int kmax = *std::max_element(o.ks.begin(), o.ks.end());
   const PinholeCamera cam = PinholeCamera::FromFocal(o.size, o.size, 300.0);
   const PlaneCamera qcam = Camera({0, 0, 500}, 0);
@@ -124,7 +124,7 @@ QueryBenchReport RunQueryBench(const QueryBenchOptions& o) {
   at::Tensor database;  // made once the global width is known
   for (const std::string& path : paths) {
     localize::BackendOptions bo;
-    bo.kind = path;
+    bo.kind = localize::ParseLocalMethod(path);
     bo.rim_preset = o.preset;
     bo.retriever_model = o.preset;
     bo.separate_preset = o.preset;

@@ -20,9 +20,13 @@
 // perfect problem.
 #pragma once
 
+#include <c10/core/Device.h>
+
 #include <cstdint>
 #include <string>
 #include <vector>
+
+#include "infer/core/precision.h"
 
 namespace rim::bench {
 
@@ -35,8 +39,8 @@ struct QueryBenchOptions {
   int warmup = 3;                  // untimed queries per path (the paper: 3)
   int queries = 100;               // timed queries per path (the paper: 100)
   bool separate = true;            // also time SALAD + DeDoDe-G (ViT-L: slow)
-  std::string device = "cpu";
-  std::string precision = "fp32";  // networks: fp32 | bf16 (autocast)
+  c10::Device device = c10::kCPU;
+  Precision precision = Precision::kFloat32;  // networks (autocast)
   void Check() const;
 };
 

@@ -76,11 +76,11 @@ void RimBenchOptions::Check() const {
 
 RimBenchReport RunRimBench(const RimBenchOptions& o) {
   o.Check();
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   RimBenchReport report;
-  report.runtime = RuntimeSummary() + ", precision " + o.precision;
+  report.runtime = RuntimeSummary() + ", precision " + PrecisionName(o.precision);
   c10::InferenceMode guard;
-  AutocastGuard autocast(ParsePrecision(o.precision), device);
+  AutocastGuard autocast(o.precision, device);
 
   // The RIM model (random weights, paper shapes) and, for the separate pipeline, DeDoDe-G with
   // its own DINOv2-L/14; the SALAD of the separate pipeline is the RIM model's retriever (same

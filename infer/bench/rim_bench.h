@@ -10,9 +10,13 @@
 // it includes the weights resident at that point.
 #pragma once
 
+#include <c10/core/Device.h>
+
 #include <cstdint>
 #include <string>
 #include <vector>
+
+#include "infer/core/precision.h"
 
 namespace rim::bench {
 
@@ -23,8 +27,8 @@ struct RimBenchOptions {
   int runs = 3;                      // timed passes per item (median reported)
   bool fold_batch_norm = false;      // fold the VGG streams' BatchNorms into their convs
   bool teacher = true;               // include DeDoDe-G and the separate pipeline (ViT-L: slow)
-  std::string device = "cpu";
-  std::string precision = "fp32";  // fp32 | bf16 (autocast)
+  c10::Device device = c10::kCPU;
+  Precision precision = Precision::kFloat32;  // autocast
   void Check() const;
 };
 

@@ -187,14 +187,14 @@ ExportedRimModel::~ExportedRimModel() = default;
 ExportedRimModel::ExportedRimModel(ExportedRimModel&&) noexcept = default;
 ExportedRimModel& ExportedRimModel::operator=(ExportedRimModel&&) noexcept = default;
 
-ExportedRimModel::ExportedRimModel(const std::string& path, const std::string& device)
+ExportedRimModel::ExportedRimModel(const std::string& path, c10::Device device)
     : impl_(std::make_unique<Impl>()) {
   RIM_CHECK(std::filesystem::exists(path)) << "exported RIM archive " << path << " does not exist";
   RIM_CHECK(std::filesystem::path(path).extension() != ".onnx")
       << path << " is an ONNX export (rim export --format onnx): run it with ONNX Runtime or "
       << "TensorRT (README, \"ONNX export\"); rim's own commands take the TorchScript archive "
       << "or the RimModel checkpoint";
-  impl_->device = ParseDevice(device);
+  impl_->device = device;
   // The trace records the device of factory ops (grids, Gaussian taps) as constants: an archive
   // traced on the CPU runs on the CPU.
   RIM_CHECK(impl_->device.is_cpu())

@@ -24,6 +24,8 @@
 //   descriptors
 #pragma once
 
+#include <c10/core/Device.h>
+
 #include <array>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -73,7 +75,7 @@ class ExportedRimModel {
  public:
   // Throws rim::Error naming the file when it is missing, not a TorchScript archive, corrupt, or
   // not a RIM export. CPU only: the trace keeps the device of its factory ops.
-  explicit ExportedRimModel(const std::string& path, const std::string& device = "cpu");
+  explicit ExportedRimModel(const std::string& path, c10::Device device = c10::kCPU);
   ~ExportedRimModel();
   ExportedRimModel(ExportedRimModel&&) noexcept;
   ExportedRimModel& operator=(ExportedRimModel&&) noexcept;

@@ -9,10 +9,13 @@
 #include <cstdio>
 #include <memory>
 #include <filesystem>
+#include <map>
 #include <sstream>
 
 #include "data/core/check.h"
 #include "data/core/lock.h"
+#include "infer/core/cli.h"
+#include "infer/core/device.h"
 #include "infer/localize/build_index.h"
 #include "infer/localize/run.h"
 #include "infer/retrieval/ann.h"
@@ -30,8 +33,10 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
   auto& b = s.backend;
   c->add_option("--db", s.db, "reference database folder (views.csv, area.json, images, coords)")
       ->required();
-  c->add_option("--backend", b.kind, "local features: sift | separate | rim")
-      ->capture_default_str();
+  const auto& methods = localize::LocalMethodChoices();
+  c->add_option("--backend", b.kind, "local features: sift | separate | rim (default sift)")
+      ->transform(CLI::CheckedTransformer(
+          std::map<std::string, localize::LocalMethod>(methods.begin(), methods.end())));
   c->add_option("--index", s.index, "index folder (default <db>/index-<backend>)");
   c->add_option("--retriever", b.retriever,
                 "SALAD weights (dino_salad.ckpt or ours) for sift/separate");
@@ -60,15 +65,15 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
        "--match-threshold", b.dual_softmax.threshold,
        "separate/rim: dual-softmax match threshold (a match needs P above it; DeDoDe's 0.01)")
       ->capture_default_str();
-  c->add_option("--precision", b.precision,
-                "network precision: fp32 | bf16 (autocast; same for index and queries)")
-      ->capture_default_str();
+  AddPrecisionFlag(c, b.precision,
+                   "network precision: fp32 | bf16 (autocast; same for index and queries)");
 }
 
 void Finalize(Shared& s, const GlobalOptions& g) {
   s.backend.width = s.backend.height;
-  s.backend.device = g.device;
-  if (s.index.empty()) s.index = localize::DefaultIndexDir(s.db, s.backend.kind);
+  s.backend.device = ParseDevice(g.device);
+  if (s.index.empty())
+    s.index = localize::DefaultIndexDir(s.db, localize::LocalMethodName(s.backend.kind));
 }
 
 bool Given(const CLI::App* c, const char* flag) { return c->count(flag) > 0; }
@@ -76,12 +81,14 @@ bool Given(const CLI::App* c, const char* flag) { return c->count(flag) > 0; }
 // Refuses backend options that none of `kinds` reads, and backends whose weights would silently be
 // random: rim needs --rim-model or an explicit --rim-preset; separate needs --detector and
 // --descriptor or an explicit --separate-preset.
-void CheckBackendFlags(const CLI::App* c, const std::vector<std::string>& kinds,
+void CheckBackendFlags(const CLI::App* c, const std::vector<localize::LocalMethod>& kinds,
                        const std::string& command) {
-  auto uses = [&](const char* kind) {
+  auto uses = [&](localize::LocalMethod kind) {
     return std::find(kinds.begin(), kinds.end(), kind) != kinds.end();
   };
-  const bool sift = uses("sift"), separate = uses("separate"), rim = uses("rim");
+  const bool sift = uses(localize::LocalMethod::kSift),
+             separate = uses(localize::LocalMethod::kSeparate),
+             rim = uses(localize::LocalMethod::kRim);
   const std::string which = "rim " + command + ": ";
   const bool rim_random = rim && !Given(c, "--rim-model");
   auto only = [&](const char* flag, bool applies, const char* who) {
@@ -213,203 +220,200 @@ std::vector<int> ParseInts(const std::string& list, const char* flag) {
   return v;
 }
 
+void AddIndexCommand(CLI::App& app, const GlobalOptions& global) {
+  auto s = std::make_shared<Shared>();
+  auto io = std::make_shared<localize::IndexOptions>();
+  auto* c = app.add_subcommand(
+      "index", "cache every reference view's global descriptor, keypoints and local descriptors");
+  AddBackendOptions(c, *s);
+  c->add_option("--part-size", io->part_size, "views per part file (unit of resumption)")
+      ->capture_default_str();
+  c->add_flag("--half", io->half_descriptors, "store local descriptors as float16");
+  c->add_flag("--overwrite", io->overwrite, "replace an index built by another model");
+  auto ann = std::make_shared<bool>(false);
+  auto ann_opts = std::make_shared<retrieval::AnnOptions>();
+  c->add_flag("--ann", *ann,
+              "also build the approximate HNSW graph (FAISS) over the global descriptors");
+  c->add_option("--ann-m", ann_opts->hnsw_m, "HNSW degree")->capture_default_str();
+  c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")
+      ->capture_default_str();
+  c->callback([c, s, io, ann, ann_opts, &global] {
+    CheckBackendFlags(c, {s->backend.kind}, "index");
+    CheckBackendNumbers(s->backend, "index");
+    Finalize(*s, global);
+    io->out = s->index;
+    io->progress = !global.quiet;
+    const ReferenceDb db = ReferenceDb::Open(s->db);
+    const OutputLock lock =
+        OutputLock::Folder(io->out, "rim index");  // the parts and the HNSW graph
+    auto backend = localize::MakeBackend(s->backend);
+    const localize::IndexReport r = localize::BuildIndex(db, *backend, *io);
+    spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s", r.dir,
+                 r.views, r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
+    if (*ann) {
+      const auto t0 = std::chrono::steady_clock::now();
+      const retrieval::DatabaseIndex index =
+          retrieval::DatabaseIndex::Open(r.dir, backend->Identity());
+      retrieval::AnnIndex::Build(index.global(), *ann_opts).Save(retrieval::AnnPath(r.dir));
+      spdlog::info("index {}: HNSW graph over {} descriptors in {:.1f} s -> {}", r.dir,
+                   index.size(),
+                   std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
+                   retrieval::AnnPath(r.dir));
+    }
+  });
+}
+
+void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
+  auto o = std::make_shared<LocalizeCli>();
+  auto* c = app.add_subcommand(
+      "localize", "6-DoF poses of a query set: retrieval, re-ranking, PnP (JSON lines)");
+  AddLocalizeOptions(c, *o);
+  c->add_option("--out", o->run.out, "results, one JSON line per query")->required();
+  c->add_option("--report", o->report,
+                "with ground truth: write the evaluation report into this folder");
+  c->callback([c, o, &global] {
+    CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
+    CheckRunOptions(*o, "localize");
+    RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim localize: --ann-ef applies with --ann only";
+    Finalize(o->shared, global);
+    if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
+    o->run.progress = !global.quiet;
+    const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
+    if (!o->report.empty()) {
+      for (const auto& q : queries)
+        RIM_CHECK(q.ecef_from_cam)
+            << "rim localize: --report needs ground truth, but query " << q.id << " has none";
+    }
+    Session ses = Open(o->shared);
+    localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
+    const OutputLock out_lock = OutputLock::File(o->run.out, "rim localize");
+    const OutputLock report_lock =
+        o->report.empty() ? OutputLock() : OutputLock::Folder(o->report, "rim localize");
+    const auto results = localize::RunQueries(loc, queries, o->run);
+    int ok = 0;
+    std::vector<eval::PoseRecord> records;
+    for (const auto& r : results) {
+      ok += r.ok;
+      if (r.ground_truth) records.push_back(localize::ToPoseRecord(r, ses.db));
+    }
+    spdlog::info("localized {} / {} queries -> {}", ok, results.size(), o->run.out);
+    if (!records.empty() && records.size() == results.size()) {
+      eval::EvalReport rep;
+      rep.title = localize::LocalMethodName(o->shared.backend.kind);
+      rep.top_k = o->loc.top_k;
+      rep.min_verified_inliers = o->loc.min_verified_inliers;
+      rep.verify_px = o->loc.fundamental.threshold_px;
+      rep.pnp_px = o->loc.pnp.reprojection_px;
+      rep.threshold_side = o->loc.threshold_side;
+      if (o->shared.backend.kind != localize::LocalMethod::kSift)
+        rep.match_threshold = o->shared.backend.dual_softmax.threshold;
+      rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
+      spdlog::info("PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
+                   100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"),
+                   rep.metrics.median_3d_m);
+      if (!o->report.empty()) {
+        eval::WriteReport({rep}, o->report);
+        spdlog::info("report -> {}/report.md", o->report);
+      }
+    }
+  });
+}
+
+void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
+  auto o = std::make_shared<LocalizeCli>();
+  auto ks = std::make_shared<std::string>("5,10,20");
+  auto warmup = std::make_shared<int>(3);
+  auto lat_queries = std::make_shared<int>(100);
+  auto backends = std::make_shared<std::string>();
+  auto* c = app.add_subcommand(
+      "eval", "paper metrics (recall before/after re-ranking, PnP, joint t/R) and latency per K");
+  AddLocalizeOptions(c, *o);
+  c->add_option("--report", o->report,
+                "output folder: report.json, report.md, recall/latency/error_cdf PNGs")
+      ->required();
+  c->add_option(
+      "--out", o->run.out,
+      "also write the per-query results (JSON lines; <report>/<backend>.jsonl by default)");
+  c->add_option("--latency-k", *ks, "K values of the latency runs")->capture_default_str();
+  c->add_option("--warmup", *warmup, "untimed queries before each latency run (the paper: 3)")
+      ->capture_default_str();
+  c->add_option(
+       "--latency-queries", *lat_queries,
+       "timed queries per K, one at a time, spread evenly over the query set (the paper: 100)")
+      ->capture_default_str();
+  c->add_option("--compare", *backends,
+                "several backends side by side, e.g. sift,separate (each with its default index)");
+  c->callback([c, o, ks, warmup, lat_queries, backends, &global] {
+    std::vector<localize::LocalMethod> kinds;
+    if (backends->empty()) {
+      kinds.push_back(o->shared.backend.kind);
+    } else {
+      RIM_CHECK(!Given(c, "--backend"))
+          << "rim eval: --backend and --compare exclude each other (--compare "
+          << "lists the backends)";
+      kinds = localize::ParseLocalMethods(*backends, "rim eval: --compare");
+    }
+    CheckBackendFlags(c, kinds, "eval");
+    CheckRunOptions(*o, "eval");
+    RIM_CHECK(kinds.size() == 1 || !Given(c, "--index"))
+        << "rim eval: --index names one index; with several --compare backends each uses "
+           "<db>/index-<backend>";
+    RIM_CHECK(kinds.size() == 1 || !Given(c, "--out"))
+        << "rim eval: --out names one file; with several --compare backends the results go to "
+        << "<report>/<backend>.jsonl";
+    RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim eval: --ann-ef applies with --ann only";
+    const std::vector<int> latency_ks = ParseInts(*ks, "--latency-k");
+    o->shared.backend.kind = kinds.front();
+    Finalize(o->shared, global);
+    o->run.progress = !global.quiet;
+    const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
+    for (const auto& q : queries)
+      RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
+    const OutputLock report_lock =
+        OutputLock::Folder(o->report, "rim eval");  // its <backend>.jsonl too
+    const OutputLock out_lock =
+        o->run.out.empty() ? OutputLock() : OutputLock::File(o->run.out, "rim eval");
+    std::vector<eval::EvalReport> reports;
+    for (const localize::LocalMethod method : kinds) {
+      const std::string kind = localize::LocalMethodName(method);
+      Shared s = o->shared;
+      s.backend.kind = method;
+      if (kinds.size() > 1 || s.index.empty()) s.index = localize::DefaultIndexDir(s.db, kind);
+      localize::LocalizeOptions lo = o->loc;
+      if (o->ann) lo.ann_path = retrieval::AnnPath(s.index);
+      Session ses = Open(s);
+      localize::Localizer loc(*ses.backend, ses.db, *ses.index, lo);
+      localize::RunOptions run = o->run;
+      if (run.out.empty() || kinds.size() > 1) run.out = o->report + "/" + kind + ".jsonl";
+      std::filesystem::create_directories(o->report);
+      const auto results = localize::RunQueries(loc, queries, run);
+      std::vector<eval::PoseRecord> records;
+      for (const auto& r : results) records.push_back(localize::ToPoseRecord(r, ses.db));
+      eval::EvalReport rep;
+      rep.title = kind;
+      rep.top_k = lo.top_k;
+      rep.min_verified_inliers = lo.min_verified_inliers;
+      rep.verify_px = lo.fundamental.threshold_px;
+      rep.pnp_px = lo.pnp.reprojection_px;
+      rep.threshold_side = lo.threshold_side;
+      if (method != localize::LocalMethod::kSift)
+        rep.match_threshold = s.backend.dual_softmax.threshold;
+      rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
+      rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,
+                                             *lat_queries, o->run.progress);
+      reports.push_back(rep);
+    }
+    eval::WriteReport(reports, o->report);
+    std::printf("%s", eval::ReportMarkdown(reports).c_str());
+  });
+}
+
 }  // namespace
 
 void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
-  {
-    auto s = std::make_shared<Shared>();
-    auto io = std::make_shared<localize::IndexOptions>();
-    auto* c = app.add_subcommand(
-        "index", "cache every reference view's global descriptor, keypoints and local descriptors");
-    AddBackendOptions(c, *s);
-    c->add_option("--part-size", io->part_size, "views per part file (unit of resumption)")
-        ->capture_default_str();
-    c->add_flag("--half", io->half_descriptors, "store local descriptors as float16");
-    c->add_flag("--overwrite", io->overwrite, "replace an index built by another model");
-    auto ann = std::make_shared<bool>(false);
-    auto ann_opts = std::make_shared<retrieval::AnnOptions>();
-    c->add_flag("--ann", *ann,
-                "also build the approximate HNSW graph (FAISS) over the global descriptors");
-    c->add_option("--ann-m", ann_opts->hnsw_m, "HNSW degree")->capture_default_str();
-    c->add_option("--ann-ef-construction", ann_opts->ef_construction, "HNSW build list")
-        ->capture_default_str();
-    c->callback([c, s, io, ann, ann_opts, &global] {
-      CheckBackendFlags(c, {s->backend.kind}, "index");
-      CheckBackendNumbers(s->backend, "index");
-      Finalize(*s, global);
-      io->out = s->index;
-      io->progress = !global.quiet;
-      const ReferenceDb db = ReferenceDb::Open(s->db);
-      const OutputLock lock =
-          OutputLock::Folder(io->out, "rim index");  // the parts and the HNSW graph
-      auto backend = localize::MakeBackend(s->backend);
-      const localize::IndexReport r = localize::BuildIndex(db, *backend, *io);
-      spdlog::info("index {}: {} views ({} parts written, {} resumed), {} keypoints, {:.1f} s",
-                   r.dir, r.views, r.parts_written, r.parts_resumed, r.keypoints, r.seconds);
-      if (*ann) {
-        const auto t0 = std::chrono::steady_clock::now();
-        const retrieval::DatabaseIndex index =
-            retrieval::DatabaseIndex::Open(r.dir, backend->Identity());
-        retrieval::AnnIndex::Build(index.global(), *ann_opts).Save(retrieval::AnnPath(r.dir));
-        spdlog::info("index {}: HNSW graph over {} descriptors in {:.1f} s -> {}", r.dir,
-                     index.size(),
-                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
-                     retrieval::AnnPath(r.dir));
-      }
-    });
-  }
-  {
-    auto o = std::make_shared<LocalizeCli>();
-    auto* c = app.add_subcommand(
-        "localize", "6-DoF poses of a query set: retrieval, re-ranking, PnP (JSON lines)");
-    AddLocalizeOptions(c, *o);
-    c->add_option("--out", o->run.out, "results, one JSON line per query")->required();
-    c->add_option("--report", o->report,
-                  "with ground truth: write the evaluation report into this folder");
-    c->callback([c, o, &global] {
-      CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
-      CheckRunOptions(*o, "localize");
-      RIM_CHECK(o->ann || !Given(c, "--ann-ef"))
-          << "rim localize: --ann-ef applies with --ann only";
-      Finalize(o->shared, global);
-      if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
-      o->run.progress = !global.quiet;
-      const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
-      if (!o->report.empty()) {
-        for (const auto& q : queries)
-          RIM_CHECK(q.ecef_from_cam)
-              << "rim localize: --report needs ground truth, but query " << q.id << " has none";
-      }
-      Session ses = Open(o->shared);
-      localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
-      const OutputLock out_lock = OutputLock::File(o->run.out, "rim localize");
-      const OutputLock report_lock =
-          o->report.empty() ? OutputLock() : OutputLock::Folder(o->report, "rim localize");
-      const auto results = localize::RunQueries(loc, queries, o->run);
-      int ok = 0;
-      std::vector<eval::PoseRecord> records;
-      for (const auto& r : results) {
-        ok += r.ok;
-        if (r.ground_truth) records.push_back(localize::ToPoseRecord(r, ses.db));
-      }
-      spdlog::info("localized {} / {} queries -> {}", ok, results.size(), o->run.out);
-      if (!records.empty() && records.size() == results.size()) {
-        eval::EvalReport rep;
-        rep.title = o->shared.backend.kind;
-        rep.top_k = o->loc.top_k;
-        rep.min_verified_inliers = o->loc.min_verified_inliers;
-        rep.verify_px = o->loc.fundamental.threshold_px;
-        rep.pnp_px = o->loc.pnp.reprojection_px;
-        rep.threshold_side = o->loc.threshold_side;
-        if (o->shared.backend.kind != "sift")
-          rep.match_threshold = o->shared.backend.dual_softmax.threshold;
-        rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
-        spdlog::info(
-            "PnP solver return {:.1f} %, joint 5 m/5 deg {:.1f} %, median 3D error {:.2f} m",
-            100 * rep.metrics.solver_return, 100 * rep.metrics.joint.at("5m/5deg"),
-            rep.metrics.median_3d_m);
-        if (!o->report.empty()) {
-          eval::WriteReport({rep}, o->report);
-          spdlog::info("report -> {}/report.md", o->report);
-        }
-      }
-    });
-  }
-  {
-    auto o = std::make_shared<LocalizeCli>();
-    auto ks = std::make_shared<std::string>("5,10,20");
-    auto warmup = std::make_shared<int>(3);
-    auto lat_queries = std::make_shared<int>(100);
-    auto backends = std::make_shared<std::string>();
-    auto* c = app.add_subcommand(
-        "eval", "paper metrics (recall before/after re-ranking, PnP, joint t/R) and latency per K");
-    AddLocalizeOptions(c, *o);
-    c->add_option("--report", o->report,
-                  "output folder: report.json, report.md, recall/latency/error_cdf PNGs")
-        ->required();
-    c->add_option(
-        "--out", o->run.out,
-        "also write the per-query results (JSON lines; <report>/<backend>.jsonl by default)");
-    c->add_option("--latency-k", *ks, "K values of the latency runs")->capture_default_str();
-    c->add_option("--warmup", *warmup, "untimed queries before each latency run (the paper: 3)")
-        ->capture_default_str();
-    c->add_option(
-         "--latency-queries", *lat_queries,
-         "timed queries per K, one at a time, spread evenly over the query set (the paper: 100)")
-        ->capture_default_str();
-    c->add_option(
-        "--compare", *backends,
-        "several backends side by side, e.g. sift,separate (each with its default index)");
-    c->callback([c, o, ks, warmup, lat_queries, backends, &global] {
-      std::vector<std::string> kinds;
-      if (backends->empty()) {
-        kinds.push_back(o->shared.backend.kind);
-      } else {
-        RIM_CHECK(!Given(c, "--backend"))
-            << "rim eval: --backend and --compare exclude each other (--compare "
-            << "lists the backends)";
-        std::stringstream ss(*backends);
-        for (std::string k; std::getline(ss, k, ',');) {
-          RIM_CHECK(k == "sift" || k == "separate" || k == "rim")
-              << "rim eval: --compare: unknown backend '" << k << "' (sift, separate, rim)";
-          RIM_CHECK(std::find(kinds.begin(), kinds.end(), k) == kinds.end())
-              << "rim eval: --compare names " << k << " twice";
-          kinds.push_back(k);
-        }
-        RIM_CHECK(!kinds.empty()) << "rim eval: --compare lists no backend";
-      }
-      CheckBackendFlags(c, kinds, "eval");
-      CheckRunOptions(*o, "eval");
-      RIM_CHECK(kinds.size() == 1 || !Given(c, "--index"))
-          << "rim eval: --index names one index; with several --compare backends each uses "
-             "<db>/index-<backend>";
-      RIM_CHECK(kinds.size() == 1 || !Given(c, "--out"))
-          << "rim eval: --out names one file; with several --compare backends the results go to "
-          << "<report>/<backend>.jsonl";
-      RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim eval: --ann-ef applies with --ann only";
-      const std::vector<int> latency_ks = ParseInts(*ks, "--latency-k");
-      o->shared.backend.kind = kinds.front();
-      Finalize(o->shared, global);
-      o->run.progress = !global.quiet;
-      const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
-      for (const auto& q : queries)
-        RIM_CHECK(q.ecef_from_cam) << "rim eval: query " << q.id << " has no ground truth";
-      const OutputLock report_lock =
-          OutputLock::Folder(o->report, "rim eval");  // its <backend>.jsonl too
-      const OutputLock out_lock =
-          o->run.out.empty() ? OutputLock() : OutputLock::File(o->run.out, "rim eval");
-      std::vector<eval::EvalReport> reports;
-      for (const auto& kind : kinds) {
-        Shared s = o->shared;
-        s.backend.kind = kind;
-        if (kinds.size() > 1 || s.index.empty()) s.index = localize::DefaultIndexDir(s.db, kind);
-        localize::LocalizeOptions lo = o->loc;
-        if (o->ann) lo.ann_path = retrieval::AnnPath(s.index);
-        Session ses = Open(s);
-        localize::Localizer loc(*ses.backend, ses.db, *ses.index, lo);
-        localize::RunOptions run = o->run;
-        if (run.out.empty() || kinds.size() > 1) run.out = o->report + "/" + kind + ".jsonl";
-        std::filesystem::create_directories(o->report);
-        const auto results = localize::RunQueries(loc, queries, run);
-        std::vector<eval::PoseRecord> records;
-        for (const auto& r : results) records.push_back(localize::ToPoseRecord(r, ses.db));
-        eval::EvalReport rep;
-        rep.title = kind;
-        rep.top_k = lo.top_k;
-        rep.min_verified_inliers = lo.min_verified_inliers;
-        rep.verify_px = lo.fundamental.threshold_px;
-        rep.pnp_px = lo.pnp.reprojection_px;
-        rep.threshold_side = lo.threshold_side;
-        if (kind != "sift") rep.match_threshold = s.backend.dual_softmax.threshold;
-        rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
-        rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks,
-                                               *warmup, *lat_queries, o->run.progress);
-        reports.push_back(rep);
-      }
-      eval::WriteReport(reports, o->report);
-      std::printf("%s", eval::ReportMarkdown(reports).c_str());
-    });
-  }
+  AddIndexCommand(app, global);
+  AddLocalizeCommand(app, global);
+  AddEvalCommand(app, global);
 }
 
 }  // namespace rim

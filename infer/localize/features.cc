@@ -2,12 +2,14 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "data/core/check.h"
 #include "infer/core/device.h"
@@ -24,16 +26,53 @@
 
 namespace rim::localize {
 
+const std::vector<std::pair<std::string, LocalMethod>>& LocalMethodChoices() {
+  static const std::vector<std::pair<std::string, LocalMethod>> choices = {
+      {"sift", LocalMethod::kSift},
+      {"separate", LocalMethod::kSeparate},
+      {"rim", LocalMethod::kRim}};
+  return choices;
+}
+
+std::string LocalMethodName(LocalMethod method) {
+  for (const auto& [name, m] : LocalMethodChoices()) {
+    if (m == method) return name;
+  }
+  RIM_FAIL() << "LocalMethodName: not a local method (" << int(method) << ")";
+}
+
+LocalMethod ParseLocalMethod(const std::string& name) {
+  for (const auto& [n, m] : LocalMethodChoices()) {
+    if (n == name) return m;
+  }
+  RIM_FAIL() << "unknown backend '" << name << "' (sift, separate or rim)";
+}
+
+std::vector<LocalMethod> ParseLocalMethods(const std::string& list, const std::string& what) {
+  std::vector<LocalMethod> methods;
+  std::stringstream ss(list);
+  for (std::string name; std::getline(ss, name, ',');) {
+    LocalMethod m = LocalMethod::kSift;
+    try {
+      m = ParseLocalMethod(name);
+    } catch (const Error& e) {
+      RIM_FAIL() << what << ": " << e.what();
+    }
+    RIM_CHECK(std::find(methods.begin(), methods.end(), m) == methods.end())
+        << what << " names " << name << " twice";
+    methods.push_back(m);
+  }
+  RIM_CHECK(!methods.empty()) << what << " names no backend";
+  return methods;
+}
+
 void BackendOptions::Check() const {
-  RIM_CHECK(kind == "sift" || kind == "separate" || kind == "rim")
-      << "unknown local-feature backend '" << kind << "' (sift, separate or rim)";
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "network input " << width << "x" << height << " must be positive multiples of 14";
   RIM_CHECK_GT(num_keypoints, 0) << "num_keypoints must be positive";
   RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1)
       << "sift ratio must be in (0, 1], got " << sift_ratio;
   RIM_CHECK_GE(sift_max_side, 64) << "sift_max_side must be at least 64";
-  ParsePrecision(precision);
   RIM_CHECK(separate_preset == "tiny" || separate_preset == "paper")
       << "unknown separate preset '" << separate_preset << "' (tiny or paper)";
   dual_softmax.Check();
@@ -111,7 +150,7 @@ at::Tensor NetInput(const at::Tensor& rgb, int height, int width, const torch::D
 // Global descriptor source shared by the sift and separate backends.
 class GlobalBranch {
  public:
-  explicit GlobalBranch(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)) {
+  explicit GlobalBranch(const BackendOptions& o) : options_(o), device_(o.device) {
     if (!o.retriever.empty() || !o.retriever_model.empty()) {
       model_ = nets::BuildVprModel(o.retriever, o.retriever_model, o.seed);
       model_->to(device_);
@@ -124,12 +163,14 @@ class GlobalBranch {
     if (!has_model()) return ThumbnailDescriptor(rgb);
     torch::NoGradGuard ng;
     const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_, preprocess_ms);
-    AutocastGuard autocast(ParsePrecision(options_.precision), device_);
+    AutocastGuard autocast(options_.precision, device_);
     return model_->forward(x)[0].to(torch::kCPU, torch::kFloat);
   }
   std::string Describe() const {
     if (!has_model()) return "thumbnail16";
-    return "salad:" + fingerprint_ + (options_.precision == "fp32" ? "" : ":" + options_.precision);
+    return "salad:" + fingerprint_ +
+           (options_.precision == Precision::kFloat32 ? ""
+                                                      : ":" + PrecisionName(options_.precision));
   }
 
  private:
@@ -203,8 +244,7 @@ class SiftBackend : public FeatureBackend {
 
 class SeparateBackend : public FeatureBackend {
  public:
-  explicit SeparateBackend(const BackendOptions& o)
-      : options_(o), device_(ParseDevice(o.device)), global_(o) {
+  explicit SeparateBackend(const BackendOptions& o) : options_(o), device_(o.device), global_(o) {
     RIM_CHECK(global_.has_model())
         << "backend 'separate' needs a SALAD retriever (--retriever or --retriever-model)";
     torch::manual_seed(o.seed);
@@ -270,7 +310,7 @@ class SeparateBackend : public FeatureBackend {
                         {"detector", options_.detector},
                         {"descriptor", options_.descriptor},
                         {"preset", options_.separate_preset},
-                        {"precision", options_.precision}};
+                        {"precision", PrecisionName(options_.precision)}};
     return {"separate", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {
@@ -280,7 +320,7 @@ class SeparateBackend : public FeatureBackend {
     f.width = static_cast<int>(rgb.size(2));
     f.global = global_.Encode(rgb, &f.preprocess_ms);
     const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_, &f.preprocess_ms);
-    AutocastGuard autocast(ParsePrecision(options_.precision), device_);
+    AutocastGuard autocast(options_.precision, device_);
     const nets::Detections d = detector_->Detect(x, options_.num_keypoints);
     f.descriptors =
         descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
@@ -316,8 +356,8 @@ std::unique_ptr<FeatureBackend> MakeRimBackend(const BackendOptions& options);  
 
 std::unique_ptr<FeatureBackend> MakeBackend(const BackendOptions& options) {
   options.Check();
-  if (options.kind == "sift") return std::make_unique<SiftBackend>(options);
-  if (options.kind == "separate") return std::make_unique<SeparateBackend>(options);
+  if (options.kind == LocalMethod::kSift) return std::make_unique<SiftBackend>(options);
+  if (options.kind == LocalMethod::kSeparate) return std::make_unique<SeparateBackend>(options);
   return MakeRimBackend(options);
 }
 

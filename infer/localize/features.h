@@ -17,12 +17,14 @@
 #pragma once
 
 #include <ATen/core/Tensor.h>
+#include <c10/core/Device.h>
 
 #include <memory>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include "infer/core/precision.h"
 #include "infer/match/matchers.h"
 #include "infer/retrieval/index.h"
 
@@ -43,8 +45,20 @@ struct ImageFeatures {
 // Index pairs (query keypoint, reference keypoint).
 using MatchPairs = std::vector<std::pair<int, int>>;
 
+// The local-feature method of a backend (the three above).
+enum class LocalMethod { kSift, kSeparate, kRim };
+
+// By name: "sift", "separate", "rim" (--backend and --compare values, index folder names and
+// report titles).
+const std::vector<std::pair<std::string, LocalMethod>>& LocalMethodChoices();
+std::string LocalMethodName(LocalMethod method);
+LocalMethod ParseLocalMethod(const std::string& name);  // refuses other names, listing them
+// A comma-separated list ("rim,separate,sift"), each method once and at least one; `what`
+// (e.g. "rim eval: --compare") begins the errors.
+std::vector<LocalMethod> ParseLocalMethods(const std::string& list, const std::string& what);
+
 struct BackendOptions {
-  std::string kind = "sift";  // "sift", "separate" or "rim"
+  LocalMethod kind = LocalMethod::kSift;
   // Global branch (sift, separate): dino_salad.ckpt / our safetensors; or a random-init preset.
   std::string retriever;        // weights path
   std::string retriever_model;  // preset ("tiny", "paper", ...) when no weights
@@ -67,10 +81,10 @@ struct BackendOptions {
   int sift_max_side = 1024;                // images larger than this are downscaled before SIFT
   match::DualSoftmaxOptions dual_softmax;  // separate / rim
   uint64_t seed = 0;                       // random-init seed
-  std::string device = "cpu";
-  // Network precision: "fp32" or "bf16" (autocast, infer/core/precision.h; outputs stay float32).
-  // Part of the index identity: an index and its queries must use the same one.
-  std::string precision = "fp32";
+  c10::Device device = c10::kCPU;
+  // Network precision (autocast, infer/core/precision.h; outputs stay float32). Part of the index
+  // identity: an index and its queries must use the same one.
+  Precision precision = Precision::kFloat32;
   void Check() const;
 };
 

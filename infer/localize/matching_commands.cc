@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "data/core/check.h"
+#include "infer/core/device.h"
 #include "infer/localize/matching_eval.h"
 
 namespace rim {
@@ -67,20 +68,15 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
   c->callback([o, &global] {
     localize::BackendOptions& opts = o->backend;
     opts.width = opts.height;
-    opts.device = global.device;
+    opts.device = ParseDevice(global.device);
     o->eval.progress = !global.quiet;
-    std::vector<std::string> kinds;
-    std::stringstream ss(o->compare);
-    for (std::string k; std::getline(ss, k, ',');) {
-      RIM_CHECK(k == "sift" || k == "separate" || k == "rim")
-          << "rim eval-matching: unknown backend '" << k << "' in --compare (sift, separate, rim)";
-      kinds.push_back(k);
-    }
-    RIM_CHECK(!kinds.empty()) << "rim eval-matching: --compare names no backend";
-    for (const auto& k : kinds) {
-      RIM_CHECK(k != "rim" || !opts.rim_model.empty())
+    using localize::LocalMethod;
+    const std::vector<LocalMethod> kinds =
+        localize::ParseLocalMethods(o->compare, "rim eval-matching: --compare");
+    for (const LocalMethod k : kinds) {
+      RIM_CHECK(k != LocalMethod::kRim || !opts.rim_model.empty())
           << "rim eval-matching: backend rim needs --rim-model";
-      RIM_CHECK(k != "separate" || (!opts.detector.empty() && !opts.descriptor.empty()))
+      RIM_CHECK(k != LocalMethod::kSeparate || (!opts.detector.empty() && !opts.descriptor.empty()))
           << "rim eval-matching: backend separate needs --detector and --descriptor";
     }
     std::vector<PairRow> pairs = ReadPairsCsv(o->pairs);
@@ -88,14 +84,15 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
     if (o->limit > 0 && size_t(o->limit) < pairs.size()) pairs.resize(size_t(o->limit));
     std::vector<localize::MatchingMetrics> metrics;
     std::vector<localize::PairMatches> examples;
-    for (const auto& k : kinds) {
+    for (const LocalMethod k : kinds) {
       localize::BackendOptions bo = opts;
       bo.kind = k;
-      if (k == "separate" && bo.retriever.empty())
+      if (k == LocalMethod::kSeparate && bo.retriever.empty())
         bo.retriever_model = "tiny";  // global branch unused here
       auto backend = localize::MakeBackend(bo);
       examples.emplace_back();
-      metrics.push_back(localize::EvaluateMatching(*backend, k, pairs, o->eval, &examples.back()));
+      metrics.push_back(localize::EvaluateMatching(*backend, localize::LocalMethodName(k), pairs,
+                                                   o->eval, &examples.back()));
     }
     localize::WriteMatchingReport(metrics, examples, o->eval, o->report);
     std::printf("%s", localize::MatchingMarkdown(metrics, o->eval).c_str());

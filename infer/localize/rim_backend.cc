@@ -26,7 +26,7 @@ namespace {
 
 class RimBackend : public FeatureBackend {
  public:
-  explicit RimBackend(const BackendOptions& o) : options_(o), device_(ParseDevice(o.device)) {
+  explicit RimBackend(const BackendOptions& o) : options_(o), device_(o.device) {
     if (IsArchive(o.rim_model)) {
       exported_ = std::make_unique<deploy::ExportedRimModel>(o.rim_model, o.device);
       const deploy::ExportInfo& info = exported_->info();
@@ -65,7 +65,8 @@ class RimBackend : public FeatureBackend {
                         {"num_keypoints", options_.num_keypoints},
                         {"input", {options_.width, options_.height}},
                         {"model", options_.rim_model}};
-    if (options_.precision != "fp32") c["precision"] = options_.precision;
+    if (options_.precision != Precision::kFloat32)
+      c["precision"] = PrecisionName(options_.precision);
     return {"rim", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {
@@ -79,7 +80,7 @@ class RimBackend : public FeatureBackend {
                              .to(device_);
     f.preprocess_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-    AutocastGuard autocast(ParsePrecision(options_.precision), device_);
+    AutocastGuard autocast(options_.precision, device_);
     const nets::RimOutput out = exported_
                                     ? exported_->forward(x)
                                     : model_->forward(x, options_.num_keypoints, /*describe=*/true);

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "infer/core/device.h"
 #include "infer/match/pair_match.h"
 
 namespace rim {
@@ -46,7 +47,7 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
     RIM_CHECK(*size == 0 || (cmd->count("--height") == 0 && cmd->count("--width") == 0))
         << "rim match: --size sets both sides; give it or --height/--width, not both";
     if (*size > 0) o->height = o->width = *size;
-    o->device = global.device;
+    o->device = ParseDevice(global.device);
     match::PairMatchResult r = match::MatchImagePair(*o);
     match::WritePairMatches(*o, r);
     spdlog::info("{} keypoints / {} keypoints -> {} matches -> {}/matches.{{csv,json,png}}",

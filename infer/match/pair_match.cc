@@ -101,14 +101,14 @@ nets::DedodeDescriptor MakeDescriptor(const PairMatchOptions& o, bool g) {
       nets::InitDinoV2Weights(vit);
     }
     vit->eval();
-    vit->to(ParseDevice(o.device));
+    vit->to(o.device);
     nets::AttachDinov2(descriptor, vit);
   }
   return descriptor;
 }
 
 Extractor MakeExtractor(const PairMatchOptions& o) {
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   const int64_t n = o.num_keypoints;
   if (o.local == "rim") {
     nets::RimModel model{nullptr};
@@ -179,7 +179,7 @@ PairMatchResult MatchImagePair(const PairMatchOptions& o) {
   const at::Tensor rgb_a = ReadImageRgb(o.image_a);
   const at::Tensor rgb_b = ReadImageRgb(o.image_b);
   Extractor extract = MakeExtractor(o);
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   c10::InferenceMode guard;
   auto run = [&](const at::Tensor& rgb) {
     at::Tensor x = NormalizeImageNet(ResizeImage(rgb, o.height, o.width)).unsqueeze(0);

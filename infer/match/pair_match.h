@@ -14,6 +14,7 @@
 #pragma once
 
 #include <ATen/core/Tensor.h>
+#include <c10/core/Device.h>
 
 #include <string>
 
@@ -35,7 +36,7 @@ struct PairMatchOptions {
   std::string matcher = "dual-softmax";  // dual-softmax | mnn
   DualSoftmaxOptions dual_softmax;       // DeDoDe's demo defaults (normalise, 20, 0.01)
   int max_draw = 1000;  // matches drawn in the picture (highest scores first); 0: all
-  std::string device = "cpu";
+  c10::Device device = c10::kCPU;
   void Check() const;
 };
 

@@ -6,6 +6,8 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "infer/core/cli.h"
+#include "infer/core/device.h"
 #include "infer/nets/encode.h"
 #include "infer/nets/foundation.h"
 #include "infer/weights/safetensors.h"
@@ -54,10 +56,8 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   encode->add_option("--width", opts->width, "input width (multiple of 14)")->capture_default_str();
   encode->add_option("--batch", opts->batch, "images per forward pass")->capture_default_str();
-  encode
-      ->add_option("--precision", opts->precision,
-                   "fp32 | bf16 (autocast; ~1.7x faster on AVX512-BF16 CPUs)")
-      ->capture_default_str();
+  AddPrecisionFlag(encode, opts->precision,
+                   "fp32 | bf16 (autocast; ~1.7x faster on AVX512-BF16 CPUs)");
   encode->add_flag("--recursive", opts->recursive, "include images in sub-folders");
   encode->add_option("--seed", opts->seed, "seed of the random weights (no --weights)");
   encode->callback([encode, opts, size_opt, &global] {
@@ -73,7 +73,7 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
       RIM_CHECK(v >= 14 && v % 14 == 0)
           << "rim encode: " << flag << " must be a positive multiple of 14, got " << v;
     RIM_CHECK(opts->batch >= 1) << "rim encode: --batch must be at least 1, got " << opts->batch;
-    opts->device = global.device;
+    opts->device = ParseDevice(global.device);
     opts->progress = !global.quiet;
     nets::EncodeResult r = nets::EncodeFolder(*opts);
     nets::WriteDescriptors(opts->out, r, *opts);

@@ -20,7 +20,6 @@ void EncodeOptions::Check() const {
       << "give --weights (a checkpoint) or --model (random weights, e.g. --model tiny)";
   RIM_CHECK(!images.empty()) << "--images is required";
   RIM_CHECK(!out.empty()) << "--out is required";
-  ParsePrecision(precision);
   RIM_CHECK(height > 0 && width > 0 && height % 14 == 0 && width % 14 == 0)
       << "input size must be a positive multiple of 14, got " << height << "x" << width;
   RIM_CHECK_GT(batch, 0) << "--batch must be positive";
@@ -57,7 +56,7 @@ VprModel BuildVprModel(const std::string& weights_path, const std::string& model
 
 EncodeResult EncodeFolder(const EncodeOptions& o) {
   o.Check();
-  const c10::Device device = ParseDevice(o.device);
+  const c10::Device device = o.device;
   EncodeResult result;
   result.names = ListImages(o.images, o.recursive);
   RIM_CHECK(!result.names.empty()) << "no images (jpg, png, ...) in " << o.images;
@@ -66,7 +65,7 @@ EncodeResult EncodeFolder(const EncodeOptions& o) {
   model->to(device);
 
   c10::InferenceMode inference;
-  const Precision precision = ParsePrecision(o.precision);
+  const Precision precision = o.precision;
   std::vector<at::Tensor> chunks;
   ProgressBar bar("encode", static_cast<int64_t>(result.names.size()), o.progress);
   const std::string dir = o.images;

@@ -4,6 +4,7 @@
 #include <string>
 #include <vector>
 
+#include "infer/core/precision.h"
 #include "infer/nets/vpr_model.h"
 
 namespace rim::nets {
@@ -18,8 +19,8 @@ struct EncodeOptions {
   int batch = 8;           // images per forward pass
   bool recursive = false;  // also images in sub-folders
   uint64_t seed = 0;       // random init seed (no weights)
-  std::string device = "cpu";
-  std::string precision = "fp32";  // fp32 | bf16 (autocast; descriptors are stored as float32)
+  c10::Device device = c10::kCPU;
+  Precision precision = Precision::kFloat32;  // autocast; descriptors are stored as float32
   bool progress = true;
 
   void Check() const;

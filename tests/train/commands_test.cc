@@ -13,6 +13,8 @@
 #include "tests/cli_util.h"
 #include "data/core/fs.h"
 #include "tests/test_util.h"
+#include "train/config_flags.h"
+#include "train/retriever.h"
 
 namespace rim {
 namespace {
@@ -80,6 +82,101 @@ TEST(TrainCommands, ContradictoryModelSourcesAreRefused) {
   ExpectRefused(Distill({"--teacher-dinov2", "v.pth"}),
                 "--teacher-dinov2 is the DINOv2 of --teacher");
   ExpectRefused(Stage1({"--weights", "w.safetensors"}), "--model tiny builds a random-init model");
+}
+
+void ExpectHas(const std::string& text, const std::string& needle) {
+  EXPECT_NE(text.find(needle), std::string::npos) << "'" << text << "' lacks '" << needle << "'";
+}
+
+// One registration serves the flag, the config key, "a flag given beats the file", the
+// unknown-key error and the run manifest's request.
+TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
+  using O = train::Stage2Options;
+  auto make = [] {
+    auto s = std::make_unique<train::OptionSet<O>>();
+    s->Add<double>("margin", [](O& o) -> double& { return o.margin; },
+                   {"--margin", "triplet margin"});
+    s->Add<int>("oversample", [](O& o) -> int& { return o.oversample; }, {nullptr, "", false});
+    s->AddEnum("precision", [](train::TrainOptions& o) -> Precision& { return o.precision; },
+               std::vector<std::pair<std::string, Precision>>{{"fp32", Precision::kFloat32},
+                                                              {"bf16", Precision::kBFloat16}},
+               {"--precision", "forwards"});
+    s->AddSwitchOff("cache_tokens", [](O& o) -> bool& { return o.cache_tokens; },
+                    {"--no-cache", "recompute", false});
+    return s;
+  };
+  const std::string config =
+      Config(R"({"margin": 0.1, "oversample": 3, "precision": "bf16", "cache_tokens": true})");
+  {
+    auto s = make();
+    CLI::App app;
+    s->AddFlags(&app);
+    app.parse("--margin 0.5 --no-cache", false);
+    O o;
+    s->Resolve(config, o);
+    EXPECT_EQ(o.margin, 0.5);  // the flag beats the file
+    EXPECT_EQ(o.oversample, 3);
+    EXPECT_EQ(o.precision, Precision::kBFloat16);
+    EXPECT_FALSE(o.cache_tokens);  // --no-cache beats "cache_tokens": true
+    EXPECT_EQ(s->Request(o), (nlohmann::json{{"margin", 0.5}, {"precision", "bf16"}}));
+    EXPECT_EQ(s->Keys(),
+              (std::set<std::string>{"cache_tokens", "margin", "oversample", "precision"}));
+  }
+  {
+    auto s = make();
+    CLI::App app;
+    s->AddFlags(&app);
+    app.parse("", false);
+    O o;
+    s->Resolve("", o);  // no file, no flag: the struct's defaults
+    EXPECT_EQ(o.margin, 0.3);
+    EXPECT_EQ(o.precision, Precision::kFloat32);
+    EXPECT_TRUE(o.cache_tokens);
+    ExpectHas(test::ErrorOf([&] { s->Resolve(Config(R"({"margn": 1})"), o); }),
+              "unknown option 'margn': this command does not read it (it reads: cache_tokens, "
+              "margin, oversample, precision)");
+    ExpectHas(test::ErrorOf([&] { s->Resolve(Config(R"({"precision": "fp16"})"), o); }),
+              "\"precision\" must be one of fp32, bf16, got \"fp16\"");
+    ExpectHas(test::ErrorOf([&] { s->Resolve(Config(R"({"oversample": 2.5})"), o); }),
+              "\"oversample\" must be a whole number, got 2.5");
+  }
+  {
+    auto s = make();
+    CLI::App app;
+    s->AddFlags(&app);
+    EXPECT_THROW(app.parse("--precision fp16", false), CLI::ValidationError);
+  }
+  {
+    // A refused option: no config key, its flag fails, its fixed value still recorded.
+    auto s = make();
+    s->Add<std::string>("freeze", [](O& o) -> std::string& { return o.freeze.kind; },
+                        {"--freeze", "policy"})
+        .Refuse("freeze", "nothing to freeze here");
+    CLI::App app;
+    s->AddFlags(&app);
+    EXPECT_EQ(s->Keys().count("freeze"), 0u);
+    O o;
+    EXPECT_EQ(s->Request(o).at("freeze"), "paper");
+    ExpectHas(test::ErrorOf([&] { s->Resolve(Config(R"({"freeze": "all"})"), o); }),
+              "unknown option 'freeze'");
+    app.parse("--freeze all", false);
+    ExpectHas(test::ErrorOf([&] { s->Resolve("", o); }),
+              "--freeze does not apply: nothing to freeze here");
+    ExpectHas(test::ErrorOf(
+                  [&] { s->Add<double>("margin", [](O& x) -> double& { return x.margin; }, {}); }),
+              "option 'margin' registered twice");
+  }
+}
+
+TEST(TrainCommands, PrecisionIsAChoice) {
+  ExpectRefused(Stage1({"--config", Config(R"({"precision": "fp16"})")}),
+                "\"precision\" must be one of fp32, bf16, got \"fp16\"");
+  CLI::App app;
+  GlobalOptions global;
+  AddTrainCommands(app, global);
+  const std::vector<std::string> args = Stage1({"--precision", "fp16"});
+  EXPECT_THROW(app.parse(std::vector<std::string>(args.rbegin(), args.rend())),
+               CLI::ValidationError);
 }
 
 }  // namespace

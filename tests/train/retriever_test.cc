@@ -195,7 +195,7 @@ TEST(Stage1, Bfloat16TrainingMatchesFloat32Loss) {
   torch::manual_seed(11);
   TrainReport ra = TrainStage1(a, places, {}, o, &ca);
   torch::manual_seed(11);
-  o.precision = "bf16";
+  o.precision = Precision::kBFloat16;
   TrainReport rb = TrainStage1(b, places, {}, o, &cb);
   EXPECT_GT(ra.final_loss, 0.0);
   EXPECT_NE(ra.final_loss, rb.final_loss);
@@ -212,8 +212,6 @@ TEST(Stage1, Bfloat16TrainingMatchesFloat32Loss) {
       EXPECT_TRUE(at::equal(t, before.At(k))) << k;
   }
   EXPECT_GT(changed, 0);
-  o.precision = "fp16";
-  EXPECT_THROW(TrainStage1(b, places, {}, o, &cb), rim::Error);
 }
 
 TEST(Stage1, KilledRunResumesToTheSameWeights) {

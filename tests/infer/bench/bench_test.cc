@@ -38,13 +38,11 @@ TEST(Bench, Bfloat16ReportsItsDistanceToFloat32) {
   o.runs = 1;
   o.warmup = 0;
   o.compare_aggregation = false;
-  o.precision = "bf16";
+  o.precision = Precision::kBFloat16;
   const BenchReport r = RunBench(o);
   EXPECT_EQ(r.precision, "bf16");
   EXPECT_GT(r.min_cosine_to_fp32, 0.98);
   EXPECT_LT(r.min_cosine_to_fp32, 1.0 + 1e-6);
-  o.precision = "half";
-  EXPECT_THROW(RunBench(o), rim::Error);
 }
 
 // The per-query latency protocol on tiny models: its synthetic candidates are a consistent

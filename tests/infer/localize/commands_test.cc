@@ -75,6 +75,14 @@ TEST(LocalizeCommands, EvalCompareIsChecked) {
   ExpectRefused(With(kEval, {"--latency-k", "5,0"}), "positive integers");
 }
 
+// Choices are parsed at the command line into the option structs' enums; other values are
+// refused there, naming the flag.
+TEST(LocalizeCommands, ChoicesAreRefusedAtTheCommandLine) {
+  ExpectRefused(With(kLocalize, {"--backend", "orb"}), "--backend");
+  ExpectRefused(With(kLocalize, {"--precision", "fp16"}), "--precision");
+  ExpectRefused(With(kEval, {"--compare", "sift,,rim"}), "rim eval: --compare: unknown backend ''");
+}
+
 TEST(LocalizeCommands, DefaultsAreThePapers) {
   CLI::App app;
   GlobalOptions global;

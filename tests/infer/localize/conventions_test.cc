@@ -146,7 +146,7 @@ TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
   const std::string model = test::MakeTempDir("conventions-model") + "/rim.safetensors";
   nets::SaveRimModel(nets::BuildRimModel(parts), model);
   BackendOptions o;
-  o.kind = "rim";
+  o.kind = localize::LocalMethod::kRim;
   o.rim_model = model;
   o.height = o.width = 112;
   o.num_keypoints = 512;

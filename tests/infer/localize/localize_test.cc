@@ -90,7 +90,7 @@ World& TheWorld() {
 
 BackendOptions Sift() {
   BackendOptions o;
-  o.kind = "sift";
+  o.kind = LocalMethod::kSift;
   o.num_keypoints = 1500;
   return o;
 }
@@ -357,7 +357,7 @@ void RunLearnedBackend(const BackendOptions& o) {
   World& w = TheWorld();
   const ReferenceDb db = ReferenceDb::Open(w.db_dir);
   auto backend = MakeBackend(o);
-  const std::string dir = test::MakeTempDir("localize-" + o.kind) + "/index";
+  const std::string dir = test::MakeTempDir("localize-" + LocalMethodName(o.kind)) + "/index";
   IndexOptions io;
   io.out = dir;
   io.progress = false;
@@ -397,7 +397,7 @@ void RunLearnedBackend(const BackendOptions& o) {
 
 TEST(LearnedBackends, RimSharedForward) {
   BackendOptions o;
-  o.kind = "rim";
+  o.kind = LocalMethod::kRim;
   o.rim_preset = "tiny";
   o.height = o.width = 112;
   o.num_keypoints = 128;
@@ -422,7 +422,7 @@ TEST(LearnedBackends, ExportedArchiveGivesTheCheckpointsResults) {
   deploy::ExportRimModel(model, eo, dir + "/model.pt");
 
   BackendOptions a;
-  a.kind = "rim";
+  a.kind = LocalMethod::kRim;
   a.rim_model = dir + "/model.safetensors";
   a.height = a.width = 112;
   a.num_keypoints = 64;
@@ -467,7 +467,7 @@ TEST(LearnedBackends, ExportedArchiveGivesTheCheckpointsResults) {
 
 TEST(LearnedBackends, SeparateRetrieverAndDedode) {
   BackendOptions o;
-  o.kind = "separate";
+  o.kind = LocalMethod::kSeparate;
   o.retriever_model = "tiny";
   o.height = o.width = 112;
   o.num_keypoints = 128;
@@ -479,8 +479,8 @@ TEST(LearnedBackends, SeparateRetrieverAndDedode) {
 TEST(LearnedBackends, Bfloat16PrecisionKeepsFeaturesAndSeparatesIndexes) {
   World& w = TheWorld();
   const at::Tensor rgb = ReadImageRgb(w.query_dir + "/" + w.queries[0].image);
-  for (const std::string kind : {"rim", "separate"}) {
-    SCOPED_TRACE(kind);
+  for (const LocalMethod kind : {LocalMethod::kRim, LocalMethod::kSeparate}) {
+    SCOPED_TRACE(LocalMethodName(kind));
     BackendOptions a;
     a.kind = kind;
     a.rim_preset = "tiny";
@@ -488,7 +488,7 @@ TEST(LearnedBackends, Bfloat16PrecisionKeepsFeaturesAndSeparatesIndexes) {
     a.height = a.width = 112;
     a.num_keypoints = 64;
     BackendOptions b = a;
-    b.precision = "bf16";
+    b.precision = Precision::kBFloat16;
     auto fp32 = MakeBackend(a), bf16 = MakeBackend(b);
     const ImageFeatures fa = fp32->Extract(rgb), fb = bf16->Extract(rgb);
     EXPECT_EQ(fb.global.scalar_type(), torch::kFloat32);
@@ -497,9 +497,6 @@ TEST(LearnedBackends, Bfloat16PrecisionKeepsFeaturesAndSeparatesIndexes) {
     EXPECT_GT((fa.global - fb.global).abs().max().item<float>(), 0.0f);  // really computed in bf16
     EXPECT_NE(fp32->Identity().fingerprint, bf16->Identity().fingerprint);
   }
-  BackendOptions bad;
-  bad.precision = "fp16";
-  EXPECT_THROW(MakeBackend(bad), rim::Error);
 }
 
 TEST(Perturbations, OcclusionAndNoise) {

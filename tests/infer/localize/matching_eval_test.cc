@@ -107,7 +107,7 @@ TEST(MatchingEval, SiftOnARenderedPairAndScrambledMatches) {
   const std::vector<PairRow> rows = MakePairRows(views, views, {ViewPair{0, 1}});
 
   BackendOptions o;
-  o.kind = "sift";
+  o.kind = LocalMethod::kSift;
   o.num_keypoints = 1000;
   MatchingEvalOptions e;
   e.progress = false;
