@@ -52,12 +52,12 @@ std::vector<LocalMethod> ParseLocalMethods(const std::string& list, const std::s
   std::vector<LocalMethod> methods;
   std::stringstream ss(list);
   for (std::string name; std::getline(ss, name, ',');) {
-    LocalMethod m = LocalMethod::kSift;
-    try {
-      m = ParseLocalMethod(name);
-    } catch (const Error& e) {
-      RIM_FAIL() << what << ": " << e.what();
-    }
+    const auto& choices = LocalMethodChoices();
+    auto it = std::find_if(choices.begin(), choices.end(),
+                           [&](const auto& choice) { return choice.first == name; });
+    RIM_CHECK(it != choices.end())
+        << what << ": unknown backend '" << name << "' (sift, separate or rim)";
+    const LocalMethod m = it->second;
     RIM_CHECK(std::find(methods.begin(), methods.end(), m) == methods.end())
         << what << " names " << name << " twice";
     methods.push_back(m);
