@@ -14,7 +14,8 @@ const std::vector<std::pair<std::string, Precision>>& PrecisionChoices() {
 
 CLI::Option* AddPrecisionFlag(CLI::App* c, Precision& precision, const std::string& help) {
   std::map<std::string, Precision> names(PrecisionChoices().begin(), PrecisionChoices().end());
-  return c->add_option("--precision", precision, help + " (default " + PrecisionName(precision) + ")")
+  return c
+      ->add_option("--precision", precision, help + " (default " + PrecisionName(precision) + ")")
       ->transform(CLI::CheckedTransformer(names));
 }
 
