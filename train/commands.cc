@@ -85,8 +85,8 @@ void AddTrainOptions(OptionSet<O>& s) {
   s.template Add<int>("height", [](T& o) -> int& { return o.height; },
                       {"--size", "input side (multiple of 14)", true, "size"});
   s.template Add<int>("width", [](T& o) -> int& { return o.width; }, {nullptr, "", false});
-  s.template Add<std::string>("freeze", [](T& o) -> std::string& { return o.freeze.kind; },
-                              {"--freeze", "paper | last_blocks | all"});
+  s.AddEnum("freeze", [](T& o) -> train::FreezeKind& { return o.freeze.kind; },
+            train::FreezeKindChoices(), {"--freeze", "paper | last_blocks | all"});
   s.template Add<int>("freeze_blocks", [](T& o) -> int& { return o.freeze.blocks; },
                       {"--freeze-blocks", "trainable last ViT blocks (last_blocks)"});
   s.AddSwitchOff("cache_tokens", [](T& o) -> bool& { return o.cache_tokens; },
@@ -144,7 +144,8 @@ void AddDistillOptions(OptionSet<train::DistillOptions>& s) {
   s.Add<int>("val_stride", [](D& o) -> int& { return o.val_stride; }, {});
   s.Add<double>("val_agree_px", [](D& o) -> double& { return o.val_agree_px; }, {});
   s.Add<double>("val_ransac_px", [](D& o) -> double& { return o.val_ransac_px; }, {});
-  s.Add<std::string>("select_metric", [](D& o) -> std::string& { return o.select_metric; }, {});
+  s.AddEnum("select_metric", [](D& o) -> train::SelectMetric& { return o.select_metric; },
+            train::SelectMetricChoices(), {});
 }
 
 // The process's data-parallel group, joined on first use from RANK / WORLD_SIZE / MASTER_ADDR /
@@ -464,7 +465,7 @@ void AddPretrainCommand(CLI::App* train_cmd, const GlobalOptions& global) {
   c->callback([a, s, dbs, cell, &global] {
     train::Stage1Options opt;
     opt.stage = "pretrain";
-    opt.freeze.kind = "all";
+    opt.freeze.kind = train::FreezeKind::kAll;
     opt.lambda_d = 0;
     opt.lr = 1e-4;
     opt.epochs = 4;

@@ -283,8 +283,8 @@ std::string ExactDouble(double v) {
   return buf;
 }
 
-double Select(const DistillMetrics& m, const std::string& metric) {
-  return metric == "agreement" ? m.agreement : m.cosine;
+double Select(const DistillMetrics& m, SelectMetric metric) {
+  return metric == SelectMetric::kAgreement ? m.agreement : m.cosine;
 }
 
 // Relative error of float16 rounding and its effect on a decoded map.
@@ -344,12 +344,25 @@ nlohmann::json OptionsJson(const DistillOptions& o) {
           {"val_stride", o.val_stride},
           {"val_agree_px", o.val_agree_px},
           {"val_ransac_px", o.val_ransac_px},
-          {"select_metric", o.select_metric}};
+          {"select_metric", SelectMetricName(o.select_metric)}};
 }
 
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
+const std::vector<std::pair<std::string, SelectMetric>>& SelectMetricChoices() {
+  static const std::vector<std::pair<std::string, SelectMetric>> choices = {
+      {"cosine", SelectMetric::kCosine}, {"agreement", SelectMetric::kAgreement}};
+  return choices;
+}
+
+std::string SelectMetricName(SelectMetric metric) {
+  for (const auto& [name, m] : SelectMetricChoices()) {
+    if (m == metric) return name;
+  }
+  RIM_FAIL() << "SelectMetricName: not a selection metric (" << int(metric) << ")";
+}
+
 void DistillOptions::Check() const {
   TrainOptions::Check();
   RIM_CHECK(precision == Precision::kFloat32)
@@ -360,8 +373,7 @@ void DistillOptions::Check() const {
       << "val_stride must be in [1, " << std::min(height, width) << "], got " << val_stride;
   RIM_CHECK_GE(val_agree_px, 0) << "val_agree_px must be >= 0";
   RIM_CHECK_GT(val_ransac_px, 0) << "val_ransac_px must be positive";
-  RIM_CHECK(select_metric == "cosine" || select_metric == "agreement")
-      << "select_metric must be cosine or agreement, got '" << select_metric << "'";
+  SelectMetricName(select_metric);
 }
 
 std::vector<std::string> DistillTrainingImages(const std::vector<std::string>& db_dirs,

@@ -51,6 +51,13 @@
 namespace rim::train {
 
 // Paper defaults (Section 4.2): 518 x 518, batch 4, AdamW 1e-4, at most 100 epochs.
+// What picks the best student checkpoint in validation: the mean descriptor cosine to the
+// teacher, or the agreement of their matches.
+enum class SelectMetric { kCosine, kAgreement };
+// By name: "cosine", "agreement" (config key "select_metric", run manifests).
+const std::vector<std::pair<std::string, SelectMetric>>& SelectMetricChoices();
+std::string SelectMetricName(SelectMetric metric);
+
 struct DistillOptions : TrainOptions {
   DistillOptions() {
     lr = 1e-4;
@@ -67,7 +74,7 @@ struct DistillOptions : TrainOptions {
   int val_stride = 8;          // grid stride (px) of the sampled descriptors
   double val_agree_px = 8;     // a reproduced match lands within this (px) of the teacher's
   double val_ransac_px = 8.0;  // USAC-MAGSAC threshold (px)
-  std::string select_metric = "cosine";  // "cosine" or "agreement": best checkpoint
+  SelectMetric select_metric = SelectMetric::kCosine;  // picks the best checkpoint
   void Check() const;
 };
 

@@ -232,26 +232,40 @@ at::Tensor Describe(nets::VprModel& model, const std::vector<std::string>& image
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
+const std::vector<std::pair<std::string, FreezeKind>>& FreezeKindChoices() {
+  static const std::vector<std::pair<std::string, FreezeKind>> choices = {
+      {"paper", FreezeKind::kPaper},
+      {"last_blocks", FreezeKind::kLastBlocks},
+      {"all", FreezeKind::kAll}};
+  return choices;
+}
+
+std::string FreezeKindName(FreezeKind kind) {
+  for (const auto& [name, k] : FreezeKindChoices()) {
+    if (k == kind) return name;
+  }
+  RIM_FAIL() << "FreezeKindName: not a freeze policy (" << int(kind) << ")";
+}
+
 void FreezePolicy::Check() const {
-  RIM_CHECK(kind == "paper" || kind == "last_blocks" || kind == "all")
-      << "freeze policy must be paper, last_blocks or all, got '" << kind << "'";
+  FreezeKindName(kind);
   RIM_CHECK_GE(blocks, 0) << "freeze policy blocks must be >= 0";
 }
 
 int64_t ApplyFreezePolicy(nets::VprModel& model, const FreezePolicy& policy) {
   policy.Check();
   const int depth = model->config().backbone.model.depth;
-  RIM_CHECK(policy.kind != "last_blocks" || policy.blocks <= depth)
+  RIM_CHECK(policy.kind != FreezeKind::kLastBlocks || policy.blocks <= depth)
       << "freeze policy last_blocks=" << policy.blocks << " but the ViT has " << depth << " blocks";
-  const int trainable_blocks = policy.kind == "all"           ? depth
-                               : policy.kind == "last_blocks" ? policy.blocks
-                                                              : 0;
+  const int trainable_blocks = policy.kind == FreezeKind::kAll          ? depth
+                               : policy.kind == FreezeKind::kLastBlocks ? policy.blocks
+                                                                        : 0;
   model->backbone()->SetTrainableBlocks(trainable_blocks);
   int64_t count = 0;
   for (auto& p : model->named_parameters()) {
     const std::string& k = p.key();
     bool train = false;
-    if (policy.kind == "all") {
+    if (policy.kind == FreezeKind::kAll) {
       train = true;
     } else if (StartsWith(k, "aggregator.")) {
       train = !StartsWith(k, "aggregator.token_features.");
@@ -521,7 +535,8 @@ TrainReport TrainStage1(nets::VprModel& model, const std::vector<Place>& places,
   model->to(device);
   BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
-  spdlog::info("{}: {} trainable parameters (policy {})", o.stage, trainable, o.freeze.kind);
+  spdlog::info("{}: {} trainable parameters (policy {})", o.stage, trainable,
+               FreezeKindName(o.freeze.kind));
   const bool use_cache = cache && o.cache_tokens && o.freeze.BackboneFrozen();
   TokenCache* c = use_cache ? cache : nullptr;
 
@@ -680,7 +695,7 @@ TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>&
   BroadcastModel(model, o.parallel);
   const int64_t trainable = ApplyFreezePolicy(model, o.freeze);
   spdlog::info("stage2: {} trainable parameters (policy {}), {} triplets x{}", trainable,
-               o.freeze.kind, triplets.size(), o.oversample);
+               FreezeKindName(o.freeze.kind), triplets.size(), o.oversample);
   const bool use_cache = cache && o.cache_tokens && o.freeze.BackboneFrozen();
   TokenCache* c = use_cache ? cache : nullptr;
   std::mt19937_64 rng(o.seed);

@@ -17,6 +17,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "infer/core/precision.h"
@@ -26,15 +27,23 @@ namespace rim::train {
 
 class DataParallel;
 
-// Which parameters train.
+// Which parameters train:
+//   kPaper       DINOv2 and SALAD's global-token projection frozen; cluster, score and dust bin
+//                train;
+//   kLastBlocks  additionally the last `blocks` ViT blocks (and the final norm) train;
+//   kAll         everything trains.
+enum class FreezeKind { kPaper, kLastBlocks, kAll };
+// By name: "paper", "last_blocks", "all" (--freeze, config key "freeze", run manifests, logs).
+const std::vector<std::pair<std::string, FreezeKind>>& FreezeKindChoices();
+std::string FreezeKindName(FreezeKind kind);
+
 struct FreezePolicy {
-  // "paper": DINOv2 and SALAD's global-token projection frozen; cluster, score and dust bin
-  //          train. "last_blocks": additionally the last `blocks` ViT blocks (and the final
-  //          norm) train. "all": everything trains.
-  std::string kind = "paper";
-  int blocks = 0;  // for "last_blocks"
+  FreezeKind kind = FreezeKind::kPaper;
+  int blocks = 0;  // for kLastBlocks
   void Check() const;
-  bool BackboneFrozen() const { return kind == "paper" || (kind == "last_blocks" && blocks == 0); }
+  bool BackboneFrozen() const {
+    return kind == FreezeKind::kPaper || (kind == FreezeKind::kLastBlocks && blocks == 0);
+  }
 };
 
 // Sets requires_grad on every parameter per the policy; returns the trainable element count.

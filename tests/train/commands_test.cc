@@ -149,8 +149,8 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
   {
     // A refused option: no config key, its flag fails, its fixed value still recorded.
     auto s = make();
-    s->Add<std::string>("freeze", [](O& o) -> std::string& { return o.freeze.kind; },
-                        {"--freeze", "policy"})
+    s->AddEnum("freeze", [](O& o) -> train::FreezeKind& { return o.freeze.kind; },
+               train::FreezeKindChoices(), {"--freeze", "policy"})
         .Refuse("freeze", "nothing to freeze here");
     CLI::App app;
     s->AddFlags(&app);
@@ -168,9 +168,14 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
   }
 }
 
-TEST(TrainCommands, PrecisionIsAChoice) {
+TEST(TrainCommands, ChoicesAreRefusedNamingThem) {
   ExpectRefused(Stage1({"--config", Config(R"({"precision": "fp16"})")}),
                 "\"precision\" must be one of fp32, bf16, got \"fp16\"");
+  ExpectRefused(Stage1({"--config", Config(R"({"freeze": "most"})")}),
+                "\"freeze\" must be one of paper, last_blocks, all, got \"most\"");
+  ExpectRefused(Stage1({"--freeze", "most"}), "usage: --freeze");
+  ExpectRefused(Distill({"--config", Config(R"({"select_metric": "loss"})")}),
+                "\"select_metric\" must be one of cosine, agreement, got \"loss\"");
   CLI::App app;
   GlobalOptions global;
   AddTrainCommands(app, global);

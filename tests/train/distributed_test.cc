@@ -192,7 +192,8 @@ TEST(DataParallel, TwoRanksTrainStage1LikeOneRankOnTheCombinedBatch) {
   const std::string dir = test::MakeTempDir("dp_stage1");
   const auto places = test::MakeSyntheticPlaces(dir, 8, 3, 11);
   Stage1Options o = test::TinyStage1Options();
-  o.freeze.kind = "last_blocks";  // the backbone's last block trains too: gradients cross the ViT
+  o.freeze.kind =
+      FreezeKind::kLastBlocks;  // the backbone's last block trains too: gradients cross the ViT
   o.freeze.blocks = 1;
   nets::VprModel single = TinyModel(3), start = TinyModel(3);
   GradientLog single_log;

@@ -38,12 +38,14 @@ TEST(Stage1, PaperPolicyTrainsOnlyClusterScoreAndDustBin) {
       expected += p.value().numel();
   }
   EXPECT_EQ(ApplyFreezePolicy(model, paper), expected);
-  FreezePolicy all{"all", 0};
+  FreezePolicy all{FreezeKind::kAll, 0};
   int64_t total = 0;
   for (const auto& p : model->parameters()) total += p.numel();
   EXPECT_EQ(ApplyFreezePolicy(model, all), total);
-  FreezePolicy bad{"most", 0};
+  FreezePolicy bad{FreezeKind::kLastBlocks, -1};
   EXPECT_THROW(ApplyFreezePolicy(model, bad), rim::Error);
+  FreezePolicy too_many{FreezeKind::kLastBlocks, model->config().backbone.model.depth + 1};
+  EXPECT_THROW(ApplyFreezePolicy(model, too_many), rim::Error);
 }
 
 // The paper's settings (Section 4.2) are the defaults of the options the commands start from.
@@ -62,7 +64,7 @@ TEST(Defaults, StagesUseThePapersSettings) {
   EXPECT_DOUBLE_EQ(s1.ms_beta, 50.0);
   EXPECT_DOUBLE_EQ(s1.ms_base, 0.0);
   EXPECT_DOUBLE_EQ(s1.miner_epsilon, 0.1);
-  EXPECT_EQ(s1.freeze.kind, "paper");
+  EXPECT_EQ(s1.freeze.kind, FreezeKind::kPaper);
   const Stage2Options s2;
   EXPECT_DOUBLE_EQ(s2.lr, 7e-5);
   EXPECT_EQ(s2.batch, 16);
