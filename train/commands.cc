@@ -163,8 +163,14 @@ train::DataParallel& ProcessGroup() {
   return *group;
 }
 
+void CheckModelSource(const TrainArgs& a) {
+  RIM_CHECK(a.weights.empty() || a.model.empty())
+      << "--model " << a.model << " builds a random-init model; it does not apply with the weights "
+      << a.weights;
+}
+
 // The config file, then the flags given explicitly, then what every run takes from the command
-// line.
+// line; checked before anything is written into --out.
 template <typename O>
 void ResolveOptions(O& opt, const OptionSet<O>& s, const TrainArgs& a,
                     const GlobalOptions& global) {
@@ -174,6 +180,8 @@ void ResolveOptions(O& opt, const OptionSet<O>& s, const TrainArgs& a,
   opt.device = ParseDevice(global.device);
   opt.progress = !global.quiet;
   opt.parallel = &ProcessGroup();
+  CheckModelSource(a);
+  opt.Check();
 }
 
 train::ValidationSet MaybeValidation(const TrainArgs& a) {
@@ -181,12 +189,6 @@ train::ValidationSet MaybeValidation(const TrainArgs& a) {
   RIM_CHECK(!a.val_queries.empty() && !a.val_db.empty())
       << "--val-queries and --val-db go together";
   return train::LoadValidationSet(a.val_queries, a.val_db);
-}
-
-void CheckModelSource(const TrainArgs& a) {
-  RIM_CHECK(a.weights.empty() || a.model.empty())
-      << "--model " << a.model << " builds a random-init model; it does not apply with the weights "
-      << a.weights;
 }
 
 nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
@@ -426,8 +428,6 @@ void AddStage1Command(CLI::App* train_cmd, const GlobalOptions& global) {
   c->callback([a, s, &global] {
     train::Stage1Options opt;
     ResolveOptions(opt, *s, *a, global);
-    CheckModelSource(*a);
-    opt.Check();  // before anything is written into --out
     const OutputLock lock =
         train::StartRun(a->out, "rim train stage1", RequestOptions(opt, *s, *a),
                         {{"--weights", InputFingerprint(a->weights)},
@@ -470,8 +470,6 @@ void AddPretrainCommand(CLI::App* train_cmd, const GlobalOptions& global) {
     opt.lr = 1e-4;
     opt.epochs = 4;
     ResolveOptions(opt, *s, *a, global);
-    CheckModelSource(*a);
-    opt.Check();  // before anything is written into --out
     nlohmann::json request = RequestOptions(opt, *s, *a);
     request["cell"] = *cell;
     const OutputLock lock = train::StartRun(
@@ -604,8 +602,6 @@ void AddStage2Command(CLI::App* train_cmd, const GlobalOptions& global) {
   c->callback([a, s, triplets, gallery, &global] {
     train::Stage2Options opt;
     ResolveOptions(opt, *s, *a, global);
-    CheckModelSource(*a);
-    opt.Check();  // before anything is written into --out
     const OutputLock lock =
         train::StartRun(a->out, "rim train stage2", RequestOptions(opt, *s, *a),
                         {{"--weights", InputFingerprint(a->weights)},
@@ -680,8 +676,6 @@ void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
     RIM_CHECK(d->student.empty() || d->student_preset.empty())
         << "rim train distill: --student starts from a checkpoint; --student-config (a fresh "
            "layout) does not apply";
-    CheckModelSource(*a);
-    opt.Check();  // before anything is written into --out
     nlohmann::json request = RequestOptions(opt, *s, *a);
     for (const auto& [k, v] : std::map<std::string, std::string>{
              {"teacher_config", d->teacher_preset}, {"student_config", d->student_preset}})

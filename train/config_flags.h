@@ -21,6 +21,7 @@
 #include <vector>
 
 #include "data/core/check.h"
+#include "data/core/choices.h"
 #include "data/core/fs.h"
 #include "data/core/lock.h"
 #include "data/core/run_manifest.h"
@@ -125,13 +126,7 @@ class OptionSet {
     static_assert(std::is_same_v<std::invoke_result_t<Get, Options&>, T&>,
                   "the option's type is the field's");
     std::function<T&(Options&)> field = get;
-    Entry e = NewEntry(key, std::move(spec));
-    e.from_json = [key, field](const nlohmann::json& j, Options& o) {
-      FromJson(j, key.c_str(), field(o));
-    };
-    e.to_json = [field](const Options& o) {
-      return nlohmann::json(field(const_cast<Options&>(o)));
-    };
+    Entry e = ValueEntry<T>(key, field, std::move(spec));
     e.add_flag = [field](CLI::App* c, const Spec& s) -> Override {
       auto value = std::make_shared<T>();
       CLI::Option* opt = c->add_option(s.flag, *value, s.help);
@@ -145,17 +140,11 @@ class OptionSet {
   // A choice: the key and the flag take one of `names` (refused otherwise, naming the choices);
   // the manifest records the name.
   template <typename E, typename Get>
-  OptionSet& AddEnum(const std::string& key, Get get, std::vector<std::pair<std::string, E>> names,
-                     Spec spec) {
+  OptionSet& AddEnum(const std::string& key, Get get, Choices<E> names, Spec spec) {
     std::function<E&(Options&)> field = get;
-    auto choices = std::make_shared<const std::vector<std::pair<std::string, E>>>(std::move(names));
-    auto list = [choices] {
-      std::string s;
-      for (const auto& [name, value] : *choices) s += (s.empty() ? "" : ", ") + name;
-      return s;
-    };
+    auto choices = std::make_shared<const Choices<E>>(std::move(names));
     Entry e = NewEntry(key, std::move(spec));
-    e.from_json = [key, field, choices, list](const nlohmann::json& j, Options& o) {
+    e.from_json = [key, field, choices](const nlohmann::json& j, Options& o) {
       if (!j.contains(key)) return;
       std::string name;
       FromJson(j, key.c_str(), name);
@@ -165,14 +154,11 @@ class OptionSet {
           return;
         }
       }
-      throw ConfigValueError("\"" + key + "\" must be one of " + list() + ", got \"" + name + "\"");
+      throw ConfigValueError("\"" + key + "\" must be one of " + ChoiceList(*choices) + ", got \"" +
+                             name + "\"");
     };
-    e.to_json = [field, choices](const Options& o) {
-      const E value = field(const_cast<Options&>(o));
-      for (const auto& [n, v] : *choices) {
-        if (v == value) return nlohmann::json(n);
-      }
-      return nlohmann::json();
+    e.to_json = [key, field, choices](const Options& o) {
+      return nlohmann::json(ChoiceName(*choices, field(const_cast<Options&>(o)), key.c_str()));
     };
     e.add_flag = [field, choices](CLI::App* c, const Spec& s) -> Override {
       auto value = std::make_shared<std::string>();
@@ -180,10 +166,7 @@ class OptionSet {
       for (const auto& [n, v] : *choices) allowed.push_back(n);
       CLI::Option* opt = c->add_option(s.flag, *value, s.help)->check(CLI::IsMember(allowed));
       return [opt, value, field, choices](Options& o) {
-        if (opt->count() == 0) return;
-        for (const auto& [n, v] : *choices) {
-          if (n == *value) field(o) = v;
-        }
+        if (opt->count() > 0) field(o) = ChoiceValue(*choices, *value, opt->get_name());
       };
     };
     return Insert(std::move(e));
@@ -194,13 +177,7 @@ class OptionSet {
   template <typename Get>
   OptionSet& AddSwitchOff(const std::string& key, Get get, Spec spec) {
     std::function<bool&(Options&)> field = get;
-    Entry e = NewEntry(key, std::move(spec));
-    e.from_json = [key, field](const nlohmann::json& j, Options& o) {
-      FromJson(j, key.c_str(), field(o));
-    };
-    e.to_json = [field](const Options& o) {
-      return nlohmann::json(field(const_cast<Options&>(o)));
-    };
+    Entry e = ValueEntry<bool>(key, field, std::move(spec));
     e.add_flag = [field](CLI::App* c, const Spec& s) -> Override {
       CLI::Option* opt = c->add_flag(s.flag, s.help);
       return [opt, field](Options& o) {
@@ -284,6 +261,19 @@ class OptionSet {
     Entry e;
     e.key = key;
     e.spec = std::move(spec);
+    return e;
+  }
+
+  // An entry whose config value and manifest value are the field's own (FromJson, json(value)).
+  template <typename T>
+  static Entry ValueEntry(const std::string& key, std::function<T&(Options&)> field, Spec spec) {
+    Entry e = NewEntry(key, std::move(spec));
+    e.from_json = [key, field](const nlohmann::json& j, Options& o) {
+      FromJson(j, key.c_str(), field(o));
+    };
+    e.to_json = [field](const Options& o) {
+      return nlohmann::json(field(const_cast<Options&>(o)));
+    };
     return e;
   }
 

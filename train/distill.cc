@@ -16,6 +16,7 @@
 #include <unordered_map>
 
 #include "data/core/check.h"
+#include "data/core/choices.h"
 #include "data/core/progress.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
@@ -357,10 +358,7 @@ const std::vector<std::pair<std::string, SelectMetric>>& SelectMetricChoices() {
 }
 
 std::string SelectMetricName(SelectMetric metric) {
-  for (const auto& [name, m] : SelectMetricChoices()) {
-    if (m == metric) return name;
-  }
-  RIM_FAIL() << "SelectMetricName: not a selection metric (" << int(metric) << ")";
+  return ChoiceName(SelectMetricChoices(), metric, "select_metric");
 }
 
 void DistillOptions::Check() const {

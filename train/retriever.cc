@@ -11,6 +11,7 @@
 #include <unordered_map>
 
 #include "data/core/check.h"
+#include "data/core/choices.h"
 #include "data/core/fs.h"
 #include "data/core/progress.h"
 #include "data/db/database.h"
@@ -241,10 +242,7 @@ const std::vector<std::pair<std::string, FreezeKind>>& FreezeKindChoices() {
 }
 
 std::string FreezeKindName(FreezeKind kind) {
-  for (const auto& [name, k] : FreezeKindChoices()) {
-    if (k == kind) return name;
-  }
-  RIM_FAIL() << "FreezeKindName: not a freeze policy (" << int(kind) << ")";
+  return ChoiceName(FreezeKindChoices(), kind, "the freeze policy");
 }
 
 void FreezePolicy::Check() const {

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "data/core/check.h"
+#include "data/core/choices.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
 #include "infer/core/precision.h"
@@ -35,29 +36,18 @@ const std::vector<std::pair<std::string, LocalMethod>>& LocalMethodChoices() {
 }
 
 std::string LocalMethodName(LocalMethod method) {
-  for (const auto& [name, m] : LocalMethodChoices()) {
-    if (m == method) return name;
-  }
-  RIM_FAIL() << "LocalMethodName: not a local method (" << int(method) << ")";
+  return ChoiceName(LocalMethodChoices(), method, "LocalMethodName");
 }
 
 LocalMethod ParseLocalMethod(const std::string& name) {
-  for (const auto& [n, m] : LocalMethodChoices()) {
-    if (n == name) return m;
-  }
-  RIM_FAIL() << "unknown backend '" << name << "' (sift, separate or rim)";
+  return ChoiceValue(LocalMethodChoices(), name, "the local-feature backend");
 }
 
 std::vector<LocalMethod> ParseLocalMethods(const std::string& list, const std::string& what) {
   std::vector<LocalMethod> methods;
   std::stringstream ss(list);
   for (std::string name; std::getline(ss, name, ',');) {
-    const auto& choices = LocalMethodChoices();
-    auto it = std::find_if(choices.begin(), choices.end(),
-                           [&](const auto& choice) { return choice.first == name; });
-    RIM_CHECK(it != choices.end())
-        << what << ": unknown backend '" << name << "' (sift, separate or rim)";
-    const LocalMethod m = it->second;
+    const LocalMethod m = ChoiceValue(LocalMethodChoices(), name, what);
     RIM_CHECK(std::find(methods.begin(), methods.end(), m) == methods.end())
         << what << " names " << name << " twice";
     methods.push_back(m);

@@ -65,7 +65,8 @@ TEST(LocalizeCommands, OptionsOfAnotherBackendAreRefused) {
 TEST(LocalizeCommands, EvalCompareIsChecked) {
   ExpectRefused(With(kEval, {"--backend", "sift", "--compare", "sift,separate"}),
                 "--backend and --compare exclude each other");
-  ExpectRefused(With(kEval, {"--compare", "sift,orb"}), "unknown backend 'orb'");
+  ExpectRefused(With(kEval, {"--compare", "sift,orb"}),
+                "--compare must be one of sift, separate, rim, got 'orb'");
   ExpectRefused(With(kEval, {"--compare", "sift,sift"}), "names sift twice");
   ExpectRefused(With(kEval, {"--compare", "sift,rim", "--rim-model", "m.pt", "--out", "x.jsonl"}),
                 "--out names one file");
@@ -80,7 +81,8 @@ TEST(LocalizeCommands, EvalCompareIsChecked) {
 TEST(LocalizeCommands, ChoicesAreRefusedAtTheCommandLine) {
   ExpectRefused(With(kLocalize, {"--backend", "orb"}), "--backend");
   ExpectRefused(With(kLocalize, {"--precision", "fp16"}), "--precision");
-  ExpectRefused(With(kEval, {"--compare", "sift,,rim"}), "rim eval: --compare: unknown backend ''");
+  ExpectRefused(With(kEval, {"--compare", "sift,,rim"}),
+                "rim eval: --compare must be one of sift, separate, rim, got ''");
 }
 
 TEST(LocalizeCommands, DefaultsAreThePapers) {
