@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <set>
 #include <string>
@@ -24,6 +25,16 @@ const std::string& ScratchPath() {
   return path;
 }
 
+// A manifest path that is empty, absolute or climbs out of its folder. A name that merely begins
+// with two dots ("..coords/x.rcm") stays inside: only a ".." component leaves.
+bool LeavesFolder(const std::string& path) {
+  if (path.empty() || path[0] == '/') return true;
+  for (const auto& part : std::filesystem::path(path).lexically_normal()) {
+    if (part == "..") return true;
+  }
+  return false;
+}
+
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
@@ -38,8 +49,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     std::set<std::string> ids;
     for (const rim::ViewRow& r : rows) {
       if (!ids.insert(r.id).second) __builtin_trap();  // duplicates are refused
-      if (r.image.empty() || r.image[0] == '/' || r.image.rfind("..", 0) == 0) __builtin_trap();
-      if (r.coords.empty() || r.coords[0] == '/' || r.coords.rfind("..", 0) == 0) __builtin_trap();
+      if (LeavesFolder(r.image) || LeavesFolder(r.coords)) __builtin_trap();
       if (!r.ecef_from_cam.translation.allFinite()) __builtin_trap();
       if (std::abs(r.ecef_from_cam.rotation.norm() - 1.0) > 1e-5) __builtin_trap();
       if (r.camera.width <= 0 || r.camera.height <= 0 || !(r.camera.fx > 0)) __builtin_trap();
