@@ -6,12 +6,6 @@
 
 namespace rim {
 
-const std::vector<std::pair<std::string, Precision>>& PrecisionChoices() {
-  static const std::vector<std::pair<std::string, Precision>> choices = {
-      {"fp32", Precision::kFloat32}, {"bf16", Precision::kBFloat16}};
-  return choices;
-}
-
 CLI::Option* AddPrecisionFlag(CLI::App* c, Precision& precision, const std::string& help) {
   std::map<std::string, Precision> names(PrecisionChoices().begin(), PrecisionChoices().end());
   return c

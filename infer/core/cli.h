@@ -12,7 +12,8 @@
 
 namespace rim {
 
-// The precisions by name ("fp32", "bf16"), in that order.
+// The precisions by name ("fp32", "bf16"), in that order (defined in precision.cc, whose
+// ParsePrecision / PrecisionName read this list).
 const std::vector<std::pair<std::string, Precision>>& PrecisionChoices();
 
 // Adds `--precision fp32|bf16` to `c`, parsed into `precision` (another value is refused while

@@ -3,17 +3,24 @@
 #include <ATen/autocast_mode.h>
 
 #include "data/core/check.h"
+#include "data/core/choices.h"
+#include "infer/core/cli.h"  // PrecisionChoices: the one list of names
 
 namespace rim {
 
-Precision ParsePrecision(const std::string& name) {
-  if (name == "fp32") return Precision::kFloat32;
-  if (name == "bf16") return Precision::kBFloat16;
-  RIM_FAIL() << "unknown precision '" << name << "' (fp32 or bf16)";
-  return Precision::kFloat32;  // not reached: RIM_FAIL throws
+const std::vector<std::pair<std::string, Precision>>& PrecisionChoices() {
+  static const std::vector<std::pair<std::string, Precision>> choices = {
+      {"fp32", Precision::kFloat32}, {"bf16", Precision::kBFloat16}};
+  return choices;
 }
 
-std::string PrecisionName(Precision p) { return p == Precision::kBFloat16 ? "bf16" : "fp32"; }
+Precision ParsePrecision(const std::string& name) {
+  return ChoiceValue(PrecisionChoices(), name, "the precision");
+}
+
+std::string PrecisionName(Precision p) {
+  return ChoiceName(PrecisionChoices(), p, "the precision");
+}
 
 AutocastGuard::AutocastGuard(Precision precision, const c10::Device& device) {
   if (precision == Precision::kFloat32) return;
