@@ -33,6 +33,7 @@
 #include "train/config_flags.h"
 #include "train/distributed.h"
 #include "train/distill.h"
+#include "train/dropout.h"
 #include "train/retriever.h"
 
 namespace rim {
@@ -43,6 +44,9 @@ namespace {
 struct TrainArgs {
   std::string config, weights, model, out, queries, positives, val_queries, val_db;
   bool overwrite = false;  // --overwrite: start over instead of resuming (run.json)
+  // --dropout: SALAD's dropout in the aggregator MLPs while training (negative: the start model's
+  // own, 0.3 for a new model); recorded in the manifest and in the trained model's config.
+  double dropout = -1;
 };
 
 struct DistillArgs {
@@ -167,6 +171,7 @@ void CheckModelSource(const TrainArgs& a) {
   RIM_CHECK(a.weights.empty() || a.model.empty())
       << "--model " << a.model << " builds a random-init model; it does not apply with the weights "
       << a.weights;
+  RIM_CHECK(a.dropout < 1) << "--dropout must be in [0, 1), got " << a.dropout;
 }
 
 // The config file, then the flags given explicitly, then what every run takes from the command
@@ -196,6 +201,7 @@ nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
   nets::VprModel m = a.weights.empty() || fs::path(a.weights).extension() != ".safetensors"
                          ? nets::BuildVprModel(a.weights, a.model, 0)
                          : train::LoadModel(a.weights);
+  if (a.dropout >= 0) m = train::WithAggregatorDropout(m, a.dropout);
   m->to(device);
   return m;
 }
@@ -206,6 +212,7 @@ template <typename O>
 nlohmann::json RequestOptions(const O& o, const OptionSet<O>& s, const TrainArgs& a) {
   nlohmann::json j = s.Request(o);
   if (!a.model.empty()) j["model"] = a.model;
+  if (a.dropout >= 0) j["dropout"] = a.dropout;
   return j;
 }
 
@@ -229,6 +236,9 @@ void AddRunArgs(CLI::App* c, TrainArgs& a, const char* out_help) {
 void AddStartModelArgs(CLI::App* c, TrainArgs& a) {
   c->add_option("--weights", a.weights, "start model: dino_salad.ckpt or our .safetensors");
   c->add_option("--model", a.model, "preset when no weights are given (tiny, paper)");
+  c->add_option("--dropout", a.dropout,
+                "dropout in SALAD's aggregator MLPs while training (default: the start model's)")
+      ->check(CLI::Range(0.0, 1.0));
 }
 
 // The held-out area whose Recall@K (or matching) is reported before and after.

@@ -168,6 +168,13 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
   }
 }
 
+TEST(TrainCommands, DropoutOutsideItsRangeIsRefused) {
+  ExpectRefused(Stage1({"--dropout", "1.5"}), "usage: --dropout");
+  ExpectRefused(Stage1({"--dropout", "-0.1"}), "usage: --dropout");
+  ExpectRefused(Stage1({"--dropout", "1"}), "--dropout must be in [0, 1), got 1");
+  ExpectRefused(Stage1({"--dropout", "nan"}), "--dropout must be in [0, 1), got nan");
+}
+
 TEST(TrainCommands, ChoicesAreRefusedNamingThem) {
   ExpectRefused(Stage1({"--config", Config(R"({"precision": "fp16"})")}),
                 "\"precision\" must be one of fp32, bf16, got \"fp16\"");

@@ -10,6 +10,7 @@
 #include "data/core/strings.h"
 #include "tests/test_util.h"
 #include "tests/train/retriever_fixtures.h"
+#include "train/dropout.h"
 
 namespace rim::train {
 namespace {
@@ -128,6 +129,30 @@ TEST(Stage1, SelfDistillationReferenceIsTheStartingModel) {
   for (const auto& [k, t] : w0.items())
     diff = std::max(diff, (t - w1.At(k)).abs().max().item<double>());
   EXPECT_GT(diff, 1e-5);  // lambda_d > 0 changes the trained weights
+}
+
+TEST(Stage1, AnotherAggregatorDropoutKeepsTheWeights) {
+  nets::VprModel m = TinyModel();
+  ASSERT_GT(m->config().aggregator.dropout, 0);
+  const double p = m->config().aggregator.dropout;
+  m->train();
+  nets::VprModel d = WithAggregatorDropout(m, 0);
+  EXPECT_EQ(d->config().aggregator.dropout, 0);
+  EXPECT_EQ(m->config().aggregator.dropout, p);  // the start model is left as it was
+  EXPECT_TRUE(d->is_training());
+  torch::NoGradGuard ng;
+  const at::Tensor x = torch::randn({2, 3, 56, 56});
+  // Training mode: the start model drops out (two passes differ), the rebuilt one does not.
+  EXPECT_FALSE(torch::allclose(m->forward(x), m->forward(x)));
+  EXPECT_TRUE(at::equal(d->forward(x), d->forward(x)));
+  // Evaluation: the same weights, the same descriptor.
+  m->eval();
+  d->eval();
+  EXPECT_TRUE(at::equal(d->forward(x), m->forward(x)));
+  EXPECT_NE(test::ErrorOf([&] {
+              WithAggregatorDropout(m, 1.0);
+            }).find("the aggregator dropout must be in [0, 1), got 1"),
+            std::string::npos);
 }
 
 TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
