@@ -10,12 +10,8 @@
 // 2. Stage 1 beats the pretrained start on the zero-shot test area. Both numbers come from
 //    stage1/stage1_log.jsonl: its step-0 validation is the loaded pretrained model, its last one
 //    the Stage-1 model (same process, same validation code). Compared: XY R@5 + R@10 at 25 m, the
-//    radius of Stage 1's pose-near positives. Measured on the ci profile (160 test queries): it
-//    rose by 9-14 points in every run (training seeds 0 and 1, self-distillation 0.1 and 0), while
-//    R@1, above all at 50 m, moved by several points in either direction between seeds (a tiny
-//    model, a few minutes of training), so a sum with it passed by a single query in one run. With
-//    the paper's self-distillation 0.5 (the full demo) this sum did not rise: the check can fail.
-//    All six XY recalls are printed.
+//    radius of Stage 1's pose-near positives: +5.4 +- 1.9 points over training seeds 0-2 at the
+//    demo's settings (R@1 moves by +2.2 +- 2.5, within its spread). All six XY recalls are printed.
 // 3. The R@1 ordering of the paper (CheckStage2): Stage 2 above the start at 50 m, Stage 2 at least
 //    Stage 1 at 25 m + 50 m (the ci profile adapts the retriever as the full one does).
 // 4. Re-ranking beats retrieval alone (report.json): sift, XY R@1 at 25 m + XY R@1 at 50 m after
@@ -260,8 +256,8 @@ void CheckStage1(const fs::path& run) {
 // start and Stage 1 from stage1/stage1_log.jsonl (step 0 and last), Stage 2 from the last entry of
 // stage2/stage2_log.jsonl (the same validation code). Checked: Stage 2 above the start at 50 m, and
 // Stage 2 at least Stage 1 at 25 m + 50 m. Measured margins (adaptation study, 3 seeds, the demo's
-// settings): Stage 2 - start +2.9 +- 1.3 points at 50 m, Stage 2 - Stage 1 +3.3 (sum of both
-// radii); Stage 1 - start at R@1 is +0.4 +- 1.0 (below the seed spread: not checked, README).
+// settings): Stage 2 - start +8.1 +- 2.3 points at 50 m, Stage 2 - Stage 1 +6.3 +- 4.4 (sum of
+// both radii); Stage 1 - start at R@1 is +2.2 +- 2.5 (within the seed spread: not checked, README).
 void CheckStage2(const fs::path& run) {
   const auto s1 = Recalls(ReadJsonl(run / "stage1/stage1_log.jsonl"));
   const auto s2 = Recalls(ReadJsonl(run / "stage2/stage2_log.jsonl"));
