@@ -171,7 +171,7 @@ void CheckModelSource(const TrainArgs& a) {
   RIM_CHECK(a.weights.empty() || a.model.empty())
       << "--model " << a.model << " builds a random-init model; it does not apply with the weights "
       << a.weights;
-  RIM_CHECK(a.dropout < 1) << "--dropout must be in [0, 1), got " << a.dropout;
+  if (!(a.dropout < 0)) train::CheckAggregatorDropout(a.dropout);  // -1: not given
 }
 
 // The config file, then the flags given explicitly, then what every run takes from the command

@@ -8,7 +8,10 @@ namespace rim::train {
 
 // The same weights in a model whose SALAD aggregator drops out with probability `p` in training
 // (the config records it; evaluation is unchanged, dropout being training-only). `model` itself is
-// left as it was; p must be in [0, 1).
+// left as it was (and returned as it is when it already drops out with `p`).
 nets::VprModel WithAggregatorDropout(const nets::VprModel& model, double p);
+
+// Refuses a dropout outside [0, 1) (NaN included), naming the flag.
+void CheckAggregatorDropout(double p);
 
 }  // namespace rim::train

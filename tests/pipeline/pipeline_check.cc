@@ -2,9 +2,8 @@
 // runs it after `RIM_DEMO_PROFILE=ci scripts/demo`). Every check prints its numbers; the exit
 // status is 1 when any fails, 2 on usage errors.
 //
-// 1. Every step produced its outputs: the .done marks, the databases and flights, pretrain / stage1
-// /
-//    stage2 checkpoints and validation logs, a non-empty mined triplet file (rows = summary count),
+// 1. Every step produced its outputs: the .done marks, the databases and flights, pretrain /
+//    stage1 / stage2 checkpoints and validation logs, a non-empty mined triplet file (rows = summary count),
 //    ground-truth pairs, teacher, student, the export (model/rim.pt), both database indexes and
 //    report/report.json with the rim and sift pipelines over every test query.
 // 2. Stage 1 beats the pretrained start on the zero-shot test area. Both numbers come from
@@ -16,7 +15,7 @@
 //    Stage 1 at 25 m + 50 m (the ci profile adapts the retriever as the full one does).
 // 4. Re-ranking beats retrieval alone (report.json): sift, XY R@1 at 25 m + XY R@1 at 50 m after
 //    re-ranking > the same sum of the retrieval order; rim, XY R@1 at 50 m (at 25 m the tiny
-//    distilled descriptors do not re-rank better than retrieval: 6.2 -> 1.9 % in the full demo).
+//    distilled descriptors re-rank within noise of retrieval: 6.2 -> 6.9 % in the full demo).
 //    (R@K cannot change: re-ranking reorders the Top-K.)
 // 5. PnP localizes some queries: joint recall at 5 m / 5 degrees > 0, sift and rim.
 #include <nlohmann/json.hpp>

@@ -151,8 +151,10 @@ TEST(Stage1, AnotherAggregatorDropoutKeepsTheWeights) {
   EXPECT_TRUE(at::equal(d->forward(x), m->forward(x)));
   EXPECT_NE(test::ErrorOf([&] {
               WithAggregatorDropout(m, 1.0);
-            }).find("the aggregator dropout must be in [0, 1), got 1"),
+            }).find("--dropout (the aggregator dropout) must be in [0, 1), got 1"),
             std::string::npos);
+  // The start model's own dropout: nothing to rebuild.
+  EXPECT_EQ(WithAggregatorDropout(m, p).get(), m.get());
 }
 
 TEST(Stage1, FrozenParametersBitIdenticalAndLossFalls) {
