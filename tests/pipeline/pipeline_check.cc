@@ -3,9 +3,9 @@
 // status is 1 when any fails, 2 on usage errors.
 //
 // 1. Every step produced its outputs: the .done marks, the databases and flights, pretrain /
-//    stage1 / stage2 checkpoints and validation logs, a non-empty mined triplet file (rows = summary count),
-//    ground-truth pairs, teacher, student, the export (model/rim.pt), both database indexes and
-//    report/report.json with the rim and sift pipelines over every test query.
+//    stage1 / stage2 checkpoints and validation logs, a non-empty mined triplet file (rows =
+//    summary count), ground-truth pairs, teacher, student, the export (model/rim.pt), both database
+//    indexes and report/report.json with the rim and sift pipelines over every test query.
 // 2. Stage 1 beats the pretrained start on the zero-shot test area. Both numbers come from
 //    stage1/stage1_log.jsonl: its step-0 validation is the loaded pretrained model, its last one
 //    the Stage-1 model (same process, same validation code). Compared: XY R@5 + R@10 at 25 m, the

@@ -171,8 +171,10 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
 TEST(TrainCommands, DropoutOutsideItsRangeIsRefused) {
   ExpectRefused(Stage1({"--dropout", "1.5"}), "usage: --dropout");
   ExpectRefused(Stage1({"--dropout", "-0.1"}), "usage: --dropout");
-  ExpectRefused(Stage1({"--dropout", "1"}), "--dropout (the aggregator dropout) must be in [0, 1), got 1");
-  ExpectRefused(Stage1({"--dropout", "nan"}), "--dropout (the aggregator dropout) must be in [0, 1), got nan");
+  ExpectRefused(Stage1({"--dropout", "1"}),
+                "--dropout (the aggregator dropout) must be in [0, 1), got 1");
+  ExpectRefused(Stage1({"--dropout", "nan"}),
+                "--dropout (the aggregator dropout) must be in [0, 1), got nan");
 }
 
 TEST(TrainCommands, ChoicesAreRefusedNamingThem) {
