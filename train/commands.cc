@@ -196,8 +196,8 @@ train::ValidationSet MaybeValidation(const TrainArgs& a) {
   return train::LoadValidationSet(a.val_queries, a.val_db);
 }
 
+// After ResolveOptions, which checked the model source.
 nets::VprModel ModelFrom(const TrainArgs& a, c10::Device device) {
-  CheckModelSource(a);
   nets::VprModel m = a.weights.empty() || fs::path(a.weights).extension() != ".safetensors"
                          ? nets::BuildVprModel(a.weights, a.model, 0)
                          : train::LoadModel(a.weights);
