@@ -3,6 +3,7 @@
 #include <CLI/CLI.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <chrono>
 #include <spdlog/spdlog.h>
 
@@ -60,10 +61,18 @@ void AddBackendOptions(CLI::App* c, Shared& s) {
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
   c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")
       ->capture_default_str();
+  c->add_option("--sift-max-side", b.sift_max_side,
+                "sift: images with a longer side are downscaled to it first (the paper runs every "
+                "matcher at the network's input size: --sift-max-side = --size)")
+      ->capture_default_str();
   c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
   c->add_option(
        "--match-threshold", b.dual_softmax.threshold,
        "separate/rim: dual-softmax match threshold (a match needs P above it; DeDoDe's 0.01)")
+      ->capture_default_str();
+  c->add_option("--refine-px", b.refine_px,
+                "separate/rim: featuremetric refinement of the matched query points within this "
+                "many network-input pixels (0: the detector's keypoints)")
       ->capture_default_str();
   AddPrecisionFlag(c, b.precision,
                    "network precision: fp32 | bf16 (autocast; same for index and queries)");
@@ -95,10 +104,12 @@ void CheckBackendFlags(const CLI::App* c, const std::vector<localize::LocalMetho
     RIM_CHECK(!Given(c, flag) || applies) << which << flag << " applies to " << who << " only";
   };
   only("--sift-ratio", sift, "--backend sift");
+  only("--sift-max-side", sift, "--backend sift");
   only("--descriptor", separate, "--backend separate");
   only("--dinov2", separate, "--backend separate");
   only("--separate-preset", separate, "--backend separate");
   only("--match-threshold", separate || rim, "--backend separate|rim");
+  only("--refine-px", separate || rim, "--backend separate|rim");
   only("--rim-model", rim, "--backend rim");
   only("--rim-preset", rim, "--backend rim");
   only("--detector", separate || rim_random, "--backend separate (and rim with --rim-preset)");
@@ -175,6 +186,9 @@ void CheckBackendNumbers(const localize::BackendOptions& b, const char* command)
       << "rim " << command << ": --size must be a positive multiple of 14, got " << b.height;
   RIM_CHECK(b.num_keypoints >= 1) << "rim " << command << ": --keypoints must be at least 1, got "
                                   << b.num_keypoints;
+  RIM_CHECK(std::isfinite(b.refine_px) && b.refine_px >= 0 && b.refine_px <= localize::kMaxRefinePx)
+      << "rim " << command << ": --refine-px must be in [0, " << localize::kMaxRefinePx
+      << "] network pixels (0: no refinement), got " << b.refine_px;
 }
 
 void CheckRunOptions(const LocalizeCli& o, const char* command) {
@@ -239,6 +253,9 @@ void AddIndexCommand(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   c->callback([c, s, io, ann, ann_opts, &global] {
     CheckBackendFlags(c, {s->backend.kind}, "index");
+    RIM_CHECK(!Given(c, "--refine-px"))
+        << "rim index: --refine-px moves query points at localization (rim localize / eval); "
+           "the index keeps the detector's keypoints";
     CheckBackendNumbers(s->backend, "index");
     Finalize(*s, global);
     io->out = s->index;

@@ -4,12 +4,14 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <tuple>
 
 #include "data/core/check.h"
 #include "data/core/choices.h"
@@ -63,6 +65,8 @@ void BackendOptions::Check() const {
   RIM_CHECK(sift_ratio > 0 && sift_ratio <= 1)
       << "sift ratio must be in (0, 1], got " << sift_ratio;
   RIM_CHECK_GE(sift_max_side, 64) << "sift_max_side must be at least 64";
+  RIM_CHECK(std::isfinite(refine_px) && refine_px >= 0 && refine_px <= kMaxRefinePx)
+      << "refine radius must be in [0, " << kMaxRefinePx << "] network pixels, got " << refine_px;
   RIM_CHECK(separate_preset == "tiny" || separate_preset == "paper")
       << "unknown separate preset '" << separate_preset << "' (tiny or paper)";
   dual_softmax.Check();
@@ -107,6 +111,92 @@ MatchPairs RatioMutualMatch(const at::Tensor& a_in, const at::Tensor& b_in, doub
     pairs.emplace_back(static_cast<int>(i), static_cast<int>(j));
   }
   return pairs;
+}
+
+std::vector<Eigen::Vector2d> MatchedQueryPoints(const ImageFeatures& query,
+                                                const at::Tensor& reference_descriptors,
+                                                const MatchPairs& matches) {
+  if (query.dense.defined() && !matches.empty())
+    return RefineQueryPoints(query, reference_descriptors, matches, query.refine_px);
+  std::vector<Eigen::Vector2d> out;
+  out.reserve(matches.size());
+  const at::Tensor k = query.keypoints.to(torch::kCPU, torch::kFloat).contiguous();
+  const auto a = k.accessor<float, 2>();
+  for (const auto& [qi, ri] : matches) out.emplace_back(a[qi][0], a[qi][1]);
+  return out;
+}
+
+std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& q, const at::Tensor& ref,
+                                               const MatchPairs& matches, double radius) {
+  RIM_CHECK(q.dense.defined() && q.dense.dim() == 3 && q.dense.scalar_type() == torch::kFloat &&
+            q.dense.is_contiguous() && q.dense.device().is_cpu())
+      << "refinement needs the query's (h, w, C) float32 dense map on the CPU";
+  const int64_t h = q.dense.size(0), w = q.dense.size(1), channels = q.dense.size(2);
+  RIM_CHECK(ref.dim() == 2 && ref.size(1) == channels)
+      << "refinement: reference descriptors " << ref.sizes() << " for a dense map of " << channels
+      << " channels";
+  RIM_CHECK(std::isfinite(radius) && radius > 0) << "refine radius must be positive";
+  std::vector<Eigen::Vector2d> out;
+  if (matches.empty()) return out;
+  const int64_t half = std::max<int64_t>(1, std::llround(radius / kRefineStepPx));
+  const int64_t side = 2 * half + 1;
+  const at::Tensor kp_t = q.keypoints.to(torch::kCPU, torch::kFloat).contiguous();
+  const at::Tensor ref_t = ref.to(torch::kCPU, torch::kFloat).contiguous();
+  const auto kp = kp_t.accessor<float, 2>();
+  const float* map = q.dense.data_ptr<float>();
+  const float* refs = ref_t.data_ptr<float>();
+  // Image pixels -> map pixel indices (centres at integers): x = u w / W - 0.5, the pure scaling
+  // of NormalizedToPixels read with grid_sample's align_corners = false.
+  const double to_map_x = double(w) / q.width, to_map_y = double(h) / q.height;
+  // Cosine similarity of the bilinearly sampled map (border clamping) to a unit target.
+  std::vector<float> target(static_cast<size_t>(channels)), sim(static_cast<size_t>(side * side));
+  auto cosine = [&](double x, double y) {
+    x = std::clamp(x, 0.0, double(w - 1));
+    y = std::clamp(y, 0.0, double(h - 1));
+    const int64_t x0 = std::min<int64_t>(int64_t(x), w - 1),
+                  y0 = std::min<int64_t>(int64_t(y), h - 1);
+    const int64_t x1 = std::min(x0 + 1, w - 1), y1 = std::min(y0 + 1, h - 1);
+    const float fx = float(x - double(x0)), fy = float(y - double(y0));
+    const float w00 = (1 - fx) * (1 - fy), w01 = fx * (1 - fy), w10 = (1 - fx) * fy, w11 = fx * fy;
+    const float *p00 = map + (y0 * w + x0) * channels, *p01 = map + (y0 * w + x1) * channels,
+                *p10 = map + (y1 * w + x0) * channels, *p11 = map + (y1 * w + x1) * channels;
+    float dot = 0, norm = 0;
+    for (int64_t c = 0; c < channels; ++c) {
+      const float v = w00 * p00[c] + w01 * p01[c] + w10 * p10[c] + w11 * p11[c];
+      dot += v * target[size_t(c)];
+      norm += v * v;
+    }
+    return norm > 0 ? dot / std::sqrt(norm) : -1.0f;
+  };
+  // Vertex of the parabola through (-1, a), (0, b), (1, c), in [-0.5, 0.5]; 0 when not a peak.
+  auto vertex = [](double a, double b, double c) {
+    const double d = a - 2 * b + c;
+    return d < 0 ? std::clamp(0.5 * (a - c) / d, -0.5, 0.5) : 0.0;
+  };
+  out.reserve(matches.size());
+  for (const auto& [qi, ri] : matches) {
+    const float* t = refs + int64_t(ri) * channels;
+    double tn = 0;
+    for (int64_t c = 0; c < channels; ++c) tn += double(t[c]) * t[c];
+    const float inv = tn > 0 ? float(1 / std::sqrt(tn)) : 0.0f;
+    for (int64_t c = 0; c < channels; ++c) target[size_t(c)] = t[c] * inv;
+    const double cx = kp[qi][0] * to_map_x - 0.5, cy = kp[qi][1] * to_map_y - 0.5;
+    int64_t best = 0;
+    for (int64_t j = 0; j < side * side; ++j) {
+      sim[size_t(j)] = cosine(cx + double(j % side - half) * kRefineStepPx,
+                              cy + double(j / side - half) * kRefineStepPx);
+      if (sim[size_t(j)] > sim[size_t(best)]) best = j;
+    }
+    const int64_t iy = best / side, ix = best % side;
+    double dx = double(ix - half), dy = double(iy - half);
+    if (ix > 0 && ix < side - 1)
+      dx += vertex(sim[size_t(best - 1)], sim[size_t(best)], sim[size_t(best + 1)]);
+    if (iy > 0 && iy < side - 1)
+      dy += vertex(sim[size_t(best - side)], sim[size_t(best)], sim[size_t(best + side)]);
+    out.emplace_back(kp[qi][0] + dx * kRefineStepPx / to_map_x,
+                     kp[qi][1] + dy * kRefineStepPx / to_map_y);
+  }
+  return out;
 }
 
 MatchPairs DualSoftmaxPairs(const ImageFeatures& q, const retrieval::ViewFeatures& r,
@@ -312,8 +402,13 @@ class SeparateBackend : public FeatureBackend {
     const at::Tensor x = NetInput(rgb, options_.height, options_.width, device_, &f.preprocess_ms);
     AutocastGuard autocast(options_.precision, device_);
     const nets::Detections d = detector_->Detect(x, options_.num_keypoints);
+    const at::Tensor dense = descriptor_->forward(x);
     f.descriptors =
-        descriptor_->Describe(x, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
+        nets::SampleDescriptors(dense, d.keypoints)[0].to(torch::kCPU, torch::kFloat).contiguous();
+    if (options_.refine_px > 0) {
+      f.dense = dense[0].to(torch::kCPU, torch::kFloat).permute({1, 2, 0}).contiguous();
+      f.refine_px = options_.refine_px;
+    }
     f.keypoints =
         NormalizedToPixels(d.keypoints[0].to(torch::kCPU, torch::kFloat), f.width, f.height)
             .contiguous();

@@ -19,6 +19,8 @@
 #include <ATen/core/Tensor.h>
 #include <c10/core/Device.h>
 
+#include <Eigen/Core>
+
 #include <memory>
 #include <string>
 #include <utility>
@@ -40,6 +42,12 @@ struct ImageFeatures {
   // host-to-device copy (SIFT: the grey conversion and downscale). The paper's latency protocol
   // excludes them (localizer.h StageTimes::paper_ms).
   double preprocess_ms = 0;
+  // (h, w, C) float32 dense descriptor map of the network input (channels last, on the CPU), kept
+  // by the learned backends
+  // when they refine matches (BackendOptions::refine_px > 0, copied to refine_px); undefined
+  // otherwise.
+  at::Tensor dense;
+  double refine_px = 0;
 };
 
 // Index pairs (query keypoint, reference keypoint).
@@ -80,7 +88,11 @@ struct BackendOptions {
   bool sift_mutual = true;                 // keep only mutual nearest neighbours
   int sift_max_side = 1024;                // images larger than this are downscaled before SIFT
   match::DualSoftmaxOptions dual_softmax;  // separate / rim
-  uint64_t seed = 0;                       // random-init seed
+  // separate / rim: featuremetric refinement of the matched query points (RefineQueryPoints)
+  // by up to this many pixels of the network input; 0 keeps the detector's keypoints. 2 px: on
+  // the demo's test pairs it raises the matches correct at 1 px by ~40 % (README).
+  double refine_px = 2;
+  uint64_t seed = 0;  // random-init seed
   c10::Device device = c10::kCPU;
   // Network precision (autocast, infer/core/precision.h; outputs stay float32). Part of the index
   // identity: an index and its queries must use the same one.
@@ -113,6 +125,27 @@ at::Tensor ThumbnailDescriptor(const at::Tensor& rgb);
 
 // Mutual nearest neighbours with a ratio test on L2 distances of (N, C) and (M, C) descriptors.
 MatchPairs RatioMutualMatch(const at::Tensor& a, const at::Tensor& b, double ratio, bool mutual);
+
+// Most refinement radius (network pixels) and the step of its search grid.
+inline constexpr double kMaxRefinePx = 8;
+inline constexpr double kRefineStepPx = 0.5;
+
+// The query-image points of `matches` (image coordinates), what verification and PnP use: the
+// query keypoints, or, when the query carries its dense map (ImageFeatures::dense), their
+// refinement against the matched reference descriptors (RefineQueryPoints at query.refine_px).
+std::vector<Eigen::Vector2d> MatchedQueryPoints(const ImageFeatures& query,
+                                                const at::Tensor& reference_descriptors,
+                                                const MatchPairs& matches);
+
+// Featuremetric refinement of matched query points (the one-sided keypoint adjustment of
+// Pixel-Perfect SfM): each matched query keypoint moves, by at most `radius_px` pixels of the
+// network input along each axis, to where the query's dense map (ImageFeatures::dense, bilinearly
+// sampled on a half-pixel grid) has the highest cosine similarity to the matched reference
+// descriptor; a 1-D quadratic fit per axis places the peak between grid points. Returns image
+// coordinates, one per match.
+std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& query,
+                                               const at::Tensor& reference_descriptors,
+                                               const MatchPairs& matches, double radius_px);
 
 // Dual-softmax matches (match/matchers.h) of the query against one view, as index pairs.
 MatchPairs DualSoftmaxPairs(const ImageFeatures& query, const retrieval::ViewFeatures& reference,

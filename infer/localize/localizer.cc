@@ -153,25 +153,23 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   }
 
   // 3-4. Match and verify each candidate.
-  const auto qk = q.keypoints.accessor<float, 2>();
   std::vector<MatchPairs> matches(k);
+  std::vector<std::vector<Eigen::Vector2d>> query_points(k);  // per match (refined or keypoints)
   std::vector<std::vector<uint8_t>> masks(k);
   for (int64_t i = 0; i < k; ++i) {
     auto a = Clock::now();
     const retrieval::ViewFeatures ref = index_.View(r.retrieved[i].view);
     matches[i] = backend_.Match(q, ref);
+    query_points[i] = MatchedQueryPoints(q, ref.descriptors, matches[i]);
     auto b = Clock::now();
     r.times.matching_ms += Ms(a, b);
     r.retrieved[i].verified = true;
     r.retrieved[i].matches = static_cast<int>(matches[i].size());
-    std::vector<Eigen::Vector2d> pa, pb;
+    std::vector<Eigen::Vector2d> pb;
     const at::Tensor rk_t = ref.keypoints.contiguous();
     const auto rk = rk_t.accessor<float, 2>();
-    for (const auto& [qi, ri] : matches[i]) {
-      pa.emplace_back(qk[qi][0], qk[qi][1]);
-      pb.emplace_back(rk[ri][0], rk[ri][1]);
-    }
-    const verify::FundamentalResult f = verify::VerifyFundamental(pa, pb, fundamental);
+    for (const auto& [qi, ri] : matches[i]) pb.emplace_back(rk[ri][0], rk[ri][1]);
+    const verify::FundamentalResult f = verify::VerifyFundamental(query_points[i], pb, fundamental);
     r.retrieved[i].inliers = f.inliers;
     masks[i] = f.inlier_mask;
     r.times.verification_ms += Ms(b, Clock::now());
@@ -219,10 +217,10 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   std::vector<Eigen::Vector3d> xyz;
   for (size_t m = 0; m < matches[best].size(); ++m) {
     if (!use_all && !masks[best][m]) continue;
-    const auto [qi, ri] = matches[best][m];
+    const int ri = matches[best][m].second;
     const auto p = cmap->Sample(rk[ri][0] * sx, rk[ri][1] * sy);
     if (!p) continue;
-    uv.emplace_back(qk[qi][0], qk[qi][1]);
+    uv.push_back(query_points[best][m]);
     xyz.push_back(*p);
   }
   // PnP-level perturbations (retrieval and matching stay fixed).

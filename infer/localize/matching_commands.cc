@@ -52,8 +52,14 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
                 "rim: RimModel checkpoint (.safetensors) or rim export's archive (.pt)");
   c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
   c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
+  c->add_option("--sift-max-side", b.sift_max_side,
+                "sift: images with a longer side are downscaled to it first")
+      ->capture_default_str();
   c->add_option("--match-threshold", b.dual_softmax.threshold,
                 "separate/rim: dual-softmax match threshold, as localization's --match-threshold")
+      ->capture_default_str();
+  c->add_option("--refine-px", b.refine_px,
+                "separate/rim: featuremetric refinement radius (network pixels), as localization's")
       ->capture_default_str();
   c->add_option("--ransac-px", o->eval.ransac_px,
                 "USAC-MAGSAC threshold (px), as localization's re-ranking")

@@ -200,14 +200,17 @@ MatchingMetrics EvaluateMatching(FeatureBackend& backend, const std::string& nam
     // Matches with the backend's own matcher, as localization matches.
     retrieval::ViewFeatures vfb{fb.keypoints, fb.scores, fb.descriptors};
     const MatchPairs mp = backend.Match(fa, vfb);
-    std::vector<Eigen::Vector2d> pa, pb;
+    // The query points localization verifies with (refined when the backend refines), warped.
+    const std::vector<Eigen::Vector2d> pa = MatchedQueryPoints(fa, fb.descriptors, mp);
+    std::vector<Eigen::Vector2d> pb, wpa;
+    const std::vector<uint8_t> vpa = WarpPoints(ga, gb, pa, &wpa);
     std::vector<uint8_t> ok_mid;
     std::map<double, int64_t> pair_correct;
-    for (const auto& [i, j] : mp) {
-      pa.push_back(ka[size_t(i)]);
+    for (size_t k = 0; k < mp.size(); ++k) {
+      const int j = mp[k].second;
       pb.push_back(kb[size_t(j)]);
-      const double err = va[size_t(i)] ? (wa[size_t(i)] - kb[size_t(j)]).norm()
-                                       : std::numeric_limits<double>::infinity();
+      const double err =
+          vpa[k] ? (wpa[k] - kb[size_t(j)]).norm() : std::numeric_limits<double>::infinity();
       for (double t : options.pixel_thresholds) pair_correct[t] += err <= t;
       ok_mid.push_back(err <= mid);
     }

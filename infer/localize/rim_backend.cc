@@ -92,6 +92,13 @@ class RimBackend : public FeatureBackend {
             .contiguous();
     f.scores = out.scores[0].to(torch::kCPU, torch::kFloat).contiguous();
     f.descriptors = out.descriptors[0].to(torch::kCPU, torch::kFloat).contiguous();
+    if (options_.refine_px > 0) {
+      RIM_CHECK(out.dense.defined())
+          << "rim: --refine-px needs the dense descriptor map, which " << options_.rim_model
+          << " does not output (export it without --no-dense)";
+      f.dense = out.dense[0].to(torch::kCPU, torch::kFloat).permute({1, 2, 0}).contiguous();
+      f.refine_px = options_.refine_px;
+    }
     return f;
   }
   MatchPairs Match(const ImageFeatures& q, const retrieval::ViewFeatures& r) override {

@@ -60,6 +60,13 @@ TEST(LocalizeCommands, OptionsOfAnotherBackendAreRefused) {
       With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--retriever", "r.ckpt"}),
       "--retriever applies to");
   ExpectRefused(With(kLocalize, {"--ann-ef", "64"}), "--ann-ef applies with --ann only");
+  ExpectRefused(With(kLocalize, {"--refine-px", "1"}),
+                "--refine-px applies to --backend separate|rim");
+  ExpectRefused(With(kLocalize, {"--backend", "rim", "--rim-model", "m.pt", "--refine-px", "9"}),
+                "--refine-px must be in [0, 8]");
+  ExpectRefused({"index", "--db", "/nonexistent/db", "--backend", "rim", "--rim-model", "m.pt",
+                 "--refine-px", "1"},
+                "rim index: --refine-px moves query points at localization");
 }
 
 TEST(LocalizeCommands, EvalCompareIsChecked) {

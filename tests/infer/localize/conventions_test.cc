@@ -20,6 +20,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include <Eigen/Core>
 #include <filesystem>
 
 #include "data/db/build.h"
@@ -151,7 +152,8 @@ TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
   o.height = o.width = 112;
   o.num_keypoints = 512;
   o.dual_softmax.threshold =
-      0;  // mutual nearest neighbours: random descriptors give flat softmaxes
+      0;            // mutual nearest neighbours: random descriptors give flat softmaxes
+  o.refine_px = 0;  // random descriptors would move the points (refinement: the tests below)
   auto backend = MakeBackend(o);
   IndexOptions io;
   io.out = test::MakeTempDir("conventions-index") + "/index";
@@ -180,6 +182,108 @@ TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
     EXPECT_LT(rot_deg, 0.008) << q.id;
     EXPECT_LT(r.reprojection_median_px, 0.01) << q.id;
   }
+}
+
+// The same scene through the separate backend with the shipped foundation teacher (trained
+// descriptors) and featuremetric refinement on: the query is the reference view, so the refined
+// points must stay on the same 3D points. Measured: 0.08-0.10 m, 0.02-0.03 degrees, median
+// reprojection 0.21-0.28 px (the similarity peak is flat at the sub-pixel level, so refined
+// points jitter by a fraction of a pixel; without refinement the scene gives 6 mm). A map read
+// at the wrong scale or a whole-pixel shift moves points by pixels; the half-pixel convention of
+// the map itself is pinned by RefinementMovesAMatchedQueryPointToTheReferenceDescriptor.
+TEST(Conventions, PlantedTwoViewSceneKeepsThePoseWithRefinement) {
+  PlantedScene& s = Scene();
+  const ReferenceDb db = ReferenceDb::Open(s.db_dir);
+  const std::string foundation = test::SourceDir() + "/weights/foundation";
+  BackendOptions o;
+  o.kind = localize::LocalMethod::kSeparate;
+  o.retriever = foundation + "/retriever.safetensors";
+  o.detector = foundation + "/teacher_detector.safetensors";
+  o.descriptor = foundation + "/teacher_descriptor.safetensors";
+  o.height = o.width = 112;
+  o.num_keypoints = 512;
+  o.refine_px = 2;
+  auto backend = MakeBackend(o);
+  IndexOptions io;
+  io.out = test::MakeTempDir("conventions-index-refine") + "/index";
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  LocalizeOptions lo;
+  lo.top_k = 4;
+  lo.fundamental.threshold_px = 1.0;
+  lo.pnp.reprojection_px = 1.0;
+  Localizer loc(*backend, db, index, lo);
+  for (const QueryRow& q : s.queries) {
+    const QueryResult r = loc.Localize(q.id, s.query_dir + "/" + q.image, q.camera);
+    ASSERT_TRUE(r.ok) << q.id << ": " << r.reason;
+    const Rigid3d& truth = *q.ecef_from_cam;
+    const double centre_m = (r.ecef_from_cam.translation - truth.translation).norm();
+    const double rot_deg = RotationAngle(r.ecef_from_cam.rotation, truth.rotation) * 180 / M_PI;
+    EXPECT_GE(r.pnp_inliers, 300) << q.id;
+    EXPECT_LT(centre_m, 0.2) << q.id;
+    EXPECT_LT(rot_deg, 0.06) << q.id;
+    EXPECT_LT(r.reprojection_median_px, 0.45) << q.id;
+  }
+}
+
+// Featuremetric refinement reads the dense map at the same convention: on a smooth planted map, a
+// query keypoint placed off the point whose descriptor the reference holds moves back to it.
+// Image 64 x 48, network map 32 x 24 (2 image pixels per map pixel); the planted point is off the
+// map's cell centres and the search grid.
+struct PlantedMap {
+  ImageFeatures query;
+  at::Tensor reference;  // (1, C): the dense map sampled at `target`
+  Eigen::Vector2d target{30.7, 21.3};
+};
+
+PlantedMap MakePlantedMap(const Eigen::Vector2d& keypoint) {
+  namespace F = torch::nn::functional;
+  torch::manual_seed(3);
+  PlantedMap p;
+  const at::Tensor coarse = torch::randn({1, 8, 6, 8});
+  const at::Tensor dense = F::interpolate(coarse, F::InterpolateFuncOptions()
+                                                      .size(std::vector<int64_t>{24, 32})
+                                                      .mode(torch::kBicubic)
+                                                      .align_corners(false));
+  p.query.width = 64;
+  p.query.height = 48;
+  p.query.dense = dense[0].permute({1, 2, 0}).contiguous();
+  p.query.refine_px = 2;
+  p.query.keypoints = torch::tensor({{float(keypoint.x()), float(keypoint.y())}});
+  const at::Tensor g =
+      torch::tensor({{{{float(2 * p.target.x() / 64 - 1), float(2 * p.target.y() / 48 - 1)}}}});
+  p.reference =
+      F::grid_sample(dense, g,
+                     F::GridSampleFuncOptions().mode(torch::kBilinear).align_corners(false))
+          .reshape({1, 8});
+  return p;
+}
+
+TEST(Conventions, RefinementMovesAMatchedQueryPointToTheReferenceDescriptor) {
+  const Eigen::Vector2d start = Eigen::Vector2d(30.7, 21.3) + Eigen::Vector2d(1.6, -1.2);
+  const PlantedMap p = MakePlantedMap(start);
+  const MatchPairs m = {{0, 0}};
+  const auto moved = MatchedQueryPoints(p.query, p.reference, m);
+  ASSERT_EQ(moved.size(), 1u);
+  EXPECT_NEAR((start - p.target).norm(), 2.0, 1e-9);
+  EXPECT_LT((moved[0] - p.target).norm(), 0.4) << moved[0].transpose();
+  // Started on the point, it stays there.
+  const PlantedMap on = MakePlantedMap(p.target);
+  EXPECT_LT((MatchedQueryPoints(on.query, on.reference, m)[0] - p.target).norm(), 0.2);
+  // Without the dense map the matched keypoints come back as they are.
+  PlantedMap off = MakePlantedMap(start);
+  off.query.dense = at::Tensor();
+  const auto same = MatchedQueryPoints(off.query, off.reference, m);
+  EXPECT_FLOAT_EQ(float(same[0].x()), float(start.x()));
+  EXPECT_FLOAT_EQ(float(same[0].y()), float(start.y()));
+  // A move is bounded by the radius along each axis (2 map pixels = 4 image pixels here).
+  const Eigen::Vector2d far = p.target + Eigen::Vector2d(9, 0);
+  const PlantedMap f = MakePlantedMap(far);
+  const Eigen::Vector2d step = MatchedQueryPoints(f.query, f.reference, m)[0] - far;
+  EXPECT_LE(step.cwiseAbs().maxCoeff(), 4.0 + 1e-6) << step.transpose();
+  EXPECT_LT(step.x(), -1.0) << "it moves towards the planted point";
 }
 
 }  // namespace
