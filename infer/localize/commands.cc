@@ -256,6 +256,7 @@ void AddIndexCommand(CLI::App& app, const GlobalOptions& global) {
     RIM_CHECK(!Given(c, "--refine-px"))
         << "rim index: --refine-px moves query points at localization (rim localize / eval); "
            "the index keeps the detector's keypoints";
+    s->backend.refine_px = 0;  // reference views keep no dense map
     CheckBackendNumbers(s->backend, "index");
     Finalize(*s, global);
     io->out = s->index;

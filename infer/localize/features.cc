@@ -138,8 +138,9 @@ std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& q, const at:
   RIM_CHECK(std::isfinite(radius) && radius > 0) << "refine radius must be positive";
   std::vector<Eigen::Vector2d> out;
   if (matches.empty()) return out;
-  const int64_t half = std::max<int64_t>(1, std::llround(radius / kRefineStepPx));
-  const int64_t side = 2 * half + 1;
+  // Coarse search on whole map pixels within the radius, then the half-pixel neighbours of the
+  // best, then a parabola through the half-pixel neighbours of that one.
+  const int64_t reach = std::max<int64_t>(1, int64_t(std::floor(radius)));
   const at::Tensor kp_t = q.keypoints.to(torch::kCPU, torch::kFloat).contiguous();
   const at::Tensor ref_t = ref.to(torch::kCPU, torch::kFloat).contiguous();
   const auto kp = kp_t.accessor<float, 2>();
@@ -149,7 +150,8 @@ std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& q, const at:
   // of NormalizedToPixels read with grid_sample's align_corners = false.
   const double to_map_x = double(w) / q.width, to_map_y = double(h) / q.height;
   // Cosine similarity of the bilinearly sampled map (border clamping) to a unit target.
-  std::vector<float> target(static_cast<size_t>(channels)), sim(static_cast<size_t>(side * side));
+  Eigen::VectorXf target(channels), v(channels);
+  using Row = Eigen::Map<const Eigen::VectorXf>;
   auto cosine = [&](double x, double y) {
     x = std::clamp(x, 0.0, double(w - 1));
     y = std::clamp(y, 0.0, double(h - 1));
@@ -158,15 +160,18 @@ std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& q, const at:
     const int64_t x1 = std::min(x0 + 1, w - 1), y1 = std::min(y0 + 1, h - 1);
     const float fx = float(x - double(x0)), fy = float(y - double(y0));
     const float w00 = (1 - fx) * (1 - fy), w01 = fx * (1 - fy), w10 = (1 - fx) * fy, w11 = fx * fy;
-    const float *p00 = map + (y0 * w + x0) * channels, *p01 = map + (y0 * w + x1) * channels,
-                *p10 = map + (y1 * w + x0) * channels, *p11 = map + (y1 * w + x1) * channels;
-    float dot = 0, norm = 0;
-    for (int64_t c = 0; c < channels; ++c) {
-      const float v = w00 * p00[c] + w01 * p01[c] + w10 * p10[c] + w11 * p11[c];
-      dot += v * target[size_t(c)];
-      norm += v * v;
+    auto at = [&](int64_t yy, int64_t xx) { return Row(map + (yy * w + xx) * channels, channels); };
+    if (fx == 0 && fy == 0) {  // on a map pixel (keypoints sit on cell centres)
+      v = at(y0, x0);
+    } else if (fy == 0) {
+      v.noalias() = w00 * at(y0, x0) + w01 * at(y0, x1);
+    } else if (fx == 0) {
+      v.noalias() = w00 * at(y0, x0) + w10 * at(y1, x0);
+    } else {
+      v.noalias() = w00 * at(y0, x0) + w01 * at(y0, x1) + w10 * at(y1, x0) + w11 * at(y1, x1);
     }
-    return norm > 0 ? dot / std::sqrt(norm) : -1.0f;
+    const float norm = v.squaredNorm();
+    return norm > 0 ? v.dot(target) / std::sqrt(norm) : -1.0f;
   };
   // Vertex of the parabola through (-1, a), (0, b), (1, c), in [-0.5, 0.5]; 0 when not a peak.
   auto vertex = [](double a, double b, double c) {
@@ -175,26 +180,32 @@ std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& q, const at:
   };
   out.reserve(matches.size());
   for (const auto& [qi, ri] : matches) {
-    const float* t = refs + int64_t(ri) * channels;
-    double tn = 0;
-    for (int64_t c = 0; c < channels; ++c) tn += double(t[c]) * t[c];
-    const float inv = tn > 0 ? float(1 / std::sqrt(tn)) : 0.0f;
-    for (int64_t c = 0; c < channels; ++c) target[size_t(c)] = t[c] * inv;
+    target = Row(refs + int64_t(ri) * channels, channels);
+    const float tn = target.norm();
+    if (tn > 0) target /= tn;
     const double cx = kp[qi][0] * to_map_x - 0.5, cy = kp[qi][1] * to_map_y - 0.5;
-    int64_t best = 0;
-    for (int64_t j = 0; j < side * side; ++j) {
-      sim[size_t(j)] = cosine(cx + double(j % side - half) * kRefineStepPx,
-                              cy + double(j / side - half) * kRefineStepPx);
-      if (sim[size_t(j)] > sim[size_t(best)]) best = j;
-    }
-    const int64_t iy = best / side, ix = best % side;
-    double dx = double(ix - half), dy = double(iy - half);
-    if (ix > 0 && ix < side - 1)
-      dx += vertex(sim[size_t(best - 1)], sim[size_t(best)], sim[size_t(best + 1)]);
-    if (iy > 0 && iy < side - 1)
-      dy += vertex(sim[size_t(best - side)], sim[size_t(best)], sim[size_t(best + side)]);
-    out.emplace_back(kp[qi][0] + dx * kRefineStepPx / to_map_x,
-                     kp[qi][1] + dy * kRefineStepPx / to_map_y);
+    // The offset (map pixels) of the best of a square of offsets around (bx, by).
+    double bx = 0, by = 0, best = cosine(cx, cy);
+    auto search = [&](double ox, double oy, int64_t n, double step) {
+      double nx = ox, ny = oy;
+      for (int64_t j = -n; j <= n; ++j) {
+        for (int64_t i = -n; i <= n; ++i) {
+          const double x = ox + double(i) * step, y = oy + double(j) * step;
+          if ((i == 0 && j == 0) || std::abs(x) > radius || std::abs(y) > radius) continue;
+          const double c = cosine(cx + x, cy + y);
+          if (c > best) best = c, nx = x, ny = y;
+        }
+      }
+      bx = nx, by = ny;
+    };
+    search(0, 0, reach, 1.0);
+    search(bx, by, 1, kRefineStepPx);
+    const double e = kRefineStepPx;
+    double dx = bx + e * vertex(cosine(cx + bx - e, cy + by), best, cosine(cx + bx + e, cy + by));
+    double dy = by + e * vertex(cosine(cx + bx, cy + by - e), best, cosine(cx + bx, cy + by + e));
+    dx = std::clamp(dx, -radius, radius);
+    dy = std::clamp(dy, -radius, radius);
+    out.emplace_back(kp[qi][0] + dx / to_map_x, kp[qi][1] + dy / to_map_y);
   }
   return out;
 }

@@ -126,7 +126,7 @@ at::Tensor ThumbnailDescriptor(const at::Tensor& rgb);
 // Mutual nearest neighbours with a ratio test on L2 distances of (N, C) and (M, C) descriptors.
 MatchPairs RatioMutualMatch(const at::Tensor& a, const at::Tensor& b, double ratio, bool mutual);
 
-// Most refinement radius (network pixels) and the step of its search grid.
+// Largest refinement radius (network pixels) and the step of the fine search.
 inline constexpr double kMaxRefinePx = 8;
 inline constexpr double kRefineStepPx = 0.5;
 
@@ -139,10 +139,11 @@ std::vector<Eigen::Vector2d> MatchedQueryPoints(const ImageFeatures& query,
 
 // Featuremetric refinement of matched query points (the one-sided keypoint adjustment of
 // Pixel-Perfect SfM): each matched query keypoint moves, by at most `radius_px` pixels of the
-// network input along each axis, to where the query's dense map (ImageFeatures::dense, bilinearly
-// sampled on a half-pixel grid) has the highest cosine similarity to the matched reference
-// descriptor; a 1-D quadratic fit per axis places the peak between grid points. Returns image
-// coordinates, one per match.
+// network input along each axis, to where the query's dense map (ImageFeatures::dense, sampled
+// bilinearly) has the highest cosine similarity to the matched reference descriptor. The search
+// visits whole map pixels within the radius, then the half-pixel neighbours of the best, and a
+// 1-D parabola per axis through its half-pixel neighbours places the peak between them. Returns
+// image coordinates, one per match.
 std::vector<Eigen::Vector2d> RefineQueryPoints(const ImageFeatures& query,
                                                const at::Tensor& reference_descriptors,
                                                const MatchPairs& matches, double radius_px);
