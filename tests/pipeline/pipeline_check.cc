@@ -15,7 +15,7 @@
 //    Stage 1 at 25 m + 50 m (the ci profile adapts the retriever as the full one does).
 // 4. Re-ranking beats retrieval alone (report.json): sift, XY R@1 at 25 m + XY R@1 at 50 m after
 //    re-ranking > the same sum of the retrieval order; rim, XY R@1 at 50 m (at 25 m the tiny
-//    distilled descriptors re-rank within noise of retrieval: 6.2 -> 6.9 % in the full demo).
+//    distilled descriptors re-rank within noise of retrieval: 5.0 -> 7.5 % in the full demo).
 //    (R@K cannot change: re-ranking reorders the Top-K.)
 // 5. PnP localizes some queries: joint recall at 5 m / 5 degrees > 0, sift and rim.
 #include <nlohmann/json.hpp>
