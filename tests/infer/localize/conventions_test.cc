@@ -132,6 +132,29 @@ PlantedScene& Scene() {
   return *scene;
 }
 
+// Indexes the scene's database with the backend `o` and localizes every query (Top-4) at tight
+// thresholds: a correct match is the same network cell in both views (reprojection well under a
+// pixel); a neighbouring cell (1.5 px or more away) must not steer the pose.
+std::vector<QueryResult> LocalizeScene(PlantedScene& s, const ReferenceDb& db,
+                                       const BackendOptions& o) {
+  auto backend = MakeBackend(o);
+  IndexOptions io;
+  io.out = test::MakeTempDir("conventions-index") + "/index";
+  io.progress = false;
+  BuildIndex(db, *backend, io);
+  const retrieval::DatabaseIndex index =
+      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
+  LocalizeOptions lo;
+  lo.top_k = 4;
+  lo.fundamental.threshold_px = 1.0;
+  lo.pnp.reprojection_px = 1.0;
+  Localizer loc(*backend, db, index, lo);
+  std::vector<QueryResult> results;
+  for (const QueryRow& q : s.queries)
+    results.push_back(loc.Localize(q.id, s.query_dir + "/" + q.image, q.camera));
+  return results;
+}
+
 TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
   PlantedScene& s = Scene();
   const ReferenceDb db = ReferenceDb::Open(s.db_dir);
@@ -154,23 +177,11 @@ TEST(Conventions, PlantedTwoViewSceneGivesTheReferencePoseThroughTheRimPath) {
   o.dual_softmax.threshold =
       0;            // mutual nearest neighbours: random descriptors give flat softmaxes
   o.refine_px = 0;  // random descriptors would move the points (refinement: the tests below)
-  auto backend = MakeBackend(o);
-  IndexOptions io;
-  io.out = test::MakeTempDir("conventions-index") + "/index";
-  io.progress = false;
-  BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index =
-      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
-  LocalizeOptions lo;
-  lo.top_k = 4;
-  // Tight thresholds: a correct match is the same network cell in both views (reprojection well
-  // under a pixel); a neighbouring cell (1.5 px or more away) must not steer the pose.
-  lo.fundamental.threshold_px = 1.0;
-  lo.pnp.reprojection_px = 1.0;
-  Localizer loc(*backend, db, index, lo);
+  const std::vector<QueryResult> results = LocalizeScene(s, db, o);
   const std::string view0 = db.views()[0].id;
-  for (const QueryRow& q : s.queries) {
-    const QueryResult r = loc.Localize(q.id, s.query_dir + "/" + q.image, q.camera);
+  for (size_t i = 0; i < s.queries.size(); ++i) {
+    const QueryRow& q = s.queries[i];
+    const QueryResult& r = results[i];
     ASSERT_TRUE(r.ok) << q.id << ": " << r.reason;
     ASSERT_FALSE(r.reranked.empty());
     EXPECT_EQ(r.reranked[0].id, view0) << q.id << ": verified on another view";
@@ -203,20 +214,10 @@ TEST(Conventions, PlantedTwoViewSceneKeepsThePoseWithRefinement) {
   o.height = o.width = 112;
   o.num_keypoints = 512;
   o.refine_px = 2;
-  auto backend = MakeBackend(o);
-  IndexOptions io;
-  io.out = test::MakeTempDir("conventions-index-refine") + "/index";
-  io.progress = false;
-  BuildIndex(db, *backend, io);
-  const retrieval::DatabaseIndex index =
-      retrieval::DatabaseIndex::Open(io.out, backend->Identity());
-  LocalizeOptions lo;
-  lo.top_k = 4;
-  lo.fundamental.threshold_px = 1.0;
-  lo.pnp.reprojection_px = 1.0;
-  Localizer loc(*backend, db, index, lo);
-  for (const QueryRow& q : s.queries) {
-    const QueryResult r = loc.Localize(q.id, s.query_dir + "/" + q.image, q.camera);
+  const std::vector<QueryResult> results = LocalizeScene(s, db, o);
+  for (size_t i = 0; i < s.queries.size(); ++i) {
+    const QueryRow& q = s.queries[i];
+    const QueryResult& r = results[i];
     ASSERT_TRUE(r.ok) << q.id << ": " << r.reason;
     const Rigid3d& truth = *q.ecef_from_cam;
     const double centre_m = (r.ecef_from_cam.translation - truth.translation).norm();
