@@ -25,3 +25,8 @@ add_test(NAME layering_rule_fails
 set_tests_properties(layering_rule_fails PROPERTIES LABELS torch_free
   # CMake wraps the message: any run of blanks and newlines between its words.
   PASS_REGULAR_EXPRESSION "onboard_lib[ \r\n]+must[ \r\n]+not[ \r\n]+reach[ \r\n]+forbidden_lib,[ \r\n]+but[ \r\n]+links[ \r\n]+it:[ \r\n]+onboard_lib[ \r\n]+->[ \r\n]+mid_lib[ \r\n]+->[ \r\n]+forbidden_lib")
+
+# The documentation cannot drift: docs/commands.md lists exactly the subcommands that rim and
+# rim-data print, README.md stays within 8 KB and every relative link resolves (scripts/check_docs).
+add_test(NAME docs_check COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check_docs ${PROJECT_BINARY_DIR})
+set_tests_properties(docs_check PROPERTIES LABELS docs)
