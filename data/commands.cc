@@ -3,6 +3,7 @@
 #include <CLI/CLI.hpp>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -18,6 +19,7 @@
 #include "data/db/database.h"
 #include "data/db/flight.h"
 #include "data/db/pairs.h"
+#include "data/db/photos.h"
 #include "data/db/queries.h"
 #include "data/mesh/load.h"
 #include "data/mesh/world.h"
@@ -411,45 +413,100 @@ void AddPairsCommand(CLI::App& app, const GlobalOptions& global) {
 
 // ---- rim import-queries ----
 void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
-  auto* c = app.add_subcommand("import-queries",
-                               "make queries.csv from a CrossLoc/EPFL folder or a DJI-style CSV");
+  auto* c = app.add_subcommand(
+      "import-queries",
+      "make queries.csv from a CrossLoc/EPFL folder, a DJI-style CSV or a folder of drone photos");
   auto crossloc = std::make_shared<std::string>(), split = std::make_shared<std::string>("test"),
        origin = std::make_shared<std::string>("0,0,0"), dji = std::make_shared<std::string>(),
+       photos = std::make_shared<std::string>(), geoid = std::make_shared<std::string>(),
        out = std::make_shared<std::string>();
   auto cam = std::make_shared<CameraArgs>();
-  auto alt_offset = std::make_shared<double>(0);
+  auto alt_offset = std::make_shared<double>(0), vertical_offset = std::make_shared<double>(0);
+  auto require_pose = std::make_shared<bool>(false);
   c->add_option("--crossloc", *crossloc, "CrossLoc dataset folder");
   c->add_option("--split", *split, "CrossLoc split folder")->capture_default_str();
   c->add_option("--origin", *origin, "ECEF origin of the CrossLoc poses (x,y,z)")
       ->capture_default_str();
   c->add_option("--dji", *dji, "DJI-style CSV (image,lat,lon,alt,yaw,pitch,roll[,fx|hfov_deg])");
-  c->add_option("--out", *out, "queries.csv to write (DJI; CrossLoc writes <dir>/queries.csv)");
+  c->add_option("--photos", *photos,
+                "folder of drone JPEGs: pose and intrinsics from their EXIF/XMP (docs/photos.md)");
+  c->add_option("--out", *out,
+                "queries.csv to write (DJI, photos: default beside the CSV / in the photo folder; "
+                "CrossLoc writes <dir>/queries.csv)");
   c->add_option("--alt-offset", *alt_offset, "added to DJI altitudes (m)");
+  c->add_option("--vertical-offset", *vertical_offset,
+                "photos: added to every height (m), after --geoid");
+  c->add_option("--geoid", *geoid,
+                "photos: GeographicLib geoid grid (e.g. egm96-5.pgm) turning heights above the "
+                "geoid into ellipsoidal ones");
+  c->add_flag("--require-pose", *require_pose,
+              "photos: refuse a photo without a pose instead of importing it unposed");
   cam->Add(c);
   c->callback([=] {
-    RIM_CHECK(crossloc->empty() || dji->empty())
-        << "rim import-queries: --crossloc and --dji exclude each other";
-    if (!crossloc->empty()) {
-      for (const char* f : {"--out", "--alt-offset", "--width", "--height", "--hfov", "--focal"})
-        RIM_CHECK(c->count(f) == 0)
-            << "rim import-queries: " << f << " applies to --dji only (CrossLoc brings "
-            << "its intrinsics and writes <dir>/queries.csv)";
-    } else {
-      for (const char* f : {"--split", "--origin"})
-        RIM_CHECK(c->count(f) == 0) << "rim import-queries: " << f << " applies to --crossloc only";
+    const int kinds = !crossloc->empty() + !dji->empty() + !photos->empty();
+    RIM_CHECK(kinds <= 1)
+        << "rim import-queries: --crossloc, --dji and --photos exclude each other";
+    RIM_CHECK(kinds == 1) << "rim import-queries: pass --crossloc, --dji or --photos";
+    const std::string kind = !crossloc->empty() ? "--crossloc"
+                             : !dji->empty()    ? "--dji"
+                                                : "--photos";
+    // Which input takes each flag: a flag of another input is refused, never ignored.
+    const std::vector<std::pair<const char*, std::vector<std::string>>> uses = {
+        {"--split", {"--crossloc"}},
+        {"--origin", {"--crossloc"}},
+        {"--out", {"--dji", "--photos"}},
+        {"--alt-offset", {"--dji"}},
+        {"--width", {"--dji"}},
+        {"--height", {"--dji"}},
+        {"--hfov", {"--dji", "--photos"}},
+        {"--focal", {"--dji", "--photos"}},
+        {"--vertical-offset", {"--photos"}},
+        {"--geoid", {"--photos"}},
+        {"--require-pose", {"--photos"}}};
+    for (const auto& [flag, kinds_of_flag] : uses) {
+      if (c->count(flag) == 0 ||
+          std::find(kinds_of_flag.begin(), kinds_of_flag.end(), kind) != kinds_of_flag.end())
+        continue;
+      std::string list;
+      for (size_t i = 0; i < kinds_of_flag.size(); ++i)
+        list += (i ? " and " : "") + kinds_of_flag[i];
+      RIM_FAIL() << "rim import-queries: " << flag << " applies to " << list << " only"
+                 << (kind == "--crossloc" ? " (CrossLoc brings its intrinsics and writes "
+                                            "<dir>/queries.csv)"
+                     : kind == "--photos" ? " (photos bring their size, and their pose in "
+                                            "their metadata)"
+                                          : "");
     }
     if (!crossloc->empty()) {
       const auto o = ParseList(*origin, "--origin");
       RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";
       const auto rows = ImportCrossLoc(*crossloc, *split, {o[0], o[1], o[2]});
       std::cout << rows.size() << " queries -> " << *crossloc << "/queries.csv\n";
-    } else {
-      RIM_CHECK(!dji->empty()) << "pass --crossloc or --dji";
+    } else if (!dji->empty()) {
       const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);
       const std::string path =
           out->empty() ? (fs::path(*dji).parent_path() / "queries.csv").string() : *out;
       WriteQueriesCsv(path, rows);
       std::cout << rows.size() << " queries -> " << path << "\n";
+    } else {
+      PhotoImportOptions po;
+      po.vertical_offset_m = *vertical_offset;
+      po.geoid_file = *geoid;
+      po.require_pose = *require_pose;
+      cam->Camera();  // checks --focal / --hfov
+      if (c->count("--focal")) po.fallback_focal_px = cam->focal;
+      if (c->count("--hfov")) po.fallback_hfov_deg = cam->hfov;
+      const std::string path = out->empty() ? (fs::path(*photos) / "queries.csv").string() : *out;
+      const PhotoImport r = ImportPhotos(*photos, path, po);
+      for (const std::string& u : r.unposed)
+        spdlog::warn(
+            "unposed query (rim localize localizes it; rim eval and training need a "
+            "pose): {}",
+            u);
+      WriteQueriesCsv(path, r.rows);
+      std::cout << r.rows.size() << " queries (" << r.position_from_xmp << " posed from DJI XMP, "
+                << r.position_from_exif << " from EXIF GPS, " << r.unposed.size() << " unposed) -> "
+                << path << "\n";
     }
   });
 }

@@ -12,11 +12,19 @@ rim_add_library(NAME rim_db_build NO_TORCH
   PUBLIC_LINK rim_db rim_render rim_mesh rim_geo
   PRIVATE_LINK opencv_core opencv_imgproc opencv_imgcodecs)
 
+# Drone photos as a query set (photos.h): EXIF/XMP through libexiv2, which only this library
+# links. No torch.
+pkg_check_modules(EXIV2 REQUIRED IMPORTED_TARGET GLOBAL exiv2)
+rim_add_library(NAME rim_photos NO_TORCH
+  SRCS photos.cc
+  PUBLIC_LINK rim_db rim_geo
+  PRIVATE_LINK PkgConfig::EXIV2 GeographicLib::GeographicLib)
+
 # `rim` subcommands for the data steps (data/commands.{h,cc}).
 rim_add_library(NAME rim_data_commands NO_TORCH
   SRCS ${PROJECT_SOURCE_DIR}/data/commands.cc
   PUBLIC_LINK rim_db_build CLI11::CLI11
-  PRIVATE_LINK opencv_core spdlog::spdlog)
+  PRIVATE_LINK rim_photos opencv_core spdlog::spdlog)
 rim_add_commands(TARGET rim_data_commands HEADER data/commands.h FUNCTION rim::AddDataCommands)
 
 # The same commands without LibTorch (render farms): rim-data.

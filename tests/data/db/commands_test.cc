@@ -21,9 +21,23 @@ std::string ErrorOf(const std::vector<std::string>& args) {
 
 TEST(DataCommands, ImportQueriesRefusesTheOtherFormatsFlags) {
   std::string e = ErrorOf({"import-queries", "--crossloc", "/nonexistent/c", "--out", "q.csv"});
-  EXPECT_NE(e.find("--out applies to --dji only"), std::string::npos) << e;
+  EXPECT_NE(e.find("--out applies to --dji and --photos only"), std::string::npos) << e;
   e = ErrorOf({"import-queries", "--crossloc", "/nonexistent/c", "--hfov", "70"});
-  EXPECT_NE(e.find("--hfov applies to --dji only"), std::string::npos) << e;
+  EXPECT_NE(e.find("--hfov applies to --dji and --photos only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--vertical-offset", "3"});
+  EXPECT_NE(e.find("--vertical-offset applies to --photos only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--require-pose"});
+  EXPECT_NE(e.find("--require-pose applies to --photos only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--photos", "/nonexistent/p", "--width", "640"});
+  EXPECT_NE(e.find("--width applies to --dji only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--photos", "/nonexistent/p", "--alt-offset", "3"});
+  EXPECT_NE(e.find("--alt-offset applies to --dji only"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--photos", "/nonexistent/p", "--dji", "/nonexistent/f.csv"});
+  EXPECT_NE(e.find("exclude each other"), std::string::npos) << e;
+  e = ErrorOf({"import-queries", "--photos", "/nonexistent/p"});
+  EXPECT_NE(e.find("'/nonexistent/p' does not exist"), std::string::npos) << e;
+  e = ErrorOf({"import-queries"});
+  EXPECT_NE(e.find("pass --crossloc, --dji or --photos"), std::string::npos) << e;
   e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--origin", "1,2,3"});
   EXPECT_NE(e.find("--origin applies to --crossloc only"), std::string::npos) << e;
   e = ErrorOf({"import-queries", "--dji", "/nonexistent/f.csv", "--crossloc", "/nonexistent/c"});
