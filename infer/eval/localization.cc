@@ -9,6 +9,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "infer/eval/bootstrap.h"
 #include "infer/eval/plots.h"
 
 namespace rim::eval {
@@ -48,33 +49,50 @@ double Median(std::vector<double> v) {
   return 0.5 * (hi + *std::max_element(v.begin(), v.begin() + n / 2));
 }
 
-RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
-                                const std::vector<Eigen::Vector3d>& truth_enu,
-                                const RecallOptions& options) {
+std::map<std::string, std::vector<uint8_t>> RecallHitsFromPositions(
+    const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
+    const std::vector<Eigen::Vector3d>& truth_enu, const RecallOptions& options) {
   RIM_CHECK_EQ(ranked_enu.size(), truth_enu.size())
       << "recall: " << ranked_enu.size() << " rankings for " << truth_enu.size() << " queries";
-  RecallTable table;
-  const double nq = static_cast<double>(truth_enu.size());
+  std::map<std::string, std::vector<uint8_t>> hits;
   for (bool xy : {false, true}) {
     for (double radius : options.radii_m) {
       for (int k : options.ks) {
-        int found = 0;
+        std::vector<uint8_t>& h = hits[RecallKey(k, radius, xy)];
+        h.assign(truth_enu.size(), 0);
         for (size_t q = 0; q < truth_enu.size(); ++q) {
           const size_t n = std::min<size_t>(k, ranked_enu[q].size());
           for (size_t i = 0; i < n; ++i) {
             Eigen::Vector3d d = ranked_enu[q][i] - truth_enu[q];
             if (xy) d.z() = 0;
             if (d.norm() <= radius) {
-              ++found;
+              h[q] = 1;
               break;
             }
           }
         }
-        table[RecallKey(k, radius, xy)] = nq > 0 ? found / nq : 0.0;
       }
     }
   }
+  return hits;
+}
+
+namespace {
+RecallTable MeanOfHits(const std::map<std::string, std::vector<uint8_t>>& hits) {
+  RecallTable table;
+  for (const auto& [key, h] : hits) {
+    double found = 0;
+    for (uint8_t x : h) found += x;
+    table[key] = h.empty() ? 0.0 : found / static_cast<double>(h.size());
+  }
   return table;
+}
+}  // namespace
+
+RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
+                                const std::vector<Eigen::Vector3d>& truth_enu,
+                                const RecallOptions& options) {
+  return MeanOfHits(RecallHitsFromPositions(ranked_enu, truth_enu, options));
 }
 
 LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& records,
@@ -84,10 +102,15 @@ LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& re
   std::vector<std::vector<Eigen::Vector3d>> retrieved, reranked;
   std::vector<Eigen::Vector3d> truth;
   int joint5 = 0, joint3 = 0;
+  std::vector<uint8_t>& hit5 = m.joint_hits["5m/5deg"];
+  std::vector<uint8_t>& hit3 = m.joint_hits["3m/3deg"];
   for (const auto& r : records) {
     retrieved.push_back(r.retrieved_enu);
     reranked.push_back(r.reranked_enu);
     truth.push_back(r.truth_enu);
+    m.ids.push_back(r.id);
+    hit5.push_back(0);
+    hit3.push_back(0);
     if (!r.ok) continue;
     ++m.finite;
     const Eigen::Vector3d d = r.estimate_enu - r.truth_enu;
@@ -96,11 +119,15 @@ LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& re
     m.errors_3d_m.push_back(e3);
     m.errors_xy_m.push_back(exy);
     m.errors_rotation_deg.push_back(er);
-    joint5 += e3 <= 5.0 && er <= 5.0;
-    joint3 += e3 <= 3.0 && er <= 3.0;
+    hit5.back() = e3 <= 5.0 && er <= 5.0;
+    hit3.back() = e3 <= 3.0 && er <= 3.0;
+    joint5 += hit5.back();
+    joint3 += hit3.back();
   }
-  m.retrieval = RecallFromPositions(retrieved, truth, options);
-  m.reranked = RecallFromPositions(reranked, truth, options);
+  m.retrieval_hits = RecallHitsFromPositions(retrieved, truth, options);
+  m.reranked_hits = RecallHitsFromPositions(reranked, truth, options);
+  m.retrieval = MeanOfHits(m.retrieval_hits);
+  m.reranked = MeanOfHits(m.reranked_hits);
   const double n = std::max(1, m.queries);
   m.solver_return = m.queries ? m.finite / n : 0.0;
   m.median_3d_m = Median(m.errors_3d_m);
@@ -190,6 +217,71 @@ LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& q, int w
   return s;
 }
 
+namespace {
+
+nlohmann::json IntervalJson(const Interval& i) {
+  return {{"value", Finite(i.value)}, {"lo", Finite(i.lo)}, {"hi", Finite(i.hi)}};
+}
+
+nlohmann::json RateIntervals(const std::map<std::string, std::vector<uint8_t>>& hits,
+                             const std::vector<std::vector<uint32_t>>& draws, double level) {
+  nlohmann::json out = nlohmann::json::object();
+  for (const auto& [key, h] : hits) out[key] = IntervalJson(BootstrapRate(h, draws, level));
+  return out;
+}
+
+// Paired differences b - a for every key the two share.
+nlohmann::json DifferenceIntervals(const std::map<std::string, std::vector<uint8_t>>& a,
+                                   const std::map<std::string, std::vector<uint8_t>>& b,
+                                   const std::vector<std::vector<uint32_t>>& draws, double level) {
+  nlohmann::json out = nlohmann::json::object();
+  for (const auto& [key, ha] : a) {
+    auto it = b.find(key);
+    if (it == b.end() || it->second.size() != ha.size()) continue;
+    out[key] = IntervalJson(PairedBootstrapDifference(ha, it->second, draws, level));
+  }
+  return out;
+}
+
+}  // namespace
+
+nlohmann::json ReportStatistics(const std::vector<EvalReport>& reports) {
+  BootstrapOptions bo;
+  bo.resamples = kReportResamples;
+  nlohmann::json pipelines = nlohmann::json::object(), comparisons = nlohmann::json::array();
+  for (const auto& r : reports) {
+    const auto& m = r.metrics;
+    const auto draws = BootstrapDraws(m.ids.size(), bo);
+    pipelines[r.title] = {{"retrieval_recall", RateIntervals(m.retrieval_hits, draws, bo.level)},
+                          {"reranked_recall", RateIntervals(m.reranked_hits, draws, bo.level)},
+                          {"joint_recall", RateIntervals(m.joint_hits, draws, bo.level)},
+                          {"reranking_gain", DifferenceIntervals(m.retrieval_hits, m.reranked_hits,
+                                                                 draws, bo.level)}};
+  }
+  for (size_t i = 0; i < reports.size(); ++i) {
+    for (size_t j = i + 1; j < reports.size(); ++j) {
+      const auto& a = reports[i].metrics;
+      const auto& b = reports[j].metrics;
+      if (a.ids != b.ids || a.ids.empty()) continue;  // paired only over the same queries
+      const auto draws = BootstrapDraws(a.ids.size(), bo);
+      comparisons.push_back(
+          {{"a", reports[i].title},
+           {"b", reports[j].title},
+           {"joint_recall", DifferenceIntervals(a.joint_hits, b.joint_hits, draws, bo.level)},
+           {"reranked_recall",
+            DifferenceIntervals(a.reranked_hits, b.reranked_hits, draws, bo.level)}});
+    }
+  }
+  return {{"method",
+           "percentile bootstrap over the queries (paired for differences: b - a, re-ranked - "
+           "retrieval), seeded"},
+          {"resamples", bo.resamples},
+          {"level", bo.level},
+          {"seed", bo.seed},
+          {"pipelines", pipelines},
+          {"comparisons", comparisons}};
+}
+
 nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
   nlohmann::json all = nlohmann::json::array();
   for (const auto& r : reports) {
@@ -219,6 +311,7 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
                    {"latency", lat}});
   }
   return {{"reports", all},
+          {"statistics", ReportStatistics(reports)},
           {"latency_protocols",
            {{"median_ms",
              "end to end per stage, median over the timed queries (resize inside encode, final PnP "
@@ -295,6 +388,45 @@ std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
        << Num(m.median_top1_xy_m_reranked) << " | " << Num(m.median_top1_3d_m_retrieval) << " → "
        << Num(m.median_top1_3d_m_reranked) << " | " << Num(m.mean_verified_inliers, "%.1f") << " | "
        << Num(m.mean_pnp_inliers, "%.1f") << " | " << m.pnp_ran << " |\n";
+  }
+  // Statistics: 95 % bootstrap intervals of the headline figures and paired differences.
+  {
+    const nlohmann::json st = ReportStatistics(reports);
+    // A member or null (the keys depend on the recall options and the pipelines' queries).
+    auto sub = [](const nlohmann::json& j, const std::string& key) -> const nlohmann::json& {
+      static const nlohmann::json null_json;
+      return j.is_object() && j.contains(key) ? j[key] : null_json;
+    };
+    auto iv = [&](const nlohmann::json& j) {
+      if (!sub(j, "value").is_number() || !sub(j, "lo").is_number()) return std::string("–");
+      return Pct(j["value"].get<double>()) + " [" + Pct(j["lo"].get<double>()) + ", " +
+             Pct(j["hi"].get<double>()) + "]";
+    };
+    const double r_far = ro.radii_m.empty() ? 0.0 : ro.radii_m.back();
+    const std::string far = RecallKey(1, r_far, true);
+    md << "\n## Statistics (95 % bootstrap intervals, " << st["resamples"].get<int>()
+       << " resamples of the queries, seeded)\n\n"
+       << "| Pipeline | Joint 5 m/5° (%) | Joint 3 m/3° (%) | XY R@1 " << Num(r_far, "%g")
+       << " m re-ranked (%) | re-ranking gain there (points, paired) "
+          "|\n|---|---:|---:|---:|---:|\n";
+    for (const auto& rep : reports) {
+      const auto& p = sub(st["pipelines"], rep.title);
+      md << "| " << rep.title << " | " << iv(sub(sub(p, "joint_recall"), "5m/5deg")) << " | "
+         << iv(sub(sub(p, "joint_recall"), "3m/3deg")) << " | "
+         << iv(sub(sub(p, "reranked_recall"), far)) << " | "
+         << iv(sub(sub(p, "reranking_gain"), far)) << " |\n";
+    }
+    if (!st["comparisons"].empty()) {
+      md << "\nPaired differences b − a over the same queries (points): a difference whose "
+            "interval holds 0 is within the sampling noise of this query set.\n\n"
+         << "| a | b | Joint 5 m/5° | Joint 3 m/3° | XY R@1 " << Num(r_far, "%g")
+         << " m re-ranked |\n|---|---|---:|---:|---:|\n";
+      for (const auto& c : st["comparisons"])
+        md << "| " << c["a"].get<std::string>() << " | " << c["b"].get<std::string>() << " | "
+           << iv(sub(sub(c, "joint_recall"), "5m/5deg")) << " | "
+           << iv(sub(sub(c, "joint_recall"), "3m/3deg")) << " | "
+           << iv(sub(sub(c, "reranked_recall"), far)) << " |\n";
+    }
   }
   // Latency (Table 7 / K-scaling layout).
   bool any_latency = false;

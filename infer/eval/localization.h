@@ -20,6 +20,7 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
+#include <cstdint>
 #include <map>
 #include <nlohmann/json_fwd.hpp>
 #include <string>
@@ -60,12 +61,22 @@ struct LocalizationMetrics {
   double mean_pnp_inliers = NAN;       // PnP inliers over the queries where PnP ran
   int pnp_ran = 0;                     // queries where PnP ran
   std::vector<double> errors_3d_m, errors_xy_m, errors_rotation_deg;  // finite returns (CDFs)
+  // Per query, in the records' order (the bootstrap intervals of the report resample these):
+  // the ids, and 1 / 0 for every key of retrieval, reranked and joint.
+  std::vector<std::string> ids;
+  std::map<std::string, std::vector<uint8_t>> retrieval_hits, reranked_hits, joint_hits;
   nlohmann::json ToJson() const;
 };
 
 // Candidates lists may be shorter than a K of the options (then they count what they hold).
 LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& records,
                                                const RecallOptions& options = {});
+
+// Per-query hits (1: one of the first K within r) of ranked candidate positions, keyed as
+// RecallTable; RecallFromPositions is their mean.
+std::map<std::string, std::vector<uint8_t>> RecallHitsFromPositions(
+    const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
+    const std::vector<Eigen::Vector3d>& truth_enu, const RecallOptions& options);
 
 // Recall@K of ranked candidate positions (any length) against the true positions.
 RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
@@ -107,7 +118,15 @@ struct EvalReport {
   std::vector<LatencySummary> latency;  // one per K
   RecallOptions recall;
 };
-// Several pipelines side by side (one row each, as the paper compares them).
+
+// The report's statistics: 95 % percentile-bootstrap intervals (queries resampled, seeded) of
+// every Recall@K and joint figure of each pipeline, the paired interval of re-ranked minus
+// retrieval recall per key, and for each pair of pipelines over the same queries the paired
+// interval of their difference (joint recall and re-ranked recall).
+inline constexpr int kReportResamples = 1000;
+nlohmann::json ReportStatistics(const std::vector<EvalReport>& reports);
+// Several pipelines side by side (one row each, as the paper compares them), with
+// ReportStatistics under "statistics".
 nlohmann::json ReportJson(const std::vector<EvalReport>& reports);
 // Markdown tables laid out like the paper's: re-ranking (Table 5), PnP (Table 6), latency per K
 // (Table 7 / the K-scaling table).

@@ -6,6 +6,7 @@
 #include <filesystem>
 
 #include "data/core/check.h"
+#include "data/core/fs.h"
 #include "infer/weights/state_dict.h"
 #include "data/core/strings.h"
 #include "tests/test_util.h"
@@ -290,6 +291,48 @@ TEST(Stage1, SameSeedGivesTheSameWeightsWhateverTheGeneratorState) {
     differ += !at::equal(t, c.At(k));
   }
   EXPECT_GT(differ, 0);
+}
+
+// Reproducibility (issue 29): the same request trained twice in one process, from another
+// working folder, on a copy of the images under another path and after the thread pool ran other
+// work at another width, gives bit-identical weights and checkpoint bytes. What may change the
+// numbers is only the inputs, the seed, the thread count and the BLAS kernels the machine picks
+// (scripts/world.sh pins those; docs/results.md "Reproducibility").
+TEST(Stage1, SameRequestInAnotherFolderAndPoolStateGivesBitIdenticalWeights) {
+  namespace fs = std::filesystem;
+  const std::string dir = test::MakeTempDir("stage1repro");
+  fs::create_directories(dir + "/images");
+  fs::create_directories(dir + "/another/longer/folder");
+  auto places_a = test::MakeSyntheticPlaces(dir + "/images", 6, 2, 7);
+  fs::copy(dir + "/images", dir + "/another/longer/folder/images", fs::copy_options::recursive);
+  std::vector<Place> places_b = places_a;
+  for (auto& place : places_b)
+    for (auto& image : place.images)
+      image = dir + "/another/longer/folder/images/" + fs::path(image).filename().string();
+  Stage1Options o = TinyStage1(dir + "/a");
+  o.epochs = 2;
+  const fs::path cwd = fs::current_path();
+  nets::VprModel a = TinyModel();
+  TrainStage1(a, places_a, {}, o, nullptr);
+
+  const int threads = at::get_num_threads();
+  at::set_num_threads(1);
+  (void)torch::mm(torch::rand({64, 64}), torch::rand({64, 64})).sum().item<float>();
+  at::set_num_threads(threads);
+  (void)torch::mm(torch::rand({96, 80}), torch::rand({80, 48})).sum().item<float>();
+  fs::create_directories(dir + "/cwd");
+  fs::current_path(dir + "/cwd");
+  o.out_dir = dir + "/b";
+  nets::VprModel b = TinyModel();
+  torch::manual_seed(12345);  // another generator state: the run's seed decides
+  TrainStage1(b, places_b, {}, o, nullptr);
+  fs::current_path(cwd);
+
+  const weights::TensorMap sa = weights::StateDict(*a), sb = weights::StateDict(*b);
+  for (const auto& [k, t] : sa.items()) EXPECT_TRUE(at::equal(t, sb.At(k))) << k << " differs";
+  EXPECT_EQ(ReadFileToString(dir + "/a/stage1.safetensors"),
+            ReadFileToString(dir + "/b/stage1.safetensors"))
+      << "the final weights files differ";
 }
 
 // Mean triplet hinge max(0, d(a, p) - d(a, n) + margin) and mean gap d(a, n) - d(a, p) of the

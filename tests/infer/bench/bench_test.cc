@@ -1,5 +1,6 @@
-// The benchmark runs end to end on the tiny model (its numbers are not checked: benchmarks are
-// never timed tests).
+// The benchmarks' correctness on the tiny model: the aggregation kernels agree, bfloat16 stays
+// near float32, the query protocol solves its planted scene (their timings are not checked:
+// benchmarks are never timed tests).
 #include <gtest/gtest.h>
 
 #include "data/core/check.h"
@@ -22,7 +23,6 @@ TEST(Bench, TinyModelReport) {
   BenchReport r = RunBench(o);
   ASSERT_EQ(r.timings.size(), 2u);
   EXPECT_EQ(r.timings[1].batch, 2);
-  EXPECT_GT(r.timings[0].images_per_s, 0);
   EXPECT_GT(r.peak_rss_bytes, 0);
   EXPECT_LT(r.aggregation_max_abs_diff, 1e-4);
   EXPECT_NE(FormatReport(r).find("images/s"), std::string::npos);
@@ -75,7 +75,8 @@ TEST(Bench, QueryLatencyProtocolSolvesItsSyntheticScene) {
     // total's median is their mean, so the paper figure is below it by at least the PnP time.
     EXPECT_EQ(row.queries, 2);
     EXPECT_GT(row.paper_ms, 0);
-    EXPECT_GE(row.preprocess_ms, 0);
+    EXPECT_GT(row.preprocess_ms, 0);  // the resize, timed inside the encode
+    EXPECT_LT(row.preprocess_ms, row.encode_ms);
     EXPECT_LT(row.paper_ms, row.total_ms);
     EXPECT_GE(row.paper_ms, row.retrieval_ms + row.matching_ms);
   }

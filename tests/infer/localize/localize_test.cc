@@ -155,7 +155,8 @@ TEST(LocalizeE2E, SiftLocalizesRenderedQueriesWithinMetres) {
     EXPECT_TRUE(r.pnp_ran);
     EXPECT_GT(r.pnp_inlier_ratio(), 0.5) << r.id;
     EXPECT_LE(r.pnp_inlier_ratio(), 1.0) << r.id;
-    EXPECT_GE(r.times.preprocess_ms, 0.0);
+    EXPECT_GT(r.times.preprocess_ms, 0.0);  // the resize is timed, inside the encode
+    EXPECT_LT(r.times.preprocess_ms, r.times.encode_ms);
     EXPECT_LT(r.times.paper_ms(), r.times.total_ms());
     // Re-ranked Top-1 is the nearest grid view (the query sits within 20 m of it).
     const Eigen::Vector3d q_enu = db.area().EcefToEnu(w.queries[i].ecef_from_cam->translation);
@@ -386,7 +387,10 @@ void RunLearnedBackend(const BackendOptions& o) {
   EXPECT_GE(r.reranked[1].inliers, r.reranked[2].inliers);
   EXPECT_EQ(r.verified_inliers, r.reranked[0].inliers);
   EXPECT_TRUE(r.pnp_ran) << r.reason;
-  EXPECT_GE(r.correspondences, 0);
+  // PnP gets the Top-1's fundamental inliers that have a coordinate (all its matches when the
+  // verification found none): never more than those.
+  const Candidate& top1 = r.reranked[0];
+  EXPECT_LE(r.correspondences, top1.inliers > 0 ? top1.inliers : top1.matches);
   EXPECT_LE(r.correspondences, o.num_keypoints);
   // Random weights give no pose; the query's failure is PnP's and says so.
   EXPECT_FALSE(r.ok) << "random weights localized the query";

@@ -154,9 +154,8 @@ TEST(Fundamental, FewOrBadMatchesAreGraceful) {
   a.resize(20, Eigen::Vector2d(5, 5));
   b.resize(20, Eigen::Vector2d(5, 5));           // all coincident: degenerate
   EXPECT_NO_THROW(r = VerifyFundamental(a, b));  // reported in the result, never thrown
-  if (!r.ok) {
-    EXPECT_FALSE(r.reason.empty());
-  }
+  EXPECT_FALSE(r.ok) << "a fundamental matrix from coincident points";
+  EXPECT_FALSE(r.reason.empty());
   a.pop_back();
   EXPECT_THROW(VerifyFundamental(a, b), rim::Error);
 }

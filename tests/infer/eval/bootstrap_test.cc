@@ -1,0 +1,136 @@
+// Bootstrap intervals against hand computations (explicit draws), the seeded draws, the normal
+// approximation of a binomial rate, and the report's statistics on hand-made records.
+#include "infer/eval/bootstrap.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <nlohmann/json.hpp>
+
+#include "infer/eval/localization.h"
+
+namespace rim::eval {
+namespace {
+
+TEST(Bootstrap, QuantileInterpolatesBetweenOrderStatistics) {
+  EXPECT_DOUBLE_EQ(Quantile({4, 1, 3, 2}, 0.5), 2.5);
+  EXPECT_DOUBLE_EQ(Quantile({4, 1, 3, 2}, 0.25), 1.75);
+  EXPECT_DOUBLE_EQ(Quantile({4, 1, 3, 2}, 0.0), 1.0);
+  EXPECT_DOUBLE_EQ(Quantile({4, 1, 3, 2}, 1.0), 4.0);
+  EXPECT_DOUBLE_EQ(Quantile({7}, 0.3), 7.0);
+  EXPECT_TRUE(std::isnan(Quantile({}, 0.5)));
+}
+
+TEST(Bootstrap, RateOverExplicitDrawsIsCountedByHand) {
+  // Resampled rates 1, 0.5, 0, 0.5; the 25 % / 75 % quantiles of {0, .5, .5, 1}: 0.375, 0.625.
+  const std::vector<std::vector<uint32_t>> draws = {{0, 0}, {0, 1}, {1, 1}, {1, 0}};
+  const Interval i = BootstrapRate({1, 0}, draws, 0.5);
+  EXPECT_DOUBLE_EQ(i.value, 0.5);
+  EXPECT_DOUBLE_EQ(i.lo, 0.375);
+  EXPECT_DOUBLE_EQ(i.hi, 0.625);
+}
+
+TEST(Bootstrap, PairedDifferenceCountsOnlyDiscordantQueries) {
+  // b - a per query: 0, 1, 0. Draws: {0,1,2} -> 1/3, {1,1,1} -> 1, {2,2,2} -> 0.
+  const std::vector<std::vector<uint32_t>> draws = {{0, 1, 2}, {1, 1, 1}, {2, 2, 2}};
+  const Interval d = PairedBootstrapDifference({1, 0, 0}, {1, 1, 0}, draws, 0.5);
+  EXPECT_DOUBLE_EQ(d.value, 1.0 / 3);
+  EXPECT_DOUBLE_EQ(d.lo, 1.0 / 6);
+  EXPECT_DOUBLE_EQ(d.hi, 2.0 / 3);
+  // Identical sides: every resample's difference is 0.
+  const Interval same = PairedBootstrapDifference({1, 0, 1}, {1, 0, 1}, draws, 0.95);
+  EXPECT_EQ(same.value, 0);
+  EXPECT_EQ(same.lo, 0);
+  EXPECT_EQ(same.hi, 0);
+  EXPECT_THROW(PairedBootstrapDifference({1}, {1, 0}, draws, 0.95), std::exception);
+}
+
+TEST(Bootstrap, DrawsAreSeededAndInRange) {
+  BootstrapOptions o;
+  o.resamples = 50;
+  const auto a = BootstrapDraws(17, o), b = BootstrapDraws(17, o);
+  EXPECT_EQ(a, b);
+  o.seed = 1;
+  EXPECT_NE(BootstrapDraws(17, o), a);
+  ASSERT_EQ(a.size(), 50u);
+  for (const auto& d : a) {
+    ASSERT_EQ(d.size(), 17u);
+    for (uint32_t i : d) EXPECT_LT(i, 17u);
+  }
+  o.resamples = 0;
+  EXPECT_THROW(BootstrapDraws(5, o), std::exception);
+  o.resamples = 10;
+  o.level = 1.0;
+  EXPECT_THROW(BootstrapDraws(5, o), std::exception);
+}
+
+TEST(Bootstrap, BinomialRateMatchesTheNormalApproximation) {
+  // 40 of 160 queries: standard error sqrt(0.25 * 0.75 / 160) = 0.0342, so the 95 % interval is
+  // about 0.25 -+ 0.067 (the percentile bootstrap of a rate is within a point of it here).
+  std::vector<uint8_t> hits(160, 0);
+  for (int i = 0; i < 160; i += 4) hits[i] = 1;
+  BootstrapOptions o;
+  const Interval i = BootstrapRate(hits, BootstrapDraws(hits.size(), o), o.level);
+  EXPECT_DOUBLE_EQ(i.value, 0.25);
+  EXPECT_NEAR(i.lo, 0.25 - 1.96 * 0.0342, 0.012);
+  EXPECT_NEAR(i.hi, 0.25 + 1.96 * 0.0342, 0.012);
+}
+
+// Four queries at the origin: q0 re-ranking brings a 30 m Top-1 to 10 m (XY R@1 at 25 m gained);
+// q1 60 m in both orders; q2 10 m in both; q3 100 m in both. q0 and q2 are posed within 5 m / 5°.
+std::vector<PoseRecord> Records() {
+  std::vector<PoseRecord> r(4);
+  for (int i = 0; i < 4; ++i) r[i].id = "q" + std::to_string(i);
+  r[0].retrieved_enu = {{30, 0, 0}};
+  r[0].reranked_enu = {{10, 0, 0}};
+  r[1].retrieved_enu = r[1].reranked_enu = {{60, 0, 0}};
+  r[2].retrieved_enu = r[2].reranked_enu = {{10, 0, 0}};
+  r[3].retrieved_enu = r[3].reranked_enu = {{100, 0, 0}};
+  r[0].ok = r[2].ok = true;
+  r[0].estimate_enu = {1, 0, 0};
+  r[2].estimate_enu = {0, 2, 0};
+  return r;
+}
+
+TEST(Bootstrap, ReportStatisticsPerPipelineAndPaired) {
+  RecallOptions ro;
+  ro.ks = {1};
+  ro.radii_m = {25};
+  EvalReport a, b;
+  a.title = "a";
+  b.title = "b";
+  a.recall = b.recall = ro;
+  a.metrics = ComputeLocalizationMetrics(Records(), ro);
+  std::vector<PoseRecord> worse = Records();
+  worse[2].ok = false;  // b loses q2's pose
+  b.metrics = ComputeLocalizationMetrics(worse, ro);
+  const nlohmann::json st = ReportStatistics({a, b});
+  EXPECT_EQ(st["resamples"], kReportResamples);
+  const auto& pa = st["pipelines"]["a"];
+  EXPECT_DOUBLE_EQ(pa["retrieval_recall"]["R@1/25m/xy"]["value"].get<double>(), 0.25);
+  EXPECT_DOUBLE_EQ(pa["reranked_recall"]["R@1/25m/xy"]["value"].get<double>(), 0.5);
+  const auto& gain = pa["reranking_gain"]["R@1/25m/xy"];
+  EXPECT_DOUBLE_EQ(gain["value"].get<double>(), 0.25);
+  // One discordant query of four, always in the gaining direction: no resample goes below 0,
+  // and a resample holds it at most 4 times.
+  EXPECT_GE(gain["lo"].get<double>(), 0.0);
+  EXPECT_LE(gain["hi"].get<double>(), 1.0);
+  EXPECT_DOUBLE_EQ(pa["joint_recall"]["5m/5deg"]["value"].get<double>(), 0.5);
+  ASSERT_EQ(st["comparisons"].size(), 1u);
+  const auto& c = st["comparisons"][0];
+  EXPECT_EQ(c["a"], "a");
+  EXPECT_EQ(c["b"], "b");
+  EXPECT_DOUBLE_EQ(c["joint_recall"]["5m/5deg"]["value"].get<double>(), -0.25);
+  EXPECT_LE(c["joint_recall"]["5m/5deg"]["hi"].get<double>(), 0.0);
+  // Other queries: no paired comparison.
+  std::vector<PoseRecord> other = Records();
+  other[0].id = "x";
+  b.metrics = ComputeLocalizationMetrics(other, ro);
+  EXPECT_TRUE(ReportStatistics({a, b})["comparisons"].empty());
+  // The report's markdown carries the intervals.
+  EXPECT_NE(ReportMarkdown({a, b}).find("## Statistics (95 % bootstrap intervals"),
+            std::string::npos);
+}
+
+}  // namespace
+}  // namespace rim::eval
