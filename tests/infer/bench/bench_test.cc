@@ -41,7 +41,7 @@ TEST(Bench, Bfloat16ReportsItsDistanceToFloat32) {
   o.precision = Precision::kBFloat16;
   const BenchReport r = RunBench(o);
   EXPECT_EQ(r.precision, "bf16");
-  EXPECT_GT(r.min_cosine_to_fp32, 0.98);
+  EXPECT_GT(r.min_cosine_to_fp32, 0.999) << "the docs claim bf16 descriptors within cosine 0.999";
   EXPECT_LT(r.min_cosine_to_fp32, 1.0 + 1e-6);
 }
 
