@@ -16,6 +16,12 @@ if [ "$status" != 0 ]; then
   echo "pipeline_demo_ci: scripts/demo failed (exit $status); run folder kept: $run"
   exit 1
 fi
+# The run's fingerprint: the numeric environment and the hash of every trained weight file and of
+# the mined triplets, so that two machines' logs tell at a glance whether they trained the same
+# (docs/results.md, "Reproducibility").
+echo "pipeline_demo_ci: numeric environment $(cat "$run/.numeric_env" 2>/dev/null)"
+(cd "$run" && sha256sum stage1/stage1.safetensors stage2/stage2.safetensors teacher/*.safetensors \
+   distill/student.safetensors mined/triplets.csv 2>/dev/null | sed 's/^/pipeline_demo_ci: sha256 /')
 if "$check" "$run"; then
   rm -rf "$run"
 else
