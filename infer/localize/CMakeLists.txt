@@ -1,7 +1,7 @@
 # Localization: local-feature backends (sift, separate, rim), the database index builder, the
 # per-query pipeline (retrieval, matching, USAC re-ranking, PnP) and the index/localize/eval commands.
 rim_add_library(NAME rim_localize
-  SRCS features.cc rim_backend.cc build_index.cc localizer.cc run.cc matching_eval.cc
+  SRCS features.cc rim_backend.cc build_index.cc localizer.cc run.cc matching_eval.cc confidence.cc
   PUBLIC_LINK rim_retrieval rim_verify rim_match rim_nets rim_eval rim_db rim_export
   PRIVATE_LINK opencv_core opencv_imgproc opencv_features2d opencv_calib3d opencv_imgcodecs nlohmann_json::nlohmann_json)
 rim_add_library(NAME rim_localize_commands

@@ -253,6 +253,16 @@ QueryResult Localizer::LocalizeImage(const std::string& id, const at::Tensor& rg
   r.ok = true;
   r.reprojection_rmse_px = pnp.rmse_px;
   r.reprojection_median_px = pnp.median_error_px;
+  if (!pnp.inlier_indices.empty() && width > 0 && height > 0) {
+    Eigen::Vector2d lo = uv[pnp.inlier_indices.front()], hi = lo;
+    for (int i : pnp.inlier_indices) {
+      lo = lo.cwiseMin(uv[i]);
+      hi = hi.cwiseMax(uv[i]);
+    }
+    const Eigen::Vector2d size =
+        (hi - lo).cwiseMax(0.0).cwiseMin(Eigen::Vector2d(double(width), double(height)));
+    r.inlier_bbox_fraction = size.x() * size.y() / (double(width) * height);
+  }
   r.ecef_from_cam = pnp.cam_from_world.Inverse();
   GeodeticAttitudeFromPose(r.ecef_from_cam, &r.position, &r.attitude);
   return r;
@@ -332,6 +342,11 @@ std::string ToJsonLine(const QueryResult& r) {
                    {"preprocess", r.times.preprocess_ms},
                    {"paper_protocol", r.times.paper_ms()}};
   if (r.ground_truth) j["ground_truth"] = PoseJson(*r.ground_truth);
+  if (r.confidence) {
+    j["confidence"] = *r.confidence;
+    if (r.accepted) j["accepted"] = *r.accepted;
+    j["pnp"]["inlier_bbox_fraction"] = r.inlier_bbox_fraction;
+  }
   return j.dump();
 }
 
@@ -366,6 +381,9 @@ QueryResult FromJsonLine(const std::string& line) {
              t.at("matching").get<double>(), t.at("verification").get<double>(),
              t.at("pnp").get<double>(),      t.value("preprocess", 0.0)};
   if (j.contains("ground_truth")) r.ground_truth = PoseFromJson(j.at("ground_truth"));
+  r.inlier_bbox_fraction = p.value("inlier_bbox_fraction", 0.0);
+  if (j.contains("confidence")) r.confidence = j.at("confidence").get<double>();
+  if (j.contains("accepted")) r.accepted = j.at("accepted").get<bool>();
   return r;
 }
 

@@ -112,6 +112,13 @@ struct QueryResult {
   }
   double reprojection_rmse_px = 0;
   double reprojection_median_px = 0;
+  // Bounding box of the PnP inliers' query points / image area (when ok): their spatial spread.
+  double inlier_bbox_fraction = 0;
+  // Set by a calibrated run (rim localize --calibration, infer/localize/confidence.h): the
+  // probability that the pose is within the calibration's target error (0 without a pose), and
+  // with --min-confidence whether it reaches it. Written on the JSON line only when set.
+  std::optional<double> confidence;
+  std::optional<bool> accepted;
   Rigid3d ecef_from_cam;  // the pose (when ok)
   Geodetic position;
   YawPitchRoll attitude;
@@ -151,7 +158,8 @@ at::Tensor AddRgbNoise(const at::Tensor& rgb, double sigma_8bit, uint64_t seed);
 // One JSON object (one line) per query: pose (ECEF position, quaternion ecef_from_cam, lat/lon/h,
 // yaw/pitch/roll), candidates, the Top-1's fundamental inliers, PnP correspondences, inliers and
 // inlier ratio, reprojection error, stage times (with the network-input preparation the paper's
-// latency protocol leaves out), failure reason.
+// latency protocol leaves out), failure reason; with a confidence set, "confidence", "accepted"
+// (when set) and pnp.inlier_bbox_fraction.
 std::string ToJsonLine(const QueryResult& r);
 QueryResult FromJsonLine(const std::string& line);
 
