@@ -11,13 +11,17 @@
 #include <memory>
 #include <filesystem>
 #include <map>
+#include <optional>
 #include <sstream>
+#include <vector>
 
 #include "data/core/check.h"
 #include "data/core/lock.h"
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
+#include "data/core/fs.h"
 #include "infer/localize/build_index.h"
+#include "infer/localize/confidence.h"
 #include "infer/localize/run.h"
 #include "infer/retrieval/ann.h"
 
@@ -281,18 +285,78 @@ void AddIndexCommand(CLI::App& app, const GlobalOptions& global) {
   });
 }
 
+// The localize options of a calibration run, recorded in the calibration file (a later run with
+// other values is warned about: the confidence was fitted on that pipeline's statistics).
+std::map<std::string, double> PipelineOf(const LocalizeCli& o) {
+  return {{"top_k", o.loc.top_k},
+          {"min_verified_inliers", o.loc.min_verified_inliers},
+          {"verify_px", o.loc.fundamental.threshold_px},
+          {"pnp_px", o.loc.pnp.reprojection_px},
+          {"threshold_side", o.loc.threshold_side},
+          {"size", o.shared.backend.height},
+          {"keypoints", o.shared.backend.num_keypoints},
+          {"match_threshold", o.shared.backend.dual_softmax.threshold},
+          {"refine_px", o.shared.backend.refine_px}};
+}
+
+void CheckTarget(double m, double deg, const char* command) {
+  RIM_CHECK(std::isfinite(m) && m > 0)
+      << "rim " << command << ": --target-m must be positive metres, got " << m;
+  RIM_CHECK(std::isfinite(deg) && deg > 0)
+      << "rim " << command << ": --target-deg must be positive degrees, got " << deg;
+}
+
+struct ConfidenceCli {
+  std::string calibration;
+  double min_confidence = 0;
+  double target_m = 5, target_deg = 5;
+};
+
 void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
   auto o = std::make_shared<LocalizeCli>();
+  auto conf = std::make_shared<ConfidenceCli>();
   auto* c = app.add_subcommand(
       "localize", "6-DoF poses of a query set: retrieval, re-ranking, PnP (JSON lines)");
   AddLocalizeOptions(c, *o);
   c->add_option("--out", o->run.out, "results, one JSON line per query")->required();
   c->add_option("--report", o->report,
                 "with ground truth: write the evaluation report into this folder");
-  c->callback([c, o, &global] {
+  c->add_option("--calibration", conf->calibration,
+                "confidence calibration of rim calibrate: every line gets \"confidence\", the "
+                "probability that its pose is within the calibration's target error");
+  c->add_option("--min-confidence", conf->min_confidence,
+                "with --calibration: poses below this confidence (in [0, 1]) are written with "
+                "\"accepted\": false (the pose is kept)");
+  c->add_option("--target-m", conf->target_m,
+                "with --calibration: the target error it must have been fitted for (metres)")
+      ->capture_default_str();
+  c->add_option("--target-deg", conf->target_deg,
+                "with --calibration: the target error it must have been fitted for (degrees)")
+      ->capture_default_str();
+  c->callback([c, o, conf, &global] {
     CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
     CheckRunOptions(*o, "localize");
     RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim localize: --ann-ef applies with --ann only";
+    const bool calibrated = !conf->calibration.empty();
+    RIM_CHECK(calibrated || !Given(c, "--min-confidence"))
+        << "rim localize: --min-confidence needs --calibration FILE (the confidence comes from a "
+           "calibration fitted by rim calibrate)";
+    RIM_CHECK(calibrated || (!Given(c, "--target-m") && !Given(c, "--target-deg")))
+        << "rim localize: --target-m / --target-deg apply with --calibration only";
+    RIM_CHECK(std::isfinite(conf->min_confidence) && conf->min_confidence >= 0 &&
+              conf->min_confidence <= 1)
+        << "rim localize: --min-confidence must be a probability in [0, 1], got "
+        << conf->min_confidence;
+    CheckTarget(conf->target_m, conf->target_deg, "localize");
+    std::optional<localize::Calibration> calibration;
+    const std::string kind = localize::LocalMethodName(o->shared.backend.kind);
+    if (calibrated) {
+      calibration = localize::Calibration::Load(conf->calibration);
+      const std::string mismatch =
+          localize::CalibrationMismatch(*calibration, kind, "", conf->target_m, conf->target_deg);
+      RIM_CHECK(mismatch.empty()) << "rim localize: --calibration " << conf->calibration
+                                  << " refused: " << mismatch;
+    }
     Finalize(o->shared, global);
     if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
     o->run.progress = !global.quiet;
@@ -303,11 +367,44 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
             << "rim localize: --report needs ground truth, but query " << q.id << " has none";
     }
     Session ses = Open(o->shared);
+    if (calibration) {
+      const std::string mismatch =
+          localize::CalibrationMismatch(*calibration, kind, ses.backend->Identity().fingerprint,
+                                        conf->target_m, conf->target_deg);
+      RIM_CHECK(mismatch.empty()) << "rim localize: --calibration " << conf->calibration
+                                  << " refused: " << mismatch;
+      for (const auto& [key, value] : PipelineOf(*o)) {
+        const auto it = calibration->pipeline.find(key);
+        if (it != calibration->pipeline.end() && it->second != value)
+          spdlog::warn(
+              "rim localize: the calibration was fitted with {} = {}, this run uses {}: "
+              "its confidence may be off",
+              key, it->second, value);
+      }
+    }
     localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
     const OutputLock out_lock = OutputLock::File(o->run.out, "rim localize");
     const OutputLock report_lock =
         o->report.empty() ? OutputLock() : OutputLock::Folder(o->report, "rim localize");
-    const auto results = localize::RunQueries(loc, queries, o->run);
+    auto results = localize::RunQueries(loc, queries, o->run);
+    if (calibration) {
+      // The lines were written as the queries ran; the calibrated file replaces them at once.
+      int accepted = 0;
+      for (auto& r : results) {
+        r.confidence =
+            calibration->Probability(localize::ExtractConfidenceFeatures(r, ses.db.views()));
+        if (Given(c, "--min-confidence")) {
+          r.accepted = r.ok && *r.confidence >= conf->min_confidence;
+          accepted += *r.accepted;
+        }
+      }
+      WriteFileAtomic(o->run.out, [&](std::ostream& s) {
+        for (const auto& r : results) s << localize::ToJsonLine(r) << "\n";
+      });
+      if (Given(c, "--min-confidence"))
+        spdlog::info("accepted {} / {} poses at confidence >= {}", accepted, results.size(),
+                     conf->min_confidence);
+    }
     int ok = 0;
     std::vector<eval::PoseRecord> records;
     for (const auto& r : results) {
@@ -334,6 +431,86 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
         spdlog::info("report -> {}/report.md", o->report);
       }
     }
+  });
+}
+
+void AddCalibrateCommand(CLI::App& app, const GlobalOptions& global) {
+  auto o = std::make_shared<LocalizeCli>();
+  auto opt = std::make_shared<localize::CalibrationOptions>();
+  auto out = std::make_shared<std::string>();
+  auto* c = app.add_subcommand(
+      "calibrate",
+      "fit the per-pose confidence (logistic regression + isotonic calibration) on a flight with "
+      "ground truth that is not the test flight");
+  AddLocalizeOptions(c, *o);
+  c->add_option("--out", *out, "the calibration file (JSON) rim localize --calibration reads")
+      ->required();
+  c->add_option("--results", o->run.out, "also write the per-query results (JSON lines)");
+  c->add_option("--target-m", opt->target_m, "a pose is correct within this many metres (3D)")
+      ->capture_default_str();
+  c->add_option("--target-deg", opt->target_deg, "... and this many degrees of rotation")
+      ->capture_default_str();
+  c->add_option("--l2", opt->l2, "L2 penalty of the logistic regression (standardised features)")
+      ->capture_default_str();
+  c->callback([c, o, opt, out, &global] {
+    CheckBackendFlags(c, {o->shared.backend.kind}, "calibrate");
+    CheckRunOptions(*o, "calibrate");
+    RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim calibrate: --ann-ef applies with --ann only";
+    CheckTarget(opt->target_m, opt->target_deg, "calibrate");
+    RIM_CHECK(std::isfinite(opt->l2) && opt->l2 >= 0)
+        << "rim calibrate: --l2 must be >= 0, got " << opt->l2;
+    Finalize(o->shared, global);
+    if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
+    o->run.progress = !global.quiet;
+    const auto queries = ReadQueriesCsv(o->run.queries_dir + "/queries.csv");
+    for (const auto& q : queries)
+      RIM_CHECK(q.ecef_from_cam) << "rim calibrate: query " << q.id << " has no ground truth";
+    const size_t n =
+        o->run.limit > 0 ? std::min<size_t>(o->run.limit, queries.size()) : queries.size();
+    RIM_CHECK(static_cast<int>(n) >= opt->min_queries)
+        << "rim calibrate: calibration needs at least " << opt->min_queries
+        << " queries with ground truth, got " << n;
+    Session ses = Open(o->shared);
+    localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
+    const OutputLock out_lock = OutputLock::File(*out, "rim calibrate");
+    const OutputLock results_lock =
+        o->run.out.empty() ? OutputLock() : OutputLock::File(o->run.out, "rim calibrate");
+    const auto results = localize::RunQueries(loc, queries, o->run);
+    std::vector<localize::ConfidenceFeatures> features;
+    std::vector<int> correct;
+    std::vector<double> inliers, ratio;
+    for (const auto& r : results) {
+      features.push_back(localize::ExtractConfidenceFeatures(r, ses.db.views()));
+      correct.push_back(localize::WithinTarget(r, opt->target_m, opt->target_deg));
+      inliers.push_back(localize::RawInlierScore(r));
+      ratio.push_back(localize::RawInlierRatioScore(r));
+    }
+    localize::Calibration cal = localize::FitCalibration(features, correct, *opt);
+    const retrieval::IndexIdentity id = ses.backend->Identity();
+    cal.backend = id.backend;
+    cal.fingerprint = id.fingerprint;
+    cal.pipeline = PipelineOf(*o);
+    cal.Save(*out);
+    std::vector<double> p;
+    for (const auto& f : features) p.push_back(cal.Probability(f));
+    const std::vector<localize::ScoreEvaluation> rows = {
+        localize::EvaluateScore("confidence (calibrated)", p, correct, true),
+        localize::EvaluateScore("PnP inlier count", inliers, correct, false),
+        localize::EvaluateScore("PnP inlier ratio", ratio, correct, false)};
+    std::printf("calibration %s: %s, %d queries (%d posed), %.1f %% within %g m / %g deg\n",
+                out->c_str(), cal.backend.c_str(), cal.queries, cal.posed, 100 * cal.positive_rate,
+                cal.target_m, cal.target_deg);
+    std::printf("in-sample ECE (10 equal-mass bins) %.4f, Brier %.4f\n\n", cal.in_sample_ece,
+                cal.in_sample_brier);
+    std::printf("| score | AUC precision-coverage | precision @25 %% | precision @50 %% |\n");
+    std::printf("|---|---|---|---|\n");
+    for (const auto& r : rows)
+      std::printf("| %s | %.3f | %.3f | %.3f |\n", r.name.c_str(), r.curve.auc, r.curve.at_25,
+                  r.curve.at_50);
+    std::printf(
+        "\nalways accept: precision %.3f (in-sample figures: judge the confidence on "
+        "another flight)\n",
+        rows.front().curve.base_rate);
   });
 }
 
@@ -431,6 +608,7 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
 void AddLocalizeCommands(CLI::App& app, const GlobalOptions& global) {
   AddIndexCommand(app, global);
   AddLocalizeCommand(app, global);
+  AddCalibrateCommand(app, global);
   AddEvalCommand(app, global);
 }
 

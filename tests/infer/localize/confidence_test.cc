@@ -1,7 +1,8 @@
 // The per-pose confidence (infer/localize/confidence.h): pool-adjacent-violators and the isotonic
 // map against hand computations, the logistic + isotonic calibration on a planted problem whose
 // answer is known, ECE / Brier / precision-coverage against hand computations, the calibration
-// file's round trip, and the refusals (too few queries, one class, another backend or target).
+// file's round trip, and the refusals (too few queries, one class, another backend or target,
+// --min-confidence without a calibration or outside [0, 1]).
 #include "infer/localize/confidence.h"
 
 #include <gtest/gtest.h>
@@ -14,7 +15,9 @@
 
 #include "data/core/check.h"
 #include "data/db/database.h"
+#include "infer/localize/commands.h"
 #include "infer/localize/localizer.h"
+#include "tests/cli_util.h"
 #include "tests/test_util.h"
 
 namespace rim::localize {
@@ -381,6 +384,55 @@ TEST(Features, FromAQueryResult) {
   r.ok = true;
   r.reranked[0].view = 7;  // not in the database
   ExpectContains(ErrorOf([&] { ExtractConfidenceFeatures(r, views); }), "not in the database");
+}
+
+// The command lines (paths do not exist: refused before any data is read).
+void ExpectRefused(const std::vector<std::string>& args, const std::string& needle) {
+  test::ExpectCommandRefused(&AddLocalizeCommands, args, needle);
+}
+const std::vector<std::string> kLocalize = {
+    "localize",       "--db",  "/nonexistent/db",       "--queries",
+    "/nonexistent/q", "--out", "/nonexistent/out.jsonl"};
+std::vector<std::string> With(std::vector<std::string> base, const std::vector<std::string>& more) {
+  base.insert(base.end(), more.begin(), more.end());
+  return base;
+}
+
+TEST(ConfidenceCommands, MinConfidenceNeedsACalibrationAndAProbability) {
+  ExpectRefused(With(kLocalize, {"--min-confidence", "0.5"}),
+                "--min-confidence needs --calibration");
+  ExpectRefused(With(kLocalize, {"--target-m", "3"}), "apply with --calibration only");
+  const Calibration c = RealFeatureCalibration();
+  const std::string path = test::MakeTempDir("confidence-cli") + "/calib.json";
+  c.Save(path);
+  ExpectRefused(With(kLocalize, {"--calibration", path, "--min-confidence", "1.5"}),
+                "--min-confidence must be a probability in [0, 1], got 1.5");
+  ExpectRefused(With(kLocalize, {"--calibration", path, "--min-confidence", "-0.1"}),
+                "--min-confidence must be a probability in [0, 1]");
+}
+
+TEST(ConfidenceCommands, AnotherBackendOrTargetIsRefused) {
+  const Calibration c = RealFeatureCalibration();  // fitted for rim at 5 m / 5 deg
+  const std::string path = test::MakeTempDir("confidence-cli-mismatch") + "/calib.json";
+  c.Save(path);
+  ExpectRefused(With(kLocalize, {"--calibration", path}),
+                "fitted for backend rim, this run uses sift");
+  Calibration sift = c;
+  sift.backend = "sift";
+  sift.Save(path);
+  ExpectRefused(With(kLocalize, {"--calibration", path, "--target-m", "3"}),
+                "target error of 5 m / 5 deg, this run asks for 3 m / 5 deg");
+  ExpectRefused(With(kLocalize, {"--calibration", "/nonexistent/calib.json"}),
+                "/nonexistent/calib.json");
+}
+
+TEST(ConfidenceCommands, CalibrateRefusesBadTargets) {
+  const std::vector<std::string> cal = {"calibrate",          "--db",           "/nonexistent/db",
+                                        "--queries",          "/nonexistent/q", "--out",
+                                        "/nonexistent/c.json"};
+  ExpectRefused(With(cal, {"--target-m", "0"}), "--target-m must be positive");
+  ExpectRefused(With(cal, {"--target-deg", "-1"}), "--target-deg must be positive");
+  ExpectRefused(With(cal, {"--l2", "-1"}), "--l2 must be >= 0");
 }
 
 }  // namespace
