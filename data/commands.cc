@@ -15,6 +15,7 @@
 
 #include "data/core/check.h"
 #include "data/core/lock.h"
+#include "data/core/paths.h"
 #include "data/db/build.h"
 #include "data/db/database.h"
 #include "data/db/flight.h"
@@ -83,6 +84,13 @@ struct MeshArgs {
     Georeference g;
     if (!georef.empty()) g = Georeference::FromJsonFile(georef);
     return LoadMesh(mesh, g);
+  }
+  // The files Load() reads (for the output/input check): the mesh and its georeference.
+  std::vector<std::string> Inputs() const {
+    if (synthetic()) return {};
+    const fs::path m(mesh);
+    return {mesh, georef.empty() ? (m.parent_path() / (m.stem().string() + ".georef.json")).string()
+                                 : georef};
   }
   // Half-size of the area (for default grid extents): the mesh's horizontal bounds.
   static double HalfExtent(const Mesh& m) {
@@ -162,6 +170,10 @@ void AddSceneCommand(CLI::App& app, const GlobalOptions& global) {
   args->Add(c);
   c->callback([area, out, args] {
     args->mesh = "synthetic:" + *area;
+    const fs::path dir(*out);
+    CheckOutputsAgainstInputs("rim scene", {},
+                              {(dir / "mesh.obj").string(), (dir / "mesh.mtl").string(),
+                               (dir / "mesh.georef.json").string()});
     const Mesh m = args->Load();
     fs::create_directories(*out);
     SaveMeshObj(m, *out + "/mesh.obj");
@@ -207,6 +219,12 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_flag("--allow-empty", *allow_empty,
               "a database without views (all dropped, or an empty shard) is not an error");
   c->callback([=, &global] {
+    const Shard sh0 = Shard::Parse(*shard);
+    CheckOutputsAgainstInputs(
+        "rim render", mesh->Inputs(),
+        {*out, *out + "/" + (sh0.count == 1 ? "views.csv" : "views." + sh0.Suffix() + ".csv"),
+         *out + "/area.json"},
+        {*out + "/images", *out + "/coords"});
     const Mesh m = mesh->Load();
     GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
     RIM_CHECK(*preset == "park" || *preset == "urbanscape")
@@ -257,6 +275,15 @@ void AddRenderMergeCommand(CLI::App& app, const GlobalOptions& global) {
   c->callback([out, in] {
     std::vector<std::string> inputs = *in;
     if (inputs.empty()) inputs.push_back(*out);
+    std::vector<std::string> read;  // the shard manifests and area origins
+    for (const auto& dir : inputs) {
+      read.push_back(dir + "/area.json");
+      std::error_code ec;
+      for (const auto& e : fs::directory_iterator(dir, ec))
+        if (e.path().filename().string().rfind("views.shard-", 0) == 0)
+          read.push_back(e.path().string());
+    }
+    CheckOutputsAgainstInputs("rim render-merge", read, {*out + "/views.csv"});
     std::cout << "merged " << MergeShards(inputs, *out) << " views into " << *out << "/views.csv\n";
   });
 }
@@ -281,6 +308,10 @@ void AddPositivesCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--max-roll", po->max_roll_deg, "deg")->capture_default_str();
   c->add_option("--seed", po->seed, "seed")->capture_default_str();
   c->callback([=, &global] {
+    std::vector<std::string> inputs = mesh->Inputs();
+    inputs.push_back(*queries);
+    CheckOutputsAgainstInputs("rim positives", inputs,
+                              {*out, *out + "/views.csv", *out + "/area.json"});
     const Mesh m = mesh->Load();
     const auto rows = ReadQueriesCsv(*queries);
     std::vector<ViewSpec> views;
@@ -324,6 +355,7 @@ void AddQueriesCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--pitch-min", fo->pitch_min_deg, "deg")->capture_default_str();
   c->add_option("--pitch-max", fo->pitch_max_deg, "deg")->capture_default_str();
   c->callback([=, &global] {
+    CheckOutputsAgainstInputs("rim queries", mesh->Inputs(), {*out, *out + "/queries.csv"}, {});
     const Mesh m = mesh->Load();
     fo->camera = cam->Camera();
     fo->progress = !global.quiet;
@@ -373,6 +405,18 @@ void AddPairsCommand(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   c->add_option("--seed", po->seed, "seed of the caps' random choice")->capture_default_str();
   c->callback([=, &global] {
+    std::vector<std::string> inputs, trees;
+    for (const auto& d : *dbs) {
+      const auto r = DatabaseInputs(d, &trees);
+      inputs.insert(inputs.end(), r.begin(), r.end());
+    }
+    for (const auto& q : *queries) {  // a query set: its queries.csv, or its folder
+      const bool file = fs::path(q).extension() == ".csv";
+      const auto r = DatabaseInputs(file ? fs::path(q).parent_path().string() : q, &trees);
+      inputs.insert(inputs.end(), r.begin(), r.end());
+      inputs.push_back(q);
+    }
+    CheckOutputsAgainstInputs("rim pairs", inputs, {*out}, trees);
     po->progress = !global.quiet;
     std::vector<PairView> refs, qs;
     for (const auto& d : *dbs) {
@@ -478,14 +522,18 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
                                           : "");
     }
     if (!crossloc->empty()) {
+      CheckOutputsAgainstInputs("rim import-queries", {*crossloc},
+                                {(fs::path(*crossloc) / "queries.csv").string()},
+                                {(fs::path(*crossloc) / *split).string()});
       const auto o = ParseList(*origin, "--origin");
       RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";
       const auto rows = ImportCrossLoc(*crossloc, *split, {o[0], o[1], o[2]});
       std::cout << rows.size() << " queries -> " << *crossloc << "/queries.csv\n";
     } else if (!dji->empty()) {
-      const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);
       const std::string path =
           out->empty() ? (fs::path(*dji).parent_path() / "queries.csv").string() : *out;
+      CheckOutputsAgainstInputs("rim import-queries", {*dji}, {path});
+      const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);
       WriteQueriesCsv(path, rows);
       std::cout << rows.size() << " queries -> " << path << "\n";
     } else {
@@ -497,6 +545,12 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
       if (c->count("--focal")) po.fallback_focal_px = cam->focal;
       if (c->count("--hfov")) po.fallback_hfov_deg = cam->hfov;
       const std::string path = out->empty() ? (fs::path(*photos) / "queries.csv").string() : *out;
+      std::vector<std::string> read = {*photos, *geoid};
+      std::error_code ec;
+      for (const auto& e : fs::directory_iterator(*photos, ec))  // the photos themselves
+        if (e.is_regular_file(ec) && e.path().extension() != ".csv")
+          read.push_back(e.path().string());
+      CheckOutputsAgainstInputs("rim import-queries", read, {path});
       const PhotoImport r = ImportPhotos(*photos, path, po);
       for (const std::string& u : r.unposed)
         spdlog::warn(
@@ -524,6 +578,7 @@ void AddBenchRenderCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--views", *n, "number of views")->capture_default_str();
   c->add_option("--out", *out, "database folder for the write benchmark (default: a temp folder)");
   c->callback([=, &global] {
+    CheckOutputsAgainstInputs("rim bench-render", mesh->Inputs(), {*out});  // --out is removed
     const Mesh m = mesh->Load();
     const Renderer renderer(m, global.threads);
     GridOptions g = GridOptions::Urbanscape();

@@ -438,6 +438,9 @@ void AddStage1Command(CLI::App* train_cmd, const GlobalOptions& global) {
   c->callback([a, s, &global] {
     train::Stage1Options opt;
     ResolveOptions(opt, *s, *a, global);
+    train::CheckRunPaths(
+        "rim train stage1", a->out, StageOutputs(opt.stage),
+        {a->config, a->weights, a->queries, a->positives, a->val_queries, a->val_db});
     const OutputLock lock =
         train::StartRun(a->out, "rim train stage1", RequestOptions(opt, *s, *a),
                         {{"--weights", InputFingerprint(a->weights)},
@@ -482,6 +485,9 @@ void AddPretrainCommand(CLI::App* train_cmd, const GlobalOptions& global) {
     ResolveOptions(opt, *s, *a, global);
     nlohmann::json request = RequestOptions(opt, *s, *a);
     request["cell"] = *cell;
+    std::vector<std::string> read = {a->config, a->weights, a->val_queries, a->val_db};
+    read.insert(read.end(), dbs->begin(), dbs->end());
+    train::CheckRunPaths("rim train pretrain", a->out, StageOutputs(opt.stage), read);
     const OutputLock lock = train::StartRun(
         a->out, "rim train pretrain", request,
         {{"--weights", InputFingerprint(a->weights)}, {"--db", train::InputFingerprints(*dbs)}},
@@ -530,6 +536,16 @@ void AddMineCommand(CLI::App& app, const GlobalOptions& global) {
     nets::VprModel model = train::LoadModel(*weights);
     model->to(device);
     Gallery a = QueryImages(*queries), g = DbImages(*gallery);
+    std::vector<std::string> read = {*weights, *queries};
+    std::vector<std::string> trees;
+    for (const auto& d : *gallery) {
+      const auto r = DatabaseInputs(d, &trees);
+      read.insert(read.end(), r.begin(), r.end());
+    }
+    const std::vector<std::string> written = {*out,
+                                              fs::path(*out).replace_extension(".json").string()};
+    CheckOutputsAgainstInputs("rim mine", read, written, trees);
+    CheckOutputsAreNotDatabaseFiles("rim mine", written);
     const OutputLock lock = OutputLock::File(*out, "rim mine");  // the triplets and their summary
     train::TokenCache cache(model->backbone(), *size, *size, device);
     at::Tensor va = train::EncodeImages(model, a.images, *size, *size, 8, &cache, !global.quiet);
@@ -612,6 +628,10 @@ void AddStage2Command(CLI::App* train_cmd, const GlobalOptions& global) {
   c->callback([a, s, triplets, gallery, &global] {
     train::Stage2Options opt;
     ResolveOptions(opt, *s, *a, global);
+    std::vector<std::string> read = {a->config,  a->weights,     *triplets,
+                                     a->queries, a->val_queries, a->val_db};
+    read.insert(read.end(), gallery->begin(), gallery->end());
+    train::CheckRunPaths("rim train stage2", a->out, StageOutputs("stage2"), read);
     const OutputLock lock =
         train::StartRun(a->out, "rim train stage2", RequestOptions(opt, *s, *a),
                         {{"--weights", InputFingerprint(a->weights)},
@@ -693,6 +713,14 @@ void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
     request["seed_init"] = d->init_seed;
     request["val_neighbours"] = d->neighbours;
     request["val_ref_pairs"] = d->ref_pairs;
+    std::vector<std::string> read = {a->config,  a->weights,     d->teacher, d->teacher_dinov2,
+                                     d->student, a->val_queries, a->val_db};
+    read.insert(read.end(), d->dbs.begin(), d->dbs.end());
+    read.insert(read.end(), d->queries.begin(), d->queries.end());
+    train::CheckRunPaths("rim train distill", a->out,
+                         {"last.safetensors", "distill_log.jsonl", "student.safetensors",
+                          "student_last.safetensors"},
+                         read);
     const OutputLock lock =
         train::StartRun(a->out, "rim train distill", request,
                         {{"--retriever", InputFingerprint(a->weights)},

@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cmath>
 #include <cstdint>
+#include <filesystem>
 #include <functional>
 #include <limits>
 #include <map>
@@ -24,6 +25,7 @@
 #include "data/core/choices.h"
 #include "data/core/fs.h"
 #include "data/core/lock.h"
+#include "data/core/paths.h"
 #include "data/core/run_manifest.h"
 #include "train/retriever.h"
 
@@ -86,6 +88,30 @@ inline OutputLock StartRun(const std::string& out, const std::string& command,
                  command.c_str(), out.c_str());
   }
   return lock;
+}
+
+// Before StartRun: the files a run writes into `out` (`outputs` and its run.json) are none of its
+// `inputs` (files, or database / query-set folders, whose manifests, images/ and coords/ count),
+// none of a database's files, and none of each other (data/core/paths.h).
+inline void CheckRunPaths(const std::string& command, const std::string& out,
+                          const std::vector<std::string>& outputs,
+                          const std::vector<std::string>& inputs) {
+  namespace fs = std::filesystem;
+  std::vector<std::string> read, trees, written = {out};
+  for (const std::string& p : inputs) {
+    if (p.empty()) continue;
+    std::error_code ec;
+    if (fs::is_directory(p, ec)) {
+      const auto d = DatabaseInputs(p, &trees);
+      read.insert(read.end(), d.begin(), d.end());
+    } else {
+      read.push_back(p);
+    }
+  }
+  for (const std::string& f : outputs) written.push_back((fs::path(out) / f).string());
+  written.push_back((fs::path(out) / kRunManifestName).string());
+  CheckOutputsAgainstInputs(command, read, written, trees);
+  CheckOutputsAreNotDatabaseFiles(command, written);
 }
 
 // Fingerprints of a list of inputs (several --db folders), in order.

@@ -128,6 +128,10 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
     nlohmann::json request = s->Request(opt);
     request["precision"] = PrecisionName(opt.precision);  // float32: not an option of the teacher
     request["model"] = a->preset;
+    train::CheckRunPaths(
+        "rim train teacher", a->out,
+        {"last.safetensors", "teacher_log.jsonl", "descriptor.safetensors", "detector.safetensors"},
+        {a->config, a->pairs, a->val_pairs, a->descriptor, a->dinov2, a->detector});
     const OutputLock lock = train::StartRun(a->out, "rim train teacher", request,
                                             {{"--pairs", InputFingerprint(a->pairs)},
                                              {"--descriptor", InputFingerprint(a->descriptor)},

@@ -1,5 +1,5 @@
 rim_add_library(NAME rim_core NO_TORCH
-  SRCS check.cc progress.cc fs.cc lock.cc run_manifest.cc image_file.cc
+  SRCS check.cc progress.cc fs.cc lock.cc paths.cc run_manifest.cc image_file.cc
   PUBLIC_LINK spdlog::spdlog fmt::fmt nlohmann_json::nlohmann_json)
 # The code version a run manifest records (run_manifest.cc): the project version and the git
 # revision at configure time.

@@ -13,6 +13,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "data/core/paths.h"
 #include "infer/export/exported_rim.h"
 #ifdef RIM_HAVE_ONNX
 #include "infer/export/onnx_rim.h"
@@ -75,6 +76,10 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
   if (c.size > 0) c.options.height = c.options.width = c.size;
+  CheckOutputsAgainstInputs("rim export",
+                            {c.model, c.sources.retriever, c.sources.student, c.sources.detector},
+                            {c.out, c.save_model});
+  CheckOutputsAreNotDatabaseFiles("rim export", {c.out, c.save_model});
   // The output folders are made here (a fresh run folder, as in scripts/demo).
   for (const std::string& path : {c.out, c.save_model}) {
     const auto parent = std::filesystem::path(path).parent_path();

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "data/core/paths.h"
 #include "infer/core/device.h"
 #include "infer/match/pair_match.h"
 
@@ -47,6 +48,11 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
     RIM_CHECK(*size == 0 || (cmd->count("--height") == 0 && cmd->count("--width") == 0))
         << "rim match: --size sets both sides; give it or --height/--width, not both";
     if (*size > 0) o->height = o->width = *size;
+    const std::vector<std::string> written = {o->out + "/matches.csv", o->out + "/matches.json",
+                                              o->out + "/matches.png"};
+    CheckOutputsAgainstInputs(
+        "rim match", {o->image_a, o->image_b, o->weights, o->detector, o->dinov2}, written);
+    CheckOutputsAreNotDatabaseFiles("rim match", written);
     o->device = ParseDevice(global.device);
     match::PairMatchResult r = match::MatchImagePair(*o);
     match::WritePairMatches(*o, r);

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "data/core/paths.h"
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
 #include "infer/nets/encode.h"
@@ -75,6 +76,9 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
     RIM_CHECK(opts->batch >= 1) << "rim encode: --batch must be at least 1, got " << opts->batch;
     opts->device = ParseDevice(global.device);
     opts->progress = !global.quiet;
+    CheckOutputsAgainstInputs("rim encode", {opts->weights, opts->images}, {opts->out},
+                              {opts->recursive ? opts->images : std::string()});
+    CheckOutputsAreNotDatabaseFiles("rim encode", {opts->out});
     nets::EncodeResult r = nets::EncodeFolder(*opts);
     nets::WriteDescriptors(opts->out, r, *opts);
     spdlog::info("encoded {} images -> {} ({} x {})", r.names.size(), opts->out,

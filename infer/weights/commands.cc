@@ -10,6 +10,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
+#include "data/core/paths.h"
 #include "infer/weights/load.h"
 #include "infer/weights/model_info.h"
 #include "infer/weights/safetensors.h"
@@ -144,6 +145,8 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
   pack->add_flag("--half", *half, "store floating-point tensors as float16 (loaders convert back)");
   pack->add_option("--meta", *meta, "KEY=VALUE metadata to add or replace (repeatable)");
   pack->callback([in, out, half, meta] {
+    CheckOutputsAgainstInputs("rim pack", {*in}, {*out});
+    CheckOutputsAreNotDatabaseFiles("rim pack", {*out});
     weights::SafetensorsFile f = weights::ReadSafetensors(*in);
     weights::TensorMap t;
     for (const auto& [k, v] : f.tensors.items()) {
