@@ -478,12 +478,9 @@ void AddCalibrateCommand(CLI::App& app, const GlobalOptions& global) {
     const auto results = localize::RunQueries(loc, queries, o->run);
     std::vector<localize::ConfidenceFeatures> features;
     std::vector<int> correct;
-    std::vector<double> inliers, ratio;
     for (const auto& r : results) {
       features.push_back(localize::ExtractConfidenceFeatures(r, ses.db.views()));
       correct.push_back(localize::WithinTarget(r, opt->target_m, opt->target_deg));
-      inliers.push_back(localize::RawInlierScore(r));
-      ratio.push_back(localize::RawInlierRatioScore(r));
     }
     localize::Calibration cal = localize::FitCalibration(features, correct, *opt);
     const retrieval::IndexIdentity id = ses.backend->Identity();
@@ -491,12 +488,8 @@ void AddCalibrateCommand(CLI::App& app, const GlobalOptions& global) {
     cal.fingerprint = id.fingerprint;
     cal.pipeline = PipelineOf(*o);
     cal.Save(*out);
-    std::vector<double> p;
-    for (const auto& f : features) p.push_back(cal.Probability(f));
-    const std::vector<localize::ScoreEvaluation> rows = {
-        localize::EvaluateScore("confidence (calibrated)", p, correct, true),
-        localize::EvaluateScore("PnP inlier count", inliers, correct, false),
-        localize::EvaluateScore("PnP inlier ratio", ratio, correct, false)};
+    const std::vector<localize::ScoreEvaluation> rows =
+        localize::EvaluateConfidence(results, ses.db.views(), &cal).rows;
     std::printf("calibration %s: %s, %d queries (%d posed), %.1f %% within %g m / %g deg\n",
                 out->c_str(), cal.backend.c_str(), cal.queries, cal.posed, 100 * cal.positive_rate,
                 cal.target_m, cal.target_deg);

@@ -479,8 +479,8 @@ PrecisionCoverage ComputePrecisionCoverage(const std::vector<double>& score,
   return pc;
 }
 
-double ExpectedCalibrationError(const std::vector<double>& probability,
-                                const std::vector<int>& correct, int bins) {
+std::vector<ReliabilityBin> ReliabilityBins(const std::vector<double>& probability,
+                                            const std::vector<int>& correct, int bins) {
   CheckLabels(correct, probability.size(), "calibration error");
   RIM_CHECK(bins >= 1) << "calibration error: bins must be >= 1, got " << bins;
   const size_t n = probability.size();
@@ -489,7 +489,7 @@ double ExpectedCalibrationError(const std::vector<double>& probability,
   std::iota(order.begin(), order.end(), 0);
   std::stable_sort(order.begin(), order.end(),
                    [&](size_t a, size_t b) { return probability[a] < probability[b]; });
-  double ece = 0;
+  std::vector<ReliabilityBin> out;
   for (int b = 0; b < bins; ++b) {
     const size_t lo = size_t(b) * n / size_t(bins), hi = size_t(b + 1) * n / size_t(bins);
     if (hi <= lo) continue;
@@ -498,9 +498,21 @@ double ExpectedCalibrationError(const std::vector<double>& probability,
       sp += probability[order[k]];
       sy += correct[order[k]];
     }
-    ece += std::abs(sp - sy) / double(n);  // n_b / n * |mean p - mean y|
+    ReliabilityBin bin;
+    bin.count = static_cast<int>(hi - lo);
+    bin.mean_probability = sp / bin.count;
+    bin.fraction_correct = sy / bin.count;
+    out.push_back(bin);
   }
-  return ece;
+  return out;
+}
+
+double ExpectedCalibrationError(const std::vector<double>& probability,
+                                const std::vector<int>& correct, int bins) {
+  double ece = 0;
+  for (const ReliabilityBin& b : ReliabilityBins(probability, correct, bins))
+    ece += b.count * std::abs(b.mean_probability - b.fraction_correct);  // n_b |mean p - mean y|
+  return ece / double(probability.size());
 }
 
 double BrierScore(const std::vector<double>& probability, const std::vector<int>& correct) {
@@ -519,6 +531,31 @@ ScoreEvaluation EvaluateScore(const std::string& name, const std::vector<double>
   e.curve = ComputePrecisionCoverage(score, correct);
   e.ece = is_probability ? ExpectedCalibrationError(score, correct) : NAN;
   e.brier = is_probability ? BrierScore(score, correct) : NAN;
+  return e;
+}
+
+ConfidenceEvaluation EvaluateConfidence(const std::vector<QueryResult>& results,
+                                        const std::vector<ViewRow>& views,
+                                        const Calibration* calibration, double target_m,
+                                        double target_deg) {
+  ConfidenceEvaluation e;
+  e.target_m = calibration ? calibration->target_m : target_m;
+  e.target_deg = calibration ? calibration->target_deg : target_deg;
+  e.queries = static_cast<int>(results.size());
+  RIM_CHECK(!results.empty()) << "confidence evaluation: no queries";
+  std::vector<double> p, inliers, ratio;
+  for (const QueryResult& r : results) {
+    e.correct.push_back(WithinTarget(r, e.target_m, e.target_deg));
+    if (calibration) p.push_back(calibration->Probability(ExtractConfidenceFeatures(r, views)));
+    inliers.push_back(RawInlierScore(r));
+    ratio.push_back(RawInlierRatioScore(r));
+  }
+  if (calibration) {
+    e.rows.push_back(EvaluateScore("confidence", p, e.correct, true));
+    e.reliability = ReliabilityBins(p, e.correct);
+  }
+  e.rows.push_back(EvaluateScore("pnp_inliers", inliers, e.correct, false));
+  e.rows.push_back(EvaluateScore("pnp_inlier_ratio", ratio, e.correct, false));
   return e;
 }
 

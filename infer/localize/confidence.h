@@ -144,6 +144,14 @@ PrecisionCoverage ComputePrecisionCoverage(const std::vector<double>& score,
 // (bin b holds queries [b n / bins, (b + 1) n / bins)): sum over bins of n_b / n |mean p - mean y|.
 double ExpectedCalibrationError(const std::vector<double>& probability,
                                 const std::vector<int>& correct, int bins = 10);
+// The reliability diagram's points: per equal-mass bin (as ExpectedCalibrationError), its size,
+// mean probability and fraction correct. Empty bins (n < bins) are left out.
+struct ReliabilityBin {
+  int count = 0;
+  double mean_probability = 0, fraction_correct = 0;
+};
+std::vector<ReliabilityBin> ReliabilityBins(const std::vector<double>& probability,
+                                            const std::vector<int>& correct, int bins = 10);
 // Mean of (p - y)^2.
 double BrierScore(const std::vector<double>& probability, const std::vector<int>& correct);
 
@@ -156,6 +164,22 @@ struct ScoreEvaluation {
 };
 ScoreEvaluation EvaluateScore(const std::string& name, const std::vector<double>& score,
                               const std::vector<int>& correct, bool is_probability);
+
+// The confidence evaluation of a run with ground truth: one row per score, "confidence" (when
+// `calibration` is given; its target error labels the queries), "pnp_inliers" and
+// "pnp_inlier_ratio" (the baselines), all over every result (no pose: score 0, wrong). Without a
+// calibration the queries are labelled at target_m / target_deg.
+struct ConfidenceEvaluation {
+  double target_m = 5, target_deg = 5;
+  int queries = 0;
+  std::vector<int> correct;  // per result
+  std::vector<ScoreEvaluation> rows;
+  std::vector<ReliabilityBin> reliability;  // of the confidence (empty without a calibration)
+};
+ConfidenceEvaluation EvaluateConfidence(const std::vector<QueryResult>& results,
+                                        const std::vector<ViewRow>& views,
+                                        const Calibration* calibration, double target_m = 5,
+                                        double target_deg = 5);
 
 // The baselines a user has without a calibration: the raw PnP inlier count and inlier ratio (0
 // for a query without a pose).

@@ -293,6 +293,17 @@ TEST(Metrics, ExpectedCalibrationErrorAndBrierByHand) {
   // Unequal bins of 5 in 2: [0, 2) and [2, 5) of the ascending order .1 .3 | .5 .7 .9 with
   // labels 0 1 | 0 1 1: 2/5 |0.2 - 0.5| + 3/5 |0.7 - 2/3| = 0.12 + 0.02.
   EXPECT_NEAR(ExpectedCalibrationError({0.9, 0.1, 0.5, 0.7, 0.3}, {1, 0, 0, 1, 1}, 2), 0.14, 1e-12);
+  // The same bins as the reliability diagram's points.
+  const std::vector<ReliabilityBin> bins =
+      ReliabilityBins({0.9, 0.1, 0.5, 0.7, 0.3}, {1, 0, 0, 1, 1}, 2);
+  ASSERT_EQ(bins.size(), 2u);
+  EXPECT_EQ(bins[0].count, 2);
+  EXPECT_NEAR(bins[0].mean_probability, 0.2, 1e-12);
+  EXPECT_NEAR(bins[0].fraction_correct, 0.5, 1e-12);
+  EXPECT_EQ(bins[1].count, 3);
+  EXPECT_NEAR(bins[1].mean_probability, 0.7, 1e-12);
+  EXPECT_NEAR(bins[1].fraction_correct, 2.0 / 3, 1e-12);
+  EXPECT_EQ(ReliabilityBins({0.5, 0.5}, {0, 1}, 10).size(), 2u);  // empty bins left out
   // 10 equal-mass bins of 20 queries (2 each); a perfectly calibrated pair per bin gives 0.
   std::vector<double> p;
   std::vector<int> y;
@@ -376,6 +387,18 @@ TEST(Features, FromAQueryResult) {
       Eigen::Quaterniond(Eigen::AngleAxisd(6 * M_PI / 180, Eigen::Vector3d::UnitZ()));
   EXPECT_FALSE(WithinTarget(r, 5, 5));
   EXPECT_TRUE(WithinTarget(r, 5, 7));
+
+  // The evaluation of a run: the no-pose query is wrong and scores 0 on every row.
+  QueryResult failed = r;
+  failed.ok = false;
+  const ConfidenceEvaluation ev = EvaluateConfidence({r, failed}, views, nullptr, 5, 5);
+  EXPECT_EQ(ev.correct, (std::vector<int>{0, 0}));  // r is 6 deg off
+  ASSERT_EQ(ev.rows.size(), 2u);
+  EXPECT_EQ(ev.rows[0].name, "pnp_inliers");
+  EXPECT_TRUE(ev.reliability.empty());
+  const ConfidenceEvaluation ev7 = EvaluateConfidence({r, failed}, views, nullptr, 5, 7);
+  EXPECT_EQ(ev7.correct, (std::vector<int>{1, 0}));
+  EXPECT_NEAR(ev7.rows[1].curve.auc, 1.0 * 0.5 + 0.5 * 0.5, 1e-12);  // precision 1, then 1/2
 
   r.ok = false;  // no pose: no features, confidence 0, baselines 0
   EXPECT_FALSE(ExtractConfidenceFeatures(r, views).posed);
