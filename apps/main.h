@@ -10,6 +10,7 @@
 #include <functional>
 
 #include "apps/commands.h"
+#include "data/core/cli_checks.h"
 
 namespace rim {
 
@@ -23,6 +24,7 @@ inline int RunMain(CLI::App& app, GlobalOptions& global, int argc, char** argv,
       ->check(CLI::Range(0, 4096));  // --threads -5 used to be accepted
   app.add_flag("-q,--quiet", global.quiet, "no progress bars");
   app.add_flag("-v,--verbose", global.verbose, "debug logging");
+  RequireFiniteFloats(app);  // every command's float options, those of infer/localize included
   app.parse_complete_callback([&global, configure] {
     spdlog::set_level(global.verbose ? spdlog::level::debug : spdlog::level::info);
     if (configure) configure();

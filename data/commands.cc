@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "data/db/build.h"
@@ -637,6 +638,7 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
   AddPairsCommand(app, global);
   AddImportQueriesCommand(app, global);
   AddBenchRenderCommand(app, global);
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

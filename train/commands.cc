@@ -16,6 +16,7 @@
 #include <set>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/fs.h"
 #include "data/core/lock.h"
 #include "data/core/run_manifest.h"
@@ -805,6 +806,7 @@ void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
   AddMineCommand(app, global);
   AddStage2Command(train_cmd, global);
   AddDistillCommand(train_cmd, global);
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/fs.h"
 #include "data/db/pairs.h"
 #include "infer/core/device.h"
@@ -167,6 +168,7 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
     std::cout << "  descriptor: " << r.descriptor_checkpoint
               << "\n  detector:   " << r.detector_checkpoint << "\n";
   });
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

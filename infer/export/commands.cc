@@ -13,6 +13,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/paths.h"
 #include "infer/export/exported_rim.h"
 #ifdef RIM_HAVE_ONNX
@@ -208,6 +209,7 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
          "written; tests/infer/export/onnx_test.cc compares it in ONNX Runtime)")
       ->capture_default_str();
   cmd->callback([c, cmd, &global] { RunExport(*c, global, *cmd); });
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/paths.h"
 #include "infer/core/device.h"
 #include "infer/match/pair_match.h"
@@ -59,6 +60,7 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
     spdlog::info("{} keypoints / {} keypoints -> {} matches -> {}/matches.{{csv,json,png}}",
                  r.keypoints_a.size(0), r.keypoints_b.size(0), r.pairs.size(0), o->out);
   });
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/paths.h"
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
@@ -84,6 +85,7 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
     spdlog::info("encoded {} images -> {} ({} x {})", r.names.size(), opts->out,
                  r.descriptors.size(0), r.descriptors.size(1));
   });
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "data/core/check.h"
+#include "data/core/cli_checks.h"
 #include "data/core/fs.h"
 #include "data/core/paths.h"
 #include "infer/weights/load.h"
@@ -169,6 +170,7 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
     std::cout << *in << " -> " << *out << " (" << t.size() << " tensors"
               << (*half ? ", float16" : "") << ", " << FileSize(*out) << " bytes)\n";
   });
+  RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 
 }  // namespace rim

@@ -6,7 +6,7 @@ rim_add_test(NAME rim_robustness_train_index_test SRCS train_index_test.cc
 rim_add_test(NAME rim_robustness_values_test NO_TORCH SRCS input_values_test.cc
   LINK rim_data_commands rim_db rim_mesh opencv_core opencv_imgcodecs)
 # Issue 30: outputs never touch inputs (every command), finite float options, logs on resume.
-rim_add_test(NAME rim_robustness_outputs_test SRCS outputs_test.cc
+rim_add_test(NAME rim_robustness_outputs_test SRCS outputs_test.cc finite_options_test.cc
   LINK rim_data_commands rim_export_commands rim_match_commands rim_train_commands rim_teacher_commands
   rim_nets rim_weights)
 

@@ -173,8 +173,8 @@ TEST(TrainCommands, DropoutOutsideItsRangeIsRefused) {
   ExpectRefused(Stage1({"--dropout", "-0.1"}), "usage: --dropout");
   ExpectRefused(Stage1({"--dropout", "1"}),
                 "--dropout (the aggregator dropout) must be in [0, 1), got 1");
-  ExpectRefused(Stage1({"--dropout", "nan"}),
-                "--dropout (the aggregator dropout) must be in [0, 1), got nan");
+  // nan passed CLI::Range; every float option now refuses it while parsing (issue 30)
+  ExpectRefused(Stage1({"--dropout", "nan"}), "usage: --dropout: must be a finite number");
 }
 
 TEST(TrainCommands, ChoicesAreRefusedNamingThem) {
