@@ -305,10 +305,33 @@ nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {
     if (r.pnp_px > 0) settings["pnp_px"] = r.pnp_px;
     if (r.threshold_side > 0) settings["threshold_side"] = r.threshold_side;
     if (r.match_threshold >= 0) settings["match_threshold"] = r.match_threshold;
-    all.push_back({{"pipeline", r.title},
-                   {"settings", settings},
-                   {"metrics", r.metrics.ToJson()},
-                   {"latency", lat}});
+    nlohmann::json entry = {{"pipeline", r.title},
+                            {"settings", settings},
+                            {"metrics", r.metrics.ToJson()},
+                            {"latency", lat}};
+    if (r.confidence.present()) {
+      nlohmann::json rows = nlohmann::json::array(), bins = nlohmann::json::array();
+      for (const auto& row : r.confidence.rows)
+        rows.push_back({{"score", row.score},
+                        {"auc", Finite(row.auc)},
+                        {"precision_at_25", Finite(row.at_25)},
+                        {"precision_at_50", Finite(row.at_50)},
+                        {"always_accept_precision", Finite(row.base_rate)},
+                        {"ece", Finite(row.ece)},
+                        {"brier", Finite(row.brier)},
+                        {"coverage", row.coverage},
+                        {"precision", row.precision}});
+      for (const auto& b : r.confidence.reliability)
+        bins.push_back({{"count", b.count},
+                        {"mean_probability", b.mean_probability},
+                        {"fraction_correct", b.fraction_correct}});
+      entry["confidence"] = {{"target_m", r.confidence.target_m},
+                             {"target_deg", r.confidence.target_deg},
+                             {"queries", r.confidence.queries},
+                             {"scores", rows},
+                             {"reliability", bins}};
+    }
+    all.push_back(entry);
   }
   return {{"reports", all},
           {"statistics", ReportStatistics(reports)},
@@ -426,6 +449,25 @@ std::string ReportMarkdown(const std::vector<EvalReport>& reports) {
            << iv(sub(sub(c, "joint_recall"), "5m/5deg")) << " | "
            << iv(sub(sub(c, "joint_recall"), "3m/3deg")) << " | "
            << iv(sub(sub(c, "reranked_recall"), far)) << " |\n";
+    }
+  }
+  // Confidence: precision of the accepted poses as a threshold on each score sweeps.
+  bool any_confidence = false;
+  for (const auto& rep : reports) any_confidence = any_confidence || rep.confidence.present();
+  if (any_confidence) {
+    md << "\n## Confidence (precision of the accepted poses, Map-free protocol)\n\n"
+       << "Poses sorted by the score, most confident first; precision at a coverage is the "
+          "fraction within the calibration's target error among the accepted. ECE: 10 "
+          "equal-mass bins.\n\n"
+       << "| Pipeline | Score | AUC | Precision @ 25 % | Precision @ 50 % | Always accept | ECE | "
+          "Brier |\n|---|---|---:|---:|---:|---:|---:|---:|\n";
+    for (const auto& rep : reports) {
+      if (!rep.confidence.present()) continue;
+      for (const auto& row : rep.confidence.rows)
+        md << "| " << rep.title << " | " << row.score << " | " << Num(row.auc, "%.3f") << " | "
+           << Num(row.at_25, "%.3f") << " | " << Num(row.at_50, "%.3f") << " | "
+           << Num(row.base_rate, "%.3f") << " | " << Num(row.ece, "%.3f") << " | "
+           << Num(row.brier, "%.3f") << " |\n";
     }
   }
   // Latency (Table 7 / K-scaling layout).

@@ -106,6 +106,27 @@ LatencySummary SummarizeLatency(int k, const std::vector<StageLatency>& per_quer
 
 double Median(std::vector<double> v);  // NaN when empty
 
+// The evaluation of a per-pose score against the target error (rim eval --calibration): its
+// precision-coverage curve (Map-free protocol), the area under it, the precision at 25 % / 50 %
+// coverage, the always-accept precision and, for a calibrated probability, the expected
+// calibration error (10 equal-mass bins) and the Brier score (NaN for raw scores).
+struct ConfidenceScoreRow {
+  std::string score;  // "confidence", "pnp_inliers", "pnp_inlier_ratio"
+  double auc = NAN, at_25 = NAN, at_50 = NAN, base_rate = NAN, ece = NAN, brier = NAN;
+  std::vector<double> coverage, precision;
+};
+struct ReliabilityPoint {
+  int count = 0;
+  double mean_probability = 0, fraction_correct = 0;
+};
+struct ConfidenceSummary {
+  double target_m = 5, target_deg = 5;
+  int queries = 0;
+  std::vector<ConfidenceScoreRow> rows;       // the confidence first, then the baselines
+  std::vector<ReliabilityPoint> reliability;  // of the confidence
+  bool present() const { return !rows.empty(); }
+};
+
 struct EvalReport {
   std::string title;             // e.g. the backend name
   int top_k = 0;                 // candidates re-ranked in the accuracy run (0: not given)
@@ -117,6 +138,7 @@ struct EvalReport {
   LocalizationMetrics metrics;
   std::vector<LatencySummary> latency;  // one per K
   RecallOptions recall;
+  ConfidenceSummary confidence;  // empty unless the run had a calibration
 };
 
 // The report's statistics: 95 % percentile-bootstrap intervals (queries resampled, seeded) of

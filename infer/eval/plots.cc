@@ -345,6 +345,55 @@ std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const s
   return s.str();
 }
 
+std::string ConfidenceFigureScript(const std::vector<EvalReport>& reports, const std::string& png) {
+  RIM_CHECK(!reports.empty()) << "confidence figure: no pipelines";
+  std::ostringstream s;
+  s << Header(png, 1300, 520);
+  std::vector<std::string> curves, bins;  // plot clauses
+  static const char* kDash[] = {"1", "2", "3"};
+  for (size_t p = 0; p < reports.size(); ++p) {
+    const auto& c = reports[p].confidence;
+    if (!c.present()) continue;
+    for (size_t i = 0; i < c.rows.size(); ++i) {
+      const auto& row = c.rows[i];
+      const std::string name = "pc" + std::to_string(p) + "_" + std::to_string(i);
+      s << "$" << name << " << EOD\n";
+      for (size_t k = 0; k < row.coverage.size(); ++k)
+        s << Fmt(100.0 * row.coverage[k]) << " " << Fmt(100.0 * row.precision[k]) << "\n";
+      s << "EOD\n";
+      curves.push_back("$" + name + " using 1:2 with lines lw 2 dt " +
+                       kDash[std::min<size_t>(i, 2)] + " lc " + std::to_string(p + 1) + " title " +
+                       Quote(reports[p].title + " " + row.score));
+    }
+    const std::string name = "rel" + std::to_string(p);
+    s << "$" << name << " << EOD\n";
+    for (const auto& b : c.reliability)
+      s << Fmt(b.mean_probability) << " " << Fmt(b.fraction_correct) << "\n";
+    s << "EOD\n";
+    bins.push_back("$" + name + " using 1:2 with linespoints lw 2 pt 7 lc " +
+                   std::to_string(p + 1) + " title " + Quote(reports[p].title));
+  }
+  RIM_CHECK(!curves.empty()) << "confidence figure: no report has a confidence evaluation";
+  auto join = [](const std::vector<std::string>& v) {
+    std::string out;
+    for (const auto& x : v) out += (out.empty() ? "" : ", ") + x;
+    return out;
+  };
+  s << "set multiplot layout 1,2 title "
+    << Quote("Confidence: precision of the accepted poses, and calibration") << " font \",14\"\n"
+    << "set grid xtics ytics lc rgb \"#dddddd\"\nset key right top samplen 2.5\n"
+    << "set title \"precision vs coverage (most confident first)\"\n"
+    << "set xrange [0:100]\nset yrange [0:100]\nset xlabel \"poses accepted (%)\"\n"
+    << "set ylabel \"accepted within the target (%)\"\n"
+    << "plot " << join(curves) << "\n"
+    << "set title \"reliability (10 equal-mass bins)\"\n"
+    << "set xrange [0:1]\nset yrange [0:1]\nset xlabel \"mean confidence\"\n"
+    << "set ylabel \"fraction within the target\"\nset key left top\n"
+    << "plot x with lines dt 3 lc rgb \"#999999\" title \"perfect\", " << join(bins) << "\n"
+    << "unset multiplot\n";
+  return s.str();
+}
+
 FigureFiles WriteReportFigures(const std::vector<EvalReport>& reports, const std::string& dir) {
   RIM_CHECK(!reports.empty()) << "figures: no pipelines";
   FigureFiles out;
@@ -356,6 +405,10 @@ FigureFiles WriteReportFigures(const std::vector<EvalReport>& reports, const std
   jobs.emplace_back("recall", RecallFigureScript(reports, dir + "/recall.png"));
   if (latency) jobs.emplace_back("latency", LatencyFigureScript(reports, dir + "/latency.png"));
   jobs.emplace_back("error_cdf", ErrorCdfFigureScript(reports, dir + "/error_cdf.png"));
+  bool confidence = false;
+  for (const auto& r : reports) confidence = confidence || r.confidence.present();
+  if (confidence)
+    jobs.emplace_back("confidence", ConfidenceFigureScript(reports, dir + "/confidence.png"));
   for (const auto& [name, script] : jobs) {
     const std::string path = fig + "/" + name + ".gp";
     WriteFileAtomic(path, script);

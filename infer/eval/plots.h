@@ -6,7 +6,9 @@
 //                  preparation, encoding, gallery search, matching, USAC-MAGSAC, PnP), with the
 //                  paper protocol's mean marked on each bar;
 //   error_cdf.png  cumulative pose errors over ALL queries (failures never reach 100 %):
-//                  translation (3D solid, XY dashed) and rotation, log error axis.
+//                  translation (3D solid, XY dashed) and rotation, log error axis;
+//   confidence.png precision-coverage of the accepted poses per score and the calibrated
+//                  confidence's reliability diagram (runs with a calibration only).
 // For each figure the C++ side writes a self-contained gnuplot script (the data inline) under
 // <dir>/figures/<name>.gp and runs `gnuplot <script>`; the script can be edited and re-run by hand.
 // RIM_GNUPLOT names another gnuplot executable. Without a working gnuplot the PNGs are skipped
@@ -32,6 +34,9 @@ void RunGnuplot(const std::string& script);
 std::string RecallFigureScript(const std::vector<EvalReport>& reports, const std::string& png);
 std::string LatencyFigureScript(const std::vector<EvalReport>& reports, const std::string& png);
 std::string ErrorCdfFigureScript(const std::vector<EvalReport>& reports, const std::string& png);
+// confidence.png (when some report has a confidence evaluation): precision of the accepted poses
+// against coverage for each score, and the confidence's reliability diagram.
+std::string ConfidenceFigureScript(const std::vector<EvalReport>& reports, const std::string& png);
 
 struct FigureFiles {
   std::vector<std::string> pngs;     // written

@@ -507,6 +507,40 @@ void AddCalibrateCommand(CLI::App& app, const GlobalOptions& global) {
   });
 }
 
+// "a,b=c" -> {"a", "b=c"} (empty items dropped).
+std::vector<std::string> SplitCalibrationList(const std::string& list) {
+  std::vector<std::string> out;
+  std::stringstream in(list);
+  std::string item;
+  while (std::getline(in, item, ','))
+    if (!item.empty()) out.push_back(item);
+  return out;
+}
+
+// The report's view of a confidence evaluation.
+eval::ConfidenceSummary ConfidenceSummaryOf(const localize::ConfidenceEvaluation& e) {
+  eval::ConfidenceSummary out;
+  out.target_m = e.target_m;
+  out.target_deg = e.target_deg;
+  out.queries = e.queries;
+  for (const auto& r : e.rows) {
+    eval::ConfidenceScoreRow row;
+    row.score = r.name;
+    row.auc = r.curve.auc;
+    row.at_25 = r.curve.at_25;
+    row.at_50 = r.curve.at_50;
+    row.base_rate = r.curve.base_rate;
+    row.ece = r.ece;
+    row.brier = r.brier;
+    row.coverage = r.curve.coverage;
+    row.precision = r.curve.precision;
+    out.rows.push_back(std::move(row));
+  }
+  for (const auto& b : e.reliability)
+    out.reliability.push_back({b.count, b.mean_probability, b.fraction_correct});
+  return out;
+}
+
 void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
   auto o = std::make_shared<LocalizeCli>();
   auto ks = std::make_shared<std::string>("5,10,20");
@@ -531,7 +565,12 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   c->add_option("--compare", *backends,
                 "several backends side by side, e.g. sift,separate (each with its default index)");
-  c->callback([c, o, ks, warmup, lat_queries, backends, &global] {
+  auto calibrations = std::make_shared<std::string>();
+  c->add_option("--calibration", *calibrations,
+                "calibrations of rim calibrate to evaluate: FILE (one backend) or "
+                "BACKEND=FILE,... (with --compare); the report gets each one's precision-coverage "
+                "curve, ECE and Brier score beside the raw PnP inlier count and ratio");
+  c->callback([c, o, ks, warmup, lat_queries, backends, calibrations, &global] {
     std::vector<localize::LocalMethod> kinds;
     if (backends->empty()) {
       kinds.push_back(o->shared.backend.kind);
@@ -551,6 +590,37 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
         << "<report>/<backend>.jsonl";
     RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim eval: --ann-ef applies with --ann only";
     const std::vector<int> latency_ks = ParseInts(*ks, "--latency-k");
+    // Calibrations per backend name; loaded (and checked against each backend) below.
+    std::map<std::string, std::string> calibration_files;
+    for (const std::string& item : SplitCalibrationList(*calibrations)) {
+      const size_t eq = item.find('=');
+      std::string name, file;
+      if (eq == std::string::npos) {
+        RIM_CHECK(kinds.size() == 1)
+            << "rim eval: --calibration " << item << " names no backend; with several --compare "
+            << "backends give BACKEND=FILE for each";
+        name = localize::LocalMethodName(kinds.front());
+        file = item;
+      } else {
+        name = item.substr(0, eq);
+        file = item.substr(eq + 1);
+      }
+      bool known = false;
+      for (auto k : kinds) known = known || localize::LocalMethodName(k) == name;
+      RIM_CHECK(known) << "rim eval: --calibration names backend '" << name
+                       << "', which this run does not evaluate";
+      RIM_CHECK(!file.empty()) << "rim eval: --calibration " << item << " names no file";
+      RIM_CHECK(calibration_files.emplace(name, file).second)
+          << "rim eval: --calibration names backend " << name << " twice";
+    }
+    std::map<std::string, localize::Calibration> calibration_of;
+    for (const auto& [name, file] : calibration_files) {
+      localize::Calibration cal = localize::Calibration::Load(file);
+      const std::string mismatch =
+          localize::CalibrationMismatch(cal, name, "", cal.target_m, cal.target_deg);
+      RIM_CHECK(mismatch.empty()) << "rim eval: --calibration " << file << " refused: " << mismatch;
+      calibration_of.emplace(name, std::move(cal));
+    }
     o->shared.backend.kind = kinds.front();
     Finalize(o->shared, global);
     o->run.progress = !global.quiet;
@@ -570,6 +640,14 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
       localize::LocalizeOptions lo = o->loc;
       if (o->ann) lo.ann_path = retrieval::AnnPath(s.index);
       Session ses = Open(s);
+      const auto cal = calibration_of.find(kind);
+      if (cal != calibration_of.end()) {
+        const std::string mismatch =
+            localize::CalibrationMismatch(cal->second, kind, ses.backend->Identity().fingerprint,
+                                          cal->second.target_m, cal->second.target_deg);
+        RIM_CHECK(mismatch.empty())
+            << "rim eval: --calibration " << calibration_files.at(kind) << " refused: " << mismatch;
+      }
       localize::Localizer loc(*ses.backend, ses.db, *ses.index, lo);
       localize::RunOptions run = o->run;
       if (run.out.empty() || kinds.size() > 1) run.out = o->report + "/" + kind + ".jsonl";
@@ -587,6 +665,9 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
       if (method != localize::LocalMethod::kSift)
         rep.match_threshold = s.backend.dual_softmax.threshold;
       rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
+      if (cal != calibration_of.end())
+        rep.confidence = ConfidenceSummaryOf(localize::EvaluateConfidence(
+            results, ses.db.views(), &cal->second, cal->second.target_m, cal->second.target_deg));
       rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,
                                              *lat_queries, o->run.progress);
       reports.push_back(rep);

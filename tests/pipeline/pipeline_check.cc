@@ -165,9 +165,11 @@ const json* Pipeline(const json& report, const std::string& name) {
 // from the foundation weights and has no pretrain step.
 void CheckOutputs(const fs::path& run, bool scratch) {
   std::vector<std::string> steps = {
-      "render", "test_db", "flight",         "test_flight", "positives", "stage1",
-      "mine",   "stage2",  "pairs",          "test_pairs",  "teacher",   "distill",
-      "export", "index",   "index_separate", "index_sift",  "matching",  "eval"};
+      "render",           "test_db",   "flight",        "test_flight",  "positives",
+      "stage1",           "mine",      "stage2",        "pairs",        "test_pairs",
+      "teacher",          "distill",   "export",        "index",        "index_separate",
+      "index_sift",       "matching",  "eval",          "calib_flight", "calib_index",
+      "calib_index_sift", "calibrate", "calibrate_sift"};
   if (scratch) steps.push_back("pretrain");
   std::string missing;
   for (const auto& s : steps) {
@@ -193,7 +195,9 @@ void CheckOutputs(const fs::path& run, bool scratch) {
                                     "matching/report.json",
                                     "matching/report.md",
                                     "report/report.json",
-                                    "report/report.md"};
+                                    "report/report.md",
+                                    "calibration/rim.json",
+                                    "calibration/sift.json"};
   if (scratch) files.push_back("pretrain/pretrain.safetensors");
   for (const auto& f : files) Report(NonEmptyFile(run / f), "output " + f);
   for (const char* d : {"test_db/index-rim", "test_db/index-separate", "test_db/index-sift"}) {
@@ -337,6 +341,26 @@ void CheckReport(const fs::path& run) {
          Fmt(Get(Sub(Sub(stats, "reranking_gain"), "R@1/25m/xy"), "value")) + " [" +
          Fmt(Get(Sub(Sub(stats, "reranking_gain"), "R@1/25m/xy"), "lo")) + ", " +
          Fmt(Get(Sub(Sub(stats, "reranking_gain"), "R@1/25m/xy"), "hi")) + "]");
+    // The confidence of the calibration fitted on the held-out training-area flight: evaluated
+    // on every test query (structure asserted; its precision reported beside the baselines).
+    const json& conf = Sub(*p, "confidence");
+    const bool has_conf = conf.contains("scores") && conf["scores"].is_array() &&
+                          conf["scores"].size() == 3 && Get(conf, "queries") == double(n);
+    Report(has_conf, std::string("report: confidence of ") + name + " evaluated on " +
+                         Fmt(Get(conf, "queries")) +
+                         " queries (confidence, pnp_inliers, "
+                         "pnp_inlier_ratio)");
+    if (has_conf) {
+      for (const json& row : conf["scores"])
+        Note(std::string("confidence (") + name + ") " + row.value("score", std::string("?")) +
+             ": AUC " + Fmt(Get(row, "auc")) + ", precision at 25 % " +
+             Fmt(Get(row, "precision_at_25")) + ", at 50 % " + Fmt(Get(row, "precision_at_50")) +
+             ", always accept " + Fmt(Get(row, "always_accept_precision")) + ", ECE " +
+             Fmt(Get(row, "ece")));
+      const double ece = Get(conf["scores"][0], "ece");
+      Report(std::isfinite(ece) && ece >= 0 && ece <= 1,
+             std::string("confidence (") + name + "): a calibrated probability, ECE " + Fmt(ece));
+    }
     const double floor = JointFloor(name);
     const json& jiv = Sub(Sub(stats, "joint_recall"), "5m/5deg");
     Report(std::isfinite(joint) && joint >= floor,

@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include "infer/eval/localization.h"
+#include "infer/eval/plots.h"
 
 namespace rim::eval {
 namespace {
@@ -130,6 +131,47 @@ TEST(Bootstrap, ReportStatisticsPerPipelineAndPaired) {
   // The report's markdown carries the intervals.
   EXPECT_NE(ReportMarkdown({a, b}).find("## Statistics (95 % bootstrap intervals"),
             std::string::npos);
+}
+
+// A calibrated run's confidence evaluation reaches report.json, report.md and the figure; a run
+// without one has none of them.
+TEST(Report, ConfidenceSectionOnlyWhenCalibrated) {
+  RecallOptions ro;
+  ro.ks = {1};
+  ro.radii_m = {25};
+  EvalReport a;
+  a.title = "rim";
+  a.recall = ro;
+  a.metrics = ComputeLocalizationMetrics(Records(), ro);
+  EXPECT_EQ(ReportJson({a})["reports"][0].count("confidence"), 0u);
+  EXPECT_EQ(ReportMarkdown({a}).find("## Confidence"), std::string::npos);
+  EXPECT_THROW(ConfidenceFigureScript({a}, "/tmp/c.png"), std::exception);
+  ConfidenceScoreRow row;
+  row.score = "confidence";
+  row.auc = 0.75;
+  row.at_25 = 1.0;
+  row.at_50 = 0.5;
+  row.base_rate = 0.5;
+  row.ece = 0.125;
+  row.brier = 0.2;
+  row.coverage = {0.25, 0.5, 0.75, 1.0};
+  row.precision = {1.0, 1.0, 2.0 / 3, 0.5};
+  a.confidence.rows.push_back(row);
+  a.confidence.reliability.push_back({4, 0.4, 0.5});
+  a.confidence.queries = 4;
+  const nlohmann::json j = ReportJson({a})["reports"][0]["confidence"];
+  EXPECT_EQ(j["queries"], 4);
+  EXPECT_DOUBLE_EQ(j["scores"][0]["precision_at_25"].get<double>(), 1.0);
+  EXPECT_DOUBLE_EQ(j["scores"][0]["ece"].get<double>(), 0.125);
+  EXPECT_EQ(j["scores"][0]["precision"].size(), 4u);
+  EXPECT_DOUBLE_EQ(j["reliability"][0]["fraction_correct"].get<double>(), 0.5);
+  const std::string md = ReportMarkdown({a});
+  EXPECT_NE(md.find("| rim | confidence | 0.750 | 1.000 | 0.500 | 0.500 | 0.125 | 0.200 |"),
+            std::string::npos)
+      << md;
+  const std::string gp = ConfidenceFigureScript({a}, "/tmp/c.png");
+  EXPECT_NE(gp.find("reliability"), std::string::npos);
+  EXPECT_NE(gp.find("75 66.6667"), std::string::npos) << gp;  // a point of the curve, in %
 }
 
 }  // namespace
