@@ -3,9 +3,11 @@
 #include <ATen/CPUGeneratorImpl.h>
 #include <torch/torch.h>
 
+#include <fstream>
 #include <mutex>
 #include <nlohmann/json.hpp>
 
+#include "data/core/fs.h"
 #include "infer/weights/state_dict.h"
 
 namespace rim::train {
@@ -37,12 +39,43 @@ std::string LastCheckpoint(const std::string& out_dir) {
   return out_dir.empty() ? "" : out_dir + "/last.safetensors";
 }
 
-JsonlLog::JsonlLog(const std::string& path) {
-  if (!path.empty()) out_.open(path, std::ios::app);
+JsonlLog::JsonlLog(const std::string& path, int64_t resume_step) {
+  if (path.empty()) return;
+  std::ifstream in(path);
+  if (in) {
+    std::string kept, line;
+    bool dropped = false;
+    while (std::getline(in, line)) {
+      nlohmann::json j = nlohmann::json::parse(line, nullptr, /*allow_exceptions=*/false);
+      const bool after = j.is_object() && j.contains("step") && j["step"].is_number_integer() &&
+                         j["step"].get<int64_t>() > resume_step;
+      if (j.is_discarded() || !j.is_object() || after) {  // logged after the checkpoint, or cut
+        dropped = true;
+        continue;
+      }
+      Remember(j);
+      kept += line + "\n";
+    }
+    in.close();
+    if (dropped) WriteFileAtomic(path, kept);
+  }
+  out_.open(path, std::ios::app);
+}
+
+void JsonlLog::Remember(const nlohmann::json& j) {
+  if (!j.contains("step") || !j["step"].is_number_integer()) return;
+  const int64_t step = j["step"].get<int64_t>();
+  for (auto it = j.begin(); it != j.end(); ++it) logged_.insert({step, it.key()});
 }
 
 void JsonlLog::Write(const nlohmann::json& j) {
-  if (out_.is_open()) out_ << j.dump() << "\n" << std::flush;
+  if (!out_.is_open()) return;
+  out_ << j.dump() << "\n" << std::flush;
+  Remember(j);
+}
+
+bool JsonlLog::Has(int64_t step, const std::string& key) const {
+  return logged_.count({step, key}) > 0;
 }
 
 at::Tensor CpuRngState() {

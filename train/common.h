@@ -9,6 +9,7 @@
 #include <chrono>
 #include <fstream>
 #include <nlohmann/json_fwd.hpp>
+#include <set>
 #include <string>
 #include <utility>
 #include <vector>
@@ -42,13 +43,23 @@ std::string LastCheckpoint(const std::string& out_dir);
 
 // One JSON object per line, appended to `path` and flushed after each line; an empty path
 // writes nothing (no output folder, or not the writing rank).
+//
+// A run resumed from its checkpoint at step `resume_step` first drops what the killed run logged
+// after that step (entries whose "step" is larger, and a line cut short by the kill), rewriting
+// the file atomically, so a resumed log reads as an uninterrupted one: no step twice. A fresh run
+// (resume_step 0) keeps only step-0 entries of a run killed before its first checkpoint.
 class JsonlLog {
  public:
-  explicit JsonlLog(const std::string& path);
+  explicit JsonlLog(const std::string& path, int64_t resume_step = 0);
   void Write(const nlohmann::json& j);
+  // Whether an entry at `step` with the key `key` ("validation", "recall") is in the log (kept
+  // from before the resume, or written since): a resumed run does not log it again.
+  bool Has(int64_t step, const std::string& key) const;
 
  private:
   std::ofstream out_;
+  std::set<std::pair<int64_t, std::string>> logged_;  // (step, key) of every entry
+  void Remember(const nlohmann::json& j);
 };
 
 // The default CPU generator's state (what torch::manual_seed sets), for a bit-exact resume.

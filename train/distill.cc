@@ -672,13 +672,15 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     weights::WriteSafetensors(last, out, meta);
   };
 
-  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/distill_log.jsonl");
+  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/distill_log.jsonl", start_step);
   std::unique_ptr<Validator> validator;
   if (!val_pairs.empty()) {
     validator = std::make_unique<Validator>(m, val_pairs, o);
     report.initial = validator->Run();
-    log.Write(
-        {{"stage", "distill"}, {"step", start_step}, {"validation", MetricsJson(report.initial)}});
+    if (!log.Has(start_step, "validation"))  // a resume after a validation at that step
+      log.Write({{"stage", "distill"},
+                 {"step", start_step},
+                 {"validation", MetricsJson(report.initial)}});
     spdlog::info(
         "distill: validation at step {}: cosine {:.4f}, agreement {:.4f}, inliers {:.1f} (teacher "
         "{:.1f})",
@@ -794,9 +796,10 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   report.images_per_second = double(images) / std::max(1e-9, Seconds(t0));
   if (validator && (start_step >= total_steps || !validate_at.count(total_steps))) {
     report.final_metrics = validator->Run();
-    log.Write({{"stage", "distill"},
-               {"step", total_steps},
-               {"validation", MetricsJson(report.final_metrics)}});
+    if (!log.Has(total_steps, "validation"))
+      log.Write({{"stage", "distill"},
+                 {"step", total_steps},
+                 {"validation", MetricsJson(report.final_metrics)}});
   }
   if (!best_json.is_null()) {
     report.best.cosine = best_json.value("cosine", 0.0);

@@ -144,8 +144,9 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     weights::WriteSafetensors(last, out, meta);
   };
 
-  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/" + stage + "_log.jsonl");
-  if (start_step == 0 && !validation.empty() && main_rank) {
+  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/" + stage + "_log.jsonl",
+               start_step);
+  if (start_step == 0 && !validation.empty() && main_rank && !log.Has(0, "recall")) {
     report.initial_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
     log.Write({{"stage", stage}, {"step", 0}, {"recall", report.initial_recall}});
   }
@@ -202,7 +203,8 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   report.cache_seconds = cache ? cache->seconds_encoding() : 0.0;
   if (!validation.empty() && main_rank) {
     report.final_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
-    log.Write({{"stage", stage}, {"step", total_steps}, {"recall", report.final_recall}});
+    if (!log.Has(total_steps, "recall"))  // a finished run run again
+      log.Write({{"stage", stage}, {"step", total_steps}, {"recall", report.final_recall}});
   }
   model->eval();
   if (!o.out_dir.empty()) {

@@ -610,10 +610,12 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   data.Add(all);
   report.cache_seconds = data.cache_seconds();
 
-  JsonlLog log(o.out_dir.empty() ? "" : o.out_dir + "/teacher_log.jsonl");
+  JsonlLog log(o.out_dir.empty() ? "" : o.out_dir + "/teacher_log.jsonl", start);
   if (!have_before && !val_pairs.empty()) {
     report.before = Evaluate(m, data, val_pairs, o);
-    log.Write({{"stage", "teacher"}, {"step", start}, {"validation", MetricsJson(report.before)}});
+    if (!log.Has(start, "validation"))
+      log.Write(
+          {{"stage", "teacher"}, {"step", start}, {"validation", MetricsJson(report.before)}});
   }
 
   auto save = [&](int64_t step) {
@@ -744,7 +746,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   report.seconds_per_step = total > start ? Seconds(t0) / static_cast<double>(total - start) : 0.0;
   if (!val_pairs.empty()) {
     report.after = Evaluate(m, data, val_pairs, o);
-    log.Write({{"stage", "teacher"}, {"step", total}, {"validation", MetricsJson(report.after)}});
+    if (!log.Has(total, "validation"))
+      log.Write({{"stage", "teacher"}, {"step", total}, {"validation", MetricsJson(report.after)}});
   }
   m.descriptor->eval();
   m.detector->eval();
