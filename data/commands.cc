@@ -579,7 +579,18 @@ void AddBenchRenderCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--views", *n, "number of views")->capture_default_str();
   c->add_option("--out", *out, "database folder for the write benchmark (default: a temp folder)");
   c->callback([=, &global] {
-    CheckOutputsAgainstInputs("rim bench-render", mesh->Inputs(), {*out});  // --out is removed
+    CheckOutputsAgainstInputs("rim bench-render", mesh->Inputs(), {*out});
+    if (!out->empty()) {  // --out is removed first: never a database, nor a folder of an input
+      CheckOutputsAreNotDatabaseFiles("rim bench-render", {*out + "/views.csv"});
+      for (const std::string& in : mesh->Inputs()) {
+        const fs::path o = fs::weakly_canonical(fs::absolute(*out)),
+                       i = fs::weakly_canonical(fs::absolute(in));
+        const fs::path rel = i.lexically_relative(o);
+        RIM_CHECK(rel.empty() || *rel.begin() == "..")
+            << "rim bench-render: --out '" << *out << "' is removed before writing, and holds its "
+            << "input '" << in << "'; choose another folder";
+      }
+    }
     const Mesh m = mesh->Load();
     const Renderer renderer(m, global.threads);
     GridOptions g = GridOptions::Urbanscape();
