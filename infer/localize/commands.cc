@@ -17,6 +17,7 @@
 
 #include "data/core/check.h"
 #include "data/core/lock.h"
+#include "data/core/paths.h"
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
 #include "data/core/fs.h"
@@ -357,6 +358,16 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
       RIM_CHECK(mismatch.empty()) << "rim localize: --calibration " << conf->calibration
                                   << " refused: " << mismatch;
     }
+    {
+      std::vector<std::string> inputs = DatabaseInputs(o->shared.db);
+      const std::vector<std::string> q = DatabaseInputs(o->run.queries_dir);
+      inputs.insert(inputs.end(), q.begin(), q.end());
+      inputs.push_back(conf->calibration);
+      std::vector<std::string> outputs = {o->run.out};
+      if (!o->report.empty()) outputs.push_back(o->report);
+      CheckOutputsAgainstInputs("rim localize", inputs, outputs);
+      CheckOutputsAreNotDatabaseFiles("rim localize", {o->run.out});
+    }
     Finalize(o->shared, global);
     if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
     o->run.progress = !global.quiet;
@@ -459,6 +470,13 @@ void AddCalibrateCommand(CLI::App& app, const GlobalOptions& global) {
     CheckTarget(opt->target_m, opt->target_deg, "calibrate");
     RIM_CHECK(std::isfinite(opt->l2) && opt->l2 >= 0)
         << "rim calibrate: --l2 must be >= 0, got " << opt->l2;
+    {
+      std::vector<std::string> inputs = DatabaseInputs(o->shared.db);
+      const std::vector<std::string> q = DatabaseInputs(o->run.queries_dir);
+      inputs.insert(inputs.end(), q.begin(), q.end());
+      CheckOutputsAgainstInputs("rim calibrate", inputs, {*out, o->run.out});
+      CheckOutputsAreNotDatabaseFiles("rim calibrate", {*out, o->run.out});
+    }
     Finalize(o->shared, global);
     if (o->ann) o->loc.ann_path = retrieval::AnnPath(o->shared.index);
     o->run.progress = !global.quiet;
@@ -620,6 +638,14 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
           localize::CalibrationMismatch(cal, name, "", cal.target_m, cal.target_deg);
       RIM_CHECK(mismatch.empty()) << "rim eval: --calibration " << file << " refused: " << mismatch;
       calibration_of.emplace(name, std::move(cal));
+    }
+    {
+      std::vector<std::string> inputs = DatabaseInputs(o->shared.db);
+      const std::vector<std::string> q = DatabaseInputs(o->run.queries_dir);
+      inputs.insert(inputs.end(), q.begin(), q.end());
+      for (const auto& [name, file] : calibration_files) inputs.push_back(file);
+      CheckOutputsAgainstInputs("rim eval", inputs, {o->report, o->run.out});
+      CheckOutputsAreNotDatabaseFiles("rim eval", {o->report + "/report.json", o->run.out});
     }
     o->shared.backend.kind = kinds.front();
     Finalize(o->shared, global);

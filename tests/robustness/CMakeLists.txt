@@ -8,7 +8,7 @@ rim_add_test(NAME rim_robustness_values_test NO_TORCH SRCS input_values_test.cc
 # Issue 30: outputs never touch inputs (every command), finite float options, logs on resume.
 rim_add_test(NAME rim_robustness_outputs_test SRCS outputs_test.cc finite_options_test.cc
   resume_log_test.cc ${PROJECT_SOURCE_DIR}/tests/train/retriever_fixtures.cc
-  LINK rim_data_commands rim_export_commands rim_match_commands rim_train_commands rim_teacher_commands
+  LINK rim_data_commands rim_export_commands rim_localize_commands rim_match_commands rim_train_commands rim_teacher_commands
   rim_nets rim_weights opencv_core opencv_imgproc opencv_imgcodecs)
 
 # Fuzz targets of the coordinate-map and views.csv readers (fuzz/*_fuzzer.cc), run in the normal

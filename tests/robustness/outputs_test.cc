@@ -14,6 +14,7 @@
 #include "data/core/fs.h"
 #include "data/core/paths.h"
 #include "infer/export/commands.h"
+#include "infer/localize/commands.h"
 #include "infer/match/commands.h"
 #include "infer/nets/commands.h"
 #include "infer/weights/commands.h"
@@ -144,6 +145,31 @@ TEST(OutputsNeverTouchInputs, PairsIntoTheDatabaseManifest) {
   ExpectRefusedAndKept(AddDataCommands, {"pairs", "--db", db, "--out", db + "/views.csv"},
                        "rim pairs: the output '" + db + "/views.csv' is its input",
                        db + "/views.csv");
+  fs::remove_all(dir);
+}
+
+// rim localize / calibrate / eval: the poses, the calibration and the report never replace the
+// query set or the database they read.
+TEST(OutputsNeverTouchInputs, LocalizeCalibrateAndEvalOverTheirQueries) {
+  const std::string dir = test::MakeTempDir("cmd-localize");
+  const std::string db = FakeDatabase(dir);
+  const std::string q = dir + "/q";
+  Write(q + "/queries.csv", "id,image\nq0,images/q0.jpg\n");
+  ExpectRefusedAndKept(
+      AddLocalizeCommands, {"localize", "--db", db, "--queries", q, "--out", q + "/queries.csv"},
+      "rim localize: the output '" + q + "/queries.csv' is its input", q + "/queries.csv");
+  ExpectRefusedAndKept(
+      AddLocalizeCommands, {"localize", "--db", db, "--queries", q, "--out", db + "/views.csv"},
+      "rim localize: the output '" + db + "/views.csv' is its input", db + "/views.csv");
+  ExpectRefusedAndKept(
+      AddLocalizeCommands, {"calibrate", "--db", db, "--queries", q, "--out", q + "/queries.csv"},
+      "rim calibrate: the output '" + q + "/queries.csv' is its input", q + "/queries.csv");
+  EXPECT_HAS(CommandError(AddLocalizeCommands, {"eval", "--db", db, "--queries", q, "--report",
+                                                dir + "/r", "--out", q + "/queries.csv"}),
+             "rim eval: the output '" + q + "/queries.csv' is its input");
+  EXPECT_HAS(
+      CommandError(AddLocalizeCommands, {"eval", "--db", db, "--queries", q, "--report", db}),
+      "rim eval: the output '" + db + "' is its input");
   fs::remove_all(dir);
 }
 
