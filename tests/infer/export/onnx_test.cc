@@ -466,12 +466,11 @@ TEST_F(OnnxExportTest, OutputSubsets) {
   EXPECT_GT(MinCosine(ort.at("global"), model_->forward(x, 0).global), 0.9999);
 }
 
-// The README's snippet is scripts/onnx_example.js verbatim, and it runs on an export.
-TEST_F(OnnxExportTest, ReadmeSnippetRuns) {
-  const std::string snippet = ReadFileToString(test::SourceDir() + "/scripts/onnx_example.js");
-  const std::string readme = ReadFileToString(test::SourceDir() + "/README.md");
-  EXPECT_NE(readme.find("```js\n" + snippet + "```"), std::string::npos)
-      << "README's ONNX Runtime snippet must be scripts/onnx_example.js verbatim";
+// The export docs point to scripts/onnx_example.js (not a copy of it), and it runs on an export.
+TEST_F(OnnxExportTest, DocumentedExampleRuns) {
+  const std::string docs = ReadFileToString(test::SourceDir() + "/docs/export.md");
+  EXPECT_NE(docs.find("](../scripts/onnx_example.js)"), std::string::npos)
+      << "docs/export.md must link the ONNX Runtime example scripts/onnx_example.js";
   SKIP_WITHOUT_ORT();
   ExportOptions o;
   o.height = o.width = 56;
