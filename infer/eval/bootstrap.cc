@@ -65,19 +65,30 @@ std::vector<std::vector<uint32_t>> BootstrapDraws(size_t n, const BootstrapOptio
   return draws;
 }
 
+namespace {
+
+// The interval of the mean of per-query `values` over the draws; `value` is the figure reported
+// for the queries as they are.
+Interval ResampledMean(double value, const std::vector<double>& values,
+                       const std::vector<std::vector<uint32_t>>& draws, double level) {
+  std::vector<double> samples;
+  samples.reserve(draws.size());
+  for (const auto& d : draws) {
+    RIM_CHECK_EQ(d.size(), values.size()) << "bootstrap: draws of another query count";
+    double s = 0;
+    for (uint32_t i : d) s += values[i];
+    samples.push_back(s / static_cast<double>(d.size()));
+  }
+  return FromSamples(value, std::move(samples), level);
+}
+
+}  // namespace
+
 Interval BootstrapRate(const std::vector<uint8_t>& hits,
                        const std::vector<std::vector<uint32_t>>& draws, double level) {
   CheckLevel(level);
   if (hits.empty()) return {NAN, NAN, NAN};
-  std::vector<double> samples;
-  samples.reserve(draws.size());
-  for (const auto& d : draws) {
-    RIM_CHECK_EQ(d.size(), hits.size()) << "bootstrap: draws of another query count";
-    double s = 0;
-    for (uint32_t i : d) s += hits[i];
-    samples.push_back(s / static_cast<double>(d.size()));
-  }
-  return FromSamples(Mean(hits), std::move(samples), level);
+  return ResampledMean(Mean(hits), std::vector<double>(hits.begin(), hits.end()), draws, level);
 }
 
 Interval PairedBootstrapDifference(const std::vector<uint8_t>& a, const std::vector<uint8_t>& b,
@@ -86,15 +97,10 @@ Interval PairedBootstrapDifference(const std::vector<uint8_t>& a, const std::vec
   RIM_CHECK_EQ(a.size(), b.size())
       << "paired bootstrap: " << a.size() << " against " << b.size() << " queries";
   if (a.empty()) return {NAN, NAN, NAN};
-  std::vector<double> samples;
-  samples.reserve(draws.size());
-  for (const auto& d : draws) {
-    RIM_CHECK_EQ(d.size(), a.size()) << "bootstrap: draws of another query count";
-    double s = 0;
-    for (uint32_t i : d) s += static_cast<double>(b[i]) - static_cast<double>(a[i]);
-    samples.push_back(s / static_cast<double>(d.size()));
-  }
-  return FromSamples(Mean(b) - Mean(a), std::move(samples), level);
+  std::vector<double> d(a.size());
+  for (size_t i = 0; i < a.size(); ++i)
+    d[i] = static_cast<double>(b[i]) - static_cast<double>(a[i]);
+  return ResampledMean(Mean(b) - Mean(a), d, draws, level);
 }
 
 }  // namespace rim::eval

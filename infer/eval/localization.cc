@@ -248,10 +248,17 @@ nlohmann::json DifferenceIntervals(const std::map<std::string, std::vector<uint8
 nlohmann::json ReportStatistics(const std::vector<EvalReport>& reports) {
   BootstrapOptions bo;
   bo.resamples = kReportResamples;
+  // One set of draws per query count (the pipelines of a report share theirs).
+  std::map<size_t, std::vector<std::vector<uint32_t>>> draws_of;
+  auto draws_for = [&](size_t n) -> const std::vector<std::vector<uint32_t>>& {
+    auto it = draws_of.find(n);
+    if (it == draws_of.end()) it = draws_of.emplace(n, BootstrapDraws(n, bo)).first;
+    return it->second;
+  };
   nlohmann::json pipelines = nlohmann::json::object(), comparisons = nlohmann::json::array();
   for (const auto& r : reports) {
     const auto& m = r.metrics;
-    const auto draws = BootstrapDraws(m.ids.size(), bo);
+    const auto& draws = draws_for(m.ids.size());
     pipelines[r.title] = {{"retrieval_recall", RateIntervals(m.retrieval_hits, draws, bo.level)},
                           {"reranked_recall", RateIntervals(m.reranked_hits, draws, bo.level)},
                           {"joint_recall", RateIntervals(m.joint_hits, draws, bo.level)},
@@ -263,7 +270,7 @@ nlohmann::json ReportStatistics(const std::vector<EvalReport>& reports) {
       const auto& a = reports[i].metrics;
       const auto& b = reports[j].metrics;
       if (a.ids != b.ids || a.ids.empty()) continue;  // paired only over the same queries
-      const auto draws = BootstrapDraws(a.ids.size(), bo);
+      const auto& draws = draws_for(a.ids.size());
       comparisons.push_back(
           {{"a", reports[i].title},
            {"b", reports[j].title},
