@@ -43,7 +43,7 @@ endif()
 # Folders in dependency order (DESIGN.md): data/geo -> data/{mesh,render,db} -> infer -> losses
 # -> mining -> train -> apps.
 set(RIM_FOLDERS
-  data/core data/geo data/mesh data/render data/db
+  data/core data/geo data/mesh data/tiles data/render data/db
   infer/core infer/weights infer/nets infer/match infer/retrieval infer/verify infer/localize infer/export
   infer/eval infer/bench
   losses mining train apps)
@@ -63,7 +63,7 @@ endif()
 rim_must_not_reach(
   TARGETS rim_verify rim_export rim_export_commands rim_localize rim_localize_commands
           rim_matching_commands rim_retrieval rim_db
-  NOT_REACH rim_train rim_teacher rim_losses rim_mining rim_db_build rim_render rim_mesh embree
+  NOT_REACH rim_train rim_teacher rim_losses rim_mining rim_db_build rim_render rim_mesh rim_tiles embree
             assimp::assimp)
 # Inference never reaches training (DESIGN.md: no arrow runs back).
 rim_must_not_reach(

@@ -34,6 +34,10 @@ endif()
 find_package(ZLIB REQUIRED)
 find_package(embree 3 REQUIRED)
 find_package(assimp REQUIRED)
+# 3D Tiles contents: glTF through tinygltf (Debian's libtinygltf-dev, one header), Draco meshes
+# through libdraco (libdraco-dev).
+find_package(draco CONFIG REQUIRED)
+find_path(RIM_TINYGLTF_INCLUDE_DIR tiny_gltf.h REQUIRED)
 # FAISS (Debian's libfaiss-dev, static) for the approximate retrieval index; optional: without it
 # `rim index --ann` and `rim localize --ann` report that the build lacks it.
 find_package(OpenMP QUIET COMPONENTS CXX)

@@ -27,13 +27,16 @@
 #include "data/mesh/world.h"
 #include "data/render/renderer.h"
 #include "data/render/sampler.h"
+#include "data/tiles/tileset.h"
+#include "data/tiles/writer.h"
 
 namespace rim {
 namespace fs = std::filesystem;
 
 namespace {
 
-// Where a mesh comes from: a file (with an optional georeference JSON), or "synthetic:<area>".
+// Where a mesh comes from: a file (with an optional georeference JSON), a 3D Tiles tileset.json,
+// or "synthetic:<area>".
 struct MeshArgs {
   std::string mesh = "synthetic:urban";
   std::string georef;
@@ -41,13 +44,17 @@ struct MeshArgs {
   int world_variant = 0;
   uint64_t world_seed = 0;  // 0: the preset's seed
   double world_texel = 0.25;
+  std::string origin;   // tilesets: LAT,LON,H (default: the root bounding volume's centre)
+  double max_sse = 16;  // tilesets: screen-space error bound (px), CesiumJS's default
 
   const CLI::App* app = nullptr;  // the command, to tell given flags from defaults
 
   void Add(CLI::App* c, int default_variant = 0) {
     app = c;
     world_variant = default_variant;
-    c->add_option("--mesh", mesh, "mesh file (OBJ/PLY/glTF/GLB) or synthetic:<train|urban|park>")
+    c->add_option("--mesh", mesh,
+                  "mesh file (OBJ/PLY/glTF/GLB), 3D Tiles tileset.json, or "
+                  "synthetic:<train|urban|park>")
         ->capture_default_str();
     c->add_option("--georef", georef,
                   "georeference JSON (default: <mesh stem>.georef.json beside the mesh)");
@@ -57,8 +64,16 @@ struct MeshArgs {
     c->add_option("--world-seed", world_seed, "synthetic layout seed (0 = preset)");
     c->add_option("--world-texel", world_texel, "synthetic ground texture resolution (m)")
         ->capture_default_str();
+    c->add_option("--origin", origin,
+                  "tileset: area origin LAT,LON,H (default: the root bounding volume's centre, a "
+                  "region's at its minimum height)");
+    c->add_option("--max-sse", max_sse,
+                  "tileset: screen-space error bound (px) for the level of detail (CesiumJS's "
+                  "default)")
+        ->capture_default_str();
   }
   bool synthetic() const { return mesh.rfind("synthetic:", 0) == 0; }
+  bool tileset() const { return !synthetic() && Tileset::IsTilesetPath(mesh); }
   WorldOptions World() const {
     WorldOptions o = WorldPreset(mesh.substr(10));
     o.size_m = world_size;
@@ -70,6 +85,16 @@ struct MeshArgs {
   // The flags of the other kind of mesh are refused rather than ignored.
   void CheckFlags() const {
     if (!app) return;
+    if (!tileset()) {
+      for (const char* f : {"--origin", "--max-sse"})
+        RIM_CHECK(app->count(f) == 0)
+            << f << " applies to a 3D Tiles tileset.json, not to " << mesh;
+    } else {
+      RIM_CHECK(app->count("--georef") == 0)
+          << "--georef applies to a mesh file, not to the tileset " << mesh
+          << " (a tileset carries its georeference; --origin sets the area origin)";
+      RIM_CHECK(max_sse > 0) << "--max-sse must be a positive number of pixels, got " << max_sse;
+    }
     if (synthetic()) {
       RIM_CHECK(app->count("--georef") == 0) << "--georef applies to a mesh file, not to " << mesh
                                              << " (the synthetic world has its own origin)";
@@ -79,9 +104,42 @@ struct MeshArgs {
       RIM_CHECK(app->count(f) == 0)
           << f << " applies to --mesh synthetic:<area>, not to the mesh file " << mesh;
   }
-  Mesh Load() const {
+  std::optional<Geodetic> Origin() const {
+    if (origin.empty()) return std::nullopt;
+    std::vector<double> v;
+    std::stringstream ss(origin);
+    std::string item;
+    while (std::getline(ss, item, ',')) {
+      try {
+        size_t used = 0;
+        v.push_back(std::stod(item, &used));
+        RIM_CHECK(used == item.size()) << "";
+      } catch (...) {
+        RIM_FAIL() << "--origin: '" << item << "' is not a number (expected LAT,LON,H)";
+      }
+    }
+    RIM_CHECK(v.size() == 3) << "--origin needs LAT,LON,H, got '" << origin << "'";
+    RIM_CHECK(std::isfinite(v[0]) && std::abs(v[0]) <= 90 && std::isfinite(v[1]) &&
+              std::abs(v[1]) <= 180 && std::isfinite(v[2]) && std::abs(v[2]) < 1e5)
+        << "--origin " << origin << " is not a place on the Earth (latitude in [-90, 90], "
+        << "longitude in [-180, 180], height within 100 km)";
+    return Geodetic{v[0], v[1], v[2]};
+  }
+  Tileset OpenTileset() const {
+    CheckFlags();
+    return Tileset::Open(mesh, Origin());
+  }
+  // Loads the mesh; a tileset at the level of detail `lod` asks for (default: the finest tiles
+  // of the whole tileset).
+  Mesh Load(const LodRequest& lod = {}) const {
     CheckFlags();
     if (synthetic()) return MakeSyntheticWorld(World());
+    if (tileset()) {
+      Tileset ts = OpenTileset();
+      LodRequest r = lod;
+      r.max_sse = max_sse;
+      return ts.Load(r);
+    }
     Georeference g;
     if (!georef.empty()) g = Georeference::FromJsonFile(georef);
     return LoadMesh(mesh, g);
@@ -89,6 +147,7 @@ struct MeshArgs {
   // The files Load() reads (for the output/input check): the mesh and its georeference.
   std::vector<std::string> Inputs() const {
     if (synthetic()) return {};
+    if (tileset()) return {mesh};
     const fs::path m(mesh);
     return {mesh, georef.empty() ? (m.parent_path() / (m.stem().string() + ".georef.json")).string()
                                  : georef};
@@ -96,6 +155,9 @@ struct MeshArgs {
   // Half-size of the area (for default grid extents): the mesh's horizontal bounds.
   static double HalfExtent(const Mesh& m) {
     const Eigen::AlignedBox3f b = m.Bounds();
+    return std::min({-b.min().x(), b.max().x(), -b.min().y(), b.max().y()});
+  }
+  static double HalfExtent(const Eigen::AlignedBox3d& b) {
     return std::min({-b.min().x(), b.max().x(), -b.min().y(), b.max().y()});
   }
 };
@@ -160,26 +222,56 @@ void PrintReport(const BuildReport& r, const std::string& dir) {
 
 // ---- rim scene ----
 void AddSceneCommand(CLI::App& app, const GlobalOptions& global) {
-  auto* c = app.add_subcommand("scene", "make a synthetic world (textured, georeferenced mesh)");
+  auto* c = app.add_subcommand(
+      "scene", "make a synthetic world (textured, georeferenced mesh and/or 3D Tiles tileset)");
   c->alias("world");
   auto area = std::make_shared<std::string>("urban");
-  auto out = std::make_shared<std::string>();
+  auto out = std::make_shared<std::string>(), tiles_out = std::make_shared<std::string>();
   auto args = std::make_shared<MeshArgs>();
+  auto to = std::make_shared<TilesetWriteOptions>();
+  auto no_draco = std::make_shared<bool>(false);
   c->add_option("--area", *area, "train | urban | park")->capture_default_str();
-  c->add_option("--out", *out, "output folder (mesh.obj, mesh.mtl, textures, mesh.georef.json)")
-      ->required();
+  c->add_option("--out", *out, "output folder (mesh.obj, mesh.mtl, textures, mesh.georef.json)");
+  c->add_option("--tileset-out", *tiles_out,
+                "also (or instead) write the world as a 3D Tiles tileset into this folder "
+                "(tileset.json, tiles/: two levels of detail, REPLACE refinement)");
+  c->add_option("--tile-grid", to->grid, "tileset: children per side under the coarse root")
+      ->capture_default_str();
+  c->add_option("--tile-format", to->format, "tileset: b3dm (3D Tiles 1.0) or glb (1.1)")
+      ->capture_default_str();
+  c->add_flag("--no-draco", *no_draco, "tileset: plain glTF buffers instead of Draco meshes");
   args->Add(c);
-  c->callback([area, out, args] {
+  c->callback([c, area, out, tiles_out, args, to, no_draco] {
+    RIM_CHECK(!out->empty() || !tiles_out->empty())
+        << "rim scene needs --out (a mesh) and/or --tileset-out (a tileset)";
+    for (const char* f : {"--tile-grid", "--tile-format", "--no-draco"})
+      RIM_CHECK(!tiles_out->empty() || c->count(f) == 0) << f << " applies to --tileset-out";
+    to->draco = !*no_draco;
+    to->Check();
     args->mesh = "synthetic:" + *area;
-    const fs::path dir(*out);
-    CheckOutputsAgainstInputs("rim scene", {},
-                              {(dir / "mesh.obj").string(), (dir / "mesh.mtl").string(),
-                               (dir / "mesh.georef.json").string()});
+    std::vector<std::string> outputs;
+    const fs::path dir(*out), tdir(*tiles_out);
+    if (!out->empty())
+      outputs.insert(outputs.end(), {(dir / "mesh.obj").string(), (dir / "mesh.mtl").string(),
+                                     (dir / "mesh.georef.json").string()});
+    if (!tiles_out->empty())
+      outputs.insert(outputs.end(), {(tdir / "tileset.json").string(), (tdir / "tiles").string()});
+    CheckOutputsAgainstInputs("rim scene", {}, outputs);
     const Mesh m = args->Load();
-    fs::create_directories(*out);
-    SaveMeshObj(m, *out + "/mesh.obj");
-    std::cout << "world '" << *area << "': " << m.vertices.size() << " vertices, " << m.faces.size()
-              << " triangles, " << m.textures.size() << " textures -> " << *out << "/mesh.obj\n";
+    if (!out->empty()) {
+      fs::create_directories(*out);
+      SaveMeshObj(m, *out + "/mesh.obj");
+      std::cout << "world '" << *area << "': " << m.vertices.size() << " vertices, "
+                << m.faces.size() << " triangles, " << m.textures.size() << " textures -> " << *out
+                << "/mesh.obj\n";
+    }
+    if (!tiles_out->empty()) {
+      const TilesetWriteReport r = WriteTileset(m, *tiles_out, *to);
+      std::cout << "tileset: " << r.tiles << " tiles (" << to->format
+                << (to->draco ? ", Draco" : "") << "), " << r.bytes / 1e6
+                << " MB, root geometric error " << r.root_geometric_error << " m -> " << *tiles_out
+                << "/tileset.json\n";
+    }
   });
 }
 
@@ -226,7 +318,6 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
         {*out, *out + "/" + (sh0.count == 1 ? "views.csv" : "views." + sh0.Suffix() + ".csv"),
          *out + "/area.json"},
         {*out + "/images", *out + "/coords"});
-    const Mesh m = mesh->Load();
     GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
     RIM_CHECK(*preset == "park" || *preset == "urbanscape")
         << "unknown grid preset '" << *preset << "'";
@@ -243,14 +334,43 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
     if (!pitches->empty()) g.pitches_deg = ParseList(*pitches, "--pitches");
     if (!yaws->empty()) g.yaws_deg = ParseList(*yaws, "--yaws");
     g.roll_deg = *roll;
-    const double half = *extent > 0 ? *extent : MeshArgs::HalfExtent(m) - 40;
+    const PinholeCamera camera = cam->Camera();
+    Mesh m;
+    double half = *extent;
+    if (mesh->tileset()) {
+      // The tiles the grid's views need, at the level of detail their lowest altitude asks for.
+      Tileset ts = mesh->OpenTileset();
+      if (half <= 0) half = MeshArgs::HalfExtent(ts.RootBounds()) - 40;
+      RIM_CHECK(half > 0) << "grid extent must be positive (the tileset's root volume is "
+                          << "smaller than the 40 m margin; pass --extent)";
+      LodRequest lod;
+      lod.focal_px = std::min(camera.fx, camera.fy);
+      lod.max_sse = mesh->max_sse;
+      const double h0 = ts.area().origin().h_m;
+      const auto [lo_alt, hi_alt] = std::minmax_element(g.altitudes_m.begin(), g.altitudes_m.end());
+      lod.min_view_z = *lo_alt - h0;
+      // How far past the grid the views see: the steepest corner ray's reach to the lowest
+      // ground, capped at 80 degrees from nadir.
+      const double half_diag =
+          std::atan(std::hypot(camera.width / (2 * camera.fx), camera.height / (2 * camera.fy)));
+      double off_nadir = 0;
+      for (double p : g.pitches_deg) off_nadir = std::max(off_nadir, std::abs(90 + p) * M_PI / 180);
+      const double reach = std::max(0.0, *hi_alt - h0 - ts.RootBounds().min().z()) *
+                           std::tan(std::min(off_nadir + half_diag, 80 * M_PI / 180));
+      lod.area = Eigen::AlignedBox2d(Eigen::Vector2d::Constant(-half - reach),
+                                     Eigen::Vector2d::Constant(half + reach));
+      m = ts.Load(lod);
+    } else {
+      m = mesh->Load();
+      if (half <= 0) half = MeshArgs::HalfExtent(m) - 40;
+    }
     RIM_CHECK(half > 0) << "grid extent must be positive";
     g.x_min = g.y_min = -half;
     g.x_max = g.y_max = half;
     const Shard sh = Shard::Parse(*shard);
     const auto views = SelectShard(GridViews(m.area, g), sh);
     BuildOptions o;
-    o.camera = cam->Camera();
+    o.camera = camera;
     o.render.threads = global.threads;
     o.image_format = *format;
     o.min_valid_fraction = *min_valid;
@@ -528,13 +648,16 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
                                 {(fs::path(*crossloc) / *split).string()});
       const auto o = ParseList(*origin, "--origin");
       RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";
+      const OutputLock lock =
+          OutputLock::File((fs::path(*crossloc) / "queries.csv").string(), "rim import-queries");
       const auto rows = ImportCrossLoc(*crossloc, *split, {o[0], o[1], o[2]});
       std::cout << rows.size() << " queries -> " << *crossloc << "/queries.csv\n";
     } else if (!dji->empty()) {
       const std::string path =
           out->empty() ? (fs::path(*dji).parent_path() / "queries.csv").string() : *out;
       CheckOutputsAgainstInputs("rim import-queries", {*dji}, {path});
-      const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);
+      const OutputLock lock = OutputLock::File(path, "rim import-queries");
+      const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);  // checks every row
       WriteQueriesCsv(path, rows);
       std::cout << rows.size() << " queries -> " << path << "\n";
     } else {
@@ -552,7 +675,9 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
         if (e.is_regular_file(ec) && e.path().extension() != ".csv")
           read.push_back(e.path().string());
       CheckOutputsAgainstInputs("rim import-queries", read, {path});
+      const OutputLock lock = OutputLock::File(path, "rim import-queries");
       const PhotoImport r = ImportPhotos(*photos, path, po);
+      CheckImportedQueries(r.rows, "'" + *photos + "'");  // ids, paths, heights
       for (const std::string& u : r.unposed)
         spdlog::warn(
             "unposed query (rim localize localizes it; rim eval and training need a "

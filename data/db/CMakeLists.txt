@@ -24,7 +24,7 @@ rim_add_library(NAME rim_photos NO_TORCH
 rim_add_library(NAME rim_data_commands NO_TORCH
   SRCS ${PROJECT_SOURCE_DIR}/data/commands.cc
   PUBLIC_LINK rim_db_build CLI11::CLI11
-  PRIVATE_LINK rim_photos opencv_core spdlog::spdlog)
+  PRIVATE_LINK rim_photos rim_tiles opencv_core spdlog::spdlog)
 rim_add_commands(TARGET rim_data_commands HEADER data/commands.h FUNCTION rim::AddDataCommands)
 
 # The same commands without LibTorch (render farms): rim-data.

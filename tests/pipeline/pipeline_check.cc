@@ -167,11 +167,11 @@ const json* Pipeline(const json& report, const std::string& name) {
 // from the foundation weights and has no pretrain step.
 void CheckOutputs(const fs::path& run, bool scratch) {
   std::vector<std::string> steps = {
-      "render",           "test_db",   "flight",        "test_flight",  "positives",
-      "stage1",           "mine",      "stage2",        "pairs",        "test_pairs",
-      "teacher",          "distill",   "export",        "index",        "index_separate",
-      "index_sift",       "matching",  "eval",          "calib_flight", "calib_index",
-      "calib_index_sift", "calibrate", "calibrate_sift"};
+      "render",         "test_tiles",       "test_db",   "flight",        "test_flight",
+      "positives",      "stage1",           "mine",      "stage2",        "pairs",
+      "test_pairs",     "teacher",          "distill",   "export",        "index",
+      "index_separate", "index_sift",       "matching",  "eval",          "calib_flight",
+      "calib_index",    "calib_index_sift", "calibrate", "calibrate_sift"};
   if (scratch) steps.push_back("pretrain");
   std::string missing;
   for (const auto& s : steps) {
@@ -181,6 +181,8 @@ void CheckOutputs(const fs::path& run, bool scratch) {
          "every step finished (.done marks)" + (missing.empty() ? "" : ": missing" + missing));
 
   std::vector<std::string> files = {"db/views.csv",
+                                    "test_tiles/tileset.json",
+                                    "test_tiles/tiles/0_0.b3dm",
                                     "test_db/views.csv",
                                     "train_queries/queries.csv",
                                     "test_queries/queries.csv",
