@@ -2,7 +2,7 @@
 rim_add_library(NAME rim_export
   SRCS exported_rim.cc
   PUBLIC_LINK rim_nets
-  PRIVATE_LINK spdlog::spdlog)
+  PRIVATE_LINK rim_retrieval spdlog::spdlog)
 target_compile_definitions(rim_export PRIVATE RIM_VERSION_STR="${PROJECT_VERSION}")
 
 # The ONNX writer (`rim export --format onnx`): Debian's libonnx-dev (the protobuf schema, the
@@ -30,10 +30,11 @@ if(RIM_HAVE_ONNX)
   target_compile_definitions(rim_onnx_export PRIVATE RIM_VERSION_STR="${PROJECT_VERSION}")
 endif()
 
+# rim_localize: the calibration a carried confidence is checked against (confidence.h).
 rim_add_library(NAME rim_export_commands
   SRCS commands.cc
   PUBLIC_LINK rim_export CLI11::CLI11
-  PRIVATE_LINK spdlog::spdlog)
+  PRIVATE_LINK rim_localize spdlog::spdlog)
 if(RIM_HAVE_ONNX)
   target_link_libraries(rim_export_commands PUBLIC rim_onnx_export)
   target_compile_definitions(rim_export_commands PUBLIC RIM_HAVE_ONNX=1)

@@ -11,11 +11,14 @@
 #include <filesystem>
 #include <vector>
 #include <memory>
+#include <optional>
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
 #include "data/core/paths.h"
 #include "infer/export/exported_rim.h"
+#include "infer/localize/confidence.h"
+#include "infer/localize/features.h"
 #ifdef RIM_HAVE_ONNX
 #include "infer/export/onnx_rim.h"
 #endif
@@ -28,6 +31,7 @@ struct ExportCommand {
   std::string model;  // one-file RimModel checkpoint
   nets::RimModelSources sources;
   std::string save_model;
+  std::string calibration;  // rim calibrate's file, carried in the export
   int size = 0;
   bool no_dense = false;
   bool no_describe = false;
@@ -77,9 +81,23 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
   if (c.size > 0) c.options.height = c.options.width = c.size;
-  CheckOutputsAgainstInputs("rim export",
-                            {c.model, c.sources.retriever, c.sources.student, c.sources.detector},
-                            {c.out, c.save_model});
+  // A calibration to carry is read (and its backend checked) before any model is built.
+  std::optional<localize::Calibration> calibration;
+  if (!c.calibration.empty()) {
+    calibration = localize::Calibration::Load(c.calibration);
+    RIM_CHECK(calibration->backend == "rim")
+        << "rim export: --calibration " << c.calibration
+        << " refused: the calibration was fitted for backend " << calibration->backend
+        << "; an export carries a calibration of the rim backend (rim calibrate --backend rim)";
+    RIM_CHECK(!calibration->model.empty())
+        << "rim export: --calibration " << c.calibration
+        << " refused: it does not record the model it was fitted for (written by an older rim "
+           "calibrate); fit it again with rim calibrate";
+  }
+  CheckOutputsAgainstInputs(
+      "rim export",
+      {c.model, c.sources.retriever, c.sources.student, c.sources.detector, c.calibration},
+      {c.out, c.save_model});
   CheckOutputsAreNotDatabaseFiles("rim export", {c.out, c.save_model});
   // The output folders are made here (a fresh run folder, as in scripts/demo).
   for (const std::string& path : {c.out, c.save_model}) {
@@ -97,6 +115,24 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
     model = nets::LoadRimModel(c.model);
   } else {
     model = nets::BuildRimModel(c.sources);
+  }
+  if (calibration) {
+    // The export's features are the model's at the export size and keypoints: the calibration
+    // must have been fitted on those (its precision is checked when the export localizes).
+    const auto fitted = calibration->model;
+    const std::string precision = fitted.count("precision") ? fitted.at("precision") : "fp32";
+    const std::string mismatch = localize::ModelDescriptionMismatch(
+        fitted,
+        localize::RimModelDescription(deploy::RimWeightsFingerprint(model), c.options.width,
+                                      c.options.height, c.options.num_keypoints, precision));
+    RIM_CHECK(mismatch.empty()) << "rim export: --calibration " << c.calibration
+                                << " refused: the calibration was fitted for another rim model "
+                                   "or input than this export: "
+                                << mismatch;
+    c.options.calibration_json = calibration->ToJson();
+    spdlog::info("rim export: carrying the calibration {} (target {} m / {} deg, {} queries)",
+                 c.calibration, calibration->target_m, calibration->target_deg,
+                 calibration->queries);
   }
   if (!c.save_model.empty()) {
     nets::SaveRimModel(model, c.save_model);
@@ -190,6 +226,11 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   cmd->add_option("--seed", c->sources.seed, "seed of random weights");
   cmd->add_option("--save-model", c->save_model, "also write the assembled RimModel safetensors");
+  cmd->add_option("--calibration", c->calibration,
+                  "carry this confidence calibration of rim calibrate --backend rim (fitted on "
+                  "this model at the export's size and keypoints): extra/calibration.json of the "
+                  "archive (rim localize uses it without --calibration), metadata_props "
+                  "rim.calibration.json of an ONNX file");
   cmd->add_option("--size", c->size, "square export size (multiple of 14; default 322)");
   cmd->add_option("--height", c->options.height, "export height")->capture_default_str();
   cmd->add_option("--width", c->options.width, "export width")->capture_default_str();

@@ -13,6 +13,8 @@
 #include "data/core/fs.h"
 #include "infer/core/device.h"
 #include "infer/core/image.h"
+#include "infer/retrieval/index.h"
+#include "infer/weights/state_dict.h"
 
 #ifndef RIM_VERSION_STR
 #define RIM_VERSION_STR "unknown"
@@ -23,6 +25,7 @@ namespace {
 
 constexpr const char* kMetadataFile = "rim.json";
 constexpr const char* kMetadataAttr = "rim_metadata";
+constexpr const char* kCalibrationFile = "calibration.json";
 
 // Attribute names cannot hold dots; a parameter "a.b.0.c" becomes "a__b__0__c".
 std::string AttributeName(const std::string& key) {
@@ -65,22 +68,24 @@ void ExportOptions::Check() const {
 }
 
 nlohmann::json ExportInfo::ToJson() const {
-  return nlohmann::json{{"format", format},
-                        {"format_version", format_version},
-                        {"rim_version", rim_version},
-                        {"torch_version", torch_version},
-                        {"input",
-                         {{"batch", batch},
-                          {"channels", 3},
-                          {"height", height},
-                          {"width", width},
-                          {"layout", "NCHW float32 RGB, (x / 255 - mean) / std"}}},
-                        {"mean", mean},
-                        {"std", std},
-                        {"num_keypoints", num_keypoints},
-                        {"outputs", outputs},
-                        {"keypoints", keypoints},
-                        {"model_config", model_config}};
+  nlohmann::json j{{"format", format},
+                   {"format_version", format_version},
+                   {"rim_version", rim_version},
+                   {"torch_version", torch_version},
+                   {"input",
+                    {{"batch", batch},
+                     {"channels", 3},
+                     {"height", height},
+                     {"width", width},
+                     {"layout", "NCHW float32 RGB, (x / 255 - mean) / std"}}},
+                   {"mean", mean},
+                   {"std", std},
+                   {"num_keypoints", num_keypoints},
+                   {"outputs", outputs},
+                   {"keypoints", keypoints},
+                   {"model_config", model_config}};
+  if (!weights_fingerprint.empty()) j["weights_fingerprint"] = weights_fingerprint;
+  return j;
 }
 
 ExportInfo ExportInfo::FromJson(const nlohmann::json& j) {
@@ -104,10 +109,16 @@ ExportInfo ExportInfo::FromJson(const nlohmann::json& j) {
     info.outputs = j.at("outputs").get<std::vector<std::string>>();
     info.keypoints = j.value("keypoints", info.keypoints);
     info.model_config = j.at("model_config");
+    info.weights_fingerprint = j.value("weights_fingerprint", std::string());
   } catch (const nlohmann::json::exception& e) {
     RIM_FAIL() << "RIM export metadata is incomplete: " << e.what();
   }
   return info;
+}
+
+std::string RimWeightsFingerprint(nets::RimModel& model) {
+  const weights::TensorMap state = weights::StateDict(*model);
+  return retrieval::FingerprintTensors(state.items(), model->config().ToJson().dump());
 }
 
 ExportInfo ExportRimModel(nets::RimModel& model, const ExportOptions& options,
@@ -125,6 +136,7 @@ ExportInfo ExportRimModel(nets::RimModel& model, const ExportOptions& options,
   std::copy(std::begin(kImageNetStd), std::end(kImageNetStd), info.std.begin());
   info.outputs = OutputNames(options);
   info.model_config = model->config().ToJson();
+  info.weights_fingerprint = RimWeightsFingerprint(model);
   const std::string metadata = info.ToJson().dump(1);
 
   // The module the trace reads its weights from: the very tensors of `model`, as attributes.
@@ -172,6 +184,7 @@ ExportInfo ExportRimModel(nets::RimModel& model, const ExportOptions& options,
   torch::jit::Module frozen = torch::jit::freeze(module, std::vector<std::string>{kMetadataAttr},
                                                  options.optimize_numerics);
   torch::jit::ExtraFilesMap extra{{kMetadataFile, metadata}};
+  if (!options.calibration_json.empty()) extra[kCalibrationFile] = options.calibration_json;
   WriteFileAtomic(path, [&](std::ostream& out) { frozen.save(out, extra); });
   return info;
 }
@@ -199,7 +212,7 @@ ExportedRimModel::ExportedRimModel(const std::string& path, c10::Device device)
   // traced on the CPU runs on the CPU.
   RIM_CHECK(impl_->device.is_cpu())
       << "exported RIM archives are traced on the CPU and run there; got device " << device;
-  torch::jit::ExtraFilesMap extra{{kMetadataFile, ""}};
+  torch::jit::ExtraFilesMap extra{{kMetadataFile, ""}, {kCalibrationFile, ""}};
   try {
     impl_->module = torch::jit::load(path, impl_->device, extra);
   } catch (const c10::Error& e) {
@@ -219,6 +232,7 @@ ExportedRimModel::ExportedRimModel(const std::string& path, c10::Device device)
   } catch (const Error& e) {
     RIM_FAIL() << path << ": " << e.what();
   }
+  calibration_json_ = extra[kCalibrationFile];
   impl_->module.eval();
 }
 

@@ -11,8 +11,11 @@
 // number of keypoints — are fixed at export; other sizes are refused by the loader.
 //
 // Inside the archive (a zip): the graph and its constants, plus extra/rim.json (ExportInfo: input
-// size, ImageNet mean/std, output names in order, model config, versions), also kept as the
-// string attribute `rim_metadata` of the module.
+// size, ImageNet mean/std, output names in order, model config, the weights' fingerprint,
+// versions), also kept as the string attribute `rim_metadata` of the module, and, when the export
+// carries one (rim export --calibration), extra/calibration.json: the per-pose confidence
+// calibration of rim calibrate (infer/localize/confidence.h), which rim localize uses when it is
+// given no --calibration. This library keeps that file as text; the command checks it.
 //
 // Python (not tested here; Python torch is not installed on the build machine):
 //   import json, torch
@@ -44,6 +47,9 @@ struct ExportOptions {
   bool dense = true;              // also output the dense descriptor map (B, C, H, W)
   bool describe = true;           // output descriptors at the keypoints (needs num_keypoints > 0)
   bool optimize_numerics = true;  // torch::jit::freeze's folding (conv-BN, conv-add, ...)
+  // A confidence calibration (JSON text of rim calibrate) to carry: extra/calibration.json of the
+  // archive, metadata_props "rim.calibration.json" of an ONNX file; empty: none.
+  std::string calibration_json;
   void Check() const;
 };
 
@@ -58,11 +64,18 @@ struct ExportInfo {
   std::array<float, 3> mean{}, std{};  // ImageNet statistics to normalise RGB in [0, 1] with
   std::vector<std::string> outputs;    // the forward's tuple, in order
   nlohmann::json model_config;         // RimModelConfig::ToJson()
+  // retrieval::FingerprintTensors of the model's state dict and config, as the rim backend
+  // fingerprints a RimModel checkpoint: the same weights give the same value from the checkpoint
+  // and from its export (empty in archives written before it was recorded).
+  std::string weights_fingerprint;
   std::string keypoints = "normalised (x, y) in [-1, 1], pixel centres at (i + 0.5)";
 
   nlohmann::json ToJson() const;
   static ExportInfo FromJson(const nlohmann::json& j);  // refuses other formats / versions
 };
+
+// The fingerprint ExportInfo::weights_fingerprint records for `model`.
+std::string RimWeightsFingerprint(nets::RimModel& model);
 
 // Traces `model` (left unchanged, eval mode) at the options' size, freezes it and writes the
 // archive atomically. Returns the metadata written.
@@ -83,11 +96,14 @@ class ExportedRimModel {
   // images: (batch, 3, height, width) ImageNet-normalised, exactly the export size.
   nets::RimOutput forward(const at::Tensor& images);
   const ExportInfo& info() const { return info_; }
+  // The calibration the archive carries (extra/calibration.json), as text; empty when none.
+  const std::string& calibration_json() const { return calibration_json_; }
 
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
   ExportInfo info_;
+  std::string calibration_json_;
 };
 
 }  // namespace rim::deploy

@@ -511,6 +511,7 @@ ExportInfo ExportRimModelOnnx(nets::RimModel& model, const ExportOptions& option
     if (describe) info.outputs.push_back("descriptors");
   }
   info.model_config = model->config().ToJson();
+  info.weights_fingerprint = RimWeightsFingerprint(model);
 
   OnnxGraph g("rim");
   const std::string images = g.Input("images", {b, 3, h, w}, OnnxType::kFloat);
@@ -546,7 +547,9 @@ ExportInfo ExportRimModelOnnx(nets::RimModel& model, const ExportOptions& option
     }
   }
   const nlohmann::json meta = OnnxMetadata(info, onnx_options);
-  g.Save(path, {{"rim.json", meta.dump(1)}}, RIM_VERSION_STR,
+  std::map<std::string, std::string> props = {{"rim.json", meta.dump(1)}};
+  if (!options.calibration_json.empty()) props["rim.calibration.json"] = options.calibration_json;
+  g.Save(path, props, RIM_VERSION_STR,
          "RIM inference graph: images (B, 3, H, W) ImageNet-normalised RGB -> global, dense, "
          "keypoints, scores, descriptors (see metadata rim.json)");
   return info;

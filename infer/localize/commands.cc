@@ -210,13 +210,25 @@ struct Session {
   std::unique_ptr<retrieval::DatabaseIndex> index;
 };
 
-Session Open(const Shared& s) {
-  Session ses;
-  ses.backend = localize::MakeBackend(s.backend);
+// The database and the index of a session whose backend is made.
+void OpenData(Session& ses, const Shared& s) {
   ses.db = ReferenceDb::Open(s.db, /*require_coordinates=*/false);
   ses.index = std::make_unique<retrieval::DatabaseIndex>(
       retrieval::DatabaseIndex::Open(s.index, ses.backend->Identity()));
+}
+
+Session Open(const Shared& s) {
+  Session ses;
+  ses.backend = localize::MakeBackend(s.backend);
+  OpenData(ses, s);
   return ses;
+}
+
+// Whether the backend's model is an exported archive, which may carry a calibration.
+bool MayCarryCalibration(const localize::BackendOptions& b) {
+  const std::string& m = b.rim_model;
+  return b.kind == localize::LocalMethod::kRim && m.size() > 3 &&
+         m.compare(m.size() - 3, 3, ".pt") == 0;
 }
 
 std::vector<int> ParseInts(const std::string& list, const char* flag) {
@@ -339,11 +351,15 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
     CheckRunOptions(*o, "localize");
     RIM_CHECK(o->ann || !Given(c, "--ann-ef")) << "rim localize: --ann-ef applies with --ann only";
     const bool calibrated = !conf->calibration.empty();
-    RIM_CHECK(calibrated || !Given(c, "--min-confidence"))
+    // An exported archive may carry a calibration (rim export --calibration): known once loaded.
+    const bool may_carry = MayCarryCalibration(o->shared.backend);
+    RIM_CHECK(calibrated || may_carry || !Given(c, "--min-confidence"))
         << "rim localize: --min-confidence needs --calibration FILE (the confidence comes from a "
-           "calibration fitted by rim calibrate)";
-    RIM_CHECK(calibrated || (!Given(c, "--target-m") && !Given(c, "--target-deg")))
-        << "rim localize: --target-m / --target-deg apply with --calibration only";
+           "calibration fitted by rim calibrate) or an exported archive that carries one (rim "
+           "export --calibration)";
+    RIM_CHECK(calibrated || may_carry || (!Given(c, "--target-m") && !Given(c, "--target-deg")))
+        << "rim localize: --target-m / --target-deg apply with --calibration only (or an "
+           "exported archive that carries one)";
     RIM_CHECK(std::isfinite(conf->min_confidence) && conf->min_confidence >= 0 &&
               conf->min_confidence <= 1)
         << "rim localize: --min-confidence must be a probability in [0, 1], got "
@@ -377,14 +393,41 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
         RIM_CHECK(q.ecef_from_cam)
             << "rim localize: --report needs ground truth, but query " << q.id << " has none";
     }
-    Session ses = Open(o->shared);
+    Session ses;
+    ses.backend = localize::MakeBackend(o->shared.backend);
+    // The calibration: --calibration FILE, else the one an exported archive carries.
+    std::string calibration_source = "--calibration " + conf->calibration;
+    const std::string carried = ses.backend->CarriedCalibration();
+    if (calibrated && !carried.empty()) {
+      spdlog::info("rim localize: --calibration {} replaces the calibration carried by {}",
+                   conf->calibration, o->shared.backend.rim_model);
+    } else if (!calibrated && !carried.empty()) {
+      calibration_source = "the calibration carried by " + o->shared.backend.rim_model;
+      calibration = localize::Calibration::FromJson(carried, calibration_source);
+      spdlog::info("rim localize: using {} ({} calibration queries, target {} m / {} deg)",
+                   calibration_source, calibration->queries, calibration->target_m,
+                   calibration->target_deg);
+    } else if (!calibrated) {
+      RIM_CHECK(!Given(c, "--min-confidence"))
+          << "rim localize: --min-confidence needs --calibration FILE: "
+          << o->shared.backend.rim_model
+          << " carries no calibration (rim export --calibration FILE carries one)";
+      RIM_CHECK(!Given(c, "--target-m") && !Given(c, "--target-deg"))
+          << "rim localize: --target-m / --target-deg apply with --calibration only: "
+          << o->shared.backend.rim_model << " carries no calibration";
+    }
     if (calibration) {
-      const std::string mismatch =
-          localize::CalibrationMismatch(*calibration, kind, ses.backend->Identity().fingerprint,
-                                        conf->target_m, conf->target_deg);
-      RIM_CHECK(mismatch.empty()) << "rim localize: --calibration " << conf->calibration
+      const std::string mismatch = localize::CalibrationMismatch(
+          *calibration, kind, ses.backend->Identity().fingerprint, conf->target_m, conf->target_deg,
+          ses.backend->ModelDescription());
+      RIM_CHECK(mismatch.empty()) << "rim localize: " << calibration_source
                                   << " refused: " << mismatch;
+      // Input size and keypoints are in the model description when both record it (an archive
+      // fixes its own, whatever --size / --keypoints say).
+      const bool described =
+          !calibration->model.empty() && !ses.backend->ModelDescription().empty();
       for (const auto& [key, value] : PipelineOf(*o)) {
+        if (described && (key == "size" || key == "keypoints")) continue;
         const auto it = calibration->pipeline.find(key);
         if (it != calibration->pipeline.end() && it->second != value)
           spdlog::warn(
@@ -393,6 +436,7 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
               key, it->second, value);
       }
     }
+    OpenData(ses, o->shared);
     localize::Localizer loc(*ses.backend, ses.db, *ses.index, o->loc);
     const OutputLock out_lock = OutputLock::File(o->run.out, "rim localize");
     const OutputLock report_lock =
@@ -504,6 +548,7 @@ void AddCalibrateCommand(CLI::App& app, const GlobalOptions& global) {
     const retrieval::IndexIdentity id = ses.backend->Identity();
     cal.backend = id.backend;
     cal.fingerprint = id.fingerprint;
+    cal.model = ses.backend->ModelDescription();
     cal.pipeline = PipelineOf(*o);
     cal.Save(*out);
     const std::vector<localize::ScoreEvaluation> rows =
@@ -666,13 +711,25 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
       localize::LocalizeOptions lo = o->loc;
       if (o->ann) lo.ann_path = retrieval::AnnPath(s.index);
       Session ses = Open(s);
-      const auto cal = calibration_of.find(kind);
-      if (cal != calibration_of.end()) {
-        const std::string mismatch =
-            localize::CalibrationMismatch(cal->second, kind, ses.backend->Identity().fingerprint,
-                                          cal->second.target_m, cal->second.target_deg);
+      // --calibration BACKEND=FILE, else the calibration an exported archive carries.
+      std::optional<localize::Calibration> carried;
+      const localize::Calibration* calibration = nullptr;
+      std::string calibration_source;
+      if (const auto it = calibration_of.find(kind); it != calibration_of.end()) {
+        calibration = &it->second;
+        calibration_source = "--calibration " + calibration_files.at(kind);
+      } else if (const std::string text = ses.backend->CarriedCalibration(); !text.empty()) {
+        calibration_source = "the calibration carried by " + s.backend.rim_model;
+        carried = localize::Calibration::FromJson(text, calibration_source);
+        calibration = &*carried;
+        spdlog::info("rim eval: {}: evaluating {}", kind, calibration_source);
+      }
+      if (calibration) {
+        const std::string mismatch = localize::CalibrationMismatch(
+            *calibration, kind, ses.backend->Identity().fingerprint, calibration->target_m,
+            calibration->target_deg, ses.backend->ModelDescription());
         RIM_CHECK(mismatch.empty())
-            << "rim eval: --calibration " << calibration_files.at(kind) << " refused: " << mismatch;
+            << "rim eval: " << calibration_source << " refused: " << mismatch;
       }
       localize::Localizer loc(*ses.backend, ses.db, *ses.index, lo);
       localize::RunOptions run = o->run;
@@ -691,9 +748,9 @@ void AddEvalCommand(CLI::App& app, const GlobalOptions& global) {
       if (method != localize::LocalMethod::kSift)
         rep.match_threshold = s.backend.dual_softmax.threshold;
       rep.metrics = eval::ComputeLocalizationMetrics(records, rep.recall);
-      if (cal != calibration_of.end())
+      if (calibration)
         rep.confidence = ConfidenceSummaryOf(localize::EvaluateConfidence(
-            results, ses.db.views(), &cal->second, cal->second.target_m, cal->second.target_deg));
+            results, ses.db.views(), calibration, calibration->target_m, calibration->target_deg));
       rep.latency = localize::MeasureLatency(loc, queries, o->run.queries_dir, latency_ks, *warmup,
                                              *lat_queries, o->run.progress);
       reports.push_back(rep);

@@ -327,7 +327,7 @@ Calibration FitCalibration(const std::vector<ConfidenceFeatures>& features,
   return c;
 }
 
-void Calibration::Save(const std::string& path) const {
+std::string Calibration::ToJson() const {
   nlohmann::json j = {
       {"format", kFormat},
       {"version", kVersion},
@@ -349,11 +349,17 @@ void Calibration::Save(const std::string& path) const {
       {"positive_rate", positive_rate},
       {"in_sample", {{"ece", in_sample_ece}, {"brier", in_sample_brier}}},
   };
-  WriteFileAtomic(path, j.dump(2) + "\n");
+  if (!model.empty()) j["model"] = model;
+  return j.dump(2) + "\n";
 }
 
+void Calibration::Save(const std::string& path) const { WriteFileAtomic(path, ToJson()); }
+
 Calibration Calibration::Load(const std::string& path) {
-  const std::string text = ReadFileToString(path);
+  return FromJson(ReadFileToString(path), path);
+}
+
+Calibration Calibration::FromJson(const std::string& text, const std::string& path) {
   Calibration c;
   try {
     const nlohmann::json j = nlohmann::json::parse(text);
@@ -365,6 +371,7 @@ Calibration Calibration::Load(const std::string& path) {
         << ", this build reads " << kVersion;
     c.backend = j.at("backend").get<std::string>();
     c.fingerprint = j.value("fingerprint", std::string());
+    c.model = j.value("model", std::map<std::string, std::string>());
     c.target_m = j.at("target").at("m").get<double>();
     c.target_deg = j.at("target").at("deg").get<double>();
     c.pipeline = j.value("pipeline", std::map<std::string, double>());
@@ -411,14 +418,30 @@ Calibration Calibration::Load(const std::string& path) {
   return c;
 }
 
+std::string ModelDescriptionMismatch(const std::map<std::string, std::string>& fitted,
+                                     const std::map<std::string, std::string>& run) {
+  for (const auto& [key, value] : fitted) {
+    const auto it = run.find(key);
+    const std::string other = it == run.end() ? "not known" : it->second;
+    if (other != value) return key + " " + value + " (this run: " + other + ")";
+  }
+  for (const auto& [key, value] : run)
+    if (!fitted.count(key)) return key + " not recorded (this run: " + value + ")";
+  return "";
+}
+
 std::string CalibrationMismatch(const Calibration& c, const std::string& backend,
-                                const std::string& fingerprint, double target_m,
-                                double target_deg) {
+                                const std::string& fingerprint, double target_m, double target_deg,
+                                const std::map<std::string, std::string>& model) {
   if (c.backend != backend)
     return "the calibration was fitted for backend " + c.backend + ", this run uses " + backend;
-  if (!c.fingerprint.empty() && !fingerprint.empty() && c.fingerprint != fingerprint)
+  if (!c.model.empty() && !model.empty()) {
+    const std::string m = ModelDescriptionMismatch(c.model, model);
+    if (!m.empty()) return "the calibration was fitted for another " + backend + " model: " + m;
+  } else if (!c.fingerprint.empty() && !fingerprint.empty() && c.fingerprint != fingerprint) {
     return "the calibration was fitted for another " + backend + " model (fingerprint " +
            c.fingerprint + ", this run's model has " + fingerprint + ")";
+  }
   auto same = [](double a, double b) {
     return std::abs(a - b) <= 1e-9 * std::max(1.0, std::abs(b));
   };

@@ -98,6 +98,10 @@ struct Calibration {
   double target_m = 5, target_deg = 5;
   std::string backend;      // sift | separate | rim
   std::string fingerprint;  // the backend's model fingerprint (as the index records it)
+  // FeatureBackend::ModelDescription of the calibration run (rim: weights fingerprint, input,
+  // keypoints, precision; no file path, so a checkpoint and its export agree); empty for backends
+  // that report none and in files written before it was recorded.
+  std::map<std::string, std::string> model;
   std::map<std::string, double> pipeline;  // localize options of the calibration run (k, px, ...)
   int queries = 0;                         // calibration queries (posed or not)
   int posed = 0;                           // of which with a pose (the ones the models saw)
@@ -108,6 +112,9 @@ struct Calibration {
   double Probability(const ConfidenceFeatures& f) const;
   void Save(const std::string& path) const;          // JSON, atomic
   static Calibration Load(const std::string& path);  // throws naming the file and the problem
+  std::string ToJson() const;                        // the file's text
+  // Parses and checks the file's text; `what` names it in errors ("calibration <what>: ...").
+  static Calibration FromJson(const std::string& text, const std::string& what);
 };
 
 // Fits the calibration on features and 0 / 1 labels (a label 1 needs a pose). Refuses fewer than
@@ -119,10 +126,19 @@ Calibration FitCalibration(const std::vector<ConfidenceFeatures>& features,
                            const std::vector<std::string>& names = ConfidenceFeatureNames());
 
 // "" when `c` applies to this backend, model and target error; otherwise what differs, e.g.
-// "the calibration was fitted for backend rim, this run uses sift". Empty fingerprints are not
+// "the calibration was fitted for backend rim, this run uses sift". The model: when both `c.model`
+// and `model` (the run's FeatureBackend::ModelDescription) are known they are compared entry by
+// entry (the first difference named: weights, input, keypoints, precision) and the index
+// fingerprint is not (it also hashes the model file's path and bytes, which differ between a
+// checkpoint and its export); otherwise the fingerprints are compared. Empty fingerprints are not
 // compared.
 std::string CalibrationMismatch(const Calibration& c, const std::string& backend,
-                                const std::string& fingerprint, double target_m, double target_deg);
+                                const std::string& fingerprint, double target_m, double target_deg,
+                                const std::map<std::string, std::string>& model = {});
+// "" when the two model descriptions agree on every entry either has; otherwise the first
+// difference: "input 112x112 (this run: 56x56)".
+std::string ModelDescriptionMismatch(const std::map<std::string, std::string>& fitted,
+                                     const std::map<std::string, std::string>& run);
 
 // ---- Metrics --------------------------------------------------------------------------------
 

@@ -21,6 +21,7 @@
 
 #include <Eigen/Core>
 
+#include <map>
 #include <memory>
 #include <string>
 #include <utility>
@@ -105,6 +106,14 @@ class FeatureBackend {
   virtual ~FeatureBackend() = default;
   // Backend name and fingerprint of the weights and preprocessing (stored in the index).
   virtual retrieval::IndexIdentity Identity() const = 0;
+  // What the features depend on, without the model file's path, for a confidence calibration to
+  // be compared with (confidence.h): the rim backend gives its weights' fingerprint (the same for
+  // a checkpoint and its export), input size, keypoints and precision. Empty for a backend that
+  // reports none (its calibrations are compared by the index fingerprint only).
+  virtual std::map<std::string, std::string> ModelDescription() const { return {}; }
+  // The confidence calibration (JSON) that an exported archive carries (rim export
+  // --calibration); empty when none.
+  virtual std::string CarriedCalibration() const { return ""; }
   // rgb: (3, H, W) float32 in [0, 1] at the image's own size.
   virtual ImageFeatures Extract(const at::Tensor& rgb) = 0;
   // Matches of the query's features against one reference view's cached features.
@@ -113,6 +122,13 @@ class FeatureBackend {
 };
 
 std::unique_ptr<FeatureBackend> MakeBackend(const BackendOptions& options);
+
+// The rim backend's ModelDescription: weights fingerprint (deploy::RimWeightsFingerprint),
+// "<width>x<height>", keypoints and precision name, as strings. rim export compares a calibration
+// with it before carrying it.
+std::map<std::string, std::string> RimModelDescription(const std::string& weights_fingerprint,
+                                                       int width, int height, int64_t num_keypoints,
+                                                       const std::string& precision);
 
 // Normalised keypoints (N, 2) in [-1, 1] (pixel centres at x = (2 col + 1) / W - 1 of the
 // network's W x H input) -> image coordinates of an image of width x height: u = (x + 1) / 2 *

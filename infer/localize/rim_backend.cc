@@ -43,6 +43,7 @@ class RimBackend : public FeatureBackend {
       options_.width = info.width;
       options_.num_keypoints = info.num_keypoints;
       fingerprint_ = retrieval::Fingerprint(ReadFileToString(o.rim_model));
+      weights_fingerprint_ = info.weights_fingerprint;
       return;
     }
     if (!o.rim_model.empty()) {
@@ -59,6 +60,7 @@ class RimBackend : public FeatureBackend {
     model_->to(device_);
     const weights::TensorMap state = weights::StateDict(*model_);
     fingerprint_ = retrieval::FingerprintTensors(state.items(), model_->config().ToJson().dump());
+    weights_fingerprint_ = fingerprint_;  // deploy::RimWeightsFingerprint's value
   }
   retrieval::IndexIdentity Identity() const override {
     nlohmann::json c = {{"kind", "rim"},
@@ -68,6 +70,14 @@ class RimBackend : public FeatureBackend {
     if (options_.precision != Precision::kFloat32)
       c["precision"] = PrecisionName(options_.precision);
     return {"rim", retrieval::Fingerprint(fingerprint_ + c.dump()), c.dump()};
+  }
+  std::map<std::string, std::string> ModelDescription() const override {
+    if (weights_fingerprint_.empty()) return {};  // an archive that does not record it
+    return RimModelDescription(weights_fingerprint_, options_.width, options_.height,
+                               options_.num_keypoints, PrecisionName(options_.precision));
+  }
+  std::string CarriedCalibration() const override {
+    return exported_ ? exported_->calibration_json() : std::string();
   }
   ImageFeatures Extract(const at::Tensor& rgb) override {
     torch::NoGradGuard ng;
@@ -114,9 +124,19 @@ class RimBackend : public FeatureBackend {
   nets::RimModel model_{nullptr};
   std::unique_ptr<deploy::ExportedRimModel> exported_;
   std::string fingerprint_;
+  std::string weights_fingerprint_;
 };
 
 }  // namespace
+
+std::map<std::string, std::string> RimModelDescription(const std::string& weights_fingerprint,
+                                                       int width, int height, int64_t num_keypoints,
+                                                       const std::string& precision) {
+  return {{"weights", weights_fingerprint},
+          {"input", std::to_string(width) + "x" + std::to_string(height)},
+          {"keypoints", std::to_string(num_keypoints)},
+          {"precision", precision}};
+}
 
 std::unique_ptr<FeatureBackend> MakeRimBackend(const BackendOptions& options) {
   return std::make_unique<RimBackend>(options);

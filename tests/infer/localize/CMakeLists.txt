@@ -6,3 +6,5 @@ rim_add_test(NAME localize_commands_test SRCS commands_test.cc LINK rim_localize
 rim_add_test(NAME conventions_test SRCS conventions_test.cc
   LINK rim_localize rim_db_build opencv_core opencv_imgproc opencv_imgcodecs)
 rim_add_test(NAME confidence_test SRCS confidence_test.cc LINK rim_localize rim_localize_commands)
+rim_add_test(NAME carried_calibration_test SRCS carried_calibration_test.cc
+  LINK rim_localize_commands rim_export_commands rim_db_build opencv_core opencv_imgproc opencv_imgcodecs)

@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <random>
 #include <string>
@@ -15,6 +16,7 @@
 
 #include "data/core/check.h"
 #include "data/db/database.h"
+#include "data/db/queries.h"
 #include "infer/localize/commands.h"
 #include "infer/localize/localizer.h"
 #include "tests/cli_util.h"
@@ -285,6 +287,42 @@ TEST(Calibration, MismatchesAreNamed) {
   ExpectContains(CalibrationMismatch(other, "rim", "abc123", 5, 5), "other features");
 }
 
+// The model a calibration was fitted for, without the file's path: compared entry by entry when
+// both sides know it, and then the index fingerprint (path and bytes) is not compared.
+TEST(Calibration, ModelDescriptionsAreComparedEntryByEntry) {
+  Calibration c = RealFeatureCalibration();
+  c.model = {{"weights", "w1"}, {"input", "112x112"}, {"keypoints", "64"}, {"precision", "fp32"}};
+  auto run = c.model;
+  EXPECT_EQ(CalibrationMismatch(c, "rim", "another-path-or-archive", 5, 5, run), "");
+  run["input"] = "56x56";
+  ExpectContains(CalibrationMismatch(c, "rim", "abc123", 5, 5, run),
+                 "another rim model: input 112x112 (this run: 56x56)");
+  run = c.model;
+  run["weights"] = "w2";
+  ExpectContains(CalibrationMismatch(c, "rim", "abc123", 5, 5, run), "weights w1 (this run: w2)");
+  run = c.model;
+  run["precision"] = "bf16";
+  ExpectContains(CalibrationMismatch(c, "rim", "abc123", 5, 5, run), "precision fp32");
+  run = c.model;
+  run.erase("keypoints");
+  ExpectContains(CalibrationMismatch(c, "rim", "abc123", 5, 5, run),
+                 "keypoints 64 (this run: not known)");
+  // Without the run's description the fingerprints decide, as before.
+  ExpectContains(CalibrationMismatch(c, "rim", "other", 5, 5), "another rim model (fingerprint");
+  // The backend and the target error are checked either way.
+  ExpectContains(CalibrationMismatch(c, "sift", "abc123", 5, 5, c.model), "backend rim");
+  ExpectContains(CalibrationMismatch(c, "rim", "abc123", 5, 3, c.model), "asks for 5 m / 3 deg");
+  // The description travels in the file and in its text.
+  const std::string path = test::MakeTempDir("confidence-model") + "/calib.json";
+  c.Save(path);
+  EXPECT_EQ(Calibration::Load(path).model, c.model);
+  const Calibration t = Calibration::FromJson(c.ToJson(), "text");
+  EXPECT_EQ(t.model, c.model);
+  EXPECT_EQ(t.isotonic.y, c.isotonic.y);
+  ExpectContains(ErrorOf([&] { Calibration::FromJson("{", "carried by rim.pt"); }),
+                 "calibration carried by rim.pt: malformed JSON");
+}
+
 TEST(Metrics, ExpectedCalibrationErrorAndBrierByHand) {
   // Two bins of two: |0.15 - 0| / 2 + |0.35 - 1| / 2 = 0.4.
   EXPECT_NEAR(ExpectedCalibrationError({0.1, 0.2, 0.3, 0.4}, {0, 0, 1, 1}, 2), 0.4, 1e-12);
@@ -447,6 +485,57 @@ TEST(ConfidenceCommands, AnotherBackendOrTargetIsRefused) {
                 "target error of 5 m / 5 deg, this run asks for 3 m / 5 deg");
   ExpectRefused(With(kLocalize, {"--calibration", "/nonexistent/calib.json"}),
                 "/nonexistent/calib.json");
+}
+
+// A calibration flight with fewer than 50 queries (--limit counts) or without ground truth is
+// refused before any model is loaded or query localized.
+TEST(ConfidenceCommands, CalibrateRefusesShortOrUnlabelledFlights) {
+  const std::string dir = test::MakeTempDir("confidence-cli-flight");
+  auto flight = [&](const std::string& name, int n, bool truth) {
+    std::vector<QueryRow> rows;
+    for (int i = 0; i < n; ++i) {
+      QueryRow q;
+      q.id = "q" + std::to_string(i);
+      q.image = "images/" + q.id + ".png";
+      q.camera = PinholeCamera::FromHorizontalFov(320, 240, 60.0);
+      if (truth || i != n / 2) q.ecef_from_cam = Rigid3d();
+      rows.push_back(q);
+    }
+    std::filesystem::create_directories(dir + "/" + name);
+    WriteQueriesCsv(dir + "/" + name + "/queries.csv", rows);
+    return dir + "/" + name;
+  };
+  const std::string short_flight = flight("short", 49, true);
+  const std::string long_flight = flight("long", 60, true);
+  const std::string unlabelled = flight("unlabelled", 60, false);
+  const std::vector<std::string> cal = {"calibrate", "--db", "/nonexistent/db", "--out",
+                                        dir + "/c.json"};
+  ExpectRefused(With(cal, {"--queries", short_flight}),
+                "calibration needs at least 50 queries with ground truth, got 49");
+  ExpectRefused(With(cal, {"--queries", long_flight, "--limit", "20"}),
+                "calibration needs at least 50 queries with ground truth, got 20");
+  ExpectRefused(With(cal, {"--queries", unlabelled}), "query q30 has no ground truth");
+  // Enough labelled queries get past these checks (to the missing database).
+  ExpectRefused(With(cal, {"--queries", long_flight}), "/nonexistent/db");
+  EXPECT_FALSE(std::filesystem::exists(dir + "/c.json"));
+}
+
+// rim eval refuses a calibration fitted for another backend than the one it is given for, and
+// one named for a backend the run does not evaluate.
+TEST(ConfidenceCommands, EvalRefusesACalibrationOfAnotherBackend) {
+  const Calibration c = RealFeatureCalibration();  // fitted for rim
+  const std::string path = test::MakeTempDir("confidence-cli-eval") + "/calib.json";
+  c.Save(path);
+  const std::vector<std::string> eval = {
+      "eval",           "--db",     "/nonexistent/db",    "--queries",
+      "/nonexistent/q", "--report", "/nonexistent/report"};
+  ExpectRefused(With(eval, {"--calibration", path}),
+                "refused: the calibration was fitted for backend rim, this run uses sift");
+  ExpectRefused(With(eval, {"--compare", "sift,separate", "--separate-preset", "tiny",
+                            "--calibration", "sift=" + path}),
+                "fitted for backend rim, this run uses sift");
+  ExpectRefused(With(eval, {"--calibration", "rim=" + path}),
+                "names backend 'rim', which this run does not evaluate");
 }
 
 TEST(ConfidenceCommands, CalibrateRefusesBadTargets) {
