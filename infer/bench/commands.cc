@@ -8,6 +8,7 @@
 
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
+#include "infer/bench/confidence_bench.h"
 #include "infer/bench/query_bench.h"
 #include "infer/bench/rim_bench.h"
 #include "infer/core/cli.h"
@@ -65,27 +66,46 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_flag("--separate,!--no-separate", query->separate,
                 "--query: also time the separate path")
       ->capture_default_str();
-  cmd->callback([cmd, opts, rim, rim_on, query, query_on, &global] {
+  // --confidence: what the per-pose confidence costs a query (confidence_bench.h).
+  auto confidence_on = std::make_shared<bool>(false);
+  cmd->add_flag("--confidence", *confidence_on,
+                "the per-pose confidence's cost a query (inlier bounding box, "
+                "ExtractConfidenceFeatures, Calibration::Probability) on synthetic results; "
+                "--queries per run (default 10000), --runs, --warmup, --views");
+  cmd->callback([cmd, opts, rim, rim_on, query, query_on, confidence_on, &global] {
     opts->device = ParseDevice(global.device);
     // Each mode reads its own flags; a flag of another mode is refused rather than ignored.
-    const std::string mode = *query_on ? "--query"
-                             : *rim_on ? "--rim"
-                                       : "the SALAD bench (no --rim / --query)";
+    const bool conf = *confidence_on;
+    const std::string mode = conf        ? "--confidence"
+                             : *query_on ? "--query"
+                             : *rim_on   ? "--rim"
+                                         : "the SALAD bench (no --rim / --query / --confidence)";
     auto refuse = [&](std::initializer_list<const char*> flags, bool applies, const char* where) {
       for (const char* f : flags)
         RIM_CHECK(applies || cmd->count(f) == 0)
             << "rim bench: " << f << " applies to " << where << ", not to " << mode;
     };
-    RIM_CHECK(!(*query_on && *rim_on))
-        << "rim bench: --rim and --query are separate benchmarks; run one at a time";
-    const bool salad = !*query_on && !*rim_on;
+    RIM_CHECK(int(*query_on) + int(*rim_on) + int(conf) <= 1)
+        << "rim bench: --rim, --query and --confidence are separate benchmarks; run one at a time";
+    const bool salad = !*query_on && !*rim_on && !conf;
     refuse({"--batches", "--aggregation-batch", "--aggregation", "--no-aggregation"}, salad,
            "the SALAD bench");
-    refuse({"--model"}, !*rim_on, "the SALAD bench and --query");
-    refuse({"--runs"}, !*query_on, "the SALAD bench and --rim");
+    refuse({"--model"}, !*rim_on && !conf, "the SALAD bench and --query");
+    refuse({"--size", "--precision"}, !conf, "the network benchmarks");
+    refuse({"--runs"}, !*query_on, "the SALAD bench, --rim and --confidence");
     refuse({"--sizes", "--fold-bn", "--teacher", "--no-teacher"}, *rim_on, "--rim");
     refuse({"--keypoints"}, *rim_on || *query_on, "--rim and --query");
-    refuse({"--k", "--views", "--queries", "--separate", "--no-separate"}, *query_on, "--query");
+    refuse({"--k", "--separate", "--no-separate"}, *query_on, "--query");
+    refuse({"--views", "--queries"}, *query_on || conf, "--query and --confidence");
+    if (conf) {
+      bench::ConfidenceBenchOptions co;
+      if (cmd->count("--queries")) co.queries = query->queries;
+      if (cmd->count("--runs")) co.runs = opts->runs;
+      if (cmd->count("--warmup")) co.warmup = opts->warmup;
+      if (cmd->count("--views")) co.views = query->views;
+      std::cout << bench::FormatConfidenceBenchReport(bench::RunConfidenceBench(co)) << std::flush;
+      return;
+    }
     if (*query_on) {
       query->device = opts->device;
       query->precision = opts->precision;

@@ -5,6 +5,7 @@
 
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
+#include "infer/bench/confidence_bench.h"
 #include "infer/bench/query_bench.h"
 
 #include <torch/torch.h>
@@ -89,6 +90,27 @@ TEST(Bench, QueryLatencyProtocolSolvesItsSyntheticScene) {
   o.ks = {1};
   o.preset = "huge";
   EXPECT_THROW(RunQueryBench(o), rim::Error);
+}
+
+// rim bench --confidence runs and reports every step (its timings are never checked).
+TEST(ConfidenceBench, RunsAndReportsEveryStep) {
+  ConfidenceBenchOptions o;
+  o.queries = 50;
+  o.runs = 2;
+  o.warmup = 5;
+  o.views = 100;
+  const ConfidenceBenchReport r = RunConfidenceBench(o);
+  EXPECT_EQ(r.queries, 50);
+  EXPECT_EQ(r.runs, 2);
+  EXPECT_GE(r.isotonic_breakpoints, 1);
+  for (double v : {r.bbox_us, r.features_us, r.probability_us, r.total_us, r.median_us, r.p99_us})
+    EXPECT_TRUE(std::isfinite(v) && v >= 0) << v;
+  EXPECT_LE(r.median_us, r.max_us);
+  const std::string table = FormatConfidenceBenchReport(r);
+  EXPECT_NE(table.find("ExtractConfidenceFeatures"), std::string::npos) << table;
+  EXPECT_NE(table.find("Calibration::Probability"), std::string::npos) << table;
+  o.calibration_queries = 10;  // too few to fit a calibration
+  EXPECT_THROW(RunConfidenceBench(o), rim::Error);
 }
 
 }  // namespace
