@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <tuple>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
@@ -287,6 +288,91 @@ nlohmann::json ReportStatistics(const std::vector<EvalReport>& reports) {
           {"seed", bo.seed},
           {"pipelines", pipelines},
           {"comparisons", comparisons}};
+}
+
+nlohmann::json RecallComparison(const std::vector<RecallRun>& runs) {
+  RIM_CHECK(!runs.empty()) << "recall comparison: no models";
+  const auto& keys = runs.front().hits;
+  RIM_CHECK(!keys.empty()) << "recall comparison: " << runs.front().label << " has no recall";
+  const size_t n = keys.begin()->second.size();
+  RIM_CHECK(n > 0) << "recall comparison: no queries";
+  for (const auto& r : runs) {
+    RIM_CHECK_EQ(r.hits.size(), keys.size())
+        << "recall comparison: " << r.label << " has other recall keys than " << runs.front().label;
+    for (const auto& [key, h] : r.hits) {
+      RIM_CHECK(keys.count(key)) << "recall comparison: " << r.label << " has the key " << key
+                                 << ", " << runs.front().label << " does not";
+      RIM_CHECK_EQ(h.size(), n) << "recall comparison: " << r.label << " " << key
+                                << ": queries (paired differences need the same queries)";
+    }
+  }
+  BootstrapOptions bo;
+  bo.resamples = kReportResamples;
+  const auto draws = BootstrapDraws(n, bo);
+  nlohmann::json models = nlohmann::json::array(), differences = nlohmann::json::array();
+  for (const auto& r : runs)
+    models.push_back({{"label", r.label}, {"recall", RateIntervals(r.hits, draws, bo.level)}});
+  for (size_t i = 0; i + 1 < runs.size(); ++i)
+    differences.push_back(
+        {{"a", runs[i].label},
+         {"b", runs[i + 1].label},
+         {"recall", DifferenceIntervals(runs[i].hits, runs[i + 1].hits, draws, bo.level)}});
+  return {{"method",
+           "percentile bootstrap over the queries, paired for the differences (b - a), seeded"},
+          {"queries", n},
+          {"resamples", bo.resamples},
+          {"level", bo.level},
+          {"seed", bo.seed},
+          {"models", models},
+          {"differences", differences}};
+}
+
+std::string RecallComparisonMarkdown(const nlohmann::json& c) {
+  const nlohmann::json& models = c.at("models");
+  RIM_CHECK(!models.empty()) << "recall comparison: no models";
+  std::vector<std::string> keys;
+  for (const auto& [key, v] : models.front().at("recall").items()) keys.push_back(key);
+  // As the report's tables: XY before 3D, then by radius, then by K ("R@<k>/<r>m/<xy|3d>").
+  auto order = [](const std::string& key) {
+    int k = 0;
+    double r = 0;
+    char d[8] = {0};
+    std::sscanf(key.c_str(), "R@%d/%lfm/%7s", &k, &r, d);
+    return std::make_tuple(std::string(d) == "xy" ? 0 : 1, r, k, key);
+  };
+  std::sort(keys.begin(), keys.end(),
+            [&](const std::string& a, const std::string& b) { return order(a) < order(b); });
+  auto cell = [](const nlohmann::json& i, const char* sign) {
+    if (i.at("value").is_null()) return std::string("–");
+    return Num(100 * i.at("value").get<double>(), sign) + " [" +
+           Num(100 * i.at("lo").get<double>(), sign) + ", " +
+           Num(100 * i.at("hi").get<double>(), sign) + "]";
+  };
+  std::ostringstream md;
+  md << "## Recall@K (%), 95 % bootstrap intervals (" << c.at("queries").get<size_t>()
+     << " queries)\n\n| model |";
+  for (const auto& k : keys) md << " " << k << " |";
+  md << "\n|---|";
+  for (size_t i = 0; i < keys.size(); ++i) md << "---:|";
+  md << "\n";
+  for (const auto& m : models) {
+    md << "| " << m.at("label").get<std::string>() << " |";
+    for (const auto& k : keys) md << " " << cell(m.at("recall").at(k), "%.1f") << " |";
+    md << "\n";
+  }
+  if (!c.at("differences").empty()) {
+    md << "\n## Paired differences (points), 95 % bootstrap intervals\n\n| difference |";
+    for (const auto& k : keys) md << " " << k << " |";
+    md << "\n|---|";
+    for (size_t i = 0; i < keys.size(); ++i) md << "---:|";
+    md << "\n";
+    for (const auto& d : c.at("differences")) {
+      md << "| " << d.at("b").get<std::string>() << " − " << d.at("a").get<std::string>() << " |";
+      for (const auto& k : keys) md << " " << cell(d.at("recall").at(k), "%+.1f") << " |";
+      md << "\n";
+    }
+  }
+  return md.str();
 }
 
 nlohmann::json ReportJson(const std::vector<EvalReport>& reports) {

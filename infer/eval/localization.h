@@ -147,6 +147,19 @@ struct EvalReport {
 // interval of their difference (joint recall and re-ranked recall).
 inline constexpr int kReportResamples = 1000;
 nlohmann::json ReportStatistics(const std::vector<EvalReport>& reports);
+// Retrieval recall of several models over the same queries, in order (rim eval-retrieval; the
+// adaptation study's start, Stage 1 and Stage 2): each model's rates with their intervals and, for
+// each consecutive pair, the paired interval of the difference (later - earlier), as
+// ReportStatistics computes them (kReportResamples draws of the queries, seed 0, shared by every
+// model and pair). Every model needs the same keys and query count.
+struct RecallRun {
+  std::string label;
+  std::map<std::string, std::vector<uint8_t>> hits;  // per key (RecallKey), per query
+};
+nlohmann::json RecallComparison(const std::vector<RecallRun>& runs);
+// Its tables: each model's recall (%) with the interval, then each consecutive difference (points).
+std::string RecallComparisonMarkdown(const nlohmann::json& comparison);
+
 // Several pipelines side by side (one row each, as the paper compares them), with
 // ReportStatistics under "statistics".
 nlohmann::json ReportJson(const std::vector<EvalReport>& reports);

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <nlohmann/json.hpp>
 
+#include "data/core/check.h"
 #include "infer/eval/localization.h"
 #include "infer/eval/plots.h"
 
@@ -131,6 +132,74 @@ TEST(Bootstrap, ReportStatisticsPerPipelineAndPaired) {
   // The report's markdown carries the intervals.
   EXPECT_NE(ReportMarkdown({a, b}).find("## Statistics (95 % bootstrap intervals"),
             std::string::npos);
+}
+
+// The adaptation study's comparison (rim eval-retrieval): each model's rate and the paired
+// difference of each consecutive pair, computed with the report's draws (the same numbers as
+// BootstrapRate / PairedBootstrapDifference over BootstrapDraws(n, seed 0, 1000 resamples)).
+TEST(Bootstrap, RecallComparisonOfConsecutiveModelsIsPaired) {
+  const std::vector<uint8_t> start = {0, 0, 1, 0, 1, 0, 0, 1, 0, 0};
+  std::vector<uint8_t> stage1 = start, stage2 = start;
+  stage1[0] = 1;  // Stage 1 finds one more query and loses none
+  stage2[0] = 1;
+  stage2[1] = 1;  // Stage 2 one more again ...
+  stage2[2] = 0;  // ... and loses one: the same rate as Stage 1, two discordant queries
+  const std::vector<uint8_t> all(10, 1);
+  const std::vector<RecallRun> runs = {{"start", {{"R@1/25m/3d", start}, {"R@5/25m/3d", all}}},
+                                       {"stage1", {{"R@1/25m/3d", stage1}, {"R@5/25m/3d", all}}},
+                                       {"stage2", {{"R@1/25m/3d", stage2}, {"R@5/25m/3d", all}}}};
+  const nlohmann::json c = RecallComparison(runs);
+  EXPECT_EQ(c["queries"], 10);
+  EXPECT_EQ(c["resamples"], kReportResamples);
+  ASSERT_EQ(c["models"].size(), 3u);
+  EXPECT_EQ(c["models"][1]["label"], "stage1");
+  EXPECT_DOUBLE_EQ(c["models"][0]["recall"]["R@1/25m/3d"]["value"].get<double>(), 0.3);
+  EXPECT_DOUBLE_EQ(c["models"][1]["recall"]["R@1/25m/3d"]["value"].get<double>(), 0.4);
+  ASSERT_EQ(c["differences"].size(), 2u);
+  const auto& d1 = c["differences"][0];
+  EXPECT_EQ(d1["a"], "start");
+  EXPECT_EQ(d1["b"], "stage1");
+  const auto& r1 = d1["recall"]["R@1/25m/3d"];
+  EXPECT_DOUBLE_EQ(r1["value"].get<double>(), 0.1);
+  // One discordant query, in Stage 1's favour: no resample goes below 0 (an unpaired interval
+  // of two rates of 0.3 and 0.4 over 10 queries would reach far below).
+  EXPECT_GE(r1["lo"].get<double>(), 0.0);
+  const auto& r2 = c["differences"][1]["recall"]["R@1/25m/3d"];
+  EXPECT_DOUBLE_EQ(r2["value"].get<double>(), 0.0);
+  EXPECT_LT(r2["lo"].get<double>(), 0.0);
+  EXPECT_GT(r2["hi"].get<double>(), 0.0);
+  // Concordant everywhere: the difference is exactly 0 on every resample.
+  const auto& same = c["differences"][1]["recall"]["R@5/25m/3d"];
+  EXPECT_EQ(same["lo"].get<double>(), 0.0);
+  EXPECT_EQ(same["hi"].get<double>(), 0.0);
+  // The same numbers as the bootstrap functions on the report's draws.
+  BootstrapOptions bo;
+  bo.resamples = kReportResamples;
+  const auto draws = BootstrapDraws(10, bo);
+  const Interval rate = BootstrapRate(stage1, draws, bo.level);
+  EXPECT_DOUBLE_EQ(c["models"][1]["recall"]["R@1/25m/3d"]["lo"].get<double>(), rate.lo);
+  EXPECT_DOUBLE_EQ(c["models"][1]["recall"]["R@1/25m/3d"]["hi"].get<double>(), rate.hi);
+  const Interval diff = PairedBootstrapDifference(stage1, stage2, draws, bo.level);
+  EXPECT_DOUBLE_EQ(r2["lo"].get<double>(), diff.lo);
+  EXPECT_DOUBLE_EQ(r2["hi"].get<double>(), diff.hi);
+  // By hand: the paired differences stage2 - stage1 per query are +1 (q1), -1 (q2), 0 elsewhere;
+  // each resample's mean is (#q1 - #q2) / 10, so every bound is a multiple of 0.1 in [-0.5, 0.5]
+  // symmetric about 0 up to the draws.
+  EXPECT_NEAR(std::round(diff.lo * 10), diff.lo * 10, 1e-9);
+  EXPECT_GE(diff.lo, -0.5);
+  EXPECT_LE(diff.hi, 0.5);
+  // The tables name the differences; XY before 3D, by radius, then K.
+  const std::string md = RecallComparisonMarkdown(c);
+  EXPECT_NE(md.find("| stage1 − start | +10.0 ["), std::string::npos) << md;
+  EXPECT_NE(md.find("| stage2 − stage1 | +0.0 ["), std::string::npos) << md;
+  EXPECT_LT(md.find("R@1/25m/3d"), md.find("R@5/25m/3d"));
+  // Models over other queries or keys are refused.
+  std::vector<RecallRun> bad = runs;
+  bad[2].hits["R@1/25m/3d"].pop_back();
+  EXPECT_THROW(RecallComparison(bad), rim::Error);
+  bad = runs;
+  bad[1].hits.erase("R@5/25m/3d");
+  EXPECT_THROW(RecallComparison(bad), rim::Error);
 }
 
 // A calibrated run's confidence evaluation reaches report.json, report.md and the figure; a run
