@@ -277,7 +277,8 @@ void AddSceneCommand(CLI::App& app, const GlobalOptions& global) {
 
 // ---- rim render ----
 void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
-  auto* c = app.add_subcommand("render", "render a grid reference database from a mesh");
+  auto* c = app.add_subcommand(
+      "render", "render a grid reference database from a mesh or a 3D Tiles tileset");
   auto mesh = std::make_shared<MeshArgs>();
   auto cam = std::make_shared<CameraArgs>();
   auto out = std::make_shared<std::string>();
@@ -311,6 +312,14 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
   auto allow_empty = std::make_shared<bool>(false);
   c->add_flag("--allow-empty", *allow_empty,
               "a database without views (all dropped, or an empty shard) is not an error");
+  auto block = std::make_shared<double>(0), cache_mb = std::make_shared<double>(2048);
+  c->add_option("--block", *block,
+                "tileset: render in square blocks of this side (m), each with only the tiles its "
+                "views see (0: the whole grid at once)")
+      ->capture_default_str();
+  c->add_option("--tile-cache-mb", *cache_mb,
+                "tileset: decoded tiles kept between blocks (MB, least recently used dropped)")
+      ->capture_default_str();
   c->callback([=, &global] {
     const Shard sh0 = Shard::Parse(*shard);
     CheckOutputsAgainstInputs(
@@ -335,52 +344,84 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
     if (!yaws->empty()) g.yaws_deg = ParseList(*yaws, "--yaws");
     g.roll_deg = *roll;
     const PinholeCamera camera = cam->Camera();
-    Mesh m;
-    double half = *extent;
-    if (mesh->tileset()) {
-      // The tiles the grid's views need, at the level of detail their lowest altitude asks for.
-      Tileset ts = mesh->OpenTileset();
-      if (half <= 0) half = MeshArgs::HalfExtent(ts.RootBounds()) - 40;
-      RIM_CHECK(half > 0) << "grid extent must be positive (the tileset's root volume is "
-                          << "smaller than the 40 m margin; pass --extent)";
-      LodRequest lod;
-      lod.focal_px = std::min(camera.fx, camera.fy);
-      lod.max_sse = mesh->max_sse;
-      const double h0 = ts.area().origin().h_m;
-      const auto [lo_alt, hi_alt] = std::minmax_element(g.altitudes_m.begin(), g.altitudes_m.end());
-      lod.min_view_z = *lo_alt - h0;
-      // How far past the grid the views see: the steepest corner ray's reach to the lowest
-      // ground, capped at 80 degrees from nadir.
-      const double half_diag =
-          std::atan(std::hypot(camera.width / (2 * camera.fx), camera.height / (2 * camera.fy)));
-      double off_nadir = 0;
-      for (double p : g.pitches_deg) off_nadir = std::max(off_nadir, std::abs(90 + p) * M_PI / 180);
-      const double reach = std::max(0.0, *hi_alt - h0 - ts.RootBounds().min().z()) *
-                           std::tan(std::min(off_nadir + half_diag, 80 * M_PI / 180));
-      lod.area = Eigen::AlignedBox2d(Eigen::Vector2d::Constant(-half - reach),
-                                     Eigen::Vector2d::Constant(half + reach));
-      m = ts.Load(lod);
-    } else {
-      m = mesh->Load();
-      if (half <= 0) half = MeshArgs::HalfExtent(m) - 40;
-    }
-    RIM_CHECK(half > 0) << "grid extent must be positive";
-    g.x_min = g.y_min = -half;
-    g.x_max = g.y_max = half;
-    const Shard sh = Shard::Parse(*shard);
-    const auto views = SelectShard(GridViews(m.area, g), sh);
+    RIM_CHECK(mesh->tileset() || (c->count("--block") == 0 && c->count("--tile-cache-mb") == 0))
+        << "--block and --tile-cache-mb apply to a 3D Tiles tileset.json, not to " << mesh->mesh;
+    RIM_CHECK(std::isfinite(*block) && *block >= 0)
+        << "--block must be a non-negative size (m; 0 = the whole grid at once), got " << *block;
+    RIM_CHECK(std::isfinite(*cache_mb) && *cache_mb > 0)
+        << "--tile-cache-mb must be a positive size, got " << *cache_mb;
     BuildOptions o;
     o.camera = camera;
     o.render.threads = global.threads;
     o.image_format = *format;
     o.min_valid_fraction = *min_valid;
     o.progress = !global.quiet;
+    const Shard sh = Shard::Parse(*shard);
     o.manifest = sh.count == 1 ? "views.csv" : "views." + sh.Suffix() + ".csv";
     o.overwrite = *overwrite;
+    o.allow_empty = *allow_empty;
+    double half = *extent;
+    if (mesh->tileset()) {
+      // The tiles the grid's views need, at the level of detail their lowest altitude asks for.
+      auto ts = std::make_shared<Tileset>(mesh->OpenTileset());
+      if (half <= 0) half = MeshArgs::HalfExtent(ts->RootBounds()) - 40;
+      RIM_CHECK(half > 0) << "grid extent must be positive (the tileset's root volume is "
+                          << "smaller than the 40 m margin; pass --extent)";
+      LodRequest lod;
+      lod.focal_px = std::min(camera.fx, camera.fy);
+      lod.max_sse = mesh->max_sse;
+      const double h0 = ts->area().origin().h_m;
+      const auto [lo_alt, hi_alt] = std::minmax_element(g.altitudes_m.begin(), g.altitudes_m.end());
+      lod.min_view_z = *lo_alt - h0;
+      // How far past its position a view sees: the steepest corner ray's reach to the lowest
+      // ground, capped at 80 degrees from nadir.
+      const double half_diag =
+          std::atan(std::hypot(camera.width / (2 * camera.fx), camera.height / (2 * camera.fy)));
+      double off_nadir = 0;
+      for (double p : g.pitches_deg) off_nadir = std::max(off_nadir, std::abs(90 + p) * M_PI / 180);
+      const double reach = std::max(0.0, *hi_alt - h0 - ts->RootBounds().min().z()) *
+                           std::tan(std::min(off_nadir + half_diag, 80 * M_PI / 180));
+      g.x_min = g.y_min = -half;
+      g.x_max = g.y_max = half;
+      const auto views = SelectShard(GridViews(ts->area(), g), sh);
+      spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count,
+                   *out);
+      // Blocks of --block metres, each with the tiles its views see; one block without it.
+      std::vector<int> block_of(views.size(), 0);
+      const double side = *block > 0 ? *block : 2 * half + 1;
+      const int per_row = static_cast<int>(std::ceil((2 * half + 1e-6) / side)) + 1;
+      for (size_t i = 0; i < views.size(); ++i) {
+        const Eigen::Vector3d p = ts->area().EcefToEnu(views[i].ecef_from_cam.translation);
+        const int bx =
+            std::clamp(static_cast<int>(std::floor((p.x() + half) / side)), 0, per_row - 1);
+        const int by =
+            std::clamp(static_cast<int>(std::floor((p.y() + half) / side)), 0, per_row - 1);
+        block_of[i] = by * per_row + bx;
+      }
+      auto cache = std::make_shared<TileCache>(static_cast<uint64_t>(*cache_mb * 1e6));
+      const int threads = global.threads;
+      const SceneFactory scene_for = [=](int b) {
+        LodRequest r = lod;
+        const Eigen::Vector2d lo(-half + (b % per_row) * side, -half + (b / per_row) * side);
+        r.area = Eigen::AlignedBox2d(lo - Eigen::Vector2d::Constant(reach),
+                                     lo + Eigen::Vector2d::Constant(side + reach));
+        return std::make_unique<RenderScene>(ts->Load(r, nullptr, cache.get()), threads);
+      };
+      PrintReport(BuildDatabaseInBlocks(ts->area(), views, block_of, scene_for, *out, o), *out);
+      if (*block > 0)
+        std::cout << "tile cache: " << cache->hits() << " hits, " << cache->misses() << " reads, "
+                  << cache->bytes() / 1e6 << " MB held at the end\n";
+      return;
+    }
+    const Mesh m = mesh->Load();
+    if (half <= 0) half = MeshArgs::HalfExtent(m) - 40;
+    RIM_CHECK(half > 0) << "grid extent must be positive";
+    g.x_min = g.y_min = -half;
+    g.x_max = g.y_max = half;
+    const auto views = SelectShard(GridViews(m.area, g), sh);
     spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count,
                  *out);
     const Renderer renderer(m, global.threads);
-    o.allow_empty = *allow_empty;
     PrintReport(BuildDatabase(renderer, views, *out, o), *out);
   });
 }

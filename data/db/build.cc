@@ -134,14 +134,17 @@ int64_t RemoveStaleTempFiles(const fs::path& folder) {
   return removed;
 }
 
-BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSpec>& views,
+// The renderer of views[i] (made on first use; see BuildDatabaseInBlocks).
+using RendererAt = std::function<const Renderer&(size_t)>;
+
+BuildReport BuildDatabaseInto(const EnuFrame& area, const RendererAt& renderer_at,
+                              const std::vector<ViewSpec>& views, const std::vector<size_t>& order,
                               const std::string& dir, const BuildOptions& o, BuildReport* report) {
   BuildReport& rep = *report;
   fs::create_directories(fs::path(dir) / "images");
   fs::create_directories(fs::path(dir) / "coords");
   for (const char* sub : {"", "images", "coords"})
     rep.stale_temp_removed += RemoveStaleTempFiles(fs::path(dir) / sub);
-  const EnuFrame& area = renderer.mesh().area;
   const std::string area_path = dir + "/area.json";
   if (fs::exists(area_path) && !o.overwrite) {
     const EnuFrame old = ReadAreaJson(area_path);
@@ -166,10 +169,12 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
     return false;
   };
   const auto start = std::chrono::steady_clock::now();
-  std::vector<ViewRow> rows;
+  std::vector<std::optional<ViewRow>> rows_at(views.size());  // manifest rows in view order
   ProgressBar bar(o.label, static_cast<int64_t>(views.size()), o.progress);
   const int64_t npix = static_cast<int64_t>(o.camera.width) * o.camera.height;
-  for (const ViewSpec& s : views) {
+  for (const size_t index : order) {
+    const ViewSpec& s = views[index];
+    std::optional<ViewRow>& row = rows_at[index];
     const std::string image = "images/" + s.id + "." + o.image_format,
                       coords = "coords/" + s.id + ".rcm";
     const std::string image_path = dir + "/" + image, coords_path = dir + "/" + coords;
@@ -198,8 +203,7 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
       }
     }
     if (head && same_view(AsRendered(*head), s, coords_path)) {
-      rows.push_back(
-          RowFor(s, image, coords, o.camera, static_cast<double>(head->num_valid()) / npix));
+      row = RowFor(s, image, coords, o.camera, static_cast<double>(head->num_valid()) / npix);
       ++rep.resumed;
       rep.image_bytes += FileSize(image_path);
       rep.coord_bytes += FileSize(coords_path);
@@ -207,7 +211,7 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
       bar.Update(1, "resumed");
       continue;
     }
-    const RenderedView v = renderer.Render(o.camera, s.ecef_from_cam, o.render);
+    const RenderedView v = renderer_at(index).Render(o.camera, s.ecef_from_cam, o.render);
     ++rep.rendered;
     if (v.valid_fraction() < o.min_valid_fraction) {
       // A view of another request under this id (--overwrite) must not look complete later.
@@ -229,10 +233,13 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
     rep.image_bytes += jpg.size();
     rep.coord_bytes += cmap.size();
     rep.pixels += npix;
-    rows.push_back(RowFor(s, image, coords, o.camera, v.valid_fraction()));
+    row = RowFor(s, image, coords, o.camera, v.valid_fraction());
     bar.Update(1);
   }
   bar.Finish();
+  std::vector<ViewRow> rows;
+  for (auto& r : rows_at)
+    if (r) rows.push_back(std::move(*r));
   RIM_CHECK(!rows.empty() || o.allow_empty)
       << "rim " << o.label << ": no view was kept in '" << dir << "' (" << views.size()
       << " requested, " << rep.dropped << " dropped by the valid-pixel rule, min "
@@ -245,10 +252,9 @@ BuildReport BuildDatabaseInto(const Renderer& renderer, const std::vector<ViewSp
   return rep;
 }
 
-}  // namespace
-
-BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views,
-                          const std::string& dir, const BuildOptions& o) {
+BuildReport BuildLocked(const EnuFrame& area, const RendererAt& renderer_at,
+                        const std::vector<ViewSpec>& views, const std::vector<size_t>& order,
+                        const std::string& dir, const BuildOptions& o) {
   o.Check();
   const bool created = !fs::exists(dir);
   BuildReport rep;
@@ -256,7 +262,7 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
   try {
     // One writer at a time: two renders into one folder mixed their views (issue 17).
     lock = OutputLock::Folder(dir, "rim " + o.label);
-    return BuildDatabaseInto(renderer, views, dir, o, &rep);
+    return BuildDatabaseInto(area, renderer_at, views, order, dir, o, &rep);
   } catch (...) {
     // Nothing half-made: a folder this call created and in which no view was completed goes again.
     std::error_code ec;
@@ -264,6 +270,41 @@ BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>&
       fs::remove_all(dir, ec);
     throw;
   }
+}
+
+}  // namespace
+
+BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views,
+                          const std::string& dir, const BuildOptions& o) {
+  std::vector<size_t> order(views.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  return BuildLocked(
+      renderer.mesh().area, [&renderer](size_t) -> const Renderer& { return renderer; }, views,
+      order, dir, o);
+}
+
+BuildReport BuildDatabaseInBlocks(const EnuFrame& area, const std::vector<ViewSpec>& views,
+                                  const std::vector<int>& block_of, const SceneFactory& scene_for,
+                                  const std::string& dir, const BuildOptions& o) {
+  RIM_CHECK_EQ(block_of.size(), views.size()) << "one block per view";
+  std::vector<size_t> order(views.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::stable_sort(order.begin(), order.end(),
+                   [&](size_t a, size_t b) { return block_of[a] < block_of[b]; });
+  std::unique_ptr<RenderScene> scene;
+  int current = std::numeric_limits<int>::min();
+  auto renderer_at = [&](size_t i) -> const Renderer& {
+    if (!scene || block_of[i] != current) {
+      scene.reset();  // the previous block's tiles go before the next block's come
+      scene = scene_for(block_of[i]);
+      RIM_CHECK(scene != nullptr) << "no scene for block " << block_of[i];
+      RIM_CHECK((scene->mesh.area.origin_ecef() - area.origin_ecef()).norm() < 1e-6)
+          << "block " << block_of[i] << " has another area origin";
+      current = block_of[i];
+    }
+    return scene->renderer;
+  };
+  return BuildLocked(area, renderer_at, views, order, dir, o);
 }
 
 int64_t MergeShards(const std::vector<std::string>& inputs, const std::string& out) {

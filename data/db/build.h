@@ -4,6 +4,8 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -52,6 +54,25 @@ struct BuildReport {
 // `dir` that this call created.
 BuildReport BuildDatabase(const Renderer& renderer, const std::vector<ViewSpec>& views,
                           const std::string& dir, const BuildOptions& options);
+
+// A mesh and its renderer, kept together (the renderer reads the mesh while rendering).
+struct RenderScene {
+  RenderScene(Mesh m, int build_threads) : mesh(std::move(m)), renderer(mesh, build_threads) {}
+  Mesh mesh;
+  Renderer renderer;
+};
+
+// As BuildDatabase, for a mesh too large to hold at once (a 3D Tiles area): views[i] belongs to
+// block block_of[i]; the views are rendered block by block, each with the scene
+// `scene_for(block)` makes when the first view of that block needs rendering (the previous
+// block's scene is released first; a block whose views are all on disk is never made). The
+// manifest lists the views in their given order, as BuildDatabase does, so the database is the
+// same whatever the blocks when each block's scene holds what its views see. `area` is the
+// scenes' common area frame.
+using SceneFactory = std::function<std::unique_ptr<RenderScene>(int block)>;
+BuildReport BuildDatabaseInBlocks(const EnuFrame& area, const std::vector<ViewSpec>& views,
+                                  const std::vector<int>& block_of, const SceneFactory& scene_for,
+                                  const std::string& dir, const BuildOptions& options);
 
 // Joins shard manifests found in `inputs` (folders; each may hold several) into `out`/views.csv,
 // copying images and coordinate maps when a folder differs from `out`. Requires every shard i of

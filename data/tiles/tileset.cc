@@ -319,7 +319,53 @@ std::vector<int> Tileset::Select(const LodRequest& r) {
   return out;
 }
 
-Mesh Tileset::Load(const LodRequest& r, TilesetLoadStats* stats_out) {
+uint64_t TileCache::MeshBytes(const Mesh& m) {
+  uint64_t n = m.vertices.size() * sizeof(Eigen::Vector3f) +
+               m.faces.size() * sizeof(Eigen::Vector3i) + m.uvs.size() * sizeof(Eigen::Vector2f) +
+               m.colors.size() * sizeof(Eigen::Vector3f) + m.face_material.size() * sizeof(int) +
+               m.materials.size() * sizeof(Material);
+  for (const Texture& t : m.textures) n += t.rgb.size();
+  return n;
+}
+
+std::shared_ptr<const Mesh> TileCache::Get(int tile, const std::string& path,
+                                           const Eigen::Matrix4d& ecef_from_tile,
+                                           const EnuFrame& area, TilesetLoadStats* stats) {
+  const std::string key = std::to_string(tile) + ":" + path;
+  auto it = entries_.find(key);
+  if (it != entries_.end()) {
+    ++hits_;
+    it->second.last_use = ++clock_;
+    return it->second.mesh;
+  }
+  ++misses_;
+  auto mesh = std::make_shared<Mesh>();
+  mesh->area = area;
+  // Shared texture files are shared within this content's mesh only (the cache's meshes are
+  // appended to other meshes later).
+  TilesetLoadStats local;
+  AppendTileContent(path, ecef_from_tile, mesh.get(), &local);
+  if (stats) {
+    stats->bytes_read += local.bytes_read;
+    for (const auto& [kind, n] : local.skipped) stats->skipped[kind] += n;
+  }
+  Entry e{mesh, MeshBytes(*mesh), ++clock_};
+  bytes_ += e.bytes;
+  entries_[key] = e;
+  // Past the budget, the least recently used go (never the one just read).
+  while (bytes_ > budget_ && entries_.size() > 1) {
+    auto lru = entries_.end();
+    for (auto i = entries_.begin(); i != entries_.end(); ++i)
+      if (i->first != key && (lru == entries_.end() || i->second.last_use < lru->second.last_use))
+        lru = i;
+    if (lru == entries_.end()) break;
+    bytes_ -= lru->second.bytes;
+    entries_.erase(lru);
+  }
+  return mesh;
+}
+
+Mesh Tileset::Load(const LodRequest& r, TilesetLoadStats* stats_out, TileCache* cache) {
   TilesetLoadStats stats;
   const std::vector<int> selected = Select(r);
   stats.tiles_selected = static_cast<int>(selected.size());
@@ -335,7 +381,11 @@ Mesh Tileset::Load(const LodRequest& r, TilesetLoadStats* stats_out) {
         spdlog::debug("tileset '{}': content '{}' is missing", path_, c);
         continue;
       }
-      AppendTileContent(c, tiles_[i].ecef_from_tile, &mesh, &stats);
+      if (cache) {
+        mesh.Append(*cache->Get(i, c, tiles_[i].ecef_from_tile, area_, &stats));
+      } else {
+        AppendTileContent(c, tiles_[i].ecef_from_tile, &mesh, &stats);
+      }
       ++stats.contents_read;
     }
   }

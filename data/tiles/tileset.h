@@ -31,6 +31,7 @@
 #include <Eigen/Geometry>
 
 #include <map>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -82,6 +83,31 @@ struct TilesetLoadStats {
   std::map<std::string, int> textures_by_file;  // shared image file -> mesh texture (decoded once)
 };
 
+// Decoded tile contents kept between loads (the blocks of one render share their border tiles);
+// the least recently used go when the cache holds more than its budget.
+class TileCache {
+ public:
+  explicit TileCache(uint64_t budget_bytes) : budget_(budget_bytes) {}
+  // The content of tile `tile` (its file, its frame) in the area frame; read on a miss.
+  std::shared_ptr<const Mesh> Get(int tile, const std::string& path,
+                                  const Eigen::Matrix4d& ecef_from_tile, const EnuFrame& area,
+                                  TilesetLoadStats* stats);
+  uint64_t bytes() const { return bytes_; }
+  int hits() const { return hits_; }
+  int misses() const { return misses_; }
+  static uint64_t MeshBytes(const Mesh& m);
+
+ private:
+  struct Entry {
+    std::shared_ptr<const Mesh> mesh;
+    uint64_t bytes = 0;
+    uint64_t last_use = 0;
+  };
+  std::map<std::string, Entry> entries_;
+  uint64_t budget_, bytes_ = 0, clock_ = 0;
+  int hits_ = 0, misses_ = 0;
+};
+
 class Tileset {
  public:
   // Reads the root tileset.json (external tilesets are read when a traversal reaches them).
@@ -97,8 +123,10 @@ class Tileset {
   // The tiles whose contents the views need (indices into tiles(), depth-first order). Reads
   // external tilesets on the way, so the tree may grow.
   std::vector<int> Select(const LodRequest& request);
-  // Select, then read the selected tiles' contents into one mesh in the area frame.
-  Mesh Load(const LodRequest& request, TilesetLoadStats* stats = nullptr);
+  // Select, then read the selected tiles' contents into one mesh in the area frame (through
+  // `cache` when given).
+  Mesh Load(const LodRequest& request, TilesetLoadStats* stats = nullptr,
+            TileCache* cache = nullptr);
 
   // True when `path` names a tileset (a .json file) rather than a mesh file.
   static bool IsTilesetPath(const std::string& path);

@@ -1,0 +1,90 @@
+// `rim scene --tileset-out` and `rim render --mesh tileset.json` end to end, in-process: the
+// database rendered from the tiles in blocks is byte-identical to the one rendered at once, the
+// tileset's grid is the mesh's, and the tileset-only options are refused elsewhere.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <string>
+
+#include "data/commands.h"
+#include "data/core/fs.h"
+#include "tests/cli_util.h"
+#include "tests/test_util.h"
+
+namespace rim {
+namespace {
+namespace fs = std::filesystem;
+
+std::string RunRim(const std::vector<std::string>& args) {
+  return test::CommandError(AddDataCommands, args);
+}
+
+const std::vector<std::string> kWorld = {"--world-size", "120", "--world-texel", "0.5"};
+std::vector<std::string> Grid(const std::string& mesh, const std::string& out) {
+  return {"render", "--mesh",    mesh,      "--width",   "48",   "--height",
+          "36",     "--out",     out,       "--spacing", "20",   "--altitudes",
+          "520",    "--pitches", "-90,-60", "--yaws",    "0,120"};
+}
+std::vector<std::string> Plus(std::vector<std::string> a, const std::vector<std::string>& b) {
+  a.insert(a.end(), b.begin(), b.end());
+  return a;
+}
+
+TEST(RenderTiles, BlocksGiveTheSameDatabaseAsOneScene) {
+  const std::string dir = test::MakeTempDir("render_tiles");
+  ASSERT_EQ(RunRim(Plus({"scene", "--area", "urban", "--tileset-out", dir + "/tiles", "--out",
+                         dir + "/mesh"},
+                        kWorld)),
+            "");
+  const std::string ts = dir + "/tiles/tileset.json";
+  ASSERT_EQ(RunRim(Grid(ts, dir + "/whole")), "");
+  ASSERT_EQ(RunRim(Plus(Grid(ts, dir + "/blocks"), {"--block", "30", "--tile-cache-mb", "1"})), "");
+  ASSERT_EQ(RunRim(Grid(dir + "/mesh/mesh.obj", dir + "/from_mesh")), "");
+  const std::string whole = ReadFileToString(dir + "/whole/views.csv");
+  EXPECT_EQ(whole, ReadFileToString(dir + "/blocks/views.csv"));
+  // The mesh's grid is the tileset's (the same default extent and origin): same rows' poses.
+  const std::string mesh_rows = ReadFileToString(dir + "/from_mesh/views.csv");
+  EXPECT_EQ(std::count(whole.begin(), whole.end(), '\n'),
+            std::count(mesh_rows.begin(), mesh_rows.end(), '\n'));
+  int maps = 0;
+  for (const auto& e : fs::directory_iterator(dir + "/whole/coords")) {
+    const std::string name = e.path().filename().string();
+    EXPECT_EQ(ReadFileToString(e.path().string()), ReadFileToString(dir + "/blocks/coords/" + name))
+        << name;
+    ++maps;
+  }
+  EXPECT_GT(maps, 20);
+}
+
+TEST(RenderTiles, TilesetOptionsAreRefusedElsewhere) {
+  const std::string dir = test::MakeTempDir("render_tiles_refuse");
+  test::ExpectCommandRefused(AddDataCommands,
+                             Plus(Grid("synthetic:urban", dir + "/a"), {"--block", "50"}),
+                             "--block and --tile-cache-mb apply to a 3D Tiles tileset.json");
+  test::ExpectCommandRefused(AddDataCommands,
+                             Plus(Grid("synthetic:urban", dir + "/b"), {"--origin", "46,6,400"}),
+                             "--origin applies to a 3D Tiles tileset.json");
+  test::ExpectCommandRefused(AddDataCommands, {"scene", "--area", "urban"},
+                             "needs --out (a mesh) and/or --tileset-out");
+  test::ExpectCommandRefused(AddDataCommands, {"scene", "--out", dir + "/m", "--tile-grid", "3"},
+                             "--tile-grid applies to --tileset-out");
+  ASSERT_EQ(RunRim(Plus({"scene", "--area", "urban", "--tileset-out", dir + "/tiles"}, kWorld)),
+            "");
+  const std::string ts = dir + "/tiles/tileset.json";
+  test::ExpectCommandRefused(AddDataCommands, Plus(Grid(ts, dir + "/c"), {"--origin", "46,abc,1"}),
+                             "is not a number");
+  test::ExpectCommandRefused(AddDataCommands, Plus(Grid(ts, dir + "/d"), {"--origin", "95,6,400"}),
+                             "not a place on the Earth");
+  test::ExpectCommandRefused(AddDataCommands, Plus(Grid(ts, dir + "/e"), {"--max-sse", "0"}),
+                             "--max-sse must be a positive");
+  test::ExpectCommandRefused(AddDataCommands, Plus(Grid(ts, dir + "/f"), {"--georef", "x.json"}),
+                             "--georef applies to a mesh file, not to the tileset");
+  // An origin far from the tiles: nothing meets the grid.
+  test::ExpectCommandRefused(AddDataCommands,
+                             Plus(Grid(ts, dir + "/g"), {"--origin", "10,10,0", "--extent", "50"}),
+                             "no tile meets");
+}
+
+}  // namespace
+}  // namespace rim
