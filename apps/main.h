@@ -6,8 +6,11 @@
 #include <CLI/CLI.hpp>
 #include <spdlog/spdlog.h>
 
+#include <cstdio>
 #include <exception>
 #include <functional>
+#include <new>
+#include <string>
 
 #include "apps/commands.h"
 #include "data/core/cli_checks.h"
@@ -33,8 +36,25 @@ inline int RunMain(CLI::App& app, GlobalOptions& global, int argc, char** argv,
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
+  } catch (const std::bad_alloc&) {
+    std::fflush(stdout);
+    std::fprintf(stderr,
+                 "error: out of memory (is a --batch, --size or count too large for this "
+                 "machine?)\n");
+    return 1;
   } catch (const std::exception& e) {
-    spdlog::error("{}", e.what());
+    // On stderr (spdlog's default logger writes to stdout, where the error was lost among the
+    // results a script captures), after what the command printed before it failed. LibTorch's
+    // allocator failure ("DefaultCPUAllocator: can't allocate memory: ...") gets a human prefix.
+    const std::string what = e.what();
+    const bool memory = what.find("can't allocate memory") != std::string::npos;
+    std::fflush(stdout);
+    std::fprintf(stderr, "error: %s%s\n",
+                 memory ? "out of memory (is a --batch, --size or count too large for this "
+                          "machine?): "
+                        : "",
+                 what.c_str());
+    std::fflush(stderr);
     return 1;
   }
   return 0;

@@ -113,6 +113,8 @@ ImageFileInfo ProbePng(const std::string& b, const std::string& name) {
 }  // namespace
 
 ImageFileInfo ProbeImageBytes(const std::string& b, const std::string& name) {
+  // OpenCV's imdecode asserts on an empty buffer with a message that names no file.
+  RIM_CHECK(!b.empty()) << "image '" << name << "' is empty (0 bytes)";
   if (b.size() >= 3 && uint8_t(b[0]) == 0xFF && uint8_t(b[1]) == 0xD8 && uint8_t(b[2]) == 0xFF)
     return ProbeJpeg(b, name);
   if (b.size() >= 8 && std::memcmp(b.data(), "\x89PNG\r\n\x1a\n", 8) == 0) return ProbePng(b, name);

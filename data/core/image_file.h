@@ -19,8 +19,9 @@ struct ImageFileInfo {
   int64_t width = 0, height = 0;
 };
 
-// Throws rim::Error naming the file and what is wrong: truncated or corrupt JPEG/PNG structure,
-// a size of 0 or above the bounds. A file of another format gives format "".
+// Throws rim::Error naming the file and what is wrong: an empty (0-byte) file, a truncated or
+// corrupt JPEG/PNG structure, a size of 0 or above the bounds. A file of another format gives
+// format "".
 ImageFileInfo ProbeImageFile(const std::string& path);
 // The same on bytes already read (`name` for the messages).
 ImageFileInfo ProbeImageBytes(const std::string& bytes, const std::string& name);

@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -263,6 +264,19 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
     clear();
     write();
     return RunStart::kOverwritten;
+  }
+  // An earlier run that failed before its first checkpoint (on its inputs, or killed while it
+  // loaded them) left its run.json and at most a log: nothing to resume, so the corrected
+  // request starts over instead of being refused as a different run.
+  const bool only_logs = std::all_of(present.begin(), present.end(), [](const std::string& f) {
+    return fs::path(f).extension() == ".jsonl";
+  });
+  if (only_logs) {
+    spdlog::info("'{}': the run recorded in {} wrote no checkpoint; starting this request afresh",
+                 dir, kRunManifestName);
+    clear();
+    write();
+    return RunStart::kFresh;
   }
   std::string list;
   for (const std::string& d : diff) list += "\n  " + d;

@@ -39,7 +39,8 @@ constexpr const char* kRunManifestName = "run.json";
 // exist; take the folder's OutputLock first). `outputs` are the file names (relative to `dir`)
 // the run writes; they tell an earlier run without run.json, and --overwrite removes them.
 // Throws rim::Error naming the folder and every difference when the request differs and
-// `overwrite` is false.
+// `overwrite` is false, unless the earlier run left none of `outputs` but logs (`*.jsonl`): it
+// failed before its first checkpoint, its logs are removed and the request starts fresh.
 RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool overwrite,
                     const std::vector<std::string>& outputs);
 

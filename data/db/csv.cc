@@ -30,6 +30,7 @@ std::vector<std::string> Split(const std::string& line) {
 CsvTable CsvTable::Read(const std::string& path) {
   CsvTable t;
   t.path_ = path;
+  RIM_CHECK(!std::filesystem::is_directory(path)) << "'" << path << "' is a folder, not a CSV file";
   std::istringstream in(ReadFileToString(path));
   std::string line;
   RIM_CHECK(std::getline(in, line)) << "'" << path << "' is empty (expected a CSV header)";
@@ -49,12 +50,13 @@ CsvTable CsvTable::Read(const std::string& path) {
         << "'" << path << "' row " << n << ": " << fields.size() << " fields, header has "
         << header.size();
     t.rows_.push_back(std::move(fields));
+    t.lines_.push_back(n);
   }
   return t;
 }
 
 std::string CsvTable::Where(size_t r) const {
-  return "'" + path_ + "' row " + std::to_string(r + 2);
+  return "'" + path_ + "' row " + std::to_string(r < lines_.size() ? lines_[r] : r + 2);
 }
 
 const std::string& CsvTable::Get(size_t r, const std::string& column) const {

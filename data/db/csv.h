@@ -18,12 +18,16 @@ class CsvTable {
   const std::string& Get(size_t r, const std::string& column) const;
   double GetDouble(size_t r, const std::string& column) const;  // "nan" parses to NaN
   int GetInt(size_t r, const std::string& column) const;
-  std::string Where(size_t r) const;  // "'<path>' row <r + 2>" (header is line 1)
+  // "'<path>' row <n>": n is the file's line number of data row r (the header is line 1; blank
+  // lines, which are skipped, still count), as an editor shows it.
+  std::string Where(size_t r) const;
+  size_t Line(size_t r) const { return lines_.at(r); }
 
  private:
   std::string path_;
   std::map<std::string, size_t> columns_;
   std::vector<std::vector<std::string>> rows_;
+  std::vector<size_t> lines_;  // file line number of each data row
 };
 
 // Joins fields with commas; throws if a field contains a comma or newline.

@@ -87,8 +87,12 @@ void WriteViewsCsv(const std::string& path, const std::vector<ViewRow>& rows) {
   });
 }
 
-std::vector<ViewRow> ReadViewsCsv(const std::string& path) {
+std::vector<ViewRow> ReadViewsCsv(const std::string& path, std::vector<size_t>* lines) {
   const CsvTable t = CsvTable::Read(path);
+  if (lines) {
+    lines->clear();
+    for (size_t r = 0; r < t.rows(); ++r) lines->push_back(t.Line(r));
+  }
   for (const auto& c : kViewColumns)
     RIM_CHECK(t.has(c)) << "'" << path << "' has no column '" << c << "'";
   std::vector<ViewRow> rows;
@@ -111,11 +115,11 @@ std::vector<ViewRow> ReadViewsCsv(const std::string& path) {
     // pose a view with another's coordinates.
     const auto [id_at, new_id] = ids.emplace(v.id, r);
     RIM_CHECK(new_id) << t.Where(r) << ": view id " << v.id << " already appears in row "
-                      << id_at->second + 2;
+                      << t.Line(id_at->second);
     for (const std::string& f : {v.image, v.coords}) {
       const auto [at, fresh] = files.emplace(f, r);
       RIM_CHECK(fresh) << t.Where(r) << " (id " << v.id << "): '" << f
-                       << "' is already the file of row " << at->second + 2;
+                       << "' is already the file of row " << t.Line(at->second);
     }
     const Eigen::Vector3d pos(t.GetDouble(r, "x_ecef"), t.GetDouble(r, "y_ecef"),
                               t.GetDouble(r, "z_ecef"));
@@ -211,10 +215,10 @@ ReferenceDb ReferenceDb::Open(const std::string& dir, bool require_coordinates) 
   ReferenceDb db;
   db.dir_ = dir;
   db.area_ = ReadAreaJson(dir + "/area.json");
-  db.views_ = ReadViewsCsv(dir + "/views.csv");
+  db.views_ = ReadViewsCsv(dir + "/views.csv", &db.lines_);
   for (size_t i = 0; i < db.views_.size(); ++i) {
     const ViewRow& v = db.views_[i];
-    const std::string where = "'" + dir + "/views.csv' row " + std::to_string(i + 2);
+    const std::string where = "'" + dir + "/views.csv' row " + std::to_string(db.lines_[i]);
     RIM_CHECK(fs::is_regular_file(db.Path(v.image)))
         << where << " (id " << v.id << "): image '" << v.image << "' is missing";
     if (!require_coordinates) continue;
@@ -230,8 +234,9 @@ CoordinateMap ReferenceDb::LoadCoordinates(size_t i) const {
   RIM_CHECK_LT(i, views_.size()) << "view index " << i << " out of range (" << views_.size()
                                  << " views)";
   CoordinateMap m = CoordinateMap::Read(Path(views_[i].coords));
-  CheckCoordinateHeader(m, views_[i], area_.origin_ecef(), Path(views_[i].coords),
-                        "'" + dir_ + "/views.csv' row " + std::to_string(i + 2));
+  CheckCoordinateHeader(
+      m, views_[i], area_.origin_ecef(), Path(views_[i].coords),
+      "'" + dir_ + "/views.csv' row " + std::to_string(i < lines_.size() ? lines_[i] : i + 2));
   return m;
 }
 

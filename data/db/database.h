@@ -38,8 +38,8 @@ struct ViewRow {
 void WriteViewsCsv(const std::string& path, const std::vector<ViewRow>& rows);
 // Validates every row (finite pose, unit quaternion, positive intrinsics, image and coords paths
 // relative and inside the folder: CheckManifestPath); errors name the file
-// and row.
-std::vector<ViewRow> ReadViewsCsv(const std::string& path);
+// and row. `lines` (when given) receives each row's line number in the file (blank lines count).
+std::vector<ViewRow> ReadViewsCsv(const std::string& path, std::vector<size_t>* lines = nullptr);
 
 void WriteAreaJson(const std::string& path, const EnuFrame& area, const std::string& note);
 EnuFrame ReadAreaJson(const std::string& path);
@@ -83,6 +83,7 @@ class ReferenceDb {
   std::string dir_;
   EnuFrame area_;
   std::vector<ViewRow> views_;
+  std::vector<size_t> lines_;  // views.csv line of each view (for messages)
 };
 
 }  // namespace rim

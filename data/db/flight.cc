@@ -21,7 +21,10 @@ namespace fs = std::filesystem;
 
 void FlightOptions::Check() const {
   camera.Check();
-  RIM_CHECK_GT(num_images, 0) << "num_images must be positive";
+  RIM_CHECK_GT(num_images, 0) << "--num (images of the flight) must be positive";
+  RIM_CHECK_LE(num_images, kMaxFlightImages)
+      << "--num (images of the flight) is at most " << kMaxFlightImages
+      << "; simulate a longer flight as several query sets (other --seed)";
   RIM_CHECK(altitude_max_m >= altitude_min_m && pitch_max_deg >= pitch_min_deg)
       << "empty altitude or pitch range";
   RIM_CHECK(pitch_min_deg >= -90 && pitch_max_deg <= 0) << "pitch range must be within [-90, 0]";

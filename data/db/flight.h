@@ -14,8 +14,12 @@
 
 namespace rim {
 
+// The most images one simulated flight renders (rim queries --num): a flight of 2e9 images ran for
+// hours and filled the disk before it wrote queries.csv.
+constexpr int kMaxFlightImages = 100000;
+
 struct FlightOptions {
-  int num_images = 40;
+  int num_images = 40;   // 1 to kMaxFlightImages
   double margin_m = 60;  // keep the trajectory this far inside the area
   double altitude_min_m = 480, altitude_max_m = 620;  // ellipsoidal heights
   double pitch_min_deg = -90, pitch_max_deg = -55;

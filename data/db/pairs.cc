@@ -176,23 +176,68 @@ void WritePairsCsv(const std::string& path, const std::vector<PairRow>& rows) {
   WriteFileAtomic(path, s.str());
 }
 
+namespace {
+
+// Whether `file` (an absolute, normalised path) lies in a reference database or query set: some
+// folder above it holds views.csv or queries.csv. `known` caches the answer per folder.
+bool InsideDataFolder(const fs::path& file, std::map<std::string, bool>* known) {
+  std::vector<std::string> seen;
+  bool inside = false;
+  for (fs::path d = file.parent_path(); !d.empty(); d = d.parent_path()) {
+    const std::string key = d.string();
+    const auto it = known->find(key);
+    if (it != known->end()) {
+      inside = it->second;
+      break;
+    }
+    seen.push_back(key);
+    std::error_code ec;
+    if (fs::is_regular_file(d / "views.csv", ec) || fs::is_regular_file(d / "queries.csv", ec)) {
+      inside = true;
+      break;
+    }
+    if (d == d.parent_path()) break;  // the root
+  }
+  for (const std::string& k : seen) (*known)[k] = inside;
+  return inside;
+}
+
+}  // namespace
+
 std::vector<PairRow> ReadPairsCsv(const std::string& path) {
   const CsvTable t = CsvTable::Read(path);
   const fs::path base = fs::path(path).parent_path();
   for (const char* c : kColumns)
     RIM_CHECK(t.has(c)) << "'" << path << "': pairs file has no column '" << c << "'";
   std::vector<PairRow> rows;
-  auto resolve = [&](const std::string& p) {
-    return fs::path(p).is_absolute() ? p : (base / p).lexically_normal().string();
+  std::map<std::string, bool> data_folders;
+  std::map<std::pair<std::string, std::string>, size_t> seen;  // (image_a, image_b) -> row
+  // Every path must name an image / a coordinate map (.rcm) inside a reference database or query
+  // set folder: a hand-edited "../../etc/passwd" is refused, not opened.
+  auto resolve = [&](size_t r, const std::string& column) {
+    const std::string& p = t.Get(r, column);
+    RIM_CHECK(!p.empty()) << t.Where(r) << ": " << column << " path is empty";
+    const std::string resolved = fs::path(p).is_absolute() ? fs::path(p).lexically_normal().string()
+                                                           : (base / p).lexically_normal().string();
+    const bool coords = column.rfind("coords", 0) == 0;
+    RIM_CHECK((fs::path(p).extension() == ".rcm") == coords)
+        << t.Where(r) << ": " << column << " '" << p << "' "
+        << (coords ? "is not a coordinate map (.rcm)"
+                   : "is a coordinate map (.rcm), not an image (image and coords swapped?)");
+    RIM_CHECK(InsideDataFolder(fs::absolute(resolved).lexically_normal(), &data_folders))
+        << t.Where(r) << ": " << column << " '" << p
+        << "' is not inside a reference database or query set (no folder above it holds "
+           "views.csv or queries.csv)";
+    return resolved;
   };
   for (size_t r = 0; r < t.rows(); ++r) {
     PairRow row;
     row.id_a = t.Get(r, "id_a");
-    row.image_a = resolve(t.Get(r, "image_a"));
-    row.coords_a = resolve(t.Get(r, "coords_a"));
+    row.image_a = resolve(r, "image_a");
+    row.coords_a = resolve(r, "coords_a");
     row.id_b = t.Get(r, "id_b");
-    row.image_b = resolve(t.Get(r, "image_b"));
-    row.coords_b = resolve(t.Get(r, "coords_b"));
+    row.image_b = resolve(r, "image_b");
+    row.coords_b = resolve(r, "coords_b");
     row.overlap = t.GetDouble(r, "overlap");
     row.overlap_ab = t.GetDouble(r, "overlap_ab");
     row.overlap_ba = t.GetDouble(r, "overlap_ba");
@@ -200,6 +245,13 @@ std::vector<PairRow> ReadPairsCsv(const std::string& path) {
     row.distance_m = t.GetDouble(r, "distance_m");
     RIM_CHECK(row.overlap >= 0 && row.overlap <= 1)
         << t.Where(r) << ": overlap " << row.overlap << " outside [0, 1]";
+    // A view paired with itself matches perfectly (precision 1), and a repeated row counts twice.
+    RIM_CHECK(row.image_a != row.image_b && row.coords_a != row.coords_b)
+        << t.Where(r) << ": pairs view " << row.id_a << " with itself ('" << t.Get(r, "image_a")
+        << "')";
+    const auto [at, fresh] = seen.emplace(std::make_pair(row.image_a, row.image_b), r);
+    RIM_CHECK(fresh) << t.Where(r) << ": the pair " << row.id_a << " - " << row.id_b
+                     << " is already row " << t.Line(at->second) << " (a duplicated row)";
     rows.push_back(std::move(row));
   }
   return rows;

@@ -81,6 +81,10 @@ std::vector<PairRow> MakePairRows(const std::vector<PairView>& first,
                                   const std::vector<PairView>& second,
                                   const std::vector<ViewPair>& pairs);
 void WritePairsCsv(const std::string& path, const std::vector<PairRow>& rows);  // atomic
+// Paths are resolved against the file's folder. Refused, naming the row: a path outside every
+// reference database and query set (no folder above it holds views.csv or queries.csv), an image
+// column naming a coordinate map (.rcm) or a coords column naming anything else, a view paired
+// with itself, and a row repeating an earlier (image_a, image_b).
 std::vector<PairRow> ReadPairsCsv(const std::string& path);
 
 }  // namespace rim

@@ -18,6 +18,7 @@
 #include "data/db/coord_map.h"
 #include "data/db/csv.h"
 #include "data/geo/attitude.h"
+#include "data/geo/geodesy.h"
 
 namespace rim {
 namespace fs = std::filesystem;
@@ -25,6 +26,28 @@ namespace fs = std::filesystem;
 namespace {
 const std::vector<std::string> kPoseColumns = {"x_ecef", "y_ecef", "z_ecef", "qw",
                                                "qx",     "qy",     "qz"};
+}
+
+void CheckImportedQueries(const std::vector<QueryRow>& rows, const std::string& source,
+                          bool check_heights) {
+  std::map<std::string, size_t> ids;
+  for (size_t i = 0; i < rows.size(); ++i) {
+    const QueryRow& q = rows[i];
+    const std::string what = source + ": query " + std::to_string(i + 1) + " (" + q.image + ")";
+    const auto [first, fresh] = ids.emplace(q.id, i);
+    RIM_CHECK(fresh) << what << ": id '" << q.id << "' is already the id of query "
+                     << first->second + 1 << " (" << rows[first->second].image
+                     << "); ids are the file names' stems and must be unique";
+    CheckManifestPath(q.image, what, "image");
+    if (!q.ecef_from_cam) continue;
+    const Eigen::Vector3d& t = q.ecef_from_cam->translation;
+    RIM_CHECK(t.allFinite()) << what << ": position is not finite";
+    if (!check_heights) continue;
+    const Geodetic g = EcefToGeodetic(t);
+    RIM_CHECK(g.h_m >= kMinQueryHeightM && g.h_m <= kMaxQueryHeightM)
+        << what << ": ellipsoidal height " << g.h_m << " m is impossible for a camera (expected "
+        << kMinQueryHeightM << " to " << kMaxQueryHeightM << " m)";
+  }
 }
 
 void WriteQueriesCsv(const std::string& path, const std::vector<QueryRow>& rows) {
@@ -65,7 +88,7 @@ std::vector<QueryRow> ReadQueriesCsv(const std::string& path) {
     RIM_CHECK(!q.id.empty() && !q.image.empty()) << t.Where(r) << ": empty id or image";
     const auto [first, fresh] = ids.emplace(q.id, r);
     RIM_CHECK(fresh) << t.Where(r) << ": query id " << q.id << " already appears in row "
-                     << first->second + 2;
+                     << t.Line(first->second);
     q.image = CheckManifestPath(q.image, t.Where(r) + " (query " + q.id + ")", "image");
     q.camera.width = t.GetInt(r, "width");
     q.camera.height = t.GetInt(r, "height");
@@ -162,6 +185,8 @@ std::vector<QueryRow> ImportCrossLoc(const std::string& dir, const std::string& 
     }
     rows.push_back(std::move(q));
   }
+  // Ids and paths; not the heights: a CrossLoc world frame may be local (--origin 0,0,0).
+  CheckImportedQueries(rows, "'" + base.string() + "'", /*check_heights=*/false);
   WriteQueriesCsv(dir + "/queries.csv", rows);
   return rows;
 }
@@ -175,17 +200,33 @@ std::vector<QueryRow> ImportDjiCsv(const std::string& csv_path,
   }
   const fs::path dir = fs::path(csv_path).parent_path();
   std::vector<QueryRow> rows;
+  std::map<std::string, size_t> ids;  // first row of each id
   for (size_t r = 0; r < t.rows(); ++r) {
     QueryRow q;
-    q.image = t.Get(r, "image");
+    q.image = CheckManifestPath(t.Get(r, "image"), t.Where(r), "image");
     q.id = fs::path(q.image).stem().string();
-    const Geodetic g{t.GetDouble(r, "lat"), t.GetDouble(r, "lon"),
-                     t.GetDouble(r, "alt") + altitude_offset_m};
+    const auto [first, fresh] = ids.emplace(q.id, r);
+    RIM_CHECK(fresh) << t.Where(r) << " (image " << q.image << "): id '" << q.id
+                     << "' (the file name's stem) is already the id of row "
+                     << t.Line(first->second) << " (" << t.Get(first->second, "image") << ")";
+    const double alt = t.GetDouble(r, "alt");
+    const Geodetic g{t.GetDouble(r, "lat"), t.GetDouble(r, "lon"), alt + altitude_offset_m};
     const YawPitchRoll ypr{t.GetDouble(r, "yaw"), t.GetDouble(r, "pitch"), t.GetDouble(r, "roll")};
-    RIM_CHECK(std::isfinite(g.lat_deg) && std::isfinite(g.lon_deg) && std::isfinite(g.h_m) &&
-              std::isfinite(ypr.yaw_deg) && std::isfinite(ypr.pitch_deg) &&
-              std::isfinite(ypr.roll_deg))
-        << t.Where(r) << " (image " << q.image << "): position or attitude is NaN";
+    const std::pair<const char*, double> fields[] = {
+        {"lat", g.lat_deg},   {"lon", g.lon_deg},       {"alt", alt},
+        {"yaw", ypr.yaw_deg}, {"pitch", ypr.pitch_deg}, {"roll", ypr.roll_deg}};
+    for (const auto& [column, v] : fields) {
+      RIM_CHECK(std::isfinite(v)) << t.Where(r) << " (image " << q.image << "): " << column << " '"
+                                  << t.Get(r, column) << "' is not a finite number";
+    }
+    RIM_CHECK(std::abs(g.lat_deg) <= 90) << t.Where(r) << " (image " << q.image << "): lat "
+                                         << g.lat_deg << " is outside [-90, 90] degrees";
+    RIM_CHECK(std::abs(g.lon_deg) <= 180) << t.Where(r) << " (image " << q.image << "): lon "
+                                          << g.lon_deg << " is outside [-180, 180] degrees";
+    RIM_CHECK(g.h_m >= kMinQueryHeightM && g.h_m <= kMaxQueryHeightM)
+        << t.Where(r) << " (image " << q.image << "): altitude " << g.h_m
+        << " m (alt + --alt-offset) is impossible for a camera (expected " << kMinQueryHeightM
+        << " to " << kMaxQueryHeightM << " m, WGS84 ellipsoidal)";
     int w = fallback ? fallback->width : 0, h = fallback ? fallback->height : 0;
     if (t.has("width") && t.has("height")) {
       w = t.GetInt(r, "width");

@@ -35,6 +35,17 @@ struct QueryRow {
 };
 
 void WriteQueriesCsv(const std::string& path, const std::vector<QueryRow>& rows);
+
+// The heights an imported camera may have (WGS84 ellipsoidal, m): below the Dead Sea shore with
+// the geoid's worst undulation, above any UAV's ceiling.
+constexpr double kMinQueryHeightM = -1000;
+constexpr double kMaxQueryHeightM = 100000;
+
+// What every importer checks before it writes queries.csv (`source` names the input in the
+// error): unique ids, image paths relative and inside the query set (CheckManifestPath), and a
+// ground-truth position that is finite and (with `check_heights`) at a possible height.
+void CheckImportedQueries(const std::vector<QueryRow>& rows, const std::string& source,
+                          bool check_heights = true);
 std::vector<QueryRow> ReadQueriesCsv(const std::string& path);
 
 // Writes <dir>/queries.csv for images under <dir>/<split>/rgb (paths stay relative to <dir>).
