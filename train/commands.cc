@@ -736,6 +736,10 @@ void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
                         {"last.safetensors", "distill_log.jsonl", "student.safetensors",
                          "student_last.safetensors"},
                         ProcessGroup().is_main());
+    // A run that fails on its inputs before its first checkpoint leaves no run.json behind.
+    const train::FailedStartCleanup cleanup(
+        a->out, {"last.safetensors", "student.safetensors", "student_last.safetensors"},
+        ProcessGroup().is_main());
     ProcessGroup().Barrier();
     train::DistillTeacher teacher = d->teacher.empty()
                                         ? train::MakeDistillTeacher(d->teacher_preset, d->init_seed)
@@ -785,8 +789,15 @@ void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
       };
       line("initial", r.initial);
       line("final", r.final_metrics);
-      std::cout << "  best (step " << r.best_step << "): cosine " << r.best.cosine << ", agreement "
-                << r.best.agreement << "\n";
+      if (r.best_validated) {
+        std::cout << "  best (step " << r.best_step << "): cosine " << r.best.cosine
+                  << ", agreement " << r.best.agreement << "\n";
+      } else {  // --max-steps ended the run before its first validation
+        std::cout << "  best: no validation ran before the run ended; the student kept is the "
+                     "last step's (step "
+                  << r.best_step << "): cosine " << r.best.cosine << ", agreement "
+                  << r.best.agreement << "\n";
+      }
     }
     if (!r.best_checkpoint.empty())
       std::cout << "  student: " << r.best_checkpoint << " (last: " << r.last_checkpoint << ")\n";

@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cmath>
 #include <cstdint>
+#include <exception>
 #include <filesystem>
 #include <functional>
 #include <limits>
@@ -89,6 +90,34 @@ inline OutputLock StartRun(const std::string& out, const std::string& command,
   }
   return lock;
 }
+
+// Held by a training command from StartRun until it returns: when the run fails (an exception
+// leaves the command) before any of `checkpoints` exists in `out`, its run.json goes too, so the
+// folder holds no record of a run that never started (a killed one is handled by PrepareRun:
+// run.json with at most a log starts afresh). `writer`: as StartRun's.
+class FailedStartCleanup {
+ public:
+  FailedStartCleanup(std::string out, std::vector<std::string> checkpoints, bool writer = true)
+      : out_(std::move(out)),
+        checkpoints_(std::move(checkpoints)),
+        writer_(writer),
+        exceptions_(std::uncaught_exceptions()) {}
+  FailedStartCleanup(const FailedStartCleanup&) = delete;
+  FailedStartCleanup& operator=(const FailedStartCleanup&) = delete;
+  ~FailedStartCleanup() {
+    if (!writer_ || std::uncaught_exceptions() <= exceptions_) return;
+    std::error_code ec;
+    for (const std::string& f : checkpoints_)
+      if (std::filesystem::exists(std::filesystem::path(out_) / f, ec)) return;
+    std::filesystem::remove(std::filesystem::path(out_) / kRunManifestName, ec);
+  }
+
+ private:
+  std::string out_;
+  std::vector<std::string> checkpoints_;
+  bool writer_;
+  int exceptions_;
+};
 
 // Before StartRun: the files a run writes into `out` (`outputs` and its run.json) are none of its
 // `inputs` (files, or database / query-set folders, whose manifests, images/ and coords/ count),

@@ -801,7 +801,11 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
                  {"step", total_steps},
                  {"validation", MetricsJson(report.final_metrics)}});
   }
-  if (!best_json.is_null()) {
+  report.best_validated = !best_json.is_null();
+  if (!report.best_validated) {  // student.safetensors becomes the last step's (below)
+    report.best = report.final_metrics;
+    report.best_step = total_steps;
+  } else {
     report.best.cosine = best_json.value("cosine", 0.0);
     report.best.agreement = best_json.value("agreement", 0.0);
     report.best.exact_agreement = best_json.value("exact_agreement", 0.0);

@@ -152,6 +152,10 @@ struct DistillReport {
   double cache_seconds = 0;      // time spent filling both token caches
   DistillMetrics initial, final_metrics, best;
   int64_t best_step = 0;
+  // Whether a validation during training picked the best checkpoint; false when none ran before
+  // the run ended (--max-steps before the first validation): student.safetensors is then the last
+  // step's, and `best` / `best_step` are the final validation's and the last step.
+  bool best_validated = false;
   HalfCacheError half_error;  // measured when float16 caches are used
   std::string best_checkpoint, last_checkpoint;
 };

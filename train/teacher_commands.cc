@@ -141,6 +141,9 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
                                             a->overwrite,
                                             {"last.safetensors", "teacher_log.jsonl",
                                              "descriptor.safetensors", "detector.safetensors"});
+    // A run that fails on its inputs before its first checkpoint leaves no run.json behind.
+    const train::FailedStartCleanup cleanup(
+        a->out, {"last.safetensors", "descriptor.safetensors", "detector.safetensors"});
     train::TeacherModels models =
         train::LoadTeacherModels(a->preset, opt.seed, a->descriptor, a->dinov2, a->detector);
     const auto pairs = train::TeacherPairsFromRows(ReadPairsCsv(a->pairs));

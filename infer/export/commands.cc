@@ -15,6 +15,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "infer/export/exported_rim.h"
 #include "infer/localize/confidence.h"
@@ -48,8 +49,11 @@ double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
 }
 
 void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cmd) {
-  RIM_CHECK(c.size == 0 || (cmd.count("--height") == 0 && cmd.count("--width") == 0))
+  RIM_CHECK(cmd.count("--size") == 0 || (cmd.count("--height") == 0 && cmd.count("--width") == 0))
       << "rim export: --size sets both sides; give it or --height/--width, not both";
+  // --size 0 or -14 used to export at 322 silently.
+  RIM_CHECK(cmd.count("--size") == 0 || c.size > 0)
+      << "rim export: --size must be positive, got " << c.size;
   if (c.model.empty() && cmd.count("--preset") == 0) {
     // Without the one-file model, a missing part would silently be random: ask for it.
     const std::pair<const char*, const std::string*> parts[] = {
@@ -65,6 +69,11 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
   }
   RIM_CHECK(c.format == "torchscript" || c.format == "onnx")
       << "rim export: unknown --format '" << c.format << "' (torchscript or onnx)";
+  // An .onnx name with the TorchScript writer wrote the archive, then failed and left it.
+  RIM_CHECK(c.format == "onnx" || std::filesystem::path(c.out).extension() != ".onnx")
+      << "rim export: --out '" << c.out
+      << "' names an ONNX file but --format is torchscript; pass --format onnx, or name the "
+         "archive .pt";
   RIM_CHECK(c.time_runs >= 0) << "rim export: --time-runs must be >= 0";
   RIM_CHECK(c.time_runs == 0 || c.format == "torchscript")
       << "rim export: --time-runs times the TorchScript archive in LibTorch; time an ONNX file "
@@ -80,7 +89,7 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
   RIM_CHECK(global.device == "cpu")
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
-  if (c.size > 0) c.options.height = c.options.width = c.size;
+  if (cmd.count("--size")) c.options.height = c.options.width = c.size;
   // A calibration to carry is read (and its backend checked) before any model is built.
   std::optional<localize::Calibration> calibration;
   if (!c.calibration.empty()) {
@@ -99,11 +108,11 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
       {c.model, c.sources.retriever, c.sources.student, c.sources.detector, c.calibration},
       {c.out, c.save_model});
   CheckOutputsAreNotDatabaseFiles("rim export", {c.out, c.save_model});
-  // The output folders are made here (a fresh run folder, as in scripts/demo).
-  for (const std::string& path : {c.out, c.save_model}) {
-    const auto parent = std::filesystem::path(path).parent_path();
-    if (!path.empty() && !parent.empty()) std::filesystem::create_directories(parent);
-  }
+  // The output folders are made here (a fresh run folder, as in scripts/demo), each output file
+  // locked against a second writer (data/core/lock.h).
+  const OutputLock out_lock = OutputLock::File(c.out, "rim export");
+  const OutputLock model_lock =
+      c.save_model.empty() ? OutputLock() : OutputLock::File(c.save_model, "rim export");
   c.options.dense = !c.no_dense;
   c.options.describe = !c.no_describe;
   nets::RimModel model{nullptr};

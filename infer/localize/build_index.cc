@@ -53,7 +53,8 @@ std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
   return out;
 }
 
-void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db) {
+void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db,
+                     bool compare_hashes) {
   const auto& views = db.views();
   RIM_CHECK(index.size() == static_cast<int64_t>(views.size()))
       << "index " << index.dir() << " holds " << index.size() << " views but the database "
@@ -80,11 +81,14 @@ void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& d
     const std::string path = db.Path(row.image);
     const FileStamp st = Stamp(path);
     bool same = st.bytes == was.bytes;
-    if (same && st.mtime_ns != was.mtime_ns)
+    // Size and time alone miss bytes changed in place with both kept (`touch -r`): the content
+    // hash decides when the time differs, and for every image when asked.
+    if (same && (compare_hashes || st.mtime_ns != was.mtime_ns))
       same = FileFingerprint(path).at("hash").get<std::string>() == was.hash;
     RIM_CHECK(same) << "index " << index.dir() << ": the image '" << path << "' of view " << row.id
                     << " changed after the index was built (" << was.bytes << " -> " << st.bytes
-                    << " bytes); rebuild it with `rim index --overwrite`";
+                    << " bytes" << (st.bytes == was.bytes ? ", other contents" : "")
+                    << "); rebuild it with `rim index --overwrite`";
   }
 }
 

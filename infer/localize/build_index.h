@@ -38,9 +38,11 @@ std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db);
 
 // Refuses an index built from other views than `db` holds now: another count, another id at a
 // row (views.csv reordered or edited), or an image whose content changed since `rim index`
-// (size, or the hash when the modification time differs). An index made before views were
-// recorded is accepted with a warning.
-void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db);
+// (size, or the hash when the modification time differs; with `compare_hashes`, the hash of
+// every image: `rim index --verify`). An index made before views were recorded is accepted with
+// a warning.
+void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db,
+                     bool compare_hashes = false);
 
 // Throws rim::Error naming the view when one of its images cannot be read (an index must be
 // complete: a view without features would silently never be retrieved).

@@ -163,6 +163,9 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
   c->add_option("--pnp-px", o.loc.pnp.reprojection_px,
                 "RANSAC-PnP inlier threshold, pixels at --threshold-side")
       ->capture_default_str();
+  c->add_flag("--verify-index", o.loc.verify_index,
+              "compare every reference image's content hash with the index's first (size and "
+              "time alone miss an image rewritten in place with both kept)");
   c->add_option(
        "--threshold-side", o.loc.threshold_side,
        "the thresholds are pixels of the query resized to this longer side and scale to each query "

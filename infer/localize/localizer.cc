@@ -67,7 +67,7 @@ Localizer::Localizer(FeatureBackend& backend, const ReferenceDb& db,
                      const retrieval::DatabaseIndex& index, const LocalizeOptions& options)
     : backend_(backend), db_(db), index_(index), options_(options) {
   options_.Check();
-  CheckIndexViews(index, db);  // count, ids per row, image contents
+  CheckIndexViews(index, db, options_.verify_index);  // count, ids per row, image contents
   RIM_CHECK(index.has_global()) << "the index has no global descriptors";
   if (!options_.ann_path.empty()) {
     ann_ = retrieval::AnnIndex::Load(options_.ann_path, index.size(), index.global().size(1));
@@ -99,6 +99,17 @@ QueryResult Localizer::Localize(const std::string& id, const std::string& image_
     r.id = id;
     r.image = image_path;
     r.reason = std::string("unreadable image: ") + e.what();
+    return r;
+  }
+  // The declared intrinsics belong to the declared size: a 640x480 row for a 64x48 file would
+  // rescale them and move the pose by hundreds of metres (issue 30).
+  if (rgb.size(2) != camera.width || rgb.size(1) != camera.height) {
+    QueryResult r;
+    r.id = id;
+    r.image = image_path;
+    r.reason = "image size mismatch: '" + image_path + "' is " + std::to_string(rgb.size(2)) + "x" +
+               std::to_string(rgb.size(1)) + " but its row declares " +
+               std::to_string(camera.width) + "x" + std::to_string(camera.height);
     return r;
   }
   QueryResult r = LocalizeImage(id, rgb, camera, query_index);

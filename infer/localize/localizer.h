@@ -66,6 +66,10 @@ struct LocalizeOptions {
   // Approximate Top-K (retrieval/ann.h): the HNSW graph file of `rim index --ann`; empty: exact.
   std::string ann_path;
   int ann_ef_search = 128;  // HNSW search list (>= top_k; larger: better recall)
+  // Compare the content hash of every reference image with the index's before localizing (the
+  // default compares size and modification time, hashing only when the time differs, and so
+  // misses an image rewritten in place with both kept).
+  bool verify_index = false;
   void Check() const;
 };
 
@@ -130,10 +134,11 @@ class Localizer {
  public:
   Localizer(FeatureBackend& backend, const ReferenceDb& db, const retrieval::DatabaseIndex& index,
             const LocalizeOptions& options);
-  // Reads the image (a failure is reported, not thrown), scales `camera` to the image's size.
+  // Reads the image (a failure is reported, not thrown). An image whose size is not `camera`'s
+  // (the size its queries.csv row declares) is a failed query naming both sizes, not rescaled.
   QueryResult Localize(const std::string& id, const std::string& image_path,
                        const PinholeCamera& camera, int64_t query_index = 0);
-  // From a decoded RGB image (3, H, W) in [0, 1].
+  // From a decoded RGB image (3, H, W) in [0, 1]; `camera` is scaled to the image's size.
   QueryResult LocalizeImage(const std::string& id, const at::Tensor& rgb,
                             const PinholeCamera& camera, int64_t query_index = 0);
   const LocalizeOptions& options() const { return options_; }

@@ -8,6 +8,8 @@
 #include <sstream>
 
 #include "data/core/check.h"
+#include "data/core/lock.h"
+#include "data/core/paths.h"
 #include "infer/core/device.h"
 #include "infer/localize/matching_eval.h"
 
@@ -85,8 +87,16 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
       RIM_CHECK(k != LocalMethod::kSeparate || (!opts.detector.empty() && !opts.descriptor.empty()))
           << "rim eval-matching: backend separate needs --detector and --descriptor";
     }
+    const std::vector<std::string> written = {o->report + "/report.json", o->report + "/report.md"};
+    CheckOutputsAgainstInputs(
+        "rim eval-matching",
+        {o->pairs, opts.retriever, opts.detector, opts.descriptor, opts.dinov2, opts.rim_model},
+        {o->report, written[0], written[1]});
+    CheckOutputsAreNotDatabaseFiles("rim eval-matching", written);
+    // Self-pairs, duplicated rows and swapped columns are refused by the reader (data/db/pairs.h).
     std::vector<PairRow> pairs = ReadPairsCsv(o->pairs);
     RIM_CHECK(!pairs.empty()) << o->pairs << ": no pairs";
+    const OutputLock lock = OutputLock::Folder(o->report, "rim eval-matching");
     if (o->limit > 0 && size_t(o->limit) < pairs.size()) pairs.resize(size_t(o->limit));
     std::vector<localize::MatchingMetrics> metrics;
     std::vector<localize::PairMatches> examples;

@@ -7,6 +7,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "infer/core/device.h"
 #include "infer/match/pair_match.h"
@@ -46,15 +47,21 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_option("--max-draw", o->max_draw, "matches drawn (highest scores; 0: all)")
       ->capture_default_str();
   cmd->callback([cmd, o, size, &global] {
-    RIM_CHECK(*size == 0 || (cmd->count("--height") == 0 && cmd->count("--width") == 0))
+    RIM_CHECK(cmd->count("--size") == 0 ||
+              (cmd->count("--height") == 0 && cmd->count("--width") == 0))
         << "rim match: --size sets both sides; give it or --height/--width, not both";
-    if (*size > 0) o->height = o->width = *size;
+    if (cmd->count("--size")) {  // --size 0 or -14 used to match at 518 silently
+      RIM_CHECK(*size > 0) << "rim match: --size must be positive, got " << *size;
+      o->height = o->width = *size;
+    }
     const std::vector<std::string> written = {o->out + "/matches.csv", o->out + "/matches.json",
                                               o->out + "/matches.png"};
     CheckOutputsAgainstInputs(
         "rim match", {o->image_a, o->image_b, o->weights, o->detector, o->dinov2}, written);
     CheckOutputsAreNotDatabaseFiles("rim match", written);
     o->device = ParseDevice(global.device);
+    o->Check();  // before the output folder is made
+    const OutputLock lock = OutputLock::Folder(o->out, "rim match");  // its three files
     match::PairMatchResult r = match::MatchImagePair(*o);
     match::WritePairMatches(*o, r);
     spdlog::info("{} keypoints / {} keypoints -> {} matches -> {}/matches.{{csv,json,png}}",

@@ -7,6 +7,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
@@ -80,6 +81,7 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
     CheckOutputsAgainstInputs("rim encode", {opts->weights, opts->images}, {opts->out},
                               {opts->recursive ? opts->images : std::string()});
     CheckOutputsAreNotDatabaseFiles("rim encode", {opts->out});
+    const OutputLock lock = OutputLock::File(opts->out, "rim encode");
     nets::EncodeResult r = nets::EncodeFolder(*opts);
     nets::WriteDescriptors(opts->out, r, *opts);
     spdlog::info("encoded {} images -> {} ({} x {})", r.names.size(), opts->out,

@@ -3,7 +3,9 @@
 #include <ATen/ATen.h>
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
+#include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <iostream>
 #include <map>
 #include <sstream>
@@ -11,6 +13,7 @@
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
 #include "data/core/fs.h"
+#include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "infer/weights/load.h"
 #include "infer/weights/model_info.h"
@@ -123,6 +126,37 @@ void PrintInfo(const std::string& path, bool summary, std::ostream& out) {
   }
 }
 
+// rim pack --meta KEY=VALUE for a key the loaders read: "config" must be a JSON object, the other
+// JSON-valued keys JSON, "step" / "best_step" non-negative integers, and "model" (what the file
+// says it is) a known model name that agrees with the input's own.
+void CheckPackMeta(const std::string& key, const std::string& value,
+                   const std::map<std::string, std::string>& before, const std::string& in) {
+  const std::string where = "rim pack: --meta " + key + "=" + value.substr(0, 60);
+  if (key == "config" || key == "options" || key == "metrics" || key == "best_metrics" ||
+      key == "optim_steps") {
+    const nlohmann::json j = nlohmann::json::parse(value, nullptr, /*allow_exceptions=*/false);
+    RIM_CHECK(!j.is_discarded()) << where << ": the value of '" << key
+                                 << "' must be JSON (the loaders parse it)";
+    RIM_CHECK(key != "config" || j.is_object())
+        << where << ": 'config' must be a JSON object (the model's configuration)";
+  } else if (key == "step" || key == "best_step") {
+    RIM_CHECK(!value.empty() && value.find_first_not_of("0123456789") == std::string::npos)
+        << where << ": '" << key << "' must be a non-negative integer";
+  } else if (key == "model") {
+    static const char* const kModels[] = {"rim.student", "rim.vpr_model", "dedode.descriptor_g",
+                                          "dedode.detector"};
+    const bool known =
+        std::find(std::begin(kModels), std::end(kModels), value) != std::end(kModels);
+    RIM_CHECK(known) << where
+                     << ": unknown model (rim.student, rim.vpr_model, dedode.descriptor_g, "
+                        "dedode.detector)";
+    const auto it = before.find("model");
+    RIM_CHECK(it == before.end() || it->second == value)
+        << where << ": " << in << " is a " << it->second << " checkpoint; its tensors do not "
+        << "become a " << value << " by renaming";
+  }
+}
+
 }  // namespace
 
 void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
@@ -148,9 +182,21 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
   pack->callback([in, out, half, meta] {
     CheckOutputsAgainstInputs("rim pack", {*in}, {*out});
     CheckOutputsAreNotDatabaseFiles("rim pack", {*out});
+    const OutputLock lock = OutputLock::File(*out, "rim pack");
     weights::SafetensorsFile f = weights::ReadSafetensors(*in);
+    // The metadata first: a refused --meta writes nothing.
+    for (const auto& kv : *meta) {
+      const size_t eq = kv.find('=');
+      RIM_CHECK(eq != std::string::npos && eq > 0) << "--meta '" << kv << "': expected KEY=VALUE";
+      const std::string key = kv.substr(0, eq), value = kv.substr(eq + 1);
+      CheckPackMeta(key, value, f.metadata, *in);
+      f.metadata[key] = value;
+    }
     weights::TensorMap t;
     for (const auto& [k, v] : f.tensors.items()) {
+      // NaN or inf weights are refused, not shipped (the loaders refuse them too, later).
+      RIM_CHECK(!v.is_floating_point() || at::isfinite(v).all().item<bool>())
+          << "rim pack: " << *in << ": tensor " << k << " holds NaN or inf values; nothing written";
       const bool convert = *half && v.scalar_type() == at::kFloat;
       if (convert) {
         const at::Tensor h = v.to(at::kHalf);
@@ -160,11 +206,6 @@ void AddWeightsCommands(CLI::App& app, const GlobalOptions& global) {
       } else {
         t.Set(k, v.clone());
       }
-    }
-    for (const auto& kv : *meta) {
-      const size_t eq = kv.find('=');
-      RIM_CHECK(eq != std::string::npos && eq > 0) << "--meta '" << kv << "': expected KEY=VALUE";
-      f.metadata[kv.substr(0, eq)] = kv.substr(eq + 1);
     }
     weights::WriteSafetensors(*out, t, f.metadata);
     std::cout << *in << " -> " << *out << " (" << t.size() << " tensors"

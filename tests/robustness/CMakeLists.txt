@@ -4,12 +4,14 @@ rim_add_test(NAME rim_robustness_lock_test NO_TORCH SRCS output_lock_test.cc LIN
 rim_add_test(NAME rim_robustness_train_index_test SRCS train_index_test.cc
   LINK rim_train_commands rim_localize_commands rim_data_commands rim_nets rim_localize rim_db opencv_core opencv_imgproc opencv_imgcodecs)
 rim_add_test(NAME rim_robustness_values_test NO_TORCH SRCS input_values_test.cc
-  LINK rim_data_commands rim_db rim_mesh opencv_core opencv_imgcodecs)
-# Issue 30: outputs never touch inputs (every command), finite float options, logs on resume.
+  second_round_data_test.cc
+  LINK rim_data_commands rim_db rim_db_build rim_mesh opencv_core opencv_imgcodecs)
+# Issue 30: outputs never touch inputs (every command), finite float options, logs on resume; the
+# second round (second_round_*_test.cc): locks, values checked at their door, messages.
 rim_add_test(NAME rim_robustness_outputs_test SRCS outputs_test.cc finite_options_test.cc
-  resume_log_test.cc ${PROJECT_SOURCE_DIR}/tests/train/retriever_fixtures.cc
+  resume_log_test.cc second_round_test.cc ${PROJECT_SOURCE_DIR}/tests/train/retriever_fixtures.cc
   LINK rim_data_commands rim_export_commands rim_localize_commands rim_match_commands rim_train_commands rim_teacher_commands
-  rim_nets rim_weights opencv_core opencv_imgproc opencv_imgcodecs)
+  rim_matching_commands rim_nets rim_weights opencv_core opencv_imgproc opencv_imgcodecs)
 
 # Fuzz targets of the coordinate-map and views.csv readers (fuzz/*_fuzzer.cc), run in the normal
 # build by fuzz/driver.cc: random mutations of their seeds for a bounded time under

@@ -239,6 +239,36 @@ TEST(IndexViews, ChangedImageIsRefusedACopiedDatabaseIsNot) {
   fs::remove_all(x.queries);
 }
 
+// Issue 30, item 3: bytes changed in place with the size and the modification time kept
+// (`touch -r`) pass the size/time check; --verify-index compares every content hash.
+TEST(IndexViews, VerifyIndexComparesContentHashes) {
+  const Indexed x = MakeIndexed();
+  const ReferenceDb db = ReferenceDb::Open(x.db);
+  const std::string dir = localize::DefaultIndexDir(x.db, "sift");
+  const std::string image = db.Path(db.views()[3].image);
+  const auto mtime = fs::last_write_time(image);
+  std::string bytes = ReadFileToString(image);
+  bytes[bytes.size() / 2] = static_cast<char>(bytes[bytes.size() / 2] ^ 0x5a);
+  WriteFileAtomic(image, bytes);
+  fs::last_write_time(image, mtime);
+  localize::CheckIndexViews(retrieval::DatabaseIndex::Open(dir), db);  // size and time agree
+  const std::string e = test::ErrorOf([&] {
+    localize::CheckIndexViews(retrieval::DatabaseIndex::Open(dir), db, /*compare_hashes=*/true);
+  });
+  EXPECT_HAS(e, "the image '" + image + "' of view " + db.views()[3].id +
+                    " changed after the index was built");
+  EXPECT_HAS(e, "other contents");
+  const std::string out = x.queries + "/poses.jsonl";
+  EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
+                                {"localize", "--db", x.db, "--queries", x.queries, "--backend",
+                                 "sift", "--retriever-model", "tiny", "--size", "56", "--keypoints",
+                                 "64", "--out", out, "--verify-index"}),
+             "changed after the index was built");
+  EXPECT_FALSE(fs::exists(out));
+  fs::remove_all(x.db);
+  fs::remove_all(x.queries);
+}
+
 TEST(IndexViews, IndexFolderInUseIsRefused) {
   const std::string db = test::MakeTempDir("rob-index-busy");
   fs::copy(TinyDb(), db, fs::copy_options::recursive);
@@ -381,6 +411,29 @@ TEST(PerQueryFailures, AnUnreadableQueryIsThatQuerysFailure) {
   EXPECT_HAS(first, "is truncated or corrupt");
   EXPECT_HAS(first, queries[0].image);
   EXPECT_EQ(second.find("truncated"), std::string::npos) << second;
+  fs::remove_all(x.db);
+  fs::remove_all(x.queries);
+}
+
+// Issue 30, item 3: a queries.csv row declaring 640x480 for a 64x48 image used to rescale the
+// intrinsics (the pose moved ~190 m); it is that query's failure, naming both sizes.
+TEST(PerQueryFailures, ADeclaredSizeOtherThanTheImagesIsThatQuerysFailure) {
+  const Indexed x = MakeIndexed();
+  std::vector<QueryRow> queries = ReadQueriesCsv(x.queries + "/queries.csv");
+  ASSERT_EQ(queries.size(), 2u);
+  ASSERT_EQ(queries[0].camera.width, 64);
+  queries[0].camera.width = 640;
+  queries[0].camera.height = 480;
+  WriteQueriesCsv(x.queries + "/queries.csv", queries);
+  const std::string out = x.queries + "/poses.jsonl";
+  ASSERT_EQ(Localize(x, out), "");
+  std::istringstream lines(ReadFileToString(out));
+  std::string first, second;
+  ASSERT_TRUE(std::getline(lines, first));
+  ASSERT_TRUE(std::getline(lines, second));
+  EXPECT_HAS(first, "\"ok\":false");
+  EXPECT_HAS(first, "is 64x48 but its row declares 640x480");
+  EXPECT_EQ(second.find("size mismatch"), std::string::npos) << second;
   fs::remove_all(x.db);
   fs::remove_all(x.queries);
 }

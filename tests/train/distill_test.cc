@@ -185,6 +185,25 @@ TEST(Distill, KilledRunResumesToTheSameWeights) {
   }
 }
 
+// Issue 30, item 4: --max-steps before the first validation used to report "best (step 0):
+// cosine 0" while student.safetensors was the last step's; the report names the last step and
+// its final validation.
+TEST(Distill, BestWithoutAValidationIsTheLastStep) {
+  const std::string dir = test::MakeTempDir("distill_best_last");
+  auto images = MakeImages(dir, 5);
+  DistillOptions o = TinyOptions(dir + "/run");
+  o.epochs = 2;  // 3 steps per epoch: the first validation would run after step 3
+  o.max_steps = 2;
+  Models s = MakeModels();
+  DistillReport r = TrainDistill(s.retriever, s.student, s.teacher, images, Pairs(images), o);
+  EXPECT_FALSE(r.best_validated);
+  EXPECT_EQ(r.best_step, 2);
+  EXPECT_GT(r.final_metrics.pairs, 0);
+  EXPECT_EQ(r.best.cosine, r.final_metrics.cosine);
+  EXPECT_NE(r.best.cosine, 0.0);
+  EXPECT_EQ(weights::ReadSafetensors(r.best_checkpoint).metadata.at("step"), "2");
+}
+
 TEST(Distill, CachedTokensGiveTheSameStepAsRecomputing) {
   const std::string dir = test::MakeTempDir("distill_cache");
   auto images = MakeImages(dir, 4);
