@@ -212,7 +212,7 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->footer(
       "The archive's input is a (batch, 3, H, W) float32 RGB tensor normalised with the mean/std "
       "stored in it; its size is fixed at export. Metadata: extra/rim.json (and the string "
-      "attribute rim_metadata).\n"
+      "attribute rim_metadata); with --calibration, extra/calibration.json.\n"
       "C++: rim::deploy::ExportedRimModel(path).forward(x), or torch::jit::load(path).\n"
       "Python (untested here): extra = {'rim.json': ''}; m = torch.jit.load('rim.pt', "
       "_extra_files=extra); info = json.loads(extra['rim.json']); outs = dict(zip(info['outputs'], "

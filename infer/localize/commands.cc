@@ -339,15 +339,16 @@ void AddLocalizeCommand(CLI::App& app, const GlobalOptions& global) {
                 "with ground truth: write the evaluation report into this folder");
   c->add_option("--calibration", conf->calibration,
                 "confidence calibration of rim calibrate: every line gets \"confidence\", the "
-                "probability that its pose is within the calibration's target error");
+                "probability that its pose is within the calibration's target error (default: "
+                "the one a --rim-model archive carries, rim export --calibration)");
   c->add_option("--min-confidence", conf->min_confidence,
-                "with --calibration: poses below this confidence (in [0, 1]) are written with "
+                "with a calibration: poses below this confidence (in [0, 1]) are written with "
                 "\"accepted\": false (the pose is kept)");
   c->add_option("--target-m", conf->target_m,
-                "with --calibration: the target error it must have been fitted for (metres)")
+                "with a calibration: the target error it must have been fitted for (metres)")
       ->capture_default_str();
   c->add_option("--target-deg", conf->target_deg,
-                "with --calibration: the target error it must have been fitted for (degrees)")
+                "with a calibration: the target error it must have been fitted for (degrees)")
       ->capture_default_str();
   c->callback([c, o, conf, &global] {
     CheckBackendFlags(c, {o->shared.backend.kind}, "localize");
