@@ -689,16 +689,20 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
                                 {(fs::path(*crossloc) / *split).string()});
       const auto o = ParseList(*origin, "--origin");
       RIM_CHECK(o.size() == 3) << "--origin needs x,y,z";
-      const OutputLock lock =
-          OutputLock::File((fs::path(*crossloc) / "queries.csv").string(), "rim import-queries");
+      // The lock only once the folder is known (it would make a missing one).
+      const OutputLock lock = fs::is_directory(*crossloc)
+                                  ? OutputLock::File((fs::path(*crossloc) / "queries.csv").string(),
+                                                     "rim import-queries")
+                                  : OutputLock();
       const auto rows = ImportCrossLoc(*crossloc, *split, {o[0], o[1], o[2]});
       std::cout << rows.size() << " queries -> " << *crossloc << "/queries.csv\n";
     } else if (!dji->empty()) {
       const std::string path =
           out->empty() ? (fs::path(*dji).parent_path() / "queries.csv").string() : *out;
       CheckOutputsAgainstInputs("rim import-queries", {*dji}, {path});
-      const OutputLock lock = OutputLock::File(path, "rim import-queries");
       const auto rows = ImportDjiCsv(*dji, cam->Camera(), *alt_offset);  // checks every row
+      // Locked once the input is read (a lock on a missing folder would make it).
+      const OutputLock lock = OutputLock::File(path, "rim import-queries");
       WriteQueriesCsv(path, rows);
       std::cout << rows.size() << " queries -> " << path << "\n";
     } else {
@@ -716,9 +720,9 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
         if (e.is_regular_file(ec) && e.path().extension() != ".csv")
           read.push_back(e.path().string());
       CheckOutputsAgainstInputs("rim import-queries", read, {path});
-      const OutputLock lock = OutputLock::File(path, "rim import-queries");
       const PhotoImport r = ImportPhotos(*photos, path, po);
       CheckImportedQueries(r.rows, "'" + *photos + "'");  // ids, paths, heights
+      const OutputLock lock = OutputLock::File(path, "rim import-queries");
       for (const std::string& u : r.unposed)
         spdlog::warn(
             "unposed query (rim localize localizes it; rim eval and training need a "

@@ -1,6 +1,7 @@
 #include "infer/localize/matching_commands.h"
 
 #include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 
 #include <cstdio>
@@ -73,7 +74,7 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--pose-px", o->eval.pose_px,
                 "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
       ->capture_default_str();
-  c->callback([o, &global] {
+  c->callback([c, o, &global] {
     localize::BackendOptions& opts = o->backend;
     opts.width = opts.height;
     opts.device = ParseDevice(global.device);
@@ -106,6 +107,22 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
       if (k == LocalMethod::kSeparate && bo.retriever.empty())
         bo.retriever_model = "tiny";  // global branch unused here
       auto backend = localize::MakeBackend(bo);
+      if (k == LocalMethod::kRim && (c->count("--size") || c->count("--keypoints"))) {
+        // An exported archive fixes its input and keypoints: a --size / --keypoints it does not
+        // have is refused, not replaced with an info line (the backends would be compared at
+        // different sizes).
+        const nlohmann::json id = nlohmann::json::parse(backend->Identity().config);
+        const int w = id.at("input").at(0), h = id.at("input").at(1);
+        const int64_t kp = id.at("num_keypoints");
+        RIM_CHECK(c->count("--size") == 0 || (w == opts.width && h == opts.height))
+            << "rim eval-matching: --rim-model " << opts.rim_model << " fixes the input at " << w
+            << "x" << h << ", not --size " << opts.height
+            << " (export it at that size, or leave --size out)";
+        RIM_CHECK(c->count("--keypoints") == 0 || kp == opts.num_keypoints)
+            << "rim eval-matching: --rim-model " << opts.rim_model << " fixes " << kp
+            << " keypoints, not --keypoints " << opts.num_keypoints
+            << " (export it with that many, or leave --keypoints out)";
+      }
       examples.emplace_back();
       metrics.push_back(localize::EvaluateMatching(*backend, localize::LocalMethodName(k), pairs,
                                                    o->eval, &examples.back()));

@@ -254,6 +254,18 @@ TEST(SecondRoundImport, ImportQueriesHoldsTheOutputLock) {
   fs::remove_all(dir);
 }
 
+TEST(SecondRoundImport, AMissingInputFolderIsNotMadeByTheLock) {
+  const std::string dir = test::MakeTempDir("round2-import-missing");
+  for (const std::vector<std::string>& args :
+       {std::vector<std::string>{"import-queries", "--photos", dir + "/missing"},
+        std::vector<std::string>{"import-queries", "--dji", dir + "/missing/f.csv"},
+        std::vector<std::string>{"import-queries", "--crossloc", dir + "/missing"}}) {
+    EXPECT_NE(test::CommandError(&AddDataCommands, args), "") << args[1];
+    EXPECT_FALSE(fs::exists(dir + "/missing")) << args[1];
+  }
+  fs::remove_all(dir);
+}
+
 TEST(SecondRoundImport, FlightImageCountIsBounded) {
   FlightOptions o;
   o.num_images = 2000000000;

@@ -5,6 +5,7 @@
 //   - item 3: --size 0 / -14 refused by export and match (they built 322 / 518 px silently); pack
 //     refuses NaN weights and validates the --meta keys the loaders read
 //   - item 4: export --out x.onnx without --format onnx is refused before it writes an archive
+//   - item 13: eval-matching refuses a --size / --keypoints its exported archive does not have
 #include <gtest/gtest.h>
 
 #include <ATen/ATen.h>
@@ -151,6 +152,37 @@ TEST(SecondRoundLocks, EvalMatchingRefusesAReportFolderInUseAndItsOwnInputs) {
   EXPECT_HAS(test::CommandError(&AddMatchingEvalCommands, with(dir + "/r2")),
              "pairs view v0 with itself");
   EXPECT_FALSE(fs::exists(dir + "/r2"));
+  fs::remove_all(dir);
+}
+
+// Item 13: an archive exported at 56 px used to override --size 112 --keypoints 500 with an
+// info line; an explicit size or count it does not have is refused.
+TEST(SecondRoundSizes, EvalMatchingRefusesASizeTheArchiveDoesNotHave) {
+  const std::string dir = test::MakeTempDir("round2-eval-archive");
+  const std::string archive = dir + "/rim.pt";
+  ASSERT_EQ(test::CommandError(&AddExportCommands,
+                               {"export", "--preset", "tiny", "--size", "56", "--num-keypoints",
+                                "32", "--no-check", "--out", archive}),
+            "");
+  fs::create_directories(dir + "/db");
+  WriteFileAtomic(dir + "/db/views.csv", "id,image\n");
+  const std::string pairs = dir + "/pairs.csv";
+  WriteFileAtomic(pairs,
+                  "id_a,image_a,coords_a,id_b,image_b,coords_b,overlap,overlap_ab,overlap_ba,"
+                  "angle_deg,distance_m\n"
+                  "v0,db/images/v0.png,db/coords/v0.rcm,v1,db/images/v1.png,db/coords/v1.rcm,0.5,"
+                  "0.5,0.6,10,20\n");
+  const std::vector<std::string> base = {"eval-matching", "--pairs",  pairs,
+                                         "--compare",     "rim",      "--rim-model",
+                                         archive,         "--report", dir + "/report"};
+  std::vector<std::string> size = base, keypoints = base;
+  size.insert(size.end(), {"--size", "112"});
+  keypoints.insert(keypoints.end(), {"--keypoints", "500"});
+  EXPECT_HAS(test::CommandError(&AddMatchingEvalCommands, size),
+             "fixes the input at 56x56, not --size 112");
+  EXPECT_HAS(test::CommandError(&AddMatchingEvalCommands, keypoints),
+             "fixes 32 keypoints, not --keypoints 500");
+  EXPECT_FALSE(fs::exists(dir + "/report/report.json"));
   fs::remove_all(dir);
 }
 
