@@ -367,29 +367,16 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
       if (half <= 0) half = MeshArgs::HalfExtent(ts->RootBounds()) - 40;
       RIM_CHECK(half > 0) << "grid extent must be positive (the tileset's root volume is "
                           << "smaller than the 40 m margin; pass --extent)";
-      LodRequest lod;
-      lod.focal_px = std::min(camera.fx, camera.fy);
-      lod.max_sse = mesh->max_sse;
-      const double h0 = ts->area().origin().h_m;
-      const auto [lo_alt, hi_alt] = std::minmax_element(g.altitudes_m.begin(), g.altitudes_m.end());
-      lod.min_view_z = *lo_alt - h0;
-      // How far past its position a view sees: the steepest corner ray's reach to the lowest
-      // ground, capped at 80 degrees from nadir.
-      const double half_diag =
-          std::atan(std::hypot(camera.width / (2 * camera.fx), camera.height / (2 * camera.fy)));
-      double off_nadir = 0;
-      for (double p : g.pitches_deg) off_nadir = std::max(off_nadir, std::abs(90 + p) * M_PI / 180);
-      const double reach = std::max(0.0, *hi_alt - h0 - ts->RootBounds().min().z()) *
-                           std::tan(std::min(off_nadir + half_diag, 80 * M_PI / 180));
       g.x_min = g.y_min = -half;
       g.x_max = g.y_max = half;
       const auto views = SelectShard(GridViews(ts->area(), g), sh);
       spdlog::info("rendering {} views (shard {}/{}) into {}", views.size(), sh.index, sh.count,
                    *out);
       // Blocks of --block metres, each with the tiles its views see; one block without it.
-      std::vector<int> block_of(views.size(), 0);
       const double side = *block > 0 ? *block : 2 * half + 1;
       const int per_row = static_cast<int>(std::ceil((2 * half + 1e-6) / side)) + 1;
+      std::vector<int> block_of(views.size(), 0);
+      auto poses = std::make_shared<std::map<int, std::vector<Rigid3d>>>();
       for (size_t i = 0; i < views.size(); ++i) {
         const Eigen::Vector3d p = ts->area().EcefToEnu(views[i].ecef_from_cam.translation);
         const int bx =
@@ -397,14 +384,14 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
         const int by =
             std::clamp(static_cast<int>(std::floor((p.y() + half) / side)), 0, per_row - 1);
         block_of[i] = by * per_row + bx;
+        (*poses)[block_of[i]].push_back(views[i].ecef_from_cam);
       }
       auto cache = std::make_shared<TileCache>(static_cast<uint64_t>(*cache_mb * 1e6));
       const int threads = global.threads;
+      const double ground_z = ts->RootBounds().min().z(), max_sse = mesh->max_sse;
+      // The level of detail and the area of a block's views: the lowest view asks for it.
       const SceneFactory scene_for = [=](int b) {
-        LodRequest r = lod;
-        const Eigen::Vector2d lo(-half + (b % per_row) * side, -half + (b / per_row) * side);
-        r.area = Eigen::AlignedBox2d(lo - Eigen::Vector2d::Constant(reach),
-                                     lo + Eigen::Vector2d::Constant(side + reach));
+        const LodRequest r = LodForViews(ts->area(), ground_z, poses->at(b), camera, max_sse);
         return std::make_unique<RenderScene>(ts->Load(r, nullptr, cache.get()), threads);
       };
       PrintReport(BuildDatabaseInBlocks(ts->area(), views, block_of, scene_for, *out, o), *out);
@@ -474,7 +461,6 @@ void AddPositivesCommand(CLI::App& app, const GlobalOptions& global) {
     inputs.push_back(*queries);
     CheckOutputsAgainstInputs("rim positives", inputs,
                               {*out, *out + "/views.csv", *out + "/area.json"});
-    const Mesh m = mesh->Load();
     const auto rows = ReadQueriesCsv(*queries);
     std::vector<ViewSpec> views;
     for (size_t i = 0; i < rows.size(); ++i) {
@@ -483,6 +469,17 @@ void AddPositivesCommand(CLI::App& app, const GlobalOptions& global) {
       const auto pos =
           PoseNearViews(*rows[i].ecef_from_cam, rows[i].id, static_cast<int64_t>(i), *po);
       views.insert(views.end(), pos.begin(), pos.end());
+    }
+    Mesh m;
+    if (mesh->tileset() && !views.empty()) {
+      // The tiles the positives see, at the level of detail the lowest of them asks for.
+      Tileset ts = mesh->OpenTileset();
+      std::vector<Rigid3d> poses;
+      for (const ViewSpec& v : views) poses.push_back(v.ecef_from_cam);
+      m = ts.Load(
+          LodForViews(ts.area(), ts.RootBounds().min().z(), poses, cam->Camera(), mesh->max_sse));
+    } else {
+      m = mesh->Load();
     }
     BuildOptions o;
     o.camera = cam->Camera();

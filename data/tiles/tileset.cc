@@ -7,6 +7,7 @@
 #include <cctype>
 #include <cmath>
 #include <filesystem>
+#include <limits>
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
@@ -317,6 +318,34 @@ std::vector<int> Tileset::Select(const LodRequest& r) {
   std::vector<int> out;
   Visit(0, r, &out);
   return out;
+}
+
+LodRequest LodForViews(const EnuFrame& area, double ground_z,
+                       const std::vector<Rigid3d>& ecef_from_cams, const PinholeCamera& camera,
+                       double max_sse) {
+  RIM_CHECK(!ecef_from_cams.empty()) << "no views to choose tiles for";
+  LodRequest r;
+  r.focal_px = std::min(camera.fx, camera.fy);
+  r.max_sse = max_sse;
+  r.min_view_z = std::numeric_limits<double>::infinity();
+  const double half_diag =
+      std::atan(std::hypot(camera.width / (2 * camera.fx), camera.height / (2 * camera.fy)));
+  const Rigid3d enu_from_ecef = area.enu_from_ecef();
+  Eigen::AlignedBox2d box;
+  for (const Rigid3d& pose : ecef_from_cams) {
+    const Rigid3d enu_from_cam = enu_from_ecef * pose;
+    const Eigen::Vector3d p = enu_from_cam.translation;
+    RIM_CHECK(p.allFinite()) << "a view's pose is not finite";
+    const Eigen::Vector3d axis = enu_from_cam.rotation * Eigen::Vector3d::UnitZ();
+    const double off_nadir = std::acos(std::clamp(-axis.z(), -1.0, 1.0));
+    const double reach = std::max(0.0, p.z() - ground_z) *
+                         std::tan(std::min(off_nadir + half_diag, 80 * M_PI / 180));
+    box.extend(Eigen::Vector2d(p.x() - reach, p.y() - reach));
+    box.extend(Eigen::Vector2d(p.x() + reach, p.y() + reach));
+    r.min_view_z = std::min(r.min_view_z, p.z());
+  }
+  r.area = box;
+  return r;
 }
 
 uint64_t TileCache::MeshBytes(const Mesh& m) {

@@ -36,7 +36,9 @@
 #include <string>
 #include <vector>
 
+#include "data/geo/camera.h"
 #include "data/geo/geodesy.h"
+#include "data/geo/rigid3.h"
 #include "data/mesh/mesh.h"
 
 namespace rim {
@@ -72,6 +74,14 @@ struct LodRequest {
   double min_view_z = 0;                    // lowest camera height in the area frame (m)
   double max_sse = 16;                      // screen-space error bound (px)
 };
+
+// The request of a set of views (ECEF camera poses, one camera): the lowest camera height, the
+// focal length, and the area they see: each view's position widened by how far it sees, its
+// height above `ground_z` (the area frame's lowest ground) times the tangent of its steepest
+// corner ray's angle from nadir (at most 80 degrees).
+LodRequest LodForViews(const EnuFrame& area, double ground_z,
+                       const std::vector<Rigid3d>& ecef_from_cams, const PinholeCamera& camera,
+                       double max_sse);
 
 // Counts of what Load() read and skipped.
 struct TilesetLoadStats {

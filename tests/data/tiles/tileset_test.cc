@@ -348,3 +348,27 @@ TEST(Tileset, BadInputsNameTheFile) {
 
 }  // namespace
 }  // namespace rim
+
+namespace rim {
+namespace {
+
+TEST(Tileset, LodForViewsCoversWhatTheViewsSee) {
+  const EnuFrame area(Geodetic{46.5, 6.6, 400});
+  const PinholeCamera cam = PinholeCamera::FromFocal(200, 100, 100);  // corner ray: atan(1.118)
+  const Rigid3d nadir = EcefFromCamPose(area.EnuToGeodetic({10, -20, 100}), {0, -90, 0});
+  LodRequest r = LodForViews(area, -10, {nadir}, cam, 16);
+  EXPECT_DOUBLE_EQ(r.focal_px, 100);
+  EXPECT_NEAR(r.min_view_z, 100, 1e-6);
+  const double reach = 110 * std::hypot(1.0, 0.5);  // height above ground x tan(corner angle)
+  ASSERT_TRUE(r.area.has_value());
+  EXPECT_NEAR(r.area->min().x(), 10 - reach, 1e-2);  // the local vertical tilts 3.5 urad
+  EXPECT_NEAR(r.area->max().y(), -20 + reach, 1e-2);
+  // A view near the horizon reaches at most 80 degrees from nadir.
+  const Rigid3d oblique = EcefFromCamPose(area.EnuToGeodetic({0, 0, 50}), {0, -5, 0});
+  r = LodForViews(area, 0, {nadir, oblique}, cam, 16);
+  EXPECT_NEAR(r.min_view_z, 50, 1e-6);
+  EXPECT_NEAR(r.area->max().x(), 50 * std::tan(80 * M_PI / 180), 1e-3);
+}
+
+}  // namespace
+}  // namespace rim
