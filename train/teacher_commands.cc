@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <iostream>
 #include <nlohmann/json.hpp>
@@ -30,9 +31,13 @@ void AddTeacherOptions(train::OptionSet<train::TeacherOptions>& s) {
   s.Add<int>("batch", [](O& o) -> int& { return o.batch; }, {"--batch", "pairs per step"});
   s.Add<int>("epochs", [](O& o) -> int& { return o.epochs; },
              {"--epochs", "passes over the pairs"});
-  s.Add<bool>("linear_schedule", [](O& o) -> bool& { return o.linear_schedule; }, {});
-  s.Add<double>("end_factor", [](O& o) -> double& { return o.end_factor; },
-                {nullptr, "", true, "", linear});
+  // As every trainer's (docs/workflow.md): it was a config key only, and the flag was refused.
+  s.Add<bool>("linear_schedule", [](O& o) -> bool& { return o.linear_schedule; },
+              {"--linear-schedule", "linear learning-rate decay (true/false)"});
+  s.Add<double>(
+      "end_factor", [](O& o) -> double& { return o.end_factor; },
+      {"--end-factor", "--linear-schedule: the last step's learning rate is lr * end_factor", true,
+       "", linear});
   s.Add<int>("max_steps", [](O& o) -> int& { return o.max_steps; },
              {"--max-steps", "stop after this many steps (0: all epochs)", true, "", linear});
   s.Add<uint64_t>("seed", [](O& o) -> uint64_t& { return o.seed; },
@@ -148,12 +153,21 @@ void AddTeacherCommands(CLI::App& app, const GlobalOptions& global) {
         train::LoadTeacherModels(a->preset, opt.seed, a->descriptor, a->dinov2, a->detector);
     const auto pairs = train::TeacherPairsFromRows(ReadPairsCsv(a->pairs));
     std::vector<train::TeacherPair> val;
-    if (!a->val_pairs.empty()) val = train::TeacherPairsFromRows(ReadPairsCsv(a->val_pairs));
+    if (!a->val_pairs.empty()) {
+      val = train::TeacherPairsFromRows(ReadPairsCsv(a->val_pairs));
+      RIM_CHECK(!val.empty()) << "rim train teacher: --val-pairs '" << a->val_pairs
+                              << "' holds no pairs (validation would be skipped silently); leave "
+                                 "it out to train without validation";
+    }
     const train::TeacherReport r = train::TrainTeacher(models, pairs, val, opt);
     std::cout << "teacher: " << r.steps << " steps"
               << (r.resumed_from ? " (resumed at " + std::to_string(r.resumed_from) + ")" : "")
               << " on " << pairs.size() << " pairs at " << opt.width << "x" << opt.height << ", "
-              << 1000 * r.seconds_per_step << " ms/step (batch " << opt.batch
+              << 1000 * r.seconds_per_step << " ms/step (batch "
+              << std::min<size_t>(static_cast<size_t>(opt.batch), pairs.size())
+              << (static_cast<size_t>(opt.batch) > pairs.size()
+                      ? " = every pair: --batch " + std::to_string(opt.batch) + " is more"
+                      : std::string())
               << "), data + token cache " << r.cache_seconds << " s; final loss " << r.final_loss
               << " (descriptor " << r.final_descriptor_loss << ", detector "
               << r.final_detector_loss << ")\n";

@@ -5,6 +5,7 @@
 //   - item 3: --size 0 / -14 refused by export and match (they built 322 / 518 px silently); pack
 //     refuses NaN weights and validates the --meta keys the loaders read
 //   - item 4: export --out x.onnx without --format onnx is refused before it writes an archive
+//   - item 10: the teacher refuses an empty --val-pairs and takes --linear-schedule
 //   - item 13: eval-matching refuses a --size / --keypoints its exported archive does not have
 #include <gtest/gtest.h>
 
@@ -207,6 +208,38 @@ TEST(SecondRoundRuns, ATeacherRunFailingOnItsInputsLeavesNoRunJson) {
   const std::string e = test::CommandError(&AddTeacherCommands, retry);
   EXPECT_HAS(e, "pairs view v0 with itself");
   EXPECT_EQ(e.find("cannot resume"), std::string::npos) << e;
+  fs::remove_all(dir);
+}
+
+// Item 10: an empty --val-pairs skipped validation silently; --linear-schedule (every trainer's,
+// as the docs say) was refused by the teacher's parser.
+TEST(SecondRoundRuns, TheTeacherRefusesAnEmptyValidationFileAndTakesTheLinearSchedule) {
+  const std::string dir = test::MakeTempDir("round2-teacher-val");
+  fs::create_directories(dir + "/db");
+  WriteFileAtomic(dir + "/db/views.csv", "id,image\n");
+  const std::string header =
+      "id_a,image_a,coords_a,id_b,image_b,coords_b,overlap,overlap_ab,overlap_ba,angle_deg,"
+      "distance_m\n";
+  WriteFileAtomic(dir + "/pairs.csv",
+                  header +
+                      "v0,db/images/v0.png,db/coords/v0.rcm,v1,db/images/v1.png,db/coords/v1.rcm,"
+                      "0.5,0.5,0.6,10,20\n");
+  WriteFileAtomic(dir + "/val.csv", header);
+  const std::string out = dir + "/run";
+  EXPECT_HAS(
+      test::CommandError(&AddTeacherCommands, {"train", "teacher", "--pairs", dir + "/pairs.csv",
+                                               "--val-pairs", dir + "/val.csv", "--out", out}),
+      "--val-pairs '" + dir + "/val.csv' holds no pairs");
+  EXPECT_FALSE(fs::exists(out + "/run.json"));
+  WriteFileAtomic(dir + "/self.csv",
+                  header +
+                      "v0,db/images/v0.png,db/coords/v0.rcm,v0,db/images/v0.png,db/coords/v0.rcm,"
+                      "0.5,0.5,0.6,10,20\n");
+  const std::string e = test::CommandError(
+      &AddTeacherCommands, {"train", "teacher", "--pairs", dir + "/self.csv", "--out", out,
+                            "--linear-schedule", "true", "--end-factor", "0.5"});
+  EXPECT_EQ(e.rfind("usage:", 0), std::string::npos) << e;  // the flags parse
+  EXPECT_HAS(e, "pairs view v0 with itself");
   fs::remove_all(dir);
 }
 
