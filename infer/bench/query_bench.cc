@@ -286,14 +286,8 @@ std::string FormatQueryBenchReport(const QueryBenchReport& r) {
     if (p.second > 0)
       s += fmt::format("K={}: separate / rim = {:.2f}x end to end, {:.2f}x paper protocol\n", k,
                        p.second / p.first, pp.second / pp.first);
-    if (k == 5 && p.first > 0 && pp.first > 0) {
-      s += fmt::format(
-          "K=5: official separate pipeline 2936 ms / rim = {:.2f}x end to end, {:.2f}x paper "
-          "protocol "
-          "(bar: >= 2x)\n",
-          2936.0 / p.first, 2936.0 / pp.first);
-    }
   }
+  // No ratio against a figure measured on another day: compare paths run side by side only.
   return s;
 }
 
