@@ -24,7 +24,7 @@ inline int RunMain(CLI::App& app, GlobalOptions& global, int argc, char** argv,
                    const std::function<void()>& configure = {}) {
   app.require_subcommand(1);
   app.add_option("--threads", global.threads, "threads (0: all cores / LibTorch default)")
-      ->check(CLI::Range(0, 4096));  // --threads -5 used to be accepted
+      ->check(CLI::Range(0, 4096));  // --threads -5 is refused
   app.add_flag("-q,--quiet", global.quiet, "no progress bars");
   app.add_flag("-v,--verbose", global.verbose, "debug logging");
   RequireFiniteFloats(app);  // every command's float options, those of infer/localize included

@@ -330,7 +330,7 @@ void AddRenderCommand(CLI::App& app, const GlobalOptions& global) {
     GridOptions g = *preset == "park" ? GridOptions::Park() : GridOptions::Urbanscape();
     RIM_CHECK(*preset == "park" || *preset == "urbanscape")
         << "unknown grid preset '" << *preset << "'";
-    if (c->count("--spacing")) {  // 0 or -40 used to fall back to the preset's spacing
+    if (c->count("--spacing")) {  // 0 or -40 are refused, not replaced by the preset
       RIM_CHECK(std::isfinite(*spacing) && *spacing > 0)
           << "--spacing must be a positive distance (m), got " << *spacing;
       g.spacing_m = *spacing;

@@ -39,8 +39,8 @@ class ConfigValueError : public Error {
 };
 
 // Sets `value` from j[key] when the key is present. Integers must be JSON integers within the
-// field's range ("batch": 4294967304 used to wrap to 8, 8.7 to truncate to 8), booleans JSON
-// booleans, numbers finite; the error names the key (ApplyJsonConfig adds the file).
+// field's range ("batch": 4294967304 or 8.7 are refused, not wrapped or truncated to 8), booleans
+// JSON booleans, numbers finite; the error names the key (ApplyJsonConfig adds the file).
 template <typename T>
 void FromJson(const nlohmann::json& j, const char* key, T& value) {
   if (!j.contains(key)) return;

@@ -150,7 +150,7 @@ std::vector<ViewSpec> PoseNearViews(const Rigid3d& ecef_from_cam, const std::str
 }
 
 Shard Shard::Parse(const std::string& s) {
-  // Digits only, within range: "0/99999999999" used to overflow sscanf's %d.
+  // Digits only, within range: "0/99999999999" is refused, not overflowed.
   constexpr long long kMaxShards = 1000000;
   const size_t slash = s.find('/');
   auto number = [&](const std::string& part, const char* what) {

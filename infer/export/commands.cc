@@ -51,7 +51,7 @@ double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
 void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cmd) {
   RIM_CHECK(cmd.count("--size") == 0 || (cmd.count("--height") == 0 && cmd.count("--width") == 0))
       << "rim export: --size sets both sides; give it or --height/--width, not both";
-  // --size 0 or -14 used to export at 322 silently.
+  // --size 0 or -14 are refused, not replaced by 322.
   RIM_CHECK(cmd.count("--size") == 0 || c.size > 0)
       << "rim export: --size must be positive, got " << c.size;
   if (c.model.empty() && cmd.count("--preset") == 0) {

@@ -50,7 +50,7 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
     RIM_CHECK(cmd->count("--size") == 0 ||
               (cmd->count("--height") == 0 && cmd->count("--width") == 0))
         << "rim match: --size sets both sides; give it or --height/--width, not both";
-    if (cmd->count("--size")) {  // --size 0 or -14 used to match at 518 silently
+    if (cmd->count("--size")) {  // --size 0 or -14 are refused, not replaced by 518
       RIM_CHECK(*size > 0) << "rim match: --size must be positive, got " << *size;
       o->height = o->width = *size;
     }

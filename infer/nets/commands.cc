@@ -66,7 +66,7 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
   encode->callback([encode, opts, size_opt, &global] {
     RIM_CHECK(*size_opt == 0 || (encode->count("--height") == 0 && encode->count("--width") == 0))
         << "rim encode: --size sets both sides; give it or --height/--width, not both";
-    if (encode->count("--size")) {  // --size 0 or -14 used to encode at 322 silently
+    if (encode->count("--size")) {  // --size 0 or -14 are refused, not replaced by 322
       RIM_CHECK(*size_opt >= 14 && *size_opt % 14 == 0)
           << "rim encode: --size must be a positive multiple of 14, got " << *size_opt;
       opts->height = opts->width = *size_opt;

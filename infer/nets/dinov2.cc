@@ -26,7 +26,7 @@ void DinoV2Config::Check() const {
   RIM_CHECK_GT(depth, 0) << "DINOv2 depth must be positive";
   RIM_CHECK_GT(mlp_ratio, 0) << "DINOv2 mlp_ratio must be positive";
   // Upper bounds far above every official model (ViT-g/14: depth 40, width 1536): a config of
-  // depth 100000 in a file's metadata used to build for 29 s until memory ran out.
+  // depth 100000 in a file's metadata is refused before anything is built.
   RIM_CHECK(depth <= 256 && embed_dim <= 16384 && num_heads <= 256 && img_size <= 8192 &&
             patch_size <= 256 && in_chans <= 64 && mlp_ratio <= 64)
       << "DINOv2 config out of range (depth " << depth << " <= 256, embed_dim " << embed_dim
