@@ -41,11 +41,11 @@ namespace {
 
 int failures = 0;
 
-// The joint 5 m / 5 deg floors: the ci profile measured rim 0.206 and sift 0.325 (33 and 52 of
-// 160 queries, 2026-12-20, the same figures as on the machine where CI failed); three binomial
-// standard errors at 160 queries are 0.096 and 0.111.
-constexpr double kJointFloorRim = 0.11;
-constexpr double kJointFloorSift = 0.21;
+// The joint 5 m / 5 deg floors: the ci profile measured rim 0.181 and sift 0.388 (29 and 62 of
+// 160 queries, 2026-12-23, the test area's database rendered from its 3D Tiles tileset); three
+// binomial standard errors at 160 queries are 0.091 and 0.116.
+constexpr double kJointFloorRim = 0.09;
+constexpr double kJointFloorSift = 0.27;
 
 void Report(bool ok, const std::string& what) {
   std::cout << (ok ? "ok    " : "FAIL  ") << what << "\n";
