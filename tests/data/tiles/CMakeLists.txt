@@ -1,4 +1,5 @@
-rim_add_test(NAME rim_tiles_test NO_TORCH SRCS tileset_test.cc LINK rim_tiles rim_render rim_mesh)
+rim_add_test(NAME rim_tiles_test NO_TORCH SRCS tileset_test.cc LINK rim_tiles rim_render rim_mesh
+  opencv_core opencv_imgcodecs)
 rim_add_test(NAME rim_render_tiles_test NO_TORCH SRCS render_tiles_test.cc LINK rim_data_commands)
 
 # Fuzz target of the tile content reader (fuzz/tile_content_fuzzer.cc), run by fuzz/driver.cc on

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
 
 #include <cmath>
 #include <filesystem>
@@ -368,6 +369,101 @@ TEST(Tileset, LodForViewsCoversWhatTheViewsSee) {
   r = LodForViews(area, 0, {nadir, oblique}, cam, 16);
   EXPECT_NEAR(r.min_view_z, 50, 1e-6);
   EXPECT_NEAR(r.area->max().x(), 50 * std::tan(80 * M_PI / 180), 1e-3);
+}
+
+}  // namespace
+}  // namespace rim
+
+namespace rim {
+namespace {
+
+// A hand-made glb: quantized positions (KHR_mesh_quantization: uint16, not normalized) and
+// texture coordinates (uint8, normalized), CESIUM_RTC, a node translation, a WebP texture with
+// KHR_texture_transform, and a triangle strip.
+TEST(Tileset, QuantizedWebpTextureTransformAndRtc) {
+  const std::string dir = test::MakeTempDir("tiles_glb");
+  const uint16_t pos[4][3] = {{0, 0, 0}, {10, 0, 0}, {0, 0, 20}, {10, 0, 20}};  // y-up: z is -north
+  const uint8_t uv[4][2] = {{0, 0}, {255, 0}, {0, 255}, {255, 255}};
+  std::string bin(reinterpret_cast<const char*>(pos), sizeof(pos));
+  bin.append(reinterpret_cast<const char*>(uv), sizeof(uv));
+  while (bin.size() % 4) bin.push_back('\0');
+  cv::Mat img(2, 2, CV_8UC3, cv::Scalar(0, 0, 255));  // BGR red
+  std::vector<uchar> webp;
+  ASSERT_TRUE(cv::imencode(".webp", img, webp, {cv::IMWRITE_WEBP_QUALITY, 101}));
+  const size_t img_at = bin.size();
+  bin.append(webp.begin(), webp.end());
+  while (bin.size() % 4) bin.push_back('\0');
+  json doc = {
+      {"asset", {{"version", "2.0"}}},
+      {"extensionsUsed", {"KHR_mesh_quantization", "KHR_texture_transform", "CESIUM_RTC"}},
+      {"extensionsRequired", {"KHR_mesh_quantization"}},
+      {"extensions", {{"CESIUM_RTC", {{"center", {100.0, 200.0, 5.0}}}}}},
+      {"buffers", {{{"byteLength", bin.size()}}}},
+      {"bufferViews",
+       {{{"buffer", 0}, {"byteOffset", 0}, {"byteLength", sizeof(pos)}},
+        {{"buffer", 0}, {"byteOffset", sizeof(pos)}, {"byteLength", sizeof(uv)}},
+        {{"buffer", 0}, {"byteOffset", img_at}, {"byteLength", webp.size()}}}},
+      {"accessors",
+       {{{"bufferView", 0},
+         {"componentType", 5123},
+         {"count", 4},
+         {"type", "VEC3"},
+         {"min", {0, 0, 0}},
+         {"max", {10, 0, 20}}},
+        {{"bufferView", 1},
+         {"componentType", 5121},
+         {"normalized", true},
+         {"count", 4},
+         {"type", "VEC2"}}}},
+      {"images", {{{"bufferView", 2}, {"mimeType", "image/webp"}}}},
+      {"textures", {{{"source", 0}}}},
+      {"materials",
+       {{{"pbrMetallicRoughness",
+          {{"baseColorTexture",
+            {{"index", 0},
+             {"extensions",
+              {{"KHR_texture_transform", {{"offset", {0.25, 0.0}}, {"scale", {0.5, 1.0}}}}}}}}}}}}},
+      {"meshes",
+       {{{"primitives",
+          {{{"attributes", {{"POSITION", 0}, {"TEXCOORD_0", 1}}},
+            {"material", 0},
+            {"mode", 5}}}}}}},
+      {"nodes", {{{"mesh", 0}, {"translation", {1.0, 2.0, 3.0}}}}},
+      {"scenes", {{{"nodes", {0}}}}},
+      {"scene", 0}};
+  std::string js = doc.dump();
+  while (js.size() % 4) js.push_back(' ');
+  std::string glb = "glTF";
+  auto u32 = [&glb](uint32_t v) { glb.append(reinterpret_cast<const char*>(&v), 4); };
+  u32(2);
+  u32(static_cast<uint32_t>(28 + js.size() + bin.size()));
+  u32(static_cast<uint32_t>(js.size()));
+  glb += "JSON" + js;
+  u32(static_cast<uint32_t>(bin.size()));
+  glb += std::string("BIN\0", 4) + bin;
+  WriteFileAtomic(dir + "/t.glb", glb);
+  const EnuFrame area(Geodetic{46.5, 6.6, 400});
+  Mesh m;
+  m.area = area;
+  AppendTileContent(dir + "/t.glb", area.ecef_from_enu().Matrix4(), &m, nullptr);
+  ASSERT_EQ(m.faces.size(), 2u);  // the strip's two triangles
+  ASSERT_EQ(m.vertices.size(), 4u);
+  // glTF (x, y, z) + node translation (1, 2, 3), then y-up -> z-up (x, -z, y), then + RTC.
+  auto expect = [&](int i, double x, double y, double z) {
+    EXPECT_NEAR(m.vertices[i].x(), x, 1e-4) << i;
+    EXPECT_NEAR(m.vertices[i].y(), y, 1e-4) << i;
+    EXPECT_NEAR(m.vertices[i].z(), z, 1e-4) << i;
+  };
+  expect(0, 101, 197, 7);
+  expect(3, 111, 177, 7);
+  // uv (1, 0) -> offset + scale: (0.75, 0) in glTF, (0.75, 1) in the mesh (v up).
+  ASSERT_EQ(m.uvs.size(), 4u);
+  EXPECT_NEAR(m.uvs[1].x(), 0.75, 1e-6);
+  EXPECT_NEAR(m.uvs[1].y(), 1.0, 1e-6);
+  ASSERT_EQ(m.textures.size(), 1u);
+  const Eigen::Vector3f c = m.textures[0].Sample(0.5f, 0.5f);
+  EXPECT_GT(c.x(), 0.9f);  // red, decoded from WebP
+  EXPECT_LT(c.y(), 0.1f);
 }
 
 }  // namespace
