@@ -220,7 +220,7 @@ std::vector<PairRow> ReadPairsCsv(const std::string& path) {
     const std::string resolved = fs::path(p).is_absolute() ? fs::path(p).lexically_normal().string()
                                                            : (base / p).lexically_normal().string();
     const bool coords = column.rfind("coords", 0) == 0;
-    RIM_CHECK((fs::path(p).extension() == ".rcm") == coords)
+    RIM_CHECK((fs::path(resolved).extension() == ".rcm") == coords)
         << t.Where(r) << ": " << column << " '" << p << "' "
         << (coords ? "is not a coordinate map (.rcm)"
                    : "is a coordinate map (.rcm), not an image (image and coords swapped?)");
