@@ -366,6 +366,9 @@ void DistillOptions::Check() const {
   RIM_CHECK(precision == Precision::kFloat32)
       << "distillation trains in fp32 only (got precision " << PrecisionName(precision) << ")";
   loss.Check();
+  RIM_CHECK(loss.lambda_mse > 0 || loss.lambda_cos > 0 || loss.lambda_sgn > 0)
+      << "the distillation loss weights lambda_mse, lambda_cos and lambda_sgn are all 0: the "
+         "student would train on a loss of 0";
   RIM_CHECK_GT(val_batch, 0) << "val_batch must be positive";
   RIM_CHECK(val_stride > 0 && val_stride <= std::min(height, width))
       << "val_stride must be in [1, " << std::min(height, width) << "], got " << val_stride;

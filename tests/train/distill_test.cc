@@ -204,6 +204,15 @@ TEST(Distill, BestWithoutAValidationIsTheLastStep) {
   EXPECT_EQ(weights::ReadSafetensors(r.best_checkpoint).metadata.at("step"), "2");
 }
 
+// Issue 30, item 10: all three loss weights 0 trained on a loss of 0.
+TEST(Distill, AllLossWeightsZeroIsRefused) {
+  DistillOptions o = TinyOptions("");
+  o.loss.lambda_mse = o.loss.lambda_cos = o.loss.lambda_sgn = 0;
+  EXPECT_NE(test::ErrorOf([&] { o.Check(); }).find("are all 0"), std::string::npos);
+  o.loss.lambda_sgn = 0.1;
+  EXPECT_EQ(test::ErrorOf([&] { o.Check(); }), "");
+}
+
 TEST(Distill, CachedTokensGiveTheSameStepAsRecomputing) {
   const std::string dir = test::MakeTempDir("distill_cache");
   auto images = MakeImages(dir, 4);
