@@ -257,6 +257,11 @@ void AddSceneCommand(CLI::App& app, const GlobalOptions& global) {
     if (!tiles_out->empty())
       outputs.insert(outputs.end(), {(tdir / "tileset.json").string(), (tdir / "tiles").string()});
     CheckOutputsAgainstInputs("rim scene", {}, outputs);
+    // One writer per folder: two scenes into one folder mixed one world's mesh with the other's
+    // textures (issue 30).
+    OutputLock mesh_lock, tiles_lock;
+    if (!out->empty()) mesh_lock = OutputLock::Folder(*out, "rim scene");
+    if (!tiles_out->empty()) tiles_lock = OutputLock::Folder(*tiles_out, "rim scene");
     const Mesh m = args->Load();
     if (!out->empty()) {
       fs::create_directories(*out);

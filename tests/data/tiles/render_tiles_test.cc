@@ -10,6 +10,7 @@
 
 #include "data/commands.h"
 #include "data/core/fs.h"
+#include "data/core/lock.h"
 #include "data/db/coord_map.h"
 #include "tests/cli_util.h"
 #include "tests/test_util.h"
@@ -74,6 +75,23 @@ TEST(RenderTiles, BlocksGiveTheSameDatabaseAsOneScene) {
   }
   EXPECT_GE(maps, 20);
   EXPECT_LE(differ, pixels / 10000) << differ << " of " << pixels << " pixels differ";
+}
+
+TEST(RenderTiles, SceneHoldsTheOutputLock) {
+  const std::string dir = test::MakeTempDir("scene_lock");
+  {
+    const OutputLock other = OutputLock::Folder(dir + "/tiles", "rim render");
+    test::ExpectCommandRefused(
+        AddDataCommands,
+        Plus({"scene", "--area", "urban", "--tileset-out", dir + "/tiles"}, kWorld), "rim render");
+    test::ExpectCommandRefused(AddDataCommands,
+                               Plus({"scene", "--area", "urban", "--out", dir + "/tiles"}, kWorld),
+                               "rim render");
+    EXPECT_FALSE(fs::exists(dir + "/tiles/tileset.json"));
+  }
+  EXPECT_EQ(RunRim(Plus({"scene", "--area", "urban", "--tileset-out", dir + "/tiles"}, kWorld)),
+            "");
+  EXPECT_TRUE(fs::exists(dir + "/tiles/tileset.json"));
 }
 
 TEST(RenderTiles, TilesetOptionsAreRefusedElsewhere) {
