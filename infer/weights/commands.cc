@@ -4,6 +4,7 @@
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
+#include <torch/script.h>
 
 #include <algorithm>
 #include <iostream>
@@ -75,9 +76,54 @@ bool IsBuffer(const std::string& name) {
   return false;
 }
 
+// A TorchScript archive (`rim export`'s .pt, torch.jit.save): its metadata file and its
+// parameters and buffers. False when `path` is not one (the checkpoint's own error then stands).
+bool PrintTorchScriptInfo(const std::string& path, bool summary, std::ostream& out) {
+  torch::jit::ExtraFilesMap extra{{"rim.json", ""}, {"calibration.json", ""}};
+  torch::jit::Module module;
+  try {
+    module = torch::jit::load(path, torch::kCPU, extra);
+  } catch (const std::exception&) {
+    return false;
+  }
+  out << "file:     " << path << " (" << Human(double(FileSize(path))) << "B)\n";
+  out << "format:   TorchScript archive (torch.jit.save; rim export)\n";
+  for (const auto& [k, v] : extra)
+    if (!v.empty())
+      out << "metadata: " << k << " = " << (v.size() > 200 ? v.substr(0, 200) + "..." : v) << "\n";
+  int64_t params = 0, elements = 0, buffers = 0;
+  std::vector<std::pair<std::string, at::Tensor>> tensors;
+  for (const auto& p : module.named_parameters(/*recurse=*/true)) {
+    ++params;
+    elements += p.value.numel();
+    tensors.emplace_back(p.name, p.value);
+  }
+  for (const auto& b : module.named_buffers(/*recurse=*/true)) {
+    buffers += b.value.numel();
+    tensors.emplace_back(b.name, b.value);
+  }
+  out << "tensors:  " << params << " parameters (" << Human(double(elements))
+      << " elements), buffers " << buffers << " elements\n";
+  if (summary) return true;
+  out << "tensors:\n";
+  size_t width = 0;
+  for (const auto& [name, t] : tensors) width = std::max(width, name.size());
+  for (const auto& [name, t] : tensors)
+    out << fmt::format("  {:<{}}  {:<9} {}\n", name, width, DtypeName(t.scalar_type()),
+                       ShapeString(t));
+  return true;
+}
+
 void PrintInfo(const std::string& path, bool summary, std::ostream& out) {
   const uint64_t bytes = FileSize(path);
-  weights::TensorFile file = weights::ReadTensorFile(path);
+  weights::TensorFile file;
+  try {
+    file = weights::ReadTensorFile(path);
+  } catch (const Error&) {
+    // `rim export` writes TorchScript, whose zip entries the checkpoint reader does not take.
+    if (PrintTorchScriptInfo(path, summary, out)) return;
+    throw;
+  }
   const weights::TensorMap& all = file.tensors;
   out << "file:     " << path << " (" << Human(double(bytes)) << "B)\n";
   out << "format:   "

@@ -3,6 +3,7 @@
 #include <CLI/CLI.hpp>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <torch/script.h>
 #include <torch/torch.h>
 
 #include <filesystem>
@@ -175,6 +176,24 @@ TEST(InfoCommand, DescribesAFixtureCheckpoint) {
   EXPECT_NE(out.find("aggregator.dust_bin"), std::string::npos) << out;
   const std::string summary = RunInfo({"info", "--summary", path});
   EXPECT_EQ(summary.find("aggregator.dust_bin"), std::string::npos) << summary;
+}
+
+// rim info reads TorchScript archives (what rim export writes) too: their metadata file and
+// their parameters (issue 30: it refused the project's own export).
+TEST(InfoCommand, DescribesATorchScriptArchive) {
+  const std::string dir = test::MakeTempDir("info_ts");
+  torch::jit::Module m("Tiny");
+  m.register_parameter("weight", torch::ones({2, 3}), false);
+  m.register_buffer("scale", torch::full({4}, 2.0));
+  m.define("def forward(self, x):\n  return x * self.weight\n");
+  const std::string path = dir + "/tiny.pt";
+  m.save(path, {{"rim.json", "{\"model\": \"tiny\"}"}});
+  const std::string out = RunInfo({"info", path});
+  EXPECT_NE(out.find("format:   TorchScript archive"), std::string::npos) << out;
+  EXPECT_NE(out.find("metadata: rim.json = {\"model\": \"tiny\"}"), std::string::npos) << out;
+  EXPECT_NE(out.find("1 parameters (6 elements), buffers 4 elements"), std::string::npos) << out;
+  EXPECT_NE(out.find("weight"), std::string::npos) << out;
+  fs::remove_all(dir);
 }
 
 TEST(InfoCommand, BadFilesFailWithOneLine) {
