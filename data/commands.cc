@@ -153,10 +153,7 @@ struct MeshArgs {
                                  : georef};
   }
   // Half-size of the area (for default grid extents): the mesh's horizontal bounds.
-  static double HalfExtent(const Mesh& m) {
-    const Eigen::AlignedBox3f b = m.Bounds();
-    return std::min({-b.min().x(), b.max().x(), -b.min().y(), b.max().y()});
-  }
+  static double HalfExtent(const Mesh& m) { return HalfExtent(m.Bounds().cast<double>()); }
   static double HalfExtent(const Eigen::AlignedBox3d& b) {
     return std::min({-b.min().x(), b.max().x(), -b.min().y(), b.max().y()});
   }

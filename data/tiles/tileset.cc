@@ -255,13 +255,18 @@ Tileset Tileset::Open(const std::string& path, const std::optional<Geodetic>& or
       << "tileset '" << path << "': the root bounding volume's centre is " << r / 1000
       << " km from the Earth's centre, not near its surface (a tileset without a "
       << "georeferencing transform?); pass --origin LAT,LON,H";
-  const Rigid3d enu_from_ecef = ts.area_.enu_from_ecef();
-  for (Tile& t : ts.tiles_) {
+  ts.ComputeBounds(0);
+  return ts;
+}
+
+void Tileset::ComputeBounds(size_t first) {
+  const Rigid3d enu_from_ecef = area_.enu_from_ecef();
+  for (size_t i = first; i < tiles_.size(); ++i) {
+    Tile& t = tiles_[i];
     t.enu_bounds.setEmpty();
     for (const auto& p : VolumeEcefPoints(t.volume, t.ecef_from_tile))
       t.enu_bounds.extend(enu_from_ecef * p);
   }
-  return ts;
 }
 
 void Tileset::Expand(int index) {
@@ -273,13 +278,7 @@ void Tileset::Expand(int index) {
     const bool add = tiles_[index].refine_add;
     const std::vector<std::string> chain = tiles_[index].chain;
     ReadTree(file, index, m, add, chain);
-    const Rigid3d enu_from_ecef = area_.enu_from_ecef();
-    for (size_t i = first; i < tiles_.size(); ++i) {
-      Tile& t = tiles_[i];
-      t.enu_bounds.setEmpty();
-      for (const auto& p : VolumeEcefPoints(t.volume, t.ecef_from_tile))
-        t.enu_bounds.extend(enu_from_ecef * p);
-    }
+    ComputeBounds(first);
   }
 }
 

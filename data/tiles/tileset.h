@@ -146,6 +146,7 @@ class Tileset {
   void ReadTree(const std::string& file, int parent, const Eigen::Matrix4d& parent_ecef,
                 bool parent_add, const std::vector<std::string>& chain);
   void Expand(int tile);
+  void ComputeBounds(size_t first);  // enu_bounds of tiles_[first..] in the area frame
   bool Meets(const Tile& t, const LodRequest& r) const;
   bool DetailedEnough(const Tile& t, const LodRequest& r) const;
   void Visit(int tile, const LodRequest& r, std::vector<int>* out);
