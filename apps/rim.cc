@@ -4,7 +4,7 @@
 
 #include <thread>
 
-#include "apps/main.h"
+#include "data/core/run_main.h"
 #include "infer/core/device.h"
 #include "rim_commands_registry.h"
 

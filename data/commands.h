@@ -3,7 +3,7 @@
 #pragma once
 #include <CLI/App.hpp>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 
 namespace rim {
 void AddDataCommands(CLI::App& app, const GlobalOptions& global);

@@ -1,9 +1,9 @@
 // `rim-data`: the data subcommands of `rim` (scene, render, render-merge, positives, queries,
 // import-queries, bench-render) in a torch-free executable, for render farms without LibTorch.
-// Same global flags and error handling as `rim` (apps/main.h).
+// Same global flags and error handling as `rim` (data/core/run_main.h).
 #include <CLI/CLI.hpp>
 
-#include "apps/main.h"
+#include "data/core/run_main.h"
 #include "data/commands.h"
 
 int main(int argc, char** argv) {

@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 #include "data/core/check.h"
 
 namespace rim::test {

@@ -3,7 +3,7 @@
 
 #include <CLI/App.hpp>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 
 namespace rim {
 void AddBenchCommands(CLI::App& app, const GlobalOptions& global);

@@ -1,7 +1,7 @@
 #pragma once
 #include <CLI/App.hpp>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 
 namespace rim {
 // `rim env`: LibTorch, CUDA, BLAS and allocator in use.

@@ -7,7 +7,7 @@
 
 #include <CLI/App.hpp>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 
 namespace rim {
 void AddEvalCommands(CLI::App& app, const GlobalOptions& global);

@@ -4,7 +4,7 @@
 
 #include <CLI/App.hpp>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 
 namespace rim {
 void AddNetsCommands(CLI::App& app, const GlobalOptions& global);

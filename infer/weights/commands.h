@@ -1,7 +1,7 @@
 #pragma once
 #include <CLI/App.hpp>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 
 namespace rim {
 // `rim info CHECKPOINT`: format, tensors (dtype, shape), parameter counts in total and per

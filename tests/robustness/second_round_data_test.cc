@@ -7,8 +7,8 @@
 //     image paths and impossible positions (lat 91, altitude -7e6, 1e400); rim queries --num
 //     bounded
 //   - item 4: the right row numbers after blank lines (CsvTable::Where), a folder given as a CSV,
-//     a zero-byte image named, errors on stderr with exit status 1 (apps/main.h), a human message
-//     for an allocation failure
+//     a zero-byte image named, errors on stderr with exit status 1 (data/core/run_main.h), a human
+//     message for an allocation failure
 #include <gtest/gtest.h>
 
 #include <nlohmann/json.hpp>
@@ -19,7 +19,7 @@
 #include <string>
 #include <vector>
 
-#include "apps/main.h"
+#include "data/core/run_main.h"
 #include "data/commands.h"
 #include "data/core/check.h"
 #include "data/core/fs.h"

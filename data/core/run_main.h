@@ -12,7 +12,7 @@
 #include <new>
 #include <string>
 
-#include "apps/commands.h"
+#include "data/core/global_options.h"
 #include "data/core/cli_checks.h"
 
 namespace rim {
