@@ -22,3 +22,7 @@ ${calls}}
 ")
 rim_add_executable(NAME rim SRCS rim.cc LINK rim_infer_core ${targets} CLI11::CLI11)
 target_include_directories(rim PRIVATE "${PROJECT_SOURCE_DIR}" "${CMAKE_CURRENT_BINARY_DIR}")
+
+# The data commands without LibTorch (render farms): rim-data.
+rim_add_executable(NAME rim-data NO_TORCH SRCS rim_data.cc LINK rim_data_commands CLI11::CLI11 spdlog::spdlog)
+target_include_directories(rim-data PRIVATE "${PROJECT_SOURCE_DIR}")

@@ -26,7 +26,3 @@ rim_add_library(NAME rim_data_commands NO_TORCH
   PUBLIC_LINK rim_db_build CLI11::CLI11
   PRIVATE_LINK rim_photos rim_tiles opencv_core spdlog::spdlog)
 rim_add_commands(TARGET rim_data_commands HEADER data/commands.h FUNCTION rim::AddDataCommands)
-
-# The same commands without LibTorch (render farms): rim-data.
-rim_add_executable(NAME rim-data NO_TORCH SRCS ${PROJECT_SOURCE_DIR}/data/main.cc LINK rim_data_commands CLI11::CLI11 spdlog::spdlog)
-target_include_directories(rim-data PRIVATE "${PROJECT_SOURCE_DIR}")
