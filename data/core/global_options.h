@@ -1,6 +1,7 @@
-// The `rim` executable gathers subcommands that each folder contributes. A folder exposes
+// The options every executable's subcommands share. A folder exposes
 //   void Add<Name>Commands(CLI::App& app, const rim::GlobalOptions& global);
-// declared in its own commands.h and listed in apps/rim.cc.
+// declared in its own commands.h and registered with rim_add_commands() in its CMakeLists.txt;
+// apps/ generates the `rim` executable's registry from those registrations.
 #pragma once
 
 #include <string>
