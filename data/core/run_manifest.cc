@@ -160,6 +160,19 @@ std::string HashBytes(const std::string& bytes) {
   return h.Hex();
 }
 
+namespace {
+
+// The hash of what a manifest requests (command, options, inputs; not the code version, which
+// may change between a run and its resume), written into run.json beside them.
+std::string RequestHash(const nlohmann::json& manifest) {
+  const nlohmann::json request = {{"command", manifest.value("command", nlohmann::json())},
+                                  {"options", manifest.value("options", nlohmann::json())},
+                                  {"inputs", manifest.value("inputs", nlohmann::json())}};
+  return HashBytes(request.dump());
+}
+
+}  // namespace
+
 nlohmann::json FileFingerprint(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   RIM_CHECK(in.good()) << "cannot open '" << path << "': " << std::strerror(errno);
@@ -215,12 +228,18 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
   nlohmann::json now = {
       {"command", request.command},
       {"options", request.options.is_null() ? nlohmann::json::object() : request.options},
-      {"inputs", inputs},
-      {"code_version", CodeVersion()}};
+      {"inputs", inputs}};
+  now["request_hash"] = RequestHash(now);
+  now["code_version"] = CodeVersion();
   std::vector<std::string> present;
   for (const std::string& f : outputs) {
     if (fs::exists(fs::path(dir) / f)) present.push_back(f);
   }
+  // Logs alone are no run to resume: an earlier run failed (or was killed) before its first
+  // checkpoint.
+  const bool only_logs = std::all_of(present.begin(), present.end(), [](const std::string& f) {
+    return fs::path(f).extension() == ".jsonl";
+  });
   auto write = [&] { WriteFileAtomic(path, now.dump(2) + "\n"); };
   auto clear = [&] {
     for (const std::string& f : present) fs::remove_all(fs::path(dir) / f);
@@ -230,18 +249,20 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
       write();
       return RunStart::kFresh;
     }
-    if (overwrite) {
+    if (overwrite || only_logs) {
       clear();
       write();
-      return RunStart::kOverwritten;
+      return overwrite ? RunStart::kOverwritten : RunStart::kFresh;
     }
-    spdlog::warn(
-        "'{}' holds an earlier run ({}) but no {} recording its request (made before run "
-        "manifests): "
-        "resuming it unchecked; --overwrite starts over",
-        dir, present.front(), kRunManifestName);
-    write();
-    return RunStart::kAdopted;
+    // Without its run.json (deleted, or never copied with the folder) nothing says what request
+    // made the checkpoint: resuming it with this request could continue it into a hybrid.
+    RIM_FAIL() << "cannot resume '" << dir << "': it holds an earlier run (" << present.front()
+               << ") but no " << kRunManifestName
+               << " recording the request that started it, so this request cannot be checked "
+                  "against it (was "
+               << kRunManifestName
+               << " deleted?); pass --overwrite to start over, or use another --out";
+    return RunStart::kFresh;
   }
   nlohmann::json before;
   try {
@@ -249,6 +270,15 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
   } catch (const nlohmann::json::exception& e) {
     RIM_CHECK(overwrite) << "'" << path << "' is malformed (" << e.what()
                          << "); pass --overwrite to start over";
+  }
+  // run.json edited by hand (to make another request pass as this one) no longer matches the
+  // hash written with it. Manifests written before the hash was recorded have none to compare.
+  if (before.is_object() && before.contains("request_hash") && !overwrite) {
+    RIM_CHECK(before["request_hash"] == RequestHash(before))
+        << "cannot resume '" << dir << "': " << path
+        << " was edited after the run started (its request no longer matches the request_hash "
+           "written with it), so it does not tell what made the checkpoint; pass --overwrite to "
+           "start over, or use another --out";
   }
   const std::vector<std::string> diff =
       before.is_object() ? Differences(before, now) : std::vector<std::string>{"run.json"};
@@ -268,9 +298,6 @@ RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool over
   // An earlier run that failed before its first checkpoint (on its inputs, or killed while it
   // loaded them) left its run.json and at most a log: nothing to resume, so the corrected
   // request starts over instead of being refused as a different run.
-  const bool only_logs = std::all_of(present.begin(), present.end(), [](const std::string& f) {
-    return fs::path(f).extension() == ".jsonl";
-  });
   if (only_logs) {
     spdlog::info("'{}': the run recorded in {} wrote no checkpoint; starting this request afresh",
                  dir, kRunManifestName);

@@ -28,8 +28,6 @@ struct RunRequest {
 enum class RunStart {
   kFresh,        // nothing of an earlier run in the folder
   kResume,       // run.json records this very request
-  kAdopted,      // an earlier run's outputs but no run.json (made before manifests): resumed with a
-                 // warning
   kOverwritten,  // --overwrite removed an earlier run's outputs
 };
 
@@ -41,6 +39,9 @@ constexpr const char* kRunManifestName = "run.json";
 // Throws rim::Error naming the folder and every difference when the request differs and
 // `overwrite` is false, unless the earlier run left none of `outputs` but logs (`*.jsonl`): it
 // failed before its first checkpoint, its logs are removed and the request starts fresh.
+// Without `overwrite` it also refuses an earlier run's outputs without a run.json (deleted: the
+// checkpoint's request is unknown) and a run.json edited by hand (run.json records the hash of
+// its request, "request_hash", and a request that no longer matches it is refused).
 RunStart PrepareRun(const std::string& dir, const RunRequest& request, bool overwrite,
                     const std::vector<std::string>& outputs);
 

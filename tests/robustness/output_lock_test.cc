@@ -20,7 +20,7 @@
 #include "data/core/fs.h"
 #include "data/core/lock.h"
 #include "data/core/run_manifest.h"
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
 #include "data/mesh/world.h"
 #include "tests/cli_util.h"
@@ -292,13 +292,53 @@ TEST(RunManifest, SameRequestResumesAnotherIsRefusedNamingWhatDiffers) {
   for (const std::string& d : {r.dir, r.db, other_db.db}) fs::remove_all(d);
 }
 
-TEST(RunManifest, EarlierRunWithoutManifestIsAdoptedAndAMalformedOneNeedsOverwrite) {
+// Issue 30, item 11: a checkpoint whose run.json was deleted, or whose run.json was edited to let
+// another request pass, is not resumed (the request that made it is unknown); logs alone are no
+// run and start fresh; --overwrite starts over.
+TEST(RunManifest, ACheckpointWithoutItsManifestOrWithAnEditedOneNeedsOverwrite) {
   FakeRun r = MakeRun();
-  WriteFileAtomic(r.dir + "/last.safetensors", "checkpoint of an older rim");
-  EXPECT_EQ(r.Start(), RunStart::kAdopted);
-  EXPECT_TRUE(fs::exists(r.dir + "/run.json"));
-  EXPECT_TRUE(fs::exists(r.dir + "/last.safetensors"));
+  WriteFileAtomic(r.dir + "/last.safetensors", "checkpoint of another request");
+  std::string e = ErrorOf([&] { r.Start(); });
+  EXPECT_HAS(e, "cannot resume '" + r.dir + "'");
+  EXPECT_HAS(e, "(last.safetensors) but no run.json");
+  EXPECT_HAS(e, "--overwrite");
+  EXPECT_FALSE(fs::exists(r.dir + "/run.json"));  // the refusal wrote nothing
+  EXPECT_EQ(ReadFileToString(r.dir + "/last.safetensors"), "checkpoint of another request");
+  EXPECT_EQ(r.Start(/*overwrite=*/true), RunStart::kOverwritten);
+  EXPECT_FALSE(fs::exists(r.dir + "/last.safetensors"));
+  WriteFileAtomic(r.dir + "/last.safetensors", "checkpoint");
+  EXPECT_EQ(r.Start(), RunStart::kResume);
+
+  // run.json edited so that another --lr would pass as the recorded request.
+  const std::string manifest = ReadFileToString(r.dir + "/run.json");
+  nlohmann::json edited = nlohmann::json::parse(manifest);
+  ASSERT_TRUE(edited.contains("request_hash"));
+  edited["options"]["lr"] = 1e-3;
+  WriteFileAtomic(r.dir + "/run.json", edited.dump(2));
+  FakeRun lr = r;
+  lr.options["lr"] = 1e-3;
+  e = ErrorOf([&] { lr.Start(); });
+  EXPECT_HAS(e, "run.json was edited after the run started");
+  EXPECT_HAS(ErrorOf([&] { r.Start(); }), "run.json was edited after the run started");
+  // Whitespace and key order are not edits of the request.
+  WriteFileAtomic(r.dir + "/run.json", nlohmann::json::parse(manifest).dump());
+  EXPECT_EQ(r.Start(), RunStart::kResume);
+  // A manifest written before the hash was recorded is compared as before.
+  nlohmann::json old = nlohmann::json::parse(manifest);
+  old.erase("request_hash");
+  WriteFileAtomic(r.dir + "/run.json", old.dump(2));
+  EXPECT_EQ(r.Start(), RunStart::kResume);
+  EXPECT_HAS(ErrorOf([&] { lr.Start(); }), "option lr: 0.0001 before, 0.001 now");
+
+  // Only a log of a run killed before its first checkpoint, without run.json: a fresh start.
+  fs::remove(r.dir + "/run.json");
+  fs::remove(r.dir + "/last.safetensors");
+  WriteFileAtomic(r.dir + "/pretrain_log.jsonl", "{\"step\": 0}\n");
+  EXPECT_EQ(r.Start(), RunStart::kFresh);
+  EXPECT_FALSE(fs::exists(r.dir + "/pretrain_log.jsonl"));
+
   WriteFileAtomic(r.dir + "/run.json", "{not json");
+  WriteFileAtomic(r.dir + "/last.safetensors", "checkpoint");
   EXPECT_HAS(ErrorOf([&] { r.Start(); }), "run.json' is malformed");
   EXPECT_EQ(r.Start(true), RunStart::kOverwritten);
   EXPECT_FALSE(fs::exists(r.dir + "/last.safetensors"));
