@@ -8,6 +8,8 @@
 #include <cerrno>
 #include <chrono>
 #include <cstring>
+#include <mutex>
+#include <unordered_map>
 
 #include "data/core/check.h"
 #include "data/core/progress.h"
@@ -39,6 +41,30 @@ FileStamp Stamp(const std::string& path) {
           static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
 }
 
+// The content hash of every image this process has hashed, with the size and modification time
+// it had then: an index check hashes each image once per process (and again only when its stamp
+// changed, or when asked to compare every hash).
+struct HashedStamp {
+  FileStamp stamp;
+  std::string hash;
+};
+std::mutex hashed_mutex;
+std::unordered_map<std::string, HashedStamp> hashed;
+
+std::string ContentHash(const std::string& path, const FileStamp& st, bool again) {
+  {
+    const std::lock_guard<std::mutex> guard(hashed_mutex);
+    const auto it = hashed.find(path);
+    if (!again && it != hashed.end() && it->second.stamp.bytes == st.bytes &&
+        it->second.stamp.mtime_ns == st.mtime_ns)
+      return it->second.hash;
+  }
+  std::string hash = FileFingerprint(path).at("hash").get<std::string>();
+  const std::lock_guard<std::mutex> guard(hashed_mutex);
+  hashed[path] = {st, hash};
+  return hash;
+}
+
 }  // namespace
 
 std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
@@ -47,8 +73,7 @@ std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
   for (const ViewRow& row : db.views()) {
     const std::string path = db.Path(row.image);
     const FileStamp st = Stamp(path);
-    out.push_back({row.id, row.image, st.bytes, st.mtime_ns,
-                   FileFingerprint(path).at("hash").get<std::string>()});
+    out.push_back({row.id, row.image, st.bytes, st.mtime_ns, ContentHash(path, st, true)});
   }
   return out;
 }
@@ -80,11 +105,9 @@ void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& d
         << "'; rebuild it with `rim index --overwrite`";
     const std::string path = db.Path(row.image);
     const FileStamp st = Stamp(path);
-    bool same = st.bytes == was.bytes;
     // Size and time alone miss bytes changed in place with both kept (`touch -r`): the content
-    // hash decides when the time differs, and for every image when asked.
-    if (same && (compare_hashes || st.mtime_ns != was.mtime_ns))
-      same = FileFingerprint(path).at("hash").get<std::string>() == was.hash;
+    // hash decides, computed once per process for each image (and again when asked).
+    const bool same = st.bytes == was.bytes && ContentHash(path, st, compare_hashes) == was.hash;
     RIM_CHECK(same) << "index " << index.dir() << ": the image '" << path << "' of view " << row.id
                     << " changed after the index was built (" << was.bytes << " -> " << st.bytes
                     << " bytes" << (st.bytes == was.bytes ? ", other contents" : "")

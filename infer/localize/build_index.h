@@ -37,10 +37,10 @@ std::string DefaultIndexDir(const std::string& database_dir, const std::string& 
 std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db);
 
 // Refuses an index built from other views than `db` holds now: another count, another id at a
-// row (views.csv reordered or edited), or an image whose content changed since `rim index`
-// (size, or the hash when the modification time differs; with `compare_hashes`, the hash of
-// every image: `rim index --verify`). An index made before views were recorded is accepted with
-// a warning.
+// row (views.csv reordered or edited), or an image whose content changed since `rim index` (its
+// size, or its content hash: computed once per process for each image and reused while its size
+// and modification time stay; with `compare_hashes`, `--verify-index`, every image is hashed
+// again). An index made before views were recorded is accepted with a warning.
 void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db,
                      bool compare_hashes = false);
 

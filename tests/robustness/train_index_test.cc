@@ -240,7 +240,9 @@ TEST(IndexViews, ChangedImageIsRefusedACopiedDatabaseIsNot) {
 }
 
 // Issue 30, item 3: bytes changed in place with the size and the modification time kept
-// (`touch -r`) pass the size/time check; --verify-index compares every content hash.
+// (`touch -r`) pass the size/time check. Each image's content hash is compared once per process
+// (the index was built by this one, which hashed every image then and trusts an unchanged stamp);
+// --verify-index hashes every image again.
 TEST(IndexViews, VerifyIndexComparesContentHashes) {
   const Indexed x = MakeIndexed();
   const ReferenceDb db = ReferenceDb::Open(x.db);
@@ -258,6 +260,23 @@ TEST(IndexViews, VerifyIndexComparesContentHashes) {
   EXPECT_HAS(e, "the image '" + image + "' of view " + db.views()[3].id +
                     " changed after the index was built");
   EXPECT_HAS(e, "other contents");
+  // A process that has not hashed the image compares its hash without being asked: the same
+  // database copied to another folder with every modification time kept.
+  const std::string copy = test::MakeTempDir("rob-index-copy");
+  fs::copy(x.db, copy, fs::copy_options::recursive | fs::copy_options::overwrite_existing);
+  const ReferenceDb copied = ReferenceDb::Open(copy);
+  for (size_t i = 0; i < copied.views().size(); ++i) {
+    fs::last_write_time(copied.Path(copied.views()[i].image),
+                        fs::last_write_time(db.Path(db.views()[i].image)));
+  }
+  EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
+                                {"localize", "--db", copy, "--queries", x.queries, "--backend",
+                                 "sift", "--retriever-model", "tiny", "--size", "56", "--keypoints",
+                                 "64", "--out", x.queries + "/copy.jsonl"}),
+             "the image '" + copied.Path(copied.views()[3].image) + "' of view " +
+                 db.views()[3].id + " changed after the index was built");
+  EXPECT_FALSE(fs::exists(x.queries + "/copy.jsonl"));
+  fs::remove_all(copy);
   const std::string out = x.queries + "/poses.jsonl";
   EXPECT_HAS(test::CommandError(&AddLocalizeCommands,
                                 {"localize", "--db", x.db, "--queries", x.queries, "--backend",
