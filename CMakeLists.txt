@@ -41,9 +41,9 @@ if(RIM_BUILD_TESTS)
 endif()
 
 # Folders in dependency order (DESIGN.md): data/geo -> data/{mesh,render,db} -> infer -> losses
-# -> mining -> train -> apps.
+# -> mining -> train -> apps; data (its commands) after its sub-folders.
 set(RIM_FOLDERS
-  data/core data/geo data/mesh data/tiles data/render data/db
+  data/core data/geo data/mesh data/tiles data/render data/db data/dbbuild data/photos data
   infer/core infer/weights infer/nets infer/match infer/retrieval infer/verify infer/localize infer/export
   infer/eval infer/bench
   losses mining train apps)

@@ -1,4 +1,4 @@
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>

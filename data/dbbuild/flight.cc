@@ -1,4 +1,4 @@
-#include "data/db/flight.h"
+#include "data/dbbuild/flight.h"
 
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>

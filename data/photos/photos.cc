@@ -1,4 +1,4 @@
-#include "data/db/photos.h"
+#include "data/photos/photos.h"
 
 #include <GeographicLib/Geoid.hpp>
 

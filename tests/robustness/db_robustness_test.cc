@@ -24,7 +24,7 @@
 #include "data/core/fs.h"
 #include "data/db/coord_map.h"
 #include "data/db/csv.h"
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"

@@ -28,7 +28,7 @@
 #include "data/core/run_manifest.h"
 #include "data/db/csv.h"
 #include "data/db/database.h"
-#include "data/db/flight.h"
+#include "data/dbbuild/flight.h"
 #include "data/db/pairs.h"
 #include "data/db/queries.h"
 #include "data/geo/attitude.h"

@@ -12,9 +12,9 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
-#include "data/db/flight.h"
+#include "data/dbbuild/flight.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"
 #include "tests/test_util.h"

@@ -12,7 +12,7 @@
 #include <vector>
 
 #include "data/core/fs.h"
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"

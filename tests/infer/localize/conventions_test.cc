@@ -23,7 +23,7 @@
 #include <Eigen/Core>
 #include <filesystem>
 
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/geo/rigid3.h"

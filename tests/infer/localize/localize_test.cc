@@ -15,7 +15,7 @@
 
 #include "data/core/check.h"
 #include "data/core/fs.h"
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
 #include "data/mesh/world.h"

@@ -10,7 +10,7 @@
 #include <filesystem>
 #include <random>
 
-#include "data/db/build.h"
+#include "data/dbbuild/build.h"
 #include "data/db/database.h"
 #include "data/db/pairs.h"
 #include "data/mesh/world.h"
