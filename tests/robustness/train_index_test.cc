@@ -39,6 +39,7 @@
 #include "tests/test_util.h"
 #include "train/commands.h"
 #include "train/retriever.h"
+#include "train/teacher_commands.h"
 
 namespace rim {
 namespace {
@@ -286,6 +287,34 @@ TEST(IndexViews, VerifyIndexComparesContentHashes) {
   EXPECT_FALSE(fs::exists(out));
   fs::remove_all(x.db);
   fs::remove_all(x.queries);
+}
+
+// Issue 30, item 10: a teacher --batch larger than the pairs file trains on every pair per step
+// and says so (it printed "batch 1000000" for a step of the file's pairs).
+TEST(TeacherBatch, ABatchLargerThanThePairsIsReportedAsEveryPair) {
+  const std::string dir = test::MakeTempDir("rob-teacher-batch");
+  const std::string pairs = dir + "/pairs.csv";
+  ASSERT_EQ(test::CommandError(&AddDataCommands,
+                               {"pairs", "--db", TinyDb(), "--out", pairs, "--max-pairs", "5"}),
+            "");
+  const std::vector<std::string> run = {
+      "train",       "teacher", "--pairs",     pairs, "--height",           "56",
+      "--width",     "56",      "--keypoints", "32",  "--detector-targets", "16",
+      "--max-steps", "1",       "--batch"};
+  testing::internal::CaptureStdout();
+  std::string e =
+      test::CommandError(&AddTeacherCommands, Cat(run, {"1000000", "--out", dir + "/run"}));
+  std::string out = testing::internal::GetCapturedStdout();
+  EXPECT_EQ(e, "");
+  EXPECT_HAS(out, "teacher: 1 steps on 5 pairs");
+  EXPECT_HAS(out, "(batch 5 = every pair: --batch 1000000 is more)");
+  // A batch the file holds is reported as it is.
+  testing::internal::CaptureStdout();
+  e = test::CommandError(&AddTeacherCommands, Cat(run, {"2", "--out", dir + "/run2"}));
+  out = testing::internal::GetCapturedStdout();
+  EXPECT_EQ(e, "");
+  EXPECT_HAS(out, "(batch 2)");
+  fs::remove_all(dir);
 }
 
 TEST(IndexViews, IndexFolderInUseIsRefused) {
