@@ -25,3 +25,22 @@ foreach(t coord_map_fuzzer views_csv_fuzzer)
   target_compile_options(${t} PRIVATE -g -O1 -fsanitize=fuzzer,address)
   target_link_options(${t} PRIVATE -fsanitize=fuzzer,address)
 endforeach()
+
+# The queries.csv / pairs-file readers (issue 30) and the 3D Tiles content reader (issue 34), the
+# same targets the normal build runs under fuzz/driver.cc (ctest fuzz_manifest_csv,
+# fuzz_tile_content).
+add_executable(manifest_csv_fuzzer manifest_csv_fuzzer.cc ${db}/csv.cc ${db}/queries.cc ${db}/pairs.cc
+  ${db}/correspondence.cc ${db}/database.cc ${db}/coord_map.cc)
+target_link_libraries(manifest_csv_fuzzer PRIVATE rim_render rim_mesh rim_geo rim_core ZLIB::ZLIB
+  opencv_core opencv_imgproc opencv_imgcodecs nlohmann_json::nlohmann_json)
+set(tiles "${PROJECT_SOURCE_DIR}/data/tiles")
+add_executable(tile_content_fuzzer tile_content_fuzzer.cc ${tiles}/content.cc ${tiles}/tileset.cc
+  ${tiles}/writer.cc)
+target_include_directories(tile_content_fuzzer SYSTEM PRIVATE ${RIM_TINYGLTF_INCLUDE_DIR})
+target_link_libraries(tile_content_fuzzer PRIVATE rim_mesh rim_geo rim_core draco::draco opencv_core
+  opencv_imgproc opencv_imgcodecs spdlog::spdlog nlohmann_json::nlohmann_json)
+foreach(t manifest_csv_fuzzer tile_content_fuzzer)
+  target_include_directories(${t} PRIVATE "${PROJECT_SOURCE_DIR}")
+  target_compile_options(${t} PRIVATE -g -O1 -fsanitize=fuzzer,address)
+  target_link_options(${t} PRIVATE -fsanitize=fuzzer,address)
+endforeach()
