@@ -4,6 +4,6 @@
 #include "data/core/global_options.h"
 
 namespace rim {
-// `rim train stage1`, `rim mine`, `rim train stage2`.
+// `rim train stage1|stage2|pretrain|distill|bench` (`rim mine` is mining/commands.h).
 void AddTrainCommands(CLI::App& app, const GlobalOptions& global);
 }  // namespace rim
