@@ -67,6 +67,21 @@ rim_must_not_reach(
             assimp::assimp)
 # Inference never reaches training (DESIGN.md: no arrow runs back).
 rim_must_not_reach(
-  TARGETS rim_infer_core rim_weights rim_nets rim_match rim_eval rim_bench
+  TARGETS rim_infer_core rim_weights rim_nets rim_match rim_match_kernels rim_match_commands
+          rim_eval rim_eval_commands rim_bench
   NOT_REACH rim_train rim_teacher rim_losses rim_mining)
+# data/ is the bottom: nothing of it (the torch-free rim-data included) reaches inference,
+# losses, mining or training (NO_TORCH keeps torch out; this keeps out the torch-free libraries
+# above it, verify and the match kernels, too).
+set(rim_infer_libs rim_infer_core rim_weights rim_nets rim_match rim_match_kernels rim_retrieval
+    rim_verify rim_localize rim_export rim_eval rim_bench)
+set(rim_offline_libs rim_losses rim_mining rim_train rim_teacher)
+rim_must_not_reach(
+  TARGETS rim_core rim_geo rim_mesh rim_tiles rim_render rim_db rim_db_build rim_photos
+          rim_data_commands rim-data
+  NOT_REACH ${rim_infer_libs} ${rim_offline_libs})
+# The losses reach neither mining nor training; mining (the library) does not reach training
+# (`rim mine` encodes through the retriever's token cache: rim_mining_commands links rim_train).
+rim_must_not_reach(TARGETS rim_losses NOT_REACH rim_mining rim_train rim_teacher)
+rim_must_not_reach(TARGETS rim_mining NOT_REACH rim_train rim_teacher)
 rim_check_layering()
