@@ -27,6 +27,7 @@
 #include "infer/weights/safetensors.h"
 #include "infer/weights/state_dict.h"
 #include "train/common.h"
+#include "train/loop.h"
 
 namespace rim::train {
 namespace fs = std::filesystem;
@@ -583,77 +584,61 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
     }
   }
 
-  if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
-  const std::string last = LastCheckpoint(o.out_dir);
-  int64_t start = 0;
   bool have_before = false;
-  if (!last.empty() && fs::exists(last)) {
-    weights::SafetensorsFile ck = weights::ReadSafetensors(last);
-    RIM_CHECK(ck.metadata["stage"] == "teacher") << last << ": not a teacher checkpoint";
+  LoopOptions lo;
+  lo.stage = "teacher";
+  lo.out_dir = o.out_dir;
+  lo.total_steps = total;
+  lo.linear_schedule = o.linear_schedule;
+  lo.end_factor = o.end_factor;
+  lo.schedule_steps = total;
+  lo.base_lr = base_lr;
+  lo.checkpoint_every = o.checkpoint_every;
+  lo.progress = o.progress;
+  if (!val_pairs.empty()) lo.validate_at = ValidateEvery(o.validate_every, total);
+  lo.wrong_stage = [](const std::string& path, const std::string&) {
+    return path + ": not a teacher checkpoint";
+  };
+  std::unique_ptr<TeacherData> data_ptr;
+  Loop loop(lo, opt, named);
+  LoopHooks& hooks = loop.hooks;
+  hooks.load_state = [&](const weights::SafetensorsFile& ck) {
     weights::LoadStateDict(*m.descriptor, ck.tensors.WithPrefixStripped("descriptor."));
     weights::LoadStateDict(*m.detector, ck.tensors.WithPrefixStripped("detector."));
     weights::LoadStateDict(*m.vit, ck.tensors.WithPrefixStripped("dinov2."));
-    RestoreAdamWState(opt, named, ck.tensors, nlohmann::json::parse(ck.metadata.at("optim_steps")));
-    if (const at::Tensor* rng = ck.tensors.Find("rng.cpu")) SetCpuRngState(*rng);
-    start = std::stoll(ck.metadata.at("step"));
+  };
+  hooks.load_extra = [&](const weights::SafetensorsFile& ck) {
     if (ck.metadata.count("before")) {
       report.before = MetricsFromJson(nlohmann::json::parse(ck.metadata.at("before")));
       have_before = true;
     }
-    report.resumed_from = start;
-    spdlog::info("teacher: resuming from {} at step {}/{}", last, start, total);
-  }
-
-  TeacherData data(m, o);
-  std::vector<TeacherPair> all = pairs;
-  all.insert(all.end(), val_pairs.begin(), val_pairs.end());
-  data.Add(all);
-  report.cache_seconds = data.cache_seconds();
-
-  JsonlLog log(o.out_dir.empty() ? "" : o.out_dir + "/teacher_log.jsonl", start);
-  if (!have_before && !val_pairs.empty()) {
-    report.before = Evaluate(m, data, val_pairs, o);
-    if (!log.Has(start, "validation"))
-      log.Write(
-          {{"stage", "teacher"}, {"step", start}, {"validation", MetricsJson(report.before)}});
-  }
-
-  auto save = [&](int64_t step) {
-    if (last.empty()) return;
-    TensorMap out = weights::StateDict(*m.descriptor).WithPrefixAdded("descriptor.");
+  };
+  hooks.save_state = [&](TensorMap& out, std::map<std::string, std::string>& meta) {
+    out = weights::StateDict(*m.descriptor).WithPrefixAdded("descriptor.");
     const TensorMap detector_state = weights::StateDict(*m.detector).WithPrefixAdded("detector.");
     for (const auto& [k, t] : detector_state.items()) out.Set(k, t);
     const TensorMap vit_state = weights::StateDict(*m.vit).WithPrefixAdded("dinov2.");
     for (const auto& [k, t] : vit_state.items()) out.Set(k, t);
-    const nlohmann::json steps = SaveAdamWState(opt, named, out);
-    out.Set("rng.cpu", CpuRngState());
-    std::map<std::string, std::string> meta = {
-        {"stage", "teacher"},
-        {"step", std::to_string(step)},
-        {"optim_steps", steps.dump()},
-        {"options", OptionsJson(o).dump()},
-        {"config",
-         nlohmann::json{
-             {"descriptor", nets::DedodeDescriptorOptionsToJson(m.descriptor->options())},
-             {"dinov2", m.vit->config().ToJson()},
-             {"detector", nets::DedodeDetectorOptionsToJson(m.detector->options())}}
-             .dump()}};
+    meta["options"] = OptionsJson(o).dump();
+    meta["config"] =
+        nlohmann::json{{"descriptor", nets::DedodeDescriptorOptionsToJson(m.descriptor->options())},
+                       {"dinov2", m.vit->config().ToJson()},
+                       {"detector", nets::DedodeDetectorOptionsToJson(m.detector->options())}}
+            .dump();
     if (!val_pairs.empty()) meta["before"] = MetricsJson(report.before).dump();
-    weights::WriteSafetensors(last, out, meta);
   };
-
-  SetTrainMode(m, o);
-  ProgressBar bar("teacher", total - start, o.progress);
-  const auto t0 = std::chrono::steady_clock::now();
-  const int w = o.width, h = o.height;
-  for (int64_t step = start; step < total; ++step) {
-    if (o.linear_schedule) {
-      const double frac =
-          total > 1 ? static_cast<double>(step) / static_cast<double>(total - 1) : 1.0;
-      for (size_t g = 0; g < opt.param_groups().size(); ++g)
-        static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[g].options())
-            .lr(base_lr[g] * (1.0 - (1.0 - o.end_factor) * frac));
+  hooks.validate = [&](int64_t, bool final) {
+    TeacherMetrics r = Evaluate(m, *data_ptr, val_pairs, o);
+    if (final) {
+      report.after = r;
+    } else {
+      SetTrainMode(m, o);
     }
+    return LoopValidation{MetricsJson(r)};
+  };
+  const int w = o.width, h = o.height;
+  hooks.step = [&](int64_t step) {
+    TeacherData& data = *data_ptr;
     // Per-step randomness from (seed, step) only, so a resumed run draws the same samples.
     std::mt19937_64 rng(SplitMix64(o.seed * 0x9E3779B97F4A7C15ull + static_cast<uint64_t>(step)));
     std::vector<std::string> names;
@@ -669,7 +654,6 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
       names.push_back(swap ? p.image_a : p.image_b);
       batch_pairs.emplace_back(names.size() - 2, names.size() - 1);
     }
-    opt.zero_grad();
     auto [x, tokens] = data.Batch(names);
     at::Tensor desc_loss, det_loss;
     int desc_terms = 0, det_terms = 0;
@@ -716,39 +700,47 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
       kl = det_loss.item<double>();
       loss = loss.defined() ? loss + o.detector_weight * det_loss : o.detector_weight * det_loss;
     }
+    LoopStep r;
+    r.update = loss.defined();  // no loss term in this batch: no update
     if (loss.defined()) {
       RIM_CHECK(std::isfinite(loss.item<double>()))
           << "teacher: loss became non-finite at step " << step;
       loss.backward();
-      opt.step();
       report.final_loss = loss.item<double>();
     }
     report.final_descriptor_loss = dl;
     report.final_detector_loss = kl;
-    const int64_t done = step + 1;
     char postfix[96];
     std::snprintf(postfix, sizeof(postfix), "desc=%.3f det=%.3f", dl, kl);
-    bar.Update(1, postfix);
-    nlohmann::json entry = {{"stage", "teacher"},        {"step", done},
-                            {"loss", report.final_loss}, {"descriptor_loss", dl},
-                            {"detector_loss", kl},       {"pairs", batch_pairs.size()},
-                            {"seconds", Seconds(t0)}};
-    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total &&
-        !val_pairs.empty()) {
-      entry["validation"] = MetricsJson(Evaluate(m, data, val_pairs, o));
-      SetTrainMode(m, o);
-    }
-    log.Write(entry);
-    if (done % o.checkpoint_every == 0 || done == total) save(done);
+    r.postfix = postfix;
+    r.entry = {{"loss", report.final_loss},
+               {"descriptor_loss", dl},
+               {"detector_loss", kl},
+               {"pairs", batch_pairs.size()},
+               {"seconds", loop.seconds()}};
+    return r;
+  };
+  const int64_t start = loop.Begin();
+  report.resumed_from = start;
+
+  data_ptr = std::make_unique<TeacherData>(m, o);
+  TeacherData& data = *data_ptr;
+  std::vector<TeacherPair> all = pairs;
+  all.insert(all.end(), val_pairs.begin(), val_pairs.end());
+  data.Add(all);
+  report.cache_seconds = data.cache_seconds();
+
+  if (!have_before && !val_pairs.empty()) {
+    report.before = Evaluate(m, data, val_pairs, o);
+    if (!loop.log().Has(start, "validation")) loop.LogValidation(start, MetricsJson(report.before));
   }
-  bar.Finish();
+
+  SetTrainMode(m, o);
+  loop.Run();
   report.steps = total;
-  report.seconds_per_step = total > start ? Seconds(t0) / static_cast<double>(total - start) : 0.0;
-  if (!val_pairs.empty()) {
-    report.after = Evaluate(m, data, val_pairs, o);
-    if (!log.Has(total, "validation"))
-      log.Write({{"stage", "teacher"}, {"step", total}, {"validation", MetricsJson(report.after)}});
-  }
+  report.seconds_per_step =
+      total > start ? loop.seconds() / static_cast<double>(total - start) : 0.0;
+  if (!val_pairs.empty()) loop.FinalValidation();
   m.descriptor->eval();
   m.detector->eval();
   if (!o.out_dir.empty()) {
