@@ -31,6 +31,7 @@
 #include "infer/weights/state_dict.h"
 #include "train/common.h"
 #include "train/distributed.h"
+#include "train/loop.h"
 
 namespace rim::train {
 namespace fs = std::filesystem;
@@ -275,13 +276,6 @@ nlohmann::json MetricsJson(const DistillMetrics& m) {
           {"student_matches", m.student_matches},
           {"teacher_matches", m.teacher_matches},
           {"pairs", m.pairs}};
-}
-
-// A double as text that reads back bit-identically (hex float; "-inf" before any validation).
-std::string ExactDouble(double v) {
-  char buf[64];
-  std::snprintf(buf, sizeof(buf), "%a", v);
-  return buf;
 }
 
 double Select(const DistillMetrics& m, SelectMetric metric) {
@@ -635,96 +629,56 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   validate_at.erase(validate_at.upper_bound(total_steps), validate_at.end());
 
   torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
-  if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
-  const std::string last = LastCheckpoint(o.out_dir);
   const std::string best_path = o.out_dir.empty() ? "" : o.out_dir + "/student.safetensors";
-  double best_value = -std::numeric_limits<double>::infinity();
-  int64_t start_step = 0;
-  nlohmann::json best_json;
-  if (!last.empty() && fs::exists(last)) {
-    weights::SafetensorsFile ck = weights::ReadSafetensors(last);
-    RIM_CHECK(ck.metadata["stage"] == "distill")
-        << last << ": not a distillation checkpoint (stage '" << ck.metadata["stage"] << "')";
-    LoadPrefixed(*student, ck.tensors, "student.");
-    RestoreAdamWState(opt, named, ck.tensors, nlohmann::json::parse(ck.metadata.at("optim_steps")));
-    if (const at::Tensor* r = ck.tensors.Find("rng.cpu")) SetCpuRngState(*r);
-    start_step = std::stoll(ck.metadata.at("step"));
-    best_value = std::strtod(ck.metadata.at("best_value").c_str(), nullptr);
-    report.best_step = std::stoll(ck.metadata.at("best_step"));
-    if (ck.metadata.count("best_metrics"))
-      best_json = nlohmann::json::parse(ck.metadata.at("best_metrics"));
-    report.resumed_from = start_step;
-    spdlog::info("distill: resuming from {} at step {}/{}", last, start_step, total_steps);
-  }
   const std::string options_json = OptionsJson(o).dump();
-  auto save_last = [&](int64_t step) {
-    if (last.empty() || !main_rank) return;
-    const TensorMap state = weights::StateDict(*student);
-    TensorMap out = state.WithPrefixAdded("student.");
-    const nlohmann::json steps = SaveAdamWState(opt, named, out);
-    out.Set("rng.cpu", CpuRngState());
-    std::map<std::string, std::string> meta = {
-        {"stage", "distill"},
-        {"step", std::to_string(step)},
-        {"optim_steps", steps.dump()},
-        {"best_value", ExactDouble(best_value)},
-        {"best_step", std::to_string(report.best_step)},
-        {"best_metrics", best_json.dump()},
-        {"options", options_json},
-        {"config", nets::RimStudentOptionsToJson(student->options()).dump()}};
-    weights::WriteSafetensors(last, out, meta);
+  LoopOptions lo;
+  lo.stage = "distill";
+  lo.out_dir = o.out_dir;
+  lo.writer = main_rank;
+  lo.total_steps = total_steps;
+  // Linear decay to lr * end_factor over the whole schedule (max_steps cuts it like a kill, so a
+  // resumed run keeps the learning rates of an uninterrupted one).
+  lo.linear_schedule = o.linear_schedule;
+  lo.end_factor = o.end_factor;
+  lo.schedule_steps = steps_all;
+  lo.base_lr = {o.lr};
+  lo.checkpoint_every = o.checkpoint_every;
+  lo.progress = o.progress;
+  if (!val_pairs.empty()) lo.validate_at = validate_at;
+  lo.validation_in_step_entry = false;
+  lo.select_best = true;
+  lo.wrong_stage = [](const std::string& path, const std::string& found) {
+    return path + ": not a distillation checkpoint (stage '" + found + "')";
   };
-
-  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/distill_log.jsonl", start_step);
+  Loop loop(lo, opt, named);
   std::unique_ptr<Validator> validator;
-  if (!val_pairs.empty()) {
-    validator = std::make_unique<Validator>(m, val_pairs, o);
-    report.initial = validator->Run();
-    if (!log.Has(start_step, "validation"))  // a resume after a validation at that step
-      log.Write({{"stage", "distill"},
-                 {"step", start_step},
-                 {"validation", MetricsJson(report.initial)}});
-    spdlog::info(
-        "distill: validation at step {}: cosine {:.4f}, agreement {:.4f}, inliers {:.1f} (teacher "
-        "{:.1f})",
-        start_step, report.initial.cosine, report.initial.agreement, report.initial.student_inliers,
-        report.initial.teacher_inliers);
-  }
-  auto validate_and_keep = [&](int64_t done) {
-    if (!validator) return;
+  LoopHooks& hooks = loop.hooks;
+  hooks.load_state = [&](const weights::SafetensorsFile& ck) {
+    LoadPrefixed(*student, ck.tensors, "student.");
+  };
+  hooks.save_state = [&](TensorMap& out, std::map<std::string, std::string>& meta) {
+    out = weights::StateDict(*student).WithPrefixAdded("student.");
+    meta["options"] = options_json;
+    meta["config"] = nets::RimStudentOptionsToJson(student->options()).dump();
+  };
+  hooks.validate = [&](int64_t, bool final) {
     DistillMetrics r = validator->Run();
     report.final_metrics = r;
-    log.Write({{"stage", "distill"}, {"step", done}, {"validation", MetricsJson(r)}});
-    const double v = Select(r, o.select_metric);
-    if (v > best_value) {
-      best_value = v;
-      report.best_step = done;
-      best_json = MetricsJson(r);
-      if (!best_path.empty() && main_rank) {
-        nets::SaveRimStudent(best_path, student,
-                             {{"stage", "distill"},
-                              {"step", std::to_string(done)},
-                              {"metrics", best_json.dump()},
-                              {"options", options_json}});
-      }
+    if (!final) StudentTrainMode(student, true);
+    return LoopValidation{MetricsJson(r), Select(r, o.select_metric)};
+  };
+  hooks.on_best = [&](int64_t done) {
+    if (!best_path.empty() && main_rank) {
+      nets::SaveRimStudent(best_path, student,
+                           {{"stage", "distill"},
+                            {"step", std::to_string(done)},
+                            {"metrics", loop.best().metrics.dump()},
+                            {"options", options_json}});
     }
   };
-
-  StudentTrainMode(student, true);
-  ProgressBar bar("distill", total_steps - start_step, o.progress && main_rank);
-  const auto t0 = std::chrono::steady_clock::now();
   int64_t images = 0;
   double last_loss = 0;
-  for (int64_t step = start_step; step < total_steps; ++step) {
-    // Linear decay to lr * end_factor over the whole schedule (max_steps cuts it like a kill, so a
-    // resumed run keeps the learning rates of an uninterrupted one).
-    if (o.linear_schedule) {
-      const double frac = steps_all > 1 ? double(step) / double(steps_all - 1) : 1.0;
-      for (auto& g : opt.param_groups())
-        static_cast<torch::optim::AdamWOptions&>(g.options())
-            .lr(o.lr * (1.0 - (1.0 - o.end_factor) * frac));
-    }
-    opt.zero_grad();
+  hooks.step = [&](int64_t step) {
     double loss_sum = 0, mse = 0, cs = 0, sg = 0;
     int micro = 0;
     for (int64_t mb = step * o.accumulate;
@@ -769,41 +723,44 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
     } else {
       dp.AllReduceGradients(params);  // identity in a single process
     }
-    opt.step();
-    const int64_t done = step + 1;
     const double k = std::max(1, micro);
     last_loss = loss_sum / k;
+    LoopStep r;
     char postfix[64];
     std::snprintf(postfix, sizeof(postfix), "loss=%.4f", last_loss);
-    bar.Update(1, postfix);
+    r.postfix = postfix;
     const double lr =
         static_cast<torch::optim::AdamWOptions&>(opt.param_groups().front().options()).lr();
-    log.Write({{"stage", "distill"},
-               {"step", done},
-               {"loss", last_loss},
-               {"mse", mse / k},
-               {"cos", cs / k},
-               {"sgn", sg / k},
-               {"lr", lr},
-               {"images_per_s", double(images) / std::max(1e-9, Seconds(t0))}});
-    if (validate_at.count(done)) {
-      validate_and_keep(done);
-      StudentTrainMode(student, true);
-    }
-    if (done % o.checkpoint_every == 0 || done == total_steps) save_last(done);
+    r.entry = {
+        {"loss", last_loss}, {"mse", mse / k},
+        {"cos", cs / k},     {"sgn", sg / k},
+        {"lr", lr},          {"images_per_s", double(images) / std::max(1e-9, loop.seconds())}};
+    return r;
+  };
+
+  const int64_t start_step = loop.Begin();
+  report.resumed_from = start_step;
+  if (!val_pairs.empty()) {
+    validator = std::make_unique<Validator>(m, val_pairs, o);
+    report.initial = validator->Run();
+    if (!loop.log().Has(start_step, "validation"))  // a resume after a validation at that step
+      loop.LogValidation(start_step, MetricsJson(report.initial));
+    spdlog::info(
+        "distill: validation at step {}: cosine {:.4f}, agreement {:.4f}, inliers {:.1f} (teacher "
+        "{:.1f})",
+        start_step, report.initial.cosine, report.initial.agreement, report.initial.student_inliers,
+        report.initial.teacher_inliers);
   }
-  bar.Finish();
+
+  StudentTrainMode(student, true);
+  loop.Run();
   StudentTrainMode(student, false);
   report.steps = total_steps;
   report.final_loss = last_loss;
-  report.images_per_second = double(images) / std::max(1e-9, Seconds(t0));
-  if (validator && (start_step >= total_steps || !validate_at.count(total_steps))) {
-    report.final_metrics = validator->Run();
-    if (!log.Has(total_steps, "validation"))
-      log.Write({{"stage", "distill"},
-                 {"step", total_steps},
-                 {"validation", MetricsJson(report.final_metrics)}});
-  }
+  report.images_per_second = double(images) / std::max(1e-9, loop.seconds());
+  if (validator) loop.FinalValidation();
+  const nlohmann::json& best_json = loop.best().metrics;
+  report.best_step = loop.best().step;
   report.best_validated = !best_json.is_null();
   if (!report.best_validated) {  // student.safetensors becomes the last step's (below)
     report.best = report.final_metrics;
