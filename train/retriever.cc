@@ -26,6 +26,7 @@
 #include "losses/metric_losses.h"
 #include "train/common.h"
 #include "train/distributed.h"
+#include "train/loop.h"
 
 namespace rim::train {
 namespace fs = std::filesystem;
@@ -54,30 +55,11 @@ void CheckCommon(const TrainOptions& o) {
   o.freeze.Check();
 }
 
-// AdamW state in and out of a TensorMap (keys "optim.<param>.*", metadata "optim_steps").
 NamedParameters Named(nets::VprModel& model) {
   NamedParameters out;
   for (const auto& p : model->named_parameters()) out.emplace_back(p.key(), p.value());
   return out;
 }
-
-void SaveOptimizer(const torch::optim::AdamW& opt, nets::VprModel& model, TensorMap& out,
-                   std::map<std::string, std::string>& meta) {
-  meta["optim_steps"] = SaveAdamWState(opt, Named(model), out).dump();
-}
-
-void RestoreOptimizer(torch::optim::AdamW& opt, nets::VprModel& model, const TensorMap& in,
-                      const std::map<std::string, std::string>& meta, const std::string& what) {
-  auto it_meta = meta.find("optim_steps");
-  RIM_CHECK(it_meta != meta.end()) << what << ": checkpoint has no optimiser state";
-  RestoreAdamWState(opt, Named(model), in, nlohmann::json::parse(it_meta->second));
-}
-
-// The training loop shared by both stages: `step_loss(step_in_epoch_order, batch)` returns the
-// loss of one micro-batch; batches are the precomputed, seeded order of all epochs.
-struct LoopState {
-  int64_t step = 0;  // optimiser steps done
-};
 
 // Every rank starts from rank 0's parameters and buffers (before anything copies the model).
 void BroadcastModel(nets::VprModel& model, DataParallel* dp) {
@@ -88,12 +70,15 @@ void BroadcastModel(nets::VprModel& model, DataParallel* dp) {
   dp->Broadcast(state);
 }
 
-template <typename MicroBatchLoss>
+// What both stages share around the training loop (train/loop.h): `micro_batch_loss(m)` returns
+// the loss of micro-batch m of the precomputed, seeded order of all epochs; `images_in(m)` its
+// image count. The checkpoint holds "model.<key>", the stage's `meta_extra` and its extra tensors
+// (save_extra / load_extra).
 TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num_micro_batches,
                     const TrainOptions& o, const ValidationSet& validation, TokenCache* cache,
-                    MicroBatchLoss&& micro_batch_loss,
+                    const std::function<at::Tensor(int64_t)>& micro_batch_loss,
                     const std::function<int64_t(int64_t)>& images_in,
-                    std::map<std::string, std::string> meta_extra,
+                    const std::map<std::string, std::string>& meta_extra,
                     const std::function<void(TensorMap&)>& save_extra,
                     const std::function<void(const TensorMap&)>& load_extra) {
   TrainReport report;
@@ -115,55 +100,44 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   // single process; other ranks get their own streams). A resume restores the saved state.
   torch::manual_seed(o.seed ^ (static_cast<uint64_t>(dp.rank()) * 0x9E3779B97F4A7C15ull));
 
-  if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
-  const std::string last = LastCheckpoint(o.out_dir);
-  int64_t start_step = 0;
-  if (!last.empty() && fs::exists(last)) {
-    weights::SafetensorsFile ck = weights::ReadSafetensors(last);
-    RIM_CHECK(ck.metadata["stage"] == stage)
-        << last << ": checkpoint of stage '" << ck.metadata["stage"] << "', this run is " << stage;
+  LoopOptions lo;
+  lo.stage = stage;
+  lo.out_dir = o.out_dir;
+  lo.writer = main_rank;
+  lo.total_steps = total_steps;
+  lo.linear_schedule = o.linear_schedule;
+  lo.end_factor = o.end_factor;
+  lo.schedule_steps = total_steps;
+  lo.base_lr = {o.lr};
+  lo.checkpoint_every = o.checkpoint_every;
+  lo.progress = o.progress;
+  if (!validation.empty() && main_rank)
+    lo.validate_at = ValidateEvery(o.validate_every, total_steps);
+  lo.validation_key = "recall";
+  Loop loop(lo, opt, Named(model));
+  LoopHooks& hooks = loop.hooks;
+  hooks.load_state = [&](const weights::SafetensorsFile& ck) {
     LoadPrefixed(*model, ck.tensors, "model.");
-    RestoreOptimizer(opt, model, ck.tensors, ck.metadata, last);
-    if (const at::Tensor* rng = ck.tensors.Find("rng.cpu")) SetCpuRngState(*rng);
-    load_extra(ck.tensors);
-    start_step = std::stoll(ck.metadata.at("step"));
-    report.resumed_from = start_step;
-    spdlog::info("{}: resuming from {} at step {}/{}", stage, last, start_step, total_steps);
-  }
-
-  auto save = [&](int64_t step) {
-    if (last.empty() || !main_rank) return;
-    TensorMap out = weights::StateDict(*model).WithPrefixAdded("model.");
-    std::map<std::string, std::string> meta = meta_extra;
-    SaveOptimizer(opt, model, out, meta);
-    out.Set("rng.cpu", CpuRngState());
-    save_extra(out);
-    meta["stage"] = stage;
-    meta["step"] = std::to_string(step);
-    meta["config"] = model->config().ToJson().dump();
-    weights::WriteSafetensors(last, out, meta);
   };
-
-  JsonlLog log(o.out_dir.empty() || !main_rank ? "" : o.out_dir + "/" + stage + "_log.jsonl",
-               start_step);
-  if (start_step == 0 && !validation.empty() && main_rank && !log.Has(0, "recall")) {
-    report.initial_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
-    log.Write({{"stage", stage}, {"step", 0}, {"recall", report.initial_recall}});
-  }
-
-  model->train();
-  ProgressBar bar(stage, total_steps - start_step, o.progress && main_rank);
-  const auto t0 = std::chrono::steady_clock::now();
+  hooks.load_extra = [&](const weights::SafetensorsFile& ck) { load_extra(ck.tensors); };
+  hooks.save_state = [&](TensorMap& out, std::map<std::string, std::string>& meta) {
+    out = weights::StateDict(*model).WithPrefixAdded("model.");
+    for (const auto& [k, v] : meta_extra) meta[k] = v;
+    meta["config"] = model->config().ToJson().dump();
+  };
+  hooks.save_extra = [&](TensorMap& out) { save_extra(out); };
+  hooks.validate = [&](int64_t, bool final) {
+    if (final) {
+      report.final_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
+      return LoopValidation{report.final_recall};
+    }
+    LoopValidation v{Validate(model, validation, o.height, o.width, cache, false)};
+    model->train();
+    return v;
+  };
   int64_t images = 0;
   double last_loss = 0;
-  for (int64_t step = start_step; step < total_steps; ++step) {
-    if (o.linear_schedule) {
-      double frac = total_steps > 1 ? double(step) / double(total_steps - 1) : 1.0;
-      double lr = o.lr * (1.0 - (1.0 - o.end_factor) * frac);
-      for (auto& g : opt.param_groups())
-        static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
-    }
-    opt.zero_grad();
+  hooks.step = [&](int64_t step) {
     double loss_sum = 0;
     int micro = 0;
     for (int64_t m = step * o.accumulate;
@@ -178,34 +152,29 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
     }
     dp.AllReduceGradients(params);  // sum of the ranks' slices = gradient of the whole batch
     if (o.on_gradients) o.on_gradients(step, params);
-    opt.step();
     last_loss = loss_sum / std::max(1, micro);
-    const int64_t done = step + 1;
+    LoopStep r;
     char postfix[64];
     std::snprintf(postfix, sizeof(postfix), "loss=%.4f", last_loss);
-    bar.Update(1, postfix);
-    nlohmann::json entry = {{"stage", stage},
-                            {"step", done},
-                            {"loss", last_loss},
-                            {"images_per_s", images / std::max(1e-9, Seconds(t0))}};
-    if (o.validate_every > 0 && done % o.validate_every == 0 && done < total_steps &&
-        !validation.empty() && main_rank) {
-      entry["recall"] = Validate(model, validation, o.height, o.width, cache, false);
-      model->train();
-    }
-    log.Write(entry);
-    if (done % o.checkpoint_every == 0 || done == total_steps) save(done);
+    r.postfix = postfix;
+    r.entry = {{"loss", last_loss}, {"images_per_s", images / std::max(1e-9, loop.seconds())}};
+    return r;
+  };
+
+  const int64_t start_step = loop.Begin();
+  report.resumed_from = start_step;
+  if (start_step == 0 && !validation.empty() && main_rank && !loop.log().Has(0, "recall")) {
+    report.initial_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
+    loop.LogValidation(0, report.initial_recall);
   }
-  bar.Finish();
+
+  model->train();
+  loop.Run();
   report.steps = total_steps;
   report.final_loss = last_loss;
-  report.images_per_second = images / std::max(1e-9, Seconds(t0));
+  report.images_per_second = images / std::max(1e-9, loop.seconds());
   report.cache_seconds = cache ? cache->seconds_encoding() : 0.0;
-  if (!validation.empty() && main_rank) {
-    report.final_recall = Validate(model, validation, o.height, o.width, cache, o.progress);
-    if (!log.Has(total_steps, "recall"))  // a finished run run again
-      log.Write({{"stage", stage}, {"step", total_steps}, {"recall", report.final_recall}});
-  }
+  if (!validation.empty() && main_rank) loop.FinalValidation();
   model->eval();
   if (!o.out_dir.empty()) {
     report.checkpoint = o.out_dir + "/" + stage + ".safetensors";
