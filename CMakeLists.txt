@@ -46,7 +46,7 @@ set(RIM_FOLDERS
   data/core data/geo data/mesh data/tiles data/render data/db data/dbbuild data/photos data
   infer/core infer/weights infer/nets infer/match infer/retrieval infer/verify infer/localize infer/export
   infer/eval infer/bench
-  losses mining train apps)
+  losses mining train train/bench apps)
 foreach(folder IN LISTS RIM_FOLDERS)
   add_subdirectory(${folder})
 endforeach()

@@ -17,4 +17,3 @@ rim_add_library(NAME rim_teacher_commands
   PUBLIC_LINK rim_teacher CLI11::CLI11
   PRIVATE_LINK spdlog::spdlog)
 rim_add_commands(TARGET rim_teacher_commands HEADER train/teacher_commands.h FUNCTION rim::AddTeacherCommands)
-rim_add_executable(NAME distill_bench SRCS distill_bench.cc LINK rim_train)

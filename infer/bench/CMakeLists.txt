@@ -5,3 +5,4 @@ rim_add_library(NAME rim_bench
   SRCS bench.cc rim_bench.cc query_bench.cc confidence_bench.cc commands.cc
   PUBLIC_LINK rim_nets rim_match rim_localize rim_retrieval rim_verify rim_eval rim_infer_core)
 rim_add_commands(TARGET rim_bench HEADER infer/bench/commands.h FUNCTION rim::AddBenchCommands)
+rim_add_executable(NAME local_bench SRCS match_bench.cc LINK rim_match rim_nets)

@@ -19,7 +19,6 @@ rim_add_library(NAME rim_match
   SRCS matchers.cc
   PUBLIC_LINK rim_infer_core
   PRIVATE_LINK rim_match_kernels)
-rim_add_executable(NAME local_bench SRCS local_bench.cc LINK rim_match rim_nets)
 # `rim match`: two images, a chosen detector/descriptor, matches as CSV/JSON + a picture.
 rim_add_library(NAME rim_match_commands
   SRCS pair_match.cc commands.cc
