@@ -15,6 +15,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/cli_options.h"
 #include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "data/dbbuild/build.h"
@@ -457,7 +458,7 @@ void AddPositivesCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--max-yaw", po->max_yaw_deg, "deg")->capture_default_str();
   c->add_option("--max-pitch", po->max_pitch_deg, "deg")->capture_default_str();
   c->add_option("--max-roll", po->max_roll_deg, "deg")->capture_default_str();
-  c->add_option("--seed", po->seed, "seed")->capture_default_str();
+  AddSeedOption(c, po->seed, "the positives' random offsets");
   c->callback([=, &global] {
     std::vector<std::string> inputs = mesh->Inputs();
     inputs.push_back(*queries);
@@ -510,7 +511,7 @@ void AddQueriesCommand(CLI::App& app, const GlobalOptions& global) {
   cam->Add(c);
   c->add_option("--out", *out, "query set folder")->required();
   c->add_option("--num", fo->num_images, "number of images")->capture_default_str();
-  c->add_option("--seed", fo->seed, "trajectory and degradation seed")->capture_default_str();
+  AddSeedOption(c, fo->seed, "the trajectory and the degradations");
   c->add_option("--alt-min", fo->altitude_min_m, "m (ellipsoidal)")->capture_default_str();
   c->add_option("--alt-max", fo->altitude_max_m, "m (ellipsoidal)")->capture_default_str();
   c->add_option("--pitch-min", fo->pitch_min_deg, "deg")->capture_default_str();
@@ -564,7 +565,7 @@ void AddPairsCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--overlap-width", po->overlap_width,
                 "width of the coarse depth maps for the overlap")
       ->capture_default_str();
-  c->add_option("--seed", po->seed, "seed of the caps' random choice")->capture_default_str();
+  AddSeedOption(c, po->seed, "the caps' random choice");
   c->callback([=, &global] {
     std::vector<std::string> inputs, trees;
     for (const auto& d : *dbs) {

@@ -15,8 +15,10 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/cli_options.h"
 #include "data/core/lock.h"
 #include "data/core/paths.h"
+#include "infer/core/cli.h"
 #include "infer/export/exported_rim.h"
 #include "infer/localize/confidence.h"
 #include "infer/localize/features.h"
@@ -32,8 +34,8 @@ struct ExportCommand {
   std::string model;  // one-file RimModel checkpoint
   nets::RimModelSources sources;
   std::string save_model;
-  std::string calibration;  // rim calibrate's file, carried in the export
-  int size = 0;
+  std::string calibration;                  // rim calibrate's file, carried in the export
+  std::unique_ptr<ImageSizeOptions> sizes;  // --size, --height, --width of options
   bool no_dense = false;
   bool no_describe = false;
   bool check = true;
@@ -49,11 +51,7 @@ double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
 }
 
 void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cmd) {
-  RIM_CHECK(cmd.count("--size") == 0 || (cmd.count("--height") == 0 && cmd.count("--width") == 0))
-      << "rim export: --size sets both sides; give it or --height/--width, not both";
-  // --size 0 or -14 are refused, not replaced by 322.
-  RIM_CHECK(cmd.count("--size") == 0 || c.size > 0)
-      << "rim export: --size must be positive, got " << c.size;
+  c.sizes->Resolve("export");  // the sides' multiples: ExportOptions::Check
   if (c.model.empty() && cmd.count("--preset") == 0) {
     // Without the one-file model, a missing part would silently be random: ask for it.
     const std::pair<const char*, const std::string*> parts[] = {
@@ -89,7 +87,6 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
   RIM_CHECK(global.device == "cpu")
       << "rim export traces on the CPU (the archive's factory ops are CPU-bound); got --device "
       << global.device;
-  if (cmd.count("--size")) c.options.height = c.options.width = c.size;
   // A calibration to carry is read (and its backend checked) before any model is built.
   std::optional<localize::Calibration> calibration;
   if (!c.calibration.empty()) {
@@ -233,16 +230,15 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
                   "detector weights: dedode_detector_L.pth or safetensors (empty: random)");
   cmd->add_option("--preset", c->sources.preset, "shapes of the parts without weights: paper, tiny")
       ->capture_default_str();
-  cmd->add_option("--seed", c->sources.seed, "seed of random weights");
+  AddSeedOption(cmd, c->sources.seed, "the random weights");
   cmd->add_option("--save-model", c->save_model, "also write the assembled RimModel safetensors");
   cmd->add_option("--calibration", c->calibration,
                   "carry this confidence calibration of rim calibrate --backend rim (fitted on "
                   "this model at the export's size and keypoints): extra/calibration.json of the "
                   "archive (rim localize uses it without --calibration), metadata_props "
                   "rim.calibration.json of an ONNX file");
-  cmd->add_option("--size", c->size, "square export size (multiple of 14; default 322)");
-  cmd->add_option("--height", c->options.height, "export height")->capture_default_str();
-  cmd->add_option("--width", c->options.width, "export width")->capture_default_str();
+  c->sizes = std::make_unique<ImageSizeOptions>(cmd, c->options.height, c->options.width, 0,
+                                                "multiple of 14; fixed in the export");
   cmd->add_option("--batch", c->options.batch, "images per call")->capture_default_str();
   cmd->add_option("--num-keypoints", c->options.num_keypoints,
                   "detector top-k (0: global + dense only)")

@@ -7,8 +7,10 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/cli_options.h"
 #include "data/core/lock.h"
 #include "data/core/paths.h"
+#include "infer/core/cli.h"
 #include "infer/core/device.h"
 #include "infer/match/pair_match.h"
 
@@ -16,7 +18,6 @@ namespace rim {
 
 void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
   auto o = std::make_shared<match::PairMatchOptions>();
-  auto size = std::make_shared<int>(0);
   auto* cmd = app.add_subcommand(
       "match", "match two images with DeDoDe B/G or the RIM student; CSV/JSON + side-by-side PNG");
   cmd->add_option("--image-a", o->image_a, "first image")->required();
@@ -32,10 +33,9 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_option("--dinov2", o->dinov2, "dedode-g: dinov2_vitl14_pretrain.pth");
   cmd->add_option("--preset", o->preset, "shapes of randomly initialised parts: paper, tiny")
       ->capture_default_str();
-  cmd->add_option("--seed", o->seed, "seed of random weights");
-  cmd->add_option("--size", *size, "square network input side (default 518)");
-  cmd->add_option("--height", o->height, "network input height")->capture_default_str();
-  cmd->add_option("--width", o->width, "network input width")->capture_default_str();
+  AddSeedOption(cmd, o->seed, "the random weights");
+  auto size = std::make_shared<ImageSizeOptions>(cmd, o->height, o->width, 0,
+                                                 "multiple of 14; of 8 for --local dedode-b");
   cmd->add_option("--num-keypoints", o->num_keypoints, "keypoints per image")
       ->capture_default_str();
   cmd->add_option("--matcher", o->matcher, "dual-softmax or mnn")->capture_default_str();
@@ -46,14 +46,8 @@ void AddMatchCommands(CLI::App& app, const GlobalOptions& global) {
       ->capture_default_str();
   cmd->add_option("--max-draw", o->max_draw, "matches drawn (highest scores; 0: all)")
       ->capture_default_str();
-  cmd->callback([cmd, o, size, &global] {
-    RIM_CHECK(cmd->count("--size") == 0 ||
-              (cmd->count("--height") == 0 && cmd->count("--width") == 0))
-        << "rim match: --size sets both sides; give it or --height/--width, not both";
-    if (cmd->count("--size")) {  // --size 0 or -14 are refused, not replaced by 518
-      RIM_CHECK(*size > 0) << "rim match: --size must be positive, got " << *size;
-      o->height = o->width = *size;
-    }
+  cmd->callback([o, size, &global] {
+    size->Resolve("match");
     const std::vector<std::string> written = {o->out + "/matches.csv", o->out + "/matches.json",
                                               o->out + "/matches.png"};
     CheckOutputsAgainstInputs(

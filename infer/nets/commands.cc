@@ -7,6 +7,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/cli_options.h"
 #include "data/core/lock.h"
 #include "data/core/paths.h"
 #include "infer/core/cli.h"
@@ -53,28 +54,15 @@ void AddNetsCommands(CLI::App& app, const GlobalOptions& global) {
   encode->add_option("--images", opts->images, "folder of images")->required();
   encode->add_option("--out", opts->out, "output .safetensors (descriptors + image names)")
       ->required();
-  auto size_opt = std::make_shared<int>(0);
-  encode->add_option("--size", *size_opt, "square input side (multiple of 14; default 322)");
-  encode->add_option("--height", opts->height, "input height (multiple of 14)")
-      ->capture_default_str();
-  encode->add_option("--width", opts->width, "input width (multiple of 14)")->capture_default_str();
+  auto size =
+      std::make_shared<ImageSizeOptions>(encode, opts->height, opts->width, 14, "multiple of 14");
   encode->add_option("--batch", opts->batch, "images per forward pass")->capture_default_str();
   AddPrecisionFlag(encode, opts->precision,
                    "fp32 | bf16 (autocast; ~1.7x faster on AVX512-BF16 CPUs)");
   encode->add_flag("--recursive", opts->recursive, "include images in sub-folders");
-  encode->add_option("--seed", opts->seed, "seed of the random weights (no --weights)");
-  encode->callback([encode, opts, size_opt, &global] {
-    RIM_CHECK(*size_opt == 0 || (encode->count("--height") == 0 && encode->count("--width") == 0))
-        << "rim encode: --size sets both sides; give it or --height/--width, not both";
-    if (encode->count("--size")) {  // --size 0 or -14 are refused, not replaced by 322
-      RIM_CHECK(*size_opt >= 14 && *size_opt % 14 == 0)
-          << "rim encode: --size must be a positive multiple of 14, got " << *size_opt;
-      opts->height = opts->width = *size_opt;
-    }
-    for (const auto& [flag, v] :
-         {std::pair<const char*, int>{"--height", opts->height}, {"--width", opts->width}})
-      RIM_CHECK(v >= 14 && v % 14 == 0)
-          << "rim encode: " << flag << " must be a positive multiple of 14, got " << v;
+  AddSeedOption(encode, opts->seed, "the random weights without --weights");
+  encode->callback([opts, size, &global] {
+    size->Resolve("encode");
     RIM_CHECK(opts->batch >= 1) << "rim encode: --batch must be at least 1, got " << opts->batch;
     opts->device = ParseDevice(global.device);
     opts->progress = !global.quiet;
