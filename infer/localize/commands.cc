@@ -21,6 +21,7 @@
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
 #include "data/core/fs.h"
+#include "infer/localize/backend_cli.h"
 #include "infer/localize/build_index.h"
 #include "infer/localize/confidence.h"
 #include "infer/localize/run.h"
@@ -29,114 +30,14 @@
 namespace rim {
 namespace {
 
-struct Shared {
-  localize::BackendOptions backend;
-  std::string db;
-  std::string index;
-};
+using Shared = localize::BackendArgs;  // the backend group (infer/localize/backend_cli.h)
+using localize::AddBackendOptions;
+using localize::CheckBackendFlags;
+using localize::CheckBackendNumbers;
 
-void AddBackendOptions(CLI::App* c, Shared& s) {
-  auto& b = s.backend;
-  c->add_option("--db", s.db, "reference database folder (views.csv, area.json, images, coords)")
-      ->required();
-  const auto& methods = localize::LocalMethodChoices();
-  c->add_option("--backend", b.kind, "local features: sift | separate | rim (default sift)")
-      ->transform(CLI::CheckedTransformer(
-          std::map<std::string, localize::LocalMethod>(methods.begin(), methods.end())));
-  c->add_option("--index", s.index, "index folder (default <db>/index-<backend>)");
-  c->add_option("--retriever", b.retriever,
-                "SALAD weights (dino_salad.ckpt or ours) for sift/separate");
-  c->add_option("--retriever-model", b.retriever_model,
-                "retriever preset without weights (random init: smoke runs)");
-  c->add_option("--detector", b.detector,
-                "separate: DeDoDe detector weights (dedode_detector_L.pth)");
-  c->add_option("--descriptor", b.descriptor,
-                "separate: DeDoDe descriptor weights (dedode_descriptor_G.pth)");
-  c->add_option("--dinov2", b.dinov2, "separate: ViT-L/14 weights for descriptor G");
-  c->add_option("--rim-model", b.rim_model,
-                "rim: RimModel checkpoint (.safetensors) or the archive of rim export (.pt)");
-  c->add_option(
-      "--rim-preset", b.rim_preset,
-      "rim without --rim-model: random-init model of this preset (tiny | paper; smoke runs only)");
-  c->add_option("--separate-preset", b.separate_preset,
-                "separate without --detector/--descriptor: random-init DeDoDe of this preset (tiny "
-                "| paper; smoke "
-                "runs only)");
-  c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
-  c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
-  c->add_option("--sift-ratio", b.sift_ratio, "sift: Lowe ratio (1 disables)")
-      ->capture_default_str();
-  c->add_option("--sift-max-side", b.sift_max_side,
-                "sift: images with a longer side are downscaled to it first (the paper runs every "
-                "matcher at the network's input size: --sift-max-side = --size)")
-      ->capture_default_str();
-  c->add_option("--seed", b.seed, "random-init seed")->capture_default_str();
-  c->add_option(
-       "--match-threshold", b.dual_softmax.threshold,
-       "separate/rim: dual-softmax match threshold (a match needs P above it; DeDoDe's 0.01)")
-      ->capture_default_str();
-  c->add_option("--refine-px", b.refine_px,
-                "separate/rim: featuremetric refinement of the matched query points within this "
-                "many network-input pixels (0: the detector's keypoints)")
-      ->capture_default_str();
-  AddPrecisionFlag(c, b.precision,
-                   "network precision: fp32 | bf16 (autocast; same for index and queries)");
-}
-
-void Finalize(Shared& s, const GlobalOptions& g) {
-  s.backend.width = s.backend.height;
-  s.backend.device = ParseDevice(g.device);
-  if (s.index.empty())
-    s.index = localize::DefaultIndexDir(s.db, localize::LocalMethodName(s.backend.kind));
-}
+void Finalize(Shared& s, const GlobalOptions& g) { localize::FinalizeBackend(s, g); }
 
 bool Given(const CLI::App* c, const char* flag) { return c->count(flag) > 0; }
-
-// Refuses backend options that none of `kinds` reads, and backends whose weights would silently be
-// random: rim needs --rim-model or an explicit --rim-preset; separate needs --detector and
-// --descriptor or an explicit --separate-preset.
-void CheckBackendFlags(const CLI::App* c, const std::vector<localize::LocalMethod>& kinds,
-                       const std::string& command) {
-  auto uses = [&](localize::LocalMethod kind) {
-    return std::find(kinds.begin(), kinds.end(), kind) != kinds.end();
-  };
-  const bool sift = uses(localize::LocalMethod::kSift),
-             separate = uses(localize::LocalMethod::kSeparate),
-             rim = uses(localize::LocalMethod::kRim);
-  const std::string which = "rim " + command + ": ";
-  const bool rim_random = rim && !Given(c, "--rim-model");
-  auto only = [&](const char* flag, bool applies, const char* who) {
-    RIM_CHECK(!Given(c, flag) || applies) << which << flag << " applies to " << who << " only";
-  };
-  only("--sift-ratio", sift, "--backend sift");
-  only("--sift-max-side", sift, "--backend sift");
-  only("--descriptor", separate, "--backend separate");
-  only("--dinov2", separate, "--backend separate");
-  only("--separate-preset", separate, "--backend separate");
-  only("--match-threshold", separate || rim, "--backend separate|rim");
-  only("--refine-px", separate || rim, "--backend separate|rim");
-  only("--rim-model", rim, "--backend rim");
-  only("--rim-preset", rim, "--backend rim");
-  only("--detector", separate || rim_random, "--backend separate (and rim with --rim-preset)");
-  only("--retriever", sift || separate || rim_random,
-       "--backend sift|separate (and rim with --rim-preset)");
-  only("--retriever-model", sift || separate || rim_random,
-       "--backend sift|separate (and rim with --rim-preset)");
-  RIM_CHECK(!(Given(c, "--rim-model") && Given(c, "--rim-preset")))
-      << which
-      << "--rim-model and --rim-preset exclude each other (--rim-preset builds a random model)";
-  RIM_CHECK(!rim || Given(c, "--rim-model") || Given(c, "--rim-preset"))
-      << which
-      << "--backend rim needs --rim-model (the RimModel checkpoint or the archive of rim export); "
-      << "--rim-preset tiny|paper builds a random-init model for smoke runs";
-  if (separate && !Given(c, "--separate-preset")) {
-    RIM_CHECK(Given(c, "--detector") && Given(c, "--descriptor"))
-        << which << "--backend separate needs --detector and --descriptor (dedode_detector_L.pth, "
-        << "dedode_descriptor_G.pth with --dinov2); --separate-preset tiny|paper builds "
-           "random-init ones for "
-        << "smoke runs";
-  }
-}
 
 struct LocalizeCli {
   Shared shared;
@@ -189,16 +90,6 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
 }
 
 // Numbers a run would otherwise take silently (issue 17: --limit -1 ran every query).
-void CheckBackendNumbers(const localize::BackendOptions& b, const char* command) {
-  RIM_CHECK(b.height >= 14 && b.height % 14 == 0)
-      << "rim " << command << ": --size must be a positive multiple of 14, got " << b.height;
-  RIM_CHECK(b.num_keypoints >= 1) << "rim " << command << ": --keypoints must be at least 1, got "
-                                  << b.num_keypoints;
-  RIM_CHECK(std::isfinite(b.refine_px) && b.refine_px >= 0 && b.refine_px <= localize::kMaxRefinePx)
-      << "rim " << command << ": --refine-px must be in [0, " << localize::kMaxRefinePx
-      << "] network pixels (0: no refinement), got " << b.refine_px;
-}
-
 void CheckRunOptions(const LocalizeCli& o, const char* command) {
   RIM_CHECK(o.run.limit >= 0) << "rim " << command
                               << ": --limit must be 0 (all queries) or more, got " << o.run.limit;

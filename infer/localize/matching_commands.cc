@@ -11,7 +11,7 @@
 #include "data/core/check.h"
 #include "data/core/lock.h"
 #include "data/core/paths.h"
-#include "infer/core/device.h"
+#include "infer/localize/backend_cli.h"
 #include "infer/localize/matching_eval.h"
 
 namespace rim {
@@ -19,7 +19,7 @@ namespace {
 
 struct MatchingCli {
   std::string pairs, report, compare = "sift,separate,rim";
-  localize::BackendOptions backend;
+  localize::BackendArgs backend;  // the backend group's flags that matching uses
   localize::MatchingEvalOptions eval;
   int64_t limit = 0;
 };
@@ -33,7 +33,6 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
       "matching benchmark on ground-truth pairs (rim pairs): repeatability, correct matches and "
       "precision at "
       "1/3/5 px, USAC-MAGSAC inliers, relative-pose AUC at 5/10/20 deg, per local-feature backend");
-  auto& b = o->backend;
   c->add_option("--pairs", o->pairs,
                 "pairs file of rim pairs (exact correspondences through the coordinate maps)")
       ->required();
@@ -43,27 +42,11 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--compare", o->compare, "backends side by side: sift, separate, rim")
       ->capture_default_str();
   c->add_option("--limit", o->limit, "first N pairs only (0: all)")->check(CLI::NonNegativeNumber);
-  c->add_option("--retriever", b.retriever,
-                "SALAD weights (the global branch of sift/separate; unused by the metrics)");
-  c->add_option("--detector", b.detector,
-                "separate: detector weights (dedode_detector_L.pth or rim train teacher's)");
-  c->add_option("--descriptor", b.descriptor,
-                "separate: descriptor weights (dedode_descriptor_G.pth or rim train teacher's)");
-  c->add_option("--dinov2", b.dinov2,
-                "separate: the descriptor's ViT weights when its file has none");
-  c->add_option("--rim-model", b.rim_model,
-                "rim: RimModel checkpoint (.safetensors) or rim export's archive (.pt)");
-  c->add_option("--size", b.height, "network input side (multiple of 14)")->capture_default_str();
-  c->add_option("--keypoints", b.num_keypoints, "keypoints per image")->capture_default_str();
-  c->add_option("--sift-max-side", b.sift_max_side,
-                "sift: images with a longer side are downscaled to it first")
-      ->capture_default_str();
-  c->add_option("--match-threshold", b.dual_softmax.threshold,
-                "separate/rim: dual-softmax match threshold, as localization's --match-threshold")
-      ->capture_default_str();
-  c->add_option("--refine-px", b.refine_px,
-                "separate/rim: featuremetric refinement radius (network pixels), as localization's")
-      ->capture_default_str();
+  // The retriever is the global branch of sift/separate, unused by the metrics.
+  localize::AddBackendOptions(
+      c, o->backend,
+      {"--retriever", "--detector", "--descriptor", "--dinov2", "--rim-model", "--size",
+       "--keypoints", "--sift-max-side", "--match-threshold", "--refine-px"});
   c->add_option("--ransac-px", o->eval.ransac_px,
                 "USAC-MAGSAC threshold (px), as localization's re-ranking")
       ->capture_default_str();
@@ -75,19 +58,14 @@ void AddMatchingEvalCommands(CLI::App& app, const GlobalOptions& global) {
                 "essential-matrix RANSAC threshold (px; MegaDepth-1500: 0.5)")
       ->capture_default_str();
   c->callback([c, o, &global] {
-    localize::BackendOptions& opts = o->backend;
-    opts.width = opts.height;
-    opts.device = ParseDevice(global.device);
-    o->eval.progress = !global.quiet;
     using localize::LocalMethod;
     const std::vector<LocalMethod> kinds =
         localize::ParseLocalMethods(o->compare, "rim eval-matching: --compare");
-    for (const LocalMethod k : kinds) {
-      RIM_CHECK(k != LocalMethod::kRim || !opts.rim_model.empty())
-          << "rim eval-matching: backend rim needs --rim-model";
-      RIM_CHECK(k != LocalMethod::kSeparate || (!opts.detector.empty() && !opts.descriptor.empty()))
-          << "rim eval-matching: backend separate needs --detector and --descriptor";
-    }
+    localize::CheckBackendFlags(c, kinds, "eval-matching");
+    localize::CheckBackendNumbers(o->backend.backend, "eval-matching");
+    localize::FinalizeBackend(o->backend, global);
+    const localize::BackendOptions& opts = o->backend.backend;
+    o->eval.progress = !global.quiet;
     const std::vector<std::string> written = {o->report + "/report.json", o->report + "/report.md"};
     CheckOutputsAgainstInputs(
         "rim eval-matching",

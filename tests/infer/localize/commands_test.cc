@@ -2,6 +2,7 @@
 // reads, and backends whose weights would silently be random, are refused with an error naming
 // the option, before any data is read (the paths below do not exist).
 #include "infer/localize/commands.h"
+#include "infer/localize/matching_commands.h"
 
 #include <gtest/gtest.h>
 
@@ -107,6 +108,36 @@ TEST(LocalizeCommands, DefaultsAreThePapers) {
   CLI::App* e = app.get_subcommand("eval");
   EXPECT_EQ(e->get_option("--warmup")->get_default_str(), "3");
   EXPECT_EQ(e->get_option("--latency-queries")->get_default_str(), "100");
+}
+
+// rim eval-matching adds the same backend group (the flags it uses) and the same checks.
+TEST(LocalizeCommands, EvalMatchingSharesTheBackendGroupAndItsChecks) {
+  auto refused = [](const std::vector<std::string>& more, const std::string& needle) {
+    test::ExpectCommandRefused(
+        &AddMatchingEvalCommands,
+        With({"eval-matching", "--pairs", "/nonexistent/p.csv", "--report", "/nonexistent/r"},
+             more),
+        needle);
+  };
+  refused({"--compare", "rim"}, "rim eval-matching: --backend rim needs --rim-model");
+  refused({"--compare", "sift,separate", "--detector", "d.pth"},
+          "--backend separate needs --detector and --descriptor");
+  refused({"--compare", "sift", "--detector", "d.pth"},
+          "--detector applies to --backend separate (and rim with --rim-preset) only");
+  refused({"--compare", "sift", "--size", "100"}, "--size must be a positive multiple of 14");
+  // A preset it does not offer is not suggested.
+  const std::string e = test::CommandError(
+      &AddMatchingEvalCommands, {"eval-matching", "--pairs", "/nonexistent/p.csv", "--report",
+                                 "/nonexistent/r", "--compare", "rim"});
+  EXPECT_EQ(e.find("--rim-preset tiny|paper builds"), std::string::npos) << e;
+}
+
+// One --seed: a whole number from 0 to 2^64-1, not wrapped or truncated.
+TEST(LocalizeCommands, SeedIsRangeChecked) {
+  for (const char* seed : {"-1", "18446744073709551616", "1.5", "1e3"})
+    ExpectRefused(
+        With(kLocalize, {"--seed", seed}),
+        std::string("a seed is a whole number from 0 to 18446744073709551615, got ") + seed);
 }
 
 }  // namespace
