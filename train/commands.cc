@@ -17,6 +17,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/cli_options.h"
 #include "data/core/fs.h"
 #include "data/core/lock.h"
 #include "data/core/run_manifest.h"
@@ -63,95 +64,84 @@ using OptionSet = train::OptionSet<O>;
 
 // ---- option groups (each option registered once: flag, config key, manifest) ----
 
-// The options every trainer here shares (TrainOptions). The networks take square inputs: --size
-// (key "height") sets both sides, and a config's "width" must equal its "height".
+// The options every trainer here shares (TrainOptions), each under one name: the config key and,
+// dashed, the flag. The networks take square inputs: "size" (--size, and the key "height" that
+// configs have used) sets both sides, and a config's "width" must equal its height.
 template <typename O>
 void AddTrainOptions(OptionSet<O>& s) {
   using T = train::TrainOptions;
   auto linear = [](const O& o) { return o.linear_schedule; };
-  s.template Add<double>("lr", [](T& o) -> double& { return o.lr; },
-                         {"--lr", "AdamW learning rate"});
-  s.template Add<double>("weight_decay", [](T& o) -> double& { return o.weight_decay; },
-                         {"--weight-decay", "AdamW weight decay"});
-  s.template Add<int>(
-      "batch", [](T& o) -> int& { return o.batch; },
-      {"--batch",
-       "triplets per step (stage 2); Stage 1 and pretraining count places (--places-per-batch)"});
-  s.template Add<int>("epochs", [](T& o) -> int& { return o.epochs; }, {"--epochs", "epochs"});
-  s.template Add<int>("accumulate", [](T& o) -> int& { return o.accumulate; },
-                      {"--accumulate", "gradient accumulation steps"});
-  s.template Add<bool>("linear_schedule", [](T& o) -> bool& { return o.linear_schedule; },
-                       {"--linear-schedule", "linear learning-rate decay (true/false)"});
-  s.template Add<double>(
-      "end_factor", [](T& o) -> double& { return o.end_factor; },
-      {"--end-factor", "--linear-schedule: the last step's learning rate is lr * end_factor", true,
-       "", linear});
-  s.template Add<uint64_t>("seed", [](T& o) -> uint64_t& { return o.seed; },
-                           {"--seed", "seed of the batch order and of dropout"});
-  s.template Add<int>("height", [](T& o) -> int& { return o.height; },
-                      {"--size", "input side (multiple of 14)", true, "size"});
-  s.template Add<int>("width", [](T& o) -> int& { return o.width; }, {nullptr, "", false});
-  s.AddEnum("freeze", [](T& o) -> train::FreezeKind& { return o.freeze.kind; },
-            train::FreezeKindChoices(), {"--freeze", "paper | last_blocks | all"});
-  s.template Add<int>("freeze_blocks", [](T& o) -> int& { return o.freeze.blocks; },
-                      {"--freeze-blocks", "trainable last ViT blocks (last_blocks)"});
-  s.AddSwitchOff("cache_tokens", [](T& o) -> bool& { return o.cache_tokens; },
-                 {"--no-cache", "recompute the frozen backbone every step", false});
-  s.template Add<int>("checkpoint_every", [](T& o) -> int& { return o.checkpoint_every; },
-                      {"--checkpoint-every", "steps between checkpoints", false});
-  s.template Add<int>("validate_every", [](T& o) -> int& { return o.validate_every; },
-                      {"--validate-every", "steps between validations (0: end)", false});
+  s.Add("lr", &T::lr, "AdamW learning rate");
+  s.Add("weight_decay", &T::weight_decay, "AdamW weight decay");
+  s.Add("batch", &T::batch,
+        "triplets per step (stage 2); Stage 1 and pretraining count places (--places-per-batch)");
+  s.Add("epochs", &T::epochs, "epochs");
+  s.Add("accumulate", &T::accumulate, "gradient accumulation steps");
+  s.Add("linear_schedule", &T::linear_schedule, "linear learning-rate decay (true/false)");
+  s.Add("end_factor", &T::end_factor,
+        "--linear-schedule: the last step's learning rate is lr * end_factor")
+      .RecordIf(linear);
+  s.Add("seed", &T::seed, SeedHelp("the batch order and of dropout").c_str()).Check(SeedRange());
+  s.Add("size", &T::height, "input side (multiple of 14)").KeyAlias("height");
+  s.Add("width", &T::width).NotRecorded();  // a config key only: must equal the height
+  s.AddEnum("freeze", &T::freeze, &train::FreezePolicy::kind, train::FreezeKindChoices(),
+            "paper | last_blocks | all");
+  s.Add("freeze_blocks", &T::freeze, &train::FreezePolicy::blocks,
+        "trainable last ViT blocks (last_blocks)");
+  s.AddSwitchOff("cache_tokens", &T::cache_tokens, "recompute the frozen backbone every step")
+      .Alias("--no-cache")
+      .NotRecorded();
+  s.Add("checkpoint_every", &T::checkpoint_every, "steps between checkpoints").NotRecorded();
+  s.Add("validate_every", &T::validate_every, "steps between validations (0: end)").NotRecorded();
   // The step count matters only under a linear schedule (every step's learning rate depends on
   // the total); otherwise a resume may change it.
-  s.template Add<int>("max_steps", [](T& o) -> int& { return o.max_steps; },
-                      {"--max-steps", "stop after this many steps (0: all)", true, "", linear});
-  s.AddEnum("precision", [](T& o) -> Precision& { return o.precision; }, PrecisionChoices(),
-            {"--precision", "training forwards: fp32 | bf16 (autocast; losses stay float32)"});
+  s.Add("max_steps", &T::max_steps, "stop after this many steps (0: all)").RecordIf(linear);
+  s.AddEnum("precision", &T::precision, PrecisionChoices(),
+            "training forwards: fp32 | bf16 (autocast; losses stay float32)");
   s.CheckFile([](const std::string& path, const nlohmann::json& j) {
-    RIM_CHECK(!j.contains("width") || (j.contains("height") && j.at("width") == j.at("height")))
-        << path << ": \"width\" " << j.at("width").dump()
-        << " differs from \"height\"; inputs are square here: set \"height\" (or --size) alone";
+    const char* side = j.contains("size") ? "size" : "height";
+    RIM_CHECK(!j.contains("width") || (j.contains(side) && j.at("width") == j.at(side)))
+        << path << ": \"width\" " << j.at("width").dump() << " differs from \"" << side
+        << "\"; inputs are square here: set \"" << side << "\" (or --size) alone";
   });
 }
 
 // Stage 1 and pretraining batches count places (SALAD's data module).
 void AddPlaceOptions(OptionSet<train::Stage1Options>& s, const char* per_place_help) {
   using S = train::Stage1Options;
-  s.Add<int>("places_per_batch", [](S& o) -> int& { return o.places_per_batch; },
-             {"--places-per-batch", "places per step (paper: 32; SALAD's batch counts places)"});
-  s.Add<int>("images_per_place", [](S& o) -> int& { return o.images_per_place; },
-             {"--images-per-place", per_place_help});
+  s.Add("places_per_batch", &S::places_per_batch,
+        "places per step (paper: 32; SALAD's batch counts places)");
+  s.Add("images_per_place", &S::images_per_place, per_place_help);
 }
 
 void AddStage2Options(OptionSet<train::Stage2Options>& s) {
   using S = train::Stage2Options;
-  s.Add<double>("margin", [](S& o) -> double& { return o.margin; }, {"--margin", "triplet margin"});
-  s.Add<int>("oversample", [](S& o) -> int& { return o.oversample; },
-             {"--oversample", "passes over the triplet pool per epoch"});
+  s.Add("margin", &S::margin, "triplet margin");
+  s.Add("oversample", &S::oversample, "passes over the triplet pool per epoch");
 }
 
 // Distillation trains only the student decoder (the retriever, VGG stream and detector stay
 // frozen, Eq. 7): no freeze policy. The loss weights and the validation are config keys.
 void AddDistillOptions(OptionSet<train::DistillOptions>& s) {
   using D = train::DistillOptions;
+  using L = losses::LocalDistillOptions;
   const char* why =
       "rim train distill trains only the student decoder (the retriever, VGG stream and "
       "detector stay frozen, Eq. 7)";
   s.Refuse("freeze", why).Refuse("freeze_blocks", why);
-  s.Add<double>("lambda_mse", [](D& o) -> double& { return o.loss.lambda_mse; }, {});
-  s.Add<double>("lambda_cos", [](D& o) -> double& { return o.loss.lambda_cos; }, {});
-  s.Add<double>("lambda_sgn", [](D& o) -> double& { return o.loss.lambda_sgn; }, {});
-  s.Add<double>("hard_fraction", [](D& o) -> double& { return o.loss.hard_fraction; }, {});
-  s.Add<double>("hard_weight", [](D& o) -> double& { return o.loss.hard_weight; }, {});
-  s.AddSwitchOff("cache_half", [](D& o) -> bool& { return o.cache_half; },
-                 {"--fp32-cache", "float32 token caches (default float16)"});
-  s.Add<int>("val_batch", [](D& o) -> int& { return o.val_batch; }, {nullptr, "", false});
+  s.Add("lambda_mse", &D::loss, &L::lambda_mse);
+  s.Add("lambda_cos", &D::loss, &L::lambda_cos);
+  s.Add("lambda_sgn", &D::loss, &L::lambda_sgn);
+  s.Add("hard_fraction", &D::loss, &L::hard_fraction);
+  s.Add("hard_weight", &D::loss, &L::hard_weight);
+  s.AddSwitchOff("cache_half", &D::cache_half, "float32 token caches (default float16)")
+      .Alias("--fp32-cache");
+  s.Add("val_batch", &D::val_batch).NotRecorded();
   // The validation picks student.safetensors, so what it measures is part of the request.
-  s.Add<int>("val_stride", [](D& o) -> int& { return o.val_stride; }, {});
-  s.Add<double>("val_agree_px", [](D& o) -> double& { return o.val_agree_px; }, {});
-  s.Add<double>("val_ransac_px", [](D& o) -> double& { return o.val_ransac_px; }, {});
-  s.AddEnum("select_metric", [](D& o) -> train::SelectMetric& { return o.select_metric; },
-            train::SelectMetricChoices(), {});
+  s.Add("val_stride", &D::val_stride);
+  s.Add("val_agree_px", &D::val_agree_px);
+  s.Add("val_ransac_px", &D::val_ransac_px);
+  s.AddEnum("select_metric", &D::select_metric, train::SelectMetricChoices(), nullptr);
 }
 
 // The process's data-parallel group, joined on first use from RANK / WORLD_SIZE / MASTER_ADDR /
@@ -398,8 +388,7 @@ void AddStage1Command(CLI::App* train_cmd, const GlobalOptions& global) {
   auto s = std::make_shared<OptionSet<train::Stage1Options>>();
   AddTrainOptions(*s);
   AddPlaceOptions(*s, "anchor + positives per place");
-  s->Add<double>("lambda_d", [](train::Stage1Options& o) -> double& { return o.lambda_d; },
-                 {"--lambda-d", "self-distillation weight"});
+  s->Add("lambda_d", &train::Stage1Options::lambda_d, "self-distillation weight");
   AddRunArgs(c, *a, "output folder (checkpoints, logs, stage1.safetensors)");
   AddStartModelArgs(c, *a);
   c->add_option("--queries", a->queries, "training queries.csv (real UAV anchors with poses)")
@@ -439,7 +428,7 @@ void AddPretrainCommand(CLI::App* train_cmd, const GlobalOptions& global) {
   auto s = std::make_shared<OptionSet<train::Stage1Options>>();
   AddTrainOptions(*s);
   AddPlaceOptions(*s, "views per place in a batch");
-  s->Add<double>("lambda_d", [](train::Stage1Options& o) -> double& { return o.lambda_d; }, {});
+  s->Add("lambda_d", &train::Stage1Options::lambda_d);  // a config key only
   AddRunArgs(c, *a, "output folder (checkpoints, logs, pretrain.safetensors)");
   AddStartModelArgs(c, *a);
   c->add_option("--db", *dbs, "reference database(s): views at one grid position form a place")

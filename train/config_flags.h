@@ -1,11 +1,12 @@
 // Options plumbing of the training subcommands (train/commands.cc, train/teacher_commands.cc).
-// Each option is registered once in an OptionSet (as COLMAP's option manager does): its JSON
-// config key, its command-line flag (if any), its help and how the run manifest records it. From
-// that one registration come the flag, the config key, the unknown-key error, "a flag given
-// explicitly beats the file" and the manifest's request.
+// Each option is registered once in an OptionSet (as COLMAP's option manager does) under one
+// name, which is its JSON config key and, dashed, its command-line flag; with its help and how the
+// run manifest records it. From that one registration come the flag, the config key, the
+// unknown-key error, "a flag given explicitly beats the file" and the manifest's request.
 #pragma once
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <cstdio>
 #include <cmath>
 #include <cstdint>
@@ -150,104 +151,101 @@ inline nlohmann::json InputFingerprints(const std::vector<std::string>& paths) {
   return j;
 }
 
-// The options of one command, each registered once. `Options` is the command's options struct;
-// an accessor `[](Base& o) -> T& { return o.field; }` may take a base of it, so one function can
-// register the fields every trainer shares (AddTrainOptions in train/commands.cc).
+// The options of one command, each registered once under one name, as COLMAP's option manager
+// binds a name to a field: `s.Add("weight_decay", &TrainOptions::weight_decay, "AdamW weight
+// decay")` gives the JSON config key "weight_decay", the flag --weight-decay (the name with '-'
+// for '_'), the unknown-key error, "a flag given beats the file" and the run manifest's entry
+// (under the name). The field is a member pointer of `Options` or of a base of it (so one function
+// registers the fields every trainer shares, AddTrainOptions in train/commands.cc), or two for a
+// field of a member (`&TrainOptions::freeze, &FreezePolicy::blocks`). Without a help text an
+// option is a config key only. Modifiers apply to the option added last: Alias / KeyAlias keep an
+// earlier spelling of the flag or the key accepted, NotRecorded / RecordAs / RecordIf say how the
+// manifest records it.
 template <typename Options>
 class OptionSet {
  public:
-  // How an option reaches the command line and the run manifest (run.json: what a resumed run
-  // must ask for again).
-  struct Spec {
-    Spec() = default;
-    Spec(const char* flag_, const char* help_ = "", bool recorded_ = true,
-         const char* record_as_ = "", std::function<bool(const Options&)> record_if_ = {})
-        : flag(flag_),
-          help(help_),
-          recorded(recorded_),
-          record_as(record_as_),
-          record_if(std::move(record_if_)) {}
-    const char* flag = nullptr;  // e.g. "--lr"; null: a config key only
-    const char* help = "";
-    bool recorded = true;        // in the manifest's request (false: cadence, device, progress)
-    const char* record_as = "";  // the request's name when it differs from the key ("size")
-    // Recorded only when this holds (e.g. max_steps counts only under a linear schedule).
-    std::function<bool(const Options&)> record_if;
-  };
-
-  // A value option: the JSON key `key` and, with spec.flag, the flag `spec.flag` set the field.
-  template <typename T, typename Get>
-  OptionSet& Add(const std::string& key, Get get, Spec spec) {
-    static_assert(std::is_same_v<std::invoke_result_t<Get, Options&>, T&>,
-                  "the option's type is the field's");
-    std::function<T&(Options&)> field = get;
-    Entry e = ValueEntry<T>(key, field, std::move(spec));
-    e.add_flag = [field](CLI::App* c, const Spec& s) -> Override {
-      auto value = std::make_shared<T>();
-      CLI::Option* opt = c->add_option(s.flag, *value, s.help);
-      return [opt, value, field](Options& o) {
-        if (opt->count() > 0) field(o) = *value;
-      };
-    };
-    return Insert(std::move(e));
+  // A value option: the key `name` and the flag --name set the field.
+  template <typename C, typename T>
+  OptionSet& Add(const std::string& name, T C::*field, const char* help = nullptr) {
+    return AddValue<T>(name, Member(field), help);
+  }
+  template <typename C, typename S, typename T>
+  OptionSet& Add(const std::string& name, S C::*part, T S::*field, const char* help = nullptr) {
+    return AddValue<T>(name, Member(part, field), help);
   }
 
   // A choice: the key and the flag take one of `names` (refused otherwise, naming the choices);
   // the manifest records the name.
-  template <typename E, typename Get>
-  OptionSet& AddEnum(const std::string& key, Get get, Choices<E> names, Spec spec) {
-    std::function<E&(Options&)> field = get;
-    auto choices = std::make_shared<const Choices<E>>(std::move(names));
-    Entry e = NewEntry(key, std::move(spec));
-    e.from_json = [key, field, choices](const nlohmann::json& j, Options& o) {
-      if (!j.contains(key)) return;
-      std::string name;
-      FromJson(j, key.c_str(), name);
-      for (const auto& [n, value] : *choices) {
-        if (n == name) {
-          field(o) = value;
-          return;
-        }
-      }
-      throw ConfigValueError("\"" + key + "\" must be one of " + ChoiceList(*choices) + ", got \"" +
-                             name + "\"");
-    };
-    e.to_json = [key, field, choices](const Options& o) {
-      return nlohmann::json(ChoiceName(*choices, field(const_cast<Options&>(o)), key.c_str()));
-    };
-    e.add_flag = [field, choices](CLI::App* c, const Spec& s) -> Override {
-      auto value = std::make_shared<std::string>();
-      std::vector<std::string> allowed;
-      for (const auto& [n, v] : *choices) allowed.push_back(n);
-      CLI::Option* opt = c->add_option(s.flag, *value, s.help)->check(CLI::IsMember(allowed));
-      return [opt, value, field, choices](Options& o) {
-        if (opt->count() > 0) field(o) = ChoiceValue(*choices, *value, opt->get_name());
+  template <typename C, typename E>
+  OptionSet& AddEnum(const std::string& name, E C::*field, Choices<E> names, const char* help) {
+    return AddChoice<E>(name, Member(field), std::move(names), help);
+  }
+  template <typename C, typename S, typename E>
+  OptionSet& AddEnum(const std::string& name, S C::*part, E S::*field, Choices<E> names,
+                     const char* help) {
+    return AddChoice<E>(name, Member(part, field), std::move(names), help);
+  }
+
+  // A boolean option that is on by default and whose flag turns it off: the key sets it either
+  // way, the flag --no-name given sets it false ("cache_tokens", --no-cache-tokens).
+  template <typename C>
+  OptionSet& AddSwitchOff(const std::string& name, bool C::*field, const char* help) {
+    std::function<bool&(Options&)> get = Member(field);
+    Entry e = ValueEntry<bool>(name, get);
+    e.flag = "--no-" + Dashed(name);
+    e.help = help;
+    e.add_flag = [get](CLI::App* c, const std::string& flags, const std::string& h) -> Override {
+      CLI::Option* opt = c->add_flag(flags, h);
+      return [opt, get](Options& o) {
+        if (opt->count() > 0) get(o) = false;
       };
     };
     return Insert(std::move(e));
   }
 
-  // A boolean option whose flag turns it off ("cache_tokens" and --no-cache): the key sets it
-  // either way, the flag given sets it false.
-  template <typename Get>
-  OptionSet& AddSwitchOff(const std::string& key, Get get, Spec spec) {
-    std::function<bool&(Options&)> field = get;
-    Entry e = ValueEntry<bool>(key, field, std::move(spec));
-    e.add_flag = [field](CLI::App* c, const Spec& s) -> Override {
-      CLI::Option* opt = c->add_flag(s.flag, s.help);
-      return [opt, field](Options& o) {
-        if (opt->count() > 0) field(o) = false;
-      };
-    };
-    return Insert(std::move(e));
+  // ---- modifiers of the option added last ----
+
+  // An earlier spelling of its flag, still accepted ("--keypoints" for --num-keypoints).
+  OptionSet& Alias(const std::string& flag) {
+    RIM_CHECK(!Last().flag.empty()) << "OptionSet::Alias: '" << Last().name << "' has no flag";
+    Last().flag_aliases.push_back(flag);
+    return *this;
+  }
+  // An earlier config key, still read ("height" for "size"); a file giving both is refused.
+  OptionSet& KeyAlias(const std::string& key) {
+    RIM_CHECK(!index_.count(key)) << "OptionSet: option '" << key << "' registered twice";
+    index_[key] = entries_.size() - 1;
+    Last().key_aliases.push_back(key);
+    return *this;
+  }
+  // A CLI11 check of its flag's text (SeedRange for a seed; the file's value is FromJson's).
+  OptionSet& Check(CLI::Validator check) {
+    RIM_CHECK(!Last().flag.empty()) << "OptionSet::Check: '" << Last().name << "' has no flag";
+    Last().checks.push_back(std::move(check));
+    return *this;
+  }
+  // Not in the manifest's request (cadence, progress: a resume may change it).
+  OptionSet& NotRecorded() {
+    Last().recorded = false;
+    return *this;
+  }
+  // Recorded under `request_name` (the name earlier manifests use).
+  OptionSet& RecordAs(const std::string& request_name) {
+    Last().record_as = request_name;
+    return *this;
+  }
+  // Recorded only when `when` holds (max_steps counts only under a linear schedule).
+  OptionSet& RecordIf(std::function<bool(const Options&)> when) {
+    Last().record_if = std::move(when);
+    return *this;
   }
 
-  // Refuses the option `key` in this command: its config key becomes unknown and its flag fails
+  // Refuses the option `name` in this command: its config key becomes unknown and its flag fails
   // with `why` when given (distillation's --freeze, which the shared group registers). The run
   // manifest still records its fixed value, so runs started earlier resume.
-  OptionSet& Refuse(const std::string& key, std::string why) {
-    RIM_CHECK(index_.count(key)) << "OptionSet::Refuse: no option '" << key << "'";
-    entries_[index_.at(key)].refused = std::move(why);
+  OptionSet& Refuse(const std::string& name, std::string why) {
+    RIM_CHECK(index_.count(name)) << "OptionSet::Refuse: no option '" << name << "'";
+    entries_[index_.at(name)].refused = std::move(why);
     return *this;
   }
 
@@ -257,11 +255,13 @@ class OptionSet {
     return *this;
   }
 
-  // The config keys this command reads, sorted.
+  // The config keys this command reads (names and earlier keys), sorted.
   std::set<std::string> Keys() const {
     std::set<std::string> keys;
     for (const Entry& e : entries_) {
-      if (e.refused.empty()) keys.insert(e.key);
+      if (!e.refused.empty()) continue;
+      keys.insert(e.name);
+      keys.insert(e.key_aliases.begin(), e.key_aliases.end());
     }
     return keys;
   }
@@ -270,17 +270,20 @@ class OptionSet {
   void AddFlags(CLI::App* c) {
     RIM_CHECK(overrides_.empty()) << "OptionSet::AddFlags: the flags are already added";
     for (const Entry& e : entries_) {
-      if (!e.spec.flag) continue;
+      if (e.flag.empty()) continue;
+      std::string flags = e.flag;
+      for (const std::string& a : e.flag_aliases) flags += "," + a;
       if (e.refused.empty()) {
-        overrides_.push_back(e.add_flag(c, e.spec));
+        overrides_.push_back(e.add_flag(c, flags, e.help));
+        CLI::Option* opt = c->get_option(e.flag);
+        for (const CLI::Validator& check : e.checks) opt->check(check);
         continue;
       }
       auto value = std::make_shared<std::string>();
-      CLI::Option* opt = c->add_option(e.spec.flag, *value, "refused: " + e.refused);
-      overrides_.push_back(
-          [opt, flag = std::string(e.spec.flag), why = e.refused, value](Options&) {
-            RIM_CHECK(opt->count() == 0) << flag << " does not apply: " << why;
-          });
+      CLI::Option* opt = c->add_option(flags, *value, "refused: " + e.refused);
+      overrides_.push_back([opt, flag = e.flag, why = e.refused, value](Options&) {
+        RIM_CHECK(opt->count() == 0) << flag << " does not apply: " << why;
+      });
     }
   }
 
@@ -295,8 +298,8 @@ class OptionSet {
   nlohmann::json Request(const Options& o) const {
     nlohmann::json j = nlohmann::json::object();
     for (const Entry& e : entries_) {
-      if (!e.spec.recorded || (e.spec.record_if && !e.spec.record_if(o))) continue;
-      j[*e.spec.record_as ? std::string(e.spec.record_as) : e.key] = e.to_json(o);
+      if (!e.recorded || (e.record_if && !e.record_if(o))) continue;
+      j[e.record_as.empty() ? e.name : e.record_as] = e.to_json(o);
     }
     return j;
   }
@@ -304,37 +307,113 @@ class OptionSet {
  private:
   using Override = std::function<void(Options&)>;
   struct Entry {
-    std::string key;
-    Spec spec;
-    std::function<void(const nlohmann::json&, Options&)> from_json;
+    std::string name;
+    std::string flag;  // "--" + the dashed name ("--no-" for a switch-off); empty: a key only
+    std::string help;
+    std::vector<std::string> flag_aliases, key_aliases;
+    std::vector<CLI::Validator> checks;  // of the flag's text
+    bool recorded = true;   // in the manifest's request (false: cadence, device, progress)
+    std::string record_as;  // the request's name when it is not the option's
+    std::function<bool(const Options&)> record_if;
+    // Sets the field from the file's value under `key` (the name or an earlier key).
+    std::function<void(const nlohmann::json&, const std::string& key, Options&)> from_json;
     std::function<nlohmann::json(const Options&)> to_json;
-    std::function<Override(CLI::App*, const Spec&)> add_flag;
+    std::function<Override(CLI::App*, const std::string& flags, const std::string& help)> add_flag;
     std::string refused;  // why this command refuses the option (empty: it reads it)
   };
 
-  static Entry NewEntry(const std::string& key, Spec spec) {
+  static std::string Dashed(std::string name) {
+    std::replace(name.begin(), name.end(), '_', '-');
+    return name;
+  }
+
+  template <typename C, typename T>
+  static std::function<T&(Options&)> Member(T C::*field) {
+    static_assert(std::is_base_of_v<C, Options>, "the field is one of the options' (or a base's)");
+    return [field](Options& o) -> T& { return static_cast<C&>(o).*field; };
+  }
+  template <typename C, typename S, typename T>
+  static std::function<T&(Options&)> Member(S C::*part, T S::*field) {
+    static_assert(std::is_base_of_v<C, Options>, "the field is one of the options' (or a base's)");
+    return [part, field](Options& o) -> T& { return (static_cast<C&>(o).*part).*field; };
+  }
+
+  Entry& Last() {
+    RIM_CHECK(!entries_.empty()) << "OptionSet: a modifier before any option";
+    return entries_.back();
+  }
+
+  template <typename T>
+  OptionSet& AddValue(const std::string& name, std::function<T&(Options&)> get, const char* help) {
+    Entry e = ValueEntry<T>(name, get);
+    if (help) {
+      e.flag = "--" + Dashed(name);
+      e.help = help;
+    }
+    e.add_flag = [get](CLI::App* c, const std::string& flags, const std::string& h) -> Override {
+      auto value = std::make_shared<T>();
+      CLI::Option* opt = c->add_option(flags, *value, h);
+      return [opt, value, get](Options& o) {
+        if (opt->count() > 0) get(o) = *value;
+      };
+    };
+    return Insert(std::move(e));
+  }
+
+  template <typename E>
+  OptionSet& AddChoice(const std::string& name, std::function<E&(Options&)> get, Choices<E> names,
+                       const char* help) {
+    auto choices = std::make_shared<const Choices<E>>(std::move(names));
     Entry e;
-    e.key = key;
-    e.spec = std::move(spec);
-    return e;
+    e.name = name;
+    if (help) {
+      e.flag = "--" + Dashed(name);
+      e.help = help;
+    }
+    e.from_json = [get, choices](const nlohmann::json& j, const std::string& key, Options& o) {
+      if (!j.contains(key)) return;
+      std::string choice;
+      FromJson(j, key.c_str(), choice);
+      for (const auto& [n, value] : *choices) {
+        if (n == choice) {
+          get(o) = value;
+          return;
+        }
+      }
+      throw ConfigValueError("\"" + key + "\" must be one of " + ChoiceList(*choices) + ", got \"" +
+                             choice + "\"");
+    };
+    e.to_json = [name, get, choices](const Options& o) {
+      return nlohmann::json(ChoiceName(*choices, get(const_cast<Options&>(o)), name.c_str()));
+    };
+    e.add_flag = [get, choices](CLI::App* c, const std::string& flags,
+                                const std::string& h) -> Override {
+      auto value = std::make_shared<std::string>();
+      std::vector<std::string> allowed;
+      for (const auto& [n, v] : *choices) allowed.push_back(n);
+      CLI::Option* opt = c->add_option(flags, *value, h)->check(CLI::IsMember(allowed));
+      return [opt, value, get, choices](Options& o) {
+        if (opt->count() > 0) get(o) = ChoiceValue(*choices, *value, opt->get_name());
+      };
+    };
+    return Insert(std::move(e));
   }
 
   // An entry whose config value and manifest value are the field's own (FromJson, json(value)).
   template <typename T>
-  static Entry ValueEntry(const std::string& key, std::function<T&(Options&)> field, Spec spec) {
-    Entry e = NewEntry(key, std::move(spec));
-    e.from_json = [key, field](const nlohmann::json& j, Options& o) {
-      FromJson(j, key.c_str(), field(o));
+  static Entry ValueEntry(const std::string& name, std::function<T&(Options&)> get) {
+    Entry e;
+    e.name = name;
+    e.from_json = [get](const nlohmann::json& j, const std::string& key, Options& o) {
+      FromJson(j, key.c_str(), get(o));
     };
-    e.to_json = [field](const Options& o) {
-      return nlohmann::json(field(const_cast<Options&>(o)));
-    };
+    e.to_json = [get](const Options& o) { return nlohmann::json(get(const_cast<Options&>(o))); };
     return e;
   }
 
   OptionSet& Insert(Entry e) {
-    RIM_CHECK(!index_.count(e.key)) << "OptionSet: option '" << e.key << "' registered twice";
-    index_[e.key] = entries_.size();
+    RIM_CHECK(!index_.count(e.name)) << "OptionSet: option '" << e.name << "' registered twice";
+    index_[e.name] = entries_.size();
     entries_.push_back(std::move(e));
     return *this;
   }
@@ -361,7 +440,15 @@ class OptionSet {
     for (const auto& check : file_checks_) check(path, j);
     try {
       for (const Entry& e : entries_) {
-        if (e.refused.empty()) e.from_json(j, o);
+        if (!e.refused.empty()) continue;
+        std::string key = e.name;
+        for (const std::string& a : e.key_aliases) {
+          if (!j.contains(a)) continue;
+          RIM_CHECK(!j.contains(key))
+              << path << ": \"" << key << "\" and \"" << a << "\" name the same option; give one";
+          key = a;
+        }
+        e.from_json(j, key, o);
       }
     } catch (const ConfigValueError& e) {
       RIM_FAIL() << path << ": " << e.what();
@@ -371,7 +458,7 @@ class OptionSet {
   }
 
   std::vector<Entry> entries_;
-  std::map<std::string, size_t> index_;
+  std::map<std::string, size_t> index_;  // names and earlier keys -> entries_
   std::vector<std::function<void(const std::string&, const nlohmann::json&)>> file_checks_;
   std::vector<Override> overrides_;
 };

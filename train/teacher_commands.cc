@@ -11,6 +11,7 @@
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
+#include "data/core/cli_options.h"
 #include "data/core/fs.h"
 #include "data/db/pairs.h"
 #include "infer/core/device.h"
@@ -20,62 +21,52 @@
 namespace rim {
 namespace {
 
-// The teacher's options, each registered once (flag, config key, manifest). The teacher trains
-// in float32 with its own freeze switches (--freeze-vgg, --no-detector, --no-descriptor).
+// The teacher's options, each registered once under one name (the config key and, dashed, the
+// flag). The teacher trains in float32 with its own freeze switches (--no-train-vgg,
+// --no-train-detector, --no-train-descriptor); the flags it had before stay accepted (aliases).
 void AddTeacherOptions(train::OptionSet<train::TeacherOptions>& s) {
   using O = train::TeacherOptions;
   auto linear = [](const O& o) { return o.linear_schedule; };
-  s.Add<double>("lr", [](O& o) -> double& { return o.lr; }, {"--lr", "AdamW learning rate"});
-  s.Add<double>("weight_decay", [](O& o) -> double& { return o.weight_decay; },
-                {"--weight-decay", "AdamW weight decay"});
-  s.Add<int>("batch", [](O& o) -> int& { return o.batch; }, {"--batch", "pairs per step"});
-  s.Add<int>("epochs", [](O& o) -> int& { return o.epochs; },
-             {"--epochs", "passes over the pairs"});
+  s.Add("lr", &O::lr, "AdamW learning rate");
+  s.Add("weight_decay", &O::weight_decay, "AdamW weight decay");
+  s.Add("batch", &O::batch, "pairs per step");
+  s.Add("epochs", &O::epochs, "passes over the pairs");
   // As every trainer's (docs/workflow.md): it was a config key only, and the flag was refused.
-  s.Add<bool>("linear_schedule", [](O& o) -> bool& { return o.linear_schedule; },
-              {"--linear-schedule", "linear learning-rate decay (true/false)"});
-  s.Add<double>(
-      "end_factor", [](O& o) -> double& { return o.end_factor; },
-      {"--end-factor", "--linear-schedule: the last step's learning rate is lr * end_factor", true,
-       "", linear});
-  s.Add<int>("max_steps", [](O& o) -> int& { return o.max_steps; },
-             {"--max-steps", "stop after this many steps (0: all epochs)", true, "", linear});
-  s.Add<uint64_t>("seed", [](O& o) -> uint64_t& { return o.seed; },
-                  {"--seed", "seed of the order, sampling and fresh weights"});
-  s.Add<int>("height", [](O& o) -> int& { return o.height; },
-             {"--height", "network input height (multiple of 14)", true, "size"});
-  s.Add<int>("width", [](O& o) -> int& { return o.width; },
-             {"--width", "network input width (multiple of 14)"});
-  s.AddSwitchOff("cache_tokens", [](O& o) -> bool& { return o.cache_tokens; },
-                 {"--no-cache", "recompute the frozen DINOv2 every step", false});
-  s.Add<int>("checkpoint_every", [](O& o) -> int& { return o.checkpoint_every; },
-             {"--checkpoint-every", "steps between checkpoints", false});
-  s.Add<int>("validate_every", [](O& o) -> int& { return o.validate_every; },
-             {"--validate-every", "steps between validations (0: end)", false});
-  s.Add<int>("num_keypoints", [](O& o) -> int& { return o.num_keypoints; },
-             {"--keypoints", "sampled keypoints per image (descriptor loss)"});
-  s.Add<double>("match_fraction", [](O& o) -> double& { return o.match_fraction; }, {});
-  s.Add<double>("exclusion_px", [](O& o) -> double& { return o.exclusion_px; }, {});
-  s.Add<double>("inv_temperature", [](O& o) -> double& { return o.dual_softmax.inv_temperature; },
-                {"--inv-temp", "dual-softmax inverse temperature"});
-  s.Add<int>("detector_targets", [](O& o) -> int& { return o.detector_targets; },
-             {"--detector-targets", "Shi-Tomasi corners per image for the detector targets"});
-  s.Add<double>("target_radius_px", [](O& o) -> double& { return o.target_radius_px; }, {});
-  s.Add<double>("detector_weight", [](O& o) -> double& { return o.detector_weight; },
-                {"--detector-weight", "weight of the detector loss"});
-  s.AddSwitchOff("train_descriptor", [](O& o) -> bool& { return o.train_descriptor; },
-                 {"--no-descriptor", "train the detector only"});
-  s.AddSwitchOff("train_detector", [](O& o) -> bool& { return o.train_detector; },
-                 {"--no-detector", "train the descriptor only"});
-  s.AddSwitchOff("train_vgg", [](O& o) -> bool& { return o.train_vgg; },
-                 {"--freeze-vgg", "keep the VGG streams fixed (decoders only)"});
-  s.Add<double>("vgg_lr_factor", [](O& o) -> double& { return o.vgg_lr_factor; },
-                {"--vgg-lr-factor", "VGG learning rate / decoder learning rate"});
-  s.Add<bool>("swap_pairs", [](O& o) -> bool& { return o.swap_pairs; }, {});
-  s.Add<int>("val_keypoints", [](O& o) -> int& { return o.val_keypoints; },
-             {"--val-keypoints", "detections per image in validation", false});
-  s.Add<double>("val_threshold_px", [](O& o) -> double& { return o.val_threshold_px; },
-                {nullptr, "", false});
+  s.Add("linear_schedule", &O::linear_schedule, "linear learning-rate decay (true/false)");
+  s.Add("end_factor", &O::end_factor,
+        "--linear-schedule: the last step's learning rate is lr * end_factor")
+      .RecordIf(linear);
+  s.Add("max_steps", &O::max_steps, "stop after this many steps (0: all epochs)").RecordIf(linear);
+  s.Add("seed", &O::seed, SeedHelp("the order, sampling and fresh weights").c_str())
+      .Check(SeedRange());
+  s.Add("height", &O::height, "network input height (multiple of 14)").RecordAs("size");
+  s.Add("width", &O::width, "network input width (multiple of 14)");
+  s.AddSwitchOff("cache_tokens", &O::cache_tokens, "recompute the frozen DINOv2 every step")
+      .Alias("--no-cache")
+      .NotRecorded();
+  s.Add("checkpoint_every", &O::checkpoint_every, "steps between checkpoints").NotRecorded();
+  s.Add("validate_every", &O::validate_every, "steps between validations (0: end)").NotRecorded();
+  s.Add("num_keypoints", &O::num_keypoints, "sampled keypoints per image (descriptor loss)")
+      .Alias("--keypoints");
+  s.Add("match_fraction", &O::match_fraction);
+  s.Add("exclusion_px", &O::exclusion_px);
+  s.Add("inv_temperature", &O::dual_softmax, &losses::DualSoftmaxLossOptions::inv_temperature,
+        "dual-softmax inverse temperature")
+      .Alias("--inv-temp");
+  s.Add("detector_targets", &O::detector_targets,
+        "Shi-Tomasi corners per image for the detector targets");
+  s.Add("target_radius_px", &O::target_radius_px);
+  s.Add("detector_weight", &O::detector_weight, "weight of the detector loss");
+  s.AddSwitchOff("train_descriptor", &O::train_descriptor, "train the detector only")
+      .Alias("--no-descriptor");
+  s.AddSwitchOff("train_detector", &O::train_detector, "train the descriptor only")
+      .Alias("--no-detector");
+  s.AddSwitchOff("train_vgg", &O::train_vgg, "keep the VGG streams fixed (decoders only)")
+      .Alias("--freeze-vgg");
+  s.Add("vgg_lr_factor", &O::vgg_lr_factor, "VGG learning rate / decoder learning rate");
+  s.Add("swap_pairs", &O::swap_pairs);
+  s.Add("val_keypoints", &O::val_keypoints, "detections per image in validation").NotRecorded();
+  s.Add("val_threshold_px", &O::val_threshold_px).NotRecorded();
 }
 
 void PrintMetricsRow(const char* name, double before, double after, bool have_before) {

@@ -67,6 +67,13 @@ TEST(TrainCommands, JsonWidthMustEqualHeight) {
   // Equal sides pass the config (the run then fails on the missing data, not on the config).
   const std::string e = ErrorOf(Stage1({"--config", Config(R"({"height": 112, "width": 112})")}));
   EXPECT_EQ(e.find("width"), std::string::npos) << e;
+  // "size" is the option's name (--size); "height", the key configs have used, is read too.
+  ExpectRefused(Stage1({"--config", Config(R"({"size": 224, "width": 112})")}),
+                "\"width\" 112 differs from \"size\"");
+  ExpectRefused(Stage1({"--config", Config(R"({"size": 112, "height": 112})")}),
+                "\"size\" and \"height\" name the same option");
+  const std::string f = ErrorOf(Stage1({"--config", Config(R"({"size": 112, "width": 112})")}));
+  EXPECT_EQ(f.find("width"), std::string::npos) << f;
 }
 
 TEST(TrainCommands, ConfigKeysOfAnotherStageAreRefused) {
@@ -94,15 +101,15 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
   using O = train::Stage2Options;
   auto make = [] {
     auto s = std::make_unique<train::OptionSet<O>>();
-    s->Add<double>("margin", [](O& o) -> double& { return o.margin; },
-                   {"--margin", "triplet margin"});
-    s->Add<int>("oversample", [](O& o) -> int& { return o.oversample; }, {nullptr, "", false});
-    s->AddEnum("precision", [](train::TrainOptions& o) -> Precision& { return o.precision; },
+    s->Add("margin", &O::margin, "triplet margin");
+    s->Add("oversample", &O::oversample).NotRecorded();  // a config key only
+    s->AddEnum("precision", &train::TrainOptions::precision,
                std::vector<std::pair<std::string, Precision>>{{"fp32", Precision::kFloat32},
                                                               {"bf16", Precision::kBFloat16}},
-               {"--precision", "forwards"});
-    s->AddSwitchOff("cache_tokens", [](O& o) -> bool& { return o.cache_tokens; },
-                    {"--no-cache", "recompute", false});
+               "forwards");
+    s->AddSwitchOff("cache_tokens", &O::cache_tokens, "recompute")
+        .Alias("--no-cache")
+        .NotRecorded();
     return s;
   };
   const std::string config =
@@ -149,8 +156,8 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
   {
     // A refused option: no config key, its flag fails, its fixed value still recorded.
     auto s = make();
-    s->AddEnum("freeze", [](O& o) -> train::FreezeKind& { return o.freeze.kind; },
-               train::FreezeKindChoices(), {"--freeze", "policy"})
+    s->AddEnum("freeze", &O::freeze, &train::FreezePolicy::kind, train::FreezeKindChoices(),
+               "policy")
         .Refuse("freeze", "nothing to freeze here");
     CLI::App app;
     s->AddFlags(&app);
@@ -162,9 +169,37 @@ TEST(OptionSet, OneRegistrationServesFlagKeyRequestAndErrors) {
     app.parse("--freeze all", false);
     ExpectHas(test::ErrorOf([&] { s->Resolve("", o); }),
               "--freeze does not apply: nothing to freeze here");
-    ExpectHas(test::ErrorOf(
-                  [&] { s->Add<double>("margin", [](O& x) -> double& { return x.margin; }, {}); }),
+    ExpectHas(test::ErrorOf([&] { s->Add("margin", &O::margin); }),
               "option 'margin' registered twice");
+  }
+  {
+    // One name: the flag is the dashed key (--no- for a switch-off); an earlier flag or key stays
+    // accepted, a file naming one option twice is refused.
+    auto s = make();
+    s->Add("freeze_blocks", &O::freeze, &train::FreezePolicy::blocks, "blocks")
+        .Alias("--blocks")
+        .KeyAlias("blocks")
+        .RecordAs("trainable_blocks");
+    CLI::App app;
+    s->AddFlags(&app);
+    app.parse("--no-cache-tokens --blocks 3", false);
+    O o;
+    s->Resolve(Config(R"({"blocks": 5, "oversample": 2})"), o);
+    EXPECT_FALSE(o.cache_tokens);
+    EXPECT_EQ(o.freeze.blocks, 3);  // the flag (its earlier spelling) beats the earlier key
+    EXPECT_EQ(s->Request(o).at("trainable_blocks"), 3);
+    EXPECT_EQ(s->Keys().count("blocks"), 1u);
+    CLI::App app2;
+    auto s2 = make();
+    s2->Add("freeze_blocks", &O::freeze, &train::FreezePolicy::blocks, "blocks").KeyAlias("blocks");
+    s2->AddFlags(&app2);
+    app2.parse("--freeze-blocks 4", false);
+    O o2;
+    s2->Resolve(Config(R"({"blocks": 5})"), o2);
+    EXPECT_EQ(o2.freeze.blocks, 4);
+    ExpectHas(
+        test::ErrorOf([&] { s2->Resolve(Config(R"({"blocks": 1, "freeze_blocks": 2})"), o2); }),
+        "\"freeze_blocks\" and \"blocks\" name the same option; give one");
   }
 }
 
