@@ -6,9 +6,12 @@
 #include <iostream>
 #include <memory>
 
+#include "data/core/bench_group.h"
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
 #include "infer/bench/confidence_bench.h"
+#include "infer/bench/match_bench.h"
+#include "infer/bench/profile.h"
 #include "infer/bench/query_bench.h"
 #include "infer/bench/rim_bench.h"
 #include "infer/core/cli.h"
@@ -16,10 +19,37 @@
 
 namespace rim {
 
+namespace {
+
+// ---- rim bench match ----
+void AddMatchBenchCommand(CLI::App* bench) {
+  auto* c = bench->add_subcommand(
+      "match",
+      "the local branch on random inputs (CPU, --threads): dual-softmax matcher (fused vs the "
+      "reference formulation, identical matches checked), mutual NN, and with --nets the DeDoDe "
+      "detector L / descriptor B / VGG19-BN stream / RIM student decoder");
+  auto o = std::make_shared<bench::MatchBenchOptions>();
+  c->add_option("--size", o->size, "--nets: square image side (multiple of 14)")
+      ->capture_default_str();
+  c->add_option("--keypoints", o->keypoints, "keypoints on each side")->capture_default_str();
+  c->add_option("--repeats", o->repeats, "timed runs after one warm-up (median)")
+      ->capture_default_str();
+  c->add_flag("--nets", o->nets, "also time the networks");
+  c->callback([c, o] {
+    RefuseBenchGroupOptions(*c);
+    bench::RunMatchBench(*o);
+  });
+}
+
+}  // namespace
+
 void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
   auto opts = std::make_shared<bench::BenchOptions>();
-  auto* cmd = app.add_subcommand(
-      "bench", "time the SALAD retriever (ViT-B/14 + SALAD, random weights) and report memory");
+  // The bench group (data/core/bench_group.h): alone, `rim bench` runs the benchmarks below; the
+  // others are its subcommands (render, match, train, distill).
+  auto* cmd = BenchGroup(app);
+  cmd->description("time the SALAD retriever (ViT-B/14 + SALAD, random weights) and report memory");
+  cmd->require_subcommand(0, 1);
   cmd->add_option("--model", opts->model,
                   "preset: paper (ViT-B/14 + SALAD), tiny, vitl14, ...; --query: paper | tiny")
       ->capture_default_str();
@@ -72,11 +102,19 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
                 "the per-pose confidence's cost a query (inlier bounding box, "
                 "ExtractConfidenceFeatures, Calibration::Probability) on synthetic results; "
                 "--queries per run (default 10000), --runs, --warmup, --views");
-  cmd->callback([cmd, opts, rim, rim_on, query, query_on, confidence_on, &global] {
+  // --profile: where the RIM encode's time goes, beside the machine's GEMM figures (profile.h).
+  auto profile_on = std::make_shared<bool>(false);
+  cmd->add_flag("--profile", *profile_on,
+                "profile the RimModel forward (--model paper | tiny, --size, --keypoints, "
+                "--precision; --runs profiled passes after --warmup): time, GFLOP and GFLOP/s per "
+                "stage and operator, beside this machine's fp32/bf16 GEMM and conv throughput");
+  cmd->callback([cmd, opts, rim, rim_on, query, query_on, confidence_on, profile_on, &global] {
+    if (!cmd->get_subcommands().empty()) return;  // a subcommand ran its benchmark
     opts->device = ParseDevice(global.device);
     // Each mode reads its own flags; a flag of another mode is refused rather than ignored.
-    const bool conf = *confidence_on;
-    const std::string mode = conf        ? "--confidence"
+    const bool conf = *confidence_on, profile = *profile_on;
+    const std::string mode = profile     ? "--profile"
+                             : conf      ? "--confidence"
                              : *query_on ? "--query"
                              : *rim_on   ? "--rim"
                                          : "the SALAD bench (no --rim / --query / --confidence)";
@@ -85,16 +123,29 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
         RIM_CHECK(applies || cmd->count(f) == 0)
             << "rim bench: " << f << " applies to " << where << ", not to " << mode;
     };
-    RIM_CHECK(int(*query_on) + int(*rim_on) + int(conf) <= 1)
-        << "rim bench: --rim, --query and --confidence are separate benchmarks; run one at a time";
-    const bool salad = !*query_on && !*rim_on && !conf;
+    RIM_CHECK(int(*query_on) + int(*rim_on) + int(conf) + int(profile) <= 1)
+        << "rim bench: --rim, --query, --confidence and --profile are separate benchmarks; run "
+           "one at a time";
+    const bool salad = !*query_on && !*rim_on && !conf && !profile;
     refuse({"--batches", "--aggregation-batch", "--aggregation", "--no-aggregation"}, salad,
            "the SALAD bench");
-    refuse({"--model"}, !*rim_on && !conf, "the SALAD bench and --query");
+    refuse({"--model"}, !*rim_on && !conf, "the SALAD bench, --query and --profile");
     refuse({"--size", "--precision"}, !conf, "the network benchmarks");
-    refuse({"--runs"}, !*query_on, "the SALAD bench, --rim and --confidence");
+    refuse({"--runs"}, !*query_on, "the SALAD bench, --rim, --confidence and --profile");
     refuse({"--sizes", "--fold-bn", "--teacher", "--no-teacher"}, *rim_on, "--rim");
-    refuse({"--keypoints"}, *rim_on || *query_on, "--rim and --query");
+    refuse({"--keypoints"}, *rim_on || *query_on || profile, "--rim, --query and --profile");
+    if (profile) {
+      bench::ProfileOptions po;
+      po.device = opts->device;
+      po.precision = opts->precision;
+      if (cmd->count("--model")) po.preset = opts->model;
+      if (cmd->count("--size")) po.size = opts->size;
+      if (cmd->count("--keypoints")) po.num_keypoints = rim->num_keypoints;
+      if (cmd->count("--runs")) po.runs = opts->runs;
+      if (cmd->count("--warmup")) po.warmup = opts->warmup;
+      std::cout << bench::FormatProfileReport(bench::RunProfile(po)) << std::flush;
+      return;
+    }
     refuse({"--k", "--separate", "--no-separate"}, *query_on, "--query");
     refuse({"--views", "--queries"}, *query_on || conf, "--query and --confidence");
     if (conf) {
@@ -126,6 +177,7 @@ void AddBenchCommands(CLI::App& app, const GlobalOptions& global) {
     }
     std::cout << bench::FormatReport(bench::RunBench(*opts)) << std::flush;
   });
+  AddMatchBenchCommand(cmd);
 }
 
 }  // namespace rim

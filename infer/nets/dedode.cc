@@ -1,5 +1,7 @@
 #include "infer/nets/dedode.h"
 
+#include <ATen/record_function.h>
+
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -184,11 +186,13 @@ Detections SampleKeypointsTopK(const at::Tensor& keypoint_p, int64_t num_keypoin
   d.keypoint_p = keypoint_p;
   at::Tensor weights = (-torch::linspace(-2, 2, 51, keypoint_p.options()).pow(2)).exp();
   weights = weights.view({1, 1, 1, 51});
-  const std::vector<int64_t> stride = {1, 1}, pad_x = {0, 51 / 2}, pad_y = {51 / 2, 0};
-  at::Tensor density_x =
-      torch::conv2d((keypoint_p.unsqueeze(1) + 1e-6) * 10000, weights, at::Tensor(), stride, pad_x);
+  // Every size as two values (the profiler counts a convolution's FLOPs only then).
+  const std::vector<int64_t> stride = {1, 1}, pad_x = {0, 51 / 2}, pad_y = {51 / 2, 0},
+                             dilation = {1, 1};
+  at::Tensor density_x = torch::conv2d((keypoint_p.unsqueeze(1) + 1e-6) * 10000, weights,
+                                       at::Tensor(), stride, pad_x, dilation);
   at::Tensor density =
-      torch::conv2d(density_x, weights.view({1, 1, 51, 1}), at::Tensor(), stride, pad_y)
+      torch::conv2d(density_x, weights.view({1, 1, 51, 1}), at::Tensor(), stride, pad_y, dilation)
           .select(1, 0);
   at::Tensor scoremap = keypoint_p * (density + 1e-8).pow(-0.5);
   if (remove_borders) {
@@ -218,6 +222,7 @@ DedodeDetectorImpl::DedodeDetectorImpl(const DedodeDetectorOptions& options) : o
 }
 
 at::Tensor DedodeDetectorImpl::forward(const at::Tensor& image) {
+  RECORD_USER_SCOPE("rim::detector");
   std::vector<at::Tensor> feats = encoder_->forward(image);
   const auto& scales = decoder_->scales();
   RIM_CHECK_EQ(feats.size(), scales.size())
@@ -244,6 +249,7 @@ at::Tensor DedodeDetectorImpl::forward(const at::Tensor& image) {
 
 Detections DedodeDetectorImpl::DetectFromLogits(const at::Tensor& logits,
                                                 int64_t num_keypoints) const {
+  RECORD_USER_SCOPE("rim::top_k");
   RIM_CHECK_EQ(logits.dim(), 4) << "logits must be (B, K, H, W), got " << logits.sizes();
   const int64_t b = logits.size(0), k = logits.size(1), h = logits.size(2), w = logits.size(3);
   at::Tensor p = logits.reshape({b, k * h * w}).softmax(-1).reshape({b, k, h * w}).sum(1);
@@ -301,6 +307,7 @@ at::Tensor DedodeDescriptorImpl::PatchTokens(const at::Tensor& image) const {
 
 at::Tensor DedodeDescriptorImpl::Decode(const std::vector<at::Tensor>& vgg_features,
                                         const at::Tensor& tokens) {
+  RECORD_USER_SCOPE("rim::decoder");
   std::vector<at::Tensor> feats = vgg_features;
   if (options_.with_dinov2) {
     RIM_CHECK(tokens.defined() && tokens.dim() == 4)
@@ -349,6 +356,7 @@ void AttachDinov2(DedodeDescriptor& descriptor, DinoVisionTransformer vit) {
 }
 
 at::Tensor SampleDescriptors(const at::Tensor& dense, const at::Tensor& keypoints) {
+  RECORD_USER_SCOPE("rim::sample_descriptors");
   RIM_CHECK_EQ(dense.dim(), 4) << "dense descriptors must be (B, C, H, W), got " << dense.sizes();
   RIM_CHECK(keypoints.dim() == 3 && keypoints.size(2) == 2 && keypoints.size(0) == dense.size(0))
       << "keypoints must be (B, N, 2) with B = " << dense.size(0) << ", got " << keypoints.sizes();

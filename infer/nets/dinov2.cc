@@ -1,5 +1,7 @@
 #include "infer/nets/dinov2.h"
 
+#include <ATen/record_function.h>
+
 #include <torch/torch.h>
 
 #include <cmath>
@@ -178,6 +180,7 @@ PatchEmbedImpl::PatchEmbedImpl(int in_chans, int embed_dim, int patch_size)
 }
 
 at::Tensor PatchEmbedImpl::forward(const at::Tensor& x) {
+  RECORD_USER_SCOPE("rim::patch_embed");
   RIM_CHECK_EQ(x.dim(), 4) << "DINOv2 input must be (B, C, H, W), got " << x.sizes();
   const int64_t h = x.size(2), w = x.size(3);
   RIM_CHECK(h > 0 && w > 0 && h % patch_size_ == 0 && w % patch_size_ == 0)
@@ -197,6 +200,7 @@ AttentionImpl::AttentionImpl(int dim, int num_heads, bool qkv_bias, bool proj_bi
 }
 
 at::Tensor AttentionImpl::forward(const at::Tensor& x) {
+  RECORD_USER_SCOPE("rim::attention");
   const int64_t b = x.size(0), n = x.size(1), c = x.size(2);
   at::Tensor qkv =
       qkv_->forward(x).reshape({b, n, 3, num_heads_, c / num_heads_}).permute({2, 0, 3, 1, 4});
@@ -215,6 +219,7 @@ MlpImpl::MlpImpl(int dim, int hidden, bool bias) {
 }
 
 at::Tensor MlpImpl::forward(const at::Tensor& x) {
+  RECORD_USER_SCOPE("rim::mlp");
   at::Tensor h = fc1_->forward(x);
   // In place when no gradient is needed (exact erf GELU either way).
   h = (at::GradMode::is_enabled() && h.requires_grad()) ? at::gelu(h) : at::gelu_(h);
@@ -228,6 +233,7 @@ SwiGluFfnImpl::SwiGluFfnImpl(int dim, int hidden, bool bias) {
 }
 
 at::Tensor SwiGluFfnImpl::forward(const at::Tensor& x) {
+  RECORD_USER_SCOPE("rim::mlp");
   auto halves = w12_->forward(x).chunk(2, -1);
   return w3_->forward(at::silu(halves[0]) * halves[1]);
 }

@@ -1,5 +1,7 @@
 #include "infer/nets/rim_student.h"
 
+#include <ATen/record_function.h>
+
 #include <torch/torch.h>
 
 #include "data/core/check.h"
@@ -75,6 +77,7 @@ at::Tensor RimStudentImpl::TokenMap(const at::Tensor& tokens, int64_t height, in
 
 at::Tensor RimStudentImpl::Decode(const std::vector<at::Tensor>& vgg_features,
                                   const at::Tensor& token_map) {
+  RECORD_USER_SCOPE("rim::decoder");
   RIM_CHECK(token_map.dim() == 4 && token_map.size(1) == options_.token_dim)
       << "RIM student expects a (B, " << options_.token_dim << ", h, w) token map, got "
       << token_map.sizes();

@@ -1,5 +1,7 @@
 #include "infer/nets/salad.h"
 
+#include <ATen/record_function.h>
+
 #include <ATen/CPUGeneratorImpl.h>
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
@@ -209,6 +211,7 @@ SaladOutputs SaladImpl::ForwardWithDebug(const at::Tensor& features, const at::T
 }
 
 SaladOutputs SaladImpl::Run(const at::Tensor& features, const at::Tensor& token, bool debug) {
+  RECORD_USER_SCOPE("rim::salad");
   const SaladConfig& c = config_;
   RIM_CHECK(features.dim() == 4 && features.size(1) == c.num_channels)
       << "SALAD features must be (B, " << c.num_channels << ", H, W), got " << features.sizes();

@@ -1,5 +1,7 @@
 #include "infer/nets/vgg.h"
 
+#include <ATen/record_function.h>
+
 #include <torch/torch.h>
 
 #include "data/core/check.h"
@@ -99,6 +101,7 @@ void VggFeaturesImpl::FoldBatchNorm() {
 }
 
 std::vector<at::Tensor> VggFeaturesImpl::forward(const at::Tensor& image) {
+  RECORD_USER_SCOPE("rim::vgg");
   return Run(image, nullptr);
 }
 
@@ -112,7 +115,8 @@ std::vector<at::Tensor> VggFeaturesImpl::Run(const at::Tensor& image, at::Tensor
     switch (kinds_[i]) {
       case Kind::kConv:
         if (eval_folded && folded_weight_[i].defined()) {
-          x = torch::conv2d(x, folded_weight_[i], folded_bias_[i], 1, 1);
+          x = torch::conv2d(x, folded_weight_[i], folded_bias_[i], /*stride=*/{1, 1},
+                            /*padding=*/{1, 1}, /*dilation=*/{1, 1});
           ++i;  // the BatchNorm is inside the folded conv
         } else {
           x = convs_[i]->forward(x);

@@ -1,5 +1,7 @@
 #include "infer/nets/vpr_model.h"
 
+#include <ATen/record_function.h>
+
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -37,6 +39,7 @@ void DinoV2BackboneImpl::SetTrainableBlocks(int n) {
 }
 
 BackboneOutput DinoV2BackboneImpl::forward(const at::Tensor& x) {
+  RECORD_USER_SCOPE("rim::dinov2");
   RIM_CHECK_EQ(x.dim(), 4) << "backbone input must be (B, 3, H, W), got " << x.sizes();
   const int64_t b = x.size(0), h = x.size(2), w = x.size(3);
   const int depth = model_->depth();

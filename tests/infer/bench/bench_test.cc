@@ -6,9 +6,12 @@
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
 #include "infer/bench/confidence_bench.h"
+#include "infer/bench/profile.h"
 #include "infer/bench/query_bench.h"
 
 #include <torch/torch.h>
+
+#include <map>
 
 namespace rim::bench {
 namespace {
@@ -111,6 +114,43 @@ TEST(ConfidenceBench, RunsAndReportsEveryStep) {
   EXPECT_NE(table.find("Calibration::Probability"), std::string::npos) << table;
   o.calibration_queries = 10;  // too few to fit a calibration
   EXPECT_THROW(RunConfidenceBench(o), rim::Error);
+}
+
+// The profile of the tiny RIM model at 56 px: every stage the networks mark is found, nested
+// where it runs, counted once per block, and the FLOPs LibTorch counts for the ViT's MLPs agree
+// with the hand count (2 blocks x 2 products of 17 tokens x 64 x 256, 2 FLOPs a multiply-add).
+TEST(Profile, TinyModelStagesNestAndCountTheirWork) {
+  ProfileOptions o;
+  o.preset = "tiny";
+  o.size = 56;
+  o.num_keypoints = 32;
+  o.warmup = 0;
+  o.runs = 2;
+  o.gemm_size = 64;
+  const ProfileReport r = RunProfile(o);
+  std::map<std::string, ProfileRow> by;
+  for (const ProfileRow& row : r.stages) by[row.name] = row;
+  for (const char* stage :
+       {"dinov2", "dinov2/patch_embed", "dinov2/attention", "dinov2/mlp", "salad", "vgg", "decoder",
+        "detector", "detector/vgg", "top_k", "sample_descriptors"})
+    EXPECT_TRUE(by.count(stage)) << stage << " missing from\n" << FormatProfileReport(r);
+  EXPECT_EQ(by["dinov2/attention"].calls, 2);  // per pass: one per block
+  EXPECT_EQ(by["dinov2/mlp"].depth, 1);
+  const double mlp_flops = 2.0 * 2 * (2.0 * 17 * 64 * 256);
+  EXPECT_NEAR(by["dinov2/mlp"].gflop * 1e9 / mlp_flops, 1.0, 0.02);
+  // Nested stages lie within their parents; the top-level stages within the whole pass.
+  EXPECT_LE(by["dinov2/mlp"].ms + by["dinov2/attention"].ms, by["dinov2"].ms);
+  EXPECT_LE(by["dinov2/mlp"].gflop + by["dinov2/attention"].gflop, by["dinov2"].gflop + 1e-12);
+  double top = 0;
+  for (const ProfileRow& row : r.stages)
+    if (row.depth == 0) top += row.ms;
+  EXPECT_LE(top, r.total_ms);
+  EXPECT_GT(r.total_gflop, by["dinov2"].gflop);
+  ASSERT_EQ(r.machine.size(), 4u);  // fp32 / bf16 GEMM and convolution
+  for (const MachineFigure& m : r.machine) EXPECT_GT(m.gflop_per_s, 0) << m.what;
+  EXPECT_NE(FormatProfileReport(r).find("of GEMM"), std::string::npos);
+  o.size = 50;
+  EXPECT_THROW(RunProfile(o), rim::Error);
 }
 
 }  // namespace

@@ -1,0 +1,244 @@
+#include "infer/bench/profile.h"
+
+#include <ATen/record_function.h>
+#include <torch/csrc/autograd/profiler_legacy.h>
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <fmt/format.h>
+#include <map>
+
+#include "data/core/check.h"
+#include "infer/bench/bench.h"
+#include "infer/core/device.h"
+#include "infer/nets/rim_model.h"
+
+namespace rim::bench {
+namespace {
+
+namespace prof = torch::autograd::profiler;
+
+constexpr const char* kRoot = "rim::forward";  // the scope around each profiled pass
+
+template <typename Fn>
+double BestSeconds(int runs, Fn&& fn) {
+  fn();  // warm-up: first-touch pages, oneDNN primitive caches
+  double best = 1e300;
+  for (int i = 0; i < runs; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    fn();
+    best = std::min(best,
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  return best;
+}
+
+struct Acc {
+  double us = 0, flops = 0, calls = 0;
+};
+
+struct Frame {
+  std::string name, path;  // path: "" for the root and operators, "vit/attention" for stages
+  bool stage = false;
+  double start_us = 0, flops = 0;
+};
+
+// Folds the profiler's push/pop events into per-stage and per-operator sums (inclusive time and
+// FLOPs; an operator is counted where it is called from a stage or from the root, not again for
+// the operators it calls).
+void Fold(prof::thread_event_lists& lists, std::vector<std::string>& order,
+          std::map<std::string, Acc>& stages, std::map<std::string, Acc>& ops, Acc& root) {
+  for (auto& list : lists) {
+    std::vector<Frame> stack;
+    for (prof::LegacyEvent& e : list) {
+      if (e.kind() == prof::EventKind::PushRange) {
+        Frame f;
+        f.name = e.name();
+        f.start_us = e.cpuUs();
+        f.flops = static_cast<double>(e.flops());
+        if (f.name != kRoot && f.name.rfind("rim::", 0) == 0) {
+          f.stage = true;
+          std::string parent;
+          for (auto it = stack.rbegin(); it != stack.rend(); ++it) {
+            if (it->stage) {
+              parent = it->path;
+              break;
+            }
+          }
+          f.path = (parent.empty() ? "" : parent + "/") + f.name.substr(5);
+          if (!stages.count(f.path)) {
+            order.push_back(f.path);
+            stages[f.path];
+          }
+        }
+        stack.push_back(std::move(f));
+      } else if (e.kind() == prof::EventKind::PopRange) {
+        if (stack.empty()) continue;
+        Frame f = std::move(stack.back());
+        stack.pop_back();
+        const double us = e.cpuUs() - f.start_us;
+        if (!stack.empty()) stack.back().flops += f.flops;
+        if (f.name == kRoot) {
+          root.us += us;
+          root.flops += f.flops;
+          root.calls += 1;
+        } else if (f.stage) {
+          Acc& a = stages[f.path];
+          a.us += us;
+          a.flops += f.flops;
+          a.calls += 1;
+        } else if (!stack.empty() && (stack.back().stage || stack.back().name == kRoot)) {
+          Acc& a = ops[f.name];
+          a.us += us;
+          a.flops += f.flops;
+          a.calls += 1;
+        }
+      }
+    }
+  }
+}
+
+}  // namespace
+
+void ProfileOptions::Check() const {
+  RIM_CHECK(preset == "paper" || preset == "tiny")
+      << "rim bench --profile: --model must be paper or tiny, got '" << preset << "'";
+  RIM_CHECK(size > 0 && size % 14 == 0)
+      << "rim bench --profile: --size must be a positive multiple of 14, got " << size;
+  RIM_CHECK(num_keypoints > 0 && num_keypoints <= int64_t(size) * size)
+      << "rim bench --profile: --keypoints must lie in 1.." << int64_t(size) * size;
+  RIM_CHECK(warmup >= 0 && runs > 0) << "rim bench --profile needs --runs > 0 and --warmup >= 0";
+  RIM_CHECK(gemm_size >= 0) << "rim bench --profile: the GEMM side must be >= 0";
+  RIM_CHECK(device.is_cpu())
+      << "rim bench --profile times CPU operators (LibTorch's CPU profiler); on " << device.str()
+      << " use the vendor's profiler (e.g. Nsight Systems) around rim bench --rim";
+}
+
+std::vector<MachineFigure> MeasureMachine(int gemm_size, int runs, const c10::Device& device) {
+  std::vector<MachineFigure> out;
+  c10::InferenceMode guard;
+  torch::manual_seed(0);
+  const auto fp32 = torch::TensorOptions().device(device);
+  if (gemm_size > 0) {
+    const int64_t n = gemm_size;
+    const double flops = 2.0 * n * n * n;
+    for (const auto type : {torch::kFloat32, torch::kBFloat16}) {
+      const at::Tensor a = torch::randn({n, n}, fp32).to(type),
+                       b = torch::randn({n, n}, fp32).to(type);
+      const double s = BestSeconds(runs, [&] { (void)torch::mm(a, b); });
+      out.push_back({fmt::format("{} GEMM {}^3", type == torch::kFloat32 ? "fp32" : "bf16", n),
+                     flops / s * 1e-9});
+    }
+  }
+  // A VGG19 block-3 convolution (256 -> 256 channels, 3x3, 80 x 80: a 322 px input at 1/4).
+  const int64_t c = 256, h = 80;
+  const double flops = 2.0 * h * h * c * c * 9;
+  for (const auto type : {torch::kFloat32, torch::kBFloat16}) {
+    const at::Tensor x = torch::randn({1, c, h, h}, fp32).to(type),
+                     w = torch::randn({c, c, 3, 3}, fp32).to(type);
+    const double s = BestSeconds(runs, [&] {
+      (void)torch::conv2d(x, w, {}, /*stride=*/{1, 1}, /*padding=*/{1, 1});
+    });
+    out.push_back({fmt::format("{} conv 3x3 {}->{} at {}x{}",
+                               type == torch::kFloat32 ? "fp32" : "bf16", c, c, h, h),
+                   flops / s * 1e-9});
+  }
+  return out;
+}
+
+ProfileReport RunProfile(const ProfileOptions& o) {
+  o.Check();
+  ProfileReport report;
+  report.runtime = RuntimeSummary() + ", precision " + PrecisionName(o.precision);
+  report.what = fmt::format("RimModel {} {}x{}, {} keypoints, batch 1", o.preset, o.size, o.size,
+                            o.num_keypoints);
+  report.machine = MeasureMachine(o.gemm_size, 3, o.device);
+  if (o.gemm_size > 0) report.fp32_gemm_gflop_per_s = report.machine.front().gflop_per_s;
+
+  c10::InferenceMode guard;
+  nets::RimModelSources sources;
+  sources.preset = o.preset;
+  nets::RimModel model = nets::BuildRimModel(sources);
+  model->to(o.device);
+  AutocastGuard autocast(o.precision, o.device);
+  torch::manual_seed(o.size);
+  const at::Tensor x = torch::randn({1, 3, o.size, o.size}).to(o.device);
+  for (int i = 0; i < o.warmup; ++i) model->forward(x, o.num_keypoints, true);
+
+  const torch::profiler::impl::ProfilerConfig config(
+      torch::profiler::impl::ProfilerState::CPU, /*report_input_shapes=*/true,
+      /*profile_memory=*/false, /*with_stack=*/false, /*with_flops=*/true);
+  prof::enableProfilerLegacy(config);
+  prof::thread_event_lists lists;
+  try {
+    for (int i = 0; i < o.runs; ++i) {
+      RECORD_USER_SCOPE(kRoot);
+      model->forward(x, o.num_keypoints, true);
+    }
+  } catch (...) {
+    prof::disableProfilerLegacy();
+    throw;
+  }
+  lists = prof::disableProfilerLegacy();
+
+  std::vector<std::string> order;
+  std::map<std::string, Acc> stages, ops;
+  Acc root;
+  Fold(lists, order, stages, ops, root);
+  RIM_CHECK(root.calls == o.runs) << "rim bench --profile: the profiler recorded " << root.calls
+                                  << " of " << o.runs << " passes";
+  const double per = 1.0 / o.runs;
+  report.total_ms = root.us * 1e-3 * per;
+  report.total_gflop = root.flops * 1e-9 * per;
+  for (const std::string& p : order) {
+    const Acc& a = stages.at(p);
+    report.stages.push_back({p, static_cast<int>(std::count(p.begin(), p.end(), '/')),
+                             a.us * 1e-3 * per, a.flops * 1e-9 * per, a.calls * per});
+  }
+  for (const auto& [name, a] : ops)
+    report.ops.push_back({name, 0, a.us * 1e-3 * per, a.flops * 1e-9 * per, a.calls * per});
+  std::sort(report.ops.begin(), report.ops.end(),
+            [](const ProfileRow& a, const ProfileRow& b) { return a.ms > b.ms; });
+  return report;
+}
+
+std::string FormatProfileReport(const ProfileReport& r) {
+  std::string s = "runtime: " + r.runtime + "\n";
+  s += "machine, measured in this run (best of 3):";
+  for (const MachineFigure& m : r.machine)
+    s += fmt::format("\n  {:<34} {:>8.1f} GFLOP/s", m.what, m.gflop_per_s);
+  s += "\n";
+  const double ref = r.fp32_gemm_gflop_per_s;
+  auto row = [&](const std::string& name, double ms, double gflop, double calls) {
+    const double rate = ms > 0 ? gflop / (ms * 1e-3) : 0;
+    return fmt::format("{:<40} {:>9.1f} {:>6.1f}% {:>8.3f} {:>9} {:>7} {:>7}\n", name, ms,
+                       r.total_ms > 0 ? 100 * ms / r.total_ms : 0, gflop,
+                       gflop > 0 ? fmt::format("{:.1f}", rate) : "-",
+                       gflop > 0 && ref > 0 ? fmt::format("{:.0f}%", 100 * rate / ref) : "-",
+                       fmt::format("{:g}", calls));
+  };
+  const std::string head = fmt::format("{:<40} {:>9} {:>7} {:>8} {:>9} {:>7} {:>7}\n", "", "ms",
+                                       "share", "GFLOP", "GFLOP/s", "of GEMM", "calls");
+  s += "\n" + r.what +
+       ", per pass, by stage (nested stages indented; 'of GEMM': GFLOP/s as a "
+       "share of the fp32 GEMM above):\n";
+  s += head;
+  double top_ms = 0, top_gflop = 0;
+  for (const ProfileRow& st : r.stages) {
+    const std::string leaf = st.name.substr(st.name.rfind('/') + 1);
+    s += row(std::string(2 * st.depth, ' ') + leaf, st.ms, st.gflop, st.calls);
+    if (st.depth == 0) {
+      top_ms += st.ms;
+      top_gflop += st.gflop;
+    }
+  }
+  s += row("(outside the marked stages)", r.total_ms - top_ms, r.total_gflop - top_gflop, 1);
+  s += row("total", r.total_ms, r.total_gflop, 1);
+  s += "\ntop-level operators (called from a stage or the model), by time:\n" + head;
+  for (size_t i = 0; i < r.ops.size() && i < 15; ++i)
+    s += row(r.ops[i].name, r.ops[i].ms, r.ops[i].gflop, r.ops[i].calls);
+  return s;
+}
+
+}  // namespace rim::bench
