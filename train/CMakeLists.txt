@@ -1,5 +1,5 @@
 rim_add_library(NAME rim_train
-  SRCS common.cc loop.cc retriever.cc distributed.cc distill.cc dropout.cc
+  SRCS common.cc loop.cc retriever.cc stages.cc distributed.cc distill.cc dropout.cc
   PUBLIC_LINK rim_nets rim_losses rim_eval rim_db rim_match
   PRIVATE_LINK spdlog::spdlog gloo opencv_calib3d)
 rim_add_library(NAME rim_train_commands

@@ -1,6 +1,9 @@
 // Retriever adaptation (RIM paper, Section 3.3, Eq. (3), Section 4.2): Stage 1 (multi-similarity
 // + descriptor self-distillation on places of a real UAV anchor and its pose-near rendered
 // positives) and Stage 2 (triplet refinement on mined hard negatives), as LibTorch training.
+// This header holds what the retriever's training shares (freeze policies, places, the token
+// cache, validation sets, options, model files); Stage 1 and Stage 2 themselves are in
+// train/stages.cc, on the training loop of train/loop.h.
 //
 // Frozen-backbone caching: under the paper's freeze policy the DINOv2 backbone never changes, so
 // its outputs (cls token + patch tokens) are computed once per image (TokenCache) and reused by
@@ -196,6 +199,16 @@ struct TripletImages {
 TrainReport TrainStage2(nets::VprModel& model, const std::vector<TripletImages>& triplets,
                         const ValidationSet& validation, const Stage2Options& options,
                         TokenCache* cache = nullptr);
+
+// Normalised, resized images as one (B, 3, H, W) tensor.
+at::Tensor LoadImageBatch(const std::vector<std::string>& images, int height, int width);
+
+// The descriptors (B, D) of one batch, with gradient: the aggregator on the cache's backbone
+// outputs when a cache is given, else the whole model. Under bf16 the networks run in autocast
+// and the descriptors come back as float32, so losses and similarities are computed in float32.
+at::Tensor BatchDescriptors(nets::VprModel& model, const std::vector<std::string>& images,
+                            int height, int width, TokenCache* cache, c10::Device device,
+                            Precision precision = Precision::kFloat32);
 
 // Global descriptors (N, D) of images with the model (through the cache when given).
 at::Tensor EncodeImages(nets::VprModel& model, const std::vector<std::string>& images, int height,
