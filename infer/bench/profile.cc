@@ -115,6 +115,8 @@ void ProfileOptions::Check() const {
       << " use the vendor's profiler (e.g. Nsight Systems) around rim bench --rim";
 }
 
+namespace {
+
 std::vector<MachineFigure> MeasureMachine(int gemm_size, int runs, const c10::Device& device) {
   std::vector<MachineFigure> out;
   c10::InferenceMode guard;
@@ -146,6 +148,8 @@ std::vector<MachineFigure> MeasureMachine(int gemm_size, int runs, const c10::De
   }
   return out;
 }
+
+}  // namespace
 
 ProfileReport RunProfile(const ProfileOptions& o) {
   o.Check();

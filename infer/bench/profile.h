@@ -60,8 +60,4 @@ struct ProfileReport {
 ProfileReport RunProfile(const ProfileOptions& options);
 std::string FormatProfileReport(const ProfileReport& report);
 
-// The machine's sustained throughput: square GEMMs of side `gemm_size` in float32 and bfloat16
-// and a 3x3 convolution of VGG shape (256 -> 256 channels at 80 x 80) in both, best of `runs`.
-std::vector<MachineFigure> MeasureMachine(int gemm_size, int runs, const c10::Device& device);
-
 }  // namespace rim::bench

@@ -45,7 +45,6 @@ int FindBlas(struct dl_phdr_info* info, size_t, void* data) {
   }
   return 0;
 }
-}  // namespace
 
 std::string LoadedBlasLibrary() {
   std::string name;
@@ -57,6 +56,8 @@ std::string LoadedBlasLibrary() {
 }
 
 std::string LoadedAllocator() { return dlsym(RTLD_DEFAULT, "tc_malloc") ? "tcmalloc" : "glibc"; }
+
+}  // namespace
 
 std::string RuntimeSummary() {
   std::string s = "LibTorch " TORCH_VERSION;

@@ -16,13 +16,6 @@ c10::Device ParseDevice(const std::string& spec);
 // Sets intra-op threads (<= 0 keeps LibTorch's default).
 void SetNumThreads(int threads);
 
-// The shared library that provides BLAS in this process (e.g. ".../openblas-openmp/libblas.so.3"),
-// found through dl_iterate_phdr; "unknown" when none is mapped.
-std::string LoadedBlasLibrary();
-
-// The allocator in use: "tcmalloc" when its symbols are present, else "glibc".
-std::string LoadedAllocator();
-
 // One line: LibTorch version, CUDA availability, threads, BLAS, allocator.
 std::string RuntimeSummary();
 

@@ -88,13 +88,8 @@ RecallTable MeanOfHits(const std::map<std::string, std::vector<uint8_t>>& hits) 
   }
   return table;
 }
-}  // namespace
 
-RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
-                                const std::vector<Eigen::Vector3d>& truth_enu,
-                                const RecallOptions& options) {
-  return MeanOfHits(RecallHitsFromPositions(ranked_enu, truth_enu, options));
-}
+}  // namespace
 
 LocalizationMetrics ComputeLocalizationMetrics(const std::vector<PoseRecord>& records,
                                                const RecallOptions& options) {

@@ -78,11 +78,6 @@ std::map<std::string, std::vector<uint8_t>> RecallHitsFromPositions(
     const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
     const std::vector<Eigen::Vector3d>& truth_enu, const RecallOptions& options);
 
-// Recall@K of ranked candidate positions (any length) against the true positions.
-RecallTable RecallFromPositions(const std::vector<std::vector<Eigen::Vector3d>>& ranked_enu,
-                                const std::vector<Eigen::Vector3d>& truth_enu,
-                                const RecallOptions& options);
-
 // Stage latencies of one query (milliseconds).
 struct StageLatency {
   double encode = 0, retrieval = 0, matching = 0, verification = 0, pnp = 0;

@@ -89,10 +89,14 @@ std::string Header(const std::string& png, int width, int height) {
 
 }  // namespace
 
+namespace {
+
 std::string GnuplotProgram() {
   const char* env = std::getenv("RIM_GNUPLOT");
   return env && *env ? env : "gnuplot";
 }
+
+}  // namespace
 
 bool GnuplotAvailable() {
   const std::string cmd =

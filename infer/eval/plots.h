@@ -23,8 +23,6 @@
 
 namespace rim::eval {
 
-// The gnuplot executable: $RIM_GNUPLOT, else "gnuplot".
-std::string GnuplotProgram();
 // Whether GnuplotProgram() runs and offers the pngcairo terminal.
 bool GnuplotAvailable();
 // Runs GnuplotProgram() on `script`; throws rim::Error with gnuplot's stderr when it fails.

@@ -67,6 +67,8 @@ std::string ContentHash(const std::string& path, const FileStamp& st, bool again
 
 }  // namespace
 
+namespace {
+
 std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
   std::vector<retrieval::IndexedView> out;
   out.reserve(db.views().size());
@@ -77,6 +79,8 @@ std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db) {
   }
   return out;
 }
+
+}  // namespace
 
 void CheckIndexViews(const retrieval::DatabaseIndex& index, const ReferenceDb& db,
                      bool compare_hashes) {

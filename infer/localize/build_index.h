@@ -33,9 +33,6 @@ struct IndexReport {
 
 std::string DefaultIndexDir(const std::string& database_dir, const std::string& backend);
 
-// What the index records of each view of `db` (id, image, size, mtime, content hash).
-std::vector<retrieval::IndexedView> IndexedViews(const ReferenceDb& db);
-
 // Refuses an index built from other views than `db` holds now: another count, another id at a
 // row (views.csv reordered or edited), or an image whose content changed since `rim index` (its
 // size, or its content hash: computed once per process for each image and reused while its size

@@ -78,6 +78,8 @@ at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int heigh
   return nets::NormalizedToPixel(normalized, width, height, nets::PixelConvention::kCamera);
 }
 
+namespace {
+
 at::Tensor ThumbnailDescriptor(const at::Tensor& rgb) {
   RIM_CHECK(rgb.dim() == 3 && rgb.size(0) == 3)
       << "thumbnail: needs a (3, H, W) image, got " << rgb.sizes();
@@ -112,6 +114,8 @@ MatchPairs RatioMutualMatch(const at::Tensor& a_in, const at::Tensor& b_in, doub
   }
   return pairs;
 }
+
+}  // namespace
 
 std::vector<Eigen::Vector2d> MatchedQueryPoints(const ImageFeatures& query,
                                                 const at::Tensor& reference_descriptors,

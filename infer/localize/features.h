@@ -136,12 +136,6 @@ std::map<std::string, std::string> RimModelDescription(const std::string& weight
 // nets::NormalizedToPixel with the camera convention (infer/nets/keypoints.h).
 at::Tensor NormalizedToPixels(const at::Tensor& normalized, int width, int height);
 
-// The classical global descriptor of the "sift" backend without a retriever.
-at::Tensor ThumbnailDescriptor(const at::Tensor& rgb);
-
-// Mutual nearest neighbours with a ratio test on L2 distances of (N, C) and (M, C) descriptors.
-MatchPairs RatioMutualMatch(const at::Tensor& a, const at::Tensor& b, double ratio, bool mutual);
-
 // Largest refinement radius (network pixels) and the step of the fine search.
 inline constexpr double kMaxRefinePx = 8;
 inline constexpr double kRefineStepPx = 0.5;

@@ -88,12 +88,16 @@ FundamentalResult VerifyFundamental(const std::vector<Eigen::Vector2d>& points_a
   return r;
 }
 
+namespace {
+
 double ReprojectionError(const Rigid3d& cam_from_area, const PinholeCamera& camera,
                          const Eigen::Vector3d& point_in_area, const Eigen::Vector2d& uv) {
   const Eigen::Vector3d p = cam_from_area * point_in_area;
   if (!(p.z() > 0)) return std::numeric_limits<double>::infinity();
   return (camera.Project(p) - uv).norm();
 }
+
+}  // namespace
 
 PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv,
                    const std::vector<Eigen::Vector3d>& points_in_area, const PinholeCamera& camera,

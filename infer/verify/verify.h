@@ -81,8 +81,4 @@ PnpResult SolvePnp(const std::vector<Eigen::Vector2d>& uv,
                    const std::vector<Eigen::Vector3d>& points_in_area, const PinholeCamera& camera,
                    const Eigen::Vector3d& origin_ecef, const PnpOptions& options = {});
 
-// Reprojection error (pixels) of one correspondence under cam_from_area; +inf behind the camera.
-double ReprojectionError(const Rigid3d& cam_from_area, const PinholeCamera& camera,
-                         const Eigen::Vector3d& point_in_area, const Eigen::Vector2d& uv);
-
 }  // namespace rim::verify
