@@ -65,8 +65,8 @@ void AddLocalizeOptions(CLI::App* c, LocalizeCli& o) {
                 "RANSAC-PnP inlier threshold, pixels at --threshold-side")
       ->capture_default_str();
   c->add_flag("--verify-index", o.loc.verify_index,
-              "compare every reference image's content hash with the index's first (size and "
-              "time alone miss an image rewritten in place with both kept)");
+              "hash every reference image again (each is hashed once per process and compared "
+              "with the index's hash; this also re-hashes images hashed earlier in the process)");
   c->add_option(
        "--threshold-side", o.loc.threshold_side,
        "the thresholds are pixels of the query resized to this longer side and scale to each query "
