@@ -69,7 +69,7 @@ rim_must_not_reach(
 rim_must_not_reach(
   TARGETS rim_infer_core rim_weights rim_nets rim_match rim_match_kernels rim_match_commands
           rim_eval rim_eval_commands rim_bench
-  NOT_REACH rim_train rim_teacher rim_losses rim_mining)
+  NOT_REACH rim_train rim_teacher rim_losses rim_mining rim_train_bench)
 # data/ is the bottom: nothing of it (the torch-free rim-data included) reaches inference,
 # losses, mining or training (NO_TORCH keeps torch out; this keeps out the torch-free libraries
 # above it, verify and the match kernels, too).

@@ -1,5 +1,5 @@
 // `rim-data`: the data subcommands of `rim` (scene, render, render-merge, positives, queries,
-// import-queries, bench-render) in a torch-free executable, for render farms without LibTorch.
+// import-queries, pairs, bench render) in a torch-free executable, for render farms without LibTorch.
 // Same global flags and error handling as `rim` (data/core/run_main.h).
 #include <CLI/CLI.hpp>
 

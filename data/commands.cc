@@ -13,6 +13,7 @@
 #include <sstream>
 #include <thread>
 
+#include "data/core/bench_group.h"
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
 #include "data/core/cli_options.h"
@@ -736,10 +737,10 @@ void AddImportQueriesCommand(CLI::App& app, const GlobalOptions& global) {
   });
 }
 
-// ---- rim bench-render ----
-void AddBenchRenderCommand(CLI::App& app, const GlobalOptions& global) {
-  auto* c = app.add_subcommand(
-      "bench-render", "views/s of the renderer (RGB + depth + coordinates) and bytes/view");
+// ---- rim bench render ----
+void AddBenchRenderCommand(CLI::App* bench, const GlobalOptions& global) {
+  auto* c = bench->add_subcommand(
+      "render", "views/s of the renderer (RGB + depth + coordinates) and bytes/view");
   auto mesh = std::make_shared<MeshArgs>();
   auto cam = std::make_shared<CameraArgs>();
   auto n = std::make_shared<int>(40);
@@ -749,15 +750,16 @@ void AddBenchRenderCommand(CLI::App& app, const GlobalOptions& global) {
   c->add_option("--views", *n, "number of views")->capture_default_str();
   c->add_option("--out", *out, "database folder for the write benchmark (default: a temp folder)");
   c->callback([=, &global] {
-    CheckOutputsAgainstInputs("rim bench-render", mesh->Inputs(), {*out});
+    RefuseBenchGroupOptions(*c);
+    CheckOutputsAgainstInputs("rim bench render", mesh->Inputs(), {*out});
     if (!out->empty()) {  // --out is removed first: never a database, nor a folder of an input
-      CheckOutputsAreNotDatabaseFiles("rim bench-render", {*out + "/views.csv"});
+      CheckOutputsAreNotDatabaseFiles("rim bench render", {*out + "/views.csv"});
       for (const std::string& in : mesh->Inputs()) {
         const fs::path o = fs::weakly_canonical(fs::absolute(*out)),
                        i = fs::weakly_canonical(fs::absolute(in));
         const fs::path rel = i.lexically_relative(o);
         RIM_CHECK(rel.empty() || *rel.begin() == "..")
-            << "rim bench-render: --out '" << *out << "' is removed before writing, and holds its "
+            << "rim bench render: --out '" << *out << "' is removed before writing, and holds its "
             << "input '" << in << "'; choose another folder";
       }
     }
@@ -818,7 +820,7 @@ void AddDataCommands(CLI::App& app, const GlobalOptions& global) {
   AddQueriesCommand(app, global);
   AddPairsCommand(app, global);
   AddImportQueriesCommand(app, global);
-  AddBenchRenderCommand(app, global);
+  AddBenchRenderCommand(BenchGroup(app), global);  // rim bench render
   RequireFiniteFloats(app);  // no inf or NaN in any float option (data/core/cli_checks.h)
 }
 

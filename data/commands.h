@@ -1,5 +1,5 @@
 // `rim` subcommands for the data steps: scene (alias world), render, render-merge, positives,
-// queries (alias simulate-flight), import-queries, bench-render.
+// queries (alias simulate-flight), import-queries, pairs, bench render.
 #pragma once
 #include <CLI/App.hpp>
 

@@ -2,7 +2,6 @@
 
 #include <CLI/CLI.hpp>
 #include <spdlog/spdlog.h>
-#include <torch/csrc/autograd/profiler_legacy.h>
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -270,116 +269,7 @@ void PrintReport(const char* stage, const train::TrainReport& r) {
   if (!r.checkpoint.empty()) std::cout << "  model: " << r.checkpoint << "\n";
 }
 
-}  // namespace
-
-// Times one Stage-1 optimiser step (multi-similarity + self-distillation, AdamW, paper freeze
-// policy) with the frozen backbone's outputs cached versus recomputed every step.
-void BenchStage1(const std::string& preset, int batch, int size, int runs, c10::Device device,
-                 const std::string& trace, Precision precision) {
-  torch::manual_seed(0);
-  nets::VprModel model(nets::VprModelConfig::Preset(preset));
-  nets::VprModel reference(nets::VprModelConfig::Preset(preset));
-  model->to(device);
-  reference->to(device);
-  reference->eval();
-  train::ApplyFreezePolicy(model, train::FreezePolicy{});
-  std::vector<at::Tensor> params;
-  for (auto& p : model->parameters()) {
-    if (p.requires_grad()) params.push_back(p);
-  }
-  torch::optim::AdamW opt(params, torch::optim::AdamWOptions(6e-5).weight_decay(9.5e-9));
-  at::Tensor images = torch::randn({batch, 3, size, size}, torch::TensorOptions().device(device));
-  std::vector<int64_t> lab;
-  for (int i = 0; i < batch; ++i) lab.push_back(i / 4);
-  at::Tensor labels = torch::tensor(lab, torch::kLong).to(device);
-  nets::BackboneOutput cached;
-  {
-    torch::NoGradGuard ng;
-    cached = model->backbone()->forward(images);
-  }
-  model->train();
-  // As in training: with the token cache the reference descriptors are computed once per image;
-  // without it one backbone pass per step feeds both aggregators.
-  at::Tensor cached_v0;
-  {
-    torch::NoGradGuard ng;
-    cached_v0 = reference->aggregator()->forward(cached.features, cached.token);
-  }
-  auto step = [&](bool use_cache) {
-    auto t0 = std::chrono::steady_clock::now();
-    opt.zero_grad();
-    at::Tensor v, v0;
-    AutocastGuard autocast(precision, device);
-    if (use_cache) {
-      v = model->aggregator()->forward(cached.features, cached.token);
-      v0 = cached_v0;
-    } else {
-      nets::BackboneOutput b;
-      {
-        torch::NoGradGuard ng;
-        b = model->backbone()->forward(images);
-        v0 = reference->aggregator()->forward(b.features, b.token);
-      }
-      v = model->aggregator()->forward(b.features, b.token);
-    }
-    v = v.to(torch::kFloat32);
-    at::Tensor loss = losses::MultiSimilarityLossWithMiner(v, labels) +
-                      losses::DescriptorSelfDistillation(v, v0, 0.5);
-    loss.backward();
-    opt.step();
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  };
-  auto median = [&](bool use_cache, int n) {
-    step(use_cache);  // warm-up
-    std::vector<double> t;
-    for (int i = 0; i < n; ++i) t.push_back(step(use_cache));
-    std::sort(t.begin(), t.end());
-    return t[t.size() / 2];
-  };
-  std::cout << RuntimeSummary() << "\n";
-  const double cached_s = median(true, runs);
-  std::cout << "stage1 step, " << preset << ", batch " << batch << " at " << size << "x" << size
-            << ", " << PrecisionName(precision) << ": cached tokens " << 1000 * cached_s
-            << " ms (median of " << runs << ")" << std::endl;
-  if (!trace.empty()) {
-    // One more cached step under the autograd profiler (chrome://tracing / Perfetto format).
-    {
-      torch::autograd::profiler::RecordProfile guard(trace);
-      step(true);
-    }
-    std::cout << "trace of one cached step: " << trace << std::endl;
-  }
-  const double full_s = median(false, std::max(1, runs / 5));
-  std::cout << "stage1 step, backbone recomputed: " << 1000 * full_s << " ms; speed-up "
-            << full_s / cached_s << "x; peak RSS " << bench::PeakRssBytes() / (1024.0 * 1024.0)
-            << " MiB\n";
-}
-
-namespace {
-
 // ---- one function per command ----
-
-void AddBenchCommand(CLI::App* train_cmd, const GlobalOptions& global) {
-  auto* c = train_cmd->add_subcommand(
-      "bench", "time a Stage-1 step with cached vs recomputed backbone tokens");
-  struct Args {
-    std::string preset = "paper", trace;
-    int batch = 32, size = 322, runs = 5;
-    Precision precision = Precision::kFloat32;
-  };
-  auto a = std::make_shared<Args>();
-  c->add_option("--model", a->preset, "model preset")->capture_default_str();
-  c->add_option("--batch", a->batch, "images per step")->capture_default_str();
-  c->add_option("--size", a->size, "input side")->capture_default_str();
-  c->add_option("--runs", a->runs, "timed cached steps (recomputed: runs / 5)")
-      ->capture_default_str();
-  c->add_option("--trace", a->trace, "write a Chrome trace of one cached step to this file");
-  AddPrecisionFlag(c, a->precision, "fp32 or bf16 (autocast)");
-  c->callback([a, &global] {
-    BenchStage1(a->preset, a->batch, a->size, a->runs, ParseDevice(global.device), a->trace,
-                a->precision);
-  });
-}
 
 void AddStage1Command(CLI::App* train_cmd, const GlobalOptions& global) {
   auto* c = train_cmd->add_subcommand(
@@ -667,10 +557,8 @@ void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
 
 void AddTrainCommands(CLI::App& app, const GlobalOptions& global) {
   auto* train_cmd = app.add_subcommand(
-      "train",
-      "retriever adaptation (stage1, stage2, bench), local-decoder distillation (distill)");
+      "train", "retriever adaptation (stage1, stage2), local-decoder distillation (distill)");
   train_cmd->require_subcommand(1);
-  AddBenchCommand(train_cmd, global);
   AddStage1Command(train_cmd, global);
   AddPretrainCommand(train_cmd, global);
   AddStage2Command(train_cmd, global);

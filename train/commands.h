@@ -4,6 +4,7 @@
 #include "data/core/global_options.h"
 
 namespace rim {
-// `rim train stage1|stage2|pretrain|distill|bench` (`rim mine` is mining/commands.h).
+// `rim train stage1|stage2|pretrain|distill` (`rim mine` is mining/commands.h; `rim bench
+// train` train/bench).
 void AddTrainCommands(CLI::App& app, const GlobalOptions& global);
 }  // namespace rim

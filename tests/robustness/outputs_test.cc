@@ -191,12 +191,12 @@ TEST(OutputsNeverTouchInputs, BenchRenderNeverRemovesADatabaseOrItsMesh) {
   const std::string dir = test::MakeTempDir("cmd-bench-render");
   const std::string db = FakeDatabase(dir);
   ExpectRefusedAndKept(
-      AddDataCommands, {"bench-render", "--out", db},
-      "rim bench-render: the output '" + db + "/views.csv' is a file of the database",
+      AddDataCommands, {"bench", "render", "--out", db},
+      "rim bench render: the output '" + db + "/views.csv' is a file of the database",
       db + "/views.csv");
   Write(dir + "/m/mesh.obj", "v 0 0 0\n");
   ExpectRefusedAndKept(AddDataCommands,
-                       {"bench-render", "--mesh", dir + "/m/mesh.obj", "--out", dir + "/m"},
+                       {"bench", "render", "--mesh", dir + "/m/mesh.obj", "--out", dir + "/m"},
                        "holds its input '" + dir + "/m/mesh.obj'", dir + "/m/mesh.obj");
   fs::remove_all(dir);
 }
