@@ -1,7 +1,8 @@
-// Helpers the trainers share (retriever.cc, distill.cc, teacher.cc): timing, key prefixes, the
-// JSONL training log, and the parts of a resumable checkpoint that every trainer writes the same
-// way — AdamW moments under "optim.<param>.exp_avg" / ".exp_avg_sq" with the per-parameter step
-// counts in the "optim_steps" metadata, and the CPU generator's state under "rng.cpu".
+// Helpers the trainers and their loop share (loop.cc, stages.cc, distill.cc, teacher.cc): timing,
+// key prefixes, the JSONL training log, and the parts of a resumable checkpoint that every trainer
+// writes the same way — AdamW moments under "optim.<param>.exp_avg" / ".exp_avg_sq" with the
+// per-parameter step counts in the "optim_steps" metadata, and the CPU generator's state under
+// "rng.cpu".
 #pragma once
 
 #include <ATen/core/Tensor.h>

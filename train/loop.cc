@@ -43,6 +43,12 @@ Loop::Loop(LoopOptions options, torch::optim::AdamW& opt, NamedParameters named)
 Loop::~Loop() = default;
 
 int64_t Loop::Begin() {
+  Resume();
+  OpenLog();
+  return start_step_;
+}
+
+int64_t Loop::Resume() {
   if (!o_.out_dir.empty()) fs::create_directories(o_.out_dir);
   last_ = LastCheckpoint(o_.out_dir);
   if (!last_.empty() && fs::exists(last_)) {
@@ -67,10 +73,13 @@ int64_t Loop::Begin() {
     spdlog::info("{}: resuming from {} at step {}/{}", o_.stage, last_, start_step_,
                  o_.total_steps);
   }
+  return start_step_;
+}
+
+void Loop::OpenLog() {
   log_ = std::make_unique<JsonlLog>(
       o_.out_dir.empty() || !o_.writer ? "" : o_.out_dir + "/" + o_.stage + "_log.jsonl",
       start_step_);
-  return start_step_;
 }
 
 void Loop::LogValidation(int64_t step, const nlohmann::json& metrics) {
@@ -96,7 +105,7 @@ void Loop::Save(int64_t step) {
 }
 
 void Loop::Run() {
-  RIM_CHECK(log_ != nullptr) << o_.stage << ": Loop::Run before Begin";
+  RIM_CHECK(log_ != nullptr) << o_.stage << ": Loop::Run before OpenLog";
   RIM_CHECK(static_cast<bool>(hooks.step)) << o_.stage << ": the training loop needs a step";
   const int64_t total = o_.total_steps;
   ProgressBar bar(o_.stage, total - start_step_, o_.progress && o_.writer);

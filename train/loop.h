@@ -3,7 +3,8 @@
 // models, data and AdamW optimiser, then hands the loop its step and its validation; the loop owns
 // the rest of the schedule, the same way for all:
 //
-//   Begin()   creates the output folder; resumes from <out>/last.safetensors when it exists (the
+//   Begin()   (Resume, then OpenLog) creates the output folder; resumes from <out>/last.safetensors
+//   when it exists (the
 //             stage must match: the trainer's refusal otherwise; its model state, the AdamW
 //             moments and step counts, the CPU generator, the best validation so far, the
 //             trainer's extra state; "<stage>: resuming from <path> at step s/total"); opens the
@@ -118,8 +119,11 @@ class Loop {
   LoopHooks hooks;
 
   // Creates the output folder, resumes from its checkpoint when there is one and opens the log;
-  // returns the step the run starts from (0: fresh).
+  // returns the step the run starts from (0: fresh). Begin() = Resume() + OpenLog(), which a
+  // trainer calls apart when it builds something in between (the teacher: its data).
   int64_t Begin();
+  int64_t Resume();
+  void OpenLog();
   void Run();
   // Returns whether it validated.
   bool FinalValidation();

@@ -720,7 +720,7 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
                {"seconds", loop.seconds()}};
     return r;
   };
-  const int64_t start = loop.Begin();
+  const int64_t start = loop.Resume();
   report.resumed_from = start;
 
   data_ptr = std::make_unique<TeacherData>(m, o);
@@ -729,6 +729,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   all.insert(all.end(), val_pairs.begin(), val_pairs.end());
   data.Add(all);
   report.cache_seconds = data.cache_seconds();
+
+  loop.OpenLog();
 
   if (!have_before && !val_pairs.empty()) {
     report.before = Evaluate(m, data, val_pairs, o);
