@@ -1,4 +1,6 @@
-// `rim bench`: ViT-B/14 + SALAD at 322x322 with random weights (see bench.h).
+// `rim bench`: ViT-B/14 + SALAD at 322x322 with random weights (bench.h), --rim, --query,
+// --confidence, --profile; and `rim bench match`. The other benchmarks join the same group
+// (data/core/bench_group.h).
 #pragma once
 
 #include <CLI/App.hpp>
