@@ -99,6 +99,72 @@ void Fold(prof::thread_event_lists& lists, std::vector<std::string>& order,
   }
 }
 
+// The timing pass: a thread-local RecordFunction observer that only takes the time of each
+// stage and of each operator called directly from a stage or from the root (no inputs, shapes or
+// events are recorded). LibTorch's profiler, which the FLOPs come from, slows the forward several
+// times over (its per-event bookkeeping), so its times are not the ones reported.
+struct TimingFrame {
+  const char* name;
+  std::string path;
+  bool stage, root;
+  std::chrono::steady_clock::time_point start;
+};
+struct Timings {
+  std::vector<TimingFrame> stack;
+  std::vector<std::string> order;
+  std::map<std::string, Acc> stages, ops;
+  Acc root;
+};
+thread_local Timings* timings = nullptr;
+
+std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
+  Timings* t = timings;
+  if (t == nullptr) return nullptr;
+  TimingFrame f{fn.name(), {}, false, false, {}};
+  const std::string name = f.name;
+  if (name == kRoot) {
+    f.root = true;
+  } else if (fn.scope() == at::RecordScope::USER_SCOPE && name.rfind("rim::", 0) == 0) {
+    f.stage = true;
+    std::string parent;
+    for (auto it = t->stack.rbegin(); it != t->stack.rend(); ++it) {
+      if (it->stage) {
+        parent = it->path;
+        break;
+      }
+    }
+    f.path = (parent.empty() ? "" : parent + "/") + name.substr(5);
+    if (!t->stages.count(f.path)) {
+      t->order.push_back(f.path);
+      t->stages[f.path];
+    }
+  }
+  f.start = std::chrono::steady_clock::now();
+  t->stack.push_back(std::move(f));
+  return nullptr;
+}
+
+void OnEnd(const at::RecordFunction&, at::ObserverContext*) {
+  Timings* t = timings;
+  if (t == nullptr || t->stack.empty()) return;
+  const auto now = std::chrono::steady_clock::now();
+  TimingFrame f = std::move(t->stack.back());
+  t->stack.pop_back();
+  const double us = std::chrono::duration<double, std::micro>(now - f.start).count();
+  Acc* a = nullptr;
+  if (f.root) {
+    a = &t->root;
+  } else if (f.stage) {
+    a = &t->stages[f.path];
+  } else if (!t->stack.empty() && (t->stack.back().stage || t->stack.back().root)) {
+    a = &t->ops[f.name];
+  }
+  if (a != nullptr) {
+    a->us += us;
+    a->calls += 1;
+  }
+}
+
 }  // namespace
 
 void ProfileOptions::Check() const {
@@ -155,6 +221,7 @@ ProfileReport RunProfile(const ProfileOptions& o) {
   o.Check();
   ProfileReport report;
   report.runtime = RuntimeSummary() + ", precision " + PrecisionName(o.precision);
+  report.runs = o.runs;
   report.what = fmt::format("RimModel {} {}x{}, {} keypoints, batch 1", o.preset, o.size, o.size,
                             o.num_keypoints);
   report.machine = MeasureMachine(o.gemm_size, 3, o.device);
@@ -170,38 +237,72 @@ ProfileReport RunProfile(const ProfileOptions& o) {
   const at::Tensor x = torch::randn({1, 3, o.size, o.size}).to(o.device);
   for (int i = 0; i < o.warmup; ++i) model->forward(x, o.num_keypoints, true);
 
-  const torch::profiler::impl::ProfilerConfig config(
-      torch::profiler::impl::ProfilerState::CPU, /*report_input_shapes=*/true,
-      /*profile_memory=*/false, /*with_stack=*/false, /*with_flops=*/true);
-  prof::enableProfilerLegacy(config);
-  prof::thread_event_lists lists;
+  // Plain passes (no observer): what the forward costs, to compare the observed passes with.
+  std::vector<double> plain;
+  for (int i = 0; i < o.runs; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    model->forward(x, o.num_keypoints, true);
+    plain.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+  }
+  std::sort(plain.begin(), plain.end());
+  report.plain_ms = plain[plain.size() / 2];
+
+  // Timed passes: stages and top-level operators through the light observer.
+  Timings t;
+  timings = &t;
+  const at::CallbackHandle handle = at::addThreadLocalCallback(
+      at::RecordFunctionCallback(&OnStart, &OnEnd)
+          .scopes({at::RecordScope::FUNCTION, at::RecordScope::USER_SCOPE}));
   try {
     for (int i = 0; i < o.runs; ++i) {
       RECORD_USER_SCOPE(kRoot);
       model->forward(x, o.num_keypoints, true);
     }
   } catch (...) {
+    at::removeCallback(handle);
+    timings = nullptr;
+    throw;
+  }
+  at::removeCallback(handle);
+  timings = nullptr;
+  RIM_CHECK(t.root.calls == o.runs)
+      << "rim bench --profile: the observer saw " << t.root.calls << " of " << o.runs << " passes";
+
+  // One pass under LibTorch's profiler: the FLOPs of every operator it counts (deterministic, so
+  // one pass gives them), folded by stage and operator.
+  const torch::profiler::impl::ProfilerConfig config(
+      torch::profiler::impl::ProfilerState::CPU, /*report_input_shapes=*/true,
+      /*profile_memory=*/false, /*with_stack=*/false, /*with_flops=*/true);
+  prof::enableProfilerLegacy(config);
+  prof::thread_event_lists lists;
+  try {
+    RECORD_USER_SCOPE(kRoot);
+    model->forward(x, o.num_keypoints, true);
+  } catch (...) {
     prof::disableProfilerLegacy();
     throw;
   }
   lists = prof::disableProfilerLegacy();
+  std::vector<std::string> flop_order;
+  std::map<std::string, Acc> flop_stages, flop_ops;
+  Acc flop_root;
+  Fold(lists, flop_order, flop_stages, flop_ops, flop_root);
 
-  std::vector<std::string> order;
-  std::map<std::string, Acc> stages, ops;
-  Acc root;
-  Fold(lists, order, stages, ops, root);
-  RIM_CHECK(root.calls == o.runs) << "rim bench --profile: the profiler recorded " << root.calls
-                                  << " of " << o.runs << " passes";
   const double per = 1.0 / o.runs;
-  report.total_ms = root.us * 1e-3 * per;
-  report.total_gflop = root.flops * 1e-9 * per;
-  for (const std::string& p : order) {
-    const Acc& a = stages.at(p);
+  auto flops = [](const std::map<std::string, Acc>& m, const std::string& k) {
+    const auto it = m.find(k);
+    return it == m.end() ? 0.0 : it->second.flops * 1e-9;
+  };
+  report.total_ms = t.root.us * 1e-3 * per;
+  report.total_gflop = flop_root.flops * 1e-9;
+  for (const std::string& p : t.order) {
+    const Acc& a = t.stages.at(p);
     report.stages.push_back({p, static_cast<int>(std::count(p.begin(), p.end(), '/')),
-                             a.us * 1e-3 * per, a.flops * 1e-9 * per, a.calls * per});
+                             a.us * 1e-3 * per, flops(flop_stages, p), a.calls * per});
   }
-  for (const auto& [name, a] : ops)
-    report.ops.push_back({name, 0, a.us * 1e-3 * per, a.flops * 1e-9 * per, a.calls * per});
+  for (const auto& [name, a] : t.ops)
+    report.ops.push_back({name, 0, a.us * 1e-3 * per, flops(flop_ops, name), a.calls * per});
   std::sort(report.ops.begin(), report.ops.end(),
             [](const ProfileRow& a, const ProfileRow& b) { return a.ms > b.ms; });
   return report;
@@ -239,6 +340,7 @@ std::string FormatProfileReport(const ProfileReport& r) {
   }
   s += row("(outside the marked stages)", r.total_ms - top_ms, r.total_gflop - top_gflop, 1);
   s += row("total", r.total_ms, r.total_gflop, 1);
+  s += fmt::format("(the same pass unobserved: {:.1f} ms, median of {})\n", r.plain_ms, r.runs);
   s += "\ntop-level operators (called from a stage or the model), by time:\n" + head;
   for (size_t i = 0; i < r.ops.size() && i < 15; ++i)
     s += row(r.ops[i].name, r.ops[i].ms, r.ops[i].gflop, r.ops[i].calls);

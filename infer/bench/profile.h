@@ -1,13 +1,13 @@
 // Where the RIM encode spends its time (issue 32, item 1): the RimModel forward (global
-// descriptor, dense map, detector top-k, sampled descriptors) run under LibTorch's profiler, its
-// time and floating-point work split by stage — the scopes the networks mark (RECORD_USER_SCOPE
-// "rim::<stage>": DINOv2 patch embedding, attention and MLP blocks, SALAD, the VGG streams, the
-// decoders, the detector's top-k, descriptor sampling) — and by top-level operator within them,
-// beside what this machine's float32 and bfloat16 matrix products and 3x3 convolutions sustain
-// measured in the same run, so each stage's GFLOP/s reads as a fraction of the machine's.
-// FLOPs are LibTorch's own count (aten::mm/addmm/bmm/conv2d/mul/add: 2 per multiply-add); the
-// operators it does not count (softmax, layer norm, gathers) show their time with no GFLOP.
-// A benchmark, never a timed test.
+// descriptor, dense map, detector top-k, sampled descriptors), its time (a light RecordFunction
+// observer) and floating-point work (one pass under LibTorch's profiler) split by stage — the
+// scopes the networks mark (RECORD_USER_SCOPE "rim::<stage>": DINOv2 patch embedding, attention and
+// MLP blocks, SALAD, the VGG streams, the decoders, the detector's top-k, descriptor sampling) —
+// and by top-level operator within them, beside what this machine's float32 and bfloat16 matrix
+// products and 3x3 convolutions sustain measured in the same run, so each stage's GFLOP/s reads as
+// a fraction of the machine's. FLOPs are LibTorch's own count (aten::mm/addmm/bmm/conv2d/mul/add: 2
+// per multiply-add); the operators it does not count (softmax, layer norm, gathers) show their time
+// with no GFLOP. A benchmark, never a timed test.
 #pragma once
 
 #include <c10/core/Device.h>
@@ -51,10 +51,12 @@ struct ProfileReport {
   std::string runtime;  // LibTorch, threads, BLAS, allocator, precision
   std::string what;     // "RimModel paper 322x322, 2000 keypoints"
   std::vector<MachineFigure> machine;
-  double total_ms = 0, total_gflop = 0;  // the whole forward, per pass
-  std::vector<ProfileRow> stages;        // in order of first appearance, nested by depth
-  std::vector<ProfileRow> ops;           // top-level operators inside stages, by time
-  double fp32_gemm_gflop_per_s = 0;      // machine[0] when measured (the efficiency reference)
+  double total_ms = 0, total_gflop = 0;  // the whole forward, per pass (observed)
+  double plain_ms = 0;                   // the same pass without any observer (median)
+  int runs = 0;
+  std::vector<ProfileRow> stages;    // in order of first appearance, nested by depth
+  std::vector<ProfileRow> ops;       // top-level operators inside stages, by time
+  double fp32_gemm_gflop_per_s = 0;  // machine[0] when measured (the efficiency reference)
 };
 
 ProfileReport RunProfile(const ProfileOptions& options);
