@@ -1,6 +1,6 @@
 // `rim-data`: the data subcommands of `rim` (scene, render, render-merge, positives, queries,
-// import-queries, pairs, bench render) in a torch-free executable, for render farms without LibTorch.
-// Same global flags and error handling as `rim` (data/core/run_main.h).
+// import-queries, pairs, bench render) in a torch-free executable, for render farms without
+// LibTorch. Same global flags and error handling as `rim` (data/core/run_main.h).
 #include <CLI/CLI.hpp>
 
 #include "data/core/run_main.h"

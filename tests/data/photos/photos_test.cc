@@ -1,7 +1,7 @@
-// Drone photos imported from their own metadata (data/photos/photos.h): the EXIF and XMP are written
-// by the exiv2 command-line tool (Debian's `exiv2`, installed by scripts/setup), never by our own
-// code, so the reader meets what real tools write. A rendered view's true pose goes in as DJI
-// metadata and comes back to 1 cm / 0.01 deg; DJI's attitude convention is pinned; the EXIF GPS
+// Drone photos imported from their own metadata (data/photos/photos.h): the EXIF and XMP are
+// written by the exiv2 command-line tool (Debian's `exiv2`, installed by scripts/setup), never by
+// our own code, so the reader meets what real tools write. A rendered view's true pose goes in as
+// DJI metadata and comes back to 1 cm / 0.01 deg; DJI's attitude convention is pinned; the EXIF GPS
 // and focal-length fallbacks, unposed photos, --require-pose, corrupt files, contradictory values,
 // duplicate names, the vertical offset and the geoid are checked.
 #include "data/photos/photos.h"
