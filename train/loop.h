@@ -3,13 +3,12 @@
 // models, data and AdamW optimiser, then hands the loop its step and its validation; the loop owns
 // the rest of the schedule, the same way for all:
 //
-//   Begin()   (Resume, then OpenLog) creates the output folder; resumes from <out>/last.safetensors
-//   when it exists (the
-//             stage must match: the trainer's refusal otherwise; its model state, the AdamW
-//             moments and step counts, the CPU generator, the best validation so far, the
-//             trainer's extra state; "<stage>: resuming from <path> at step s/total"); opens the
-//             JSONL log <out>/<stage>_log.jsonl, which drops what a killed run logged after the
-//             checkpoint (train/common.h).
+//   Begin()   = Resume() + OpenLog(). Resume creates the output folder and resumes from
+//             <out>/last.safetensors when it exists (the stage must match: the trainer's refusal
+//             otherwise; its model state, the AdamW moments and step counts, the CPU generator,
+//             the best validation so far, the trainer's extra state; "<stage>: resuming from
+//             <path> at step s/total"); OpenLog opens the JSONL log <out>/<stage>_log.jsonl,
+//             which drops what a killed run logged after the checkpoint (train/common.h).
 //   Run()     steps from the resumed step to total_steps. Per step: the linear learning-rate
 //             decay of each parameter group (base * (1 - (1 - end_factor) * s / (S - 1)) over S
 //             = schedule_steps), zero_grad, the trainer's step (forward, backward, gradient
