@@ -41,7 +41,13 @@ struct Acc {
 struct Frame {
   std::string name, path;  // path: "" for the root and operators, "vit/attention" for stages
   bool stage = false;
-  double start_us = 0, flops = 0;
+  double start_us = 0;
+  double own_flops = 0;    // what the profiler counted for this operator itself
+  double child_flops = 0;  // what the operators and stages inside it counted
+  // An operator the profiler counts (conv2d, mm, ...) is its own work; one it does not count (a
+  // stage, linear, an autocast wrapper re-dispatching conv2d) is the sum of what it calls, so
+  // nothing is counted twice.
+  double Flops() const { return own_flops > 0 ? own_flops : child_flops; }
 };
 
 // Folds the profiler's push/pop events into per-stage and per-operator sums (inclusive time and
@@ -56,7 +62,7 @@ void Fold(prof::thread_event_lists& lists, std::vector<std::string>& order,
         Frame f;
         f.name = e.name();
         f.start_us = e.cpuUs();
-        f.flops = static_cast<double>(e.flops());
+        f.own_flops = static_cast<double>(e.flops());
         if (f.name != kRoot && f.name.rfind("rim::", 0) == 0) {
           f.stage = true;
           std::string parent;
@@ -78,20 +84,20 @@ void Fold(prof::thread_event_lists& lists, std::vector<std::string>& order,
         Frame f = std::move(stack.back());
         stack.pop_back();
         const double us = e.cpuUs() - f.start_us;
-        if (!stack.empty()) stack.back().flops += f.flops;
+        if (!stack.empty()) stack.back().child_flops += f.Flops();
         if (f.name == kRoot) {
           root.us += us;
-          root.flops += f.flops;
+          root.flops += f.Flops();
           root.calls += 1;
         } else if (f.stage) {
           Acc& a = stages[f.path];
           a.us += us;
-          a.flops += f.flops;
+          a.flops += f.Flops();
           a.calls += 1;
         } else if (!stack.empty() && (stack.back().stage || stack.back().name == kRoot)) {
           Acc& a = ops[f.name];
           a.us += us;
-          a.flops += f.flops;
+          a.flops += f.Flops();
           a.calls += 1;
         }
       }
@@ -222,10 +228,14 @@ ProfileReport RunProfile(const ProfileOptions& o) {
   ProfileReport report;
   report.runtime = RuntimeSummary() + ", precision " + PrecisionName(o.precision);
   report.runs = o.runs;
+  report.precision = PrecisionName(o.precision);
   report.what = fmt::format("RimModel {} {}x{}, {} keypoints, batch 1", o.preset, o.size, o.size,
                             o.num_keypoints);
   report.machine = MeasureMachine(o.gemm_size, 3, o.device);
-  if (o.gemm_size > 0) report.fp32_gemm_gflop_per_s = report.machine.front().gflop_per_s;
+  // The reference of the "of GEMM" column: the GEMM of the precision profiled.
+  if (o.gemm_size > 0)
+    report.gemm_gflop_per_s =
+        report.machine[o.precision == Precision::kBFloat16 ? 1 : 0].gflop_per_s;
 
   c10::InferenceMode guard;
   nets::RimModelSources sources;
@@ -314,7 +324,7 @@ std::string FormatProfileReport(const ProfileReport& r) {
   for (const MachineFigure& m : r.machine)
     s += fmt::format("\n  {:<34} {:>8.1f} GFLOP/s", m.what, m.gflop_per_s);
   s += "\n";
-  const double ref = r.fp32_gemm_gflop_per_s;
+  const double ref = r.gemm_gflop_per_s;
   auto row = [&](const std::string& name, double ms, double gflop, double calls) {
     const double rate = ms > 0 ? gflop / (ms * 1e-3) : 0;
     return fmt::format("{:<40} {:>9.1f} {:>6.1f}% {:>8.3f} {:>9} {:>7} {:>7}\n", name, ms,
@@ -327,7 +337,8 @@ std::string FormatProfileReport(const ProfileReport& r) {
                                        "share", "GFLOP", "GFLOP/s", "of GEMM", "calls");
   s += "\n" + r.what +
        ", per pass, by stage (nested stages indented; 'of GEMM': GFLOP/s as a "
-       "share of the fp32 GEMM above):\n";
+       "share of the " +
+       r.precision + " GEMM above):\n";
   s += head;
   double top_ms = 0, top_gflop = 0;
   for (const ProfileRow& st : r.stages) {

@@ -48,15 +48,16 @@ struct ProfileRow {
 };
 
 struct ProfileReport {
-  std::string runtime;  // LibTorch, threads, BLAS, allocator, precision
-  std::string what;     // "RimModel paper 322x322, 2000 keypoints"
+  std::string runtime;    // LibTorch, threads, BLAS, allocator, precision
+  std::string precision;  // "fp32" | "bf16"
+  std::string what;       // "RimModel paper 322x322, 2000 keypoints"
   std::vector<MachineFigure> machine;
   double total_ms = 0, total_gflop = 0;  // the whole forward, per pass (observed)
   double plain_ms = 0;                   // the same pass without any observer (median)
   int runs = 0;
-  std::vector<ProfileRow> stages;    // in order of first appearance, nested by depth
-  std::vector<ProfileRow> ops;       // top-level operators inside stages, by time
-  double fp32_gemm_gflop_per_s = 0;  // machine[0] when measured (the efficiency reference)
+  std::vector<ProfileRow> stages;  // in order of first appearance, nested by depth
+  std::vector<ProfileRow> ops;     // top-level operators inside stages, by time
+  double gemm_gflop_per_s = 0;     // the GEMM of the profiled precision (the efficiency reference)
 };
 
 ProfileReport RunProfile(const ProfileOptions& options);

@@ -149,6 +149,18 @@ TEST(Profile, TinyModelStagesNestAndCountTheirWork) {
   ASSERT_EQ(r.machine.size(), 4u);  // fp32 / bf16 GEMM and convolution
   for (const MachineFigure& m : r.machine) EXPECT_GT(m.gflop_per_s, 0) << m.what;
   EXPECT_NE(FormatProfileReport(r).find("of GEMM"), std::string::npos);
+  // Under bf16 autocast the same work is counted once (autocast re-dispatches each product: the
+  // wrapper and the product are two nested operators).
+  o.precision = Precision::kBFloat16;
+  const ProfileReport b = RunProfile(o);
+  EXPECT_EQ(b.precision, "bf16");
+  EXPECT_EQ(b.gemm_gflop_per_s, b.machine[1].gflop_per_s);  // measured against the bf16 GEMM
+  EXPECT_NEAR(b.total_gflop / r.total_gflop, 1.0, 0.02);
+  for (const ProfileRow& row : b.stages) {
+    if (row.name == "dinov2/mlp") {
+      EXPECT_NEAR(row.gflop * 1e9 / mlp_flops, 1.0, 0.02);
+    }
+  }
   o.size = 50;
   EXPECT_THROW(RunProfile(o), rim::Error);
 }
