@@ -631,19 +631,11 @@ DistillReport TrainDistill(nets::VprModel& retriever, nets::RimStudent& student,
   torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.lr).weight_decay(o.weight_decay));
   const std::string best_path = o.out_dir.empty() ? "" : o.out_dir + "/student.safetensors";
   const std::string options_json = OptionsJson(o).dump();
-  LoopOptions lo;
-  lo.stage = "distill";
-  lo.out_dir = o.out_dir;
+  LoopOptions lo = LoopOptionsFrom(o, "distill", total_steps);
   lo.writer = main_rank;
-  lo.total_steps = total_steps;
   // Linear decay to lr * end_factor over the whole schedule (max_steps cuts it like a kill, so a
   // resumed run keeps the learning rates of an uninterrupted one).
-  lo.linear_schedule = o.linear_schedule;
-  lo.end_factor = o.end_factor;
   lo.schedule_steps = steps_all;
-  lo.base_lr = {o.lr};
-  lo.checkpoint_every = o.checkpoint_every;
-  lo.progress = o.progress;
   if (!val_pairs.empty()) lo.validate_at = validate_at;
   lo.validation_in_step_entry = false;
   lo.select_best = true;

@@ -39,6 +39,7 @@
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "train/common.h"
@@ -79,6 +80,24 @@ struct LoopOptions {
   // The refusal of a checkpoint of another stage, from its path and the stage it names.
   std::function<std::string(const std::string& path, const std::string& found)> wrong_stage;
 };
+
+// The loop options every trainer's options give the same way (their fields of the same names):
+// the folder, the linear schedule over `total_steps`, one learning rate, the checkpoint interval
+// and the progress bar. The trainer sets the rest (writer, groups, validations, ...).
+template <typename TrainerOptions>
+LoopOptions LoopOptionsFrom(const TrainerOptions& o, std::string stage, int64_t total_steps) {
+  LoopOptions lo;
+  lo.stage = std::move(stage);
+  lo.out_dir = o.out_dir;
+  lo.total_steps = total_steps;
+  lo.linear_schedule = o.linear_schedule;
+  lo.end_factor = o.end_factor;
+  lo.schedule_steps = total_steps;
+  lo.base_lr = {o.lr};
+  lo.checkpoint_every = o.checkpoint_every;
+  lo.progress = o.progress;
+  return lo;
+}
 
 struct LoopStep {
   bool update = true;    // false: no optimiser update this step (nothing to learn from)

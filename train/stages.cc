@@ -69,17 +69,8 @@ TrainReport RunLoop(const std::string& stage, nets::VprModel& model, int64_t num
   // single process; other ranks get their own streams). A resume restores the saved state.
   torch::manual_seed(o.seed ^ (static_cast<uint64_t>(dp.rank()) * 0x9E3779B97F4A7C15ull));
 
-  LoopOptions lo;
-  lo.stage = stage;
-  lo.out_dir = o.out_dir;
+  LoopOptions lo = LoopOptionsFrom(o, stage, total_steps);
   lo.writer = main_rank;
-  lo.total_steps = total_steps;
-  lo.linear_schedule = o.linear_schedule;
-  lo.end_factor = o.end_factor;
-  lo.schedule_steps = total_steps;
-  lo.base_lr = {o.lr};
-  lo.checkpoint_every = o.checkpoint_every;
-  lo.progress = o.progress;
   if (!validation.empty() && main_rank)
     lo.validate_at = ValidateEvery(o.validate_every, total_steps);
   lo.validation_key = "recall";

@@ -585,16 +585,8 @@ TeacherReport TrainTeacher(TeacherModels& m, const std::vector<TeacherPair>& pai
   }
 
   bool have_before = false;
-  LoopOptions lo;
-  lo.stage = "teacher";
-  lo.out_dir = o.out_dir;
-  lo.total_steps = total;
-  lo.linear_schedule = o.linear_schedule;
-  lo.end_factor = o.end_factor;
-  lo.schedule_steps = total;
-  lo.base_lr = base_lr;
-  lo.checkpoint_every = o.checkpoint_every;
-  lo.progress = o.progress;
+  LoopOptions lo = LoopOptionsFrom(o, "teacher", total);
+  lo.base_lr = base_lr;  // one per parameter group (decoders, VGG streams)
   if (!val_pairs.empty()) lo.validate_at = ValidateEvery(o.validate_every, total);
   lo.wrong_stage = [](const std::string& path, const std::string&) {
     return path + ": not a teacher checkpoint";

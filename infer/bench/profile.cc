@@ -34,6 +34,16 @@ double BestSeconds(int runs, Fn&& fn) {
   return best;
 }
 
+// The path of the stage scope "rim::<name>" opened inside `stack` (frames with `stage` and
+// `path`): its innermost enclosing stage's path, "/", and <name> ("detector/vgg").
+template <typename Frames>
+std::string StagePath(const Frames& stack, const std::string& scope) {
+  for (auto it = stack.rbegin(); it != stack.rend(); ++it) {
+    if (it->stage) return it->path + "/" + scope.substr(5);
+  }
+  return scope.substr(5);
+}
+
 struct Acc {
   double us = 0, flops = 0, calls = 0;
 };
@@ -65,14 +75,7 @@ void Fold(prof::thread_event_lists& lists, std::vector<std::string>& order,
         f.own_flops = static_cast<double>(e.flops());
         if (f.name != kRoot && f.name.rfind("rim::", 0) == 0) {
           f.stage = true;
-          std::string parent;
-          for (auto it = stack.rbegin(); it != stack.rend(); ++it) {
-            if (it->stage) {
-              parent = it->path;
-              break;
-            }
-          }
-          f.path = (parent.empty() ? "" : parent + "/") + f.name.substr(5);
+          f.path = StagePath(stack, f.name);
           if (!stages.count(f.path)) {
             order.push_back(f.path);
             stages[f.path];
@@ -132,14 +135,7 @@ std::unique_ptr<at::ObserverContext> OnStart(const at::RecordFunction& fn) {
     f.root = true;
   } else if (fn.scope() == at::RecordScope::USER_SCOPE && name.rfind("rim::", 0) == 0) {
     f.stage = true;
-    std::string parent;
-    for (auto it = t->stack.rbegin(); it != t->stack.rend(); ++it) {
-      if (it->stage) {
-        parent = it->path;
-        break;
-      }
-    }
-    f.path = (parent.empty() ? "" : parent + "/") + name.substr(5);
+    f.path = StagePath(t->stack, name);
     if (!t->stages.count(f.path)) {
       t->order.push_back(f.path);
       t->stages[f.path];
