@@ -8,7 +8,8 @@
 // IN_DIR/inputs.json:   [{"name": "images", "file": "images.bin", "dims": [1, 3, 112, 112],
 //                         "type": "float32"}]          (type float32 | int64)
 // OUT_DIR/outputs.json: {"outputs": [{"name", "file", "dims", "type"}, ...],
-//                        "timing": {"threads", "warmup", "runs", "median_ms", "ms": [...]}}
+//                        "timing": {"threads", "warmup", "runs", "median_ms", "ms": [...],
+//                                   "peak_rss_kib"}}   (with --runs: also printed, with the median)
 // onnxruntime-node is looked up as usual (NODE_PATH, node_modules) and then in the repository's
 // .ort/node_modules, where scripts/setup installs it.
 'use strict';
@@ -16,10 +17,18 @@ const fs = require('fs');
 const path = require('path');
 
 function loadOrt() {
+  const local = path.join(__dirname, '..', '.ort', 'node_modules', 'onnxruntime-node');
+  const missing = (e, name) => e && e.code === 'MODULE_NOT_FOUND' && String(e.message).includes(name);
   try {
     return require('onnxruntime-node');
   } catch (e) {
-    return require(path.join(__dirname, '..', '.ort', 'node_modules', 'onnxruntime-node'));
+    if (!missing(e, 'onnxruntime-node')) throw e;
+  }
+  try {
+    return require(local);
+  } catch (e) {
+    if (!missing(e, local)) throw e;
+    throw new Error(`onnxruntime-node is not installed: run scripts/setup (looked in NODE_PATH, node_modules and ${local})`);
   }
 }
 
@@ -94,6 +103,10 @@ async function main() {
   if (opt.runs > 0) {
     report.timing = { threads: opt.threads, warmup: opt.warmup, runs: opt.runs, median_ms: median(ms), ms };
     console.log(`median ${median(ms).toFixed(2)} ms over ${opt.runs} runs (${opt.threads} thread(s), ${opt.warmup} warm-up)`);
+    // maxRSS (KiB): the peak of this process, which did nothing but load the model and run it.
+    const maxRss = process.resourceUsage().maxRSS;
+    report.timing.peak_rss_kib = maxRss;
+    console.log(`peak RSS ${(maxRss / 1024).toFixed(0)} MiB (maxRSS of the node process: ONNX Runtime, the session and its runs)`);
   }
   fs.writeFileSync(path.join(outDir, 'outputs.json'), JSON.stringify(report, null, 1));
 }

@@ -6,12 +6,19 @@
 #include <torch/torch.h>
 #include <torch/version.h>
 
+#include <dlfcn.h>
+#include <malloc.h>
+#include <sys/resource.h>
+
 #include <algorithm>
 #include <chrono>
+#include <cstdint>
 #include <filesystem>
-#include <vector>
+#include <fstream>
 #include <memory>
 #include <optional>
+#include <string>
+#include <vector>
 
 #include "data/core/check.h"
 #include "data/core/cli_checks.h"
@@ -44,6 +51,49 @@ struct ExportCommand {
   int time_runs = 0;
   deploy::ExportOptions options;
 };
+
+// This process's peak resident set size in bytes: VmHWM of /proc/self/status, else getrusage's
+// ru_maxrss (as rim::bench::PeakRssBytes, which the onboard export does not link).
+int64_t PeakRssBytes() {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("VmHWM:", 0) == 0) return std::stoll(line.substr(6)) * 1024;
+  }
+  struct rusage usage {};
+  getrusage(RUSAGE_SELF, &usage);
+  return static_cast<int64_t>(usage.ru_maxrss) * 1024;
+}
+
+// This process's resident set size in bytes now (VmRSS), or -1.
+int64_t RssBytes() {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) return std::stoll(line.substr(6)) * 1024;
+  }
+  return -1;
+}
+
+// Hands the allocator's free pages back to the system: tcmalloc's (the executables link it) when
+// it is loaded, else glibc's.
+void ReleaseFreeMemory() {
+  using Release = void (*)();
+  if (auto release =
+          reinterpret_cast<Release>(dlsym(RTLD_DEFAULT, "MallocExtension_ReleaseFreeMemory"))) {
+    release();
+  } else {
+    malloc_trim(0);
+  }
+}
+
+// Resets VmHWM to the current RSS (Linux >= 4.0); false when not possible.
+bool ResetPeakRss() {
+  std::ofstream out("/proc/self/clear_refs");
+  if (!out) return false;
+  out << "5";
+  return static_cast<bool>(out.flush());
+}
 
 double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
   if (!a.defined() || !b.defined()) return 0;
@@ -165,6 +215,18 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
   spdlog::info("exported {}x{} batch {} ({} keypoints; outputs {}) -> {}", info.height, info.width,
                info.batch, info.num_keypoints, fmt::join(info.outputs, ", "), c.out);
   if (!c.check && c.time_runs == 0) return;
+  // --time-runs reports the archive's peak RSS as an application running it has it, not the
+  // export's: the modules go first (unless --check needs them), the allocator's free pages are
+  // handed back and VmHWM is reset before the archive is loaded.
+  const int64_t export_peak = PeakRssBytes();
+  int64_t rss_before = -1;
+  bool peak_reset = false;
+  if (c.time_runs > 0) {
+    if (!c.check) model = nullptr;
+    ReleaseFreeMemory();
+    rss_before = RssBytes();
+    peak_reset = ResetPeakRss();
+  }
   deploy::ExportedRimModel exported(c.out);
   torch::manual_seed(1);
   const at::Tensor x = torch::randn({info.batch, 3, info.height, info.width});
@@ -186,6 +248,19 @@ void RunExport(ExportCommand& c, const GlobalOptions& global, const CLI::App& cm
         "LibTorch {} on the archive: median {:.2f} ms over {} runs ({} intra-op thread(s), "
         "2 warm-up)",
         TORCH_VERSION, median, n, at::get_num_threads());
+    constexpr double kMiB = 1024.0 * 1024.0;
+    if (peak_reset) {
+      spdlog::info(
+          "peak RSS {:.0f} MiB (VmHWM from loading the archive to the last run, {:.0f} MiB "
+          "resident before it{}; the export's peak {:.0f} MiB)",
+          PeakRssBytes() / kMiB, rss_before / kMiB, c.check ? ", the modules kept for --check" : "",
+          export_peak / kMiB);
+    } else {
+      spdlog::info(
+          "peak RSS {:.0f} MiB (the whole process, the export included: VmHWM could not "
+          "be reset)",
+          PeakRssBytes() / kMiB);
+    }
     if (!c.check) return;
   }
   nets::RimOutput a = model->forward(x, info.num_keypoints, c.options.describe);
@@ -246,8 +321,8 @@ void AddExportCommands(CLI::App& app, const GlobalOptions& global) {
   cmd->add_flag("--no-dense", c->no_dense, "leave the dense map out of the outputs");
   cmd->add_flag("--no-describe", c->no_describe, "leave descriptors at keypoints out");
   cmd->add_option("--time-runs", c->time_runs,
-                  "after writing a TorchScript archive, time N forwards of it in LibTorch (median; "
-                  "set --threads to compare with ONNX Runtime's intra-op threads)");
+                  "after writing a TorchScript archive, time N forwards of it in LibTorch (median "
+                  "and peak RSS; set --threads to compare with ONNX Runtime's intra-op threads)");
   cmd->add_flag(
          "--check,!--no-check", c->check,
          "reload the TorchScript archive and compare it with the C++ modules on a random input "
