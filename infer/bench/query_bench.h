@@ -64,8 +64,9 @@ struct QueryBenchReport {
 };
 
 QueryBenchReport RunQueryBench(const QueryBenchOptions& options);
-// A table laid out like the paper's latency table, plus RIM vs separate and vs the official
-// separate pipeline's 2,936 ms per query (this machine, K = 5).
+// A table laid out like the paper's latency table (per path and K: each stage's median, the
+// end-to-end median and the paper protocol's figure), then per K the separate / RIM ratios of the
+// two paths timed in this run; no figure measured elsewhere is printed or compared against.
 std::string FormatQueryBenchReport(const QueryBenchReport& report);
 
 }  // namespace rim::bench
