@@ -102,6 +102,7 @@ RimBenchReport RunRimBench(const RimBenchOptions& o) {
     vit->to(device);
     nets::AttachDinov2(teacher, vit);
     teacher->eval();
+    nets::UseInferenceLayout(*teacher);
     if (o.fold_batch_norm) teacher->vgg()->FoldBatchNorm();
     teacher->to(device);
   }

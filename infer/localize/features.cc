@@ -389,6 +389,8 @@ class SeparateBackend : public FeatureBackend {
     }
     detector_->eval();
     descriptor_->eval();
+    nets::UseInferenceLayout(*detector_);
+    nets::UseInferenceLayout(*descriptor_);
     detector_->to(device_);
     descriptor_->to(device_);
     const weights::TensorMap ds = weights::StateDict(*detector_),

@@ -52,12 +52,15 @@ nets::DedodeDetector MakeDetector(const PairMatchOptions& o) {
     spdlog::warn("no --detector: the DeDoDe detector is randomly initialised ({} shapes)",
                  o.preset);
     torch::manual_seed(o.seed);
-    return nets::DedodeDetector(o.preset == "tiny" ? nets::RimModelConfig::Tiny().detector
-                                                   : nets::DedodeDetectorOptions{});
+    nets::DedodeDetector detector(o.preset == "tiny" ? nets::RimModelConfig::Tiny().detector
+                                                     : nets::DedodeDetectorOptions{});
+    nets::UseInferenceLayout(*detector);
+    return detector;
   }
   weights::TensorMap state = ReadState(o.detector, "detector");
   nets::DedodeDetector detector(nets::InferDedodeDetectorOptions(state));
   Load(*detector, state, o.detector, "detector");
+  nets::UseInferenceLayout(*detector);
   return detector;
 }
 
@@ -104,6 +107,7 @@ nets::DedodeDescriptor MakeDescriptor(const PairMatchOptions& o, bool g) {
     vit->to(o.device);
     nets::AttachDinov2(descriptor, vit);
   }
+  nets::UseInferenceLayout(*descriptor);
   return descriptor;
 }
 

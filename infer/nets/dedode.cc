@@ -67,14 +67,50 @@ ConvRefinerImpl::ConvRefinerImpl(const ConvRefinerOptions& options) : options_(o
                                              options_.hidden_dim, options_.out_dim, 1)));
 }
 
+namespace {
+
+// A MakeBlock in inference: its BatchNorm (eval statistics) folded into the first convolution,
+// scale = gamma / sqrt(var + eps), as VggFeaturesImpl::FoldBatchNorm. Folded on every pass (the
+// weights are small next to the activations), so loading, moving or training the module never
+// leaves a stale copy; a trace records the fold and freezing makes it a constant.
+at::Tensor FoldedBlock(torch::nn::Sequential& block, const at::Tensor& x, int64_t groups) {
+  const auto& conv = *block[0]->as<torch::nn::Conv2dImpl>();
+  const auto& bn = *block[1]->as<torch::nn::BatchNorm2dImpl>();
+  const int64_t k = conv.weight.size(-1);
+  at::Tensor scale = bn.weight / torch::sqrt(bn.running_var + bn.options.eps());
+  at::Tensor weight = conv.weight * scale.view({-1, 1, 1, 1});
+  at::Tensor bias = (conv.bias - bn.running_mean) * scale + bn.bias;
+  at::Tensor y = torch::conv2d(x, weight, bias, /*stride=*/{1, 1}, /*padding=*/{k / 2, k / 2},
+                               /*dilation=*/{1, 1}, groups);
+  return block[3]->as<torch::nn::Conv2dImpl>()->forward(torch::relu_(y));
+}
+
+}  // namespace
+
 at::Tensor ConvRefinerImpl::forward(const at::Tensor& feats) {
   RIM_CHECK(feats.dim() == 4 && feats.size(1) == options_.in_dim)
       << "ConvRefiner expects (B, " << options_.in_dim << ", H, W), got " << feats.sizes();
-  at::Tensor x0 = block1->forward(feats);
-  at::Tensor x = x0;
-  for (auto& block : blocks_) x = block->forward(x);
+  at::Tensor x0, x;
+  if (inference_layout_ && !is_training() && !at::GradMode::is_enabled()) {
+    // Channels-last: the depthwise and 1x1 convolutions of these small-channel maps spent more
+    // time in layout reorders than in arithmetic (docs/benchmarks.md, the profile).
+    x0 = FoldedBlock(block1, feats.contiguous(at::MemoryFormat::ChannelsLast), 1);
+    x = x0;
+    for (auto& block : blocks_) x = FoldedBlock(block, x, options_.dw ? options_.hidden_dim : 1);
+  } else {
+    x0 = block1->forward(feats);
+    x = x0;
+    for (auto& block : blocks_) x = block->forward(x);
+  }
   if (options_.residual) x = (x + x0) / 1.4;
   return out_conv->forward(x);
+}
+
+void UseInferenceLayout(torch::nn::Module& module, bool on) {
+  for (const auto& m : module.modules(/*include_self=*/true)) {
+    if (auto* vgg = dynamic_cast<VggFeaturesImpl*>(m.get())) vgg->set_inference_layout(on);
+    if (auto* refiner = dynamic_cast<ConvRefinerImpl*>(m.get())) refiner->set_inference_layout(on);
+  }
 }
 
 DecoderImpl::DecoderImpl(const std::vector<DecoderStage>& stages, int64_t num_prototypes)

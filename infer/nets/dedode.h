@@ -48,9 +48,12 @@ class ConvRefinerImpl : public torch::nn::Module {
   explicit ConvRefinerImpl(const ConvRefinerOptions& options);
   at::Tensor forward(const at::Tensor& feats);
   const ConvRefinerOptions& options() const { return options_; }
+  // The inference layout (UseInferenceLayout): off by default.
+  void set_inference_layout(bool on) { inference_layout_ = on; }
 
  private:
   ConvRefinerOptions options_;
+  bool inference_layout_ = false;
   torch::nn::Sequential block1{nullptr};
   torch::nn::ModuleList hidden_blocks{nullptr};  // of Sequential(conv, BN, ReLU, conv)
   std::vector<torch::nn::Sequential> blocks_;    // the same modules, typed
@@ -59,6 +62,16 @@ class ConvRefinerImpl : public torch::nn::Module {
 TORCH_MODULE(ConvRefiner);
 
 // One decoder scale: the ModuleDict key ("8" = stride 8, "14" = the DINOv2 grid) and its refiner.
+// The inference layout of every VGG stream and DeDoDe decoder inside `module`. On, their
+// inference passes (eval mode, no autograd) run channels-last (oneDNN's own layout on the CPU, so
+// no reorder around each convolution; the tensor cores' on CUDA) and the decoders fold their
+// BatchNorms into the convolutions: 18 % of the fp32 RimModel encode and 31 % of the bf16 one on
+// the project's machine (docs/benchmarks.md). The deployment paths switch it on (BuildRimModel,
+// LoadRimModel, the separate backend, `rim match`); training, its validations and everything
+// else keep the reference implementations' layout, so trained weights stay bit for bit those of
+// the earlier code. Outputs agree to float rounding (the parity tests hold either way).
+void UseInferenceLayout(torch::nn::Module& module, bool on = true);
+
 struct DecoderStage {
   std::string scale;
   ConvRefinerOptions refiner;

@@ -293,6 +293,7 @@ RimModel BuildRimModel(const RimModelSources& sources) {
     LoadPart(*model->detector(), detector_state, sources.detector, "detector");
   }
   model->eval();
+  UseInferenceLayout(*model);
   return model;
 }
 
@@ -333,6 +334,7 @@ RimModel LoadRimModel(const std::string& path) {
   RimModel model(RimModelConfig::FromJson(j));
   LoadPart(*model, file.tensors, path, "RIM model");
   model->eval();
+  UseInferenceLayout(*model);
   return model;
 }
 

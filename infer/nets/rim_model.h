@@ -95,13 +95,14 @@ struct RimModelSources {
   uint64_t seed = 0;
 };
 // Each part's config comes from its file (metadata, else the tensor shapes); the assembled
-// config is checked (the student must take the backbone's width). Returns the model in eval mode.
+// config is checked (the student must take the backbone's width). Returns the model in eval mode,
+// in the inference layout (UseInferenceLayout).
 RimModel BuildRimModel(const RimModelSources& sources);
 
 // One safetensors file: every tensor of the state dict, metadata "config" (RimModelConfig JSON)
 // and "format" = "rim_model". Written atomically.
 void SaveRimModel(const RimModel& model, const std::string& path);
-// Reads SaveRimModel's file (strict by-name load). Eval mode, CPU.
+// Reads SaveRimModel's file (strict by-name load). Eval mode, inference layout, CPU.
 RimModel LoadRimModel(const std::string& path);
 // True when the file carries RimModel's metadata (format "rim_model").
 bool IsRimModelFile(const std::string& path);

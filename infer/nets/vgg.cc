@@ -109,7 +109,8 @@ std::vector<at::Tensor> VggFeaturesImpl::Run(const at::Tensor& image, at::Tensor
   RIM_CHECK(image.dim() == 4 && image.size(1) == 3)
       << "VGG expects images (B, 3, H, W), got " << image.sizes();
   std::vector<at::Tensor> feats;
-  at::Tensor x = image;
+  const bool channels_last = inference_layout_ && !is_training() && !at::GradMode::is_enabled();
+  at::Tensor x = channels_last ? image.contiguous(at::MemoryFormat::ChannelsLast) : image;
   const bool eval_folded = folded_ && !is_training();
   for (size_t i = 0; i < kinds_.size(); ++i) {
     switch (kinds_[i]) {

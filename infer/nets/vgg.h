@@ -45,7 +45,7 @@ class VggFeaturesImpl : public torch::nn::Module {
 
   // image (B, 3, H, W) -> the input of each kept MaxPool2d, finest first:
   // (B, 64, H, W), (B, 128, H/2, W/2), (B, 256, H/4, W/4), (B, 512, H/8, W/8)[, (B, 512, H/16,
-  // W/16)] (floor division at each pool).
+  // W/16)] (floor division at each pool); channels-last in the inference layout.
   std::vector<at::Tensor> forward(const at::Tensor& image);
 
   // torchvision's VGG.forward (features, adaptive avg-pool to 7x7, classifier): needs classifier.
@@ -56,6 +56,10 @@ class VggFeaturesImpl : public torch::nn::Module {
   // loading weights.
   void FoldBatchNorm();
   bool batch_norm_folded() const { return folded_; }
+
+  // The inference layout (UseInferenceLayout in dedode.h): off by default.
+  void set_inference_layout(bool on) { inference_layout_ = on; }
+  bool inference_layout() const { return inference_layout_; }
 
   const VggOptions& options() const { return options_; }
   // Channels of each returned map (64, 128, 256, 512[, 512]).
@@ -73,6 +77,7 @@ class VggFeaturesImpl : public torch::nn::Module {
   std::vector<at::Tensor> folded_weight_, folded_bias_;  // by layer index, after FoldBatchNorm
   torch::nn::Sequential classifier_{nullptr};
   bool folded_ = false;
+  bool inference_layout_ = false;
 };
 TORCH_MODULE(VggFeatures);
 
