@@ -41,10 +41,11 @@ namespace {
 
 int failures = 0;
 
-// The joint 5 m / 5 deg floors: the ci profile measured rim 0.181 and sift 0.388 (29 and 62 of
-// 160 queries, 2026-12-23, the test area's database rendered from its 3D Tiles tileset); three
-// binomial standard errors at 160 queries are 0.091 and 0.116.
-constexpr double kJointFloorRim = 0.09;
+// The joint 5 m / 5 deg floors: the ci profile measured rim 0.169 and sift 0.388 (27 and 62 of
+// 160 queries, 2026-12-24, the test area's database rendered from its 3D Tiles tileset, the
+// inference layout; rim was 0.181 before it, float rounding in the matches); three binomial
+// standard errors at 160 queries are 0.089 and 0.116.
+constexpr double kJointFloorRim = 0.08;
 constexpr double kJointFloorSift = 0.27;
 
 void Report(bool ok, const std::string& what) {

@@ -281,6 +281,41 @@ TEST(Dedode, DetectorAndDescriptorShapes) {
   EXPECT_EQ(desc->Describe(image, d.keypoints).sizes().vec(), (std::vector<int64_t>{1, 100, 256}));
 }
 
+TEST(Dedode, InferenceLayoutIsTheReferenceToRoundingAndOnlyInInference) {
+  DedodeDescriptorOptions ob = DedodeDescriptorBOptions();
+  ob.vgg_depth = 11;
+  torch::manual_seed(3);
+  DedodeDescriptor desc(ob);
+  {
+    // BatchNorm statistics away from (0, 1), so folding them is exercised.
+    torch::NoGradGuard no_grad;
+    for (auto& b : desc->named_buffers()) {
+      if (b.key().find("running_mean") != std::string::npos) b.value().normal_(0, 0.1);
+      if (b.key().find("running_var") != std::string::npos) b.value().uniform_(0.5, 2.0);
+    }
+  }
+  desc->eval();
+  const at::Tensor image = torch::randn({1, 3, 40, 56});
+  const auto inference = [&] {
+    torch::NoGradGuard no_grad;
+    return desc->forward(image);
+  };
+  const at::Tensor ref = inference();
+  ASSERT_FALSE(ref.is_contiguous(at::MemoryFormat::ChannelsLast));
+  UseInferenceLayout(*desc);
+  const at::Tensor got = inference();
+  EXPECT_TRUE(got.is_contiguous(at::MemoryFormat::ChannelsLast));
+  EXPECT_TRUE(torch::allclose(got, ref, 1e-4, 1e-5))
+      << "max |diff| " << (got - ref).abs().max().item<double>();
+  // A pass with autograd (training, its validations under grad) keeps the reference layout
+  // bit for bit, and switching the layout off restores it.
+  const at::Tensor with_grad = desc->forward(image);
+  EXPECT_FALSE(with_grad.is_contiguous(at::MemoryFormat::ChannelsLast));
+  EXPECT_TRUE(torch::equal(with_grad.detach(), ref));
+  UseInferenceLayout(*desc, false);
+  EXPECT_TRUE(torch::equal(inference(), ref));
+}
+
 TEST(Dedode, DescriptorGUsesTheAttachedViT) {
   torch::NoGradGuard no_grad;
   DinoV2Config vc = DinoV2Config::Tiny();
