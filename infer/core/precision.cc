@@ -54,4 +54,14 @@ AutocastGuard::~AutocastGuard() {
   if (at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
 }
 
+AutocastCacheScope::AutocastCacheScope(Precision precision)
+    : active_(precision != Precision::kFloat32), thread_(std::this_thread::get_id()) {
+  if (active_) at::autocast::increment_nesting();
+}
+
+AutocastCacheScope::~AutocastCacheScope() {
+  if (!active_ || std::this_thread::get_id() != thread_) return;
+  if (at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
+}
+
 }  // namespace rim

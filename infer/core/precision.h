@@ -9,6 +9,7 @@
 #include <c10/core/ScalarType.h>
 
 #include <string>
+#include <thread>
 
 namespace rim {
 
@@ -32,6 +33,23 @@ class AutocastGuard {
   bool cuda_ = false;
   bool was_enabled_ = false;
   c10::ScalarType was_dtype_ = c10::ScalarType::Undefined;
+};
+
+// Keeps autocast's cast cache (the bfloat16 copies of float32 weights that need no gradient
+// graph) from one AutocastGuard to the next on this thread while the scope lives, so a model
+// that runs pass after pass with fixed weights (a localization backend) casts its weights once
+// instead of on every pass; the cache is cleared when the scope ends. Only for weights that stay
+// as they are while it lives. Nothing for kFloat32, and nothing on another thread than its own.
+class AutocastCacheScope {
+ public:
+  explicit AutocastCacheScope(Precision precision);
+  ~AutocastCacheScope();
+  AutocastCacheScope(const AutocastCacheScope&) = delete;
+  AutocastCacheScope& operator=(const AutocastCacheScope&) = delete;
+
+ private:
+  bool active_ = false;
+  std::thread::id thread_;
 };
 
 }  // namespace rim

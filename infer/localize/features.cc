@@ -270,6 +270,7 @@ class GlobalBranch {
 
  private:
   BackendOptions options_;
+  AutocastCacheScope autocast_cache_{options_.precision};  // the weights cast once, not per query
   torch::Device device_;
   nets::VprModel model_{nullptr};
   std::string fingerprint_;

@@ -117,6 +117,7 @@ class RimBackend : public FeatureBackend {
 
  private:
   BackendOptions options_;
+  AutocastCacheScope autocast_cache_{options_.precision};  // the weights cast once, not per query
   torch::Device device_;
   static bool IsArchive(const std::string& path) {
     return path.size() > 3 && path.compare(path.size() - 3, 3, ".pt") == 0;

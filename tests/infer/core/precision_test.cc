@@ -37,6 +37,42 @@ TEST(Precision, AutocastGuardScopesBfloat16MatrixProducts) {
 
 // CUDA variant: on a GPU the guard switches CUDA's autocast (not the CPU's) and restores it.
 // Skips without a CUDA device.
+TEST(Precision, AutocastCacheScopeCastsFixedWeightsOncePerScope) {
+  // A weight as a module holds it (a leaf that requires grad: what autocast caches) and an input.
+  at::Tensor w = torch::randn({4, 16}).requires_grad_(true);
+  const at::Tensor x = torch::randn({8, 16});
+  const c10::Device cpu(c10::kCPU);
+  const auto pass = [&] {
+    torch::NoGradGuard no_grad;
+    AutocastGuard g(Precision::kBFloat16, cpu);
+    return at::linear(x, w).to(torch::kFloat32);
+  };
+  const auto bump = [&] {
+    torch::NoGradGuard no_grad;
+    w.add_(1.0);
+  };
+  const at::Tensor first = pass();
+  bump();
+  // Without a scope each guard casts anew: the changed weight shows.
+  EXPECT_GT(test::MaxAbs(pass(), first), 1.0);
+  {
+    AutocastCacheScope scope(Precision::kBFloat16);
+    const at::Tensor cached = pass();
+    bump();
+    // Inside the scope the second pass reuses the first pass's bfloat16 copy of the weight: the
+    // change made between them is not seen (which is why the scope is for fixed weights).
+    EXPECT_TRUE(torch::equal(pass(), cached));
+  }
+  // The scope's end clears the cache: the weight is cast again.
+  const at::Tensor after = pass();
+  bump();
+  EXPECT_GT(test::MaxAbs(pass(), after), 1.0);
+  AutocastCacheScope fp32_scope(Precision::kFloat32);  // nothing for float32
+  const at::Tensor before = pass();
+  bump();
+  EXPECT_GT(test::MaxAbs(pass(), before), 1.0);
+}
+
 TEST(Precision, CudaAutocastGuardScopesBfloat16MatrixProducts) {
   if (!torch::cuda::is_available()) GTEST_SKIP() << "no CUDA device: CUDA variant skipped";
   const c10::Device gpu(c10::kCUDA);
