@@ -23,7 +23,7 @@
 #include "data/core/progress.h"
 #include "data/db/database.h"
 #include "data/db/queries.h"
-#include "infer/bench/bench.h"
+#include "infer/core/memory.h"
 #include "infer/core/cli.h"
 #include "infer/core/device.h"
 #include "infer/core/precision.h"
@@ -515,7 +515,7 @@ void AddDistillCommand(CLI::App* train_cmd, const GlobalOptions& global) {
               << ", final loss " << r.final_loss << ", " << r.images_per_second
               << " images/s (token caches "
               << (opt.cache_tokens ? std::to_string(r.cache_seconds) + " s" : std::string("off"))
-              << "), peak RSS " << bench::PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
+              << "), peak RSS " << PeakRssBytes() / (1024.0 * 1024.0) << " MiB\n";
     if (r.half_error.images > 0) {
       std::cout << "  float16 caches (" << r.half_error.images
                 << " images): token rel. error teacher " << r.half_error.teacher_token_rel

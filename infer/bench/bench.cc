@@ -1,15 +1,14 @@
 #include "infer/bench/bench.h"
 
-#include <sys/resource.h>
 #include <torch/torch.h>
 
 #include <algorithm>
 #include <chrono>
-#include <fstream>
 #include <sstream>
 
 #include "data/core/check.h"
 #include "infer/core/device.h"
+#include "infer/core/memory.h"
 #include "infer/core/precision.h"
 #include "infer/nets/salad.h"
 #include "infer/nets/vpr_model.h"
@@ -27,22 +26,6 @@ void BenchOptions::Check() const {
   for (int b : batches) RIM_CHECK_GT(b, 0) << "batch sizes must be positive";
   RIM_CHECK(warmup >= 0 && runs > 0) << "bench needs runs > 0 and warmup >= 0";
   RIM_CHECK_GT(aggregation_batch, 0) << "aggregation batch must be positive";
-}
-
-int64_t PeakRssBytes() {
-  std::ifstream in("/proc/self/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmHWM:", 0) == 0) {
-      std::istringstream s(line.substr(6));
-      int64_t kb = 0;
-      s >> kb;
-      return kb * 1024;
-    }
-  }
-  struct rusage usage {};
-  getrusage(RUSAGE_SELF, &usage);
-  return static_cast<int64_t>(usage.ru_maxrss) * 1024;
 }
 
 namespace {

@@ -56,8 +56,4 @@ BenchReport RunBench(const BenchOptions& options);
 // Human-readable table.
 std::string FormatReport(const BenchReport& report);
 
-// Peak resident set size of this process in bytes (VmHWM from /proc/self/status, else
-// getrusage's ru_maxrss).
-int64_t PeakRssBytes();
-
 }  // namespace rim::bench

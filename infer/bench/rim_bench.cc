@@ -5,12 +5,12 @@
 #include <algorithm>
 #include <chrono>
 #include <fmt/format.h>
-#include <fstream>
 #include <map>
 
 #include "data/core/check.h"
 #include "infer/bench/bench.h"
 #include "infer/core/device.h"
+#include "infer/core/memory.h"
 #include "infer/core/precision.h"
 #include "infer/match/matchers.h"
 #include "infer/nets/rim_model.h"
@@ -28,14 +28,6 @@ void Sync(const c10::Device& device) {
 #else
   (void)device;
 #endif
-}
-
-// Resets VmHWM to the current RSS (Linux >= 4.0); false when not possible.
-bool ResetPeakRss() {
-  std::ofstream out("/proc/self/clear_refs");
-  if (!out) return false;
-  out << "5";
-  return static_cast<bool>(out.flush());
 }
 
 template <typename Fn>

@@ -6,21 +6,17 @@
 #include <torch/torch.h>
 #include <torch/version.h>
 
-#include <dlfcn.h>
-#include <malloc.h>
-#include <sys/resource.h>
-
 #include <algorithm>
 #include <chrono>
 #include <cstdint>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "data/core/check.h"
+#include "infer/core/memory.h"
 #include "data/core/cli_checks.h"
 #include "data/core/cli_options.h"
 #include "data/core/lock.h"
@@ -51,49 +47,6 @@ struct ExportCommand {
   int time_runs = 0;
   deploy::ExportOptions options;
 };
-
-// This process's peak resident set size in bytes: VmHWM of /proc/self/status, else getrusage's
-// ru_maxrss (as rim::bench::PeakRssBytes, which the onboard export does not link).
-int64_t PeakRssBytes() {
-  std::ifstream in("/proc/self/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmHWM:", 0) == 0) return std::stoll(line.substr(6)) * 1024;
-  }
-  struct rusage usage {};
-  getrusage(RUSAGE_SELF, &usage);
-  return static_cast<int64_t>(usage.ru_maxrss) * 1024;
-}
-
-// This process's resident set size in bytes now (VmRSS), or -1.
-int64_t RssBytes() {
-  std::ifstream in("/proc/self/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::stoll(line.substr(6)) * 1024;
-  }
-  return -1;
-}
-
-// Hands the allocator's free pages back to the system: tcmalloc's (the executables link it) when
-// it is loaded, else glibc's.
-void ReleaseFreeMemory() {
-  using Release = void (*)();
-  if (auto release =
-          reinterpret_cast<Release>(dlsym(RTLD_DEFAULT, "MallocExtension_ReleaseFreeMemory"))) {
-    release();
-  } else {
-    malloc_trim(0);
-  }
-}
-
-// Resets VmHWM to the current RSS (Linux >= 4.0); false when not possible.
-bool ResetPeakRss() {
-  std::ofstream out("/proc/self/clear_refs");
-  if (!out) return false;
-  out << "5";
-  return static_cast<bool>(out.flush());
-}
 
 double MaxAbsDiff(const at::Tensor& a, const at::Tensor& b) {
   if (!a.defined() || !b.defined()) return 0;

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "infer/bench/bench.h"
+#include "infer/core/memory.h"
 #include "train/distill.h"
 
 namespace rim::bench {

@@ -10,6 +10,7 @@
 
 #include "infer/bench/bench.h"
 #include "infer/core/device.h"
+#include "infer/core/memory.h"
 #include "infer/nets/vpr_model.h"
 #include "losses/metric_losses.h"
 #include "train/retriever.h"
