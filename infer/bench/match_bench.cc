@@ -89,10 +89,10 @@ void RunMatchBench(const MatchBenchOptions& opt) {
     desc->eval();
     rim::nets::RimStudent student;
     student->eval();
-    for (torch::nn::Module* m :
-         {static_cast<torch::nn::Module*>(det.get()), static_cast<torch::nn::Module*>(desc.get()),
-          static_cast<torch::nn::Module*>(student.get())})
-      rim::nets::UseInferenceLayout(*m);  // as the deployment paths run them
+    // As the deployment paths run them.
+    rim::nets::UseInferenceLayout(*det);
+    rim::nets::UseInferenceLayout(*desc);
+    rim::nets::UseInferenceLayout(*student);
     at::Tensor tokens = torch::randn({1, 768, opt.size / 14, opt.size / 14});
     std::vector<at::Tensor> vgg_feats = student->vgg()->forward(image);
     double t_vgg = MedianMs(opt.repeats, [&] { det->encoder()->forward(image); });

@@ -52,15 +52,12 @@ nets::DedodeDetector MakeDetector(const PairMatchOptions& o) {
     spdlog::warn("no --detector: the DeDoDe detector is randomly initialised ({} shapes)",
                  o.preset);
     torch::manual_seed(o.seed);
-    nets::DedodeDetector detector(o.preset == "tiny" ? nets::RimModelConfig::Tiny().detector
-                                                     : nets::DedodeDetectorOptions{});
-    nets::UseInferenceLayout(*detector);
-    return detector;
+    return nets::DedodeDetector(o.preset == "tiny" ? nets::RimModelConfig::Tiny().detector
+                                                   : nets::DedodeDetectorOptions{});
   }
   weights::TensorMap state = ReadState(o.detector, "detector");
   nets::DedodeDetector detector(nets::InferDedodeDetectorOptions(state));
   Load(*detector, state, o.detector, "detector");
-  nets::UseInferenceLayout(*detector);
   return detector;
 }
 
@@ -107,7 +104,6 @@ nets::DedodeDescriptor MakeDescriptor(const PairMatchOptions& o, bool g) {
     vit->to(o.device);
     nets::AttachDinov2(descriptor, vit);
   }
-  nets::UseInferenceLayout(*descriptor);
   return descriptor;
 }
 
@@ -139,6 +135,8 @@ Extractor MakeExtractor(const PairMatchOptions& o) {
   nets::DedodeDescriptor descriptor = MakeDescriptor(o, g);
   detector->eval();
   descriptor->eval();
+  nets::UseInferenceLayout(*detector);
+  nets::UseInferenceLayout(*descriptor);
   detector->to(device);
   descriptor->to(device);
   return [detector, descriptor, n](const at::Tensor& x) mutable {

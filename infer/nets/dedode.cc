@@ -69,17 +69,15 @@ ConvRefinerImpl::ConvRefinerImpl(const ConvRefinerOptions& options) : options_(o
 
 namespace {
 
-// A MakeBlock in inference: its BatchNorm (eval statistics) folded into the first convolution,
-// scale = gamma / sqrt(var + eps), as VggFeaturesImpl::FoldBatchNorm. Folded on every pass (the
-// weights are small next to the activations), so loading, moving or training the module never
-// leaves a stale copy; a trace records the fold and freezing makes it a constant.
+// A MakeBlock in inference: its BatchNorm (eval statistics) folded into the first convolution.
+// Folded on every pass (the weights are small next to the activations), so loading, moving or
+// training the module never leaves a stale copy; a trace records the fold and freezing makes it a
+// constant.
 at::Tensor FoldedBlock(torch::nn::Sequential& block, const at::Tensor& x, int64_t groups) {
   const auto& conv = *block[0]->as<torch::nn::Conv2dImpl>();
-  const auto& bn = *block[1]->as<torch::nn::BatchNorm2dImpl>();
+  const auto [weight, bias] =
+      FoldedConvBatchNorm(conv, *block[1]->as<torch::nn::BatchNorm2dImpl>());
   const int64_t k = conv.weight.size(-1);
-  at::Tensor scale = bn.weight / torch::sqrt(bn.running_var + bn.options.eps());
-  at::Tensor weight = conv.weight * scale.view({-1, 1, 1, 1});
-  at::Tensor bias = (conv.bias - bn.running_mean) * scale + bn.bias;
   at::Tensor y = torch::conv2d(x, weight, bias, /*stride=*/{1, 1}, /*padding=*/{k / 2, k / 2},
                                /*dilation=*/{1, 1}, groups);
   return block[3]->as<torch::nn::Conv2dImpl>()->forward(torch::relu_(y));
@@ -90,18 +88,16 @@ at::Tensor FoldedBlock(torch::nn::Sequential& block, const at::Tensor& x, int64_
 at::Tensor ConvRefinerImpl::forward(const at::Tensor& feats) {
   RIM_CHECK(feats.dim() == 4 && feats.size(1) == options_.in_dim)
       << "ConvRefiner expects (B, " << options_.in_dim << ", H, W), got " << feats.sizes();
-  at::Tensor x0, x;
-  if (inference_layout_ && !is_training() && !at::GradMode::is_enabled()) {
-    // Channels-last: the depthwise and 1x1 convolutions of these small-channel maps spent more
-    // time in layout reorders than in arithmetic (docs/benchmarks.md, the profile).
-    x0 = FoldedBlock(block1, feats.contiguous(at::MemoryFormat::ChannelsLast), 1);
-    x = x0;
-    for (auto& block : blocks_) x = FoldedBlock(block, x, options_.dw ? options_.hidden_dim : 1);
-  } else {
-    x0 = block1->forward(feats);
-    x = x0;
-    for (auto& block : blocks_) x = block->forward(x);
-  }
+  // In the inference layout, channels-last: the depthwise and 1x1 convolutions of these
+  // small-channel maps spent more time in layout reorders than in arithmetic (docs/benchmarks.md).
+  const bool inference = InInferenceLayout(*this, inference_layout_);
+  const auto run = [inference](torch::nn::Sequential& block, const at::Tensor& in, int64_t groups) {
+    return inference ? FoldedBlock(block, in, groups) : block->forward(in);
+  };
+  const at::Tensor x0 =
+      run(block1, inference ? feats.contiguous(at::MemoryFormat::ChannelsLast) : feats, 1);
+  at::Tensor x = x0;
+  for (auto& block : blocks_) x = run(block, x, options_.dw ? options_.hidden_dim : 1);
   if (options_.residual) x = (x + x0) / 1.4;
   return out_conv->forward(x);
 }

@@ -85,6 +85,16 @@ std::vector<int64_t> VggFeaturesImpl::out_channels() const {
   return out;
 }
 
+std::pair<at::Tensor, at::Tensor> FoldedConvBatchNorm(const torch::nn::Conv2dImpl& conv,
+                                                      const torch::nn::BatchNorm2dImpl& bn) {
+  at::Tensor scale = bn.weight / torch::sqrt(bn.running_var + bn.options.eps());
+  return {conv.weight * scale.view({-1, 1, 1, 1}), (conv.bias - bn.running_mean) * scale + bn.bias};
+}
+
+bool InInferenceLayout(const torch::nn::Module& module, bool on) {
+  return on && !module.is_training() && !at::GradMode::is_enabled();
+}
+
 void VggFeaturesImpl::FoldBatchNorm() {
   if (folded_ || !options_.batch_norm) return;
   torch::NoGradGuard no_grad;
@@ -92,10 +102,7 @@ void VggFeaturesImpl::FoldBatchNorm() {
   folded_bias_.assign(kinds_.size(), at::Tensor());
   for (size_t i = 0; i + 1 < kinds_.size(); ++i) {
     if (kinds_[i] != Kind::kConv || kinds_[i + 1] != Kind::kBatchNorm) continue;
-    const auto& bn = norms_[i + 1];
-    at::Tensor scale = bn->weight / torch::sqrt(bn->running_var + bn->options.eps());
-    folded_weight_[i] = convs_[i]->weight * scale.view({-1, 1, 1, 1});
-    folded_bias_[i] = (convs_[i]->bias - bn->running_mean) * scale + bn->bias;
+    std::tie(folded_weight_[i], folded_bias_[i]) = FoldedConvBatchNorm(*convs_[i], *norms_[i + 1]);
   }
   folded_ = true;
 }
@@ -109,8 +116,9 @@ std::vector<at::Tensor> VggFeaturesImpl::Run(const at::Tensor& image, at::Tensor
   RIM_CHECK(image.dim() == 4 && image.size(1) == 3)
       << "VGG expects images (B, 3, H, W), got " << image.sizes();
   std::vector<at::Tensor> feats;
-  const bool channels_last = inference_layout_ && !is_training() && !at::GradMode::is_enabled();
-  at::Tensor x = channels_last ? image.contiguous(at::MemoryFormat::ChannelsLast) : image;
+  at::Tensor x = InInferenceLayout(*this, inference_layout_)
+                     ? image.contiguous(at::MemoryFormat::ChannelsLast)
+                     : image;
   const bool eval_folded = folded_ && !is_training();
   for (size_t i = 0; i < kinds_.size(); ++i) {
     switch (kinds_[i]) {

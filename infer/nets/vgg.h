@@ -20,6 +20,7 @@
 #include <torch/nn/pimpl.h>
 
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace rim::nets {
@@ -35,6 +36,14 @@ struct VggOptions {
   std::string container = "features";  // name of the layer list: "features" or "layers"
   void Check() const;
 };
+
+// A convolution followed by a BatchNorm (eval statistics) as one convolution's weight and bias:
+// scale = gamma / sqrt(var + eps), weight * scale, (bias - mean) * scale + beta.
+std::pair<at::Tensor, at::Tensor> FoldedConvBatchNorm(const torch::nn::Conv2dImpl& conv,
+                                                      const torch::nn::BatchNorm2dImpl& bn);
+
+// Whether a pass of a module whose inference layout is `on` runs in it: eval mode, no autograd.
+bool InInferenceLayout(const torch::nn::Module& module, bool on);
 
 // The layer list of a config: channel counts, with -1 for "M" (torchvision's cfgs A/B/D/E).
 std::vector<int> VggConfig(int depth);
@@ -59,7 +68,6 @@ class VggFeaturesImpl : public torch::nn::Module {
 
   // The inference layout (UseInferenceLayout in dedode.h): off by default.
   void set_inference_layout(bool on) { inference_layout_ = on; }
-  bool inference_layout() const { return inference_layout_; }
 
   const VggOptions& options() const { return options_; }
   // Channels of each returned map (64, 128, 256, 512[, 512]).
